@@ -1,0 +1,336 @@
+"""Least-squares identification of the differential-mode model from turntable plateaus.
+
+Estimator
+---------
+The data are the plateau means m_i = (z̄_x, z̄_y) of `Plateaus` (settling dropped). Their model is
+seed eq. (12) at the plateau's wave angle and total rate Ω_i = table rate + Ω_E sin φ. The fit is
+generalised least squares,
+
+    χ²(p) = Σ_i e_iᵀ Σ_i⁻¹ e_i,      e_i = m_i − z(p; θ_i, Ω_i),      Σ_i = S / n_i + Q,
+
+solved by optimistix Levenberg–Marquardt on the Cholesky-whitened residuals. Noise model:
+
+- S is the pooled within-plateau sample covariance of (z_x, z_y) (so the channel correlation ρ
+  is kept); S/n_i is what white noise alone would give for the variance of a plateau mean;
+- Q is a plateau-level excess covariance (bias drift, correlated noise, table wobble): the part
+  of the scatter of the plateau means about the model that S/n_i does not explain. It is the
+  method-of-moments estimate
+  Q = [Σ_i e_i e_iᵀ − Σ_i (1 − h_i) S/n_i] / Σ_i (1 − h_i), clipped to be positive semi-definite,
+  with h_i the plateau's mean leverage; fit and Q are iterated to a fixed point.
+With white noise Q ≈ 0 and this is the sample-level maximum-likelihood fit; with drift the errors
+grow to match the real scatter of the plateau means, so they stay honest.
+
+Covariance and identifiability
+------------------------------
+Cov(free parameters) = (JᵀJ)⁻¹ with J the Jacobian of the whitened residuals at the optimum
+(forward-mode JAX). Products and derived angles get their covariance by the delta method,
+G Cov Gᵀ with G from JAX derivatives. Turntable data fix the five independent numbers in the six
+products only (physics.md §5). If the user fixes no non-zero parameter, the fit runs in the
+internal gauge k = 1 and reports the products and derived quantities; the absolute parameters
+are reported as not identifiable. Any one fixed non-zero parameter (``k=0.3``) pins the gauge.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .constants import DEG, earth_rate_dps
+from .errors import InputError
+from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
+from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
+from .plateaus import Plateaus
+
+NOT_IDENTIFIABLE = (
+    "not identifiable from turntable data: (D_x, D_y, k, d_*) -> (c D_x, c D_y, k/c, d_*/c) leaves "
+    "every output unchanged (physics.md §5). Fix one parameter (e.g. --fix k=0.6 from geometry or FEM), "
+    "or add ring-down / whole-angle records."
+)
+
+
+@dataclass
+class FitResult:
+    """Everything `fit_turntable` found. Arrays are numpy; covariances are over the listed names."""
+
+    params: Params
+    spec: Spec
+    gauge_spec: Spec
+    identifiable: bool
+    free_names: tuple[str, ...]
+    cov_free: np.ndarray
+    products: Products
+    cov_products: np.ndarray
+    derived: dict
+    derived_stderr: dict
+    noise: dict
+    converged: bool
+    message: str
+    solver_steps: int
+    n_iterations: int
+    predicted: np.ndarray
+    residuals: np.ndarray
+    plateau_cov: np.ndarray
+    earth_rate_dps: float
+    latitude_deg: float | None
+    n_samples: int
+    rms: tuple[float, float]
+    chi2: float
+    dof: int
+    condition_number: float
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def param_stderr(self) -> Params:
+        """Standard errors of the parameters in this gauge (0 for fixed ones)."""
+        err = dict.fromkeys(PARAM_NAMES, 0.0)
+        for n, v in zip(self.free_names, np.sqrt(np.diag(self.cov_free))):
+            err[n] = float(v)
+        return Params(**err)
+
+    @property
+    def plateau_stderr(self) -> np.ndarray:
+        """Standard error of each plateau mean under the fitted noise model, (N, 2) [output]."""
+        return np.sqrt(np.stack([self.plateau_cov[:, 0, 0], self.plateau_cov[:, 1, 1]], axis=1))
+
+    @property
+    def product_stderr(self) -> Products:
+        return Products(*np.sqrt(np.clip(np.diag(self.cov_products), 0.0, None)))
+
+
+def _means(p_vec, theta_deg, rate_dps):
+    z_x, z_y = outputs(products(Params(*p_vec)), theta_deg, rate_dps)
+    return jnp.stack([z_x, z_y], axis=-1)
+
+
+def _full(y, scale, fixed_vec, free_index):
+    return fixed_vec.at[jnp.asarray(free_index)].set(y * scale)
+
+
+@partial(jax.jit, static_argnames=("free_index", "max_steps"))
+def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, max_steps):
+    """LM on whitened plateau residuals; returns the solution, status, steps, J and residuals."""
+    import lineax as lx
+    import optimistix as optx
+
+    def resid(y, args):
+        e = mean - _means(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps)
+        return jnp.einsum("nij,nj->ni", w, e).ravel()
+
+    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
+    sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
+    jac = jax.jacfwd(resid)(sol.value, None)
+    return sol.value, sol.result, sol.stats["num_steps"], jac, resid(sol.value, None)
+
+
+@partial(jax.jit, static_argnames=("free_index",))
+def _report(y, scale, fixed_vec, *, free_index):
+    """Products and derived quantities at y, with their Jacobians w.r.t. y (for the delta method)."""
+
+    def prod(y):
+        return jnp.stack(products(Params(*_full(y, scale, fixed_vec, free_index))))
+
+    def der(y):
+        d = derived(Products(*prod(y)))
+        return jnp.stack([d[k] for k in sorted(d)])
+
+    return prod(y), jax.jacfwd(prod)(y), der(y), jax.jacfwd(der)(y)
+
+
+def linear_products(pl: Plateaus, rate_dps: np.ndarray) -> Products:
+    """Unconstrained linear least-squares estimate of the six products (start point of the fit).
+
+    z_x is linear in (k_D_y, D_x_d_xx, D_y_d_xy), z_y in (k_D_x, D_y_d_yy, D_x_d_xy) (seed eq. 12).
+    """
+    s2, c2 = np.sin(2 * pl.theta_deg * DEG), np.cos(2 * pl.theta_deg * DEG)
+    w = np.sqrt(pl.n)[:, None]
+    ax = np.stack([-2 * s2 * rate_dps, c2, s2], axis=1)
+    ay = np.stack([2 * c2 * rate_dps, s2, c2], axis=1)
+    bx = np.linalg.lstsq(ax * w, pl.mean[:, 0] * w[:, 0], rcond=None)[0]
+    by = np.linalg.lstsq(ay * w, pl.mean[:, 1] * w[:, 0], rcond=None)[0]
+    return Products(k_D_x=by[0], k_D_y=bx[0], D_x_d_xx=bx[1], D_y_d_yy=by[1], D_x_d_xy=by[2], D_y_d_xy=bx[2])
+
+
+def params_from_products(q: Products, spec: Spec) -> Params:
+    """A point on the symmetry ridge of `q` that honours the first non-zero fixed value of `spec`."""
+    big = max(abs(q.k_D_x), abs(q.k_D_y))
+    dx = q.k_D_x / DEG if abs(q.k_D_x) > 1e-9 * big else big / DEG
+    dy = q.k_D_y / DEG if abs(q.k_D_y) > 1e-9 * big else big / DEG
+    p = Params(k=1.0, D_x=dx, D_y=dy, d_xx=q.D_x_d_xx / dx, d_yy=q.D_y_d_yy / dy,
+               d_xy=0.5 * (q.D_x_d_xy / dx + q.D_y_d_xy / dy))
+    for name, value in zip(PARAM_NAMES, spec.fixed):
+        cur = getattr(p, name)
+        if value is not None and value != 0.0 and cur != 0.0:
+            p = regauge(p, (value / cur) ** getattr(GAUGE_POWER, name))
+            break
+    return Params(*(v if f is None else f for v, f in zip(p, spec.fixed)))
+
+
+def _scales(p: Params, free_index) -> np.ndarray:
+    v = np.abs(np.asarray(p, dtype=np.float64))
+    groups = {0: [0], 1: [1, 2], 2: [1, 2], 3: [3, 4, 5], 4: [3, 4, 5], 5: [3, 4, 5]}
+    s = np.array([max(v[i], 1e-3 * max(v[groups[i]].max(), 1e-300), 1e-300) for i in range(6)])
+    return s[list(free_index)]
+
+
+def _whitening(cov: np.ndarray) -> np.ndarray:
+    """W_i with W_iᵀ W_i = Σ_i⁻¹ (inverse of the lower Cholesky factor), for (N, 2, 2) covariances."""
+    return np.linalg.inv(np.linalg.cholesky(cov))
+
+
+def fit_turntable(
+    pl: Plateaus,
+    fixed: dict[str, float] | None = None,
+    latitude_deg: float | None = None,
+    max_steps: int = 200,
+    max_noise_iterations: int = 8,
+    excess_noise: bool = True,
+    source: str = "<log>",
+) -> FitResult:
+    """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
+
+    Parameters
+    ----------
+    pl : plateau statistics of the log(s).
+    fixed : parameter name → value [SI units of `Params`]; one non-zero value pins the gauge.
+    latitude_deg : site latitude φ [°]; Ω_E sin φ is added to the table rate. None: no Earth rate.
+    excess_noise : estimate the plateau-level excess covariance Q (honest errors under drift).
+        False gives the white-noise (sample-level) errors, which are overconfident on real logs.
+    """
+    t0 = time.perf_counter()
+    spec = Spec.from_dict(fixed)
+    gspec = spec.with_gauge("k", 1.0)
+    free_index = gspec.free_index
+    omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
+    rate = pl.table_rate_dps + omega_e
+
+    p0 = params_from_products(linear_products(pl, rate), gspec)
+    scale = _scales(p0, free_index)
+    fixed_vec = jnp.asarray(np.where([v is None for v in gspec.fixed], np.asarray(p0), gspec.fixed_vector()))
+    y = jnp.asarray(np.asarray(p0)[list(free_index)] / scale)
+    S = pl.pooled_covariance()
+    V = S[None] / pl.n[:, None, None]
+    if np.any(np.linalg.eigvalsh(S) <= 0):
+        raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
+    Q = np.zeros((2, 2))
+    args = (jnp.asarray(scale), fixed_vec, jnp.asarray(pl.theta_deg), jnp.asarray(rate), jnp.asarray(pl.mean))
+    steps_total, compile_s = 0, None
+    for it in range(1, max_noise_iterations + 1):
+        w = _whitening(V + Q[None])
+        ts = time.perf_counter()
+        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), free_index=free_index, max_steps=max_steps)
+        y.block_until_ready()
+        if compile_s is None:
+            compile_s = time.perf_counter() - ts
+        steps_total += int(steps)
+        if not excess_noise:
+            break
+        J = np.asarray(jac)
+        e = np.asarray(pl.mean - _means(_full(y, *args[:2], free_index), args[2], args[3]))
+        h = np.einsum("ij,ij->i", J @ np.linalg.pinv(J.T @ J), J).reshape(-1, 2).mean(axis=1)
+        one_h = 1.0 - h
+        Qn = (np.einsum("ni,nj->ij", e, e) - np.einsum("n,nij->ij", one_h, V)) / one_h.sum()
+        lam, U = np.linalg.eigh(0.5 * (Qn + Qn.T))
+        Qn = (U * np.clip(lam, 0.0, None)) @ U.T
+        done = np.allclose(Qn, Q, rtol=1e-3, atol=1e-6 * np.abs(np.diag(S / pl.n.mean())).max())
+        Q = Qn
+        if done:
+            break
+    import optimistix as optx
+
+    converged = bool(result == optx.RESULTS.successful)
+    message = "converged" if converged else optx.RESULTS[result]
+    J = np.asarray(jac)
+    sv = np.linalg.svd(J, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if cond > 1e10:
+        thetas = ", ".join(f"{v:g}" for v in np.unique(pl.theta_deg)[:8])
+        raise InputError(source, None,
+                         f"the log cannot identify the model (Jacobian condition number {cond:.2g}): it needs "
+                         f"two or more table rates at two or more wave angles off the electrodes (θ = {thetas} °)")
+    cov_y = np.linalg.inv(J.T @ J)
+    cov_free = cov_y * np.outer(scale, scale)
+
+    ts = time.perf_counter()
+    prod, g_prod, der, g_der = (np.asarray(a) for a in _report(y, *args[:2], free_index=free_index))
+    report_s = time.perf_counter() - ts
+    names = sorted(derived(Products(*prod)))
+    cov_der = g_der @ cov_y @ g_der.T
+    p_fit = Params(*np.asarray(_full(y, *args[:2], free_index)).tolist())
+    pred = np.asarray(_means(jnp.asarray(p_fit), args[2], args[3]))
+    resid = pl.mean - pred
+    n_tot = pl.n.sum()
+    rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
+    r = np.asarray(r)
+    white = np.einsum("nij,nj->ni", _whitening(V), resid)
+    dof = 2 * len(pl) - len(free_index)
+    noise = {
+        "estimator": "GLS on plateau means; Sigma_i = S/n_i + Q; S pooled within-plateau covariance, "
+                     "Q plateau-level excess (method of moments, leverage-corrected)",
+        "sigma_x": float(np.sqrt(S[0, 0])),
+        "sigma_y": float(np.sqrt(S[1, 1])),
+        "rho": float(S[0, 1] / np.sqrt(S[0, 0] * S[1, 1])),
+        "excess_sigma_x": float(np.sqrt(Q[0, 0])),
+        "excess_sigma_y": float(np.sqrt(Q[1, 1])),
+        "excess_rho": float(Q[0, 1] / np.sqrt(Q[0, 0] * Q[1, 1])) if Q[0, 0] * Q[1, 1] > 0 else 0.0,
+        "white_noise_reduced_chi2": float((white**2).sum() / dof) if dof > 0 else math.nan,
+        "excess_estimated": bool(excess_noise),
+    }
+    return FitResult(
+        params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
+        free_names=tuple(PARAM_NAMES[i] for i in free_index), cov_free=cov_free,
+        products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T,
+        derived={n: float(v) for n, v in zip(names, der)},
+        derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
+        noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,
+        predicted=pred, residuals=resid, plateau_cov=V + Q[None], earth_rate_dps=omega_e, latitude_deg=latitude_deg,
+        n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
+        timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
+                   "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
+    )
+
+
+def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) -> dict:
+    """The ``fit.json`` document for a fit (schema in the README)."""
+    perr = res.param_stderr
+    if res.identifiable:
+        params = {n: {"value": v, "stderr": e, "fixed": res.spec.fixed[i] is not None, "unit": u}
+                  for i, (n, v, e, u) in enumerate(zip(PARAM_NAMES, res.params, perr, PARAM_UNITS))}
+    else:
+        params = dict.fromkeys(PARAM_NAMES)
+    return {
+        "products": {n: {"value": v, "stderr": e, "unit": u}
+                     for n, v, e, u in zip(PRODUCT_NAMES, res.products, res.product_stderr, PRODUCT_UNITS)},
+        "parameters": params,
+        "parameters_note": ("absolute parameters in SI units, gauge pinned by the fixed value(s): "
+                            + ", ".join(f"{n}={v:g}" for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None))
+        if res.identifiable else NOT_IDENTIFIABLE,
+        "derived": {n: {"value": res.derived[n], "stderr": res.derived_stderr[n], "unit": DERIVED_UNITS[n]}
+                    for n in res.derived},
+        "covariance": {"products": {"names": list(PRODUCT_NAMES), "matrix": res.cov_products},
+                       "parameters": {"names": list(res.free_names), "matrix": res.cov_free,
+                                      "gauge": "user" if res.identifiable else "internal k=1 (not physical)"}},
+        "noise": res.noise,
+        "fit": {
+            "converged": res.converged, "message": res.message, "solver": "optimistix.LevenbergMarquardt",
+            "solver_steps": res.solver_steps, "noise_iterations": res.n_iterations,
+            "n_samples": res.n_samples, "n_rows": pl.n_rows, "n_plateaus": len(pl),
+            "n_plateaus_dropped": pl.n_dropped_plateaus, "settle_s": settle_s,
+            "rms_x": res.rms[0], "rms_y": res.rms[1], "chi2": res.chi2, "dof": res.dof,
+            "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,
+            "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,
+        },
+        "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
+        "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
+        "inputs": [{"file": f, "sha256": h} for f, h in zip(files, sha256)],
+        "conventions": {
+            "theta": "mechanical degrees from X_in", "rate": "deg/s, right-handed about the sensitive axis",
+            "k": "Coriolis coupling of x'' - 2k Omega y'' (seed eq. 2); wave precesses at -(k/2) Omega",
+            "earth_rate": "Omega_E sin(latitude) added to the table rate",
+        },
+    }
+

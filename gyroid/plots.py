@@ -1,0 +1,104 @@
+"""Figures of a turntable fit (matplotlib, Agg backend): seed Figs. 3–4 and residuals.
+
+Per-angle estimates: at each wave angle with two or more table rates, z = a + bΩ is fitted by
+least squares to the plateau means, giving MK_x = −b_x, MK_y = b_y and B = a (Ω is the total
+rate, Earth rate included), with their standard errors from the fit's plateau covariance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .fit import FitResult
+from .model import biases, scale_factors
+from .plateaus import Plateaus
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def per_angle_estimates(pl: Plateaus, res: FitResult) -> dict:
+    """MK and B estimates per wave angle from the plateau means (see module docstring)."""
+    rate = pl.table_rate_dps + res.earth_rate_dps
+    sig = res.plateau_stderr
+    out = {k: [] for k in ("theta_deg", "mk_x", "mk_y", "b_x", "b_y", "mk_x_err", "mk_y_err", "b_x_err", "b_y_err")}
+    for th in np.unique(pl.theta_deg):
+        sel = pl.theta_deg == th
+        if len(np.unique(rate[sel])) < 2:
+            continue
+        A = np.stack([np.ones(sel.sum()), rate[sel]], axis=1)
+        out["theta_deg"].append(th)
+        for c, ch in ((0, "x"), (1, "y")):
+            w = 1.0 / sig[sel, c]
+            coef, *_ = np.linalg.lstsq(A * w[:, None], pl.mean[sel, c] * w, rcond=None)
+            cov = np.linalg.inv((A * w[:, None]).T @ (A * w[:, None]))
+            sign = -1.0 if ch == "x" else 1.0
+            out[f"mk_{ch}"].append(sign * coef[1])
+            out[f"b_{ch}"].append(coef[0])
+            out[f"mk_{ch}_err"].append(np.sqrt(cov[1, 1]))
+            out[f"b_{ch}_err"].append(np.sqrt(cov[0, 0]))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _angle_figure(est, res, key, label, curve_fn, mark):
+    plt = _plt()
+    th = np.linspace(0.0, 180.0, 721)
+    cx, cy = curve_fn(res.products, th)
+    fig, (ax, axr) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True, height_ratios=[3, 1])
+    for ch, c, col in (("x", cx, "C0"), ("y", cy, "C1")):
+        ax.plot(th, c, color=col, lw=1.2, label=f"{label}_{ch} fit")
+        ax.errorbar(est["theta_deg"], est[f"{key}_{ch}"], yerr=est[f"{key}_{ch}_err"], fmt="o", ms=3,
+                    color=col, label=f"{label}_{ch} per-angle estimate")
+        fx, fy = curve_fn(res.products, est["theta_deg"])
+        axr.errorbar(est["theta_deg"], est[f"{key}_{ch}"] - (fx if ch == "x" else fy),
+                     yerr=est[f"{key}_{ch}_err"], fmt="o", ms=3, color=col)
+    for name, val in mark.items():
+        ax.axvline(val % 90.0, color="0.4", ls="--", lw=0.8)
+        ax.annotate(name, (val % 90.0, ax.get_ylim()[1]), xytext=(3, -12), textcoords="offset points", fontsize=8)
+    ax.axhline(0, color="0.7", lw=0.6)
+    axr.axhline(0, color="0.7", lw=0.6)
+    ax.set_ylabel(f"{label} [{'output/(°/s)' if key == 'mk' else 'output'}]")
+    axr.set_ylabel("estimate − fit")
+    axr.set_xlabel("wave angle θ [° from X_in]")
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
+def scale_factor_figure(est, res):
+    """Seed Fig. 3: MK_x and MK_y against θ, per-angle estimates and fitted curves."""
+    return _angle_figure(est, res, "mk", "MK", scale_factors,
+                         {f"θ_MK = {res.derived['theta_mk_deg']:.3f}°": res.derived["theta_mk_deg"]})
+
+
+def bias_figure(est, res):
+    """Seed Fig. 4: B_x and B_y against θ, per-angle estimates and fitted curves."""
+    return _angle_figure(est, res, "b", "B", biases,
+                         {f"θ_B = {res.derived['theta_b_deg']:.3f}°": res.derived["theta_b_deg"],
+                          f"θ₀ = {res.derived['theta0_y_deg']:.3f}°": res.derived["theta0_y_deg"]})
+
+
+def residual_figure(pl: Plateaus, res: FitResult):
+    """Plateau-mean residuals against θ, per channel and table-rate sign, in output units."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)
+    sig = res.plateau_stderr
+    for c, ax in enumerate(axes):
+        for sgn, mk, lab in ((1, "o", "Ω > 0"), (-1, "s", "Ω < 0"), (0, "^", "Ω = 0")):
+            sel = np.sign(pl.table_rate_dps) == sgn
+            if sel.any():
+                ax.errorbar(pl.theta_deg[sel], res.residuals[sel, c], yerr=sig[sel, c], fmt=mk, ms=3, label=lab)
+        ax.axhline(0, color="0.6", lw=0.6)
+        ax.set_ylabel(f"z_{'xy'[c]} residual [output]")
+        ax.legend(fontsize=8)
+    axes[0].set_title(f"plateau-mean residuals (χ²/dof = {res.chi2 / max(res.dof, 1):.2f}; "
+                      f"rms_x = {res.rms[0]:.3g}, rms_y = {res.rms[1]:.3g} per sample)", fontsize=9)
+    axes[1].set_xlabel("wave angle θ [° from X_in]")
+    fig.tight_layout()
+    return fig

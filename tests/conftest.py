@@ -1,0 +1,51 @@
+import os
+
+os.environ.setdefault("GYROID_JAX_CACHE", "off")  # tests measure nothing about the cache
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from data_synth import load_device, turntable_log  # noqa: E402
+from gyroid.io import csv_text  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def paper_device():
+    return load_device("paper")
+
+
+def write_log(path, cols):
+    path.write_text(csv_text(cols))
+    return path
+
+
+@pytest.fixture(scope="session")
+def paper_log(tmp_path_factory, paper_device):
+    """The acceptance log: 500 Hz, 41 angles × ±60 °/s, 6 s plateaus, paper noise, Earth rate, settling."""
+    path = tmp_path_factory.mktemp("paper") / "paper.csv"
+    return write_log(path, turntable_log(paper_device, seed=11))
+
+
+@pytest.fixture(scope="session")
+def paper_plateaus(paper_log):
+    from gyroid.io import read_log
+    from gyroid.plateaus import plateaus
+
+    return plateaus(read_log(paper_log), settle_s=1.0)
+
+
+@pytest.fixture(scope="session")
+def true_products(paper_device):
+    from data_synth import products_from_targets
+    import tomllib
+    from data_synth.presets import PRESET_DIR
+
+    with open(PRESET_DIR / "paper.toml", "rb") as fh:
+        return products_from_targets(tomllib.load(fh)["targets"])
+
+
+def rng(seed=0):
+    return np.random.default_rng(seed)
