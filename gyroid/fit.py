@@ -4,21 +4,22 @@ Estimator
 ---------
 The data are the plateau means m_i = (z̄_x, z̄_y) of `Plateaus` (settling dropped). Their model is
 seed eq. (12) at the plateau's wave angle and total rate Ω_i = table rate + Ω_E sin φ. The fit is
-generalised least squares,
+generalised least squares over all plateaus at once,
 
-    χ²(p) = Σ_i e_iᵀ Σ_i⁻¹ e_i,      e_i = m_i − z(p; θ_i, Ω_i),      Σ_i = S / n_i + Q,
+    χ²(p) = eᵀ C⁻¹ e,      e = m − z(p; θ, Ω)  (2N values, ordered x_0, y_0, x_1, …),
 
-solved by optimistix Levenberg–Marquardt on the Cholesky-whitened residuals. Noise model:
+solved by optimistix Levenberg–Marquardt on the Cholesky-whitened residuals L⁻¹e (C = LLᵀ).
+The noise model C (`gyroid.drift`) is
 
-- S is the pooled within-plateau sample covariance of (z_x, z_y) (so the channel correlation ρ
-  is kept); S/n_i is what white noise alone would give for the variance of a plateau mean;
-- Q is a plateau-level excess covariance (bias drift, correlated noise, table wobble): the part
-  of the scatter of the plateau means about the model that S/n_i does not explain. It is the
-  method-of-moments estimate
-  Q = [Σ_i e_i e_iᵀ − Σ_i (1 − h_i) S/n_i] / Σ_i (1 − h_i), clipped to be positive semi-definite,
-  with h_i the plateau's mean leverage; fit and Q are iterated to a fixed point.
-With white noise Q ≈ 0 and this is the sample-level maximum-likelihood fit; with drift the errors
-grow to match the real scatter of the plateau means, so they stay honest.
+- white noise: S/n_i per plateau, S the pooled within-plateau sample covariance of (z_x, z_y)
+  (so the channel correlation ρ is kept). Alone, this is the sample-level maximum-likelihood
+  fit, and its errors are what `--white-noise-errors` reports;
+- bias drift: a Gauss–Markov process per channel (variance s², correlation time τ) averaged
+  over each plateau's kept interval. It makes the plateau means scatter about the model more
+  than S/n_i says, and correlates neighbouring plateaus. (s, τ) are estimated by REML from the
+  scatter of the plateau means about the model; fit and noise model are iterated to a fixed point.
+With white noise s → 0 and the errors are the sample-level ones; with drift or correlated noise
+they grow to match the real scatter of the plateau means, so they stay honest.
 
 Covariance and identifiability
 ------------------------------
@@ -44,6 +45,7 @@ from .constants import DEG, earth_rate_dps
 from .errors import InputError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
+from .drift import estimate_drift, plateau_covariance
 from .plateaus import Plateaus
 
 NOT_IDENTIFIABLE = (
@@ -94,8 +96,11 @@ class FitResult:
 
     @property
     def plateau_stderr(self) -> np.ndarray:
-        """Standard error of each plateau mean under the fitted noise model, (N, 2) [output]."""
-        return np.sqrt(np.stack([self.plateau_cov[:, 0, 0], self.plateau_cov[:, 1, 1]], axis=1))
+        """Standard error of each plateau mean under the fitted noise model, (N, 2) [output].
+
+        ``plateau_cov`` is the full (2N, 2N) covariance, ordered [x_0, y_0, x_1, …].
+        """
+        return np.sqrt(np.diag(self.plateau_cov)).reshape(-1, 2)
 
     @property
     def product_stderr(self) -> Products:
@@ -119,7 +124,7 @@ def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, ma
 
     def resid(y, args):
         e = mean - _means(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps)
-        return jnp.einsum("nij,nj->ni", w, e).ravel()
+        return w @ e.ravel()
 
     solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
@@ -177,9 +182,16 @@ def _scales(p: Params, free_index) -> np.ndarray:
     return s[list(free_index)]
 
 
-def _whitening(cov: np.ndarray) -> np.ndarray:
-    """W_i with W_iᵀ W_i = Σ_i⁻¹ (inverse of the lower Cholesky factor), for (N, 2, 2) covariances."""
-    return np.linalg.inv(np.linalg.cholesky(cov))
+def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
+    """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model."""
+    sv = np.linalg.svd(J, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 and J.shape[0] >= J.shape[1] else math.inf
+    if cond > 1e10:
+        thetas = ", ".join(f"{v:g}" for v in np.unique(pl.theta_deg)[:8])
+        raise InputError(source, None,
+                         f"the log cannot identify the model (Jacobian condition number {cond:.2g}): it needs "
+                         f"two or more table rates at two or more wave angles off the electrodes (θ = {thetas} °)")
+    return cond
 
 
 def fit_turntable(
@@ -198,7 +210,7 @@ def fit_turntable(
     pl : plateau statistics of the log(s).
     fixed : parameter name → value [SI units of `Params`]; one non-zero value pins the gauge.
     latitude_deg : site latitude φ [°]; Ω_E sin φ is added to the table rate. None: no Earth rate.
-    excess_noise : estimate the plateau-level excess covariance Q (honest errors under drift).
+    excess_noise : estimate the drift part of the noise model (honest errors under drift).
         False gives the white-noise (sample-level) errors, which are overconfident on real logs.
     """
     t0 = time.perf_counter()
@@ -213,31 +225,31 @@ def fit_turntable(
     fixed_vec = jnp.asarray(np.where([v is None for v in gspec.fixed], np.asarray(p0), gspec.fixed_vector()))
     y = jnp.asarray(np.asarray(p0)[list(free_index)] / scale)
     S = pl.pooled_covariance()
-    V = S[None] / pl.n[:, None, None]
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
-    Q = np.zeros((2, 2))
+    C = plateau_covariance(pl, S, None)
+    drift = None
     args = (jnp.asarray(scale), fixed_vec, jnp.asarray(pl.theta_deg), jnp.asarray(rate), jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
-        w = _whitening(V + Q[None])
+        L = np.linalg.cholesky(C)
+        w = np.linalg.inv(L)
         ts = time.perf_counter()
         y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), free_index=free_index, max_steps=max_steps)
         y.block_until_ready()
         if compile_s is None:
             compile_s = time.perf_counter() - ts
         steps_total += int(steps)
+        if it == 1:
+            cond = _check_identifiable(np.asarray(jac), pl, source)
         if not excess_noise:
             break
-        J = np.asarray(jac)
         e = np.asarray(pl.mean - _means(_full(y, *args[:2], free_index), args[2], args[3]))
-        h = np.einsum("ij,ij->i", J @ np.linalg.pinv(J.T @ J), J).reshape(-1, 2).mean(axis=1)
-        one_h = 1.0 - h
-        Qn = (np.einsum("ni,nj->ij", e, e) - np.einsum("n,nij->ij", one_h, V)) / one_h.sum()
-        lam, U = np.linalg.eigh(0.5 * (Qn + Qn.T))
-        Qn = (U * np.clip(lam, 0.0, None)) @ U.T
-        done = np.allclose(Qn, Q, rtol=1e-3, atol=1e-6 * np.abs(np.diag(S / pl.n.mean())).max())
-        Q = Qn
+        new = estimate_drift(pl, S, e, L @ np.asarray(jac), drift)
+        C = plateau_covariance(pl, S, new)
+        done = drift is not None and all(
+            abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in ("sigma_x", "tau_x_s", "sigma_y", "tau_y_s"))
+        drift = new
         if done:
             break
     import optimistix as optx
@@ -245,20 +257,13 @@ def fit_turntable(
     converged = bool(result == optx.RESULTS.successful)
     message = "converged" if converged else optx.RESULTS[result]
     J = np.asarray(jac)
-    sv = np.linalg.svd(J, compute_uv=False)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    if cond > 1e10:
-        thetas = ", ".join(f"{v:g}" for v in np.unique(pl.theta_deg)[:8])
-        raise InputError(source, None,
-                         f"the log cannot identify the model (Jacobian condition number {cond:.2g}): it needs "
-                         f"two or more table rates at two or more wave angles off the electrodes (θ = {thetas} °)")
     cov_y = np.linalg.inv(J.T @ J)
     cov_free = cov_y * np.outer(scale, scale)
 
     ts = time.perf_counter()
     prod, g_prod, der, g_der = (np.asarray(a) for a in _report(y, *args[:2], free_index=free_index))
     report_s = time.perf_counter() - ts
-    names = sorted(derived(Products(*prod)))
+    names = sorted(DERIVED_UNITS)
     cov_der = g_der @ cov_y @ g_der.T
     p_fit = Params(*np.asarray(_full(y, *args[:2], free_index)).tolist())
     pred = np.asarray(_means(jnp.asarray(p_fit), args[2], args[3]))
@@ -266,17 +271,16 @@ def fit_turntable(
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
     r = np.asarray(r)
-    white = np.einsum("nij,nj->ni", _whitening(V), resid)
+    white = np.linalg.solve(np.linalg.cholesky(plateau_covariance(pl, S, None)), resid.ravel())
     dof = 2 * len(pl) - len(free_index)
     noise = {
-        "estimator": "GLS on plateau means; Sigma_i = S/n_i + Q; S pooled within-plateau covariance, "
-                     "Q plateau-level excess (method of moments, leverage-corrected)",
+        "estimator": "GLS on plateau means, Cov = S/n_i (white, S pooled within-plateau covariance) "
+                     "+ Gauss-Markov drift per channel (sigma, tau by REML)" if excess_noise else
+                     "GLS on plateau means, Cov = S/n_i (white noise only)",
         "sigma_x": float(np.sqrt(S[0, 0])),
         "sigma_y": float(np.sqrt(S[1, 1])),
         "rho": float(S[0, 1] / np.sqrt(S[0, 0] * S[1, 1])),
-        "excess_sigma_x": float(np.sqrt(Q[0, 0])),
-        "excess_sigma_y": float(np.sqrt(Q[1, 1])),
-        "excess_rho": float(Q[0, 1] / np.sqrt(Q[0, 0] * Q[1, 1])) if Q[0, 0] * Q[1, 1] > 0 else 0.0,
+        "drift": drift,
         "white_noise_reduced_chi2": float((white**2).sum() / dof) if dof > 0 else math.nan,
         "excess_estimated": bool(excess_noise),
     }
@@ -287,7 +291,7 @@ def fit_turntable(
         derived={n: float(v) for n, v in zip(names, der)},
         derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
         noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,
-        predicted=pred, residuals=resid, plateau_cov=V + Q[None], earth_rate_dps=omega_e, latitude_deg=latitude_deg,
+        predicted=pred, residuals=resid, plateau_cov=C, earth_rate_dps=omega_e, latitude_deg=latitude_deg,
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},

@@ -98,8 +98,7 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
 
     try:
         df = pd.read_csv(
-            io.StringIO(text), usecols=list(required), skip_blank_lines=False, skipinitialspace=True,
-            engine="c", low_memory=False,
+            io.StringIO(text), skip_blank_lines=False, skipinitialspace=True, engine="c", low_memory=False,
         )
     except pd.errors.ParserError as err:
         msg = str(err)
@@ -107,6 +106,7 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
         if m:
             raise InputError(path, int(m.group(1)), f"row has {m.group(2)} fields, the header has fewer") from None
         raise InputError(path, None, f"cannot parse CSV: {msg}") from None
+    df = df[list(required)]
     # Trailing blank lines are harmless; interior ones are reported below.
     blank = df.isna().all(axis=1).to_numpy()
     n = len(blank)

@@ -21,7 +21,8 @@ class Plateaus:
     """Per-plateau statistics of a log. Arrays have one entry per plateau (``mean``: (N, 2) for x, y).
 
     ``scatter`` is the within-plateau sum of squared deviations, (N, 2, 2); ``first_line`` and
-    ``file`` locate each plateau in its source file.
+    ``file`` locate each plateau in its source file; ``t_kept_s`` and ``kept_s`` are the start time
+    and length [s] of the samples kept after settling (one sample spacing per sample).
     """
 
     theta_deg: np.ndarray
@@ -31,7 +32,8 @@ class Plateaus:
     mean: np.ndarray
     scatter: np.ndarray
     t_start_s: np.ndarray
-    duration_s: np.ndarray
+    t_kept_s: np.ndarray
+    kept_s: np.ndarray
     file: np.ndarray
     first_line: np.ndarray
     n_rows: int
@@ -69,8 +71,9 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
         zz = z[keep:b]
         m = zz.mean(axis=0)
         d = zz - m
+        dt = (t[b - 1] - t[keep]) / (b - keep - 1)
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[b - 1] - t[a], log.file_index[a], log.line[a]))
+                     t[a], t[keep], (b - keep) * dt, log.file_index[a], log.line[a]))
     if not rows:
         raise InputError(log.files[0], None,
                          f"no plateau is longer than --settle-s {settle_s:g} s plus {min_samples} samples")
@@ -78,6 +81,6 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
     return Plateaus(
         theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
-        t_start_s=np.array(cols[6]), duration_s=np.array(cols[7]), file=np.array(cols[8]),
-        first_line=np.array(cols[9]), n_rows=len(t), n_dropped_plateaus=dropped,
+        t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
+        file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
     )

@@ -1,0 +1,117 @@
+"""Covariance of plateau means under white noise plus Gauss–Markov bias drift, and its REML estimate.
+
+Noise model of each channel c (output units): white noise, whose pooled within-plateau covariance
+S (2×2, with the channel correlation) gives Var(plateau mean) = S/n_i, plus a stationary
+first-order Gauss–Markov drift m_c(t) with variance s_c² and correlation time τ_c,
+Cov(m_c(t), m_c(t')) = s_c² exp(−|t − t'|/τ_c), independent between channels and between files.
+Averaging m_c over the kept intervals [a_i, a_i + L_i] of plateaus i and j (a_j ≥ a_i + L_i) gives
+
+    Cov_ij = s² τ² (1 − e^{−L_i/τ})(1 − e^{−L_j/τ}) e^{−(a_j − a_i − L_i)/τ} / (L_i L_j)
+    Var_i  = 2 s² τ² (L_i/τ − 1 + e^{−L_i/τ}) / L_i²
+
+Short τ makes it an independent plateau-level excess (≈ 2s²τ/L); long τ covers random-walk-like
+drift over the whole run, whose errors are correlated from plateau to plateau and do not average
+down. (s_c, τ_c) are estimated by restricted maximum likelihood (REML) from the plateau
+residuals, which accounts for the degrees of freedom the fitted parameters absorb.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .plateaus import Plateaus
+
+
+def _x_minus_1_plus_exp_minus_x(x):
+    """x − 1 + e^{−x}, accurate for small x."""
+    x = np.asarray(x, dtype=np.float64)
+    small = x < 1e-4
+    xs = np.where(small, x, 0.0)
+    series = xs**2 / 2 - xs**3 / 6 + xs**4 / 24
+    return np.where(small, series, x + np.expm1(-np.where(small, 1.0, x)))
+
+
+def drift_covariance(start_s, length_s, group, sigma, tau_s) -> np.ndarray:
+    """Covariance (N, N) of interval means of a Gauss–Markov process (formulas in the module docstring).
+
+    `group` labels independent clocks (files); plateaus in different groups are uncorrelated.
+    """
+    a, L = np.asarray(start_s, float), np.asarray(length_s, float)
+    x = L / tau_s
+    shrink = -np.expm1(-x) / x                              # (1 − e^{−L/τ}) τ / L
+    ends = a + L
+    earlier_end = np.where(a[:, None] <= a[None, :], ends[:, None], ends[None, :])
+    gap = np.maximum(np.maximum.outer(a, a) - earlier_end, 0.0)
+    cov = np.outer(shrink, shrink) * np.exp(-gap / tau_s)
+    np.fill_diagonal(cov, 2.0 * _x_minus_1_plus_exp_minus_x(x) / x**2)
+    return sigma**2 * np.where(np.equal.outer(group, group), cov, 0.0)
+
+
+def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.ndarray:
+    """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+    n = len(pl)
+    C = np.zeros((2 * n, 2 * n))
+    idx = np.arange(n)
+    for c in (0, 1):
+        for d in (0, 1):
+            C[2 * idx + c, 2 * idx + d] = S[c, d] / pl.n
+    if drift:
+        for c, ch in ((0, "x"), (1, "y")):
+            s, tau = drift[f"sigma_{ch}"], drift[f"tau_{ch}_s"]
+            if s > 0:
+                C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, s, tau)
+    return C
+
+
+def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray) -> float:
+    """−log REML likelihood (up to a constant) of residuals e (2N,) with model Jacobian J (2N, p)."""
+    try:
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        return 1e300
+    A = np.linalg.solve(L, J)
+    b = np.linalg.solve(L, e)
+    M = A.T @ A
+    sign, logdet_m = np.linalg.slogdet(M)
+    if sign <= 0:
+        return 1e300
+    Ab = A.T @ b
+    quad = b @ b - Ab @ np.linalg.solve(M, Ab)
+    return 0.5 * (2 * np.log(np.diag(L)).sum() + logdet_m + quad)
+
+
+def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None) -> dict:
+    """REML estimate of the drift (σ_x, τ_x, σ_y, τ_y) from plateau residuals e (N, 2) and Jacobian J (2N, p).
+
+    Search box: τ from a tenth of the shortest plateau to ten times the run; σ from 10⁻³ to 10³ times
+    the white-noise standard error of a plateau mean. A σ at its lower bound means no drift seen.
+    """
+    from scipy.optimize import minimize
+
+    se = np.sqrt(np.diag(S) / pl.n.mean())
+    span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
+    lo_tau, hi_tau = math.log(0.1 * pl.kept_s.min()), math.log(10.0 * span)
+    bounds = [(math.log(1e-3 * se[0]), math.log(1e3 * se[0])), (lo_tau, hi_tau),
+              (math.log(1e-3 * se[1]), math.log(1e3 * se[1])), (lo_tau, hi_tau)]
+    ev = e.ravel()
+
+    def f(h):
+        d = {"sigma_x": math.exp(h[0]), "tau_x_s": math.exp(h[1]), "sigma_y": math.exp(h[2]), "tau_y_s": math.exp(h[3])}
+        return neg_reml(plateau_covariance(pl, S, d), ev, J)
+
+    if start:
+        h0 = [math.log(max(start["sigma_x"], math.exp(bounds[0][0]))), math.log(start["tau_x_s"]),
+              math.log(max(start["sigma_y"], math.exp(bounds[2][0]))), math.log(start["tau_y_s"])]
+        candidates = [np.clip(h0, [b[0] for b in bounds], [b[1] for b in bounds])]
+    else:
+        candidates = [np.array([math.log(se[0]), t, math.log(se[1]), t])
+                      for t in (math.log(pl.kept_s.mean()), math.log(0.3 * span))]
+    with np.errstate(all="ignore"):
+        best = min((minimize(f, c, method="L-BFGS-B", bounds=bounds) for c in candidates), key=lambda r: r.fun)
+    h = best.x
+    white = f(np.array([bounds[0][0], h[1], bounds[2][0], h[3]]))
+    return {"sigma_x": math.exp(h[0]), "tau_x_s": math.exp(h[1]), "sigma_y": math.exp(h[2]),
+            "tau_y_s": math.exp(h[3]), "neg_reml": float(best.fun), "neg_reml_no_drift": float(white),
+            "optimizer": "scipy L-BFGS-B", "optimizer_success": bool(best.success)}

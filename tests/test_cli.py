@@ -1,0 +1,76 @@
+"""The command line end to end, in-process: synth → fit, outputs, determinism, fast --help."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gyroid.cli import main
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cli") / "small.csv"
+    assert main(["synth", "turntable", "--preset", "paper", "--out", str(path), "--seed", "3",
+                 "--sample-rate-hz", "50", "--theta-step-deg", "9", "--quiet"]) == 0
+    return path
+
+
+def test_synth_is_deterministic(tmp_path, small_log):
+    again = tmp_path / "again.csv"
+    other = tmp_path / "other.csv"
+    args = ["synth", "turntable", "--sample-rate-hz", "50", "--theta-step-deg", "9", "--quiet"]
+    assert main([*args, "--out", str(again), "--seed", "3"]) == 0
+    assert main([*args, "--out", str(other), "--seed", "4"]) == 0
+    assert again.read_bytes() == small_log.read_bytes()
+    assert other.read_bytes() != small_log.read_bytes()
+    head = small_log.read_text().splitlines()[0]
+    assert head == "time_s,theta_deg,table_rate_dps,temperature_c,z_x,z_y"
+
+
+def test_fit_end_to_end(tmp_path, small_log, capsys):
+    out = tmp_path / "fit"
+    code = main(["fit", str(small_log), "--out", str(out), "--latitude-deg", "50.45", "--fix", "k=0.6"])
+    assert code == 0
+    stdout, stderr = capsys.readouterr()
+    assert "converged" in stderr and "compile" in stderr and "theta_mk_deg" in stdout
+    doc = json.loads((out / "fit.json").read_text())
+    assert set(doc["products"]) == {"k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy", "D_x_d_xy", "D_y_d_xy"}
+    assert set(doc["parameters"]) == {"k", "D_x", "D_y", "d_xx", "d_yy", "d_xy"}
+    for key in ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "mk_d"):
+        assert set(doc["derived"][key]) >= {"value", "stderr"}
+    fit = doc["fit"]
+    assert fit["converged"] is True and fit["solver_steps"] > 0 and fit["n_samples"] > 0
+    assert fit["rms_x"] > 0 and fit["rms_y"] > 0
+    assert abs(doc["derived"]["theta_mk_deg"]["value"] - 24.078) < 0.05
+    assert doc["parameters"]["k"]["value"] == 0.6 and doc["parameters"]["k"]["fixed"] is True
+    assert doc["products"]["k_D_x"]["value"] == pytest.approx(0.6 * doc["parameters"]["D_x"]["value"] * np.pi / 180)
+    for png in ("fig3_scale_factors.png", "fig4_biases.png", "residuals.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = (out / "plateaus.csv").read_text().splitlines()
+    assert len(rows) == 1 + fit["n_plateaus"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+
+
+def test_fit_without_gauge_reports_null_parameters(tmp_path, small_log, capsys):
+    out = tmp_path / "fit"
+    assert main(["fit", str(small_log), "--out", str(out), "--no-plots", "--quiet"]) == 0
+    doc = json.loads((out / "fit.json").read_text())
+    assert all(v is None for v in doc["parameters"].values())
+    assert "not identifiable" in doc["parameters_note"]
+    assert "not identifiable" in capsys.readouterr().out
+
+
+def test_help_is_fast_and_does_not_import_jax():
+    code = ("import sys; from gyroid import cli; p = cli.build_parser(); "
+            "[p.parse_args([c, '--help']) if False else None for c in ()]; "
+            "print('jax' in sys.modules, 'pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False False"
+    for args in (["--help"], ["fit", "--help"], ["synth", "turntable", "--help"]):
+        res = subprocess.run([sys.executable, "-m", "gyroid.cli", *args], capture_output=True, text=True)
+        assert res.returncode == 0 and "usage" in res.stdout
+    assert "°/s" in subprocess.run([sys.executable, "-m", "gyroid.cli", "fit", "--help"],
+                                   capture_output=True, text=True).stdout
