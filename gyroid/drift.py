@@ -45,6 +45,7 @@ def drift_covariance(start_s, length_s, group, sigma, tau_s) -> np.ndarray:
     earlier_end = np.where(a[:, None] <= a[None, :], ends[:, None], ends[None, :])
     gap = np.maximum(np.maximum.outer(a, a) - earlier_end, 0.0)
     cov = np.outer(shrink, shrink) * np.exp(-gap / tau_s)
+    cov[cov < 1e-30] = 0.0  # negligible, and denormal floats would make the Cholesky 20x slower
     np.fill_diagonal(cov, 2.0 * _x_minus_1_plus_exp_minus_x(x) / x**2)
     return sigma**2 * np.where(np.equal.outer(group, group), cov, 0.0)
 
@@ -67,18 +68,20 @@ def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.nd
 
 def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray) -> float:
     """−log REML likelihood (up to a constant) of residuals e (2N,) with model Jacobian J (2N, p)."""
+    from scipy.linalg import solve_triangular
+
     try:
         L = np.linalg.cholesky(C)
     except np.linalg.LinAlgError:
         return 1e300
-    A = np.linalg.solve(L, J)
-    b = np.linalg.solve(L, e)
+    Ab = solve_triangular(L, np.column_stack([J, e]), lower=True, check_finite=False)
+    A, b = Ab[:, :-1], Ab[:, -1]
     M = A.T @ A
     sign, logdet_m = np.linalg.slogdet(M)
     if sign <= 0:
         return 1e300
-    Ab = A.T @ b
-    quad = b @ b - Ab @ np.linalg.solve(M, Ab)
+    Atb = A.T @ b
+    quad = b @ b - Atb @ np.linalg.solve(M, Atb)
     return 0.5 * (2 * np.log(np.diag(L)).sum() + logdet_m + quad)
 
 
@@ -89,6 +92,7 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     the white-noise standard error of a plateau mean. A σ at its lower bound means no drift seen.
     """
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     se = np.sqrt(np.diag(S) / pl.n.mean())
     span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
@@ -108,7 +112,8 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     else:
         candidates = [np.array([math.log(se[0]), t, math.log(se[1]), t])
                       for t in (math.log(pl.kept_s.mean()), math.log(0.3 * span))]
-    with np.errstate(all="ignore"):
+    # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
+    with np.errstate(all="ignore"), threadpool_limits(1, user_api="blas"):
         best = min((minimize(f, c, method="L-BFGS-B", bounds=bounds) for c in candidates), key=lambda r: r.fun)
     h = best.x
     white = f(np.array([bounds[0][0], h[1], bounds[2][0], h[3]]))

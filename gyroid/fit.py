@@ -126,7 +126,7 @@ def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, ma
         e = mean - _means(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps)
         return w @ e.ravel()
 
-    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
+    solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
     jac = jax.jacfwd(resid)(sol.value, None)
     return sol.value, sol.result, sol.stats["num_steps"], jac, resid(sol.value, None)
@@ -320,7 +320,7 @@ def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) ->
                                       "gauge": "user" if res.identifiable else "internal k=1 (not physical)"}},
         "noise": res.noise,
         "fit": {
-            "converged": res.converged, "message": res.message, "solver": "optimistix.LevenbergMarquardt",
+            "converged": res.converged, "message": res.message, "solver": "optimistix.Dogleg",
             "solver_steps": res.solver_steps, "noise_iterations": res.n_iterations,
             "n_samples": res.n_samples, "n_rows": pl.n_rows, "n_plateaus": len(pl),
             "n_plateaus_dropped": pl.n_dropped_plateaus, "settle_s": settle_s,
