@@ -5,7 +5,7 @@ Run:  .venv/bin/python bench/bench_fit.py [--repeats 5]
 1. Cold CLI: `gyroid fit` on the 246k-row paper log in a fresh process with the JAX compile cache
    off (import, CSV read, compile and plots included). Issue 2 asks for <= 15 s.
 2. Same residuals: the whitened plateau-mean residuals that gyroid minimises, solved warm by
-   optimistix LM (jitted) and by scipy `least_squares(method="lm")` on a numpy version of the same
+   optimistix Dogleg (jitted, the solver gyroid uses) and by scipy `least_squares(method="lm")` on a numpy version of the same
    residual function, from the same start.
 3. Same model, naive data: scipy `least_squares` on the 205k sample-level residuals (what one would
    write without sufficient statistics) against gyroid's whole warm in-process fit.
@@ -133,7 +133,7 @@ def main():
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"log: {len(log)} rows, {len(pl)} plateaus, {int(keep.sum())} samples after settling")
     print(f"1. cold `gyroid fit` (compile cache off), median of {a.repeats}: {cold_med:.2f} s  (limit 15 s)")
-    print(f"2. same plateau residuals, warm: optimistix LM {t_optx * 1e3:.2f} ms, scipy least_squares(lm) "
+    print(f"2. same plateau residuals, warm: optimistix Dogleg {t_optx * 1e3:.2f} ms, scipy least_squares(lm) "
           f"{t_scipy * 1e3:.2f} ms -> ratio scipy/optimistix = {t_scipy / t_optx:.2f}")
     print(f"3. scipy least_squares on {2 * int(keep.sum())} sample residuals: {t_samples:.3f} s; gyroid warm fit "
           f"(white noise model) {t_gyroid_white:.3f} s -> ratio {t_samples / t_gyroid_white:.1f}; "
