@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fit seed eq. (12) to turntable logs (schema: time_s, theta_deg, table_rate_dps, "
                     "temperature_c, z_x, z_y; extra columns ignored). Plateaus are runs of constant "
                     "(theta_deg, table_rate_dps); their first --settle-s seconds are dropped. The fit is "
-                    "optimistix Levenberg–Marquardt on the plateau means, with errors from the scatter of "
+                    "optimistix Dogleg (trust-region least squares) on the plateau means, with errors from the scatter of "
                     "the plateau means about the model (honest under drift). Without a fixed parameter "
                     "only the six products and the derived angles are identifiable, and the absolute "
                     "parameters are reported as null (physics.md §5).",
@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--white-noise-errors", action="store_true",
                      help="report sample-level white-noise errors instead of the plateau-scatter ones "
                           "(overconfident on real logs with drift; for comparison only)")
-    fit.add_argument("--max-steps", type=int, default=200, help="Levenberg–Marquardt step limit")
+    fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures (saves ~2 s)")
     fit.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     fit.set_defaults(func=cmd_fit)
@@ -181,7 +181,7 @@ def cmd_fit(a) -> int:
     res = fit_turntable(pl, fixed=fixed, latitude_deg=a.latitude_deg, max_steps=a.max_steps,
                         excess_noise=not a.white_noise_errors, source=log.files[0])
     say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
-        f"LM steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
+        f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
         f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
     if a.latitude_deg is None:
         say("note: no --latitude-deg given, the Earth rate is not included in the rate")

@@ -8,7 +8,7 @@ generalised least squares over all plateaus at once,
 
     χ²(p) = eᵀ C⁻¹ e,      e = m − z(p; θ, Ω)  (2N values, ordered x_0, y_0, x_1, …),
 
-solved by optimistix Levenberg–Marquardt on the Cholesky-whitened residuals L⁻¹e (C = LLᵀ).
+solved by optimistix Dogleg (trust-region Gauss–Newton least squares) on the Cholesky-whitened residuals L⁻¹e (C = LLᵀ).
 The noise model C (`gyroid.drift`) is
 
 - white noise: S/n_i per plateau, S the pooled within-plateau sample covariance of (z_x, z_y)
@@ -118,7 +118,7 @@ def _full(y, scale, fixed_vec, free_index):
 
 @partial(jax.jit, static_argnames=("free_index", "max_steps"))
 def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, max_steps):
-    """LM on whitened plateau residuals; returns the solution, status, steps, J and residuals."""
+    """Dogleg least squares on whitened plateau residuals; returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
