@@ -167,7 +167,7 @@ class _Progress:
 
 def cmd_fit(a) -> int:
     say = _Progress(a.quiet)
-    from .io import csv_text, figure_png, read_log, to_json, write_outputs
+    from .io import figure_png, read_log, to_json, write_outputs
 
     log = read_log(a.logs)
     say(f"read {len(log)} rows from {len(log.files)} file(s)")
@@ -186,7 +186,7 @@ def cmd_fit(a) -> int:
     if a.latitude_deg is None:
         say("note: no --latitude-deg given, the Earth rate is not included in the rate")
     doc = fit_summary(res, pl, log.files, log.sha256, a.settle_s)
-    files = {"fit.json": to_json(doc), "plateaus.csv": _plateau_csv(pl, res, log.files, csv_text)}
+    files = {"fit.json": to_json(doc), "plateaus.csv": _plateau_csv(pl, res, log.files)}
     if not a.no_plots:
         from .plots import bias_figure, per_angle_estimates, residual_figure, scale_factor_figure
 
@@ -201,8 +201,10 @@ def cmd_fit(a) -> int:
     return 0 if res.converged else 1
 
 
-def _plateau_csv(pl, res, files, csv_text) -> str:
+def _plateau_csv(pl, res, files) -> str:
     import numpy as np
+
+    from .io import csv_text
 
     se = res.plateau_stderr
     return csv_text({

@@ -15,10 +15,6 @@ EARTH_RATE_DPS = 15.041067 / 3600.0
 DEG = math.pi / 180.0
 """One degree in radians."""
 
-PAPER_LATITUDE_DEG = 50.45
-"""Latitude of the seed paper's laboratory (Kyiv) [°]; Ω_E sin φ = 0.00322 °/s (paper: 0.0032)."""
-
-
 def earth_rate_dps(latitude_deg: float) -> float:
     """Vertical component of the Earth rate, Ω_E sin φ [°/s], at latitude φ [°] (physics.md §6)."""
     if not -90.0 <= latitude_deg <= 90.0:
