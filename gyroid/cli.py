@@ -77,6 +77,29 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
 
 
+def _data_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that reads turntable logs and fits them."""
+    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="turntable log(s); several are concatenated")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; files replaced atomically)")
+    p.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
+                   help="site latitude [°]; adds Ω_E sin φ to the table rate. Omitted: no Earth rate")
+    p.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
+                   help="fix a parameter in SI units (e.g. k=0.6); one non-zero value pins the gauge "
+                        "so that all six parameters are reported. Repeatable")
+    p.add_argument("--settle-s", type=_nonneg, default=1.0, metavar="S",
+                   help="seconds dropped at the start of each plateau (control-loop settling)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+
+
+def _prior_arg(text: str):
+    from .priors import parse_assignment
+
+    try:
+        return parse_assignment(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gyroid",
@@ -103,22 +126,36 @@ def build_parser() -> argparse.ArgumentParser:
                "fig4_biases.png, residuals.png\n",
         formatter_class=_Formatter,
     )
-    fit.add_argument("logs", nargs="+", metavar="LOG.csv", help="turntable log(s); several are concatenated")
-    fit.add_argument("--out", required=True, metavar="DIR", help="output folder (created; files replaced atomically)")
-    fit.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
-                     help="site latitude [°]; adds Ω_E sin φ to the table rate. Omitted: no Earth rate")
-    fit.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
-                     help="fix a parameter in SI units (e.g. k=0.6); one non-zero value pins the gauge "
-                          "so that all six parameters are reported. Repeatable")
-    fit.add_argument("--settle-s", type=_nonneg, default=1.0, metavar="S",
-                     help="seconds dropped at the start of each plateau (control-loop settling)")
+    _data_options(fit)
     fit.add_argument("--white-noise-errors", action="store_true",
                      help="report sample-level white-noise errors instead of the plateau-scatter ones "
                           "(overconfident on real logs with drift; for comparison only)")
     fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures (saves ~2 s)")
-    fit.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     fit.set_defaults(func=cmd_fit)
+
+    mc = sub.add_parser(
+        "mcmc", help="posterior of the turntable model with emcee", formatter_class=_Formatter,
+        description="Sample the posterior of the turntable model with emcee's ensemble sampler, started from "
+                    "the least-squares fit. The likelihood is the fit's (plateau means, white noise plus REML "
+                    "drift); the noise is profiled, i.e. fixed at its least-squares estimate. Priors per "
+                    "parameter (SI units): normal(mu,sigma), lognormal(mu,sigma) (of log x), uniform(lo,hi), "
+                    "halfnormal(sigma), flat (default), fixed(value). Without a prior or fixed value that pins "
+                    "the gauge (physics.md §5) only products and derived quantities are reported.",
+        epilog="example:\n  gyroid mcmc paper.csv --out post/ --latitude-deg 50.45 --prior k=normal(0.6,0.03)\n\n"
+               "outputs in DIR: posterior.json, chain.npz (resumable with --resume), corner_parameters.png "
+               "(or corner_products.png), corner_derived.png, trace.png\n",
+    )
+    _data_options(mc)
+    mc.add_argument("--prior", type=_prior_arg, action="append", default=[], metavar="NAME=DIST",
+                    help="prior on a parameter, e.g. k=normal(0.6,0.03). Repeatable; overrides --priors")
+    mc.add_argument("--priors", metavar="FILE.toml", help="priors from a TOML file ([priors] NAME = \"DIST\")")
+    mc.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x sampled parameters)")
+    mc.add_argument("--steps", type=int, default=3000, help="steps per walker (added to the stored chain with --resume)")
+    mc.add_argument("--seed", type=int, default=0, help="random seed (walker start and sampler)")
+    mc.add_argument("--resume", action="store_true", help="continue the chain stored in DIR/chain.npz")
+    mc.add_argument("--no-plots", action="store_true", help="skip the corner and trace plots")
+    mc.set_defaults(func=cmd_mcmc)
 
     synth = sub.add_parser("synth", help="generate synthetic logs", formatter_class=_Formatter,
                            description="Generate synthetic logs of a simulated device.")
@@ -165,26 +202,33 @@ class _Progress:
             print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
 
 
-def cmd_fit(a) -> int:
-    say = _Progress(a.quiet)
-    from .io import figure_png, read_log, to_json, write_outputs
+def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int = 200):
+    """Read the logs, reduce them to plateaus and run the least-squares fit (shared by fit, mcmc, …)."""
+    from .fit import fit_turntable
+    from .io import read_log
+    from .plateaus import plateaus
 
     log = read_log(a.logs)
     say(f"read {len(log)} rows from {len(log.files)} file(s)")
-    from .fit import fit_summary, fit_turntable
-    from .plateaus import plateaus
-
     pl = plateaus(log, settle_s=a.settle_s)
     say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
         + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
-    fixed = dict(a.fix)
-    res = fit_turntable(pl, fixed=fixed, latitude_deg=a.latitude_deg, max_steps=a.max_steps,
-                        excess_noise=not a.white_noise_errors, source=log.files[0])
+    res = fit_turntable(pl, fixed=fixed, latitude_deg=a.latitude_deg, max_steps=max_steps,
+                        excess_noise=excess_noise, source=log.files[0])
     say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
         f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
         f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
     if a.latitude_deg is None:
         say("note: no --latitude-deg given, the Earth rate is not included in the rate")
+    return log, pl, res
+
+
+def cmd_fit(a) -> int:
+    say = _Progress(a.quiet)
+    from .fit import fit_summary
+    from .io import figure_png, to_json, write_outputs
+
+    log, pl, res = _load_and_fit(a, say, dict(a.fix), excess_noise=not a.white_noise_errors, max_steps=a.max_steps)
     doc = fit_summary(res, pl, log.files, log.sha256, a.settle_s)
     files = {"fit.json": to_json(doc), "plateaus.csv": _plateau_csv(pl, res, log.files)}
     if not a.no_plots:
@@ -232,6 +276,71 @@ def _print_fit(doc: dict) -> None:
             tag = " (fixed)" if v["fixed"] else ""
             out.append(f"  {n:<5} {v['value']: .9g} ± {v['stderr']:.3g}  [{v['unit']}]{tag}")
     print("\n".join(out))
+
+
+def cmd_mcmc(a) -> int:
+    say = _Progress(a.quiet)
+    import hashlib
+    from pathlib import Path
+
+    from .errors import InputError
+    from .priors import prior_tree, read_priors_toml
+
+    priors = read_priors_toml(a.priors) if a.priors else {}
+    priors.update(dict(a.prior))
+    for n, v in a.fix:
+        if n in dict(a.prior):
+            raise InputError("<command line>", None, f"{n} has both --fix and --prior")
+    tree = prior_tree(priors, dict(a.fix))
+    fixed = {n: p.a for n, p in zip(tree._fields, tree) if p.kind == "fixed"}
+    if a.walkers < 2 or a.steps < 1:
+        raise InputError("<command line>", None, "--walkers and --steps must be positive")
+    log, pl, res = _load_and_fit(a, say, fixed)
+    from . import mcmc
+    from .io import figure_png, to_json, write_atomic, write_outputs
+
+    out = Path(a.out)
+    store = out / "chain.npz"
+    fingerprint = hashlib.sha256(repr((log.sha256, a.settle_s, a.latitude_deg, [str(p) for p in tree],
+                                       a.walkers)).encode()).hexdigest()
+    previous = None
+    if a.resume:
+        if not store.exists():
+            raise InputError(store, None, "--resume: no stored chain here")
+        previous = mcmc.from_npz(store, fingerprint)
+        say(f"resuming a chain of {len(previous.chain)} steps")
+    say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: "
+        + ", ".join(f"{n}={p}" for n, p in zip(tree._fields, tree) if p.kind != "flat") + ")")
+    post = mcmc.sample(pl, res, tree, n_walkers=a.walkers, n_steps=a.steps, seed=a.seed, previous=previous,
+                       progress=not a.quiet and sys.stderr.isatty(),
+                       checkpoint=lambda p: write_atomic(store, mcmc.to_npz_bytes(p, fingerprint)))
+    mcmc.summarize(post)
+    say(f"sampled in {post.timings_s['sampling']:.2f} s (setup incl. compile {post.timings_s['setup_incl_compile']:.2f} s); "
+        f"max τ = {max(t for t in post.tau.values() if t):.1f} steps, burn-in {post.burn}, thin {post.thin}, "
+        f"acceptance {post.acceptance_fraction.mean():.2f}")
+    for w in post.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    doc = mcmc.posterior_summary(post, res, log.files, log.sha256)
+    files = {"posterior.json": to_json(doc)}
+    if not a.no_plots:
+        from .plots import corner_figure, trace_figure
+
+        if post.gauge_pinned:
+            files["corner_parameters.png"] = figure_png(corner_figure(post.samples, post.sampled_parameters))
+        else:
+            files["corner_products.png"] = figure_png(corner_figure(post.samples, list(mcmc.PRODUCT_NAMES)))
+        files["corner_derived.png"] = figure_png(corner_figure(
+            post.samples, ["theta_mk_deg", "theta_b_deg", "theta0_y_deg", "diff_bias_at_mk_dps"],
+            ["θ_MK [°]", "θ_B [°]", "θ₀ [°]", "B_d [°/s]"]))
+        files["trace.png"] = figure_png(trace_figure(post))
+    write_outputs(out, files)
+    say(f"wrote {', '.join(files)} and chain.npz to {out}")
+    lines = [f"{'quantity':<22}{'median':>14}{'sd':>11}{'ESS':>9}"]
+    for k in ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "mk_d", "diff_bias_at_mk_dps"):
+        d = doc["derived"][k]
+        lines.append(f"{k:<22}{d['median']:>14.6g}{d['sd']:>11.3g}{d['ess']:>9.0f}")
+    print("\n".join(lines))
+    return 0
 
 
 def cmd_synth_turntable(a) -> int:

@@ -112,6 +112,11 @@ def _means(p_vec, theta_deg, rate_dps):
     return jnp.stack([z_x, z_y], axis=-1)
 
 
+def whitened_residuals(p_vec, theta_deg, rate_dps, mean, w):
+    """W (m − z(p)) for parameter vector p (order of `Params`), plateau means m (N, 2), whitening W (2N, 2N)."""
+    return w @ (mean - _means(p_vec, theta_deg, rate_dps)).ravel()
+
+
 def _full(y, scale, fixed_vec, free_index):
     return fixed_vec.at[jnp.asarray(free_index)].set(y * scale)
 
@@ -123,8 +128,7 @@ def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, ma
     import optimistix as optx
 
     def resid(y, args):
-        e = mean - _means(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps)
-        return w @ e.ravel()
+        return whitened_residuals(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps, mean, w)
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)

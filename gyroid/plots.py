@@ -102,3 +102,34 @@ def residual_figure(pl: Plateaus, res: FitResult):
     axes[1].set_xlabel("wave angle θ [° from X_in]")
     fig.tight_layout()
     return fig
+
+
+def corner_figure(samples: dict, keys, labels=None, truths=None):
+    """Corner plot (the `corner` package) of the named posterior samples."""
+    _plt()
+    import corner
+
+    data = np.column_stack([samples[k] for k in keys])
+    return corner.corner(data, labels=list(labels or keys), truths=truths, quantiles=[0.16, 0.5, 0.84],
+                         show_titles=True, title_fmt=".4g", title_kwargs={"fontsize": 8},
+                         label_kwargs={"fontsize": 8})
+
+
+def trace_figure(post):
+    """Trace of every sampled parameter, all walkers, with the discarded burn-in shaded."""
+    plt = _plt()
+    nd = len(post.names)
+    fig, axes = plt.subplots(nd + 1, 1, figsize=(8, 1.6 * (nd + 1)), sharex=True)
+    for i, (ax, name) in enumerate(zip(axes, post.names)):
+        ax.plot(post.chain[:, :, i], color="k", alpha=0.15, lw=0.5)
+        ax.set_ylabel(name, fontsize=8)
+        ax.axvspan(0, post.burn, color="C3", alpha=0.15)
+    axes[-1].plot(post.log_prob, color="k", alpha=0.15, lw=0.5)
+    axes[-1].set_ylabel("log posterior", fontsize=8)
+    axes[-1].axvspan(0, post.burn, color="C3", alpha=0.15, label=f"burn-in ({post.burn} steps)")
+    axes[-1].legend(fontsize=8)
+    axes[-1].set_xlabel("step")
+    axes[0].set_title(f"{post.chain.shape[1]} walkers; acceptance {post.acceptance_fraction.mean():.2f}; "
+                      f"thin {post.thin}", fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,329 @@
+"""Posterior sampling of the turntable model with emcee (affine-invariant ensemble sampler).
+
+Likelihood: the same GLS likelihood as `gyroid.fit`, on plateau means, log L = −½‖W(m − z(p))‖²
+with W the whitening of the plateau-mean covariance C. The noise is **profiled**: C (white
+within-plateau covariance plus the REML Gauss–Markov drift) is fixed at its least-squares
+estimate, so the posterior carries the fit's honest noise model, not a white-noise one.
+Working on the ~80 plateau means instead of ~400k samples is exact for a Gaussian model (the
+plateau statistics are sufficient) and makes one ensemble step cost microseconds.
+
+Priors: `gyroid.priors`, one per parameter. If no prior pins the gauge (physics.md §5), the
+sampler runs in the internal gauge k = 1 and only products and derived quantities are reported.
+
+Convergence: the integrated autocorrelation time τ of every reported quantity is emcee's
+estimator (`emcee.autocorr.integrated_time`, tol = 0, with a warning below 50 τ); burn-in is
+2·max τ of the sampled parameters, thinning ½·min τ; ESS = (post-burn samples) / τ.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .errors import InputError
+from .fit import FitResult, whitened_residuals
+from .model import PRODUCT_NAMES, derived, products
+from .params import PARAM_NAMES, Params
+from .plateaus import Plateaus
+from .priors import Prior, pins_gauge
+
+REPORTED_DERIVED = ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "theta0_x_deg", "mk_d",
+                    "diff_bias_at_mk_dps", "b_y_0", "mk_y_0")
+
+
+@dataclass
+class Posterior:
+    """A finished (or resumed) run. ``chain``: (steps, walkers, ndim) of the sampled parameters."""
+
+    names: tuple[str, ...]
+    chain: np.ndarray
+    log_prob: np.ndarray
+    accepted: np.ndarray
+    random_state: tuple
+    gauge_pinned: bool
+    priors: Params
+    burn: int = 0
+    thin: int = 1
+    tau: dict = field(default_factory=dict)
+    ess: dict = field(default_factory=dict)
+    samples: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def sampled_parameters(self) -> list[str]:
+        """The SI parameters that vary in the chain."""
+        return [PARAM_NAMES[U_NAMES.index(n)] for n in self.names]
+
+    @property
+    def acceptance_fraction(self) -> np.ndarray:
+        return self.accepted / max(len(self.chain), 1)
+
+
+U_NAMES = ("k", "k*D_x", "k*D_y", "D_x*d_xx", "D_y*d_yy", "D_x*d_xy")
+"""Sampling coordinates u: the gauge k and five identifiable products, in SI units.
+
+The posterior in the SI parameters is a thin curved ridge along the gauge symmetry (physics.md §5),
+which an affine-invariant ensemble cannot cross efficiently. In u the ridge is straight and
+axis-aligned (products fixed by the data, k by its prior). The map θ(u) =
+(k, u₁/k, u₂/k, u₃k/u₁, u₄k/u₂, u₅k/u₁) is triangular, so a fixed parameter fixes its own
+coordinate, and the density carries the Jacobian Π|∂θ_i/∂u_i| over the sampled coordinates.
+"""
+
+
+def theta_from_u(u, tree: Params, sampled):
+    """Parameters (JAX array, `Params` order) and log|Jacobian| from sampled coordinates u."""
+    vals, logj, j = [], 0.0, 0
+    full = []
+    for i, prior in enumerate(tree):
+        if i in sampled:
+            ui = u[j]
+            j += 1
+        else:  # invert θ_i(u) for the fixed value, given the coordinates before it
+            k = full[0] if full else None
+            v = prior.a
+            ui = {0: lambda: v, 1: lambda: v * k, 2: lambda: v * k, 3: lambda: v * full[1] / k,
+                  4: lambda: v * full[2] / k, 5: lambda: v * full[1] / k}[i]()
+        full.append(ui)
+    k, a, b, p, q, r = full
+    theta = [k, a / k, b / k, p * k / a, q * k / b, r * k / a]
+    diag = [1.0, 1.0 / k, 1.0 / k, k / a, k / b, k / a]
+    for i in sampled:
+        logj = logj + jnp.log(jnp.abs(diag[i]))
+    vals = jnp.stack([jnp.asarray(t, dtype=jnp.float64) for t in theta])
+    return vals, logj
+
+
+def u_from_theta(p) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    k, dx, dy, dxx, dyy, dxy = p
+    return np.array([k, k * dx, k * dy, dx * dxx, dy * dyy, dx * dxy])
+
+
+def make_log_posterior(pl: Plateaus, fit: FitResult, priors: Params):
+    """Jitted, walker-vectorised log posterior over the sampled coordinates u (`U_NAMES`).
+
+    Returns (logp, names, tree, sampled): ``logp(x)`` takes (walkers, ndim) and returns (walkers,)
+    numpy log-densities (−inf outside the prior support). Unpinned gauge: k = 1 and a flat prior
+    on the products.
+    """
+    pinned = pins_gauge(priors)
+    tree = priors if pinned else priors._replace(k=Prior("fixed", 1.0))
+    sampled = tuple(i for i, p in enumerate(tree) if p.kind != "fixed")
+    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(fit.plateau_cov)))
+    theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
+    mean = jnp.asarray(pl.mean)
+    used = [(i, p) for i, p in enumerate(tree) if p.kind not in ("flat", "fixed")]
+
+    def one(x):
+        p, logj = theta_from_u(x, tree, sampled)
+        r = whitened_residuals(p, theta, rate, mean, w)
+        lp = -0.5 * r @ r + (logj if pinned else 0.0)
+        for i, prior in used:
+            lp = lp + prior.logpdf(p[i])
+        return jnp.where(jnp.isfinite(lp), lp, -jnp.inf)
+
+    batched = jax.jit(jax.vmap(one))
+
+    def logp(x):
+        return np.asarray(batched(jnp.asarray(x, dtype=jnp.float64)))
+
+    return logp, tuple(U_NAMES[i] for i in sampled), tree, sampled
+
+
+def initial_walkers(fit: FitResult, tree: Params, sampled, n_walkers: int, rng) -> np.ndarray:
+    """Walkers about the least-squares products (jitter 0.1 σ); k drawn from its prior when sampled."""
+    u = u_from_theta(fit.params)
+    u_se = np.abs(u) * 1e-6
+    q_se = np.asarray(fit.product_stderr) / np.maximum(np.abs(np.asarray(fit.products)), 1e-300)
+    u_se[1:] = np.abs(u[1:]) * q_se[:5]
+    x = u[None, :] + 0.1 * rng.standard_normal((n_walkers, 6)) * u_se[None, :]
+    kp = tree.k
+    if 0 in sampled:
+        draws = kp.sample(rng, n_walkers)
+        x[:, 0] = draws if draws is not None else u[0] * (1 + 1e-3 * rng.standard_normal(n_walkers))
+        # move along the gauge ridge: the products stay, so the start is as good as the fit
+    return x[:, list(sampled)]
+
+
+def _progress(enabled: bool):
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int):
+        if enabled:
+            frac = done / total
+            bar = "#" * int(30 * frac)
+            print(f"\r  sampling [{bar:<30}] {done}/{total} steps, {time.perf_counter() - t0:5.1f} s",
+                  end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+    return show
+
+
+def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_steps: int = 3000, seed: int = 0,
+           previous: Posterior | None = None, progress: bool = False, checkpoint=None, chunk: int = 500) -> Posterior:
+    """Run emcee (or continue `previous`) and return the raw chain; `summarize` adds the statistics.
+
+    `checkpoint(posterior)` is called after every `chunk` steps (for the resumable store).
+    """
+    import emcee
+
+    t0 = time.perf_counter()
+    logp, names, tree, sampled = make_log_posterior(pl, fit, priors)
+    ndim = len(names)
+    if previous is not None:
+        if tuple(previous.names) != names or previous.chain.shape[1] != n_walkers:
+            raise InputError("chain.npz", None, f"cannot resume: the stored chain samples {previous.names} with "
+                             f"{previous.chain.shape[1]} walkers, this run {names} with {n_walkers}")
+        x0, lp0 = previous.chain[-1], previous.log_prob[-1]
+    else:
+        if n_walkers < 2 * ndim:
+            raise InputError("--walkers", None, f"need at least {2 * ndim} walkers for {ndim} sampled parameters")
+        x0 = initial_walkers(fit, tree, sampled, n_walkers, np.random.default_rng(seed))
+        lp0 = logp(x0)
+        if not np.all(np.isfinite(lp0)):
+            raise InputError("--prior", None, "the least-squares optimum lies outside the prior support")
+    compile_s = time.perf_counter() - t0
+    sampler = emcee.EnsembleSampler(n_walkers, ndim, logp, vectorize=True)
+    rs = previous.random_state if previous is not None else np.random.RandomState(seed).get_state()
+    state = emcee.State(x0, log_prob=lp0, random_state=rs)
+    chains = [previous.chain] if previous is not None else []
+    lps = [previous.log_prob] if previous is not None else []
+    accepted = previous.accepted.copy() if previous is not None else np.zeros(n_walkers)
+    show = _progress(progress)
+    done = 0
+    post = None
+    while done < n_steps:
+        k = min(chunk, n_steps - done)
+        sampler.reset()
+        state = sampler.run_mcmc(state, k, progress=False)
+        chains.append(sampler.get_chain())
+        lps.append(sampler.get_log_prob())
+        accepted += sampler.backend.accepted
+        done += k
+        show(done, n_steps)
+        post = Posterior(names, np.concatenate(chains), np.concatenate(lps), accepted.copy(), state.random_state,
+                         pins_gauge(priors), tree)
+        if checkpoint is not None:
+            checkpoint(post)
+    post.timings_s = {"setup_incl_compile": compile_s, "sampling": time.perf_counter() - t0 - compile_s}
+    return post
+
+
+def _quantities(post: Posterior, chain: np.ndarray) -> dict:
+    """Parameters, products and derived quantities of every state in `chain` (S, W, ndim) → name → (S, W)."""
+    sampled = tuple(U_NAMES.index(n) for n in post.names)
+
+    @jax.jit
+    @jax.vmap
+    def f(x):
+        p, _ = theta_from_u(x, post.priors, sampled)
+        q = products(Params(*p))
+        d = derived(q)
+        return jnp.concatenate([p, jnp.stack(q), jnp.stack([d[n] for n in REPORTED_DERIVED])])
+
+    s, w, nd = chain.shape
+    v = np.asarray(f(jnp.asarray(chain.reshape(-1, nd)))).reshape(s, w, -1)
+    keys = [*PARAM_NAMES, *PRODUCT_NAMES, *REPORTED_DERIVED]
+    return {k: v[:, :, i] for i, k in enumerate(keys)}
+
+
+def summarize(post: Posterior) -> Posterior:
+    """Burn-in, thinning, τ and ESS for every quantity, and the thinned samples (see module docstring)."""
+    import emcee
+
+    n = len(post.chain)
+    tau_par = np.atleast_1d(emcee.autocorr.integrated_time(post.chain, tol=0, quiet=True))
+    post.burn = int(min(math.ceil(2 * tau_par.max()), n // 2))
+    post.thin = max(1, int(0.5 * tau_par.min()))
+    if n < 50 * tau_par.max():
+        post.warnings.append(
+            f"chain of {n} steps is shorter than 50 τ = {50 * tau_par.max():.0f} steps (max τ = {tau_par.max():.1f}): "
+            "τ and the ESS are unreliable; run longer (--steps, or --resume)")
+    q = _quantities(post, post.chain[post.burn:])
+    post.samples, post.tau, post.ess = {}, {}, {}
+    n_post = q[PARAM_NAMES[0]].size
+    for k, v in q.items():
+        if np.ptp(v) == 0:  # a fixed parameter
+            post.tau[k], post.ess[k] = None, None
+        else:
+            tau = float(emcee.autocorr.integrated_time(v[:, :, None], tol=0, quiet=True)[0])
+            post.tau[k], post.ess[k] = tau, n_post / tau
+        post.samples[k] = v[:: post.thin].ravel()
+    return post
+
+
+def stats(x: np.ndarray) -> dict:
+    """mean, sd, median and the 2.5/16/84/97.5 % quantiles of a sample."""
+    q = np.percentile(x, [2.5, 16, 50, 84, 97.5])
+    return {"mean": float(x.mean()), "sd": float(x.std(ddof=1)), "median": float(q[2]),
+            "q2.5": float(q[0]), "q16": float(q[1]), "q84": float(q[3]), "q97.5": float(q[4])}
+
+
+def posterior_summary(post: Posterior, fit: FitResult, files, sha256) -> dict:
+    """The ``posterior.json`` document."""
+    from .fit import NOT_IDENTIFIABLE
+
+    def entry(k):
+        d = stats(post.samples[k])
+        d.update(tau=post.tau[k], ess=post.ess[k])
+        return d
+
+    params = {n: (entry(n) | {"prior": str(post.priors[PARAM_NAMES.index(n)])}) if post.gauge_pinned else None
+              for n in PARAM_NAMES}
+    lsq = {k: {"value": fit.derived[k], "stderr": fit.derived_stderr[k]} for k in REPORTED_DERIVED}
+    lsq.update({k: {"value": v, "stderr": e} for k, v, e in zip(PRODUCT_NAMES, fit.products, fit.product_stderr)})
+    return {
+        "parameters": params,
+        "parameters_note": "sampled in SI units with the priors listed" if post.gauge_pinned else NOT_IDENTIFIABLE
+        + " Or give one a proper prior, e.g. --prior k=normal(0.6,0.03).",
+        "products": {k: entry(k) for k in PRODUCT_NAMES},
+        "derived": {k: entry(k) for k in REPORTED_DERIVED},
+        "sampler": {
+            "package": "emcee", "walkers": int(post.chain.shape[1]), "steps": int(len(post.chain)),
+            "sampled": list(post.names), "burn_in": post.burn, "thin": post.thin,
+            "n_samples_kept": int(len(post.samples[PRODUCT_NAMES[0]])),
+            "acceptance_fraction": float(post.acceptance_fraction.mean()),
+            "acceptance_fraction_min": float(post.acceptance_fraction.min()),
+            "tau_max": max(t for t in post.tau.values() if t is not None),
+            "ess_min": min(e for e in post.ess.values() if e is not None),
+            "warnings": post.warnings, "timings_s": post.timings_s,
+        },
+        "noise": "profiled: plateau-mean covariance fixed at the least-squares estimate ("
+                 + fit.noise["estimator"] + ")",
+        "priors": {n: str(p) for n, p in zip(PARAM_NAMES, post.priors)},
+        "least_squares": lsq,
+        "inputs": [{"file": f, "sha256": h} for f, h in zip(files, sha256)],
+    }
+
+
+# --- the resumable store: one .npz, rewritten atomically at every checkpoint ---------------------
+
+def to_npz_bytes(post: Posterior, fingerprint: str) -> bytes:
+    import io
+
+    rs = post.random_state
+    buf = io.BytesIO()
+    np.savez(buf, names=np.array(post.names), chain=post.chain, log_prob=post.log_prob, accepted=post.accepted,
+             rs_key=rs[1], rs_pos=rs[2], rs_has_gauss=rs[3], rs_cached=rs[4], fingerprint=fingerprint,
+             priors=np.array([str(p) for p in post.priors]), gauge_pinned=post.gauge_pinned)
+    return buf.getvalue()
+
+
+def from_npz(path, fingerprint: str) -> Posterior:
+    from .priors import parse_prior
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    if str(z["fingerprint"]) != fingerprint:
+        raise InputError(path, None, "cannot resume: the chain was sampled from other data, priors or settings")
+    rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
+    priors = Params(*(parse_prior(s) for s in z["priors"]))
+    return Posterior(tuple(str(n) for n in z["names"]), z["chain"], z["log_prob"], z["accepted"], rs,
+                     bool(z["gauge_pinned"]), priors)
