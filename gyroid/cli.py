@@ -284,7 +284,7 @@ def cmd_mcmc(a) -> int:
     from pathlib import Path
 
     from .errors import InputError
-    from .priors import prior_tree, read_priors_toml
+    from .priors import pins_gauge, prior_tree, read_priors_toml
 
     priors = read_priors_toml(a.priors) if a.priors else {}
     priors.update(dict(a.prior))
@@ -309,8 +309,9 @@ def cmd_mcmc(a) -> int:
             raise InputError(store, None, "--resume: no stored chain here")
         previous = mcmc.from_npz(store, fingerprint)
         say(f"resuming a chain of {len(previous.chain)} steps")
-    say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: "
-        + ", ".join(f"{n}={p}" for n, p in zip(tree._fields, tree) if p.kind != "flat") + ")")
+    shown = ", ".join(f"{n}={p}" for n, p in zip(tree._fields, tree) if p.kind != "flat")
+    say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: {shown or 'flat'}"
+        + ("" if pins_gauge(tree) else "; gauge not pinned: products only, internal k = 1") + ")")
     post = mcmc.sample(pl, res, tree, n_walkers=a.walkers, n_steps=a.steps, seed=a.seed, previous=previous,
                        progress=not a.quiet and sys.stderr.isatty(),
                        checkpoint=lambda p: write_atomic(store, mcmc.to_npz_bytes(p, fingerprint)))

@@ -164,39 +164,29 @@ def _progress(enabled: bool):
     return show
 
 
-def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_steps: int = 3000, seed: int = 0,
-           previous: Posterior | None = None, progress: bool = False, checkpoint=None, chunk: int = 500) -> Posterior:
-    """Run emcee (or continue `previous`) and return the raw chain; `summarize` adds the statistics.
+def run_ensemble(logp, x0, n_steps: int, seed: int = 0, start=None, progress: bool = False, on_chunk=None,
+                 chunk: int = 500):
+    """emcee's EnsembleSampler (vectorised) from walkers x0, or continuing ``start``.
 
-    `checkpoint(posterior)` is called after every `chunk` steps (for the resumable store).
+    ``start`` is (chain, log_prob, accepted, random_state) of an earlier run; the result is that
+    run extended by `n_steps`, in the same form. ``on_chunk(result)`` is called every `chunk` steps.
     """
     import emcee
 
-    t0 = time.perf_counter()
-    logp, names, tree, sampled = make_log_posterior(pl, fit, priors)
-    ndim = len(names)
-    if previous is not None:
-        if tuple(previous.names) != names or previous.chain.shape[1] != n_walkers:
-            raise InputError("chain.npz", None, f"cannot resume: the stored chain samples {previous.names} with "
-                             f"{previous.chain.shape[1]} walkers, this run {names} with {n_walkers}")
-        x0, lp0 = previous.chain[-1], previous.log_prob[-1]
+    if start is not None:
+        chains, lps, accepted, rs = [start[0]], [start[1]], start[2].copy(), start[3]
+        x, lp = start[0][-1], start[1][-1]
     else:
-        if n_walkers < 2 * ndim:
-            raise InputError("--walkers", None, f"need at least {2 * ndim} walkers for {ndim} sampled parameters")
-        x0 = initial_walkers(fit, tree, sampled, n_walkers, np.random.default_rng(seed))
-        lp0 = logp(x0)
-        if not np.all(np.isfinite(lp0)):
-            raise InputError("--prior", None, "the least-squares optimum lies outside the prior support")
-    compile_s = time.perf_counter() - t0
+        chains, lps, accepted = [], [], np.zeros(len(x0))
+        rs = np.random.RandomState(seed).get_state()
+        x, lp = x0, logp(x0)
+        if not np.all(np.isfinite(lp)):
+            raise InputError("--prior", None, "the starting point lies outside the prior support")
+    n_walkers, ndim = x.shape
     sampler = emcee.EnsembleSampler(n_walkers, ndim, logp, vectorize=True)
-    rs = previous.random_state if previous is not None else np.random.RandomState(seed).get_state()
-    state = emcee.State(x0, log_prob=lp0, random_state=rs)
-    chains = [previous.chain] if previous is not None else []
-    lps = [previous.log_prob] if previous is not None else []
-    accepted = previous.accepted.copy() if previous is not None else np.zeros(n_walkers)
+    state = emcee.State(x, log_prob=lp, random_state=rs)
     show = _progress(progress)
     done = 0
-    post = None
     while done < n_steps:
         k = min(chunk, n_steps - done)
         sampler.reset()
@@ -206,10 +196,41 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
         accepted += sampler.backend.accepted
         done += k
         show(done, n_steps)
-        post = Posterior(names, np.concatenate(chains), np.concatenate(lps), accepted.copy(), state.random_state,
-                         pins_gauge(priors), tree)
-        if checkpoint is not None:
-            checkpoint(post)
+        result = (np.concatenate(chains), np.concatenate(lps), accepted.copy(), state.random_state)
+        if on_chunk is not None:
+            on_chunk(result)
+    return result
+
+
+def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_steps: int = 3000, seed: int = 0,
+           previous: Posterior | None = None, progress: bool = False, checkpoint=None) -> Posterior:
+    """Sample the turntable posterior (or continue `previous`); `summarize` adds the statistics.
+
+    `checkpoint(posterior)` is called every 500 steps (for the resumable store).
+    """
+    t0 = time.perf_counter()
+    logp, names, tree, sampled = make_log_posterior(pl, fit, priors)
+    pinned = pins_gauge(priors)
+    start, x0 = None, None
+    if previous is not None:
+        if tuple(previous.names) != names or previous.chain.shape[1] != n_walkers:
+            raise InputError("chain.npz", None, f"cannot resume: the stored chain samples {previous.names} with "
+                             f"{previous.chain.shape[1]} walkers, this run {names} with {n_walkers}")
+        start = (previous.chain, previous.log_prob, previous.accepted, previous.random_state)
+    else:
+        if n_walkers < 2 * len(names):
+            raise InputError("--walkers", None, f"need at least {2 * len(names)} walkers for {len(names)} "
+                             "sampled coordinates")
+        x0 = initial_walkers(fit, tree, sampled, n_walkers, np.random.default_rng(seed))
+        logp(x0[:2])  # compile now, so that the timing below separates it
+    compile_s = time.perf_counter() - t0
+
+    def wrap(r):
+        return Posterior(names, r[0], r[1], r[2], r[3], pinned, tree)
+
+    r = run_ensemble(logp, x0, n_steps, seed, start, progress,
+                     None if checkpoint is None else (lambda r: checkpoint(wrap(r))))
+    post = wrap(r)
     post.timings_s = {"setup_incl_compile": compile_s, "sampling": time.perf_counter() - t0 - compile_s}
     return post
 
@@ -248,7 +269,7 @@ def summarize(post: Posterior) -> Posterior:
     post.samples, post.tau, post.ess = {}, {}, {}
     n_post = q[PARAM_NAMES[0]].size
     for k, v in q.items():
-        if np.ptp(v) == 0:  # a fixed parameter
+        if np.ptp(v) <= 1e-12 * np.abs(v).max():  # a fixed parameter
             post.tau[k], post.ess[k] = None, None
         else:
             tau = float(emcee.autocorr.integrated_time(v[:, :, None], tol=0, quiet=True)[0])

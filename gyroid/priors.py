@@ -114,7 +114,8 @@ def parse_assignment(text: str) -> tuple[str, Prior]:
 def read_priors_toml(path) -> dict[str, Prior]:
     """Priors from a TOML file (``[priors]`` table, or top-level keys); errors name the file and line."""
     try:
-        raw = open(path, "rb").read()
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except OSError as err:
         raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
     try:
