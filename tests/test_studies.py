@@ -1,0 +1,25 @@
+"""The studies' quick modes run end to end and produce their summaries (the full studies run outside CI)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_study(name, out, *args):
+    res = subprocess.run([sys.executable, str(ROOT / "studies" / name), "--out", str(out), *args],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return (out / "summary.md").read_text()
+
+
+def test_paper_turntable_quick(tmp_path):
+    text = run_study("paper_turntable.py", tmp_path, "--quick")
+    assert "θ_MK" in text and (tmp_path / "fit" / "fig4_biases.png").exists()
+
+
+def test_mcmc_calibration_quick(tmp_path):
+    text = run_study("mcmc_calibration.py", tmp_path, "--quick", "--replicates", "4", "--steps", "600")
+    assert "68 % coverage" in text and "Gauge ridge" in text and "0/45° plan" in text
+    assert (tmp_path / "coverage.png").exists() and (tmp_path / "gauge_ridge.png").exists()
