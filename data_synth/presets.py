@@ -24,6 +24,7 @@ class Device:
     noise: dict
     site: dict
     plan: dict
+    thermal: dict | None = None
 
 
 def products_from_targets(t: dict) -> dict:
@@ -65,4 +66,4 @@ def load_device(name_or_path: str) -> Device:
     else:
         params = params_from_products(products_from_targets(doc["targets"]), float(doc["gauge"]["k"]))
     return Device(doc.get("name", path.stem), params, dict(doc.get("noise", {})), dict(doc.get("site", {})),
-                  dict(doc.get("plan", {})))
+                  dict(doc.get("plan", {})), doc.get("thermal"))

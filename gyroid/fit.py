@@ -47,6 +47,7 @@ from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derive
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import estimate_drift, plateau_covariance
 from .plateaus import Plateaus
+from .temperature import TemperatureModel
 
 NOT_IDENTIFIABLE = (
     "not identifiable from turntable data: (D_x, D_y, k, d_*) -> (c D_x, c D_y, k/c, d_*/c) leaves "
@@ -85,13 +86,18 @@ class FitResult:
     dof: int
     condition_number: float
     timings_s: dict = field(default_factory=dict)
+    temperature_model: TemperatureModel | None = None
+    coef: np.ndarray | None = None
+    _solution: tuple | None = None
 
     @property
     def param_stderr(self) -> Params:
         """Standard errors of the parameters in this gauge (0 for fixed ones)."""
         err = dict.fromkeys(PARAM_NAMES, 0.0)
         for n, v in zip(self.free_names, np.sqrt(np.diag(self.cov_free))):
-            err[n] = float(v)
+            name, _, j = n.partition("[")
+            if j in ("", "0]"):  # at T_ref only the constant coefficient contributes
+                err[name] = float(v)
         return Params(**err)
 
     @property
@@ -107,47 +113,36 @@ class FitResult:
         return Products(*np.sqrt(np.clip(np.diag(self.cov_products), 0.0, None)))
 
 
-def _means(p_vec, theta_deg, rate_dps):
-    z_x, z_y = outputs(products(Params(*p_vec)), theta_deg, rate_dps)
+def _means(p, theta_deg, rate_dps):
+    """Model plateau means (N, 2) for parameters p: (6,) or per plateau (6, N), `Params` order."""
+    z_x, z_y = outputs(products(Params(*p)), theta_deg, rate_dps)
     return jnp.stack([z_x, z_y], axis=-1)
 
 
-def whitened_residuals(p_vec, theta_deg, rate_dps, mean, w):
-    """W (m − z(p)) for parameter vector p (order of `Params`), plateau means m (N, 2), whitening W (2N, 2N)."""
-    return w @ (mean - _means(p_vec, theta_deg, rate_dps)).ravel()
+def whitened_residuals(p, theta_deg, rate_dps, mean, w):
+    """W (m − z(p)) for parameters p ((6,) or (6, N)), plateau means m (N, 2), whitening W (2N, 2N)."""
+    return w @ (mean - _means(p, theta_deg, rate_dps)).ravel()
 
 
-def _full(y, scale, fixed_vec, free_index):
-    return fixed_vec.at[jnp.asarray(free_index)].set(y * scale)
+def _coef(y, scale, fixed_flat, free_index, n_basis):
+    """Coefficient matrix (6, n_basis) from the free, scaled vector y (fixed rows hold [value, 0, …])."""
+    return fixed_flat.at[jnp.asarray(free_index)].set(y * scale).reshape(6, n_basis)
 
 
 @partial(jax.jit, static_argnames=("free_index", "max_steps"))
-def _solve(y0, scale, fixed_vec, theta_deg, rate_dps, mean, w, *, free_index, max_steps):
+def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, *, free_index, max_steps):
     """Dogleg least squares on whitened plateau residuals; returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
     def resid(y, args):
-        return whitened_residuals(_full(y, scale, fixed_vec, free_index), theta_deg, rate_dps, mean, w)
+        p = _coef(y, scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
+        return whitened_residuals(p, theta_deg, rate_dps, mean, w)
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
     jac = jax.jacfwd(resid)(sol.value, None)
     return sol.value, sol.result, sol.stats["num_steps"], jac, resid(sol.value, None)
-
-
-@partial(jax.jit, static_argnames=("free_index",))
-def _report(y, scale, fixed_vec, *, free_index):
-    """Products and derived quantities at y, with their Jacobians w.r.t. y (for the delta method)."""
-
-    def prod(y):
-        return jnp.stack(products(Params(*_full(y, scale, fixed_vec, free_index))))
-
-    def der(y):
-        d = derived(Products(*prod(y)))
-        return jnp.stack([d[k] for k in sorted(d)])
-
-    return prod(y), jax.jacfwd(prod)(y), der(y), jax.jacfwd(der)(y)
 
 
 def linear_products(pl: Plateaus, rate_dps: np.ndarray) -> Products:
@@ -186,6 +181,24 @@ def _scales(p: Params, free_index) -> np.ndarray:
     return s[list(free_index)]
 
 
+def _temperature_summary(res: FitResult) -> dict:
+    tm = res.temperature_model
+    doc = {"kind": tm.kind, "degree": tm.degree, "t_ref_c": tm.t_ref_c, "t_scale_c": tm.t_scale_c,
+           "description": tm.describe(),
+           "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T"}
+    if tm.degree and res.identifiable:
+        se = np.zeros_like(res.coef)
+        for n, v in zip(res.free_names, np.sqrt(np.diag(res.cov_free))):
+            name, _, j = n.partition("[")
+            se[PARAM_NAMES.index(name), int(j[:-1])] = v
+        doc["coefficients"] = {n: {"value": tm.physical(res.coef[i]), "stderr": tm.physical(se[i]),
+                                   "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}"}
+                               for i, n in enumerate(PARAM_NAMES)}
+        doc["coefficient_covariance"] = {"names": list(res.free_names), "matrix": res.cov_free,
+                                         "basis": "tau^j, tau = (T - t_ref_c)/t_scale_c"}
+    return doc
+
+
 def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
     """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model."""
     sv = np.linalg.svd(J, compute_uv=False)
@@ -206,6 +219,8 @@ def fit_turntable(
     max_noise_iterations: int = 8,
     excess_noise: bool = True,
     source: str = "<log>",
+    temperature_model: TemperatureModel | None = None,
+    noise_cov: np.ndarray | None = None,
 ) -> FitResult:
     """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
 
@@ -213,27 +228,38 @@ def fit_turntable(
     ----------
     pl : plateau statistics of the log(s).
     fixed : parameter name → value [SI units of `Params`]; one non-zero value pins the gauge.
+        Fixed parameters are constant over temperature.
     latitude_deg : site latitude φ [°]; Ω_E sin φ is added to the table rate. None: no Earth rate.
     excess_noise : estimate the drift part of the noise model (honest errors under drift).
         False gives the white-noise (sample-level) errors, which are overconfident on real logs.
+    temperature_model : each free parameter as a linear basis in T (`gyroid.temperature`);
+        None is constant. Products and derived quantities are then reported at its T_ref.
+    noise_cov : use this (2N, 2N) plateau-mean covariance instead of estimating one.
     """
     t0 = time.perf_counter()
+    tm = temperature_model or TemperatureModel("poly", 0, float(np.mean(pl.temperature_c)), 1.0)
+    m = tm.n_basis
     spec = Spec.from_dict(fixed)
     gspec = spec.with_gauge("k", 1.0)
-    free_index = gspec.free_index
+    free_params = gspec.free_index
+    free_index = tuple(i * m + j for i in free_params for j in range(m))
     omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
     rate = pl.table_rate_dps + omega_e
+    basis = tm.basis(pl.temperature_c)
 
     p0 = params_from_products(linear_products(pl, rate), gspec)
-    scale = _scales(p0, free_index)
-    fixed_vec = jnp.asarray(np.where([v is None for v in gspec.fixed], np.asarray(p0), gspec.fixed_vector()))
-    y = jnp.asarray(np.asarray(p0)[list(free_index)] / scale)
+    scale = np.repeat(_scales(p0, free_params), m)
+    coef0 = np.zeros((6, m))
+    coef0[:, 0] = np.where([v is None for v in gspec.fixed], np.asarray(p0), gspec.fixed_vector())
+    fixed_flat = jnp.asarray(coef0.ravel())
+    y = jnp.asarray(coef0.ravel()[list(free_index)] / scale)
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
-    C = plateau_covariance(pl, S, None)
+    C = plateau_covariance(pl, S, None) if noise_cov is None else noise_cov
     drift = None
-    args = (jnp.asarray(scale), fixed_vec, jnp.asarray(pl.theta_deg), jnp.asarray(rate), jnp.asarray(pl.mean))
+    args = (jnp.asarray(scale), fixed_flat, jnp.asarray(basis), jnp.asarray(pl.theta_deg), jnp.asarray(rate),
+            jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
         L = np.linalg.cholesky(C)
@@ -246,9 +272,10 @@ def fit_turntable(
         steps_total += int(steps)
         if it == 1:
             cond = _check_identifiable(np.asarray(jac), pl, source)
-        if not excess_noise:
+        if not excess_noise or noise_cov is not None:
             break
-        e = np.asarray(pl.mean - _means(_full(y, *args[:2], free_index), args[2], args[3]))
+        e = np.asarray(r)  # whitened; the REML needs raw residuals and Jacobian
+        e = (L @ e).reshape(-1, 2)
         new = estimate_drift(pl, S, e, L @ np.asarray(jac), drift)
         C = plateau_covariance(pl, S, new)
         done = drift is not None and all(
@@ -265,12 +292,16 @@ def fit_turntable(
     cov_free = cov_y * np.outer(scale, scale)
 
     ts = time.perf_counter()
-    prod, g_prod, der, g_der = (np.asarray(a) for a in _report(y, *args[:2], free_index=free_index))
+    b_ref = tm.basis(np.array([tm.t_ref_c]))
+    v, g = (np.asarray(a)[0] for a in _grid_eval(y, *args[:2], jnp.asarray(b_ref), jnp.zeros((1, 1)),
+                                                 free_index=free_index, fn=_products_and_derived))
+    prod, g_prod, der, g_der = v[:6], g[:6], v[6:], g[6:]
     report_s = time.perf_counter() - ts
     names = sorted(DERIVED_UNITS)
     cov_der = g_der @ cov_y @ g_der.T
-    p_fit = Params(*np.asarray(_full(y, *args[:2], free_index)).tolist())
-    pred = np.asarray(_means(jnp.asarray(p_fit), args[2], args[3]))
+    coef = np.asarray(_coef(y, args[0], args[1], free_index, m))
+    p_fit = Params(*coef[:, 0].tolist())
+    pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], args[4]))
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
@@ -288,9 +319,10 @@ def fit_turntable(
         "white_noise_reduced_chi2": float((white**2).sum() / dof) if dof > 0 else math.nan,
         "excess_estimated": bool(excess_noise),
     }
+    free_names = tuple(PARAM_NAMES[i] if m == 1 else f"{PARAM_NAMES[i]}[{j}]" for i in free_params for j in range(m))
     return FitResult(
         params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
-        free_names=tuple(PARAM_NAMES[i] for i in free_index), cov_free=cov_free,
+        free_names=free_names, cov_free=cov_free,
         products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T,
         derived={n: float(v) for n, v in zip(names, der)},
         derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
@@ -299,7 +331,50 @@ def fit_turntable(
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
+        temperature_model=tm, coef=coef, _solution=(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y),
     )
+
+
+@partial(jax.jit, static_argnames=("free_index", "fn"))
+def _grid_eval(y, scale, fixed_flat, rows, extra, *, free_index, fn):
+    def at(b, e):
+        def f(y):
+            return fn(products(Params(*(_coef(y, scale, fixed_flat, free_index, b.shape[0]) @ b))), e)
+
+        return f(y), jax.jacfwd(f)(y)
+
+    return jax.vmap(at)(rows, extra)
+
+
+def delta_on_grid(res: FitResult, temperature_c, fn, extra=None):
+    """Values and delta-method standard errors of ``fn(products, extra_t) -> vector`` at each temperature.
+
+    `fn` must be a module-level function (it is a static jit argument); `extra` holds one row per
+    temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)).
+    """
+    y, scale, fixed_flat, free_index, cov_y = res._solution
+    T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
+    rows = res.temperature_model.basis(T)
+    extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
+    v, g = _grid_eval(jnp.asarray(y), jnp.asarray(scale), jnp.asarray(fixed_flat), jnp.asarray(rows),
+                      jnp.asarray(extra), free_index=free_index, fn=fn)
+    v, g = np.asarray(v), np.asarray(g)
+    return v, np.sqrt(np.clip(np.einsum("tij,jk,tik->ti", g, cov_y, g), 0.0, None))
+
+
+def _products_and_derived(q, _):
+    d = derived(q)
+    return jnp.concatenate([jnp.stack(q), jnp.stack([d[k] for k in sorted(d)])])
+
+
+def on_temperature_grid(res: FitResult, temperature_c) -> dict:
+    """Products and derived quantities at each temperature, with delta-method standard errors.
+
+    Returns name → (values, stderr), arrays over `temperature_c` [°C].
+    """
+    v, se = delta_on_grid(res, temperature_c, _products_and_derived)
+    names = [*PRODUCT_NAMES, *sorted(DERIVED_UNITS)]
+    return {n: (v[:, i], se[:, i]) for i, n in enumerate(names)}
 
 
 def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) -> dict:
@@ -333,6 +408,7 @@ def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) ->
             "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,
         },
         "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
+        "temperature_model": _temperature_summary(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
         "inputs": [{"file": f, "sha256": h} for f, h in zip(files, sha256)],
         "conventions": {
@@ -342,3 +418,63 @@ def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) ->
         },
     }
 
+
+def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
+                    **kwargs) -> tuple[FitResult, dict]:
+    """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.
+
+    - ``bic``: every degree 0…`max_degree` is fitted with the noise model of the highest degree held
+      fixed, and BIC = χ² + n_free·ln(2N) picks the degree, which is then refitted with its own noise model;
+    - ``cv``: leave-one-temperature-out cross-validation (clusters of plateau temperatures more than
+      2 °C apart): each cluster is predicted from the others (white-noise weights; a held-out
+      plateau's variance is inflated 10¹² times, which keeps the compiled shapes) and the degree
+      with the smallest held-out χ² wins.
+    Returns the fit and a table {degree: score}.
+    """
+    from .temperature import for_temperatures
+
+    T = pl.temperature_c
+    if selection == "fixed":
+        if degree and np.ptp(T) < 1.0:
+            raise InputError(kwargs.get("source", "<log>"), None,
+                             f"a temperature model of degree {degree} needs logs spanning temperatures; "
+                             f"these span {np.ptp(T):.2g} °C")
+        return fit_turntable(pl, temperature_model=for_temperatures(T, degree), **kwargs), {}
+    clusters = _temperature_clusters(T)
+    n_clusters = len(np.unique(clusters))
+    top = min(max_degree, n_clusters - 1)
+    if top < 1:
+        raise InputError(kwargs.get("source", "<log>"), None,
+                         "choosing a temperature model needs plateaus at two or more temperatures")
+    scores = {}
+    if selection == "bic":
+        ref = fit_turntable(pl, temperature_model=for_temperatures(T, top), **kwargs)
+        for d in range(top + 1):
+            r = fit_turntable(pl, temperature_model=for_temperatures(T, d), noise_cov=ref.plateau_cov, **kwargs)
+            scores[d] = r.chi2 + len(r.free_names) * math.log(2 * len(pl))
+    elif selection == "cv":
+        if n_clusters < 3:
+            raise InputError(kwargs.get("source", "<log>"), None, "cross-validation needs three or more temperatures")
+        white = plateau_covariance(pl, pl.pooled_covariance(), None)
+        kw = {k: v for k, v in kwargs.items() if k != "excess_noise"}
+        for d in range(top + 1):
+            score = 0.0
+            for c in np.unique(clusters):
+                held = np.repeat(clusters == c, 2)
+                C = white.copy()
+                C[np.ix_(held, held)] *= 1e12
+                r = fit_turntable(pl, temperature_model=for_temperatures(T, d), noise_cov=C, excess_noise=False, **kw)
+                e = r.residuals.ravel()[held]
+                score += float(e @ np.linalg.solve(white[np.ix_(held, held)], e))
+            scores[d] = score
+    else:
+        raise ValueError(f"unknown selection {selection!r}")
+    best = min(scores, key=scores.get)
+    return fit_turntable(pl, temperature_model=for_temperatures(T, best), **kwargs), scores
+
+
+def _temperature_clusters(T: np.ndarray, gap_c: float = 2.0) -> np.ndarray:
+    order = np.argsort(T)
+    labels = np.empty(len(T), dtype=np.int64)
+    labels[order] = np.cumsum(np.r_[0, np.diff(T[order]) > gap_c])
+    return labels

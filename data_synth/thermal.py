@@ -1,0 +1,94 @@
+"""Thermal-chamber logs: the turntable generator with every parameter a smooth function of T.
+
+    p(T) = p(T0) (1 + a1 ΔT + a2 ΔT²) exp(b ΔT),   ΔT = T − T0     (``[thermal]`` table of a device file)
+
+Plans:
+- ``plateaus``: temperature plateaus (default every 10 °C from −40 to +70), at each θ in a set
+  (default 0, 11.25, 22.5, 33.75, 45°) at each table rate (default ±60 °/s and at rest);
+- ``two-angle``: a temperature ramp with the table at rest, θ alternating 0 and 45°;
+- ``lut``: a temperature ramp with the table at rest, θ following a lookup table θ(T).
+Independent of `gyroid.model` (see the package docstring).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .presets import Device
+from .turntable import EARTH_RATE_DPS, DEG, noise_output_units, steady_outputs
+
+
+def params_at(device: Device, temperature_c) -> dict:
+    """Parameters (SI) at temperature(s) T [°C] from the device's ``[thermal]`` laws."""
+    th = device.thermal or {}
+    t0 = float(th.get("t0_c", 25.0))
+    dt = np.asarray(temperature_c, dtype=np.float64) - t0
+    out = {}
+    for name, v in device.params.items():
+        law = th.get(name, {})
+        out[name] = v * (1 + law.get("a1", 0.0) * dt + law.get("a2", 0.0) * dt**2) * np.exp(law.get("b", 0.0) * dt)
+    return out
+
+
+def plateau_plan(temperatures_c=tuple(range(-40, 71, 10)), thetas_deg=(0.0, 11.25, 22.5, 33.75, 45.0),
+                 rates_dps=(60.0, -60.0, 0.0), dwell_s=30.0):
+    """(theta_deg, rate_dps, dwell_s, temperature_c) plateaus."""
+    return [(th, r, dwell_s, float(t)) for t in temperatures_c for th in thetas_deg for r in rates_dps]
+
+
+def thermal_log(device: Device, plan=None, seed: int = 0, sample_rate_hz: float = 10.0,
+                latitude_deg: float | None = None, sensor_noise_c: float = 0.01) -> dict:
+    """Columns of a thermal log with temperature plateaus (schema of `gyroid.io`)."""
+    plan = plan if plan is not None else plateau_plan()
+    counts = [max(int(round(d * sample_rate_hz)), 1) for _, _, d, _ in plan]
+    theta = np.repeat([p[0] for p in plan], counts)
+    rate = np.repeat([p[1] for p in plan], counts)
+    temp = np.repeat([p[3] for p in plan], counts)
+    return _log(device, theta, rate, temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts)
+
+
+def ramp_log(device: Device, theta_of=None, t_start_c=-40.0, t_stop_c=85.0, rate_c_per_min=1.0,
+             sample_rate_hz: float = 10.0, switch_s: float = 60.0, seed: int = 0, latitude_deg=None,
+             sensor_noise_c: float = 0.01) -> dict:
+    """A linear temperature ramp with the table at rest.
+
+    `theta_of(T)` gives the wave angle (rounded to 0.001°); None alternates θ = 0 and 45° every
+    `switch_s` seconds (the paper's two-angle procedure).
+    """
+    duration = abs(t_stop_c - t_start_c) / rate_c_per_min * 60.0
+    n = int(round(duration * sample_rate_hz))
+    t = np.arange(n) / sample_rate_hz
+    temp = t_start_c + np.sign(t_stop_c - t_start_c) * rate_c_per_min * t / 60.0
+    if theta_of is None:
+        theta = np.where((t // switch_s) % 2 == 0, 0.0, 45.0)
+    else:
+        theta = np.round(np.asarray(theta_of(temp), dtype=np.float64), 3)
+    change = np.flatnonzero(np.r_[True, theta[1:] != theta[:-1]])
+    counts = np.diff(np.r_[change, n]).tolist()
+    return _log(device, theta, np.zeros(n), temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts)
+
+
+def _log(device, theta, rate, temp, seed, fs, latitude_deg, sensor_noise_c, counts):
+    rng = np.random.default_rng(seed)
+    n = len(theta)
+    lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
+    omega_e = EARTH_RATE_DPS * math.sin(lat * DEG)
+    p = params_at(device, temp)
+    zx, zy = steady_outputs(p, theta, rate + omega_e)
+    z = np.stack([zx, zy], axis=1)
+    tau = float(device.noise.get("settle_tau_s", 0.0))
+    t = np.arange(n) / fs
+    if tau > 0 and len(counts) > 1:
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        prev = np.vstack([z[start[0]], z[start[1:] - 1]])
+        t_in = t - np.repeat(t[start], counts)
+        z = z + np.repeat(prev - z[start], counts, axis=0) * np.exp(-t_in / tau)[:, None]
+    sx, sy = noise_output_units(device)
+    rho = float(device.noise.get("rho", 0.0))
+    cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+    z = z + rng.multivariate_normal(np.zeros(2), cov, size=n, method="cholesky")
+    measured_t = temp + sensor_noise_c * rng.standard_normal(n)
+    return {"time_s": t, "theta_deg": theta, "table_rate_dps": rate, "temperature_c": measured_t,
+            "z_x": z[:, 0], "z_y": z[:, 1]}
