@@ -77,7 +77,16 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
 
 
-def _data_options(p: argparse.ArgumentParser) -> None:
+def _tmodel(text: str):
+    from .temperature import parse_temperature_model
+
+    try:
+        return parse_temperature_model(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _data_options(p: argparse.ArgumentParser, temperature_default=("fixed", 0)) -> None:
     """Options shared by every command that reads turntable logs and fits them."""
     p.add_argument("logs", nargs="+", metavar="LOG.csv", help="turntable log(s); several are concatenated")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; files replaced atomically)")
@@ -88,6 +97,9 @@ def _data_options(p: argparse.ArgumentParser) -> None:
                         "so that all six parameters are reported. Repeatable")
     p.add_argument("--settle-s", type=_nonneg, default=1.0, metavar="S",
                    help="seconds dropped at the start of each plateau (control-loop settling)")
+    p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
+                   help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
+                        "(degree by BIC) or poly:cv (leave-one-temperature-out cross-validation)")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
 
@@ -157,6 +169,37 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--no-plots", action="store_true", help="skip the corner and trace plots")
     mc.set_defaults(func=cmd_mcmc)
 
+    lut = sub.add_parser(
+        "lut", help="temperature -> wave-angle lookup tables for firmware", formatter_class=_Formatter,
+        description="Fit the temperature model to thermal-chamber logs (temperature plateaus with rotation, "
+                    "or ramps) and tabulate θ_B(T) and θ_MK(T) with 1σ, the predicted residual differential "
+                    "bias and the scale factor at the tabulated angle, and an extrapolation flag. The paper's "
+                    "two-angle procedure (eq. 20) is computed on the same data for comparison.",
+        epilog="example:\n  gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85\n\n"
+               "outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
+    )
+    _data_options(lut, temperature_default=("bic", None))
+    lut.add_argument("--t-min", type=float, default=-40.0, help="first table temperature [°C]")
+    lut.add_argument("--t-max", type=float, default=85.0, help="last table temperature [°C]")
+    lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
+    lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
+    lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
+    lut.set_defaults(func=cmd_lut)
+
+    ap = sub.add_parser(
+        "apply-lut", help="residual bias of a log recorded while θ followed a table", formatter_class=_Formatter,
+        description="Evaluate a log recorded while the wave angle followed a gyroid table: the residual "
+                    "differential bias per temperature bin, V = (z_y − z_x)/SF(T) − Ω [°/s], against the raw "
+                    "θ = 0 bias of the table's model (the paper's 3000× claim, over temperature).",
+    )
+    ap.add_argument("log", metavar="LOG.csv")
+    ap.add_argument("--lut", required=True, metavar="lut.json", help="table written by gyroid lut")
+    ap.add_argument("--out", required=True, metavar="DIR")
+    ap.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ", help="site latitude [°]")
+    ap.add_argument("--bin-c", type=_positive, default=1.0, help="temperature bin [°C]")
+    ap.add_argument("--quiet", action="store_true")
+    ap.set_defaults(func=cmd_apply_lut)
+
     synth = sub.add_parser("synth", help="generate synthetic logs", formatter_class=_Formatter,
                            description="Generate synthetic logs of a simulated device.")
     ssub = synth.add_subparsers(dest="kind", metavar="KIND")
@@ -180,6 +223,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="random-walk bias density per channel [output/√s] (preset: 0,0)")
     tt.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     tt.set_defaults(func=cmd_synth_turntable)
+    th = ssub.add_parser(
+        "thermal", help="a thermal-chamber log", formatter_class=_Formatter,
+        description="Thermal-chamber log of a device whose parameters follow its [thermal] laws (smooth, not "
+                    "polynomial). Plans: plateaus (every 10 °C from −40 to +70, θ = 0/11.25/22.5/33.75/45° at "
+                    "±60 °/s and at rest, 30 s each), two-angle (a ramp at rest, θ alternating 0/45° every 60 s), "
+                    "lut (a ramp at rest, θ following --lut).",
+    )
+    th.add_argument("--preset", default="paper")
+    th.add_argument("--device", metavar="FILE.toml")
+    th.add_argument("--out", required=True, metavar="LOG.csv")
+    th.add_argument("--plan", choices=("plateaus", "two-angle", "lut"), default="plateaus")
+    th.add_argument("--lut", metavar="lut.json", help="table for --plan lut")
+    th.add_argument("--seed", type=int, default=0)
+    th.add_argument("--sample-rate-hz", type=_positive, default=10.0)
+    th.add_argument("--t-start", type=float, default=-40.0, help="ramp start [°C]")
+    th.add_argument("--t-stop", type=float, default=85.0, help="ramp end [°C]")
+    th.add_argument("--ramp-c-per-min", type=_positive, default=1.0, help="ramp rate [°C/min]")
+    th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
+    th.add_argument("--quiet", action="store_true")
+    th.set_defaults(func=cmd_synth_thermal)
     return parser
 
 
@@ -204,7 +267,7 @@ class _Progress:
 
 def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int = 200):
     """Read the logs, reduce them to plateaus and run the least-squares fit (shared by fit, mcmc, …)."""
-    from .fit import fit_turntable
+    from .fit import fit_temperature
     from .io import read_log
     from .plateaus import plateaus
 
@@ -213,13 +276,18 @@ def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int
     pl = plateaus(log, settle_s=a.settle_s)
     say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
         + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
-    res = fit_turntable(pl, fixed=fixed, latitude_deg=a.latitude_deg, max_steps=max_steps,
-                        excess_noise=excess_noise, source=log.files[0])
+    selection, degree = a.temperature_model
+    res, scores = fit_temperature(pl, selection, degree, fixed=fixed, latitude_deg=a.latitude_deg,
+                                  max_steps=max_steps, excess_noise=excess_noise, source=log.files[0])
+    if scores:
+        say(f"temperature model by {selection}: " + ", ".join(f"degree {d}: {v:.1f}" for d, v in scores.items())
+            + f" -> degree {res.temperature_model.degree}")
     say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
         f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
         f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
     if a.latitude_deg is None:
         say("note: no --latitude-deg given, the Earth rate is not included in the rate")
+    a._scores = scores
     return log, pl, res
 
 
@@ -344,18 +412,150 @@ def cmd_mcmc(a) -> int:
     return 0
 
 
+def cmd_lut(a) -> int:
+    say = _Progress(a.quiet)
+    import datetime
+    from pathlib import Path
+
+    from .errors import InputError
+
+    formats = {f.strip() for f in a.format.split(",") if f.strip()}
+    if not formats or formats - {"csv", "json", "c"}:
+        raise InputError("--format", None, f"{a.format!r}: choose from csv, json, c")
+    if not a.t_max > a.t_min:
+        raise InputError("--t-max", None, "--t-max must be above --t-min")
+    log, pl, res = _load_and_fit(a, say, dict(a.fix))
+    import numpy as np
+
+    from . import lut as L
+    from .fit import fit_summary
+    from .io import csv_text, figure_png, to_json, write_outputs
+
+    table = L.build_table(res, pl, a.t_min, a.t_max, a.t_step)
+    err = L.interpolation_error(res, table)
+    est = L.temperature_estimates(pl, dict(a.fix), a.latitude_deg, log.files[0])
+    deg2 = 2 * max(res.temperature_model.degree, 1)
+    try:
+        two = L.two_angle(pl, res.earth_rate_dps, deg2, table["temperature_c"])["theta_b_deg"]
+    except ValueError as e:
+        two = None
+        say(f"two-angle method skipped: {e}")
+    tested = (float(pl.temperature_c.min()), float(pl.temperature_c.max()))
+    inside = table["extrapolated"] == 0
+    meta = {
+        "device": a.device or Path(log.files[0]).stem,
+        "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
+        "model": {"temperature_model": res.temperature_model.describe(), "fixed": dict(a.fix),
+                  "latitude_deg": a.latitude_deg, "settle_s": a.settle_s, "selection_scores": a._scores},
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "gyroid_version": _version(), "tested_range_c": tested,
+        "grid": {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step},
+        "max_linear_interpolation_error_deg": err,
+        "two_angle": None if two is None else {
+            "degree": deg2,
+            "max_abs_difference_from_model_deg_in_tested_range": float(np.max(np.abs(two - table["theta_b_deg"])[inside]))
+            if inside.any() else None},
+    }
+    files = {}
+    if "csv" in formats:
+        files["lut.csv"] = csv_text(table)
+    if "json" in formats:
+        files["lut.json"] = to_json({"metadata": meta, "columns": table})
+    if "c" in formats:
+        files["lut.h"] = L.c_header(table, meta, err)
+    from .plots import lut_figure
+
+    files["lut.png"] = figure_png(lut_figure(table, est, two))
+    files["fit.json"] = to_json(fit_summary(res, pl, log.files, log.sha256, a.settle_s))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"theta_B(T): {table['theta_b_deg'][inside].min():.4f} .. {table['theta_b_deg'][inside].max():.4f} deg over "
+          f"the tested {tested[0]:.1f} .. {tested[1]:.1f} degC (max 1 sigma {table['theta_b_sigma_deg'][inside].max():.2g} deg)")
+    print(f"max linear-interpolation error: theta_b {err['theta_b_deg']:.2g} deg, theta_mk {err['theta_mk_deg']:.2g} deg")
+    if two is not None and meta["two_angle"]["max_abs_difference_from_model_deg_in_tested_range"] is not None:
+        print(f"two-angle method (eq. 20) differs from the full model by up to "
+              f"{meta['two_angle']['max_abs_difference_from_model_deg_in_tested_range']:.3g} deg")
+    return 0 if res.converged else 1
+
+
+def cmd_apply_lut(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from .constants import earth_rate_dps
+    from .io import csv_text, figure_png, read_log, read_lut, to_json, write_outputs
+    from .lut import apply_table
+    from .plots import apply_figure
+
+    table = read_lut(a.lut)
+    log = read_log(a.log)
+    say(f"read {len(log)} rows; table of {len(table['temperature_c'])} temperatures")
+    omega_e = 0.0 if a.latitude_deg is None else earth_rate_dps(a.latitude_deg)
+    res = apply_table(log.columns, table, omega_e, a.bin_c)
+    summary = {"lut": str(a.lut), "log": log.files[0], "sha256": log.sha256[0],
+               "max_abs_residual_bias_dps": float(np.max(np.abs(res["residual_bias_dps"]))),
+               "median_reduction": float(np.median(res["reduction"])),
+               "min_reduction": float(np.min(res["reduction"])),
+               "min_reduction_lower_95": float(np.min(res["reduction_lower_95"])),
+               "median_reduction_lower_95": float(np.median(res["reduction_lower_95"])),
+               "temperature_range_c": [float(res["temperature_c"].min()), float(res["temperature_c"].max())]}
+    write_outputs(a.out, {"apply.csv": csv_text(res), "apply.json": to_json(summary),
+                          "apply.png": figure_png(apply_figure(res))})
+    say(f"wrote apply.csv, apply.json, apply.png to {a.out}")
+    print(f"residual differential bias: max |V| = {summary['max_abs_residual_bias_dps']:.3g} deg/s over "
+          f"{summary['temperature_range_c'][0]:.1f} .. {summary['temperature_range_c'][1]:.1f} degC; reduction against "
+          f"theta = 0: median {summary['median_reduction']:.0f}x; at least {summary['median_reduction_lower_95']:.0f}x "
+          f"(median of the 95 % lower bounds), {summary['min_reduction_lower_95']:.0f}x in the worst bin")
+    return 0
+
+
+def _device(a):
+    from data_synth import load_device
+
+    from .errors import InputError
+
+    try:
+        return load_device(a.device or a.preset)
+    except (ValueError, OSError, KeyError) as err:
+        raise InputError(a.device or a.preset, None, f"cannot load device: {err}") from None
+
+
+def cmd_synth_thermal(a) -> int:
+    say = _Progress(a.quiet)
+    from data_synth.thermal import ramp_log, thermal_log
+
+    from .errors import InputError
+    from .io import csv_text, read_lut, write_atomic
+
+    dev = _device(a)
+    if not dev.thermal:
+        raise InputError(a.device or a.preset, None, "the device has no [thermal] table")
+    kw = dict(seed=a.seed, sample_rate_hz=a.sample_rate_hz, latitude_deg=a.latitude_deg)
+    if a.plan == "plateaus":
+        cols = thermal_log(dev, **kw)
+    else:
+        theta_of = None
+        if a.plan == "lut":
+            if not a.lut:
+                raise InputError("--lut", None, "--plan lut needs --lut lut.json")
+            from .lut import angle_of
+
+            theta_of = angle_of(read_lut(a.lut))
+        cols = ramp_log(dev, theta_of, a.t_start, a.t_stop, a.ramp_c_per_min, **kw)
+    write_atomic(a.out, csv_text(cols))
+    say(f"wrote {len(cols['time_s'])} rows ({dev.name} device, {a.plan} plan, seed {a.seed}) to {a.out}")
+    return 0
+
+
 def cmd_synth_turntable(a) -> int:
     say = _Progress(a.quiet)
-    from data_synth import load_device, paper_plan, turntable_log
+    import dataclasses
+
+    from data_synth import paper_plan, turntable_log
 
     from .io import csv_text, write_atomic
 
-    try:
-        dev = load_device(a.device or a.preset)
-    except (ValueError, OSError, KeyError) as err:
-        from .errors import InputError
-
-        raise InputError(a.device or a.preset, None, f"cannot load device: {err}") from None
+    dev = _device(a)
     plan = dict(dev.plan)
     if a.dwell_s:
         plan["dwell_s"] = a.dwell_s
@@ -367,7 +567,7 @@ def cmd_synth_turntable(a) -> int:
     if a.drift:
         qx, qy = (a.drift * 2)[:2]
         noise["drift_x_per_sqrt_s"], noise["drift_y_per_sqrt_s"] = qx, qy
-    dev = dev.__class__(dev.name, dev.params, noise, dev.site, plan)
+    dev = dataclasses.replace(dev, noise=noise, plan=plan)
     cols = turntable_log(dev, seed=a.seed, plan=paper_plan(plan), latitude_deg=a.latitude_deg,
                          sample_rate_hz=a.sample_rate_hz)
     write_atomic(a.out, csv_text(cols))

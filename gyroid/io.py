@@ -262,3 +262,23 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def read_lut(path) -> dict:
+    """A table written by `gyroid lut` (lut.json): columns as numpy arrays, plus ``metadata``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(path, getattr(err, "lineno", None), f"not a JSON lookup table ({err})") from None
+    cols = doc.get("columns") if isinstance(doc, dict) else None
+    need = ("temperature_c", "theta_b_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
+    if not isinstance(cols, dict) or any(k not in cols for k in need):
+        raise InputError(path, None, f"not a gyroid lookup table: needs columns {', '.join(need)}")
+    table = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
+    if len(table["temperature_c"]) < 2 or np.any(np.diff(table["temperature_c"]) <= 0):
+        raise InputError(path, None, "temperature_c must increase, with two or more rows")
+    table["metadata"] = doc.get("metadata", {})
+    return table

@@ -84,3 +84,12 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
     )
+
+
+def subset(pl: Plateaus, mask: np.ndarray) -> Plateaus:
+    """The plateaus selected by a boolean mask."""
+    import dataclasses
+
+    arrays = {f.name: getattr(pl, f.name)[mask] for f in dataclasses.fields(pl)
+              if isinstance(getattr(pl, f.name), np.ndarray)}
+    return dataclasses.replace(pl, **arrays)

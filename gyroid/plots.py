@@ -133,3 +133,44 @@ def trace_figure(post):
                       f"thin {post.thin}", fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def lut_figure(table: dict, estimates: dict | None = None, two_angle: np.ndarray | None = None):
+    """θ_B(T) and θ_MK(T) with 1σ and 3σ bands, the per-temperature estimates, and the two-angle θ_B."""
+    plt = _plt()
+    T = table["temperature_c"]
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
+    for ax, key, label in ((axes[0], "theta_b", "θ_B"), (axes[1], "theta_mk", "θ_MK")):
+        v, s = table[f"{key}_deg"], table[f"{key}_sigma_deg"]
+        ax.plot(T, v, color="C0", label=f"{label}(T), model")
+        ax.fill_between(T, v - 3 * s, v + 3 * s, color="C0", alpha=0.15, label="±3σ")
+        ax.fill_between(T, v - s, v + s, color="C0", alpha=0.3, label="±1σ")
+        if estimates is not None and len(estimates["temperature_c"]):
+            ax.errorbar(estimates["temperature_c"], estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"],
+                        fmt="o", ms=4, color="C1", label="per-temperature fit")
+        if key == "theta_b" and two_angle is not None:
+            ax.plot(T, two_angle, "--", color="C2", label="two-angle method (eq. 20)")
+        ext = table["extrapolated"].astype(bool)
+        if ext.any():
+            ax.fill_between(T, 0, 1, where=ext, transform=ax.get_xaxis_transform(), color="0.85", alpha=0.5,
+                            label="extrapolated")
+        ax.set_ylabel(f"{label} [°]")
+        ax.legend(fontsize=8)
+    axes[1].set_xlabel("temperature [°C]")
+    fig.tight_layout()
+    return fig
+
+
+def apply_figure(result: dict):
+    """Residual differential bias along a log that followed the table, against the raw θ = 0 bias."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.0))
+    ax.semilogy(result["temperature_c"], np.abs(result["raw_bias_theta0_dps"]), label="|V_y| at θ = 0 (raw)")
+    ax.errorbar(result["temperature_c"], np.abs(result["residual_bias_dps"]), yerr=result["residual_bias_stderr_dps"],
+                fmt=".", label="|residual differential bias| with the table")
+    ax.set_xlabel("temperature [°C]")
+    ax.set_ylabel("bias [°/s]")
+    ax.set_title(f"median reduction {np.median(result['reduction']):.0f}×", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -76,5 +76,5 @@ def parse_temperature_model(text: str) -> tuple[str, int | None]:
 def for_temperatures(temperature_c: np.ndarray, degree: int) -> TemperatureModel:
     """A model centred on the data: T_ref at the middle of the tested range, T_scale its half-width."""
     lo, hi = float(np.min(temperature_c)), float(np.max(temperature_c))
-    ref = round(0.5 * (lo + hi), 6)
-    return TemperatureModel("poly", degree, ref, max(0.5 * (hi - lo), 1.0))
+    ref = round(0.5 * (lo + hi), 1)
+    return TemperatureModel("poly", degree, ref, max(round(0.5 * (hi - lo), 1), 1.0))

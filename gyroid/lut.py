@@ -1,0 +1,215 @@
+"""Temperature → wave-angle lookup tables for firmware, the two-angle method, and applying a table.
+
+Table columns (one row per temperature T [°C]):
+
+- ``theta_b_deg``, ``theta_b_sigma_deg``: zero-differential-bias angle θ_B(T) (seed eq. 14) and
+  its 1σ (delta method through the temperature model);
+- ``theta_mk_deg``, ``theta_mk_sigma_deg``: equal-scale-factor angle θ_MK(T);
+- ``residual_bias_dps``, ``residual_bias_sigma_dps``: predicted differential bias (B_y − B_x)/(MK_x + MK_y)
+  at the tabulated θ_B [°/s]: zero by construction, with the 1σ that the model's uncertainty leaves;
+- ``scale_factor_per_dps``: MK_x + MK_y at the tabulated angle, the scale factor of z_y − z_x [output/(°/s)];
+- ``raw_bias_theta0_dps``: V_y(0) = B_y(0)/MK_y(0), the bias of the force-rebalance position θ = 0, for comparison;
+- ``extrapolated``: 1 where T lies outside the tested temperatures.
+
+The paper's **two-angle procedure** (seed §4, eq. 20): the biases B_x, B_y at θ = 0 and 45° are each
+modelled over temperature (polynomials of twice the model's degree, since each bias is a product of
+two parameters), and θ_B(T) follows from eq. 20.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jax import jnp
+from .fit import FitResult, delta_on_grid, on_temperature_grid
+from .model import biases, scale_factors, theta_b_from_biases_deg
+from .plateaus import Plateaus
+
+
+def _bias_at_angle(q, theta):
+    """Differential bias (B_y − B_x)/(MK_x + MK_y) [°/s] and the differential scale factor at θ [°]."""
+    bx, by = biases(q, theta[0])
+    mx, my = scale_factors(q, theta[0])
+    return jnp.stack([(by - bx) / (mx + my), mx + my])
+
+
+def build_table(res: FitResult, pl: Plateaus, t_min: float, t_max: float, t_step: float) -> dict:
+    """The lookup table as columns (see module docstring)."""
+    n = int(round((t_max - t_min) / t_step)) + 1
+    T = t_min + t_step * np.arange(n)
+    g = on_temperature_grid(res, T)
+    th_b, th_b_se = g["theta_b_deg"]
+    th_mk, th_mk_se = g["theta_mk_deg"]
+    rb, rb_se = delta_on_grid(res, T, _bias_at_angle, th_b[:, None])
+    lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
+    return {
+        "temperature_c": T, "theta_b_deg": th_b, "theta_b_sigma_deg": th_b_se,
+        "theta_mk_deg": th_mk, "theta_mk_sigma_deg": th_mk_se,
+        "residual_bias_dps": rb[:, 0], "residual_bias_sigma_dps": rb_se[:, 0],
+        "scale_factor_per_dps": rb[:, 1], "raw_bias_theta0_dps": g["v_y_0_dps"][0],
+        "extrapolated": ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int),
+    }
+
+
+def interpolation_error(res: FitResult, table: dict, per_interval: int = 16) -> dict:
+    """Maximum |linear interpolation of the table − model| between grid points, for the angle columns [°].
+
+    Computed on `per_interval` points inside every interval, not estimated.
+    """
+    T = table["temperature_c"]
+    fine = np.linspace(T[0], T[-1], (len(T) - 1) * per_interval + 1)
+    g = on_temperature_grid(res, fine)
+    return {c: float(np.max(np.abs(np.interp(fine, T, table[c]) - g[c][0]))) for c in ("theta_b_deg", "theta_mk_deg")}
+
+
+def two_angle(pl: Plateaus, earth_rate_dps: float, degree: int, T) -> dict:
+    """The paper's two-angle procedure: θ_B(T) from temperature models of B_x, B_y at θ = 0 and 45° (eq. 20).
+
+    At each of θ = 0, 45° every channel is regressed on a polynomial in T (the bias) plus, when the
+    plateaus include table rates, a polynomial in T times Ω (the scale factor, Earth rate included).
+    At rest only, the Earth-rate term stays in the bias (as in the paper's static procedure).
+    Returns {"theta_b_deg": (T,), "biases": {...}}.
+    """
+    from .temperature import for_temperatures
+
+    tm = for_temperatures(pl.temperature_c, degree)
+    out = {}
+    for th in (0.0, 45.0):
+        sel = np.isclose(np.mod(pl.theta_deg, 180.0), th)
+        if sel.sum() < degree + 1:
+            raise ValueError(f"the two-angle method needs plateaus at θ = {th:g}° at {degree + 1} or more temperatures")
+        Bt = tm.basis(pl.temperature_c[sel])
+        rate = pl.table_rate_dps[sel] + earth_rate_dps
+        with_rate = np.ptp(pl.table_rate_dps[sel]) > 0
+        A = np.hstack([Bt, Bt * rate[:, None]]) if with_rate else Bt
+        w = np.sqrt(pl.n[sel])
+        for c, ch in ((0, "x"), (1, "y")):
+            coef = np.linalg.lstsq(A * w[:, None], pl.mean[sel, c] * w, rcond=None)[0]
+            out[f"b_{ch}_{int(th)}"] = tm.basis(np.asarray(T, dtype=np.float64)) @ coef[: tm.n_basis]
+    theta = np.asarray(theta_b_from_biases_deg(out["b_x_0"], out["b_x_45"], out["b_y_0"], out["b_y_45"]))
+    return {"theta_b_deg": theta, "biases": out}
+
+
+def _cf(v: float) -> str:
+    """A C float literal (always with a decimal point or an exponent)."""
+    t = f"{float(v):.7g}"
+    return (t if any(c in t for c in ".e") else t + ".0") + "f"
+
+
+def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut") -> str:
+    """C header: static const tables, grid metadata and a linear-interpolation helper (C99, ASCII)."""
+    T = table["temperature_c"]
+    n = len(T)
+    step = float(T[1] - T[0]) if n > 1 else 1.0
+    up = name.upper()
+
+    def arr(col):
+        vals = ", ".join(_cf(v) for v in table[col])
+        return f"static const float {name}_{col}[{up}_N] {up}_UNUSED = {{\n    {vals}\n}};\n"
+
+    lines = [
+        f"/* {name}.h: temperature -> wave-angle lookup table, generated by gyroid {meta['gyroid_version']}",
+        f" * on {meta['created_utc']} from {', '.join(s['file'] for s in meta['sources'])}.",
+        f" * Model: {meta['model']['temperature_model']}. Angles in mechanical degrees from X_in.",
+        f" * Tested temperatures: {meta['tested_range_c'][0]:g} .. {meta['tested_range_c'][1]:g} degC; rows outside",
+        " * are extrapolated (see the _extrapolated table).",
+        " * Maximum linear-interpolation error on this grid (computed against the model at 16 points per",
+        f" * interval): theta_b {interp_err['theta_b_deg']:.3g} deg, theta_mk {interp_err['theta_mk_deg']:.3g} deg.",
+        " */",
+        f"#ifndef {up}_H",
+        f"#define {up}_H",
+        "",
+        "#if defined(__GNUC__)",
+        f"#define {up}_UNUSED __attribute__((unused))",
+        "#else",
+        f"#define {up}_UNUSED",
+        "#endif",
+        "",
+        f"#define {up}_N {n}",
+        f"#define {up}_T_MIN_C ({_cf(T[0])})",
+        f"#define {up}_T_STEP_C ({_cf(step)})",
+        f"#define {up}_INTERP_ERR_THETA_B_DEG ({_cf(interp_err['theta_b_deg'])})",
+        f"#define {up}_INTERP_ERR_THETA_MK_DEG ({_cf(interp_err['theta_mk_deg'])})",
+        "",
+        arr("theta_b_deg"), arr("theta_mk_deg"), arr("scale_factor_per_dps"),
+        f"static const unsigned char {name}_extrapolated[{up}_N] {up}_UNUSED = {{\n    "
+        + ", ".join(str(int(v)) for v in table["extrapolated"]) + "\n};\n",
+        "/* Linear interpolation in a table of this grid; clamps outside [T_MIN, T_MAX]. */",
+        f"static inline float {name}_interp(const float *table, float t_c)",
+        "{",
+        f"    float x = (t_c - {up}_T_MIN_C) / {up}_T_STEP_C;",
+        "    int i;",
+        "    if (x <= 0.0f) return table[0];",
+        f"    if (x >= (float)({up}_N - 1)) return table[{up}_N - 1];",
+        "    i = (int)x;",
+        "    return table[i] + (x - (float)i) * (table[i + 1] - table[i]);",
+        "}",
+        "",
+        f"#endif /* {up}_H */",
+        "",
+    ]
+    return "\n".join(lines).replace("°", "deg ").encode("ascii", "replace").decode()
+
+
+def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str = "<log>") -> dict:
+    """θ_B and θ_MK fitted separately at each tested temperature (constant model per cluster), with 1σ.
+
+    Clusters are plateau temperatures more than 2 °C apart; clusters that cannot identify the model
+    (too few angles or rates) are skipped.
+    """
+    from .errors import InputError
+    from .fit import _temperature_clusters, fit_turntable
+    from .plateaus import subset
+
+    labels = _temperature_clusters(pl.temperature_c)
+    out = {k: [] for k in ("temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg")}
+    for c in np.unique(labels):
+        sub = subset(pl, labels == c)
+        try:
+            r = fit_turntable(sub, fixed, latitude_deg=latitude_deg, excess_noise=False, source=source)
+        except InputError:
+            continue
+        out["temperature_c"].append(float(sub.temperature_c.mean()))
+        for k in ("theta_b_deg", "theta_mk_deg"):
+            out[k].append(r.derived[k])
+            out[k.replace("_deg", "_sigma_deg")].append(r.derived_stderr[k])
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def apply_table(log_cols: dict, table: dict, earth_rate_dps: float, bin_c: float = 1.0) -> dict:
+    """Residual differential bias of a log recorded while θ followed the table, in temperature bins.
+
+    Per sample V = (z_y − z_x)/SF(T) − Ω, with SF the table's differential scale factor and Ω the
+    table rate plus the Earth rate [°/s]. Returns per-bin columns and the reduction against the
+    table's raw θ = 0 bias: the point value |V_0|/|V| and the bound |V_0|/(|V| + 2σ), which stays
+    meaningful when the residual is below the noise.
+    """
+    T = log_cols["temperature_c"]
+    sf = np.interp(T, table["temperature_c"], table["scale_factor_per_dps"])
+    v = (log_cols["z_y"] - log_cols["z_x"]) / sf - (log_cols["table_rate_dps"] + earth_rate_dps)
+    edges = np.arange(np.floor(T.min() / bin_c) * bin_c, T.max() + bin_c, bin_c)
+    idx = np.digitize(T, edges) - 1
+    rows = {"temperature_c": [], "n": [], "residual_bias_dps": [], "residual_bias_stderr_dps": [],
+            "raw_bias_theta0_dps": [], "reduction": [], "reduction_lower_95": []}
+    counts = np.bincount(idx)
+    for b in np.unique(idx):
+        sel = idx == b
+        if sel.sum() < max(10, 0.25 * np.median(counts[counts > 0])):  # partial bins at the ends
+            continue
+        tc = float(T[sel].mean())
+        raw = float(np.interp(tc, table["temperature_c"], table["raw_bias_theta0_dps"])) - earth_rate_dps
+        m = float(v[sel].mean())
+        rows["temperature_c"].append(tc)
+        rows["n"].append(int(sel.sum()))
+        rows["residual_bias_dps"].append(m)
+        se = float(v[sel].std(ddof=1) / np.sqrt(sel.sum()))
+        rows["residual_bias_stderr_dps"].append(se)
+        rows["raw_bias_theta0_dps"].append(raw)
+        rows["reduction"].append(abs(raw) / max(abs(m), 1e-300))
+        rows["reduction_lower_95"].append(abs(raw) / (abs(m) + 2 * se))
+    return {k: np.asarray(x) for k, x in rows.items()}
+
+
+def angle_of(table: dict):
+    """θ_B(T) by linear interpolation in the table, as firmware would do it."""
+    return lambda t: np.interp(t, table["temperature_c"], table["theta_b_deg"])
