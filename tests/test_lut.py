@@ -1,0 +1,173 @@
+"""Temperature models and lookup tables against the thermal generator's truth (data_synth.thermal)."""
+
+import dataclasses
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from data_synth.thermal import params_at, plateau_plan, ramp_log, thermal_log
+from data_synth.turntable import steady_outputs
+from gyroid.cli import main
+from gyroid.fit import fit_temperature, on_temperature_grid
+from gyroid.io import Log
+from gyroid.lut import build_table, two_angle
+from gyroid.model import derived, products
+from gyroid.params import Params
+from gyroid.plateaus import plateaus
+
+
+def as_plateaus(cols):
+    n = len(cols["time_s"])
+    return plateaus(Log(("thermal.csv",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2)))
+
+
+def truth_angles(device, T):
+    d = derived(products(Params(**params_at(device, T))))
+    return np.asarray(d["theta_b_deg"]), np.asarray(d["theta_mk_deg"])
+
+
+@pytest.fixture(scope="module")
+def thermal_csv(tmp_path_factory, paper_device):
+    """The acceptance log: 10 Hz, plateaus every 10 °C from −40 to +70, 5 angles × (±60 °/s, rest), 30 s."""
+    from tests.conftest import write_log
+
+    return write_log(tmp_path_factory.mktemp("thermal") / "thermal.csv", thermal_log(paper_device, seed=21))
+
+
+@pytest.fixture(scope="module")
+def lut_dir(tmp_path_factory, thermal_csv):
+    out = tmp_path_factory.mktemp("lut") / "lut"
+    assert main(["lut", str(thermal_csv), "--out", str(out), "--latitude-deg", "50.45", "--fix", "k=0.6",
+                 "--t-min", "-40", "--t-max", "85", "--t-step", "1", "--quiet"]) == 0
+    return out
+
+
+def test_lut_acceptance_against_truth(lut_dir, paper_device):
+    doc = json.loads((lut_dir / "lut.json").read_text())
+    c = {k: np.asarray(v) for k, v in doc["columns"].items()}
+    inside = (c["temperature_c"] >= -40) & (c["temperature_c"] <= 70)
+    T = c["temperature_c"][inside]
+    tb, tmk = truth_angles(paper_device, T)
+    eb = c["theta_b_deg"][inside] - tb
+    em = c["theta_mk_deg"][inside] - tmk
+    assert np.abs(eb).max() < 0.05 and np.abs(em).max() < 0.02
+    # the 1σ are consistent with the errors (z-scores of a smooth, correlated curve: max below 4)
+    assert np.abs(eb / c["theta_b_sigma_deg"][inside]).max() < 4
+    assert np.abs(em / c["theta_mk_sigma_deg"][inside]).max() < 4
+    assert list(c["extrapolated"][c["temperature_c"] > 70.5]) == [1] * 15
+    assert c["extrapolated"][inside].sum() == 0
+    meta = doc["metadata"]
+    assert meta["sources"][0]["sha256"] and meta["gyroid_version"] and meta["created_utc"]
+    assert meta["max_linear_interpolation_error_deg"]["theta_b_deg"] < 1e-4
+    # the residual differential bias at the tabulated angle is zero by construction, with its 1σ
+    assert np.abs(c["residual_bias_dps"]).max() < 1e-9 and np.all(c["residual_bias_sigma_dps"] > 0)
+    for name in ("lut.csv", "lut.h", "lut.png", "fit.json"):
+        assert (lut_dir / name).stat().st_size > 0
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_c_header_compiles_and_interpolates_like_the_json(lut_dir, tmp_path):
+    header = lut_dir / "lut.h"
+    subprocess.run(["gcc", "-Wall", "-Werror", "-c", "-x", "c", str(header), "-o", str(tmp_path / "h.o")], check=True)
+    prog = tmp_path / "t.c"
+    temps = [float(t) for t in np.linspace(-45.0, 90.0, 41)]
+    prog.write_text('#include <stdio.h>\n#include "%s"\nint main(void){\n' % header
+                    + "".join(f'printf("%.9g %.9g\\n", gyroid_lut_interp(gyroid_lut_theta_b_deg, {t!r}f), '
+                              f"gyroid_lut_interp(gyroid_lut_theta_mk_deg, {t!r}f));\n" for t in temps)
+                    + "return 0;}\n")
+    subprocess.run(["gcc", "-Wall", "-Werror", "-std=c99", str(prog), "-o", str(tmp_path / "t")], check=True)
+    out = np.array([line.split() for line in subprocess.run([str(tmp_path / "t")], capture_output=True,
+                                                            text=True, check=True).stdout.splitlines()], float)
+    c = json.loads((lut_dir / "lut.json").read_text())["columns"]
+    for j, col in enumerate(("theta_b_deg", "theta_mk_deg")):
+        ref = np.interp(temps, c["temperature_c"], c[col])  # clamps at the ends, like the helper
+        np.testing.assert_allclose(out[:, j], ref, atol=5e-5)
+
+
+def polynomial_device(device, noise_scale=1e-4):
+    """Every parameter linear in T (so the poly:1 model is exact), with little noise."""
+    thermal = {"t0_c": 25.0, "k": {}, "D_x": {"a1": -3e-4}, "D_y": {"a1": 2e-4}, "d_xx": {"a1": 2e-3},
+               "d_yy": {"a1": -1.5e-3}, "d_xy": {"a1": 8e-3}}
+    noise = {**device.noise, "sigma_x_dps": device.noise["sigma_x_dps"] * noise_scale,
+             "sigma_y_dps": device.noise["sigma_y_dps"] * noise_scale, "settle_tau_s": 0.0}
+    return dataclasses.replace(device, thermal=thermal, noise=noise)
+
+
+def test_exact_polynomial_dependence_is_recovered(paper_device):
+    dev = polynomial_device(paper_device)
+    pl = as_plateaus(thermal_log(dev, plateau_plan(dwell_s=10.0), seed=2, sensor_noise_c=0.0))
+    res, _ = fit_temperature(pl, "fixed", 1, fixed={"k": 0.6}, latitude_deg=50.45)
+    tm = res.temperature_model
+    coef = np.array([tm.physical(c) for c in res.coef])  # per (T − T_ref)^j
+    for i, name in enumerate(Params._fields):
+        p_ref = params_at(dev, tm.t_ref_c)[name]
+        slope = (params_at(dev, tm.t_ref_c + 1.0)[name] - params_at(dev, tm.t_ref_c - 1.0)[name]) / 2.0
+        assert coef[i, 0] == pytest.approx(float(p_ref), rel=1e-6)
+        assert coef[i, 1] == pytest.approx(float(slope), rel=1e-4, abs=1e-12)
+
+
+def test_two_angle_equals_full_model_on_noise_free_data(paper_device):
+    dev = polynomial_device(paper_device, noise_scale=1e-7)
+    pl = as_plateaus(thermal_log(dev, plateau_plan(dwell_s=10.0), seed=3, sensor_noise_c=0.0))
+    res, _ = fit_temperature(pl, "fixed", 1, fixed={"k": 0.6}, latitude_deg=50.45)
+    T = np.arange(-40.0, 71.0, 5.0)
+    full = on_temperature_grid(res, T)["theta_b_deg"][0]
+    two = two_angle(pl, res.earth_rate_dps, 2, T)["theta_b_deg"]
+    truth, _ = truth_angles(dev, T)
+    np.testing.assert_allclose(full, truth, atol=1e-7)
+    np.testing.assert_allclose(two, full, atol=1e-7)
+
+
+def test_degree_selection(paper_device):
+    pl = as_plateaus(thermal_log(paper_device, plateau_plan(dwell_s=10.0), seed=4))
+    res, scores = fit_temperature(pl, "bic", None, fixed={"k": 0.6}, latitude_deg=50.45, max_degree=4)
+    assert res.temperature_model.degree >= 3 and set(scores) == {0, 1, 2, 3, 4}
+    dev = polynomial_device(paper_device, noise_scale=0.3)
+    pl = as_plateaus(thermal_log(dev, plateau_plan(dwell_s=10.0), seed=5))
+    res, scores = fit_temperature(pl, "cv", None, fixed={"k": 0.6}, latitude_deg=50.45, max_degree=3)
+    assert res.temperature_model.degree == 1, scores
+
+
+def test_table_flags_extrapolation(paper_device):
+    pl = as_plateaus(thermal_log(paper_device, plateau_plan(temperatures_c=(0, 20, 40), dwell_s=10.0), seed=6))
+    res, _ = fit_temperature(pl, "fixed", 2, fixed={"k": 0.6}, latitude_deg=50.45)
+    table = build_table(res, pl, -10.0, 50.0, 5.0)
+    expected = (table["temperature_c"] < pl.temperature_c.min()) | (table["temperature_c"] > pl.temperature_c.max())
+    np.testing.assert_array_equal(table["extrapolated"], expected.astype(int))
+    assert table["extrapolated"][0] == 1 and table["extrapolated"][-1] == 1 and table["extrapolated"][4] == 0
+
+
+def test_apply_lut_reduces_the_bias_over_temperature(tmp_path, lut_dir, paper_device):
+    """A ramp from −40 to +85 °C with θ following the table: the differential bias falls > 3000× below θ = 0's."""
+    from gyroid.io import read_lut
+    from gyroid.lut import angle_of
+    from tests.conftest import write_log
+
+    table = read_lut(lut_dir / "lut.json")
+    log = write_log(tmp_path / "follow.csv", ramp_log(paper_device, angle_of(table), rate_c_per_min=2.0, seed=8))
+    out = tmp_path / "applied"
+    assert main(["apply-lut", str(log), "--lut", str(lut_dir / "lut.json"), "--out", str(out),
+                 "--latitude-deg", "50.45", "--quiet"]) == 0
+    s = json.loads((out / "apply.json").read_text())
+    assert s["median_reduction_lower_95"] > 3000
+    assert s["temperature_range_c"][0] < -38 and s["temperature_range_c"][1] > 83
+    # and the residual agrees with the truth at the tabulated angle (noise-free device evaluation)
+    rows = np.genfromtxt(out / "apply.csv", delimiter=",", names=True)
+    T = rows["temperature_c"]
+    p = params_at(paper_device, T)
+    th = angle_of(table)(T)
+    zx, zy = steady_outputs(p, th, 0.0)
+    zx1, zy1 = steady_outputs(p, th, 1.0)
+    truth = (zy - zx) / ((zy1 - zx1) - (zy - zx))
+    z = (rows["residual_bias_dps"] - truth) / rows["residual_bias_stderr_dps"]
+    assert np.sqrt(np.mean(z**2)) < 1.5
+
+
+def test_lut_bad_options(tmp_path, thermal_csv, capsys):
+    assert main(["lut", str(thermal_csv), "--out", str(tmp_path / "o"), "--format", "xml", "--quiet"]) == 2
+    assert "--format" in capsys.readouterr().err
+    assert main(["apply-lut", str(thermal_csv), "--lut", str(thermal_csv), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
