@@ -23,3 +23,8 @@ def test_mcmc_calibration_quick(tmp_path):
     text = run_study("mcmc_calibration.py", tmp_path, "--quick", "--replicates", "4", "--steps", "600")
     assert "68 % coverage" in text and "Gauge ridge" in text and "0/45° plan" in text
     assert (tmp_path / "coverage.png").exists() and (tmp_path / "gauge_ridge.png").exists()
+
+
+def test_thermal_lut_quick(tmp_path):
+    text = run_study("thermal_lut.py", tmp_path, "--quick")
+    assert "θ following the LUT" in text and (tmp_path / "residual_bias.png").exists()
