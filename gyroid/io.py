@@ -61,6 +61,13 @@ class Log:
     def __len__(self) -> int:
         return len(self.file_index)
 
+    @classmethod
+    def from_columns(cls, columns: dict, name: str = "<memory>") -> "Log":
+        """A log held in memory (e.g. from `data_synth`), as if read from one file named `name`."""
+        n = len(columns["time_s"])
+        cols = {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
+        return cls((name,), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2))
+
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
 

@@ -35,8 +35,7 @@ def as_plateaus(cols):
     from gyroid.io import Log
     from gyroid.plateaus import plateaus
 
-    n = len(cols["time_s"])
-    return plateaus(Log(("synthetic",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2)))
+    return plateaus(Log.from_columns(cols, "synthetic"))
 
 
 def truth_values(device):

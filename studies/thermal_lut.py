@@ -53,8 +53,7 @@ def main():
 
     dev = load_device("paper")
     cols = thermal_log(dev, plateau_plan(dwell_s=10.0 if a.quick else 30.0), seed=a.seed)
-    n = len(cols["time_s"])
-    pl = plateaus(Log(("thermal",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2)))
+    pl = plateaus(Log.from_columns(cols, "thermal"))
     res, scores = fit_temperature(pl, "bic", None, fixed={"k": 0.6}, latitude_deg=dev.site["latitude_deg"])
     table = build_table(res, pl, -40.0, 85.0, 1.0)
     T = np.linspace(-40.0, 85.0, 1251)

@@ -63,8 +63,7 @@ def test_fit_adds_the_earth_rate(paper_device):
     the model's constraint cannot absorb); subtracting it (φ = −90°) doubles that error.
     """
     cols = turntable_log(paper_device, seed=5, latitude_deg=90.0, sample_rate_hz=50.0)
-    n = len(cols["time_s"])
-    pl = plateaus(Log(("x",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2)))
+    pl = plateaus(Log.from_columns(cols))
     fits = {lat: fit_turntable(pl, {"k": 0.6}, latitude_deg=lat) for lat in (90.0, None, -90.0)}
     b_true = 0.186
     err = {lat: f.derived["b_y_0"] - b_true for lat, f in fits.items()}

@@ -14,8 +14,7 @@ from gyroid.plateaus import plateaus
 
 
 def as_log(cols):
-    n = len(cols["time_s"])
-    return Log(("synthetic.csv",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2))
+    return Log.from_columns(cols, "synthetic.csv")
 
 
 @pytest.fixture(scope="module")

@@ -20,8 +20,7 @@ from gyroid.plateaus import plateaus
 
 
 def as_plateaus(cols):
-    n = len(cols["time_s"])
-    return plateaus(Log(("thermal.csv",), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2)))
+    return plateaus(Log.from_columns(cols, "thermal.csv"))
 
 
 def truth_angles(device, T):
