@@ -99,7 +99,8 @@ def _data_options(p: argparse.ArgumentParser, temperature_default=("fixed", 0)) 
                    help="seconds dropped at the start of each plateau (control-loop settling)")
     p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
                    help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
-                        "(degree by BIC) or poly:cv (leave-one-temperature-out cross-validation)")
+                        "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
+                        "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
 
@@ -276,12 +277,14 @@ def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int
     pl = plateaus(log, settle_s=a.settle_s)
     say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
         + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
-    selection, degree = a.temperature_model
+    selection, degree, *lam = a.temperature_model
     res, scores = fit_temperature(pl, selection, degree, fixed=fixed, latitude_deg=a.latitude_deg,
-                                  max_steps=max_steps, excess_noise=excess_noise, source=log.files[0])
+                                  max_steps=max_steps, excess_noise=excess_noise, source=log.files[0],
+                                  smoothing=lam[0] if lam else None)
     if scores:
-        say(f"temperature model by {selection}: " + ", ".join(f"degree {d}: {v:.1f}" for d, v in scores.items())
-            + f" -> degree {res.temperature_model.degree}")
+        what = "lambda" if selection == "spline" else "degree"
+        say(f"temperature model by {'GCV' if selection == 'spline' else selection}: "
+            + ", ".join(f"{what} {d:g}: {v:.4g}" for d, v in scores.items()) + f" -> {res.temperature_model.describe()}")
     say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
         f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
         f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
@@ -434,7 +437,8 @@ def cmd_lut(a) -> int:
     table = L.build_table(res, pl, a.t_min, a.t_max, a.t_step)
     err = L.interpolation_error(res, table)
     est = L.temperature_estimates(pl, dict(a.fix), a.latitude_deg, log.files[0])
-    deg2 = 2 * max(res.temperature_model.degree, 1)
+    tm = res.temperature_model
+    deg2 = 4 if tm.kind == "spline" else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
     try:
         two = L.two_angle(pl, res.earth_rate_dps, deg2, table["temperature_c"])["theta_b_deg"]
     except ValueError as e:

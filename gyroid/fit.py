@@ -88,17 +88,14 @@ class FitResult:
     timings_s: dict = field(default_factory=dict)
     temperature_model: TemperatureModel | None = None
     coef: np.ndarray | None = None
+    param_stderr_ref: Params | None = None
+    edf: float = 0.0
     _solution: tuple | None = None
 
     @property
     def param_stderr(self) -> Params:
-        """Standard errors of the parameters in this gauge (0 for fixed ones)."""
-        err = dict.fromkeys(PARAM_NAMES, 0.0)
-        for n, v in zip(self.free_names, np.sqrt(np.diag(self.cov_free))):
-            name, _, j = n.partition("[")
-            if j in ("", "0]"):  # at T_ref only the constant coefficient contributes
-                err[name] = float(v)
-        return Params(**err)
+        """Standard errors of the parameters at T_ref in this gauge (0 for fixed ones)."""
+        return self.param_stderr_ref
 
     @property
     def plateau_stderr(self) -> np.ndarray:
@@ -130,14 +127,15 @@ def _coef(y, scale, fixed_flat, free_index, n_basis):
 
 
 @partial(jax.jit, static_argnames=("free_index", "max_steps"))
-def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, *, free_index, max_steps):
-    """Dogleg least squares on whitened plateau residuals; returns the solution, status, steps, J and residuals."""
+def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, *, free_index, max_steps):
+    """Dogleg least squares on whitened plateau residuals (plus penalty rows ``pen @ y`` for smoothing
+    splines); returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
     def resid(y, args):
         p = _coef(y, scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
-        return whitened_residuals(p, theta_deg, rate_dps, mean, w)
+        return jnp.concatenate([whitened_residuals(p, theta_deg, rate_dps, mean, w), pen @ y])
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
@@ -191,9 +189,15 @@ def _temperature_summary(res: FitResult) -> dict:
         for n, v in zip(res.free_names, np.sqrt(np.diag(res.cov_free))):
             name, _, j = n.partition("[")
             se[PARAM_NAMES.index(name), int(j[:-1])] = v
-        doc["coefficients"] = {n: {"value": tm.physical(res.coef[i]), "stderr": tm.physical(se[i]),
-                                   "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}"}
-                               for i, n in enumerate(PARAM_NAMES)}
+        if tm.kind == "spline":
+            doc["coefficients"] = {n: {"value": res.coef[i], "stderr": se[i],
+                                       "unit": f"{PARAM_UNITS[i]} (B-spline coefficients)"}
+                                   for i, n in enumerate(PARAM_NAMES)}
+        else:
+            doc["coefficients"] = {n: {"value": tm.physical(res.coef[i]), "stderr": tm.physical(se[i]),
+                                       "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}"}
+                                   for i, n in enumerate(PARAM_NAMES)}
+        doc["edf"] = res.edf
         doc["coefficient_covariance"] = {"names": list(res.free_names), "matrix": res.cov_free,
                                          "basis": "tau^j, tau = (T - t_ref_c)/t_scale_c"}
     return doc
@@ -249,8 +253,10 @@ def fit_turntable(
 
     p0 = params_from_products(linear_products(pl, rate), gspec)
     scale = np.repeat(_scales(p0, free_params), m)
-    coef0 = np.zeros((6, m))
-    coef0[:, 0] = np.where([v is None for v in gspec.fixed], np.asarray(p0), gspec.fixed_vector())
+    coef0 = np.array([tm.constant(v) for v in np.where([v is None for v in gspec.fixed], np.asarray(p0),
+                                                       gspec.fixed_vector())])
+    D2 = tm.penalty()
+    pen = math.sqrt(tm.smoothing) * np.kron(np.eye(len(free_params)), D2) if len(D2) else np.zeros((0, len(free_index)))
     fixed_flat = jnp.asarray(coef0.ravel())
     y = jnp.asarray(coef0.ravel()[list(free_index)] / scale)
     S = pl.pooled_covariance()
@@ -265,8 +271,11 @@ def fit_turntable(
         L = np.linalg.cholesky(C)
         w = np.linalg.inv(L)
         ts = time.perf_counter()
-        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), free_index=free_index, max_steps=max_steps)
+        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), free_index=free_index,
+                                          max_steps=max_steps)
         y.block_until_ready()
+        n_data = 2 * len(pl)
+        jac_d, r_d = np.asarray(jac)[:n_data], np.asarray(r)[:n_data]
         if compile_s is None:
             compile_s = time.perf_counter() - ts
         steps_total += int(steps)
@@ -274,9 +283,8 @@ def fit_turntable(
             cond = _check_identifiable(np.asarray(jac), pl, source)
         if not excess_noise or noise_cov is not None:
             break
-        e = np.asarray(r)  # whitened; the REML needs raw residuals and Jacobian
-        e = (L @ e).reshape(-1, 2)
-        new = estimate_drift(pl, S, e, L @ np.asarray(jac), drift)
+        e = (L @ r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
+        new = estimate_drift(pl, S, e, L @ jac_d, drift)
         C = plateau_covariance(pl, S, new)
         done = drift is not None and all(
             abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in ("sigma_x", "tau_x_s", "sigma_y", "tau_y_s"))
@@ -300,14 +308,19 @@ def fit_turntable(
     names = sorted(DERIVED_UNITS)
     cov_der = g_der @ cov_y @ g_der.T
     coef = np.asarray(_coef(y, args[0], args[1], free_index, m))
-    p_fit = Params(*coef[:, 0].tolist())
+    p_fit = Params(*(coef @ b_ref[0]).tolist())
+    se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
+    for k, i in enumerate(free_params):
+        blk = slice(k * m, (k + 1) * m)
+        se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
     pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], args[4]))
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
-    r = np.asarray(r)
+    r = r_d
     white = np.linalg.solve(np.linalg.cholesky(plateau_covariance(pl, S, None)), resid.ravel())
-    dof = 2 * len(pl) - len(free_index)
+    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(free_index))
+    dof = int(round(2 * len(pl) - edf))
     noise = {
         "estimator": "GLS on plateau means, Cov = S/n_i (white, S pooled within-plateau covariance) "
                      "+ Gauss-Markov drift per channel (sigma, tau by REML)" if excess_noise else
@@ -331,7 +344,7 @@ def fit_turntable(
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
-        temperature_model=tm, coef=coef, _solution=(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y),
+        temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf, _solution=(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y),
     )
 
 
@@ -420,7 +433,7 @@ def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) ->
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
-                    **kwargs) -> tuple[FitResult, dict]:
+                    smoothing: float | None = None, **kwargs) -> tuple[FitResult, dict]:
     """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.
 
     - ``bic``: every degree 0…`max_degree` is fitted with the noise model of the highest degree held
@@ -429,11 +442,28 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
       2 °C apart): each cluster is predicted from the others (white-noise weights; a held-out
       plateau's variance is inflated 10¹² times, which keeps the compiled shapes) and the degree
       with the smallest held-out χ² wins.
-    Returns the fit and a table {degree: score}.
+    - ``spline``: a cubic smoothing spline with `degree` B-splines; its penalty λ is `smoothing`, or
+      chosen by generalised cross-validation, GCV = n χ² / (n − edf)², over λ = 10⁻²…10⁶ (white-noise
+      weights), then refitted with the full noise model.
+    Returns the fit and a table {degree or λ: score}.
     """
     from .temperature import for_temperatures
 
     T = pl.temperature_c
+    if selection == "spline":
+        if np.ptp(T) < 1.0:
+            raise InputError(kwargs.get("source", "<log>"), None, "a spline temperature model needs logs spanning temperatures")
+        scores = {}
+        if smoothing is None:
+            white = plateau_covariance(pl, pl.pooled_covariance(), None)
+            kw = {k: v for k, v in kwargs.items() if k != "excess_noise"}
+            n = 2 * len(pl)
+            for lam in 10.0 ** np.arange(-2, 7):
+                r = fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", float(lam)),
+                                  noise_cov=white, excess_noise=False, **kw)
+                scores[float(lam)] = n * r.chi2 / (n - r.edf) ** 2
+            smoothing = min(scores, key=scores.get)
+        return fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", smoothing), **kwargs), scores
     if selection == "fixed":
         if degree and np.ptp(T) < 1.0:
             raise InputError(kwargs.get("source", "<log>"), None,

@@ -6,6 +6,10 @@
 in physical units of (T − T_ref)^j as well). ``poly:auto`` picks D by BIC, ``poly:cv`` by
 leave-one-temperature-out cross-validation (see `gyroid.fit.select_temperature_model`).
 ``const`` (the default) is degree 0: no temperature dependence.
+``spline:K`` — a cubic B-spline with K basis functions on uniform knots over the tested range, with
+a roughness penalty λ Σ (Δ²c)² on each parameter's (scaled) coefficients: a smoothing spline.
+λ is chosen by generalised cross-validation, or fixed with ``spline:K:λ``. Outside the tested range
+the spline continues as a straight line (its end slope).
 
 Fixed parameters (``--fix k=0.6``) are constant over temperature. Because the gauge symmetry acts
 at each temperature separately, fixing k to a constant is a gauge choice at every T: a real k(T)
@@ -20,19 +24,37 @@ import numpy as np
 
 
 class TemperatureModel(NamedTuple):
-    """A linear basis in T [°C]. ``degree`` 0 is the constant model."""
+    """A linear basis in T [°C]. ``poly``: ``degree`` 0 is the constant model; ``spline``: ``degree``
+    is the number K of cubic B-spline functions on [t_lo_c, t_hi_c], ``smoothing`` the penalty λ."""
 
     kind: str = "poly"
     degree: int = 0
     t_ref_c: float = 25.0
     t_scale_c: float = 1.0
+    t_lo_c: float = 0.0
+    t_hi_c: float = 1.0
+    smoothing: float = 0.0
 
     @property
     def n_basis(self) -> int:
-        return self.degree + 1
+        return self.degree if self.kind == "spline" else self.degree + 1
+
+    def constant(self, value: float) -> np.ndarray:
+        """Coefficients of the constant function `value` (B-splines sum to one)."""
+        if self.kind == "spline":
+            return np.full(self.n_basis, value)
+        return np.r_[value, np.zeros(self.degree)]
+
+    def penalty(self) -> np.ndarray:
+        """Second-difference matrix D₂ (rows × n_basis) of the roughness penalty; no rows for polynomials."""
+        if self.kind != "spline":
+            return np.zeros((0, self.n_basis))
+        return np.diff(np.eye(self.n_basis), n=2, axis=0)
 
     def basis(self, temperature_c):
-        """(N, n_basis) matrix of b_j(T) (numpy or JAX input)."""
+        """(N, n_basis) matrix of b_j(T) (numpy or JAX input; splines numpy only)."""
+        if self.kind == "spline":
+            return _bspline_basis(np.asarray(temperature_c, dtype=np.float64), self.t_lo_c, self.t_hi_c, self.degree)
         tau = (temperature_c - self.t_ref_c) / self.t_scale_c
         powers = [tau**j for j in range(self.n_basis)]
         if isinstance(tau, np.ndarray) or np.isscalar(tau):
@@ -46,18 +68,64 @@ class TemperatureModel(NamedTuple):
         return coef / self.t_scale_c ** np.arange(self.n_basis)
 
     def describe(self) -> str:
+        if self.kind == "spline":
+            return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C, "
+                    f"penalty lambda = {self.smoothing:.3g}, linear beyond")
         if self.degree == 0:
             return "constant in temperature"
         return (f"polynomial of degree {self.degree} in (T - {self.t_ref_c:g} °C), "
                 f"fitted in tau = (T - {self.t_ref_c:g})/{self.t_scale_c:g}")
 
 
-def parse_temperature_model(text: str) -> tuple[str, int | None]:
-    """``const``, ``poly:2``, ``poly:auto``, ``poly:cv`` → (selection, degree or None)."""
+def _bspline_basis(T: np.ndarray, lo: float, hi: float, k: int) -> np.ndarray:
+    """Cubic B-splines (Cox–de Boor) with k functions on clamped uniform knots; linear beyond [lo, hi]."""
+    inner = np.linspace(lo, hi, k - 2)
+    knots = np.r_[[lo] * 3, inner, [hi] * 3]
+
+    def inside(x):
+        x = np.clip(x, lo, hi)
+        B = np.zeros((len(x), len(knots) - 1))
+        for i in range(len(knots) - 1):
+            B[:, i] = (knots[i] <= x) & (x < knots[i + 1])
+        last = np.flatnonzero(knots[:-1] < knots[1:])[-1]
+        B[x >= hi, last] = 1.0
+        for d in range(1, 4):
+            Bn = np.zeros((len(x), len(knots) - 1 - d))
+            for i in range(len(knots) - 1 - d):
+                a = knots[i + d] - knots[i]
+                b = knots[i + d + 1] - knots[i + 1]
+                left = (x - knots[i]) / a * B[:, i] if a > 0 else 0.0
+                right = (knots[i + d + 1] - x) / b * B[:, i + 1] if b > 0 else 0.0
+                Bn[:, i] = left + right
+            B = Bn
+        return B
+
+    out = inside(T)
+    h = 1e-4 * (hi - lo)
+    for edge, sel, sign in ((lo, T < lo, 1.0), (hi, T > hi, -1.0)):
+        if sel.any():
+            e = np.array([edge])
+            slope = (inside(e + sign * h) - inside(e)) / (sign * h)
+            out[sel] = inside(e) + (T[sel] - edge)[:, None] * slope
+    return out
+
+
+def parse_temperature_model(text: str) -> tuple[str, int | None] | tuple[str, int, float | None]:
+    """``const``, ``poly:2``, ``poly:auto``, ``poly:cv``, ``spline:8``, ``spline:8:10`` → (selection, degree[, λ])."""
     t = text.strip().lower()
     if t in ("const", "constant", "poly:0"):
         return "fixed", 0
     kind, _, arg = t.partition(":")
+    if kind == "spline":
+        k_text, _, lam_text = arg.partition(":")
+        try:
+            k = int(k_text)
+            lam = float(lam_text) if lam_text else None
+        except ValueError:
+            raise ValueError(f"{text!r}: expected spline:K or spline:K:LAMBDA") from None
+        if not 4 <= k <= 40 or (lam is not None and not lam >= 0):
+            raise ValueError(f"{text!r}: K must be 4..40 and LAMBDA >= 0")
+        return "spline", k, lam
     if kind != "poly":
         raise ValueError(f"{text!r}: expected const, poly:DEGREE, poly:auto or poly:cv")
     if arg in ("auto", "bic"):
@@ -73,8 +141,8 @@ def parse_temperature_model(text: str) -> tuple[str, int | None]:
     return "fixed", d
 
 
-def for_temperatures(temperature_c: np.ndarray, degree: int) -> TemperatureModel:
+def for_temperatures(temperature_c: np.ndarray, degree: int, kind: str = "poly", smoothing: float = 0.0) -> TemperatureModel:
     """A model centred on the data: T_ref at the middle of the tested range, T_scale its half-width."""
     lo, hi = float(np.min(temperature_c)), float(np.max(temperature_c))
     ref = round(0.5 * (lo + hi), 1)
-    return TemperatureModel("poly", degree, ref, max(round(0.5 * (hi - lo), 1), 1.0))
+    return TemperatureModel(kind, degree, ref, max(round(0.5 * (hi - lo), 1), 1.0), lo, hi, smoothing)

@@ -95,6 +95,21 @@ def polynomial_device(device, noise_scale=1e-4):
     return dataclasses.replace(device, thermal=thermal, noise=noise)
 
 
+def test_smoothing_spline_recovers_the_angles(thermal_csv, paper_device):
+    from gyroid.io import read_log
+
+    pl = plateaus(read_log(thermal_csv))
+    res, scores = fit_temperature(pl, "spline", 8, fixed={"k": 0.6}, latitude_deg=50.45)
+    assert res.temperature_model.kind == "spline" and len(scores) == 9
+    assert 0 < res.edf < len(res.free_names)  # the penalty takes effective degrees of freedom away
+    T = np.arange(-40.0, 71.0)
+    g = on_temperature_grid(res, T)
+    tb, tmk = truth_angles(paper_device, T)
+    assert np.abs(g["theta_b_deg"][0] - tb).max() < 0.05
+    assert np.abs(g["theta_mk_deg"][0] - tmk).max() < 0.02
+    assert np.abs((g["theta_b_deg"][0] - tb) / g["theta_b_deg"][1]).max() < 4
+
+
 def test_exact_polynomial_dependence_is_recovered(paper_device):
     dev = polynomial_device(paper_device)
     pl = as_plateaus(thermal_log(dev, plateau_plan(dwell_s=10.0), seed=2, sensor_noise_c=0.0))
