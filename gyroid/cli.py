@@ -185,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
     lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
     lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
+    lut.add_argument("--posterior", metavar="DIR", help="take the 1σ of θ_B(T), θ_MK(T) from a `gyroid mcmc` run "
+                     "on the same logs with the same --temperature-model and --fix (DIR/chain.npz)")
     lut.set_defaults(func=cmd_lut)
 
     ap = sub.add_parser(
@@ -367,13 +369,15 @@ def cmd_mcmc(a) -> int:
     if a.walkers < 2 or a.steps < 1:
         raise InputError("<command line>", None, "--walkers and --steps must be positive")
     log, pl, res = _load_and_fit(a, say, fixed)
+    import numpy as np
+
     from . import mcmc
     from .io import figure_png, to_json, write_atomic, write_outputs
 
     out = Path(a.out)
     store = out / "chain.npz"
     fingerprint = hashlib.sha256(repr((log.sha256, a.settle_s, a.latitude_deg, [str(p) for p in tree],
-                                       a.walkers)).encode()).hexdigest()
+                                       a.walkers, a.temperature_model)).encode()).hexdigest()
     previous = None
     if a.resume:
         if not store.exists():
@@ -387,6 +391,13 @@ def cmd_mcmc(a) -> int:
                        progress=not a.quiet and sys.stderr.isatty(),
                        checkpoint=lambda p: write_atomic(store, mcmc.to_npz_bytes(p, fingerprint)))
     mcmc.summarize(post)
+    if post.kind == "coefficients":  # keep the coefficient samples for `gyroid lut --posterior`
+        import json
+
+        tm = res.temperature_model
+        write_atomic(store, mcmc.to_npz_bytes(post, fingerprint, coef_samples=mcmc.coefficient_samples(post),
+                                              temperature_model=json.dumps(tm._asdict()),
+                                              sources=np.array(log.sha256)))
     say(f"sampled in {post.timings_s['sampling']:.2f} s (setup incl. compile {post.timings_s['setup_incl_compile']:.2f} s); "
         f"max τ = {max(t for t in post.tau.values() if t):.1f} steps, burn-in {post.burn}, thin {post.thin}, "
         f"acceptance {post.acceptance_fraction.mean():.2f}")
@@ -435,6 +446,13 @@ def cmd_lut(a) -> int:
     from .io import csv_text, figure_png, to_json, write_outputs
 
     table = L.build_table(res, pl, a.t_min, a.t_max, a.t_step)
+    uncertainty = "delta method through the temperature model"
+    if a.posterior:
+        coef = L.read_posterior_coefficients(Path(a.posterior) / "chain.npz", res.temperature_model, log.sha256)
+        table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = L.posterior_sigmas(
+            res.temperature_model, coef, table["temperature_c"])
+        uncertainty = f"posterior: half the 16-84 % interval of {len(coef)} samples from {a.posterior}"
+        say(f"1σ from the posterior in {a.posterior} ({len(coef)} samples)")
     err = L.interpolation_error(res, table)
     est = L.temperature_estimates(pl, dict(a.fix), a.latitude_deg, log.files[0])
     tm = res.temperature_model
@@ -452,7 +470,7 @@ def cmd_lut(a) -> int:
         "model": {"temperature_model": res.temperature_model.describe(), "fixed": dict(a.fix),
                   "latitude_deg": a.latitude_deg, "settle_s": a.settle_s, "selection_scores": a._scores},
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "gyroid_version": _version(), "tested_range_c": tested,
+        "gyroid_version": _version(), "tested_range_c": tested, "uncertainty": uncertainty,
         "grid": {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step},
         "max_linear_interpolation_error_deg": err,
         "two_angle": None if two is None else {

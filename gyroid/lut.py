@@ -51,6 +51,47 @@ def build_table(res: FitResult, pl: Plateaus, t_min: float, t_max: float, t_step
     }
 
 
+def read_posterior_coefficients(path, model, sources) -> np.ndarray:
+    """Coefficient samples (K, 6, n_basis) stored by `gyroid mcmc` with a temperature model; checked against
+    the table's own model and source logs."""
+    import json
+
+    from .errors import InputError
+    from .temperature import TemperatureModel
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    if "coef_samples" not in z:
+        raise InputError(path, None, "no temperature-model posterior here: run gyroid mcmc with --temperature-model")
+    stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
+    if stored != model:
+        raise InputError(path, None, f"the posterior's temperature model ({stored.describe()}) is not the table's "
+                         f"({model.describe()})")
+    if list(z["sources"]) != list(sources):
+        raise InputError(path, None, "the posterior was sampled from other logs")
+    return z["coef_samples"]
+
+
+def _angles(c, rows):
+    from .model import derived, products
+    from .params import Params
+
+    d = derived(products(Params(*(c @ rows.T))))
+    return jnp.stack([d["theta_b_deg"], d["theta_mk_deg"]])
+
+
+def posterior_sigmas(model, coef_samples: np.ndarray, T) -> tuple[np.ndarray, np.ndarray]:
+    """1σ of θ_B(T) and θ_MK(T): half the 16–84 % interval of the posterior coefficient samples."""
+    from ._jax import jax
+
+    rows = jnp.asarray(model.basis(np.asarray(T, dtype=np.float64)))
+    a = np.asarray(jax.jit(jax.vmap(lambda c: _angles(c, rows)))(jnp.asarray(coef_samples)))
+    q16, q84 = np.percentile(a, [16, 84], axis=0)
+    return 0.5 * (q84[0] - q16[0]), 0.5 * (q84[1] - q16[1])
+
+
 def interpolation_error(res: FitResult, table: dict, per_interval: int = 16) -> dict:
     """Maximum |linear interpolation of the table − model| between grid points, for the angle columns [°].
 

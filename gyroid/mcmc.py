@@ -54,10 +54,15 @@ class Posterior:
     samples: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     timings_s: dict = field(default_factory=dict)
+    kind: str = "gauge"          # "gauge": u-coordinates (`U_NAMES`); "coefficients": temperature-model coefficients
+    to_params: object = None     # chain rows (K, ndim) -> parameters at T_ref (K, 6)
+    to_coef: object = None       # chain rows (K, ndim) -> coefficient matrices (K, 6, n_basis), coefficient runs
 
     @property
     def sampled_parameters(self) -> list[str]:
         """The SI parameters that vary in the chain."""
+        if self.kind == "coefficients":
+            return sorted({n.partition("[")[0] for n in self.names}, key=PARAM_NAMES.index)
         return [PARAM_NAMES[U_NAMES.index(n)] for n in self.names]
 
     @property
@@ -136,6 +141,42 @@ def make_log_posterior(pl: Plateaus, fit: FitResult, priors: Params):
     return logp, tuple(U_NAMES[i] for i in sampled), tree, sampled
 
 
+def make_coefficient_log_posterior(pl: Plateaus, fit: FitResult):
+    """Log posterior over the free temperature-model coefficients (scaled as in the fit), flat priors.
+
+    The likelihood is the fit's, penalty rows of a smoothing spline included (they act as its
+    Gaussian smoothness prior). Returns (logp, to_coef, to_params).
+    """
+    from .fit import _coef
+
+    y_ls, scale, fixed_flat, free_index, cov_y = fit._solution
+    tm = fit.temperature_model
+    m = tm.n_basis
+    n_free = len(free_index) // m
+    D2 = tm.penalty()
+    pen = jnp.asarray(np.sqrt(tm.smoothing) * np.kron(np.eye(n_free), D2) if len(D2) else np.zeros((0, len(free_index))))
+    basis = jnp.asarray(tm.basis(pl.temperature_c))
+    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(fit.plateau_cov)))
+    theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
+    mean = jnp.asarray(pl.mean)
+    sc, ff = jnp.asarray(scale), jnp.asarray(fixed_flat)
+    b_ref = jnp.asarray(tm.basis(np.array([tm.t_ref_c]))[0])
+
+    def coef(y):
+        return _coef(y, sc, ff, free_index, m)
+
+    def one(y):
+        r = whitened_residuals(coef(y) @ basis.T, theta, rate, mean, w)
+        q = pen @ y
+        lp = -0.5 * (r @ r + q @ q)
+        return jnp.where(jnp.isfinite(lp), lp, -jnp.inf)
+
+    batched = jax.jit(jax.vmap(one))
+    to_coef = jax.jit(jax.vmap(coef))
+    to_params = jax.jit(jax.vmap(lambda y: coef(y) @ b_ref))
+    return (lambda x: np.asarray(batched(jnp.asarray(x, dtype=jnp.float64)))), to_coef, to_params
+
+
 def initial_walkers(fit: FitResult, tree: Params, sampled, n_walkers: int, rng) -> np.ndarray:
     """Walkers about the least-squares products (jitter 0.1 σ); k drawn from its prior when sampled."""
     u = u_from_theta(fit.params)
@@ -209,8 +250,18 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
     `checkpoint(posterior)` is called every 500 steps (for the resumable store).
     """
     t0 = time.perf_counter()
-    logp, names, tree, sampled = make_log_posterior(pl, fit, priors)
+    kind = "coefficients" if fit.temperature_model is not None and fit.temperature_model.n_basis > 1 else "gauge"
     pinned = pins_gauge(priors)
+    to_coef = None
+    if kind == "coefficients":
+        if any(p.kind not in ("flat", "fixed") for p in priors) or not fit.identifiable:
+            raise InputError("--prior", None, "with a temperature model, pin the gauge with --fix (e.g. k=0.6); "
+                             "the coefficients get flat priors (and a spline its smoothness penalty)")
+        logp, to_coef, to_params = make_coefficient_log_posterior(pl, fit)
+        names, tree = fit.free_names, priors
+    else:
+        logp, names, tree, sampled = make_log_posterior(pl, fit, priors)
+        to_params = jax.jit(jax.vmap(lambda x: theta_from_u(x, tree, sampled)[0]))
     start, x0 = None, None
     if previous is not None:
         if tuple(previous.names) != names or previous.chain.shape[1] != n_walkers:
@@ -221,12 +272,17 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
         if n_walkers < 2 * len(names):
             raise InputError("--walkers", None, f"need at least {2 * len(names)} walkers for {len(names)} "
                              "sampled coordinates")
-        x0 = initial_walkers(fit, tree, sampled, n_walkers, np.random.default_rng(seed))
+        rng = np.random.default_rng(seed)
+        if kind == "coefficients":
+            y_ls, cov_y = fit._solution[0], fit._solution[4]
+            x0 = y_ls + 0.1 * rng.standard_normal((n_walkers, len(y_ls))) @ np.linalg.cholesky(cov_y).T
+        else:
+            x0 = initial_walkers(fit, tree, sampled, n_walkers, rng)
         logp(x0[:2])  # compile now, so that the timing below separates it
     compile_s = time.perf_counter() - t0
 
     def wrap(r):
-        return Posterior(names, r[0], r[1], r[2], r[3], pinned, tree)
+        return Posterior(names, r[0], r[1], r[2], r[3], pinned, tree, kind=kind, to_params=to_params, to_coef=to_coef)
 
     r = run_ensemble(logp, x0, n_steps, seed, start, progress,
                      None if checkpoint is None else (lambda r: checkpoint(wrap(r))))
@@ -236,21 +292,26 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
 
 
 def _quantities(post: Posterior, chain: np.ndarray) -> dict:
-    """Parameters, products and derived quantities of every state in `chain` (S, W, ndim) → name → (S, W)."""
-    sampled = tuple(U_NAMES.index(n) for n in post.names)
+    """Parameters (at T_ref), products and derived quantities of every state in `chain` (S, W, ndim) → name → (S, W)."""
 
     @jax.jit
     @jax.vmap
-    def f(x):
-        p, _ = theta_from_u(x, post.priors, sampled)
+    def f(p):
         q = products(Params(*p))
         d = derived(q)
         return jnp.concatenate([p, jnp.stack(q), jnp.stack([d[n] for n in REPORTED_DERIVED])])
 
     s, w, nd = chain.shape
-    v = np.asarray(f(jnp.asarray(chain.reshape(-1, nd)))).reshape(s, w, -1)
+    params = post.to_params(jnp.asarray(chain.reshape(-1, nd)))
+    v = np.asarray(f(params)).reshape(s, w, -1)
     keys = [*PARAM_NAMES, *PRODUCT_NAMES, *REPORTED_DERIVED]
     return {k: v[:, :, i] for i, k in enumerate(keys)}
+
+
+def coefficient_samples(post: Posterior) -> np.ndarray:
+    """Thinned post-burn-in coefficient matrices (K, 6, n_basis) of a coefficient run (for `gyroid lut`)."""
+    x = post.chain[post.burn:: post.thin]
+    return np.asarray(post.to_coef(jnp.asarray(x.reshape(-1, x.shape[-1]))))
 
 
 def summarize(post: Posterior) -> Posterior:
@@ -324,14 +385,15 @@ def posterior_summary(post: Posterior, fit: FitResult, files, sha256) -> dict:
 
 # --- the resumable store: one .npz, rewritten atomically at every checkpoint ---------------------
 
-def to_npz_bytes(post: Posterior, fingerprint: str) -> bytes:
+def to_npz_bytes(post: Posterior, fingerprint: str, **extra) -> bytes:
+    """The chain store; `extra` arrays (e.g. coefficient samples for `gyroid lut`) are stored beside it."""
     import io
 
     rs = post.random_state
     buf = io.BytesIO()
     np.savez(buf, names=np.array(post.names), chain=post.chain, log_prob=post.log_prob, accepted=post.accepted,
              rs_key=rs[1], rs_pos=rs[2], rs_has_gauss=rs[3], rs_cached=rs[4], fingerprint=fingerprint,
-             priors=np.array([str(p) for p in post.priors]), gauge_pinned=post.gauge_pinned)
+             priors=np.array([str(p) for p in post.priors]), gauge_pinned=post.gauge_pinned, kind=post.kind, **extra)
     return buf.getvalue()
 
 
@@ -347,4 +409,4 @@ def from_npz(path, fingerprint: str) -> Posterior:
     rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
     priors = Params(*(parse_prior(s) for s in z["priors"]))
     return Posterior(tuple(str(n) for n in z["names"]), z["chain"], z["log_prob"], z["accepted"], rs,
-                     bool(z["gauge_pinned"]), priors)
+                     bool(z["gauge_pinned"]), priors, kind=str(z["kind"]))

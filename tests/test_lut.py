@@ -185,3 +185,25 @@ def test_lut_bad_options(tmp_path, thermal_csv, capsys):
     assert "--format" in capsys.readouterr().err
     assert main(["apply-lut", str(thermal_csv), "--lut", str(thermal_csv), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_lut_sigmas_from_a_posterior(tmp_path, paper_device):
+    """`gyroid lut --posterior`: the posterior 1σ of θ_B(T) agree with the delta method (near-linear model)."""
+    from tests.conftest import write_log
+
+    log = write_log(tmp_path / "t.csv", thermal_log(paper_device, plateau_plan(dwell_s=10.0), seed=9))
+    common = [str(log), "--latitude-deg", "50.45", "--fix", "k=0.6", "--temperature-model", "poly:3", "--quiet"]
+    assert main(["mcmc", *common, "--out", str(tmp_path / "post"), "--walkers", "48", "--steps", "2500",
+                 "--no-plots"]) == 0
+    assert main(["lut", *common, "--out", str(tmp_path / "lutP"), "--posterior", str(tmp_path / "post")]) == 0
+    assert main(["lut", *common, "--out", str(tmp_path / "lutD")]) == 0
+    p = json.loads((tmp_path / "lutP" / "lut.json").read_text())
+    d = json.loads((tmp_path / "lutD" / "lut.json").read_text())
+    assert p["metadata"]["uncertainty"].startswith("posterior")
+    ratio = np.array(p["columns"]["theta_b_sigma_deg"]) / np.array(d["columns"]["theta_b_sigma_deg"])
+    assert 0.75 < ratio.min() and ratio.max() < 1.3, ratio
+    np.testing.assert_allclose(p["columns"]["theta_b_deg"], d["columns"]["theta_b_deg"])
+    # a posterior of another temperature model is refused
+    bad = [str(log), "--latitude-deg", "50.45", "--fix", "k=0.6", "--temperature-model", "poly:2", "--quiet"]
+    assert main(["lut", *bad, "--out", str(tmp_path / "lutX"), "--posterior", str(tmp_path / "post")]) == 2
+    assert not (tmp_path / "lutX").exists()
