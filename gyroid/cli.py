@@ -268,9 +268,8 @@ class _Progress:
             print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
 
 
-def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int = 200):
-    """Read the logs, reduce them to plateaus and run the least-squares fit (shared by fit, mcmc, …)."""
-    from .fit import fit_temperature
+def _load(a, say):
+    """Read the logs and reduce them to plateaus (shared by fit, mcmc, lut)."""
     from .io import read_log
     from .plateaus import plateaus
 
@@ -279,6 +278,13 @@ def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int
     pl = plateaus(log, settle_s=a.settle_s)
     say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
         + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
+    return log, pl
+
+
+def _fit(a, say, log, pl, fixed: dict, excess_noise: bool = True, max_steps: int = 200):
+    """The least-squares fit with the chosen temperature model (shared by fit, mcmc, lut)."""
+    from .fit import fit_temperature
+
     selection, degree, *lam = a.temperature_model
     res, scores = fit_temperature(pl, selection, degree, fixed=fixed, latitude_deg=a.latitude_deg,
                                   max_steps=max_steps, excess_noise=excess_noise, source=log.files[0],
@@ -293,7 +299,12 @@ def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int
     if a.latitude_deg is None:
         say("note: no --latitude-deg given, the Earth rate is not included in the rate")
     a._scores = scores
-    return log, pl, res
+    return res
+
+
+def _load_and_fit(a, say, fixed: dict, excess_noise: bool = True, max_steps: int = 200):
+    log, pl = _load(a, say)
+    return log, pl, _fit(a, say, log, pl, fixed, excess_noise, max_steps)
 
 
 def cmd_fit(a) -> int:
@@ -438,13 +449,15 @@ def cmd_lut(a) -> int:
         raise InputError("--format", None, f"{a.format!r}: choose from csv, json, c")
     if not a.t_max > a.t_min:
         raise InputError("--t-max", None, "--t-max must be above --t-min")
-    log, pl, res = _load_and_fit(a, say, dict(a.fix))
     import numpy as np
-
     from . import lut as L
     from .fit import fit_summary
     from .io import csv_text, figure_png, to_json, write_outputs
 
+    log, pl = _load(a, say)
+    if np.all(pl.table_rate_dps == 0):  # logs at rest: the paper's two-angle procedure is all there is
+        return _lut_two_angle(a, say, log, pl)
+    res = _fit(a, say, log, pl, dict(a.fix))
     table = L.build_table(res, pl, a.t_min, a.t_max, a.t_step)
     uncertainty = "delta method through the temperature model"
     if a.posterior:
@@ -453,7 +466,7 @@ def cmd_lut(a) -> int:
             res.temperature_model, coef, table["temperature_c"])
         uncertainty = f"posterior: half the 16-84 % interval of {len(coef)} samples from {a.posterior}"
         say(f"1σ from the posterior in {a.posterior} ({len(coef)} samples)")
-    err = L.interpolation_error(res, table)
+    err = L.interpolation_error(table, L.model_curve(res))
     est = L.temperature_estimates(pl, dict(a.fix), a.latitude_deg, log.files[0])
     tm = res.temperature_model
     deg2 = 4 if tm.kind == "spline" else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
@@ -498,6 +511,65 @@ def cmd_lut(a) -> int:
         print(f"two-angle method (eq. 20) differs from the full model by up to "
               f"{meta['two_angle']['max_abs_difference_from_model_deg_in_tested_range']:.3g} deg")
     return 0 if res.converged else 1
+
+
+def _lut_two_angle(a, say, log, pl) -> int:
+    """`gyroid lut` on logs without table rates: θ_B(T) by the two-angle method (eq. 20) alone."""
+    import datetime
+    from pathlib import Path
+
+    import numpy as np
+
+    from . import lut as L
+    from .constants import earth_rate_dps
+    from .errors import InputError
+    from .io import csv_text, figure_png, to_json, write_outputs
+    from .plots import lut_figure
+
+    sel, degree, *_ = a.temperature_model
+    if sel == "spline":
+        raise InputError("--temperature-model", None, "logs at rest use the two-angle method: give poly:DEGREE")
+    degree = degree or 4
+    omega_e = 0.0 if a.latitude_deg is None else earth_rate_dps(a.latitude_deg)
+    say(f"no table rates in the logs: two-angle method (eq. 20) with degree-{degree} bias models; "
+        "θ_MK and the scale factors are not identifiable at rest")
+    try:
+        table = L.two_angle_table(pl, omega_e, degree, a.t_min, a.t_max, a.t_step)
+    except ValueError as err:
+        raise InputError(log.files[0], None, str(err)) from None
+
+    def curve(T):
+        return {"theta_b_deg": L.two_angle(pl, omega_e, degree, T)["theta_b_deg"]}
+
+    err = L.interpolation_error(table, curve)
+    tested = (float(pl.temperature_c.min()), float(pl.temperature_c.max()))
+    meta = {"device": a.device or Path(log.files[0]).stem,
+            "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
+            "model": {"temperature_model": f"two-angle method (eq. 20), bias polynomials of degree {degree}",
+                      "latitude_deg": a.latitude_deg, "settle_s": a.settle_s},
+            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "gyroid_version": _version(), "tested_range_c": tested,
+            "uncertainty": "delta method through eq. 20 (residual-scaled bias covariance)",
+            "systematic": "at rest, B_y(0) and B_x(45) include the Earth-rate term MK * Omega_E sin(phi), which "
+                          "static data cannot separate (about 1e-3 deg of theta_B for the paper preset at "
+                          "50.45 deg); it is not in the 1-sigma",
+            "grid": {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step},
+            "max_linear_interpolation_error_deg": err}
+    formats = {f.strip() for f in a.format.split(",") if f.strip()}
+    files = {}
+    if "csv" in formats:
+        files["lut.csv"] = csv_text(table)
+    if "json" in formats:
+        files["lut.json"] = to_json({"metadata": meta, "columns": table})
+    if "c" in formats:
+        files["lut.h"] = L.c_header(table, meta, err)
+    files["lut.png"] = figure_png(lut_figure(table, None, None))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    inside = table["extrapolated"] == 0
+    print(f"theta_B(T) (two-angle): {np.nanmin(table['theta_b_deg'][inside]):.4f} .. "
+          f"{np.nanmax(table['theta_b_deg'][inside]):.4f} deg over the tested {tested[0]:.1f} .. {tested[1]:.1f} degC")
+    return 0
 
 
 def cmd_apply_lut(a) -> int:

@@ -92,43 +92,87 @@ def posterior_sigmas(model, coef_samples: np.ndarray, T) -> tuple[np.ndarray, np
     return 0.5 * (q84[0] - q16[0]), 0.5 * (q84[1] - q16[1])
 
 
-def interpolation_error(res: FitResult, table: dict, per_interval: int = 16) -> dict:
-    """Maximum |linear interpolation of the table − model| between grid points, for the angle columns [°].
+def interpolation_error(table: dict, curve, per_interval: int = 16) -> dict:
+    """Maximum |linear interpolation of the table − the curve it tabulates| between grid points [°].
 
-    Computed on `per_interval` points inside every interval, not estimated.
+    `curve(T)` returns {column: values} for the angle columns; evaluated on `per_interval` points
+    inside every interval, so the bound is computed, not estimated.
     """
     T = table["temperature_c"]
     fine = np.linspace(T[0], T[-1], (len(T) - 1) * per_interval + 1)
-    g = on_temperature_grid(res, fine)
-    return {c: float(np.max(np.abs(np.interp(fine, T, table[c]) - g[c][0]))) for c in ("theta_b_deg", "theta_mk_deg")}
+    ref = curve(fine)
+    return {c: float(np.max(np.abs(np.interp(fine, T, table[c]) - v))) for c, v in ref.items()}
+
+
+def model_curve(res: FitResult):
+    """θ_B(T), θ_MK(T) of a fitted temperature model, for `interpolation_error`."""
+    def curve(T):
+        g = on_temperature_grid(res, T)
+        return {"theta_b_deg": g["theta_b_deg"][0], "theta_mk_deg": g["theta_mk_deg"][0]}
+
+    return curve
 
 
 def two_angle(pl: Plateaus, earth_rate_dps: float, degree: int, T) -> dict:
     """The paper's two-angle procedure: θ_B(T) from temperature models of B_x, B_y at θ = 0 and 45° (eq. 20).
 
-    At each of θ = 0, 45° every channel is regressed on a polynomial in T (the bias) plus, when the
+    At each of θ = 0, 45° both channels are regressed on a polynomial in T (the bias) plus, when the
     plateaus include table rates, a polynomial in T times Ω (the scale factor, Earth rate included).
     At rest only, the Earth-rate term stays in the bias (as in the paper's static procedure).
-    Returns {"theta_b_deg": (T,), "biases": {...}}.
+    The 1σ of θ_B(T) is the delta method through eq. 20, with the coefficient covariance scaled by the
+    2×2 residual covariance of the plateau means (so drift and the channel correlation are included).
+    Returns {"theta_b_deg": (T,), "theta_b_sigma_deg": (T,), "biases": {...}}.
     """
     from .temperature import for_temperatures
 
     tm = for_temperatures(pl.temperature_c, degree)
-    out = {}
+    rows = tm.basis(np.asarray(T, dtype=np.float64))
+    out, var = {}, {}
     for th in (0.0, 45.0):
         sel = np.isclose(np.mod(pl.theta_deg, 180.0), th)
-        if sel.sum() < degree + 1:
-            raise ValueError(f"the two-angle method needs plateaus at θ = {th:g}° at {degree + 1} or more temperatures")
+        with_rate = np.ptp(pl.table_rate_dps[sel]) > 0 if sel.any() else False
+        n_coef = tm.n_basis * (2 if with_rate else 1)
+        if sel.sum() < n_coef + 1:
+            raise ValueError(f"the two-angle method needs {n_coef + 1} or more plateaus at θ = {th:g}°")
         Bt = tm.basis(pl.temperature_c[sel])
         rate = pl.table_rate_dps[sel] + earth_rate_dps
-        with_rate = np.ptp(pl.table_rate_dps[sel]) > 0
         A = np.hstack([Bt, Bt * rate[:, None]]) if with_rate else Bt
-        w = np.sqrt(pl.n[sel])
+        w = np.sqrt(pl.n[sel] / pl.n[sel].mean())
+        Aw = A * w[:, None]
+        coef = np.linalg.lstsq(Aw, pl.mean[sel] * w[:, None], rcond=None)[0]         # (n_coef, 2)
+        res = pl.mean[sel] * w[:, None] - Aw @ coef
+        S = res.T @ res / (sel.sum() - n_coef)                                       # residual covariance (2, 2)
+        G = rows @ np.linalg.inv(Aw.T @ Aw)[: tm.n_basis, : tm.n_basis] @ rows.T      # (T, T)
+        g = np.diag(G)
         for c, ch in ((0, "x"), (1, "y")):
-            coef = np.linalg.lstsq(A * w[:, None], pl.mean[sel, c] * w, rcond=None)[0]
-            out[f"b_{ch}_{int(th)}"] = tm.basis(np.asarray(T, dtype=np.float64)) @ coef[: tm.n_basis]
+            out[f"b_{ch}_{int(th)}"] = rows @ coef[: tm.n_basis, c]
+        var[int(th)] = (S, g)
     theta = np.asarray(theta_b_from_biases_deg(out["b_x_0"], out["b_x_45"], out["b_y_0"], out["b_y_45"]))
-    return {"theta_b_deg": theta, "biases": out}
+    # eq. 20: θ = ½ atan(N/D), N = B_x(0) − B_y(0), D = B_y(45) − B_x(45)
+    N, D = out["b_x_0"] - out["b_y_0"], out["b_y_45"] - out["b_x_45"]
+    S0, g0 = var[0]
+    S45, g45 = var[45]
+    var_n = g0 * (S0[0, 0] + S0[1, 1] - 2 * S0[0, 1])
+    var_d = g45 * (S45[0, 0] + S45[1, 1] - 2 * S45[0, 1])
+    sigma = 0.5 * np.sqrt(D**2 * var_n + N**2 * var_d) / (N**2 + D**2) * 180.0 / np.pi
+    return {"theta_b_deg": theta, "theta_b_sigma_deg": sigma, "biases": out}
+
+
+def two_angle_table(pl: Plateaus, earth_rate_dps: float, degree: int, t_min: float, t_max: float,
+                    t_step: float) -> dict:
+    """A table from the two-angle method alone (logs at rest: the scale factors and θ_MK are not identifiable,
+    so those columns are NaN; firmware gets θ_B only)."""
+    n = int(round((t_max - t_min) / t_step)) + 1
+    T = t_min + t_step * np.arange(n)
+    r = two_angle(pl, earth_rate_dps, degree, T)
+    nan = np.full(n, np.nan)
+    lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
+    b = r["biases"]
+    return {"temperature_c": T, "theta_b_deg": r["theta_b_deg"], "theta_b_sigma_deg": r["theta_b_sigma_deg"],
+            "theta_mk_deg": nan, "theta_mk_sigma_deg": nan, "residual_bias_dps": nan, "residual_bias_sigma_dps": nan,
+            "scale_factor_per_dps": nan, "raw_bias_theta0_dps": nan, "bias_x_0": b["b_x_0"], "bias_y_0": b["b_y_0"],
+            "bias_x_45": b["b_x_45"], "bias_y_45": b["b_y_45"],
+            "extrapolated": ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int)}
 
 
 def _cf(v: float) -> str:
@@ -155,7 +199,7 @@ def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut"
         f" * Tested temperatures: {meta['tested_range_c'][0]:g} .. {meta['tested_range_c'][1]:g} degC; rows outside",
         " * are extrapolated (see the _extrapolated table).",
         " * Maximum linear-interpolation error on this grid (computed against the model at 16 points per",
-        f" * interval): theta_b {interp_err['theta_b_deg']:.3g} deg, theta_mk {interp_err['theta_mk_deg']:.3g} deg.",
+        " * interval): " + ", ".join(f"{c.replace('_deg', '')} {v:.3g} deg" for c, v in interp_err.items()) + ".",
         " */",
         f"#ifndef {up}_H",
         f"#define {up}_H",
@@ -169,10 +213,9 @@ def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut"
         f"#define {up}_N {n}",
         f"#define {up}_T_MIN_C ({_cf(T[0])})",
         f"#define {up}_T_STEP_C ({_cf(step)})",
-        f"#define {up}_INTERP_ERR_THETA_B_DEG ({_cf(interp_err['theta_b_deg'])})",
-        f"#define {up}_INTERP_ERR_THETA_MK_DEG ({_cf(interp_err['theta_mk_deg'])})",
+        *(f"#define {up}_INTERP_ERR_{c.upper()} ({_cf(v)})" for c, v in interp_err.items()),
         "",
-        arr("theta_b_deg"), arr("theta_mk_deg"), arr("scale_factor_per_dps"),
+        *(arr(c) for c in ("theta_b_deg", "theta_mk_deg", "scale_factor_per_dps") if np.all(np.isfinite(table[c]))),
         f"static const unsigned char {name}_extrapolated[{up}_N] {up}_UNUSED = {{\n    "
         + ", ".join(str(int(v)) for v in table["extrapolated"]) + "\n};\n",
         "/* Linear interpolation in a table of this grid; clamps outside [T_MIN, T_MAX]. */",

@@ -207,3 +207,23 @@ def test_lut_sigmas_from_a_posterior(tmp_path, paper_device):
     bad = [str(log), "--latitude-deg", "50.45", "--fix", "k=0.6", "--temperature-model", "poly:2", "--quiet"]
     assert main(["lut", *bad, "--out", str(tmp_path / "lutX"), "--posterior", str(tmp_path / "post")]) == 2
     assert not (tmp_path / "lutX").exists()
+
+
+def test_lut_on_a_two_angle_ramp_at_rest(tmp_path, paper_device):
+    """Logs at rest (θ alternating 0/45° on a ramp): the table comes from the two-angle method alone."""
+    from tests.conftest import write_log
+
+    log = write_log(tmp_path / "ramp.csv", ramp_log(paper_device, None, rate_c_per_min=2.0, seed=12))
+    out = tmp_path / "lut"
+    assert main(["lut", str(log), "--out", str(out), "--latitude-deg", "50.45", "--quiet"]) == 0
+    doc = json.loads((out / "lut.json").read_text())
+    c = doc["columns"]
+    T = np.array(c["temperature_c"])
+    tb, _ = truth_angles(paper_device, T)
+    inside = np.array(c["extrapolated"]) == 0
+    assert np.abs(np.array(c["theta_b_deg"])[inside] - tb[inside]).max() < 0.005
+    assert all(v is None for v in c["theta_mk_deg"])  # not identifiable at rest
+    assert "Earth-rate" in doc["metadata"]["systematic"]
+    if shutil.which("gcc"):
+        subprocess.run(["gcc", "-Wall", "-Werror", "-c", "-x", "c", str(out / "lut.h"), "-o", str(tmp_path / "h.o")],
+                       check=True)
