@@ -439,7 +439,6 @@ def cmd_mcmc(a) -> int:
 
 def cmd_lut(a) -> int:
     say = _Progress(a.quiet)
-    import datetime
     from pathlib import Path
 
     from .errors import InputError
@@ -450,13 +449,16 @@ def cmd_lut(a) -> int:
     if not a.t_max > a.t_min:
         raise InputError("--t-max", None, "--t-max must be above --t-min")
     import numpy as np
+
     from . import lut as L
     from .fit import fit_summary
-    from .io import csv_text, figure_png, to_json, write_outputs
+    from .io import figure_png, to_json, write_outputs
+    from .plots import lut_figure
 
     log, pl = _load(a, say)
+    grid = {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step}
     if np.all(pl.table_rate_dps == 0):  # logs at rest: the paper's two-angle procedure is all there is
-        return _lut_two_angle(a, say, log, pl)
+        return _lut_two_angle(a, say, log, pl, formats, grid)
     res = _fit(a, say, log, pl, dict(a.fix))
     table = L.build_table(res, pl, a.t_min, a.t_max, a.t_step)
     uncertainty = "delta method through the temperature model"
@@ -470,60 +472,39 @@ def cmd_lut(a) -> int:
     est = L.temperature_estimates(pl, dict(a.fix), a.latitude_deg, log.files[0])
     tm = res.temperature_model
     deg2 = 4 if tm.kind == "spline" else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
+    inside = table["extrapolated"] == 0
     try:
         two = L.two_angle(pl, res.earth_rate_dps, deg2, table["temperature_c"])["theta_b_deg"]
+        two_doc = {"degree": deg2, "max_abs_difference_from_model_deg_in_tested_range":
+                   float(np.max(np.abs(two - table["theta_b_deg"])[inside])) if inside.any() else None}
     except ValueError as e:
-        two = None
+        two, two_doc = None, None
         say(f"two-angle method skipped: {e}")
-    tested = (float(pl.temperature_c.min()), float(pl.temperature_c.max()))
-    inside = table["extrapolated"] == 0
-    meta = {
-        "device": a.device or Path(log.files[0]).stem,
-        "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
-        "model": {"temperature_model": res.temperature_model.describe(), "fixed": dict(a.fix),
-                  "latitude_deg": a.latitude_deg, "settle_s": a.settle_s, "selection_scores": a._scores},
-        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "gyroid_version": _version(), "tested_range_c": tested, "uncertainty": uncertainty,
-        "grid": {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step},
-        "max_linear_interpolation_error_deg": err,
-        "two_angle": None if two is None else {
-            "degree": deg2,
-            "max_abs_difference_from_model_deg_in_tested_range": float(np.max(np.abs(two - table["theta_b_deg"])[inside]))
-            if inside.any() else None},
-    }
-    files = {}
-    if "csv" in formats:
-        files["lut.csv"] = csv_text(table)
-    if "json" in formats:
-        files["lut.json"] = to_json({"metadata": meta, "columns": table})
-    if "c" in formats:
-        files["lut.h"] = L.c_header(table, meta, err)
-    from .plots import lut_figure
-
-    files["lut.png"] = figure_png(lut_figure(table, est, two))
+    model = {"temperature_model": tm.describe(), "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
+             "settle_s": a.settle_s, "selection_scores": a._scores}
+    meta = L.metadata(log, a.device, model, pl, grid, uncertainty, err, _version(), two_angle=two_doc)
+    files = L.table_files(table, meta, err, formats, figure_png(lut_figure(table, est, two)))
     files["fit.json"] = to_json(fit_summary(res, pl, log.files, log.sha256, a.settle_s))
     write_outputs(a.out, files)
     say(f"wrote {', '.join(files)} to {a.out}")
+    lo, hi = meta["tested_range_c"]
     print(f"theta_B(T): {table['theta_b_deg'][inside].min():.4f} .. {table['theta_b_deg'][inside].max():.4f} deg over "
-          f"the tested {tested[0]:.1f} .. {tested[1]:.1f} degC (max 1 sigma {table['theta_b_sigma_deg'][inside].max():.2g} deg)")
+          f"the tested {lo:.1f} .. {hi:.1f} degC (max 1 sigma {table['theta_b_sigma_deg'][inside].max():.2g} deg)")
     print(f"max linear-interpolation error: theta_b {err['theta_b_deg']:.2g} deg, theta_mk {err['theta_mk_deg']:.2g} deg")
-    if two is not None and meta["two_angle"]["max_abs_difference_from_model_deg_in_tested_range"] is not None:
+    if two_doc and two_doc["max_abs_difference_from_model_deg_in_tested_range"] is not None:
         print(f"two-angle method (eq. 20) differs from the full model by up to "
-              f"{meta['two_angle']['max_abs_difference_from_model_deg_in_tested_range']:.3g} deg")
+              f"{two_doc['max_abs_difference_from_model_deg_in_tested_range']:.3g} deg")
     return 0 if res.converged else 1
 
 
-def _lut_two_angle(a, say, log, pl) -> int:
+def _lut_two_angle(a, say, log, pl, formats, grid) -> int:
     """`gyroid lut` on logs without table rates: θ_B(T) by the two-angle method (eq. 20) alone."""
-    import datetime
-    from pathlib import Path
-
     import numpy as np
 
     from . import lut as L
     from .constants import earth_rate_dps
     from .errors import InputError
-    from .io import csv_text, figure_png, to_json, write_outputs
+    from .io import figure_png, write_outputs
     from .plots import lut_figure
 
     sel, degree, *_ = a.temperature_model
@@ -537,38 +518,21 @@ def _lut_two_angle(a, say, log, pl) -> int:
         table = L.two_angle_table(pl, omega_e, degree, a.t_min, a.t_max, a.t_step)
     except ValueError as err:
         raise InputError(log.files[0], None, str(err)) from None
-
-    def curve(T):
-        return {"theta_b_deg": L.two_angle(pl, omega_e, degree, T)["theta_b_deg"]}
-
-    err = L.interpolation_error(table, curve)
-    tested = (float(pl.temperature_c.min()), float(pl.temperature_c.max()))
-    meta = {"device": a.device or Path(log.files[0]).stem,
-            "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
-            "model": {"temperature_model": f"two-angle method (eq. 20), bias polynomials of degree {degree}",
-                      "latitude_deg": a.latitude_deg, "settle_s": a.settle_s},
-            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "gyroid_version": _version(), "tested_range_c": tested,
-            "uncertainty": "delta method through eq. 20 (residual-scaled bias covariance)",
-            "systematic": "at rest, B_y(0) and B_x(45) include the Earth-rate term MK * Omega_E sin(phi), which "
-                          "static data cannot separate (about 1e-3 deg of theta_B for the paper preset at "
-                          "50.45 deg); it is not in the 1-sigma",
-            "grid": {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step},
-            "max_linear_interpolation_error_deg": err}
-    formats = {f.strip() for f in a.format.split(",") if f.strip()}
-    files = {}
-    if "csv" in formats:
-        files["lut.csv"] = csv_text(table)
-    if "json" in formats:
-        files["lut.json"] = to_json({"metadata": meta, "columns": table})
-    if "c" in formats:
-        files["lut.h"] = L.c_header(table, meta, err)
-    files["lut.png"] = figure_png(lut_figure(table, None, None))
+    err = L.interpolation_error(table, lambda T: {"theta_b_deg": L.two_angle(pl, omega_e, degree, T)["theta_b_deg"]})
+    model = {"temperature_model": f"two-angle method (eq. 20), bias polynomials of degree {degree}",
+             "latitude_deg": a.latitude_deg, "settle_s": a.settle_s}
+    meta = L.metadata(log, a.device, model, pl, grid, "delta method through eq. 20 (residual-scaled bias covariance)",
+                      err, _version(),
+                      systematic="at rest, B_y(0) and B_x(45) include the Earth-rate term MK * Omega_E sin(phi), "
+                                 "which static data cannot separate (about 1e-3 deg of theta_B for the paper preset "
+                                 "at 50.45 deg); it is not in the 1-sigma")
+    files = L.table_files(table, meta, err, formats, figure_png(lut_figure(table, None, None)))
     write_outputs(a.out, files)
     say(f"wrote {', '.join(files)} to {a.out}")
     inside = table["extrapolated"] == 0
+    lo, hi = meta["tested_range_c"]
     print(f"theta_B(T) (two-angle): {np.nanmin(table['theta_b_deg'][inside]):.4f} .. "
-          f"{np.nanmax(table['theta_b_deg'][inside]):.4f} deg over the tested {tested[0]:.1f} .. {tested[1]:.1f} degC")
+          f"{np.nanmax(table['theta_b_deg'][inside]):.4f} deg over the tested {lo:.1f} .. {hi:.1f} degC")
     return 0
 
 

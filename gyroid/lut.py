@@ -175,6 +175,36 @@ def two_angle_table(pl: Plateaus, earth_rate_dps: float, degree: int, t_min: flo
             "extrapolated": ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int)}
 
 
+def metadata(log, device: str | None, model: dict, pl: Plateaus, grid: dict, uncertainty: str,
+             interp_err: dict, version: str, **extra) -> dict:
+    """The ``metadata`` of lut.json: device, source logs and hashes, model, creation time, gyroid version."""
+    import datetime
+    from pathlib import Path
+
+    return {"device": device or Path(log.files[0]).stem,
+            "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
+            "model": model,
+            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "gyroid_version": version,
+            "tested_range_c": (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
+            "uncertainty": uncertainty, "grid": grid, "max_linear_interpolation_error_deg": interp_err, **extra}
+
+
+def table_files(table: dict, meta: dict, interp_err: dict, formats, figure_png_bytes: bytes) -> dict:
+    """The output files of `gyroid lut` for the requested formats (csv, json, c) plus the figure."""
+    from .io import csv_text, to_json
+
+    files = {}
+    if "csv" in formats:
+        files["lut.csv"] = csv_text(table)
+    if "json" in formats:
+        files["lut.json"] = to_json({"metadata": meta, "columns": table})
+    if "c" in formats:
+        files["lut.h"] = c_header(table, meta, interp_err)
+    files["lut.png"] = figure_png_bytes
+    return files
+
+
 def _cf(v: float) -> str:
     """A C float literal (always with a decimal point or an exponent)."""
     t = f"{float(v):.7g}"

@@ -69,7 +69,8 @@ def test_help_is_fast_and_does_not_import_jax():
             "print('jax' in sys.modules, 'pandas' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False False"
-    for args in (["--help"], ["fit", "--help"], ["mcmc", "--help"], ["synth", "turntable", "--help"]):
+    for args in (["--help"], ["fit", "--help"], ["mcmc", "--help"], ["lut", "--help"], ["apply-lut", "--help"],
+                 ["synth", "turntable", "--help"], ["synth", "thermal", "--help"]):
         res = subprocess.run([sys.executable, "-m", "gyroid.cli", *args], capture_output=True, text=True)
         assert res.returncode == 0 and "usage" in res.stdout
     assert "°/s" in subprocess.run([sys.executable, "-m", "gyroid.cli", "fit", "--help"],
