@@ -77,11 +77,14 @@ def main():
     w = np.linalg.inv(np.linalg.cholesky(plateau_covariance(pl, pl.pooled_covariance(), None)))
     import jax.numpy as jnp
 
-    args = (jnp.asarray(scale), jnp.asarray(fixed), jnp.asarray(pl.theta_deg), jnp.asarray(rate), jnp.asarray(pl.mean))
-    F._solve(jnp.asarray(y0), *args, jnp.asarray(w), free_index=fi, max_steps=200)[0].block_until_ready()
+    # the constant temperature model: one basis function, no penalty rows
+    args = (jnp.asarray(scale), jnp.asarray(fixed), jnp.ones((len(pl), 1)), jnp.asarray(pl.theta_deg),
+            jnp.asarray(rate), jnp.asarray(pl.mean), jnp.asarray(w), jnp.zeros((0, len(fi))))
 
     def optx_run():
-        F._solve(jnp.asarray(y0), *args, jnp.asarray(w), free_index=fi, max_steps=200)[0].block_until_ready()
+        F._solve(jnp.asarray(y0), *args, free_index=fi, max_steps=200)[0].block_until_ready()
+
+    optx_run()
 
     s2, c2 = np.sin(np.radians(2 * pl.theta_deg)), np.cos(np.radians(2 * pl.theta_deg))
     deg = np.pi / 180
