@@ -132,6 +132,7 @@ def main():
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--walkers", type=int, default=32)
     ap.add_argument("--sample-rate-hz", type=float, default=100.0)
+    ap.add_argument("--first-seed", type=int, default=10_000, help="seed of the first replicate (then +1 each)")
     a = ap.parse_args()
     n_rep = a.replicates or (8 if a.quick else 200)
     steps = a.steps or (800 if a.quick else 3000)
@@ -158,7 +159,7 @@ def main():
     sd_over_crb = {k: [] for k in QUANTITIES}
     crb = None
     for i in range(n_rep):
-        pl, rep, _ = replicate(device, 10_000 + i, steps, a.walkers, a.sample_rate_hz, lat)
+        pl, rep, _ = replicate(device, a.first_seed + i, steps, a.walkers, a.sample_rate_hz, lat)
         if crb is None:
             crb = cramer_rao(pl, device, lat)
         for k in QUANTITIES:
@@ -212,7 +213,8 @@ def main():
         return f"{100 * np.mean(v):.1f} %"
 
     lines = ["# MCMC calibration study", "",
-             f"{n_rep} replicates of the paper preset at {a.sample_rate_hz:g} Hz; emcee {a.walkers} walkers × "
+             f"{n_rep} replicates of the paper preset at {a.sample_rate_hz:g} Hz (seeds {a.first_seed}.."
+             f"{a.first_seed + n_rep - 1}); emcee {a.walkers} walkers × "
              f"{steps} steps each, k fixed to 0.6 (gauge); {time.perf_counter() - t0:.0f} s in all."
              + (" **Quick mode**: too few replicates for the coverage targets." if a.quick else ""), "",
              "| quantity | 68 % coverage | 95 % coverage | σ_post / σ_LSQ (median) | σ_post / CRB (median) |",
