@@ -136,27 +136,37 @@ def trace_figure(post):
 
 
 def lut_figure(table: dict, estimates: dict | None = None, two_angle: np.ndarray | None = None):
-    """θ_B(T) and θ_MK(T) with 1σ and 3σ bands, the per-temperature estimates, and the two-angle θ_B."""
+    """θ_B(T) and θ_MK(T) (left), and on the right the per-temperature estimates and the two-angle
+    θ_B minus the model, against the model's ±1σ and ±3σ bands (too narrow to see on the left)."""
     plt = _plt()
     T = table["temperature_c"]
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
-    for ax, key, label in ((axes[0], "theta_b", "θ_B"), (axes[1], "theta_mk", "θ_MK")):
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    ext = table["extrapolated"].astype(bool)
+    for row, (key, label) in enumerate((("theta_b", "θ_B"), ("theta_mk", "θ_MK"))):
+        ax, axd = axes[row]
         v, s = table[f"{key}_deg"], table[f"{key}_sigma_deg"]
         ax.plot(T, v, color="C0", label=f"{label}(T), model")
-        ax.fill_between(T, v - 3 * s, v + 3 * s, color="C0", alpha=0.15, label="±3σ")
-        ax.fill_between(T, v - s, v + s, color="C0", alpha=0.3, label="±1σ")
+        axd.fill_between(T, -3 * s, 3 * s, color="C0", alpha=0.15, label="model ±3σ")
+        axd.fill_between(T, -s, s, color="C0", alpha=0.3, label="model ±1σ")
         if estimates is not None and len(estimates["temperature_c"]):
-            ax.errorbar(estimates["temperature_c"], estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"],
-                        fmt="o", ms=4, color="C1", label="per-temperature fit")
+            te = estimates["temperature_c"]
+            ax.errorbar(te, estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"], fmt="o", ms=4, color="C1",
+                        label="per-temperature fit")
+            axd.errorbar(te, estimates[f"{key}_deg"] - np.interp(te, T, v), yerr=estimates[f"{key}_sigma_deg"],
+                         fmt="o", ms=4, color="C1", label="per-temperature fit − model")
         if key == "theta_b" and two_angle is not None:
             ax.plot(T, two_angle, "--", color="C2", label="two-angle method (eq. 20)")
-        ext = table["extrapolated"].astype(bool)
-        if ext.any():
-            ax.fill_between(T, 0, 1, where=ext, transform=ax.get_xaxis_transform(), color="0.85", alpha=0.5,
-                            label="extrapolated")
+            axd.plot(T, two_angle - v, "--", color="C2", label="two-angle − model")
+        for a_ in (ax, axd):
+            if ext.any():
+                a_.fill_between(T, 0, 1, where=ext, transform=a_.get_xaxis_transform(), color="0.85", alpha=0.5,
+                                label="extrapolated")
+            a_.legend(fontsize=7)
         ax.set_ylabel(f"{label} [°]")
-        ax.legend(fontsize=8)
-    axes[1].set_xlabel("temperature [°C]")
+        axd.set_ylabel(f"Δ{label} [°]")
+        axd.axhline(0, color="0.5", lw=0.6)
+    for ax in axes[1]:
+        ax.set_xlabel("temperature [°C]")
     fig.tight_layout()
     return fig
 
