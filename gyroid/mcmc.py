@@ -83,7 +83,7 @@ coordinate, and the density carries the Jacobian Π|∂θ_i/∂u_i| over the sam
 
 def theta_from_u(u, tree: Params, sampled):
     """Parameters (JAX array, `Params` order) and log|Jacobian| from sampled coordinates u."""
-    vals, logj, j = [], 0.0, 0
+    logj, j = 0.0, 0
     full = []
     for i, prior in enumerate(tree):
         if i in sampled:
@@ -100,8 +100,7 @@ def theta_from_u(u, tree: Params, sampled):
     diag = [1.0, 1.0 / k, 1.0 / k, k / a, k / b, k / a]
     for i in sampled:
         logj = logj + jnp.log(jnp.abs(diag[i]))
-    vals = jnp.stack([jnp.asarray(t, dtype=jnp.float64) for t in theta])
-    return vals, logj
+    return jnp.stack([jnp.asarray(t, dtype=jnp.float64) for t in theta]), logj
 
 
 def u_from_theta(p) -> np.ndarray:

@@ -52,16 +52,12 @@ class TemperatureModel(NamedTuple):
         return np.diff(np.eye(self.n_basis), n=2, axis=0)
 
     def basis(self, temperature_c):
-        """(N, n_basis) matrix of b_j(T) (numpy or JAX input; splines numpy only)."""
+        """(N, n_basis) numpy matrix of b_j(T); callers pass it to the jitted code as data."""
+        T = np.asarray(temperature_c, dtype=np.float64)
         if self.kind == "spline":
-            return _bspline_basis(np.asarray(temperature_c, dtype=np.float64), self.t_lo_c, self.t_hi_c, self.degree)
-        tau = (temperature_c - self.t_ref_c) / self.t_scale_c
-        powers = [tau**j for j in range(self.n_basis)]
-        if isinstance(tau, np.ndarray) or np.isscalar(tau):
-            return np.stack(powers, axis=-1)
-        from ._jax import jnp
-
-        return jnp.stack(powers, axis=-1)
+            return _bspline_basis(T, self.t_lo_c, self.t_hi_c, self.degree)
+        tau = (T - self.t_ref_c) / self.t_scale_c
+        return np.stack([tau**j for j in range(self.n_basis)], axis=-1)
 
     def physical(self, coef: np.ndarray) -> np.ndarray:
         """Coefficients per (T − T_ref)^j [unit/°C^j] from those per τ^j (last axis j)."""
