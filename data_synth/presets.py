@@ -25,6 +25,7 @@ class Device:
     site: dict
     plan: dict
     thermal: dict | None = None
+    vibration: dict | None = None
 
 
 def products_from_targets(t: dict) -> dict:
@@ -66,4 +67,5 @@ def load_device(name_or_path: str) -> Device:
     else:
         params = params_from_products(products_from_targets(doc["targets"]), float(doc["gauge"]["k"]))
     return Device(doc.get("name", path.stem), params, dict(doc.get("noise", {})), dict(doc.get("site", {})),
-                  dict(doc.get("plan", {})), doc.get("thermal"))
+                  dict(doc.get("plan", {})), doc.get("thermal"),
+                  doc.get("vibration"))

@@ -79,3 +79,52 @@ def turntable_log(device: Device, seed: int = 0, plan=None, latitude_deg: float 
         z = z + np.cumsum(rng.standard_normal((n, 2)) * q * math.sqrt(1.0 / fs), axis=0)
     return {"time_s": t, "theta_deg": theta, "table_rate_dps": rate, "temperature_c": np.full(n, float(temp)),
             "z_x": z[:, 0], "z_y": z[:, 1]}
+
+
+def theta_mk_deg(p: dict) -> float:
+    """θ_MK of the device: tan 2θ_MK = D_x/D_y (seed eq. 14), in (0°, 45°) for positive gains."""
+    return 0.5 * math.atan2(p["D_x"], p["D_y"]) / DEG
+
+
+def static_log(device: Device, theta_deg: float | None = None, duration_s: float = 600.0,
+               sample_rate_hz: float = 600.0, vibration=(), seed: int = 0, latitude_deg: float | None = None) -> dict:
+    """A static noise record (table at rest, θ fixed; default θ_MK), optionally with vibration segments.
+
+    `vibration`: (g, Hz) conditions, each given an equal share of the record after a quiet first
+    share. The vibration model (``[vibration]`` of the device file) is phenomenological: a common-mode
+    white disturbance of σ = ``sigma_dps_per_g``·g per sample in rate units, entering Y with weight
+    1 + imbalance/2 and X with 1 − imbalance/2 (same sign in output units, so Y − X rejects all but the
+    imbalance), scaled by ``(f/100 Hz)^freq_exponent``.
+    """
+    rng = np.random.default_rng(seed)
+    p = device.params
+    theta = theta_mk_deg(p) if theta_deg is None else float(theta_deg)
+    fs = float(sample_rate_hz)
+    n = int(round(duration_s * fs))
+    lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
+    omega_e = EARTH_RATE_DPS * math.sin(lat * DEG)
+    zx, zy = steady_outputs(p, theta, omega_e)
+    sx, sy = noise_output_units(device)
+    rho = float(device.noise.get("rho", 0.0))
+    cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+    z = np.array([zx, zy]) + rng.multivariate_normal(np.zeros(2), cov, size=n, method="cholesky")
+    q = np.array([device.noise.get("drift_x_per_sqrt_s", 0.0), device.noise.get("drift_y_per_sqrt_s", 0.0)])
+    if np.any(q > 0):
+        z = z + np.cumsum(rng.standard_normal((n, 2)) * q * math.sqrt(1.0 / fs), axis=0)
+    cols = {"time_s": np.arange(n) / fs, "theta_deg": np.full(n, theta), "table_rate_dps": np.zeros(n),
+            "temperature_c": np.full(n, float(device.site.get("temperature_c", 25.0)))}
+    if vibration:
+        vib = device.vibration or {}
+        s_g, imb = float(vib.get("sigma_dps_per_g", 0.0)), float(vib.get("imbalance", 0.0))
+        expo = float(vib.get("freq_exponent", 0.0))
+        mk = 2 * p["k"] * p["D_x"] * p["D_y"] / math.hypot(p["D_x"], p["D_y"]) * DEG
+        edges = np.linspace(0, n, len(vibration) + 2).round().astype(int)
+        g_col, hz_col = np.zeros(n), np.zeros(n)
+        for (g, hz), a, b in zip(vibration, edges[1:-1], edges[2:]):
+            v = rng.standard_normal(b - a) * s_g * g * (hz / 100.0) ** expo * mk
+            z[a:b, 0] += (1 - imb / 2) * v
+            z[a:b, 1] += (1 + imb / 2) * v
+            g_col[a:b], hz_col[a:b] = g, hz
+        cols["vibration_g"], cols["vibration_hz"] = g_col, hz_col
+    cols["z_x"], cols["z_y"] = z[:, 0], z[:, 1]
+    return cols

@@ -77,6 +77,19 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
 
 
+def _vibrations(text: str) -> tuple[tuple[float, float], ...]:
+    out = []
+    for part in text.split(","):
+        g, sep, hz = part.partition("@")
+        try:
+            out.append((float(g), float(hz)))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected G@HZ pairs like 1@100,3@300, got {part!r}") from None
+        if not sep or out[-1][0] <= 0 or out[-1][1] <= 0:
+            raise argparse.ArgumentTypeError(f"expected positive G@HZ pairs like 1@100, got {part!r}")
+    return tuple(out)
+
+
 def _tmodel(text: str):
     from .temperature import parse_temperature_model
 
@@ -246,6 +259,51 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     th.add_argument("--quiet", action="store_true")
     th.set_defaults(func=cmd_synth_thermal)
+    st = ssub.add_parser(
+        "static", help="a static noise record (seed Figs. 5-6)", formatter_class=_Formatter,
+        description="Static record at one wave angle (default θ_MK), table at rest, with the preset's correlated "
+                    "channel noise (σ_x, σ_y, ρ of seed Fig. 5), optional random-walk drift and vibration segments "
+                    "(a common-mode disturbance: the device file's [vibration] table). Columns vibration_g and "
+                    "vibration_hz are added when --vibration is given.",
+    )
+    st.add_argument("--preset", default="paper")
+    st.add_argument("--device", metavar="FILE.toml")
+    st.add_argument("--out", required=True, metavar="LOG.csv")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--duration-s", type=_positive, default=600.0, help="record length [s]")
+    st.add_argument("--sample-rate-hz", type=_positive, default=600.0, help="sampling rate [Hz] (seed Fig. 5: 600)")
+    st.add_argument("--theta-deg", type=float, default=None, help="wave angle [°] (default: the device's θ_MK)")
+    st.add_argument("--vibration", type=_vibrations, default=(), metavar="G@HZ,...",
+                    help="vibration conditions, e.g. 1@100,3@100,1@300,3@300: each gets an equal share of the "
+                         "record after a quiet first share")
+    st.add_argument("--drift", type=_floats, metavar="QX,QY", help="random-walk bias density [output/√s]")
+    st.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
+    st.add_argument("--quiet", action="store_true")
+    st.set_defaults(func=cmd_synth_static)
+
+    nz = sub.add_parser(
+        "noise", help="Allan deviation, IEEE 952 coefficients, PSD and eq. 17 of a static record",
+        formatter_class=_Formatter,
+        description="Noise analysis of a static record (θ and table rate constant) in the four channels X, Y, "
+                    "Y−X and X+Y, in rate units: X = z_x/MK_x, Y = z_y/MK_y, Y−X = (z_y−z_x)/(MK_x+MK_y), "
+                    "X+Y = (z_x+z_y)/(MK_x+MK_y) (X reads −Ω). Overlapping Allan deviation (allantools) with "
+                    "χ² intervals (Greenhall EDF); angle random walk, bias instability and rate random walk by the "
+                    "IEEE Std 952 conventions; inter-channel correlation ρ and σ_{y−x} against seed eq. (17); a "
+                    "Welch PSD. With vibration_g / vibration_hz columns, the σ reduction min(σ_x,σ_y)/σ_{y−x} per "
+                    "vibration condition (seed Fig. 6).",
+        epilog="scale factors (one is needed):\n  --model DIR/fit.json   MK_x, MK_y of the fitted model at the record's θ "
+               "and mean temperature\n  --scale-factors MX,MY  given directly [output/(°/s)]\n\n"
+               "outputs in DIR: noise.json, allan.csv, psd.csv, fig5_channels.png, allan.png, psd.png "
+               "(+ fig6_vibration.png)\n",
+    )
+    nz.add_argument("log", metavar="LOG.csv")
+    nz.add_argument("--out", required=True, metavar="DIR")
+    src = nz.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", metavar="fit.json", help="fit written by gyroid fit (file or its folder)")
+    src.add_argument("--scale-factors", type=_floats, metavar="MX,MY", help="MK_x, MK_y [output/(°/s)]")
+    nz.add_argument("--no-plots", action="store_true")
+    nz.add_argument("--quiet", action="store_true")
+    nz.set_defaults(func=cmd_noise)
     return parser
 
 
@@ -633,6 +691,139 @@ def cmd_synth_turntable(a) -> int:
     return 0
 
 
+def cmd_synth_static(a) -> int:
+    say = _Progress(a.quiet)
+    import dataclasses
+
+    from data_synth.turntable import static_log
+
+    from .io import csv_text, write_atomic
+
+    dev = _device(a)
+    if a.drift:
+        qx, qy = (a.drift * 2)[:2]
+        dev = dataclasses.replace(dev, noise={**dev.noise, "drift_x_per_sqrt_s": qx, "drift_y_per_sqrt_s": qy})
+    cols = static_log(dev, a.theta_deg, a.duration_s, a.sample_rate_hz, a.vibration, a.seed, a.latitude_deg)
+    write_atomic(a.out, csv_text(cols))
+    say(f"wrote {len(cols['time_s'])} rows ({dev.name} device, theta {cols['theta_deg'][0]:.3f} deg, seed {a.seed}) "
+        f"to {a.out}")
+    return 0
+
+
+def _static_record(log, source):
+    """Check a log is one static record with uniform sampling; its sampling rate [Hz]."""
+    import numpy as np
+
+    from .errors import InputError
+
+    for col, what in (("theta_deg", "wave angle"), ("table_rate_dps", "table rate")):
+        v = log[col]
+        bad = np.flatnonzero(np.abs(v - v[0]) > 1e-9)
+        if bad.size:
+            raise InputError(log.files[log.file_index[bad[0]]], int(log.line[bad[0]]),
+                             f"the {what} changes ({v[bad[0]]:g} after {v[0]:g}): noise analysis needs a static record")
+    if len(log) < 64:
+        raise InputError(source, None, f"only {len(log)} samples: noise analysis needs at least 64")
+    t = log["time_s"]
+    dt = np.diff(t)
+    med = float((t[-1] - t[0]) / (len(t) - 1))
+    bad = np.flatnonzero(np.abs(dt - med) > 0.01 * med)
+    if bad.size:
+        i = bad[0] + 1
+        raise InputError(log.files[log.file_index[i]], int(log.line[i]),
+                         f"sampling is not uniform (step {dt[i - 1]:g} s, median {med:g} s): Allan deviation needs it")
+    return 1.0 / med
+
+
+def cmd_noise(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from . import noise as N
+    from .errors import InputError
+    from .io import csv_text, figure_png, read_log, to_json, write_outputs
+
+    log = read_log(a.log, optional=("vibration_g", "vibration_hz"))
+    fs = _static_record(log, a.log)
+    theta, temp = float(log["theta_deg"][0]), float(np.mean(log["temperature_c"]))
+    if a.model:
+        from .io import read_fit
+        from .model import scale_factors
+
+        dev = read_fit(a.model)
+        mk_x, mk_y = (float(v) for v in scale_factors(dev.products(temp), theta))
+        sf_source = f"{dev.source} at theta {theta:g} deg, {temp:.2f} degC"
+    else:
+        if len(a.scale_factors) != 2:
+            raise InputError("--scale-factors", None, "give two values, MK_x,MK_y")
+        mk_x, mk_y = a.scale_factors
+        sf_source = "--scale-factors"
+    if min(mk_x, mk_y) <= 1e-12 * max(abs(mk_x), abs(mk_y), 1e-300):
+        raise InputError(a.log, None, f"at theta = {theta:g} deg the scale factors are MK_x = {mk_x:.3g}, MK_y = {mk_y:.3g}: "
+                                      "a channel without positive rate sensitivity has no rate-unit noise "
+                                      "(keep theta between the electrodes, 0 < theta < 45 deg)")
+    say(f"read {len(log)} samples at {fs:g} Hz; theta {theta:g} deg; MK_x = {mk_x:.6g}, MK_y = {mk_y:.6g} per deg/s")
+    ch = N.rate_channels(log["z_x"], log["z_y"], mk_x, mk_y)
+    vib = "vibration_g" in log.columns and "vibration_hz" in log.columns
+    rows = N.vibration_table(ch, log["vibration_g"], log["vibration_hz"]) if vib else []
+    sel = np.ones(len(log), bool)
+    if vib and (log["vibration_g"] == 0).sum() >= 64:
+        sel = log["vibration_g"] == 0
+    res = N.analyse({c: v[sel] for c, v in ch.items()}, fs)
+    say(f"Allan deviation and PSD of {int(sel.sum())} samples ({'quiet part' if not sel.all() else 'whole record'})")
+    st = res["statistics"]
+    doc = {
+        "record": {"file": log.files[0], "sha256": log.sha256[0], "n_samples": len(log), "n_analysed": int(sel.sum()),
+                   "sample_rate_hz": fs, "duration_s": len(log) / fs, "theta_deg": theta, "temperature_c": temp,
+                   "scale_factors_per_dps": {"x": mk_x, "y": mk_y}, "scale_factor_source": sf_source},
+        "statistics": st,
+        "eq17_note": ("at theta_MK (MK_x = MK_y) Y-X is exactly (Y - X)/2, so eq. 17 with the sample sigma and rho "
+                      "is an identity; its relative error measures how far the record is from theta_MK"),
+        "channels": {c: {"sigma_dps": st["sigma_dps"][c], **r["coefficients"],
+                         "arw_from_psd_dps_per_sqrt_hz": r["psd"]["arw_from_psd_dps_per_sqrt_hz"]}
+                     for c, r in res["channels"].items()},
+        "vibration": rows,
+        "conventions": {"channels": "X = z_x/MK_x (reads -Omega), Y = z_y/MK_y, Y-X = (z_y - z_x)/(MK_x + MK_y), "
+                                    "X+Y = (z_x + z_y)/(MK_x + MK_y)",
+                        "ieee952": "sigma^2 = N^2/tau + (2 ln2/pi) B^2 + K^2 tau/3; N read at tau = 1 s, K at 3 s",
+                        "reduction": "min(sigma_x, sigma_y) / sigma_{y-x}"},
+    }
+    allan_cols = {k: [] for k in ("channel", "tau_s", "adev_dps", "lo_dps", "hi_dps", "edf", "alpha")}
+    for c, r in res["channels"].items():
+        ad = r["allan"]
+        allan_cols["channel"] += [c] * len(ad["tau_s"])
+        for k in ("tau_s", "adev_dps", "lo_dps", "hi_dps", "edf", "alpha"):
+            allan_cols[k] += list(ad[k])
+    first = next(iter(res["channels"].values()))["psd"]
+    psd_cols = {"f_hz": first["f_hz"], **{f"psd_{c}": r["psd"]["psd"] for c, r in res["channels"].items()}}
+    files = {"noise.json": to_json(doc), "allan.csv": csv_text(allan_cols), "psd.csv": csv_text(psd_cols)}
+    if not a.no_plots:
+        from .plots import allan_figure, channels_figure, psd_figure, vibration_figure
+
+        files["fig5_channels.png"] = figure_png(channels_figure(log["time_s"], ch))
+        files["allan.png"] = figure_png(allan_figure(res["channels"]))
+        files["psd.png"] = figure_png(psd_figure(res["channels"]))
+        if rows:
+            files["fig6_vibration.png"] = figure_png(vibration_figure(rows))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"rho = {st['rho']:.4f}; sigma_y-x = {st['sigma_dps']['Y-X']:.6g} deg/s, eq. 17: "
+          f"{st['sigma_y_minus_x_eq17_dps']:.6g}; reduction min(sx, sy)/s_y-x = {st['reduction']:.3f}")
+    print(f"{'channel':8s} {'sigma [deg/s]':>14s} {'ARW [deg/rt-h]':>15s} {'BI [deg/h]':>11s} {'RRW [deg/h/rt-h]':>17s}")
+    for c, d in doc["channels"].items():
+        f = (lambda v: f"{v:.4g}" if v is not None else "-")
+        bi = f"{d['bias_instability_dph']:.4g}" + ("<" if d["bias_instability_note"].startswith("upper") else " ")
+        print(f"{c:8s} {d['sigma_dps']:14.6g} {f(d['arw_deg_per_sqrt_h']):>15s} {bi:>11s} "
+              f"{f(d['rrw_deg_per_h_per_sqrt_h']):>17s}")
+    if any(d["bias_instability_note"].startswith("upper") for d in doc["channels"].values()):
+        print("<: upper bound, the ADEV still falls at the longest tau (record longer to reach the flicker floor)")
+    for r in rows:
+        print(f"vibration {r['vibration_g']:g} g @ {r['vibration_hz']:g} Hz: sigma X {r['sigma_dps']['X']:.4g}, "
+              f"Y {r['sigma_dps']['Y']:.4g}, Y-X {r['sigma_dps']['Y-X']:.4g} deg/s, rho {r['rho']:.3f}, "
+              f"reduction {r['reduction']:.2f}x")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -646,6 +837,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:      # `gyroid … | head`: the reader left; outputs were already written
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -182,8 +182,13 @@ def _scales(p: Params, free_index) -> np.ndarray:
 def _temperature_summary(res: FitResult) -> dict:
     tm = res.temperature_model
     doc = {"kind": tm.kind, "degree": tm.degree, "t_ref_c": tm.t_ref_c, "t_scale_c": tm.t_scale_c,
+           "t_lo_c": tm.t_lo_c, "t_hi_c": tm.t_hi_c, "smoothing": tm.smoothing,
            "description": tm.describe(),
-           "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T"}
+           "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T",
+           # What `gyroid.fitted` reads back: SI parameters p_i(T) = sum_j c_ij b_j(T) in the model's own
+           # basis. Without a pinned gauge they sit at the internal gauge k = 1; products are unaffected.
+           "basis_coefficients": {"names": list(PARAM_NAMES), "matrix": res.coef,
+                                  "gauge": "user" if res.identifiable else "internal k=1 (not physical)"}}
     if tm.degree and res.identifiable:
         se = np.zeros_like(res.coef)
         for n, v in zip(res.free_names, np.sqrt(np.diag(res.cov_free))):
@@ -414,7 +419,8 @@ def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) ->
         "fit": {
             "converged": res.converged, "message": res.message, "solver": "optimistix.Dogleg",
             "solver_steps": res.solver_steps, "noise_iterations": res.n_iterations,
-            "n_samples": res.n_samples, "n_rows": pl.n_rows, "n_plateaus": len(pl),
+            "n_samples": res.n_samples, "n_rows": pl.n_rows,
+            "sample_rate_hz": float(np.median(pl.n / np.maximum(pl.kept_s, 1e-300))), "n_plateaus": len(pl),
             "n_plateaus_dropped": pl.n_dropped_plateaus, "settle_s": settle_s,
             "rms_x": res.rms[0], "rms_y": res.rms[1], "chi2": res.chi2, "dof": res.dof,
             "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,

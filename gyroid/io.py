@@ -13,6 +13,9 @@ column            unit     meaning
 ``z_x``, ``z_y``  output   demodulated channel outputs
 ================  =======  ======================================================================
 
+Static noise records (`gyroid noise`) have the same columns, θ and table rate constant, and may add
+``vibration_g`` [g] and ``vibration_hz`` [Hz] (0 g: no vibration) to label vibration conditions.
+
 Extra columns are allowed and ignored. Every problem found is raised as `InputError` naming the
 file and the 1-based line of the file (the header is line 1).
 """
@@ -42,6 +45,8 @@ LIMITS = {
     "theta_deg": (-720.0, 720.0, "a wave angle beyond ±720°"),
     "table_rate_dps": (-20000.0, 20000.0, "a table rate beyond ±20000 °/s"),
     "temperature_c": (-273.15, 500.0, "a temperature below absolute zero or above 500 °C"),
+    "vibration_g": (0.0, 1000.0, "a vibration amplitude below 0 or above 1000 g"),
+    "vibration_hz": (0.0, 1e6, "a vibration frequency below 0 or above 1 MHz"),
 }
 
 
@@ -159,8 +164,12 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
     return cols
 
 
-def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS) -> Log:
-    """Read, validate and concatenate CSV logs; raise `InputError` on the first problem found."""
+def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> Log:
+    """Read, validate and concatenate CSV logs; raise `InputError` on the first problem found.
+
+    Columns in `optional` are read (and validated) where the first file has them; every further
+    file must then have them too.
+    """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     paths = [Path(p) for p in paths]
@@ -177,7 +186,11 @@ def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS) -> Log:
         text = _decode(path, raw)
         if not text.strip():
             raise InputError(path, 1, "empty file")
-        _header(path, text, required)
+        names = _header(path, text, required)
+        if j == 0:
+            required = tuple(required) + tuple(c for c in optional if c in names)
+        else:
+            _header(path, text, required)
         cols = _parse(path, text, required)
         n = len(next(iter(cols.values())))
         files.append(str(path))
@@ -289,3 +302,25 @@ def read_lut(path) -> dict:
         raise InputError(path, None, "temperature_c must increase, with two or more rows")
     table["metadata"] = doc.get("metadata", {})
     return table
+
+
+def read_fit(path):
+    """A fit written by `gyroid fit` (fit.json, or the folder holding it) as a `gyroid.fitted.FittedDevice`."""
+    from .fitted import from_fit_document
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "fit.json"
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(path, getattr(err, "lineno", None), f"not a JSON fit document ({err})") from None
+    if not isinstance(doc, dict) or "products" not in doc:
+        raise InputError(path, None, "not a gyroid fit.json (no 'products' section)")
+    try:
+        return from_fit_document(doc, str(path))
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(path, None, f"fit.json lacks the temperature model gyroid needs ({err}); "
+                                     "refit with this version of `gyroid fit`") from None

@@ -1,4 +1,5 @@
-"""Figures of a turntable fit (matplotlib, Agg backend): seed Figs. 3–4 and residuals.
+"""Figures (matplotlib, Agg backend): a turntable fit (seed Figs. 3–4, residuals), posteriors, lookup
+tables, and the noise analysis (seed Figs. 5–6, Allan deviation, PSD).
 
 Per-angle estimates: at each wave angle with two or more table rates, z = a + bΩ is fitted by
 least squares to the plateau means, giving MK_x = −b_x, MK_y = b_y and B = a (Ω is the total
@@ -7,11 +8,15 @@ rate, Earth rate included), with their standard errors from the fit's plateau co
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .fit import FitResult
 from .model import biases, scale_factors
-from .plateaus import Plateaus
+
+if TYPE_CHECKING:
+    from .fit import FitResult
+    from .plateaus import Plateaus
 
 
 def _plt():
@@ -182,5 +187,80 @@ def apply_figure(result: dict):
     ax.set_ylabel("bias [°/s]")
     ax.set_title(f"median reduction {np.median(result['reduction']):.0f}×", fontsize=9)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+CHANNEL_COLOURS = {"X": "tab:blue", "Y": "tab:orange", "Y-X": "tab:green", "X+Y": "tab:purple"}
+
+
+def channels_figure(t_s, ch: dict, max_points: int = 4000):
+    """Seed Fig. 5: the four channels against time (block means when the record is long)."""
+    plt = _plt()
+    n = len(t_s)
+    b = max(1, n // max_points)
+    m = (n // b) * b
+    fig, axes = plt.subplots(len(ch), 1, figsize=(8, 1.8 * len(ch)), sharex=True)
+    for ax, (name, v) in zip(axes, ch.items()):
+        ax.plot(t_s[:m].reshape(-1, b).mean(1), v[:m].reshape(-1, b).mean(1), lw=0.6, color=CHANNEL_COLOURS.get(name))
+        ax.set_ylabel(f"{name} [°/s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("channel outputs in rate units" + (f" ({b}-sample means)" if b > 1 else ""))
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def allan_figure(results: dict):
+    """Overlapping Allan deviation of each channel with its χ² interval and the IEEE 952 lines."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for name, r in results.items():
+        ad, c = r["allan"], r["coefficients"]
+        col = CHANNEL_COLOURS.get(name)
+        ax.fill_between(ad["tau_s"], ad["lo_dps"], ad["hi_dps"], color=col, alpha=0.2, lw=0)
+        ax.loglog(ad["tau_s"], ad["adev_dps"], "o-", ms=3, color=col, label=name)
+        if c["arw_dps_per_sqrt_hz"] is not None:
+            ax.loglog(ad["tau_s"], c["arw_dps_per_sqrt_hz"] / np.sqrt(ad["tau_s"]), ":", color=col, lw=0.8)
+        if c["rrw_dps_per_sqrt_s"] is not None:
+            ax.loglog(ad["tau_s"], c["rrw_dps_per_sqrt_s"] * np.sqrt(ad["tau_s"] / 3), "--", color=col, lw=0.8)
+    ax.set_xlabel("averaging time τ [s]")
+    ax.set_ylabel("Allan deviation [°/s]")
+    ax.set_title("overlapping ADEV, 68 % intervals; dotted: ARW line, dashed: RRW line")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def psd_figure(results: dict):
+    """One-sided Welch PSD of each channel."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, r in results.items():
+        ax.loglog(r["psd"]["f_hz"], r["psd"]["psd"], lw=0.7, color=CHANNEL_COLOURS.get(name), label=name)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [(°/s)²/Hz]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def vibration_figure(rows: list[dict]):
+    """Seed Fig. 6: σ of X, Y and Y − X per vibration condition, with the reduction factor."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 4.5))
+    x = np.arange(len(rows))
+    for j, name in enumerate(("X", "Y", "Y-X")):
+        ax.bar(x + (j - 1) * 0.27, [r["sigma_dps"][name] for r in rows], 0.27, label=name, color=CHANNEL_COLOURS[name])
+    for xi, r in zip(x, rows):
+        ax.annotate(f"{r['reduction']:.2f}×", (xi, r["sigma_dps"]["Y-X"]), textcoords="offset points", xytext=(0, 4),
+                    ha="center", fontsize=8)
+    ax.set_xticks(x, [("no vibration" if r["vibration_g"] == 0 else f"{r['vibration_g']:g} g\n{r['vibration_hz']:g} Hz")
+                      for r in rows])
+    ax.set_ylabel("σ [°/s]")
+    ax.set_title("noise under vibration; label: min(σ_X, σ_Y) / σ_{Y−X}")
+    ax.legend()
     fig.tight_layout()
     return fig
