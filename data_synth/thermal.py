@@ -92,3 +92,43 @@ def _log(device, theta, rate, temp, seed, fs, latitude_deg, sensor_noise_c, coun
     measured_t = temp + sensor_noise_c * rng.standard_normal(n)
     return {"time_s": t, "theta_deg": theta, "table_rate_dps": rate, "temperature_c": measured_t,
             "z_x": z[:, 0], "z_y": z[:, 1]}
+
+
+def drifting_log(device: Device, theta_deg: float, duration_s: float, sample_rate_hz: float = 10.0,
+                 temperature_of=None, rate_of=None, q_common: float = 0.0, q_independent: float = 0.0,
+                 seed: int = 0, latitude_deg=None, sensor_noise_c: float = 0.01) -> dict:
+    """A record at a fixed θ whose damping drifts: the Kalman-filter study's truth.
+
+    Parameters follow the ``[thermal]`` laws at T(t) = `temperature_of(t)` (default: the site
+    temperature). On top, every damping term is scaled by 1 + ε(t), ε a random walk of density
+    `q_common` [1/√s], and the bias products D_x d_xx, D_y d_yy, D_x d_xy get independent random walks of
+    density `q_independent` [output/√s] (D_y d_xy follows D_x d_xy in the ratio D_y/D_x). Table rate
+    `rate_of(t)` [°/s] (default at rest). Also returns (``true_*``, ``clean_*``) the drifts, the true
+    temperature and the noise-free outputs; these columns are not part of the log schema.
+    """
+    rng = np.random.default_rng(seed)
+    fs = float(sample_rate_hz)
+    n = int(round(duration_s * fs))
+    t = np.arange(n) / fs
+    temp = np.full(n, float(device.site.get("temperature_c", 25.0))) if temperature_of is None else temperature_of(t)
+    rate = np.zeros(n) if rate_of is None else rate_of(t)
+    lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
+    omega_e = EARTH_RATE_DPS * math.sin(lat * DEG)
+    p = params_at(device, temp)
+    eps = np.cumsum(rng.standard_normal(n)) * q_common / math.sqrt(fs)
+    p = {**p, **{k: p[k] * (1 + eps) for k in ("d_xx", "d_yy", "d_xy")}}
+    zx, zy = steady_outputs(p, theta_deg, rate + omega_e)
+    walk = np.cumsum(rng.standard_normal((n, 3)), axis=0) * q_independent / math.sqrt(fs)
+    s2, c2 = math.sin(2 * theta_deg * DEG), math.cos(2 * theta_deg * DEG)
+    r = p["D_y"] / p["D_x"]
+    zx = zx + c2 * walk[:, 0] + r * s2 * walk[:, 2]
+    zy = zy + s2 * walk[:, 1] + c2 * walk[:, 2]
+    sx, sy = noise_output_units(device)
+    rho = float(device.noise.get("rho", 0.0))
+    cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+    z = np.stack([zx, zy], axis=1)
+    if sx > 0 or sy > 0:
+        z = z + rng.multivariate_normal(np.zeros(2), cov, size=n, method="cholesky")
+    return {"time_s": t, "theta_deg": np.full(n, float(theta_deg)), "table_rate_dps": rate,
+            "temperature_c": temp + sensor_noise_c * rng.standard_normal(n), "z_x": z[:, 0], "z_y": z[:, 1],
+            "true_eps": eps, "true_walk": walk, "true_temperature_c": temp, "clean_z_x": zx, "clean_z_y": zy}

@@ -90,6 +90,28 @@ def _vibrations(text: str) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+def _fix_product(text: str) -> tuple[str, float]:
+    from .model import PRODUCT_NAMES
+
+    name, sep, value = text.partition("=")
+    if not sep or name.strip() not in PRODUCT_NAMES:
+        raise argparse.ArgumentTypeError(f"expected PRODUCT=FACTOR with PRODUCT one of {', '.join(PRODUCT_NAMES)}")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"factor {value!r} is not a number") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"factor must be positive and finite, got {value}")
+    return name.strip(), v
+
+
+def _fraction(text: str) -> float:
+    v = float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
+    return v
+
+
 def _tmodel(text: str):
     from .temperature import parse_temperature_model
 
@@ -304,6 +326,73 @@ def build_parser() -> argparse.ArgumentParser:
     nz.add_argument("--no-plots", action="store_true")
     nz.add_argument("--quiet", action="store_true")
     nz.set_defaults(func=cmd_noise)
+
+    kf = sub.add_parser(
+        "kalman", help="replay a log through the sum-channel Kalman filter (real-time bias correction)",
+        formatter_class=_Formatter,
+        description="Estimate the drift of the bias components (seed eq. 16) from the sum channel X+Y with a Kalman "
+                    "filter (online) and an RTS smoother (offline), and correct the differential channel with them. "
+                    "The state is the deviation of (D_x d_xx, D_y d_yy, D_x d_xy) from the fitted model (a random "
+                    "walk: common fractional damping drift --q-common plus independent drift --q-independent), "
+                    "optionally with linear temperature coefficients (--beta-sd). The sum channel measures one "
+                    "combination of the three; the differential bias is corrected only as far as the drift model "
+                    "correlates the two (rho_sum_diff in the report; see gyroid/kalman.py).",
+        epilog="tuning: --noise DIR/noise.json (from gyroid noise on a static record) sets the measurement noise from "
+               "the X+Y angle random walk and the drift from its rate random walk, split by --common-fraction; "
+               "--q-common / --q-independent override. Without --noise the measurement noise comes from fit.json.\n\n"
+               "outputs in DIR: kalman.csv (per block), kalman.json, kalman.png\n",
+    )
+    kf.add_argument("log", metavar="LOG.csv", help="a record at a fixed wave angle, ideally theta_MK")
+    kf.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    kf.add_argument("--out", required=True, metavar="DIR")
+    kf.add_argument("--noise", metavar="noise.json", help="gyroid noise result for the tuning")
+    kf.add_argument("--q-common", type=_nonneg, metavar="Q", help="common fractional damping drift [1/sqrt(s)]")
+    kf.add_argument("--q-independent", type=_nonneg, metavar="Q", help="independent product drift [output/sqrt(s)]")
+    kf.add_argument("--common-fraction", type=_fraction, default=1.0,
+                    help="share of the sum-channel RRW attributed to common-mode drift (with --noise)")
+    kf.add_argument("--beta-sd", type=_nonneg, default=0.0, help="prior sd of linear temperature coefficients "
+                    "[output/degC] (0: not estimated)")
+    kf.add_argument("--p0-sd", type=_nonneg, default=0.0, help="prior sd of the bias products at the start [output]")
+    kf.add_argument("--block-s", type=_positive, default=1.0, help="filter step: samples are averaged in blocks [s]")
+    kf.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude for the rate error against "
+                    "the table (default: the fit's)")
+    kf.add_argument("--no-plots", action="store_true")
+    kf.add_argument("--quiet", action="store_true")
+    kf.set_defaults(func=cmd_kalman)
+
+    zs = sub.add_parser(
+        "zero-search", help="rehearse the Y-channel zero-bias angle search on a virtual gyro",
+        formatter_class=_Formatter,
+        description="Search the wave angle theta_0 where the Y-channel bias V_y = B_y/MK_y vanishes (seed Fig. 7) on a "
+                    "virtual gyro built from a fit: each measurement sets theta, waits --settle-s (first-order settling, "
+                    "--settle-tau-s), averages --average-s of samples with the fit's channel noise, and reads "
+                    "V_y = mean(z_y)/MK_y - Omega_E sin(phi). Procedures: paper (linear extrapolation through 0 and "
+                    "--h-deg, then bisection of the step from dtheta = V/A_an), secant, brent, newton (from the model's "
+                    "theta_0 with the model's slope). Each stops at measured |V_y| < --tol-dps.",
+        epilog="The virtual device equals the fitted model unless --mismatch scales its products (e.g. "
+               "--mismatch D_x_d_xy=1.02), which rehearses a model that is slightly wrong.\n\n"
+               "outputs in DIR: zero_search.json, zero_search.csv (every measurement), zero_search.png\n",
+    )
+    zs.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    zs.add_argument("--out", required=True, metavar="DIR")
+    zs.add_argument("--procedure", default="all", choices=("all", "paper", "secant", "brent", "newton"))
+    zs.add_argument("--temperature-c", type=float, default=None, help="device temperature (default: the fit's reference)")
+    zs.add_argument("--average-s", type=_positive, default=10.0, help="averaging time per measurement [s]")
+    zs.add_argument("--settle-s", type=_nonneg, default=1.0, help="wait after each change of theta [s]")
+    zs.add_argument("--settle-tau-s", type=_nonneg, default=0.08, help="settling time constant of the virtual gyro [s]")
+    zs.add_argument("--tol-dps", type=_positive, default=0.002, help="stop at measured |V_y| below this [deg/s]")
+    zs.add_argument("--max-measurements", type=int, default=40)
+    zs.add_argument("--h-deg", type=_positive, default=4.5, help="second angle of the paper/secant start, bracket width")
+    zs.add_argument("--a-an", type=_positive, default=None, help="A_an of the paper's step [deg/s per rad] "
+                    "(default 2B/MK_y(0) from the model's harmonic bias, seed eqs. 18-19)")
+    zs.add_argument("--mismatch", type=_fix_product, action="append", default=[], metavar="PRODUCT=FACTOR",
+                    help="scale a product of the virtual device (repeatable; D_y_d_xy follows the constraint)")
+    zs.add_argument("--replicates", type=int, default=1, help="repeat each procedure with seeds seed..seed+N-1")
+    zs.add_argument("--seed", type=int, default=0)
+    zs.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude (default: the fit's)")
+    zs.add_argument("--no-plots", action="store_true")
+    zs.add_argument("--quiet", action="store_true")
+    zs.set_defaults(func=cmd_zero_search)
     return parser
 
 
@@ -822,6 +911,165 @@ def cmd_noise(a) -> int:
               f"Y {r['sigma_dps']['Y']:.4g}, Y-X {r['sigma_dps']['Y-X']:.4g} deg/s, rho {r['rho']:.3f}, "
               f"reduction {r['reduction']:.2f}x")
     return 0
+
+
+def cmd_kalman(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from . import kalman as K
+    from .constants import earth_rate_dps
+    from .errors import InputError
+    from .io import csv_text, figure_png, read_fit, read_log, read_noise, to_json, write_outputs
+    from .model import scale_factors, theta_mk_deg
+
+    log = read_log(a.log)
+    dev = read_fit(a.model)
+    T_mean, th0 = float(np.mean(log["temperature_c"])), float(log["theta_deg"][0])
+    q_mean = dev.products(T_mean)
+    mk_x, mk_y = (float(v) for v in scale_factors(q_mean, th0))
+    if min(mk_x, mk_y) <= 0:
+        raise InputError(a.log, 2, f"theta = {th0:g} deg leaves a channel without rate sensitivity; "
+                                   "the differential mode needs 0 < theta < 45 deg")
+    h_s, _ = K.sensitivities(q_mean, th0)
+    b0 = np.array([q_mean.D_x_d_xx, q_mean.D_y_d_yy, q_mean.D_x_d_xy])
+    nz = dev.noise
+    r_sum = nz["sigma_x"] ** 2 + nz["sigma_y"] ** 2 + 2 * nz["rho"] * nz["sigma_x"] * nz["sigma_y"]
+    q_c, q_i, source = a.q_common, a.q_independent, "command line"
+    if a.noise:
+        doc = read_noise(a.noise)
+        try:
+            r_sum, qc_n, qi_n = K.tuning_from_noise(doc, mk_x + mk_y, a.common_fraction, b0, h_s)
+        except (ValueError, KeyError, TypeError) as err:
+            raise InputError(a.noise, None, f"incomplete gyroid noise.json ({err})") from None
+        q_c = qc_n if q_c is None else q_c
+        q_i = qi_n if q_i is None else q_i
+        source = f"{a.noise} (X+Y ARW and RRW, common fraction {a.common_fraction:g})"
+    if q_c is None and q_i is None:
+        raise InputError("<command line>", None, "no drift model: give --q-common and/or --q-independent, "
+                                                 "or --noise noise.json with a rate random walk of X+Y")
+    tun = K.Tuning(r_sum, q_c or 0.0, q_i or 0.0, a.beta_sd, a.p0_sd)
+    try:
+        res = K.estimate(dev, log["time_s"], log["theta_deg"], log["temperature_c"], log["z_x"], log["z_y"], tun, a.block_s)
+    except ValueError as err:
+        raise InputError(a.log, None, str(err)) from None
+    say(f"filtered and smoothed {len(res['time_s'])} blocks of {a.block_s:g} s")
+    omega_e = dev.earth_rate_dps if a.latitude_deg is None else earth_rate_dps(a.latitude_deg)
+    blk, _ = K.block_means(log["time_s"], {"r": log["table_rate_dps"]}, a.block_s)
+    truth = blk["r"] + omega_e
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    errs = {k: rms(res[f"rate_{k}_dps"] - truth) for k in ("uncorrected", "filter", "smoother")}
+    th_mk = float(theta_mk_deg(q_mean))
+    summary = {
+        "record": {"file": log.files[0], "sha256": log.sha256[0], "n_samples": len(log), "blocks": len(res["time_s"]),
+                   "block_s": a.block_s, "theta_deg": th0, "theta_mk_deg": th_mk, "temperature_c_mean": T_mean},
+        "model": dev.source,
+        "tuning": {**tun._asdict(), "source": source, "state": res["state_names"]},
+        "observability": {
+            "rho_sum_diff": res["rho_sum_diff"], "removable_fraction": res["rho_sum_diff"] ** 2,
+            "note": "the sum channel measures one combination of the bias products; the differential bias is corrected "
+                    "only through the drift correlation rho_sum_diff the model assumes",
+        },
+        "rate_error_rms_dps": errs,
+        "rate_error_note": "RMS of the rate estimate minus (table rate + Earth rate), noise included",
+        "final_state": dict(zip(res["state_names"], res["x_filt"][-1])),
+        "final_state_sd": dict(zip(res["state_names"], res["x_filt_sd"][-1])),
+        "log_likelihood": res["log_likelihood"],
+    }
+    if abs(th0 - th_mk) > 0.5:
+        summary["warning"] = (f"theta = {th0:g} deg is {th0 - th_mk:+.2f} deg from theta_MK = {th_mk:.3f} deg: the sum "
+                              "channel carries rate leakage (MK_y - MK_x) Omega, removed with the differential estimate")
+        say("warning: " + summary["warning"])
+    cols = {"time_s": res["time_s"], "theta_deg": res["theta_deg"], "temperature_c": res["temperature_c"],
+            "sum_residual": res["sum_residual"],
+            **{f"x_{n}": res["x_filt"][:, i] for i, n in enumerate(res["state_names"])},
+            **{f"sd_{n}": res["x_filt_sd"][:, i] for i, n in enumerate(res["state_names"])},
+            **{k: res[k] for k in ("rate_uncorrected_dps", "rate_filter_dps", "rate_smoother_dps", "correction_filter_dps",
+                                   "correction_filter_sd_dps", "correction_smoother_dps", "correction_smoother_sd_dps")},
+            "table_rate_dps": blk["r"]}
+    files = {"kalman.csv": csv_text(cols), "kalman.json": to_json(summary)}
+    if not a.no_plots:
+        from .plots import kalman_figure
+
+        files["kalman.png"] = figure_png(kalman_figure(res, truth))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"rho_sum_diff = {res['rho_sum_diff']:+.3f} (removable fraction of the differential drift "
+          f"{res['rho_sum_diff'] ** 2:.3f}); rate error RMS [deg/s]: uncorrected {errs['uncorrected']:.4g}, "
+          f"filter {errs['filter']:.4g}, smoother {errs['smoother']:.4g}")
+    return 0
+
+
+def cmd_zero_search(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from . import zerosearch as Z
+    from .constants import earth_rate_dps
+    from .errors import InputError
+    from .io import csv_text, figure_png, read_fit, to_json, write_outputs
+
+    dev = read_fit(a.model)
+    if a.max_measurements < 3 or a.replicates < 1:
+        raise InputError("<command line>", None, "--max-measurements must be >= 3 and --replicates >= 1")
+    T = dev.temperature_model.t_ref_c if a.temperature_c is None else a.temperature_c
+    q_model = dev.products(T)
+    q_model = type(q_model)(*(float(v) for v in q_model))
+    factors = dict(a.mismatch)
+    if "D_y_d_xy" in factors:
+        raise InputError("--mismatch", None, "D_y_d_xy follows from the constraint D_y d_xy = D_x d_xy k_D_y/k_D_x "
+                                             "(physics.md §5): scale D_x_d_xy or the k_D_* instead")
+    q_dev = q_model._replace(**{n: getattr(q_model, n) * f for n, f in factors.items()})
+    q_dev = q_dev._replace(D_y_d_xy=q_dev.D_x_d_xy * q_dev.k_D_y / q_dev.k_D_x)
+    nz = dev.noise
+    if not all(k in nz for k in ("sigma_x", "sigma_y", "rho")) or not dev.sample_rate_hz:
+        raise InputError(dev.source, None, "fit.json has no per-sample noise and sample rate; refit with this gyroid")
+    sx, sy, rho = nz["sigma_x"], nz["sigma_y"], nz["rho"]
+    cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+    we = dev.earth_rate_dps if a.latitude_deg is None else earth_rate_dps(a.latitude_deg)
+    if not (dev.t_range_c[0] - 1e-9 <= T <= dev.t_range_c[1] + 1e-9):
+        say(f"warning: {T:g} degC is outside the fitted range {dev.t_range_c[0]:g}..{dev.t_range_c[1]:g} degC")
+    procs = Z.PROCEDURES if a.procedure == "all" else (a.procedure,)
+    runs = {p: [] for p in procs}
+    for p in procs:
+        for i in range(a.replicates):
+            gyro = Z.VirtualGyro(q_dev, dev.sample_rate_hz, cov, we, a.settle_tau_s, seed=a.seed + i)
+            runs[p].append(Z.search(p, gyro, q_model, we, a.settle_s, a.average_s, a.tol_dps, a.max_measurements,
+                                    a.h_deg, a.a_an))
+        say(f"{p}: {len(runs[p])} search(es)")
+    summary = {p: {"n_measurements_median": float(np.median([r.n_measurements for r in rs])),
+                   "n_measurements_max": int(max(r.n_measurements for r in rs)),
+                   "test_time_s_median": float(np.median([r.test_time_s for r in rs])),
+                   "abs_v_true_median_dps": float(np.median([abs(r.final_v_true_dps) for r in rs])),
+                   "abs_v_true_max_dps": float(max(abs(r.final_v_true_dps) for r in rs)),
+                   "converged_fraction": float(np.mean([r.converged for r in rs]))} for p, rs in runs.items()}
+    doc = {"model": dev.source, "temperature_c": T, "theta0_model_deg": Z.model_zero_deg(q_model),
+           "theta0_device_deg": Z.model_zero_deg(q_dev), "a_an_dps_per_rad": a.a_an or Z.antinode_slope(q_model),
+           "v_y_at_0_dps": Z._y_bias(q_dev, 0.0)[0] / Z._y_bias(q_dev, 0.0)[1],
+           "settings": {k: getattr(a, k) for k in ("average_s", "settle_s", "settle_tau_s", "tol_dps", "max_measurements",
+                                                   "h_deg", "seed", "replicates")},
+           "mismatch": dict(a.mismatch), "summary": summary,
+           "searches": {p: [r.as_dict() for r in rs] for p, rs in runs.items()}}
+    rows = {k: [] for k in ("procedure", "replicate", "step", "theta_deg", "v_measured_dps", "v_true_dps")}
+    for p, rs in runs.items():
+        for i, r in enumerate(rs):
+            for j, (t, m, v) in enumerate(zip(r.thetas_deg, r.v_measured_dps, r.v_true_dps)):
+                for k, x in zip(rows, (p, i, j + 1, t, m, v)):
+                    rows[k].append(x)
+    files = {"zero_search.json": to_json(doc), "zero_search.csv": csv_text(rows)}
+    if not a.no_plots:
+        from .plots import zero_search_figure
+
+        files["zero_search.png"] = figure_png(zero_search_figure({p: rs[0] for p, rs in runs.items()}, a.tol_dps))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"theta_0: model {doc['theta0_model_deg']:.4f} deg, virtual device {doc['theta0_device_deg']:.4f} deg; "
+          f"V_y(0) = {doc['v_y_at_0_dps']:.4g} deg/s")
+    print(f"{'procedure':10s} {'measurements':>12s} {'max':>4s} {'test time [s]':>13s} {'|V_y| true [deg/s]':>19s} {'reached':>8s}")
+    for p, s_ in summary.items():
+        print(f"{p:10s} {s_['n_measurements_median']:12.1f} {s_['n_measurements_max']:4d} {s_['test_time_s_median']:13.1f} "
+              f"{s_['abs_v_true_median_dps']:19.3g} {s_['converged_fraction']:8.0%}")
+    return 0 if all(s_["converged_fraction"] == 1.0 for s_ in summary.values()) else 1
 
 
 def main(argv=None) -> int:

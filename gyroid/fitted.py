@@ -49,6 +49,18 @@ class FittedDevice:
         return Products(k * d_x * DEG, k * d_y * DEG, d_x * d_xx, d_y * d_yy, d_x * d_xy, d_y * d_xy)
 
 
+def constant_device(params_si, noise: dict | None = None, earth_rate_dps: float = 0.0,
+                    sample_rate_hz: float | None = None, t_ref_c: float = 25.0, source: str = "<params>") -> FittedDevice:
+    """A device with parameters constant in temperature (SI, in `Params` order or a dict of its names)."""
+    from .params import PARAM_NAMES
+
+    if isinstance(params_si, dict):
+        params_si = [params_si[n] for n in PARAM_NAMES]
+    tm = TemperatureModel("poly", 0, t_ref_c, 1.0, t_ref_c, t_ref_c + 1.0, 0.0)
+    return FittedDevice(source, tm, np.asarray(params_si, np.float64).reshape(6, 1), dict(noise or {}), None,
+                        float(earth_rate_dps), sample_rate_hz, (t_ref_c, t_ref_c))
+
+
 def from_fit_document(doc: dict, source: str) -> FittedDevice:
     """Build a `FittedDevice` from a parsed fit.json; KeyError/ValueError name what is missing."""
     tm_doc = doc["temperature_model"]

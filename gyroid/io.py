@@ -324,3 +324,19 @@ def read_fit(path):
     except (KeyError, TypeError, ValueError) as err:
         raise InputError(path, None, f"fit.json lacks the temperature model gyroid needs ({err}); "
                                      "refit with this version of `gyroid fit`") from None
+
+
+def read_noise(path) -> dict:
+    """A result written by `gyroid noise` (noise.json, or its folder), as a dict."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "noise.json"
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(path, getattr(err, "lineno", None), f"not a JSON noise document ({err})") from None
+    if not isinstance(doc, dict) or "X+Y" not in doc.get("channels", {}) or "record" not in doc:
+        raise InputError(path, None, "not a gyroid noise.json (needs channels.X+Y and record)")
+    return doc

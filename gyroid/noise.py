@@ -18,12 +18,15 @@ local log-log slope μ of the ADEV curve, α = −2μ − 1 rounded to an intege
 
 Coefficients by the IEEE Std 952-1997 (Annex C) conventions, σ²(τ) = N²/τ + (2 ln 2/π) B² + K²τ/3:
 - angle random walk N [°/√s, reported also in °/√h = 60 °/√s]: the −½-slope line read at τ = 1 s,
-  fitted to the τ (of 8 samples or more) whose local slope is within ±0.15 of −½;
+  fitted to the τ whose local slope is within ±0.15 of −½;
 - bias instability B [°/s, °/h]: the minimum of the ADEV curve divided by √(2 ln 2/π) = 0.664,
   flagged as a bound when the minimum lies at the last τ (the flat region was not reached);
-- rate random walk K [°/s/√s, °/h/√h]: the +½-slope line read at τ = 3 s.
+- rate random walk K [°/s/√s, °/h/√h]: the +½-slope line read at τ = 3 s (τ of 8 samples or more).
 Each line is a weighted fit of log σ (weights: the EDF) over the τ with that slope; a coefficient
-whose slope region is absent is reported as null with the reason.
+whose slope region is absent is reported as null with the reason. Beside these readings,
+`power_law_fit` fits σ²(τ) = N²/τ + (2 ln 2/π) B² + K²τ/3 to the whole curve by non-negative weighted
+least squares (weights EDF/(2σ⁴), the variance of an AVAR estimate); it needs no clean slope region,
+so short records still give a K (the filter tuning of `gyroid kalman` falls back on it).
 PSD: one-sided Welch estimate in (°/s)²/Hz (scipy.signal.welch, Hann windows); for white noise its
 level is 2N².
 """
@@ -35,7 +38,7 @@ import math
 import numpy as np
 
 CHANNELS = ("X", "Y", "Y-X", "X+Y")
-MIN_M = 8   # line fits use τ ≥ 8 samples: at shorter τ the sampled RRW deviates (σ² ∝ 1 + 1/(2m²))
+MIN_M = 8   # the RRW line uses τ ≥ 8 samples: at shorter τ the sampled RRW deviates (σ² ∝ 1 + 1/(2m²))
 BI_FACTOR = math.sqrt(2 * math.log(2) / math.pi)   # 0.6643: σ_min = BI_FACTOR · B (IEEE 952 flicker floor)
 
 
@@ -97,7 +100,9 @@ def _local_slope(taus, dev):
 
 def _line(ad: dict, slope: float, tau_read: float, tol: float = 0.15):
     """Coefficient c of σ = c·(τ/τ_read)^slope fitted where the local slope is within `tol` of `slope`."""
-    sel = (np.abs(ad["slope"] - slope) <= tol) & (ad["tau_s"] * ad["fs_hz"] >= MIN_M)
+    sel = np.abs(ad["slope"] - slope) <= tol
+    if slope > 0:
+        sel &= ad["tau_s"] * ad["fs_hz"] >= MIN_M
     if not sel.any():
         return None, f"no part of the ADEV curve has slope {slope:+.1f} (±{tol})"
     t, d, w = ad["tau_s"][sel], ad["adev_dps"][sel], ad["edf"][sel]
@@ -120,7 +125,20 @@ def ieee952(ad: dict) -> dict:
                                   if at_end else "minimum of the ADEV / 0.664"),
         "rrw_dps_per_sqrt_s": k, "rrw_deg_per_h_per_sqrt_h": None if k is None else k * 3600.0 * 60.0,
         "rrw_note": k_note,
+        "power_law_fit": power_law_fit(ad),
     }
+
+
+def power_law_fit(ad: dict) -> dict:
+    """N, B, K of σ²(τ) = N²/τ + (2 ln 2/π)B² + K²τ/3 over all τ by weighted NNLS (module docstring)."""
+    from scipy.optimize import nnls
+
+    tau, var = ad["tau_s"], ad["adev_dps"] ** 2
+    w = np.sqrt(ad["edf"] / 2.0) / var
+    A = np.stack([1.0 / tau, np.full_like(tau, BI_FACTOR**2), tau / 3.0], axis=1) * w[:, None]
+    coef, _ = nnls(A, var * w)
+    n, b, k = np.sqrt(coef)
+    return {"arw_dps_per_sqrt_hz": float(n), "bias_instability_dps": float(b), "rrw_dps_per_sqrt_s": float(k)}
 
 
 def psd(y: np.ndarray, fs: float, nperseg: int = 16384) -> dict:

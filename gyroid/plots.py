@@ -264,3 +264,51 @@ def vibration_figure(rows: list[dict]):
     ax.legend()
     fig.tight_layout()
     return fig
+
+
+def kalman_figure(res: dict, truth_dps):
+    """Rate error of the differential channel, uncorrected and corrected, with the correction's 2σ band."""
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    t = res["time_s"]
+    w = max(1, len(t) // 100)
+    run = lambda v: np.convolve(v, np.ones(w) / w, mode="same")  # noqa: E731
+    for key, col, label in (("uncorrected", "0.5", "uncorrected"), ("filter", "tab:blue", "Kalman filter (online)"),
+                            ("smoother", "tab:green", "RTS smoother (offline)")):
+        e = res[f"rate_{key}_dps"] - truth_dps
+        ax1.plot(t, e, lw=0.3, color=col, alpha=0.25)
+        ax1.plot(t, run(e), lw=1.2, color=col, label=f"{label}, {w}-block mean")
+    ax1.set_ylabel("rate error [°/s]")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    c, sd = res["correction_filter_dps"], res["correction_filter_sd_dps"]
+    ax2.fill_between(t, c - 2 * sd, c + 2 * sd, color="tab:blue", alpha=0.2, lw=0)
+    ax2.plot(t, c, lw=0.8, color="tab:blue", label="filter correction ± 2σ")
+    ax2.plot(t, res["correction_smoother_dps"], lw=0.8, color="tab:green", label="smoother correction")
+    ax2.set_ylabel("differential bias correction [°/s]")
+    ax2.set_xlabel("time [s]")
+    ax2.legend(fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def zero_search_figure(searches: dict, tol_dps: float):
+    """|V_y| measured (and true) against the measurement count, one line per procedure (seed Fig. 7's search)."""
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for name, r in searches.items():
+        n = np.arange(1, r.n_measurements + 1)
+        line, = ax1.semilogy(n, np.abs(r.v_measured_dps), "o-", ms=4, label=name)
+        ax1.semilogy(n, np.abs(r.v_true_dps), "x:", color=line.get_color(), ms=4)
+        ax2.plot(n, r.thetas_deg, "o-", ms=4, color=line.get_color(), label=name)
+    ax1.axhline(tol_dps, color="k", lw=0.8, ls="--", label=f"tolerance {tol_dps:g} °/s")
+    ax1.set_xlabel("measurement")
+    ax1.set_ylabel("|V_y| [°/s]  (o measured, x true)")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3, which="both")
+    ax2.set_xlabel("measurement")
+    ax2.set_ylabel("wave angle θ [°]")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -49,3 +49,14 @@ def true_products(paper_device):
 
 def rng(seed=0):
     return np.random.default_rng(seed)
+
+
+@pytest.fixture(scope="session")
+def paper_fit_dir(tmp_path_factory, paper_device):
+    """A `gyroid fit` of a 100 Hz paper-preset turntable log (Earth rate at 50.45°), for the commands reading fit.json."""
+    from gyroid.cli import main
+
+    d = tmp_path_factory.mktemp("paperfit")
+    log = write_log(d / "tt.csv", turntable_log(paper_device, seed=21, sample_rate_hz=100.0))
+    assert main(["fit", str(log), "--out", str(d / "fit"), "--latitude-deg", "50.45", "--no-plots", "--quiet"]) == 0
+    return d / "fit"

@@ -28,3 +28,13 @@ def test_mcmc_calibration_quick(tmp_path):
 def test_thermal_lut_quick(tmp_path):
     text = run_study("thermal_lut.py", tmp_path, "--quick")
     assert "θ following the LUT" in text and (tmp_path / "residual_bias.png").exists()
+
+
+def test_kalman_bias_quick(tmp_path):
+    text = run_study("kalman_bias.py", tmp_path, "--quick")
+    assert "| common |" in text and "| independent |" in text and (tmp_path / "kalman_bias.png").exists()
+
+
+def test_zero_search_quick(tmp_path):
+    text = run_study("zero_search.py", tmp_path, "--quick")
+    assert "| paper |" in text and "newton (thermal)" in text and (tmp_path / "zero_search.png").exists()
