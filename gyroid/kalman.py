@@ -48,6 +48,9 @@ from ._jax import jax, jnp
 from .constants import DEG
 
 
+PINV_RTOL = 1e-10   # relative eigenvalue cut-off of the smoother's pseudo-inverse
+
+
 class Filtered(NamedTuple):
     x_filt: jnp.ndarray    # (T, n) E[x_k | y_0..y_k]
     P_filt: jnp.ndarray    # (T, n, n)
@@ -91,7 +94,9 @@ def rts_smoother(f: Filtered, F):
     def step(carry, inp):
         xs, Ps = carry
         xf, Pf, xp_next, Pp_next = inp
-        G = Pf @ F.T @ jnp.linalg.pinv(Pp_next, hermitian=True)   # P_f Fᵀ P_pred⁺ (P_pred may be singular)
+        # G = P_f Fᵀ P_pred⁺. P_pred is singular when Q is (common-mode drift only, zero prior): the
+        # pseudo-inverse must drop the round-off eigenvalues, hence the explicit relative cut-off.
+        G = Pf @ F.T @ jnp.linalg.pinv(Pp_next, rtol=PINV_RTOL, hermitian=True)
         x = xf + G @ (xs - xp_next)
         P = Pf + G @ (Ps - Pp_next) @ G.T
         P = 0.5 * (P + P.T)

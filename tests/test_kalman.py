@@ -186,3 +186,24 @@ def test_kalman_cli(tmp_path, paper_device, paper_fit_dir, capsys):
     code = main(["kalman", str(log), "--model", str(paper_fit_dir), "--out", str(tmp_path / "kf3")])
     err = capsys.readouterr().err
     assert code == 2 and "no drift model" in err and len(err.strip().splitlines()) == 1
+
+
+def test_rank_deficient_drift_equals_the_scalar_problem(true_products):
+    """Common-mode drift only (Q = q² b₀b₀ᵀ, zero prior): the 3-state filter/smoother equal the 1-state ε model."""
+    q = model.Products(**true_products)
+    b0 = np.array([q.D_x_d_xx, q.D_y_d_yy, q.D_x_d_xy])
+    h_s, h_d = K.sensitivities(q, float(model.theta_mk_deg(q)))
+    rng = np.random.default_rng(7)
+    T, qc, r = 3000, 2e-5, 1e-6
+    eps = np.cumsum(rng.standard_normal(T)) * qc
+    y = (h_s @ b0) * eps + np.sqrt(r) * rng.standard_normal(T)
+    R = np.full((T, 1, 1), r)
+    f3 = K.kalman_filter(y[:, None], np.tile(h_s, (T, 1, 1)), R, np.eye(3), K.process_noise(b0, qc, 0.0, 1.0),
+                         np.zeros(3), np.zeros((3, 3)))
+    s3, _ = K.rts_smoother(f3, np.eye(3))
+    # scalar: ε_0 = 0 (zero prior, as b_0 = 0 above), ε_k = ε_{k−1} + w, w ~ N(0, qc²); y = (H_s b0) ε + v
+    f1 = K.kalman_filter(y[:, None], np.full((T, 1, 1), h_s @ b0), R, np.eye(1), np.eye(1) * qc**2,
+                         np.zeros(1), np.zeros((1, 1)))
+    s1, _ = K.rts_smoother(f1, np.eye(1))
+    np.testing.assert_allclose(np.asarray(f3.x_filt) @ h_d, np.asarray(f1.x_filt[:, 0]) * (h_d @ b0), rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(s3) @ h_d, np.asarray(s1[:, 0]) * (h_d @ b0), rtol=1e-6, atol=1e-12)
