@@ -156,3 +156,18 @@ def test_noise_cli_needs_scale_factors(tmp_path, static_file, capsys):
     with pytest.raises(SystemExit) as e:
         main(["noise", str(static_file), "--out", str(tmp_path / "o")])
     assert e.value.code == 2
+
+
+def test_rate_unit_channels_follow_the_sign_convention(paper_device):
+    """X = z_x/MK_x reads −Ω, Y reads +Ω; Y−X reads Ω and X+Y none of it at θ_MK (seed eqs. 12, 15, 16)."""
+    from data_synth.turntable import steady_outputs
+
+    p = paper_device.params
+    th = theta_mk_deg(p)
+    mk = _mk(p, th)
+    at = lambda w: noise.rate_channels(*steady_outputs(p, th, w), *mk)  # noqa: E731
+    c0, c1 = at(0.0), at(10.0)
+    assert float(c1["X"] - c0["X"]) == pytest.approx(-10.0, rel=1e-12)
+    assert float(c1["Y"] - c0["Y"]) == pytest.approx(10.0, rel=1e-12)
+    assert float(c1["Y-X"] - c0["Y-X"]) == pytest.approx(10.0, rel=1e-12)
+    assert float(c1["X+Y"] - c0["X+Y"]) == pytest.approx(0.0, abs=1e-12)
