@@ -877,10 +877,11 @@ def cmd_noise(a) -> int:
                         "ieee952": "sigma^2 = N^2/tau + (2 ln2/pi) B^2 + K^2 tau/3; N read at tau = 1 s, K at 3 s",
                         "reduction": "min(sigma_x, sigma_y) / sigma_{y-x}"},
     }
-    allan_cols = {k: [] for k in ("channel", "tau_s", "adev_dps", "lo_dps", "hi_dps", "edf", "alpha")}
+    allan_cols = {k: [] for k in ("channel", "tau_s", "adev_dps", "lo_dps", "hi_dps", "adev_dph", "edf", "alpha")}
     for c, r in res["channels"].items():
         ad = r["allan"]
         allan_cols["channel"] += [c] * len(ad["tau_s"])
+        allan_cols["adev_dph"] += list(3600.0 * ad["adev_dps"])
         for k in ("tau_s", "adev_dps", "lo_dps", "hi_dps", "edf", "alpha"):
             allan_cols[k] += list(ad[k])
     first = next(iter(res["channels"].values()))["psd"]
