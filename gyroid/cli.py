@@ -7,6 +7,7 @@ Heavy modules (jax, pandas, matplotlib) are imported only inside the commands, s
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -103,6 +104,22 @@ def _fix_product(text: str) -> tuple[str, float]:
     if not (v > 0 and v < float("inf")):
         raise argparse.ArgumentTypeError(f"factor must be positive and finite, got {value}")
     return name.strip(), v
+
+
+def _weights(text: str) -> dict:
+    from .schedule import Weights
+
+    out = {}
+    for part in text.split(","):
+        name, sep, value = part.partition("=")
+        name = name.strip()
+        if not sep or name not in Weights._fields:
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(Weights._fields)}, got {part!r}")
+        try:
+            out[name] = _nonneg(value)
+        except argparse.ArgumentTypeError as err:
+            raise argparse.ArgumentTypeError(f"{name}: {err}") from None
+    return out
 
 
 def _fraction(text: str) -> float:
@@ -393,6 +410,41 @@ def build_parser() -> argparse.ArgumentParser:
     zs.add_argument("--no-plots", action="store_true")
     zs.add_argument("--quiet", action="store_true")
     zs.set_defaults(func=cmd_zero_search)
+
+    sc = sub.add_parser(
+        "schedule", help="optimal wave-angle schedule theta(t) over a temperature profile (casadi/IPOPT)",
+        formatter_class=_Formatter,
+        description="Solve for the wave angle theta(t) on the profile's time grid that minimises the time-averaged "
+                    "error budget: w_bias V_d^2 (differential bias, deg/s) + w_disturbance L^2 (leakage of a "
+                    "common-mode disturbance --disturbance-dps through MK_y - MK_x) + w_noise N_d^2 (ARW^2 of Y-X, "
+                    "eq. 17) + w_slew (dtheta/dt)^2, subject to |dtheta/dt| <= --max-slew-dps and --theta-bounds. "
+                    "IPOPT (casadi), warm-started from the pointwise optimum. --static gives the single best angle "
+                    "per temperature and over the whole profile instead. --robust DIR minimises the mean budget over "
+                    "posterior samples of a gyroid mcmc run.",
+        epilog="temperature profile CSV: columns time_s, temperature_c (time increasing).\n"
+               "A solve that fails or stops early is reported (schedule.json, exit 1) and no schedule is written.\n\n"
+               "outputs in DIR: schedule.csv, schedule.json, schedule.png (--static: static.csv, static.json)\n",
+    )
+    sc.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    sc.add_argument("--temperature-profile", required=True, metavar="T.csv")
+    sc.add_argument("--out", required=True, metavar="DIR")
+    sc.add_argument("--weights", type=_weights, default=None, metavar="bias=1,disturbance=1,noise=1,slew=1e-6",
+                    help="weights of the budget terms (any subset; others keep their defaults)")
+    sc.add_argument("--disturbance-dps", type=_nonneg, default=0.0, help="common-mode disturbance level delta [deg/s]")
+    sc.add_argument("--max-slew-dps", type=_positive, default=float("inf"), help="slew limit |dtheta/dt| [deg/s]")
+    sc.add_argument("--theta-bounds", type=_floats, default=[2.0, 43.0], metavar="LO,HI",
+                    help="bounds on theta [deg], between two electrodes")
+    sc.add_argument("--theta-start", type=float, default=None, help="fixed theta at the first time [deg]")
+    sc.add_argument("--theta-end", type=float, default=None, help="fixed theta at the last time [deg]")
+    sc.add_argument("--robust", metavar="DIR", help="gyroid mcmc output: minimise the mean budget over its samples")
+    sc.add_argument("--scenarios", type=int, default=64, help="posterior samples used by --robust")
+    sc.add_argument("--static", action="store_true", help="best single angle per temperature and over the profile")
+    sc.add_argument("--t-step", type=_positive, default=1.0, help="temperature grid step of --static [degC]")
+    sc.add_argument("--tol", type=_positive, default=1e-10, help="IPOPT tolerance")
+    sc.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration limit")
+    sc.add_argument("--no-plots", action="store_true")
+    sc.add_argument("--quiet", action="store_true")
+    sc.set_defaults(func=cmd_schedule)
     return parser
 
 
@@ -549,13 +601,13 @@ def cmd_mcmc(a) -> int:
                        progress=not a.quiet and sys.stderr.isatty(),
                        checkpoint=lambda p: write_atomic(store, mcmc.to_npz_bytes(p, fingerprint)))
     mcmc.summarize(post)
-    if post.kind == "coefficients":  # keep the coefficient samples for `gyroid lut --posterior`
-        import json
+    # keep the coefficient samples for `gyroid lut --posterior` and `gyroid schedule --robust`
+    import json
 
-        tm = res.temperature_model
-        write_atomic(store, mcmc.to_npz_bytes(post, fingerprint, coef_samples=mcmc.coefficient_samples(post),
-                                              temperature_model=json.dumps(tm._asdict()),
-                                              sources=np.array(log.sha256)))
+    tm = res.temperature_model
+    write_atomic(store, mcmc.to_npz_bytes(post, fingerprint, coef_samples=mcmc.coefficient_samples(post),
+                                          temperature_model=json.dumps(tm._asdict()),
+                                          sources=np.array(log.sha256)))
     say(f"sampled in {post.timings_s['sampling']:.2f} s (setup incl. compile {post.timings_s['setup_incl_compile']:.2f} s); "
         f"max τ = {max(t for t in post.tau.values() if t):.1f} steps, burn-in {post.burn}, thin {post.thin}, "
         f"acceptance {post.acceptance_fraction.mean():.2f}")
@@ -1071,6 +1123,133 @@ def cmd_zero_search(a) -> int:
         print(f"{p:10s} {s_['n_measurements_median']:12.1f} {s_['n_measurements_max']:4d} {s_['test_time_s_median']:13.1f} "
               f"{s_['abs_v_true_median_dps']:19.3g} {s_['converged_fraction']:8.0%}")
     return 0 if all(s_["converged_fraction"] == 1.0 for s_ in summary.values()) else 1
+
+
+def _budget_columns(qs, theta, noise, dist) -> dict:
+    """Predicted budget terms at theta in rate units (scenario means of the squares, then the root)."""
+    import numpy as np
+
+    from .schedule import terms
+
+    per = [terms(q, theta, noise, dist) for q in qs]
+    return {"differential_bias_dps": np.sqrt(np.mean([p["bias"] for p in per], axis=0)),
+            "disturbance_leakage_dps": np.sqrt(np.mean([p["disturbance"] for p in per], axis=0)),
+            "noise_arw_dps_per_sqrt_hz": np.sqrt(np.mean([p["noise"] for p in per], axis=0))}
+
+
+def cmd_schedule(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from . import schedule as S
+    from .errors import InputError
+    from .io import csv_text, figure_png, read_fit, read_log, read_posterior_devices, to_json, write_outputs
+    from .model import theta_b_deg, theta_mk_deg
+
+    dev = read_fit(a.model)
+    prof = read_log(a.temperature_profile, required=("time_s", "temperature_c"))
+    t, T = prof["time_s"], prof["temperature_c"]
+    if len(a.theta_bounds) != 2:
+        raise InputError("--theta-bounds", None, "give two angles, LO,HI")
+    weights = S.Weights(**(a.weights or {}))
+    nz = dev.noise
+    if not all(k in nz for k in ("sigma_x", "sigma_y", "rho")) or not dev.sample_rate_hz:
+        raise InputError(dev.source, None, "fit.json has no per-sample noise and sample rate; refit with this gyroid")
+    noise = S.Noise(nz["sigma_x"], nz["sigma_y"], nz["rho"], dev.sample_rate_hz)
+    devices = [dev]
+    if a.robust:
+        devices = read_posterior_devices(a.robust, a.scenarios)
+        say(f"robust: {len(devices)} posterior scenarios from {a.robust}")
+    qs = np.stack([np.stack([np.asarray(v, np.float64) for v in d.products(T)]) for d in devices])   # (S, 6, N)
+    lo, hi = dev.t_range_c
+    if T.min() < lo - 1e-9 or T.max() > hi + 1e-9:
+        say(f"warning: the profile spans {T.min():g}..{T.max():g} degC, the model was fitted on {lo:g}..{hi:g} degC")
+    th_b = np.asarray(theta_b_deg(dev.products(T)))
+    th_mk = np.asarray(theta_mk_deg(dev.products(T)))
+    bounds = tuple(a.theta_bounds)
+    settings = {"weights": weights._asdict(), "disturbance_dps": a.disturbance_dps, "max_slew_dps": a.max_slew_dps,
+                "theta_bounds_deg": bounds, "theta_start_deg": a.theta_start, "theta_end_deg": a.theta_end,
+                "robust": a.robust, "scenarios": len(devices), "noise": noise._asdict(), "model": dev.source,
+                "profile": prof.files[0], "profile_sha256": prof.sha256[0]}
+    if a.static:
+        return _schedule_static(a, say, S, devices, t, T, qs, weights, noise, bounds, settings)
+    try:
+        r = S.solve(t, qs, weights, noise, a.disturbance_dps, a.max_slew_dps, bounds, a.theta_start, a.theta_end,
+                    a.tol, a.max_iter)
+    except S.Infeasible as err:
+        raise InputError(a.temperature_profile, None, f"infeasible request: {err}") from None
+    report = {"solver": {"name": "casadi Opti + IPOPT (MUMPS)", "status": r["status"], "success": r["success"],
+                         "iterations": r["iterations"], "wall_s": r["wall_s"], "warm_start_s": r["warm_start_s"]},
+              "objective_dps2": r["objective"], "n_points": r["n"], "settings": settings}
+    if not r["success"]:
+        write_outputs(a.out, {"schedule.json": to_json(report)})
+        print(f"solver did not succeed ({r['status']} after {r['iterations']} iterations): no schedule written; "
+              f"see {a.out}/schedule.json", file=sys.stderr)
+        return 1
+    theta = r["theta_deg"]
+    cols = {"time_s": t, "temperature_c": T, "theta_deg": theta, "theta_b_deg": th_b, "theta_mk_deg": th_mk,
+            **_budget_columns(qs, theta, noise, a.disturbance_dps)}
+    report["predicted_rms"] = {k: float(np.sqrt(np.mean(v**2))) for k, v in cols.items() if k.endswith(("dps", "hz"))}
+    report["max_slew_dps"] = float(np.max(np.abs(np.diff(theta)) / np.diff(t)))
+    report["theta_range_deg"] = [float(theta.min()), float(theta.max())]
+    files = {"schedule.csv": csv_text(cols), "schedule.json": to_json(report)}
+    if not a.no_plots:
+        from .plots import schedule_figure
+
+        files["schedule.png"] = figure_png(schedule_figure(cols))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"{r['status']} in {r['iterations']} IPOPT iterations, {r['wall_s']:.2f} s ({r['n']} points, "
+          f"{len(devices)} scenario(s)); objective {r['objective']:.4g} (deg/s)^2; theta {theta.min():.4f}..{theta.max():.4f} "
+          f"deg; max slew {report['max_slew_dps']:.3g} deg/s")
+    print("predicted RMS: " + ", ".join(f"{k} {v:.3g}" for k, v in report["predicted_rms"].items()))
+    return 0
+
+
+def _schedule_static(a, say, S, devices, t, T, qs, weights, noise, bounds, settings) -> int:
+    """--static: the best angle on a temperature grid over the profile's range (one separable IPOPT solve)
+    and the single best angle for the whole profile (time-weighted)."""
+    import numpy as np
+
+    from .io import csv_text, to_json, write_outputs
+    from .model import theta_b_deg, theta_mk_deg
+
+    grid = np.arange(math.floor(T.min() / a.t_step) * a.t_step, T.max() + a.t_step, a.t_step)
+    grid = np.clip(grid, T.min(), T.max())
+    grid = np.unique(grid)
+    qg = np.stack([np.stack([np.asarray(v, np.float64) for v in d.products(grid)]) for d in devices])
+    dist = a.disturbance_dps
+    r = S.solve(np.arange(len(grid), dtype=np.float64), qg, weights._replace(slew=0.0), noise, dist, math.inf,
+                bounds, tol=a.tol, max_iter=a.max_iter) if len(grid) > 1 else None
+    overall = S.static_angle(qs, weights, noise, dist, bounds, S.trapezoid(t))
+    ok = overall["success"] and (r is None or r["success"])
+    th = r["theta_deg"] if r is not None else np.array([S.static_angle(qg, weights, noise, dist, bounds)["theta_deg"]])
+    q0 = devices[0].products(grid)
+    th_b, th_mk = np.asarray(theta_b_deg(q0)), np.asarray(theta_mk_deg(q0))
+    cost = lambda x: S.scenario_mean(qg, x, weights, noise, dist)  # noqa: E731
+    rows = {"temperature_c": grid, "theta_deg": th, "theta_b_deg": th_b, "theta_mk_deg": th_mk,
+            "from_theta_b_deg": th - th_b, "from_theta_mk_deg": th - th_mk, "cost_dps2": cost(th),
+            "cost_at_theta_b_dps2": cost(th_b), "cost_at_theta_mk_dps2": cost(th_mk),
+            **_budget_columns(qg, th, noise, dist)}
+    doc = {"per_temperature": rows,
+           "solver": {"per_temperature": None if r is None else {k: r[k] for k in ("status", "iterations", "wall_s")},
+                      "overall": overall},
+           "overall_theta_deg": overall["theta_deg"], "settings": settings}
+    if not ok:
+        write_outputs(a.out, {"static.json": to_json(doc)})
+        print("solver did not succeed: " + (r["status"] if r is not None and not r["success"] else overall["status"])
+              + f"; no angles written (see {a.out}/static.json)", file=sys.stderr)
+        return 1
+    write_outputs(a.out, {"static.csv": csv_text(rows), "static.json": to_json(doc)})
+    say(f"wrote static.csv, static.json to {a.out}")
+    print(f"{'T [degC]':>9s} {'theta*':>9s} {'-theta_B':>9s} {'-theta_MK':>9s} {'cost':>10s} {'at theta_B':>11s} "
+          f"{'at theta_MK':>11s}  [(deg/s)^2]")
+    step = max(1, len(grid) // 12)
+    for j in list(range(0, len(grid), step)) + ([len(grid) - 1] if (len(grid) - 1) % step else []):
+        print(f"{grid[j]:9.2f} {th[j]:9.4f} {th[j] - th_b[j]:+9.4f} {th[j] - th_mk[j]:+9.4f} {rows['cost_dps2'][j]:10.4g} "
+              f"{rows['cost_at_theta_b_dps2'][j]:11.4g} {rows['cost_at_theta_mk_dps2'][j]:11.4g}")
+    print(f"one angle for the whole profile (time-weighted): {overall['theta_deg']:.4f} deg")
+    return 0
 
 
 def main(argv=None) -> int:

@@ -340,3 +340,29 @@ def read_noise(path) -> dict:
     if not isinstance(doc, dict) or "X+Y" not in doc.get("channels", {}) or "record" not in doc:
         raise InputError(path, None, "not a gyroid noise.json (needs channels.X+Y and record)")
     return doc
+
+
+def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) -> list:
+    """Posterior samples of a `gyroid mcmc` run (its folder or chain.npz) as `gyroid.fitted.FittedDevice`s.
+
+    With `max_samples`, a random subset of that size (seeded) is returned.
+    """
+    from .fitted import FittedDevice
+    from .temperature import TemperatureModel
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "chain.npz"
+    try:
+        z = np.load(path, allow_pickle=False)
+        coef = np.asarray(z["coef_samples"], np.float64)
+        tm = TemperatureModel(**json.loads(str(z["temperature_model"])))
+    except (OSError, ValueError) as err:
+        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    except KeyError:
+        raise InputError(path, None, "no posterior samples stored here: rerun gyroid mcmc with this version") from None
+    if coef.ndim != 3 or coef.shape[1:] != (6, tm.n_basis) or len(coef) == 0:
+        raise InputError(path, None, f"coefficient samples of shape {coef.shape} do not match the temperature model")
+    if max_samples is not None and len(coef) > max_samples:
+        coef = coef[np.sort(np.random.default_rng(seed).choice(len(coef), max_samples, replace=False))]
+    return [FittedDevice(str(path), tm, c, {}, None, 0.0, None, (tm.t_lo_c, tm.t_hi_c)) for c in coef]

@@ -308,9 +308,16 @@ def _quantities(post: Posterior, chain: np.ndarray) -> dict:
 
 
 def coefficient_samples(post: Posterior) -> np.ndarray:
-    """Thinned post-burn-in coefficient matrices (K, 6, n_basis) of a coefficient run (for `gyroid lut`)."""
+    """Thinned post-burn-in coefficient matrices (K, 6, n_basis) (for `gyroid lut` and `gyroid schedule`).
+
+    A run without a temperature model gives (K, 6, 1): the parameters themselves, at the internal gauge
+    k = 1 when no prior pins it (products, which is what the consumers use, are gauge invariant).
+    """
     x = post.chain[post.burn:: post.thin]
-    return np.asarray(post.to_coef(jnp.asarray(x.reshape(-1, x.shape[-1]))))
+    rows = jnp.asarray(x.reshape(-1, x.shape[-1]))
+    if post.kind == "coefficients":
+        return np.asarray(post.to_coef(rows))
+    return np.asarray(post.to_params(rows))[:, :, None]
 
 
 def summarize(post: Posterior) -> Posterior:

@@ -312,3 +312,28 @@ def zero_search_figure(searches: dict, tol_dps: float):
     ax2.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def schedule_figure(cols: dict):
+    """The schedule θ(t) against the pointwise θ_B(T(t)) and θ_MK(T(t)), with T(t) and the predicted terms."""
+    plt = _plt()
+    fig, (ax1, ax2, ax3) = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    t = cols["time_s"]
+    ax1.plot(t, cols["theta_deg"], color="k", lw=2, label="schedule θ(t)")
+    ax1.plot(t, cols["theta_b_deg"], "--", color="tab:red", lw=1, label="θ_B(T) (zero differential bias)")
+    ax1.plot(t, cols["theta_mk_deg"], "--", color="tab:blue", lw=1, label="θ_MK(T) (equal scale factors)")
+    ax1.set_ylabel("wave angle [°]")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.plot(t, cols["temperature_c"], color="tab:orange")
+    ax2.set_ylabel("T [°C]")
+    ax2.grid(alpha=0.3)
+    for k, lab in (("differential_bias_dps", "|differential bias| [°/s]"), ("disturbance_leakage_dps", "leakage [°/s]"),
+                   ("noise_arw_dps_per_sqrt_hz", "ARW of Y−X [°/s/√Hz]")):
+        ax3.semilogy(t, np.maximum(np.abs(cols[k]), 1e-12), lw=1, label=lab)
+    ax3.set_ylabel("predicted terms")
+    ax3.set_xlabel("time [s]")
+    ax3.legend(fontsize=8)
+    ax3.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig

@@ -157,3 +157,28 @@ def test_bad_prior_file(tmp_path, small_log, capsys, content, line, words):
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"{f}:{line}: ") and words in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_stored_samples_feed_the_robust_schedule(tmp_path, small_log, capsys):
+    """chain.npz holds coefficient samples for every run; `gyroid schedule --robust` averages over them."""
+    from gyroid.io import csv_text, read_posterior_devices
+    from gyroid.model import theta_b_deg
+
+    post = tmp_path / "post"
+    assert _run(small_log, post, "--steps", "400", "--no-plots") == 0
+    devs = read_posterior_devices(post)
+    tb = np.array([float(theta_b_deg(d.products(25.0))) for d in devs])
+    summary = json.loads((post / "posterior.json").read_text())["derived"]["theta_b_deg"]
+    assert np.median(tb) == pytest.approx(summary["median"], abs=0.5 * summary["sd"])
+    fit = tmp_path / "fit"
+    assert main(["fit", str(small_log), "--out", str(fit), "--latitude-deg", "50.45", "--no-plots", "--quiet"]) == 0
+    prof = tmp_path / "T.csv"
+    prof.write_text(csv_text({"time_s": np.linspace(0, 100, 20), "temperature_c": np.full(20, 25.0)}))
+    out = tmp_path / "rob"
+    assert main(["schedule", "--model", str(fit), "--temperature-profile", str(prof), "--out", str(out), "--robust",
+                 str(post), "--scenarios", "32", "--static", "--quiet"]) == 0
+    doc = json.loads((out / "static.json").read_text())
+    assert doc["settings"]["scenarios"] == 32
+    # no disturbance: the scenario optimum sits inside the posterior of θ_B (the noise term barely moves it)
+    assert np.percentile(tb, 1) < doc["overall_theta_deg"] < np.percentile(tb, 99)
+    capsys.readouterr()

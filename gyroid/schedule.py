@@ -1,0 +1,229 @@
+"""Wave-angle schedules θ(t) over a temperature profile, and the static compromise angle (casadi + IPOPT).
+
+Error budget per instant, in (°/s)² (θ mechanical degrees; products of the fitted model at T(t);
+`gyroid.casadi_model` holds the equations):
+
+    f(θ, T) = w_b V_d(θ, T)²                   V_d = (B_y − B_x)/(MK_x + MK_y), the differential bias
+            + w_d L(θ, T)²                     L = δ(MK_y − MK_x)/(MK_x + MK_y), leakage of a common-mode
+                                               disturbance δ [°/s] (zero at θ_MK)
+            + w_n N_d(θ, T)²                   N_d² = (σ_x² + σ_y² − 2ρσ_xσ_y)/((MK_x + MK_y)² f_s), the
+                                               differential channel's ARW² (eq. 17; variance of a 1 s mean)
+
+and the schedule minimises the time average over the profile's grid t_0 … t_{N−1},
+
+    J = (1/t_span) [ Σ_k Δ_k f(θ_k, T_k) + w_s Σ_k (θ_{k+1} − θ_k)²/(t_{k+1} − t_k) ],
+
+(Δ_k the trapezoid weights; the last sum penalises the slew rate, w_s in (°/s)²·s²/°² per unit) subject to
+|θ_{k+1} − θ_k| ≤ r (t_{k+1} − t_k) (the slew limit r [°/s]), θ_lo ≤ θ_k ≤ θ_hi (away from the
+electrodes θ = m·45°), and optional fixed θ_0 and θ_{N−1}. With several posterior scenarios the
+pointwise term is their mean (a scenario program).
+
+IPOPT (bundled with casadi; MUMPS) solves it with exact derivatives; it is warm-started from the
+pointwise optimum, clamped onto the slew limit (a grid search per instant), which is what makes
+N = 10 000 solve in about a second (a cold start took 10–14 s, ../shared/docs/numerics.md).
+A solve that does not report ``Solve_Succeeded`` is returned as failed, never as a schedule.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from . import casadi_model as C
+
+SUCCESS = "Solve_Succeeded"
+
+
+class Weights(NamedTuple):
+    bias: float = 1.0
+    disturbance: float = 1.0
+    noise: float = 1.0
+    slew: float = 1e-6
+
+
+class Noise(NamedTuple):
+    """Per-sample channel noise in output units, their correlation and the sampling rate [Hz]."""
+
+    sigma_x: float
+    sigma_y: float
+    rho: float
+    sample_rate_hz: float
+
+
+class Infeasible(ValueError):
+    """A request no schedule can meet (slew limit, bounds, endpoints, empty profile)."""
+
+
+def terms(q, theta_deg, noise: Noise, disturbance_dps: float) -> dict:
+    """The three budget terms at θ for products `q` (6 rows, numeric or casadi), each in (°/s)²."""
+    return {"bias": C.differential_bias_dps(q, theta_deg) ** 2,
+            "disturbance": C.leakage_dps(q, theta_deg, disturbance_dps) ** 2,
+            "noise": C.differential_arw2(q, theta_deg, *noise)}
+
+
+def pointwise(q, theta_deg, weights: Weights, noise: Noise, disturbance_dps: float):
+    """f(θ, T) of the module docstring (numpy or casadi), `q` of shape (6, …) broadcasting against θ."""
+    t = terms(q, theta_deg, noise, disturbance_dps)
+    return weights.bias * t["bias"] + weights.disturbance * t["disturbance"] + weights.noise * t["noise"]
+
+
+def scenario_mean(qs: np.ndarray, theta, weights, noise, dist) -> np.ndarray:
+    """Mean of f over scenarios: `qs` (S, 6, N), θ (N,) → (N,)."""
+    return np.mean([pointwise(q, theta, weights, noise, dist) for q in qs], axis=0)
+
+
+def pointwise_optimum(qs: np.ndarray, bounds, weights, noise, dist, grid: int = 2001) -> np.ndarray:
+    """argmin_θ of the (scenario-mean) pointwise budget at each instant, on a grid of θ in the bounds."""
+    g = np.linspace(bounds[0], bounds[1], grid)
+    n = qs.shape[2]
+    best = np.empty(n)
+    for a in range(0, n, 512):
+        sl = slice(a, min(a + 512, n))
+        f = np.mean([pointwise(q[:, sl, None], g[None, :], weights, noise, dist) for q in qs], axis=0)
+        best[sl] = g[np.argmin(f, axis=1)]
+    return best
+
+
+def clamp_to_slew(theta: np.ndarray, t_s: np.ndarray, slew_dps: float, start=None, end=None) -> np.ndarray:
+    """The nearest-in-spirit feasible path: forward then backward passes limiting each step to r Δt."""
+    th = theta.copy()
+    if start is not None:
+        th[0] = start
+    if end is not None:
+        th[-1] = end
+    if not math.isfinite(slew_dps):
+        return th
+    lim = slew_dps * np.diff(t_s)
+    for k in range(1, len(th)):
+        th[k] = np.clip(th[k], th[k - 1] - lim[k - 1], th[k - 1] + lim[k - 1])
+    if end is not None:
+        for k in range(len(th) - 2, -1, -1):
+            th[k] = np.clip(th[k], th[k + 1] - lim[k], th[k + 1] + lim[k])
+    return th
+
+
+def check_feasible(t_s, bounds, slew_dps, start=None, end=None) -> None:
+    """Raise `Infeasible` with the reason, before any solve."""
+    if len(t_s) < 2:
+        raise Infeasible("the temperature profile needs at least two time points")
+    lo, hi = bounds
+    if not lo < hi:
+        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg are empty")
+    if math.floor(lo / 45.0) != math.floor(hi / 45.0) or lo % 45.0 == 0 or hi % 45.0 == 0:
+        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg touch or cross an electrode (a multiple of 45 deg)")
+    for name, v in (("start", start), ("end", end)):
+        if v is not None and not lo <= v <= hi:
+            raise Infeasible(f"theta {name} {v:g} deg lies outside the bounds {lo:g}..{hi:g} deg")
+    if slew_dps <= 0:
+        raise Infeasible("the slew limit must be positive")
+    if start is not None and end is not None and abs(end - start) > slew_dps * (t_s[-1] - t_s[0]) + 1e-12:
+        raise Infeasible(f"going from {start:g} to {end:g} deg needs {abs(end - start) / slew_dps:.4g} s at "
+                         f"{slew_dps:g} deg/s, the profile lasts {t_s[-1] - t_s[0]:.4g} s")
+
+
+def trapezoid(t_s: np.ndarray) -> np.ndarray:
+    dt = np.diff(t_s)
+    w = np.zeros(len(t_s))
+    w[:-1] += dt / 2
+    w[1:] += dt / 2
+    return w
+
+
+def objective_value(theta, t_s, qs, weights, noise, dist) -> float:
+    """J of the module docstring, in numpy (for checks against other solvers)."""
+    f = scenario_mean(qs, theta, weights, noise, dist)
+    span = t_s[-1] - t_s[0]
+    return float((trapezoid(t_s) @ f + weights.slew * np.sum(np.diff(theta) ** 2 / np.diff(t_s))) / span)
+
+
+def solve(t_s, qs, weights: Weights, noise: Noise, disturbance_dps: float = 0.0, slew_dps: float = math.inf,
+          bounds=(2.0, 43.0), theta_start=None, theta_end=None, tol: float = 1e-10, max_iter: int = 500,
+          warm_start: bool = True) -> dict:
+    """Solve for θ(t) (module docstring). `qs`: products (6, N) or scenarios (S, 6, N) at the profile's times.
+
+    Returns theta_deg, the objective, the per-instant budget terms (scenario mean), IPOPT's status and
+    statistics (iterations, wall time), and ``success``.
+    """
+    import casadi as ca
+
+    t_s = np.asarray(t_s, np.float64)
+    qs = np.asarray(qs, np.float64)
+    qs = qs[None] if qs.ndim == 2 else qs
+    check_feasible(t_s, bounds, slew_dps, theta_start, theta_end)
+    n, S = len(t_s), qs.shape[0]
+    t0 = time.perf_counter()
+    init = pointwise_optimum(qs, bounds, weights, noise, disturbance_dps)
+    init = clamp_to_slew(init, t_s, slew_dps, theta_start, theta_end)
+    t_init = time.perf_counter() - t0
+
+    opti = ca.Opti()
+    th = opti.variable(n)
+    thr = ca.repmat(th, S, 1)
+    qv = [ca.DM(qs[:, i, :].reshape(-1)) for i in range(6)]
+    f = pointwise(qv, thr, weights, noise, disturbance_dps)
+    span = float(t_s[-1] - t_s[0])
+    w = ca.DM(np.tile(trapezoid(t_s), S) / (S * span))
+    dth = th[1:] - th[:-1]
+    dt = ca.DM(np.diff(t_s))
+    opti.minimize(ca.dot(w, f) + weights.slew / span * ca.sum1(dth**2 / dt))
+    opti.subject_to(opti.bounded(bounds[0], th, bounds[1]))
+    if math.isfinite(slew_dps):
+        opti.subject_to(opti.bounded(-slew_dps * dt, dth, slew_dps * dt))
+    if theta_start is not None:
+        opti.subject_to(th[0] == theta_start)
+    if theta_end is not None:
+        opti.subject_to(th[-1] == theta_end)
+    opti.set_initial(th, init if warm_start else np.full(n, 0.5 * (bounds[0] + bounds[1])))
+    # IPOPT relaxes every bound by 1e-8 (relative) unless told not to: constraints must hold to 1e-9.
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": tol,
+            "ipopt.max_iter": max_iter, "ipopt.bound_relax_factor": 0.0, "ipopt.constr_viol_tol": 1e-10}
+    if warm_start:
+        opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                     "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9})
+    opti.solver("ipopt", opts)
+    sol = opti.solve_limited()
+    stats = opti.stats()
+    theta = np.asarray(sol.value(th), np.float64).ravel()
+    status = stats.get("return_status", "unknown")
+    out = {
+        "success": status == SUCCESS and bool(stats.get("success", False)),
+        "status": status, "iterations": int(stats.get("iter_count", -1)),
+        "wall_s": time.perf_counter() - t0, "warm_start_s": t_init,
+        "objective": objective_value(theta, t_s, qs, weights, noise, disturbance_dps),
+        "theta_deg": theta, "theta_init_deg": init, "n": n, "scenarios": S,
+    }
+    per = [terms(q, theta, noise, disturbance_dps) for q in qs]
+    out["terms"] = {k: np.mean([p[k] for p in per], axis=0) for k in per[0]}
+    if math.isfinite(slew_dps):
+        out["max_slew_dps"] = float(np.max(np.abs(np.diff(theta)) / np.diff(t_s)))
+    return out
+
+
+def static_angle(qs, weights, noise, dist, bounds=(2.0, 43.0), w_time=None, tol: float = 1e-12) -> dict:
+    """The single θ minimising Σ_k w_k f(θ, T_k) (all instants, or one temperature): IPOPT on one variable."""
+    import casadi as ca
+
+    qs = np.asarray(qs, np.float64)
+    qs = qs[None] if qs.ndim == 2 else qs
+    S, n = qs.shape[0], qs.shape[2]
+    w_time = np.ones(n) / n if w_time is None else np.asarray(w_time) / np.sum(w_time)
+    g = np.linspace(bounds[0], bounds[1], 4001)
+    f_grid = np.array([w_time @ scenario_mean(qs, np.full(n, x), weights, noise, dist) for x in g[::20]])
+    start = g[::20][int(np.argmin(f_grid))]
+    opti = ca.Opti()
+    th = opti.variable()
+    f = 0
+    for q in qs:
+        f = f + ca.dot(ca.DM(w_time), pointwise([ca.DM(q[i]) for i in range(6)], th, weights, noise, dist)) / S
+    opti.minimize(f)
+    opti.subject_to(opti.bounded(bounds[0], th, bounds[1]))
+    opti.set_initial(th, start)
+    opti.solver("ipopt", {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": tol,
+                          "ipopt.bound_relax_factor": 0.0})
+    sol = opti.solve_limited()
+    st = opti.stats()
+    return {"theta_deg": float(sol.value(th)), "status": st.get("return_status"),
+            "success": st.get("return_status") == SUCCESS, "iterations": int(st.get("iter_count", -1))}
