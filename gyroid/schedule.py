@@ -75,7 +75,7 @@ def scenario_mean(qs: np.ndarray, theta, weights, noise, dist) -> np.ndarray:
     return np.mean([pointwise(q, theta, weights, noise, dist) for q in qs], axis=0)
 
 
-def pointwise_optimum(qs: np.ndarray, bounds, weights, noise, dist, grid: int = 2001) -> np.ndarray:
+def pointwise_optimum(qs: np.ndarray, bounds, weights, noise, dist, grid: int = 601) -> np.ndarray:
     """argmin_θ of the (scenario-mean) pointwise budget at each instant, on a grid of θ in the bounds."""
     g = np.linspace(bounds[0], bounds[1], grid)
     n = qs.shape[2]
