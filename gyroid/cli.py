@@ -122,6 +122,19 @@ def _weights(text: str) -> dict:
     return out
 
 
+def _grid(text: str) -> list[float]:
+    """START:STOP:STEP (inclusive) or a comma-separated list of numbers."""
+    try:
+        if ":" in text:
+            a, b, c = (float(v) for v in text.split(":"))
+            if c <= 0 or b < a:
+                raise ValueError
+            return [round(a + i * c, 9) for i in range(int(math.floor((b - a) / c + 1e-9)) + 1)]
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma-separated list, got {text!r}") from None
+
+
 def _fraction(text: str) -> float:
     v = float(text)
     if not 0.0 <= v <= 1.0:
@@ -276,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     tt.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     tt.add_argument("--drift", type=_floats, metavar="QX,QY",
                     help="random-walk bias density per channel [output/√s] (preset: 0,0)")
+    tt.add_argument("--plan", metavar="plan.csv", help="plateaus from a CSV (theta_deg, table_rate_dps, dwell_s"
+                    "[, temperature_c]), e.g. written by gyroid design; replaces the preset's plan")
     tt.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     tt.set_defaults(func=cmd_synth_turntable)
     th = ssub.add_parser(
@@ -445,6 +460,45 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--no-plots", action="store_true")
     sc.add_argument("--quiet", action="store_true")
     sc.set_defaults(func=cmd_schedule)
+
+    de = sub.add_parser(
+        "design", help="optimal calibration test plan (dwell per angle and rate) from the Fisher information",
+        formatter_class=_Formatter,
+        description="Choose the averaging time of every candidate plateau (theta, table rate[, temperature]) that "
+                    "minimises the predicted variance of the target, within --budget-s of total test time with "
+                    "--settle-s charged per plateau (and --soak-s per temperature for --target lut). Fisher "
+                    "information of the measurement model under white noise (the fit's sigma_x, sigma_y, rho); "
+                    "c-optimal for theta_b, A- or D-optimal for the products, the mean variance of theta_B(T) and "
+                    "theta_MK(T) over the table for lut. Solved with casadi/IPOPT. The design is compared with the "
+                    "paper's uniform 4.5 deg plan and the two-angle 0/45 deg plan at equal time.",
+        epilog="The plan CSV (theta_deg, table_rate_dps, dwell_s[, temperature_c]) runs with\n"
+               "  gyroid synth turntable --plan DIR/plan.csv   (or synth thermal --plan-file for lut)\n"
+               "so that the prediction can be checked by simulation (studies/design_check.py does).\n\n"
+               "outputs in DIR: plan.csv, design.json, design.png\n",
+    )
+    de.add_argument("--budget-s", type=_positive, required=True, help="total test time [s], settling included")
+    de.add_argument("--out", required=True, metavar="DIR")
+    src = de.add_mutually_exclusive_group()
+    src.add_argument("--model", metavar="fit.json", help="nominal device: a fit (file or folder)")
+    src.add_argument("--preset", default="paper", help="nominal device: a data_synth preset (default)")
+    src.add_argument("--device", metavar="FILE.toml", help="nominal device: a device TOML file")
+    de.add_argument("--target", choices=("theta_b", "products", "lut"), default="theta_b")
+    de.add_argument("--criterion", choices=("A", "D"), default="A", help="for --target products")
+    de.add_argument("--rates", type=_floats, default=[60.0, -60.0, 0.0], metavar="R,...", help="candidate table rates [deg/s]")
+    de.add_argument("--angles-grid", type=_grid, default=_grid("0:90:4.5"), metavar="START:STOP:STEP",
+                    help="candidate wave angles [deg] (or a comma-separated list)")
+    de.add_argument("--settle-s", type=_nonneg, default=1.0, help="settling charged per plateau (dropped by the fit)")
+    de.add_argument("--temperatures", type=_grid, default=_grid("-40:70:10"), metavar="START:STOP:STEP",
+                    help="candidate chamber temperatures [degC] (--target lut)")
+    de.add_argument("--degree", type=int, default=2, help="polynomial temperature model degree (--target lut)")
+    de.add_argument("--soak-s", type=_nonneg, default=1800.0, help="chamber soak charged per temperature (--target lut)")
+    de.add_argument("--table", type=_grid, default=_grid("-40:70:5"), metavar="START:STOP:STEP",
+                    help="temperatures where the lut target's variance is averaged [degC]")
+    de.add_argument("--sample-rate-hz", type=_positive, help="sampling rate (default: the model's)")
+    de.add_argument("--latitude-deg", type=_latitude, help="site latitude (default: the model's)")
+    de.add_argument("--no-plots", action="store_true")
+    de.add_argument("--quiet", action="store_true")
+    de.set_defaults(func=cmd_design)
     return parser
 
 
@@ -825,8 +879,22 @@ def cmd_synth_turntable(a) -> int:
         qx, qy = (a.drift * 2)[:2]
         noise["drift_x_per_sqrt_s"], noise["drift_y_per_sqrt_s"] = qx, qy
     dev = dataclasses.replace(dev, noise=noise, plan=plan)
-    cols = turntable_log(dev, seed=a.seed, plan=paper_plan(plan), latitude_deg=a.latitude_deg,
-                         sample_rate_hz=a.sample_rate_hz)
+    if a.plan:
+        from data_synth.thermal import thermal_log
+
+        from .io import read_log
+
+        pf = read_log(a.plan, required=("theta_deg", "table_rate_dps", "dwell_s"), optional=("temperature_c",))
+        rows = list(zip(pf["theta_deg"], pf["table_rate_dps"], pf["dwell_s"]))
+        if "temperature_c" in pf.columns:
+            cols = thermal_log(dev, [(*r, T) for r, T in zip(rows, pf["temperature_c"])], seed=a.seed,
+                               sample_rate_hz=a.sample_rate_hz or 10.0, latitude_deg=a.latitude_deg)
+        else:
+            cols = turntable_log(dev, seed=a.seed, plan=rows, latitude_deg=a.latitude_deg,
+                                 sample_rate_hz=a.sample_rate_hz)
+    else:
+        cols = turntable_log(dev, seed=a.seed, plan=paper_plan(plan), latitude_deg=a.latitude_deg,
+                             sample_rate_hz=a.sample_rate_hz)
     write_atomic(a.out, csv_text(cols))
     say(f"wrote {len(cols['time_s'])} rows ({dev.name} device, seed {a.seed}) to {a.out}")
     return 0
@@ -1249,6 +1317,144 @@ def _schedule_static(a, say, S, devices, t, T, qs, weights, noise, bounds, setti
         print(f"{grid[j]:9.2f} {th[j]:9.4f} {th[j] - th_b[j]:+9.4f} {th[j] - th_mk[j]:+9.4f} {rows['cost_dps2'][j]:10.4g} "
               f"{rows['cost_at_theta_b_dps2'][j]:11.4g} {rows['cost_at_theta_mk_dps2'][j]:11.4g}")
     print(f"one angle for the whole profile (time-weighted): {overall['theta_deg']:.4f} deg")
+    return 0
+
+
+def _nominal(a):
+    """Nominal device for gyroid design: p(T) (5 independent products), noise, sample rate, Earth rate."""
+    import numpy as np
+
+    from . import design as D
+    from .constants import DEG, earth_rate_dps
+    from .errors import InputError
+
+    if a.model:
+        from .io import read_fit
+
+        dev = read_fit(a.model)
+        nz = dev.noise
+        if not all(k in nz for k in ("sigma_x", "sigma_y", "rho")):
+            raise InputError(dev.source, None, "fit.json has no per-sample noise; refit with this gyroid")
+        fs = a.sample_rate_hz or dev.sample_rate_hz
+        noise = (nz["sigma_x"], nz["sigma_y"], nz["rho"], fs)
+        p_of_T = lambda T: D.independent_products(dev.products(float(T)))  # noqa: E731
+        we = dev.earth_rate_dps if a.latitude_deg is None else earth_rate_dps(a.latitude_deg)
+        return p_of_T, noise, we, dev.source
+    from data_synth.thermal import params_at
+    from data_synth.turntable import noise_output_units
+
+    dev = _device(a)
+    sx, sy = noise_output_units(dev)
+    fs = a.sample_rate_hz or float(dev.plan.get("sample_rate_hz", 500.0))
+    noise = (sx, sy, float(dev.noise.get("rho", 0.0)), fs)
+
+    def p_of_T(T):
+        p = {k: float(v) for k, v in params_at(dev, float(T)).items()}
+        return np.array([p["k"] * p["D_x"] * DEG, p["k"] * p["D_y"] * DEG, p["D_x"] * p["d_xx"], p["D_y"] * p["d_yy"],
+                         p["D_x"] * p["d_xy"]])
+
+    lat = dev.site.get("latitude_deg", 0.0) if a.latitude_deg is None else a.latitude_deg
+    return p_of_T, noise, earth_rate_dps(lat), f"preset {dev.name}"
+
+
+
+def cmd_design(a) -> int:
+    say = _Progress(a.quiet)
+    import numpy as np
+
+    from . import design as D
+    from .errors import InputError
+    from .io import csv_text, figure_png, to_json, write_outputs
+
+    p_of_T, noise, we, source = _nominal(a)
+    one = min(a.settle_s + 1.0 / noise[3], a.budget_s)
+    if a.budget_s <= a.settle_s + (a.soak_s if a.target == "lut" else 0.0) or a.budget_s < one:
+        raise InputError("--budget-s", None, f"a budget of {a.budget_s:g} s is shorter than one plateau "
+                         f"(settling {a.settle_s:g} s" + (f" + soak {a.soak_s:g} s" if a.target == "lut" else "") + ")")
+    TH, W = (v.ravel() for v in np.meshgrid(np.asarray(a.angles_grid), np.asarray(a.rates), indexing="ij"))
+    if a.target == "lut":
+        t_ref = 0.5 * (min(a.temperatures) + max(a.temperatures))
+        t_scale = max(0.5 * (max(a.temperatures) - min(a.temperatures)), 1.0)
+        if len(a.temperatures) < a.degree + 1:
+            raise InputError("--temperatures", None, f"a degree-{a.degree} model needs {a.degree + 1} or more temperatures")
+        M, groups, cand = D.lut_information(p_of_T, a.temperatures, TH, W, noise, we, a.degree, t_ref, t_scale)
+        c = D.lut_gradients(p_of_T, a.table, a.degree, t_ref, t_scale)
+        target, p = "lut", None
+        # the comparison: synth thermal's default plateaus (every candidate temperature, 5 angles, 3 rates)
+        base = [(T, th, w) for T in a.temperatures for th in (0.0, 11.25, 22.5, 33.75, 45.0) for w in (60.0, -60.0, 0.0)]
+        dwell = (a.budget_s - a.soak_s * len(a.temperatures)) / len(base)
+        if dwell > a.settle_s:
+            Mb, _, _ = D.lut_information(p_of_T, a.temperatures, np.array([0.0, 11.25, 22.5, 33.75, 45.0]).repeat(3),
+                                         np.tile([60.0, -60.0, 0.0], 5), noise, we, a.degree, t_ref, t_scale)
+            lut_baseline = D.criterion(np.einsum("i,ijk->jk", np.full(len(Mb), dwell - a.settle_s), Mb), "lut", c)
+        else:
+            lut_baseline = None
+    else:
+        p0 = p_of_T(25.0)
+        M = D.plateau_information(p0, TH, W, noise, we)
+        groups, cand = None, [(None, float(t), float(w)) for t, w in zip(TH, W)]
+        target = "theta_b" if a.target == "theta_b" else a.criterion
+        c = D.angle_gradients(p0)[1][:1] if a.target == "theta_b" else None
+        p = p0
+    say(f"{len(M)} candidate plateaus, {M.shape[1]} parameters, target {a.target}"
+        + (f" ({a.criterion}-optimal)" if a.target == "products" else ""))
+    try:
+        r = D.optimise(M, target, a.budget_s, a.settle_s, c=c, p=p, groups=groups,
+                       soak_s=a.soak_s if a.target == "lut" else 0.0)
+    except ValueError as err:
+        raise InputError("--budget-s", None, str(err)) from None
+    report = {"target": a.target, "criterion": target, "budget_s": a.budget_s, "settle_s": a.settle_s,
+              "nominal": source, "noise": dict(zip(("sigma_x", "sigma_y", "rho", "sample_rate_hz"), noise)),
+              "earth_rate_dps": we, "solver": {k: r[k] for k in ("success", "status", "rounds", "wall_s")}}
+    if not r["success"]:
+        write_outputs(a.out, {"design.json": to_json(report)})
+        print(f"solver did not succeed ({r['status']}): no plan written; see {a.out}/design.json", file=sys.stderr)
+        return 1
+    used = np.flatnonzero(r["tau_s"] > 0)
+    plan = {"theta_deg": [cand[i][1] for i in used], "table_rate_dps": [cand[i][2] for i in used],
+            "dwell_s": [float(r["tau_s"][i] + a.settle_s) for i in used]}
+    if a.target == "lut":
+        plan["temperature_c"] = [cand[i][0] for i in used]
+        order = np.lexsort((plan["theta_deg"], plan["temperature_c"]))
+        plan = {k: [v[i] for i in order] for k, v in plan.items()}
+    report["predicted"] = {"designed": r["criterion"]}
+    if a.target != "lut":
+        Mof = lambda t, w: D.plateau_information(p, t, w, noise, we)  # noqa: E731
+        for name, pl in (("uniform_4.5deg", D.uniform_plan(a.budget_s)), ("two_angle_0_45", D.two_angle_plan(a.budget_s))):
+            report["predicted"][name] = D.criterion(D.plan_information(Mof, pl, a.settle_s), target, c, p)
+        d = report["predicted"]
+        better = (lambda x: math.exp(x - d["designed"])) if target == "D" else (lambda x: x / d["designed"])
+        report["improvement"] = {k: better(v) for k, v in d.items() if k != "designed"}
+        if a.target == "theta_b":
+            report["predicted_sd_theta_b_deg"] = {k: math.sqrt(v) for k, v in d.items()}
+    if a.target == "lut" and lut_baseline is not None:
+        report["predicted"]["thermal_plateaus_default"] = lut_baseline
+        report["improvement"] = {"thermal_plateaus_default": lut_baseline / r["criterion"]}
+    report["improvement_note"] = ("ratio of the predicted variance (theta_b, lut, A) or of the generalised variance "
+                                  "(D: det ratio) of the comparison plan to the designed plan, at equal total time")
+    report["plan"] = plan
+    report["total_s"] = r["total_s"]
+    files = {"plan.csv": csv_text(plan), "design.json": to_json(report)}
+    if not a.no_plots:
+        from .plots import design_figure
+
+        files["design.png"] = figure_png(design_figure(plan, a.target))
+    write_outputs(a.out, files)
+    say(f"wrote {', '.join(files)} to {a.out}")
+    print(f"{r['status']} ({', '.join(str(x['candidates']) + ' candidates' for x in r['rounds'])}); {len(used)} plateaus, "
+          f"{r['total_s']:.1f} s of {a.budget_s:g} s")
+    if a.target == "theta_b":
+        sd = report["predicted_sd_theta_b_deg"]
+        print(f"predicted sd(theta_B): designed {sd['designed']:.3g} deg, uniform 4.5 deg plan {sd['uniform_4.5deg']:.3g}, "
+              f"two-angle plan {sd['two_angle_0_45']:.3g} (variance ratios {report['improvement']['uniform_4.5deg']:.2f}x, "
+              f"{report['improvement']['two_angle_0_45']:.2f}x)")
+    elif a.target == "products":
+        print("improvement over the uniform plan {:.3g}x, over the two-angle plan {:.3g}x".format(
+            report["improvement"]["uniform_4.5deg"], report["improvement"]["two_angle_0_45"]))
+    else:
+        print(f"predicted mean variance of theta_B(T) + theta_MK(T) over the table: {r['criterion']:.3g} deg^2"
+              + (f"; {report['improvement']['thermal_plateaus_default']:.2f}x below synth thermal's default plateaus "
+                 "at equal time" if "improvement" in report else ""))
     return 0
 
 

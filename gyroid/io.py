@@ -47,6 +47,7 @@ LIMITS = {
     "temperature_c": (-273.15, 500.0, "a temperature below absolute zero or above 500 °C"),
     "vibration_g": (0.0, 1000.0, "a vibration amplitude below 0 or above 1000 g"),
     "vibration_hz": (0.0, 1e6, "a vibration frequency below 0 or above 1 MHz"),
+    "dwell_s": (1e-6, 1e7, "a plateau dwell that is not positive or longer than 10^7 s"),
 }
 
 

@@ -337,3 +337,24 @@ def schedule_figure(cols: dict):
     ax3.grid(alpha=0.3, which="both")
     fig.tight_layout()
     return fig
+
+
+def design_figure(plan: dict, target: str):
+    """Dwell time per wave angle and table rate of a designed plan (one panel per temperature for lut)."""
+    plt = _plt()
+    temps = sorted(set(plan.get("temperature_c", [None])))
+    fig, axes = plt.subplots(len(temps), 1, figsize=(8, 2.2 + 1.6 * len(temps)), squeeze=False, sharex=True)
+    for ax, T in zip(axes[:, 0], temps):
+        sel = [i for i in range(len(plan["theta_deg"])) if T is None or plan["temperature_c"][i] == T]
+        rates = sorted({plan["table_rate_dps"][i] for i in sel})
+        for j, r in enumerate(rates):
+            idx = [i for i in sel if plan["table_rate_dps"][i] == r]
+            ax.bar(np.array([plan["theta_deg"][i] for i in idx]) + (j - (len(rates) - 1) / 2) * 0.8,
+                   [plan["dwell_s"][i] for i in idx], 0.8, label=f"{r:g} °/s")
+        ax.set_ylabel("dwell [s]")
+        ax.set_title(f"designed plan, target {target}" + ("" if T is None else f", {T:g} °C"), fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("wave angle θ [°]")
+    fig.tight_layout()
+    return fig

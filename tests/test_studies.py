@@ -38,3 +38,8 @@ def test_kalman_bias_quick(tmp_path):
 def test_zero_search_quick(tmp_path):
     text = run_study("zero_search.py", tmp_path, "--quick")
     assert "| paper |" in text and "newton (thermal)" in text and (tmp_path / "zero_search.png").exists()
+
+
+def test_design_check_quick(tmp_path):
+    text = run_study("design_check.py", tmp_path, "--quick")
+    assert "| designed |" in text and "| uniform 4.5° |" in text and (tmp_path / "design_check.png").exists()

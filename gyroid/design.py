@@ -1,0 +1,195 @@
+"""Optimal calibration test plans from the Fisher information of the measurement model (casadi + IPOPT).
+
+Parameters: the five independent products p = (k_D_x, k_D_y, D_x d_xx, D_y d_yy, D_x d_xy), with
+D_y d_xy = D_x d_xy · k_D_y/k_D_x (physics.md §5); with a temperature target each is a polynomial of
+degree d in τ = (T − T_ref)/T_scale, p_i(T) = Σ_j a_ij τ^j. A plateau at (θ, Ω, T) averaged for τ_i
+seconds at f_s with per-sample noise covariance Σ (σ_x, σ_y, ρ of the fit) contributes
+
+    I_i = τ_i f_s J_iᵀ Σ⁻¹ J_i,        J_i = ∂(z_x, z_y)/∂p at (θ, Ω + Ω_E sin φ)  (seed eq. 12)
+
+(white noise: the information of the plateau mean), and I = Σ_i I_i. Targets:
+- ``theta_b``: the variance of θ_B (eq. 14), c_θᵀ I⁻¹ c_θ (c-optimality), c_θ = ∂θ_B/∂p;
+- ``products``: A-optimality on relative errors, Σ_i (I⁻¹)_ii / p_i², or D-optimality, −log det I;
+- ``lut``: the mean over a temperature grid of var θ_B(T) + var θ_MK(T) (a sum of c-criteria).
+The plan minimises the target over τ_i ≥ 0 subject to the total test time
+
+    Σ_i τ_i + s·(plateaus used) [+ soak·(temperatures used)] ≤ budget,
+
+s the settling charged per plateau. The count of plateaus used is not smooth: the problem is solved
+with all candidates, candidates whose share falls below 0.2 % are dropped, and it is solved again with
+the settling charged on the ones kept, until the set stops changing (at most 8 rounds).
+The predicted variance assumes white noise; drift adds to it (gyroid fit's REML noise model says how much).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from . import casadi_model as C
+
+DEG = math.pi / 180.0
+
+
+def _q_of_p(p):
+    return [p[0], p[1], p[2], p[3], p[4], p[4] * p[1] / p[0]]
+
+
+def _jacobian_fn():
+    """casadi Function (p[5], θ, Ω) → ∂(z_x, z_y)/∂p (2 × 5)."""
+    import casadi as ca
+
+    p, th, w = ca.SX.sym("p", 5), ca.SX.sym("th"), ca.SX.sym("w")
+    z = ca.vertcat(*C.outputs(_q_of_p(p), th, w))
+    return ca.Function("J", [p, th, w], [ca.jacobian(z, p)])
+
+
+def _angles_fn():
+    """casadi Function p[5] → (θ_B, θ_MK) [°] and their gradients (2 × 5)."""
+    import casadi as ca
+
+    p = ca.SX.sym("p", 5)
+    q = _q_of_p(p)
+    a = ca.vertcat(0.5 * ca.atan((q[2] - q[4]) / (q[3] - q[5])) / DEG, 0.5 * ca.atan2(q[0], q[1]) / DEG)
+    return ca.Function("A", [p], [a, ca.jacobian(a, p)])
+
+
+def independent_products(q) -> np.ndarray:
+    """(…, 5) array of p from `Products` (or a (6, …) sequence)."""
+    return np.stack([np.asarray(q[i], np.float64) for i in range(5)], axis=-1)
+
+
+def plateau_information(p: np.ndarray, theta_deg, rate_dps, noise, earth_rate_dps: float) -> np.ndarray:
+    """(n, 5, 5) information per second of averaging, f_s JᵀΣ⁻¹J, for candidates at (θ, Ω); `p` (n, 5) or (5,)."""
+    sx, sy, rho, fs = noise
+    Si = np.linalg.inv(np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]]))
+    J = _jacobian_fn()
+    theta, rate = np.broadcast_arrays(np.asarray(theta_deg, np.float64), np.asarray(rate_dps, np.float64))
+    p = np.broadcast_to(p, theta.shape + (5,))
+    out = np.empty(theta.shape + (5, 5))
+    for i in np.ndindex(theta.shape):
+        Ji = np.asarray(J(p[i], theta[i], rate[i] + earth_rate_dps))
+        out[i] = fs * Ji.T @ Si @ Ji
+    return out
+
+
+def angle_gradients(p: np.ndarray):
+    """(θ_B, θ_MK) [°] and their gradients (2, 5) at p."""
+    v, g = _angles_fn()(p)
+    return np.asarray(v).ravel(), np.asarray(g)
+
+
+def criterion(I: np.ndarray, target: str, c: np.ndarray | None = None, p: np.ndarray | None = None) -> float:
+    """The design criterion in numpy: c-variance (theta_b, lut: c is (k, n) rows, their mean), A or D."""
+    if target in ("theta_b", "lut"):
+        return float(np.mean(np.einsum("kn,kn->k", c, np.linalg.solve(I, c.T).T)))
+    if target == "A":
+        return float(np.sum(np.diag(np.linalg.inv(I)) / p**2))
+    return float(-np.linalg.slogdet(I)[1])
+
+
+def optimise(M: np.ndarray, target: str, budget_s: float, settle_s: float, c=None, p=None, groups=None,
+             soak_s: float = 0.0, drop: float = 2e-3, max_rounds: int = 8, tol: float = 1e-10) -> dict:
+    """Averaging times τ_i ≥ 0 minimising the criterion of I = Σ τ_i M_i within the budget (module docstring).
+
+    `M` (n, P, P): information per second per candidate; `groups` (n,) temperature index per candidate
+    (a soak of `soak_s` is charged per group used). Returns tau_s, the criterion, IPOPT status per round.
+    """
+    import casadi as ca
+
+    n = len(M)
+    groups = np.zeros(n, int) if groups is None else np.asarray(groups)
+    keep = np.arange(n)
+    rounds, t0 = [], time.perf_counter()
+    tau = np.zeros(n)
+    charge = False
+    for _ in range(max_rounds):
+        m = len(keep)
+        used_groups = len(np.unique(groups[keep]))
+        avail = budget_s - (settle_s * m + soak_s * used_groups if charge else 0.0)
+        if avail <= 0:
+            raise ValueError(f"the budget of {budget_s:g} s cannot pay the settling of {m} plateaus")
+        opti = ca.Opti()
+        w = opti.variable(m)                      # share of the available time
+        Mk = M[keep] * avail
+        scale = np.mean([np.trace(x) for x in Mk]) / M.shape[1]
+        I = sum(w[i] * ca.DM(Mk[i] / scale) for i in range(m))
+        if target in ("theta_b", "lut"):
+            f = sum(ca.dot(ca.DM(ci), ca.solve(I, ca.DM(ci))) for ci in c) / len(c)
+        elif target == "A":
+            f = ca.sum1(ca.diag(ca.inv(I)) / ca.DM(p**2))
+        else:
+            f = -ca.log(ca.det(I))
+        opti.minimize(f)
+        opti.subject_to(w >= 0)
+        opti.subject_to(ca.sum1(w) <= 1)
+        opti.set_initial(w, np.full(m, 1.0 / m))
+        opti.solver("ipopt", {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": tol,
+                              "ipopt.max_iter": 3000, "ipopt.bound_relax_factor": 0.0})
+        sol = opti.solve_limited()
+        st = opti.stats()
+        wv = np.maximum(np.asarray(sol.value(w)).ravel(), 0.0)
+        rounds.append({"candidates": int(m), "status": st.get("return_status"), "iterations": int(st.get("iter_count", -1))})
+        if st.get("return_status") != "Solve_Succeeded":
+            return {"success": False, "status": st.get("return_status"), "rounds": rounds,
+                    "wall_s": time.perf_counter() - t0}
+        new_keep = keep[wv > drop * wv.max()]
+        tau = np.zeros(n)
+        tau[keep] = wv * avail
+        if charge and len(new_keep) == len(keep):
+            break
+        keep, charge = new_keep, True
+    tau[np.setdiff1d(np.arange(n), keep)] = 0.0
+    I = np.einsum("i,ijk->jk", tau, M)
+    total = tau.sum() + settle_s * np.count_nonzero(tau) + soak_s * len(np.unique(groups[tau > 0]))
+    return {"success": True, "status": "Solve_Succeeded", "tau_s": tau, "information": I,
+            "criterion": criterion(I, target, c, p), "total_s": float(total), "rounds": rounds,
+            "wall_s": time.perf_counter() - t0}
+
+
+def plan_information(M_of, plan, settle_s: float) -> np.ndarray:
+    """Total information of an explicit plan [(θ, Ω, dwell_s), …] (dwell includes the settling)."""
+    th = np.array([x[0] for x in plan])
+    w = np.array([x[1] for x in plan])
+    tau = np.maximum(np.array([x[2] for x in plan]) - settle_s, 0.0)
+    return np.einsum("i,ijk->jk", tau, M_of(th, w))
+
+
+def uniform_plan(budget_s: float, step_deg: float = 4.5, rates=(60.0, -60.0), stop_deg: float = 180.0):
+    """The paper's plan: θ from 0 to `stop_deg` in `step_deg` steps, each at every rate, equal dwell."""
+    thetas = np.round(np.arange(0.0, stop_deg + 1e-9, step_deg), 9)
+    n = len(thetas) * len(rates)
+    return [(float(t), float(r), budget_s / n) for t in thetas for r in rates]
+
+
+def two_angle_plan(budget_s: float, rates=(60.0, -60.0)):
+    """θ = 0° and 45° at every rate, equal dwell (the paper's two-angle procedure on a turntable)."""
+    n = 2 * len(rates)
+    return [(t, float(r), budget_s / n) for t in (0.0, 45.0) for r in rates]
+
+
+def lut_information(p_of_T, temperatures, theta_deg, rate_dps, noise, earth_rate_dps, degree: int, t_ref: float,
+                    t_scale: float):
+    """Candidates (T × θ × Ω) for the ``lut`` target: information per second (n, 5(d+1), 5(d+1)) and the
+    temperature index of each. `p_of_T(T)` gives the nominal p (5,) at T; coefficient order i·(d+1) + j."""
+    Ms, groups, cand = [], [], []
+    for g, T in enumerate(temperatures):
+        b = ((T - t_ref) / t_scale) ** np.arange(degree + 1)
+        K = np.kron(np.eye(5), b[None, :])                       # ∂p/∂a (5 × 5(d+1))
+        M = plateau_information(p_of_T(T), theta_deg, rate_dps, noise, earth_rate_dps)
+        Ms.append(np.einsum("ai,nab,bj->nij", K, M, K))
+        groups += [g] * len(M)
+        cand += [(float(T), float(t), float(w)) for t, w in zip(np.ravel(theta_deg), np.ravel(rate_dps))]
+    return np.concatenate(Ms), np.array(groups), cand
+
+
+def lut_gradients(p_of_T, table_temperatures, degree: int, t_ref: float, t_scale: float) -> np.ndarray:
+    """Rows c = ∂θ_B(T)/∂a and ∂θ_MK(T)/∂a for every table temperature (2·len, 5(d+1))."""
+    rows = []
+    for T in table_temperatures:
+        b = ((T - t_ref) / t_scale) ** np.arange(degree + 1)
+        _, g = angle_gradients(p_of_T(T))
+        rows += [np.kron(g[0], b), np.kron(g[1], b)]
+    return np.array(rows)

@@ -1,0 +1,97 @@
+"""Experiment design: Fisher information against the fitter's covariance, optimality, simulation, CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from data_synth import turntable_log
+from data_synth.turntable import EARTH_RATE_DPS, noise_output_units
+from gyroid import design as D
+from gyroid.cli import main
+from gyroid.fit import fit_turntable
+from gyroid.fitted import constant_device
+from gyroid.io import Log
+from gyroid.plateaus import plateaus
+
+WE = EARTH_RATE_DPS * math.sin(math.radians(50.45))
+FS = 25.0
+
+
+@pytest.fixture(scope="module")
+def setup(paper_device):
+    sx, sy = noise_output_units(paper_device)
+    noise = (sx, sy, paper_device.noise["rho"], FS)
+    p = D.independent_products(constant_device(paper_device.params).products(25.0))
+    TH, W = (v.ravel() for v in np.meshgrid(np.arange(0, 90.01, 9.0), [60.0, -60.0, 0.0], indexing="ij"))
+    M = D.plateau_information(p, TH, W, noise, WE)
+    c = D.angle_gradients(p)[1][:1]
+    Mof = lambda t, w: D.plateau_information(p, t, w, noise, WE)  # noqa: E731
+    return dict(noise=noise, p=p, TH=TH, W=W, M=M, c=c, Mof=Mof)
+
+
+def test_angle_gradients_are_the_papers_angles(setup):
+    ang, _ = D.angle_gradients(setup["p"])
+    np.testing.assert_allclose(ang, [28.075, 24.078], atol=1e-9)
+
+
+def test_fisher_variance_equals_the_fitters_covariance(paper_device, setup):
+    """The white-noise stderr of θ_B from `gyroid fit` (JAX Jacobian, estimated S) matches cᵀI⁻¹c."""
+    plan = D.uniform_plan(1200.0, step_deg=9.0)
+    pred = D.criterion(D.plan_information(setup["Mof"], plan, 1.0), "theta_b", setup["c"], setup["p"])
+    cols = turntable_log(paper_device, seed=3, plan=plan, sample_rate_hz=FS)
+    res = fit_turntable(plateaus(Log.from_columns(cols), settle_s=1.0), latitude_deg=50.45, excess_noise=False)
+    # S is estimated from ~29 000 samples: its scale is good to ~1 %
+    assert res.derived_stderr["theta_b_deg"] ** 2 == pytest.approx(pred, rel=0.04)
+
+
+def test_design_beats_every_random_plan_and_keeps_the_budget(setup):
+    M, c, p = setup["M"], setup["c"], setup["p"]
+    budget, settle = 900.0, 1.0
+    rng = np.random.default_rng(0)
+    for target, cc in (("theta_b", c), ("A", None), ("D", None)):
+        r = D.optimise(M, target, budget, settle, c=cc, p=p)
+        assert r["success"] and r["total_s"] <= budget + 1e-6
+        for _ in range(200):
+            k = rng.choice(len(M), size=rng.integers(6, len(M)), replace=False)
+            tau = np.zeros(len(M))
+            tau[k] = rng.dirichlet(np.ones(len(k))) * (budget - settle * len(k))
+            other = D.criterion(np.einsum("i,ijk->jk", tau, M), target, cc, p)
+            assert r["criterion"] <= other + 1e-9 * abs(other)
+
+
+def test_designed_plan_variance_by_simulation(paper_device, setup):
+    """Empirical var(θ_B) over 40 simulated replicates of the designed plan against the prediction
+    (χ² with 39 dof: the ratio lies in [0.49, 1.76] with 99.9 % probability)."""
+    r = D.optimise(setup["M"], "theta_b", 600.0, 1.0, c=setup["c"], p=setup["p"])
+    used = np.flatnonzero(r["tau_s"] > 0)
+    plan = [(float(setup["TH"][i]), float(setup["W"][i]), float(r["tau_s"][i] + 1.0)) for i in used]
+    est = []
+    for seed in range(40):
+        cols = turntable_log(paper_device, seed=1000 + seed, plan=plan, sample_rate_hz=FS)
+        res = fit_turntable(plateaus(Log.from_columns(cols), settle_s=1.0), latitude_deg=50.45, excess_noise=False)
+        est.append(res.derived["theta_b_deg"])
+    ratio = np.var(est, ddof=1) / r["criterion"]
+    assert 0.49 < ratio < 1.76
+    assert abs(np.mean(est) - 28.075) < 4 * math.sqrt(r["criterion"] / 40)
+
+
+def test_design_cli_and_synth_plan(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["design", "--budget-s", "600", "--out", str(out), "--sample-rate-hz", "25", "--quiet"]) == 0
+    doc = json.loads((out / "design.json").read_text())
+    assert doc["solver"]["success"] and doc["total_s"] <= 600 + 1e-6
+    assert doc["improvement"]["uniform_4.5deg"] > 1.0 and doc["improvement"]["two_angle_0_45"] > 1.0
+    assert "predicted sd(theta_B)" in capsys.readouterr().out
+    log = tmp_path / "plan.csv"
+    assert main(["synth", "turntable", "--plan", str(out / "plan.csv"), "--out", str(log), "--sample-rate-hz", "25",
+                 "--quiet"]) == 0
+    fit = tmp_path / "fit"
+    assert main(["fit", str(log), "--out", str(fit), "--latitude-deg", "50.45", "--no-plots", "--quiet",
+                 "--white-noise-errors"]) == 0
+    se = json.loads((fit / "fit.json").read_text())["derived"]["theta_b_deg"]["stderr"]
+    assert se == pytest.approx(doc["predicted_sd_theta_b_deg"]["designed"], rel=0.05)
+    code = main(["design", "--budget-s", "0.5", "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code == 2 and "shorter than one plateau" in err and len(err.strip().splitlines()) == 1
