@@ -70,11 +70,16 @@ def test_schedule_matches_a_dynamic_programme(paper_device, slew, weights, dist)
         assert np.max(np.abs(np.diff(th)) / np.diff(t)) == pytest.approx(slew, rel=1e-6)   # the limit binds
 
 
-def test_unlimited_bias_only_schedule_is_the_pointwise_theta_b(paper_device):
+@pytest.mark.parametrize("weights", [S.Weights(1.0, 0.0, 0.0, 0.0), S.Weights(disturbance=0.0)])
+def test_no_slew_limit_no_disturbance_schedule_is_the_pointwise_theta_b(paper_device, weights):
+    """Bias only, and the default weights with the disturbance off (the noise term's pull is ~1e-10°)."""
+    from data_synth.turntable import noise_output_units
+
     t = np.linspace(0.0, 7200.0, 2000)
     T = 25 + 45 * np.sin(2 * np.pi * t / 7200)
     qs = _products(paper_device, T)
-    r = S.solve(t, qs, S.Weights(1.0, 0.0, 0.0, 0.0), NOISE)
+    sx, sy = noise_output_units(paper_device)
+    r = S.solve(t, qs, weights, S.Noise(sx, sy, paper_device.noise["rho"], 500.0))
     assert r["success"]
     theta_b = 0.5 * np.arctan((qs[2] - qs[4]) / (qs[3] - qs[5])) / DEG      # eq. 14, from the products
     np.testing.assert_allclose(r["theta_deg"], theta_b, atol=1e-6)
