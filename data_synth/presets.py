@@ -26,6 +26,7 @@ class Device:
     plan: dict
     thermal: dict | None = None
     vibration: dict | None = None
+    resonator: dict | None = None
 
 
 def products_from_targets(t: dict) -> dict:
@@ -68,4 +69,4 @@ def load_device(name_or_path: str) -> Device:
         params = params_from_products(products_from_targets(doc["targets"]), float(doc["gauge"]["k"]))
     return Device(doc.get("name", path.stem), params, dict(doc.get("noise", {})), dict(doc.get("site", {})),
                   dict(doc.get("plan", {})), doc.get("thermal"),
-                  doc.get("vibration"))
+                  doc.get("vibration"), doc.get("resonator"))

@@ -209,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="report sample-level white-noise errors instead of the plateau-scatter ones "
                           "(overconfident on real logs with drift; for comparison only)")
     fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
+    fit.add_argument("--ringdown", metavar="RD.csv", help="ring-down log (record, time_s, theta_deg, temperature_c, "
+                     "x_out, y_out): makes d_xx, d_yy, d_xy absolute and, with the turntable, all six parameters")
+    fit.add_argument("--whole-angle", metavar="WA.csv", help="whole-angle log (time_s, table_rate_dps, temperature_c, "
+                     "x_out, y_out): k from the precession rate (needs --ringdown for the pickoff ratio)")
+    fit.add_argument("--resonant-frequency-hz", type=_positive, help="report Q = pi f tau (with --ringdown)")
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures (saves ~2 s)")
     fit.set_defaults(func=cmd_fit)
 
@@ -289,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     tt.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     tt.add_argument("--drift", type=_floats, metavar="QX,QY",
                     help="random-walk bias density per channel [output/√s] (preset: 0,0)")
+    tt.add_argument("--engine", choices=("static", "dynamic"), default="static",
+                    help="static: the steady-state equations with first-order settling; dynamic: the closed-loop "
+                         "resonator simulator (averaged model), settling from the loops")
     tt.add_argument("--plan", metavar="plan.csv", help="plateaus from a CSV (theta_deg, table_rate_dps, dwell_s"
                     "[, temperature_c]), e.g. written by gyroid design; replaces the preset's plan")
     tt.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
@@ -334,6 +342,42 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     st.add_argument("--quiet", action="store_true")
     st.set_defaults(func=cmd_synth_static)
+
+    rd = ssub.add_parser(
+        "ringdown", help="free-decay (ring-down) records through the resonator model", formatter_class=_Formatter,
+        description="Free decays of the device's resonator (gyroid/resonator.py): one record per wave angle, starting "
+                    "when the drive is switched off with the wave at theta_deg. The averaged free decay is exact: "
+                    "Q(t) = expm(-C t/2) Q0. Columns: record, time_s, theta_deg, temperature_c, x_out, y_out, where "
+                    "x_out = P_x (in-phase amplitude of x) and P_x is the x pickoff gain (= D_y of eq. 12).",
+    )
+    rd.add_argument("--preset", default="paper")
+    rd.add_argument("--device", metavar="FILE.toml")
+    rd.add_argument("--out", required=True, metavar="LOG.csv")
+    rd.add_argument("--thetas", type=_floats, default=[0.0, 15.0, 30.0, 45.0, 60.0, 75.0], metavar="DEG,...")
+    rd.add_argument("--duration-s", type=_positive, default=5.0, help="length of each record [s]")
+    rd.add_argument("--sample-rate-hz", type=_positive, default=100.0)
+    rd.add_argument("--noise-scale", type=_nonneg, default=1.0, help="multiplies the preset's channel noise")
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--quiet", action="store_true")
+    rd.set_defaults(func=cmd_synth_ringdown)
+    wa = ssub.add_parser(
+        "whole-angle", help="a whole-angle (rate-integrating) record", formatter_class=_Formatter,
+        description="The wave left free (energy loop on) on a constant table rate. Columns: time_s, table_rate_dps, "
+                    "temperature_c, x_out, y_out (in-phase pickoff amplitudes); the mechanical angle is "
+                    "1/2 atan2(y_out/P_y, x_out/P_x) and precesses at -(k/2) Omega.",
+    )
+    wa.add_argument("--preset", default="paper")
+    wa.add_argument("--device", metavar="FILE.toml")
+    wa.add_argument("--out", required=True, metavar="LOG.csv")
+    wa.add_argument("--rate-dps", type=float, default=100.0)
+    wa.add_argument("--duration-s", type=_positive, default=20.0)
+    wa.add_argument("--sample-rate-hz", type=_positive, default=100.0)
+    wa.add_argument("--theta-deg", type=float, default=0.0, help="initial (electrical) wave angle")
+    wa.add_argument("--isotropic", action="store_true", help="make the damping isotropic (no angle-dependent drift)")
+    wa.add_argument("--latitude-deg", type=_latitude)
+    wa.add_argument("--seed", type=int, default=0)
+    wa.add_argument("--quiet", action="store_true")
+    wa.set_defaults(func=cmd_synth_whole_angle)
 
     nz = sub.add_parser(
         "noise", help="Allan deviation, IEEE 952 coefficients, PSD and eq. 17 of a static record",
@@ -567,6 +611,12 @@ def cmd_fit(a) -> int:
 
     log, pl, res = _load_and_fit(a, say, dict(a.fix), excess_noise=not a.white_noise_errors, max_steps=a.max_steps)
     doc = fit_summary(res, pl, log.files, log.sha256, a.settle_s)
+    if a.whole_angle and not a.ringdown:
+        from .errors import InputError
+
+        raise InputError("--whole-angle", None, "needs --ringdown too (the pickoff ratio P_x/P_y comes from it)")
+    if a.ringdown:
+        _joint(a, say, res, doc)
     files = {"fit.json": to_json(doc), "plateaus.csv": _plateau_csv(pl, res, log.files)}
     if not a.no_plots:
         from .plots import bias_figure, per_angle_estimates, residual_figure, scale_factor_figure
@@ -580,6 +630,41 @@ def cmd_fit(a) -> int:
     say(f"wrote {', '.join(files)} to {a.out}")
     _print_fit(doc)
     return 0 if res.converged else 1
+
+
+def _joint(a, say, res, doc) -> None:
+    """--ringdown / --whole-angle: the joint fit of gyroid.joint; its parameters replace the gauge-free ones."""
+    import numpy as np
+
+    from . import joint
+    from .errors import InputError
+    from .io import read_log
+
+    if res.temperature_model.n_basis > 1 or a.fix:
+        raise InputError("--ringdown", None, "the joint fit takes a constant-temperature turntable fit without --fix")
+    rd = read_log(a.ringdown, required=("record", "time_s", "theta_deg", "temperature_c", "x_out", "y_out"))
+    records = []
+    for rec in np.unique(rd["record"]):
+        sel = rd["record"] == rec
+        if sel.sum() < 5:
+            raise InputError(a.ringdown, int(rd.line[np.argmax(sel)]), f"record {rec:g} has fewer than 5 samples")
+        t = rd["time_s"][sel]
+        records.append({"t": t - t[0], "x": rd["x_out"][sel], "y": rd["y_out"][sel]})
+    wa = None
+    if a.whole_angle:
+        w = read_log(a.whole_angle, required=("time_s", "table_rate_dps", "temperature_c", "x_out", "y_out"))
+        wa = {"t": w["time_s"], "x": w["x_out"], "y": w["y_out"], "rate": w["table_rate_dps"]}
+    out = joint.fit_joint(np.array(res.products), res.cov_products, records, wa, res.earth_rate_dps,
+                          a.resonant_frequency_hz)
+    say(f"joint fit with {len(records)} ring-down record(s){' and a whole-angle record' if wa else ''}: "
+        f"{'converged' if out['converged'] else 'DID NOT CONVERGE'} in {out['solver_steps']} steps, "
+        f"chi2/dof {out['chi2'] / out['dof']:.3f}")
+    units = {"k": "1", "D_x": "output/(rad/s)", "D_y": "output/(rad/s)", "d_xx": "1/s", "d_yy": "1/s", "d_xy": "1/s"}
+    doc["parameters"] = {n: {**v, "fixed": False, "unit": units[n]} for n, v in out["parameters"].items()}
+    doc["parameters_note"] = ("absolute parameters from the joint fit of the turntable products with the ring-down "
+                              "records (gyroid/joint.py)" + (" and the whole-angle record" if wa else ""))
+    doc["joint"] = {**{k: v for k, v in out.items() if k != "parameters"},
+                    "inputs": [a.ringdown] + ([a.whole_angle] if wa else [])}
 
 
 def _plateau_csv(pl, res, files) -> str:
@@ -889,14 +974,65 @@ def cmd_synth_turntable(a) -> int:
         if "temperature_c" in pf.columns:
             cols = thermal_log(dev, [(*r, T) for r, T in zip(rows, pf["temperature_c"])], seed=a.seed,
                                sample_rate_hz=a.sample_rate_hz or 10.0, latitude_deg=a.latitude_deg)
+        elif a.engine == "dynamic":
+            cols = _dynamic_turntable(a, dev, rows)
         else:
             cols = turntable_log(dev, seed=a.seed, plan=rows, latitude_deg=a.latitude_deg,
                                  sample_rate_hz=a.sample_rate_hz)
+    elif a.engine == "dynamic":
+        cols = _dynamic_turntable(a, dev, paper_plan(plan))
     else:
         cols = turntable_log(dev, seed=a.seed, plan=paper_plan(plan), latitude_deg=a.latitude_deg,
                              sample_rate_hz=a.sample_rate_hz)
     write_atomic(a.out, csv_text(cols))
     say(f"wrote {len(cols['time_s'])} rows ({dev.name} device, seed {a.seed}) to {a.out}")
+    return 0
+
+
+def _dynamic_turntable(a, dev, plan):
+    from data_synth.dynamic import turntable_log_dynamic
+
+    from .errors import InputError
+
+    if dev.noise.get("drift_x_per_sqrt_s") or dev.noise.get("drift_y_per_sqrt_s"):
+        raise InputError("--drift", None, "the dynamic engine has no drift model yet; use --engine static")
+    try:
+        return turntable_log_dynamic(dev, plan, seed=a.seed, sample_rate_hz=a.sample_rate_hz or
+                                     float(dev.plan.get("sample_rate_hz", 500.0)), latitude_deg=a.latitude_deg)
+    except ValueError as err:
+        raise InputError(a.device or a.preset, None, str(err)) from None
+
+
+def cmd_synth_ringdown(a) -> int:
+    say = _Progress(a.quiet)
+    from data_synth.dynamic import resonator_of, ringdown_log
+
+    from .errors import InputError
+    from .io import csv_text, write_atomic
+
+    dev = _device(a)
+    try:
+        r = resonator_of(dev)
+    except ValueError as err:
+        raise InputError(a.device or a.preset, None, str(err)) from None
+    cols = ringdown_log(dev, a.thetas, a.duration_s, a.sample_rate_hz, seed=a.seed, noise_scale=a.noise_scale)
+    write_atomic(a.out, csv_text(cols))
+    say(f"wrote {len(a.thetas)} free decays ({len(cols['time_s'])} rows; tau1 {r.tau1_s:.4g} s, tau2 {r.tau2_s:.4g} s, "
+        f"theta_tau {r.theta_tau_deg:.3f} deg) to {a.out}")
+    return 0
+
+
+def cmd_synth_whole_angle(a) -> int:
+    say = _Progress(a.quiet)
+    from data_synth.dynamic import whole_angle_log
+
+    from .io import csv_text, write_atomic
+
+    dev = _device(a)
+    cols = whole_angle_log(dev, a.rate_dps, a.duration_s, a.sample_rate_hz, a.theta_deg, a.seed, a.latitude_deg,
+                           isotropic=a.isotropic)
+    write_atomic(a.out, csv_text(cols))
+    say(f"wrote {len(cols['time_s'])} rows (whole-angle, {a.rate_dps:g} deg/s) to {a.out}")
     return 0
 
 

@@ -153,7 +153,8 @@ def _rhs(mode, r, loops, theta_deg, rate_dps, t, s):
 def differential_outputs(r: Resonator, loops: Loops, theta_deg, states):
     """(z_x, z_y) [output] of the differential loops for states (…, 12): z = u P_x P_y/(ω_r a) (module docstring)."""
     M, I = states[..., 8:12], states[..., 12:14]
-    tgt = loops.a * jnp.array([jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)])
+    th = jnp.asarray(theta_deg)[..., None]
+    tgt = loops.a * jnp.concatenate([jnp.cos(2 * th * DEG), jnp.sin(2 * th * DEG)], axis=-1)
     u = loops.kp_amp * (tgt - jnp.stack([M[..., 0], M[..., 2]], axis=-1)) + loops.ki_amp * I
     return u * r.p_x * r.p_y / (2 * jnp.pi * r.f_hz * loops.a)
 
@@ -243,18 +244,25 @@ def _avg_rhs(mode, r, loops, theta_deg, rate_dps, s):
 def simulate_averaged(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps, t_end_s: float,
                       dt_s: float = 1e-3, s0=None):
     """RK4 of the averaged model (`_avg_rhs`); returns (t, states (n, 16)), the same layout of M and I as
-    `simulate`, so `differential_outputs` applies to both."""
+    `simulate`, so `differential_outputs` applies to both.
+
+    `theta_deg` and `rate_dps` are constants or arrays with one value per step (n = t_end_s/dt_s):
+    piecewise-constant commands, e.g. a turntable plan, whose transients then come from the loops.
+    """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     n = int(round(t_end_s / dt_s))
+    th_arr = jnp.broadcast_to(jnp.asarray(theta_deg, jnp.float64), (n,))
+    w_arr = jnp.broadcast_to(jnp.asarray(rate_dps, jnp.float64), (n,))
     if s0 is None:
+        theta_deg = th_arr[0]
         c2, s2 = jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)
         X, Y = loops.a * c2 / r.p_x, loops.a * s2 / r.p_y
         m0 = jnp.array([loops.a * c2, 0.0, loops.a * s2, 0.0])
         s0 = jnp.concatenate([jnp.array([X, 0.0, Y, 0.0]), m0, m0, jnp.zeros(4)])
-    f = lambda s: _avg_rhs(mode, r, loops, theta_deg, rate_dps, s)  # noqa: E731
-
-    def step(s, _):
+    def step(s, inp):
+        th, w = inp
+        f = lambda x: _avg_rhs(mode, r, loops, th, w, x)  # noqa: E731
         k1 = f(s)
         k2 = f(s + dt_s / 2 * k1)
         k3 = f(s + dt_s / 2 * k2)
@@ -262,7 +270,7 @@ def simulate_averaged(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps
         s = s + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return s, s
 
-    _, states = jax.lax.scan(step, jnp.asarray(s0, jnp.float64), None, length=n)
+    _, states = jax.lax.scan(step, jnp.asarray(s0, jnp.float64), (th_arr, w_arr))
     return dt_s * (1 + jnp.arange(n)), states
 
 
@@ -278,3 +286,16 @@ def in_phase_components(t, x, f_hz: float):
     s = np.bincount(k[sel], weights=2 * x[sel] * np.sin(w * t[sel]), minlength=n) / cnt
     c = np.bincount(k[sel], weights=2 * x[sel] * np.cos(w * t[sel]), minlength=n) / cnt
     return (np.arange(n) + 0.5) * T, s, c
+
+
+def from_model_parameters(params: dict, f_hz: float = 4000.0, df_hz: float = 0.0, theta_omega_deg: float = 0.0) -> Resonator:
+    """The resonator that realises seed eq. (12) with SI `params` (k, D_x, D_y, d_xx, d_yy, d_xy): P_x = D_y,
+    P_y = D_x (module docstring), and τ₁, τ₂, θ_τ from the eigen-decomposition of C = [[d_xx, d_xy], [d_xy, d_yy]]:
+    eigenvalues 2/τ₁ ≥ 2/τ₂, h cos 2θ_τ = (d_xx − d_yy)/2, h sin 2θ_τ = d_xy."""
+    dxx, dyy, dxy = params["d_xx"], params["d_yy"], params["d_xy"]
+    mean, h = 0.5 * (dxx + dyy), math.hypot(0.5 * (dxx - dyy), dxy)
+    if mean - h <= 0:
+        raise ValueError("the damping matrix is not positive definite: no free decay to simulate")
+    theta_tau = 0.5 * math.degrees(math.atan2(dxy, 0.5 * (dxx - dyy)))
+    return Resonator(f_hz, df_hz, theta_omega_deg, 2.0 / (mean + h), 2.0 / (mean - h), theta_tau, params["k"],
+                     p_x=params["D_y"], p_y=params["D_x"])

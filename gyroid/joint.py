@@ -1,0 +1,206 @@
+"""Absolute parameters: the turntable products joined with ring-down (and whole-angle) records.
+
+Turntable data fix five independent products, q = (k_D_x, k_D_y, D_x d_xx, D_y d_yy, D_x d_xy)
+(physics.md §5). The turntable model is linear in the products and the fit's noise model is
+Gaussian, so its likelihood in q is the Gaussian N(q̂, Σ_q) of `gyroid fit` (to first order in the
+constraint). That Gaussian is the turntable term here.
+
+Ring-down records (`gyroid.resonator`, module docstring). A record r decays freely from the
+pickoff amplitudes o_r, which are two nuisance parameters per record:
+
+    (x_out, y_out)(t) = P expm(−C t/2) P⁻¹ o_r,    P = diag(P_x, P_y) = diag(D_y, D_x),
+    C = [[d_xx, d_xy], [d_xy, d_yy]]  [1/s].
+
+The exponential is evaluated through the eigen-decomposition of C. A ring-down gives d_xx, d_yy
+and d_xy absolutely. Through the asymmetry of P C P⁻¹ it also gives P_x/P_y = D_y/D_x, which must
+agree with the turntable's k_D_y/k_D_x: `ratio_check` reports that agreement. Then
+D_x = (D_x d_xx)/d_xx, and the gauge is pinned.
+
+A whole-angle record adds k: the mechanical angle ½ atan2(y_out/P_y, x_out/P_x) precesses at
+−(k/2)(Ω_table + Ω_E sin φ). The slope is a least-squares fit; its error comes from the residual
+scatter, with an allowance for damping-induced drift when the damping is anisotropic (one rate only).
+
+All parameters are solved jointly by optimistix (Levenberg–Marquardt) on the whitened residuals. The
+ring-down noise σ per channel is the RMS of a first ring-down-only fit. Covariance: (JᵀJ)⁻¹ at the
+solution. τ₁, τ₂, θ_τ follow from C, and Q = π f τ when the resonant frequency f is given.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .constants import DEG
+
+PARAM_NAMES = ("k", "D_x", "D_y", "d_xx", "d_yy", "d_xy")
+
+
+def _decay(C, ratio, t, o):
+    """(n, 2) pickoff signals of a free decay: P expm(−Ct/2) P⁻¹ o with P ∝ diag(ratio, 1)."""
+    lam, V = jnp.linalg.eigh(C)
+    E = jnp.einsum("ij,nj,kj->nik", V, jnp.exp(-0.5 * t[:, None] * lam[None, :]), V)
+    Pm = jnp.array([ratio, 1.0])
+    return jnp.einsum("i,nik,k->ni", Pm, E, o / Pm)
+
+
+def _products5(p):
+    k, dx, dy, dxx, dyy, dxy = (p[i] for i in range(6))
+    return jnp.stack([k * dx * DEG, k * dy * DEG, dx * dxx, dy * dyy, dx * dxy])
+
+
+def _damping(p):
+    return jnp.array([[p[3], p[5]], [p[5], p[4]]])
+
+
+def _linear_start(records, lag: int = 5):
+    """Start values from the one-step map y(t + Δ) = M y(t), M = expm(−A Δ/2), A = P C P⁻¹, fitted by linear
+    least squares over all records: d_xx = A₀₀, d_yy = A₁₁, d_xy = ±√(A₀₁A₁₀), P_x/P_y = √(A₀₁/A₁₀)."""
+    from scipy.linalg import logm
+
+    Y0, Y1, dts = [], [], []
+    for r in records:
+        y = np.stack([r["x"], r["y"]], axis=1)
+        Y0.append(y[:-lag])
+        Y1.append(y[lag:])
+        dts.append(np.median(np.diff(r["t"])) * lag)
+    Y0, Y1 = np.concatenate(Y0), np.concatenate(Y1)
+    M = np.linalg.lstsq(Y0, Y1, rcond=None)[0].T
+    A = np.real(-2.0 * logm(M) / float(np.median(dts)))
+    prod = A[0, 1] * A[1, 0]
+    ratio = math.sqrt(A[0, 1] / A[1, 0]) if prod > 0 else 1.0
+    d_xy = math.copysign(math.sqrt(prod), A[0, 1]) if prod > 0 else 0.5 * (A[0, 1] + A[1, 0])
+    o0 = [np.array([r["x"][0], r["y"][0]]) for r in records]
+    return np.concatenate([[A[0, 0], A[1, 1], d_xy, ratio], *o0])
+
+
+def ringdown_only(records, x0=None, max_steps: int = 200):
+    """Least squares of the ring-down records alone: (d_xx, d_yy, d_xy, P_x/P_y, o_r…) and per-channel RMS."""
+    import optimistix as optx
+
+    ts = [jnp.asarray(r["t"]) for r in records]
+    ys = [jnp.asarray(np.stack([r["x"], r["y"]], axis=1)) for r in records]
+    if x0 is None:
+        x0 = _linear_start(records)
+
+    def resid(v, _):
+        C = jnp.array([[v[0], v[2]], [v[2], v[1]]])
+        out = [(_decay(C, v[3], t, v[4 + 2 * i: 6 + 2 * i]) - y).ravel() for i, (t, y) in enumerate(zip(ts, ys))]
+        return jnp.concatenate(out)
+
+    sol = optx.least_squares(resid, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), jnp.asarray(x0, jnp.float64),
+                             max_steps=max_steps, throw=False)
+    r = np.asarray(resid(sol.value, None)).reshape(-1, 2)
+    return np.asarray(sol.value), np.sqrt(np.mean(r**2, axis=0)), sol
+
+
+def whole_angle_k(wa: dict, ratio: float, earth_rate_dps: float) -> dict:
+    """k from a whole-angle record: θ_m = ½ atan2(y/P_y, x/P_x) and θ̇ = −(k/2)Ω + b (module docstring).
+
+    Each segment of constant table rate gives a slope θ̇_i. With two or more distinct rates, θ̇_i = −(k/2)Ω_i + b
+    is fitted, and the intercept b takes the damping-induced drift, which does not depend on the sign of Ω.
+    With one rate b cannot be separated: it is set to 0 and the result is flagged.
+    """
+    t, x, y, rate = (np.asarray(wa[k], np.float64) for k in ("t", "x", "y", "rate"))
+    th = np.degrees(0.5 * np.unwrap(np.arctan2(y, x / ratio)))     # P_x/P_y = ratio
+    seg = np.r_[0, np.flatnonzero(np.diff(rate) != 0) + 1, len(t)]
+    slopes, oms, ses = [], [], []
+    for a0, b0 in zip(seg[:-1], seg[1:]):
+        if b0 - a0 < 10:
+            continue
+        cut = a0 + (b0 - a0) // 10                                  # drop the first 10 % (loop transient)
+        A = np.stack([np.ones(b0 - cut), t[cut:b0]], axis=1)
+        coef = np.linalg.lstsq(A, th[cut:b0], rcond=None)[0]
+        res = th[cut:b0] - A @ coef
+        cov = np.sum(res**2) / max(b0 - cut - 2, 1) * np.linalg.inv(A.T @ A)
+        slopes.append(coef[1]); ses.append(math.sqrt(cov[1, 1])); oms.append(rate[a0] + earth_rate_dps)
+    slopes, oms, ses = np.array(slopes), np.array(oms), np.array(ses)
+    if len(np.unique(np.round(oms, 9))) >= 2:
+        A = np.stack([np.ones_like(oms), oms], axis=1) / ses[:, None]
+        coef = np.linalg.lstsq(A, slopes / ses, rcond=None)[0]
+        cov = np.linalg.inv(A.T @ A)
+        resid = (slopes - np.stack([np.ones_like(oms), oms], axis=1) @ coef) / ses
+        infl = max(1.0, float(np.sum(resid**2) / max(len(oms) - 2, 1))) if len(oms) > 2 else 1.0
+        return {"k": float(-2 * coef[1]), "stderr": float(2 * math.sqrt(cov[1, 1] * infl)), "drift_dps": float(coef[0]),
+                "segments": int(len(oms)), "drift_separated": True}
+    k = -2 * slopes / oms
+    return {"k": float(np.mean(k)), "stderr": float(2 * np.sqrt(np.mean((ses / oms) ** 2) / len(k))),
+            "segments": int(len(oms)), "drift_separated": False,
+            "warning": "one table rate only: the damping-induced drift is not separated from -(k/2) Omega"}
+
+
+def anisotropy_bias(wa_rates_dps, k: float, h_per_s: float) -> float:
+    """Relative bias of k from whole-angle slopes under damping anisotropy h = 1/τ₁ − 1/τ₂: the angle-dependent
+    drift A sin 4θ (A ≈ h/4) slows the mean precession to √((kΩ/2)² − A²), a relative −A²/(2(kΩ/2)²) at the
+    slowest |Ω| (second order; it does not cancel between ±Ω)."""
+    om = np.min(np.abs(np.asarray(wa_rates_dps, np.float64))) * DEG
+    return float((h_per_s / 4) ** 2 / (2 * (0.5 * k * om) ** 2)) if om > 0 else math.inf
+
+
+def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_dps: float = 0.0,
+              resonant_frequency_hz: float | None = None, max_steps: int = 300) -> dict:
+    """Joint least squares (module docstring). `products_hat`, `cov_products`: the six products of a turntable
+    fit and their covariance (report units); `records`: dicts t, x, y per ring-down record."""
+    import optimistix as optx
+
+    q6 = np.asarray(products_hat, np.float64)
+    idx = [0, 1, 2, 3, 4]
+    S5 = np.asarray(cov_products, np.float64)[np.ix_(idx, idx)]
+    L5 = np.linalg.cholesky(np.linalg.inv(S5)).T
+    rd, rms, _ = ringdown_only(records)
+    d_xx, d_yy, d_xy, ratio = rd[:4]
+    D_x = q6[2] / d_xx
+    D_y = D_x * q6[1] / q6[0]
+    k = q6[0] / (D_x * DEG)
+    o = rd[4:]
+    x0 = np.concatenate([[k, D_x, D_y, d_xx, d_yy, d_xy], o])
+    ts = [jnp.asarray(r["t"]) for r in records]
+    ys = [jnp.asarray(np.stack([r["x"], r["y"]], axis=1) / rms) for r in records]
+    rms_j = jnp.asarray(rms)
+    wa = None
+    if whole_angle is not None:
+        wa = whole_angle_k(whole_angle, D_y / D_x, earth_rate_dps)
+        h = math.hypot(d_xx - d_yy, 2 * d_xy)                       # 1/τ₁ − 1/τ₂ from the ring-down start
+        wa["anisotropy_bias_rel"] = anisotropy_bias(whole_angle["rate"], wa["k"], h)
+        wa["stderr_incl_bias"] = math.hypot(wa["stderr"], wa["anisotropy_bias_rel"] * wa["k"])
+        wa["stderr"] = wa["stderr_incl_bias"]
+
+    def resid(v, _):
+        p = v[:6]
+        parts = [jnp.asarray(L5) @ (_products5(p) - jnp.asarray(q6[:5]))]
+        C = _damping(p)
+        for i, (t, y) in enumerate(zip(ts, ys)):
+            parts.append(((_decay(C, p[2] / p[1], t, v[6 + 2 * i: 8 + 2 * i]) / rms_j) - y).ravel())
+        if wa is not None:
+            parts.append(jnp.atleast_1d((p[0] - wa["k"]) / wa["stderr"]))
+        return jnp.concatenate(parts)
+
+    scale = np.abs(x0) + 1e-12
+    f = lambda u, a: resid(u * scale, a)  # noqa: E731
+    sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), jnp.ones_like(jnp.asarray(x0)),
+                             max_steps=max_steps, throw=False)
+    v = np.asarray(sol.value) * scale
+    J = np.asarray(jax.jacfwd(resid)(jnp.asarray(v), None))
+    r = np.asarray(resid(jnp.asarray(v), None))
+    dof = max(len(r) - len(v), 1)
+    cov = np.linalg.inv(J.T @ J)
+    p, cp = v[:6], cov[:6, :6]
+    se = np.sqrt(np.diag(cp))
+    h = math.hypot(0.5 * (p[3] - p[4]), p[5])
+    mean = 0.5 * (p[3] + p[4])
+    tau1, tau2 = 2.0 / (mean + h), 2.0 / (mean - h)
+    out = {
+        "converged": bool(sol.result == optx.RESULTS.successful), "solver_steps": int(sol.stats["num_steps"]),
+        "parameters": {n: {"value": float(x), "stderr": float(e)} for n, x, e in zip(PARAM_NAMES, p, se)},
+        "covariance": {"names": list(PARAM_NAMES), "matrix": cp},
+        "chi2": float(r @ r), "dof": int(dof), "ringdown_rms": {"x": float(rms[0]), "y": float(rms[1])},
+        "ratio_check": {"P_x/P_y from ring-down alone": float(ratio), "D_y/D_x from the turntable": float(q6[1] / q6[0]),
+                        "note": "the ring-down pickoff ratio P_x/P_y must equal the turntable's D_y/D_x "
+                                "(gyroid/resonator.py): the paper's D_x is the Y pickoff gain"},
+        "tau1_s": tau1, "tau2_s": tau2, "theta_tau_deg": 0.5 * math.degrees(math.atan2(p[5], 0.5 * (p[3] - p[4]))),
+        "whole_angle": wa,
+    }
+    if resonant_frequency_hz:
+        out["Q1"], out["Q2"] = math.pi * resonant_frequency_hz * tau1, math.pi * resonant_frequency_hz * tau2
+    return out
