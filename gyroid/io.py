@@ -13,6 +13,10 @@ column            unit     meaning
 ``z_x``, ``z_y``  output   demodulated channel outputs
 ================  =======  ======================================================================
 
+Ring-down logs (`gyroid fit --ringdown`): ``record, time_s, theta_deg, temperature_c, x_out, y_out``, one
+record per free decay, x_out/y_out the demodulated in-phase pickoff amplitudes. Whole-angle logs
+(``--whole-angle``): ``time_s, table_rate_dps, temperature_c, x_out, y_out``.
+
 Static noise records (`gyroid noise`) have the same columns, θ and table rate constant, and may add
 ``vibration_g`` [g] and ``vibration_hz`` [Hz] (0 g: no vibration) to label vibration conditions.
 

@@ -38,8 +38,14 @@ electrical angle held, the mechanical amplitudes are (a cos 2θ/P_x, a sin 2θ/P
 That is seed eq. (12) with **D_x = P_y and D_y = P_x**. The paper's "D" of the cos 2θ terms is the
 *other* pickoff gain, because a larger x pickoff gain means less x motion for the same electrical
 amplitude. So tan 2θ_MK = D_x/D_y = P_y/P_x is the electrical angle of equal mechanical motion,
-mechanically θ = 22.5°. The physical d_xx, d_yy, d_xy and k enter unchanged. Forcer gains G_x, G_y
-only scale the drive voltages u/G; the outputs above are force-referred, i.e. G is calibrated.
+mechanically θ = 22.5°. The physical d_xx, d_yy, d_xy and k enter unchanged.
+
+Forcer gains: the loops output drive signals u, and the force is G·u per axis (``g_x``, ``g_y``).
+The outputs are the drives, so z_x carries an extra 1/G_x and z_y an extra 1/G_y. The six products
+absorb these channel scales, and the constraint D_y d_xy/D_x d_xy = k_D_y/k_D_x still holds, so
+turntable fits are unaffected. Absolute values are not: products divided by ring-down d's are then off
+by G_y/G_x. With G_x = G_y = G, every output scales by 1/G, which is the same as a common change of D.
+`model_gains` reports the eq. (12) parameters for G_x = G_y.
 """
 
 from __future__ import annotations
@@ -66,6 +72,8 @@ class Resonator(NamedTuple):
     k: float = 0.6                 # Coriolis coupling of eq. (2)
     p_x: float = 1.0               # pickoff gains [output per unit displacement]
     p_y: float = 1.0
+    g_x: float = 1.0               # forcer gains: force per unit drive (the electronics assumes 1)
+    g_y: float = 1.0
 
 
 def damping_matrix(r: Resonator):
@@ -87,9 +95,12 @@ def stiffness_matrix(r: Resonator):
 
 
 def model_gains(r: Resonator) -> dict:
-    """The parameters of seed eq. (12) that this resonator realises (module docstring): SI, D_x = P_y, D_y = P_x."""
+    """The parameters of seed eq. (12) that this resonator realises (module docstring): SI, D_x = P_y/G,
+    D_y = P_x/G; a `ValueError` when G_x ≠ G_y (then no single (D_x, D_y) describes both channels)."""
+    if r.g_x != r.g_y:
+        raise ValueError("forcer gains differ: the channels carry 1/G_x and 1/G_y, not one pair (D_x, D_y)")
     C = np.asarray(damping_matrix(r))
-    return {"k": r.k, "D_x": r.p_y, "D_y": r.p_x, "d_xx": C[0, 0], "d_yy": C[1, 1], "d_xy": C[0, 1]}
+    return {"k": r.k, "D_x": r.p_y / r.g_x, "D_y": r.p_x / r.g_x, "d_xx": C[0, 0], "d_yy": C[1, 1], "d_xy": C[0, 1]}
 
 
 class Loops(NamedTuple):
@@ -105,9 +116,9 @@ class Loops(NamedTuple):
 
 
 def default_loops(r: Resonator, a: float = 1.0, bandwidth_hz: float = 2.0, quadrature_on: bool = True) -> Loops:
-    """PI gains for a loop bandwidth: the averaged plant of an in-phase force u is Ẋ_s = P u/(2ω)."""
+    """PI gains for a loop bandwidth: the averaged plant of an in-phase drive u is Ẋ_s = P G u/(2ω)."""
     w = 2 * math.pi * r.f_hz
-    p = math.sqrt(r.p_x * r.p_y)
+    p = math.sqrt(r.p_x * r.p_y * r.g_x * r.g_y)
     wb = 2 * math.pi * bandwidth_hz
     kp = 2 * w * wb / p
     return Loops(a, 1.0 / (4 * wb), kp, kp * wb / 4, kp, kp * wb / 4, quadrature_on)
@@ -135,7 +146,7 @@ def _rhs(mode, r, loops, theta_deg, rate_dps, t, s):
         e_quad = jnp.array([M[1], M[3]]) * (1.0 if loops.quadrature_on else 0.0)
         u = loops.kp_amp * e_amp + loops.ki_amp * I[0:2]
         vq = loops.kp_quad * e_quad + loops.ki_quad * I[2:4]
-        f = u * cp + vq * sp
+        f = jnp.array([r.g_x, r.g_y]) * (u * cp + vq * sp)
         Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
         amp = jnp.sqrt((M[0] / r.p_x) ** 2 + (M[1] / r.p_x) ** 2 + (M[2] / r.p_y) ** 2 + (M[3] / r.p_y) ** 2)
@@ -226,7 +237,7 @@ def _avg_rhs(mode, r, loops, theta_deg, rate_dps, s):
         e_quad = jnp.array([M[1], M[3]]) * (1.0 if loops.quadrature_on else 0.0)
         u = loops.kp_amp * e_amp + loops.ki_amp * I[0:2]
         vq = loops.kp_quad * e_quad + loops.ki_quad * I[2:4]
-        F = vq + 1j * u
+        F = jnp.array([r.g_x, r.g_y]) * (vq + 1j * u)
         Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
         amp = jnp.sqrt((M[0] / r.p_x) ** 2 + (M[1] / r.p_x) ** 2 + (M[2] / r.p_y) ** 2 + (M[3] / r.p_y) ** 2)
@@ -241,19 +252,31 @@ def _avg_rhs(mode, r, loops, theta_deg, rate_dps, s):
     return jnp.concatenate([jnp.array([Qdot[0].real, Qdot[0].imag, Qdot[1].real, Qdot[1].imag]), M1dot, Mdot, Idot])
 
 
+def at_temperature(r: Resonator, tempco: dict, temperature_c, t0_c: float = 25.0) -> Resonator:
+    """`r` with each field in `tempco` scaled by 1 + c·(T − T0) (c in 1/°C; e.g. {"tau1_s": -2e-3, "f_hz": -3e-5})."""
+    dT = temperature_c - t0_c
+    return r._replace(**{name: getattr(r, name) * (1.0 + c * dT) for name, c in tempco.items()})
+
+
 def simulate_averaged(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps, t_end_s: float,
-                      dt_s: float = 1e-3, s0=None):
+                      dt_s: float = 1e-3, s0=None, temperature_c=None, tempco: dict | None = None,
+                      t0_c: float = 25.0):
     """RK4 of the averaged model (`_avg_rhs`); returns (t, states (n, 16)), the same layout of M and I as
     `simulate`, so `differential_outputs` applies to both.
 
     `theta_deg` and `rate_dps` are constants or arrays with one value per step (n = t_end_s/dt_s):
     piecewise-constant commands, e.g. a turntable plan, whose transients then come from the loops.
+    A temperature profile (`temperature_c`, constant or per step) acts through `tempco` (`at_temperature`).
+    The frequency's own drift is left out of the averaged model: it only moves ω, while the reference
+    follows ω_r = ω. Detuning is the split.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     n = int(round(t_end_s / dt_s))
     th_arr = jnp.broadcast_to(jnp.asarray(theta_deg, jnp.float64), (n,))
     w_arr = jnp.broadcast_to(jnp.asarray(rate_dps, jnp.float64), (n,))
+    T_arr = jnp.broadcast_to(jnp.asarray(t0_c if temperature_c is None else temperature_c, jnp.float64), (n,))
+    tempco = dict(tempco or {})
     if s0 is None:
         theta_deg = th_arr[0]
         c2, s2 = jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)
@@ -261,8 +284,9 @@ def simulate_averaged(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps
         m0 = jnp.array([loops.a * c2, 0.0, loops.a * s2, 0.0])
         s0 = jnp.concatenate([jnp.array([X, 0.0, Y, 0.0]), m0, m0, jnp.zeros(4)])
     def step(s, inp):
-        th, w = inp
-        f = lambda x: _avg_rhs(mode, r, loops, th, w, x)  # noqa: E731
+        th, w, T = inp
+        rT = at_temperature(r, tempco, T, t0_c) if tempco else r
+        f = lambda x: _avg_rhs(mode, rT, loops, th, w, x)  # noqa: E731
         k1 = f(s)
         k2 = f(s + dt_s / 2 * k1)
         k3 = f(s + dt_s / 2 * k2)
@@ -270,7 +294,7 @@ def simulate_averaged(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps
         s = s + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return s, s
 
-    _, states = jax.lax.scan(step, jnp.asarray(s0, jnp.float64), (th_arr, w_arr))
+    _, states = jax.lax.scan(step, jnp.asarray(s0, jnp.float64), (th_arr, w_arr, T_arr))
     return dt_s * (1 + jnp.arange(n)), states
 
 

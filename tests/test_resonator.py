@@ -115,3 +115,35 @@ def test_grad_through_a_simulation_matches_finite_differences():
     h = 1e-5
     fd = (float(z_y(0.5 + h)) - float(z_y(0.5 - h))) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-6)
+
+
+def test_forcer_gains_scale_each_channel():
+    """G_x ≠ G_y: the drives, hence z_x and z_y, carry 1/G_x and 1/G_y on top of eq. (12) with G = 1."""
+    base = RES
+    r = RES._replace(g_x=1.25, g_y=0.8)
+    loops = R.default_loops(r)
+    th, rate = 24.0, 40.0
+    _, S = R.simulate_averaged(r, loops, "differential", th, rate, 20.0, dt_s=5e-3)
+    z = np.asarray(R.differential_outputs(r, loops, th, S))[-1]
+    np.testing.assert_allclose(z, _eq12(R.model_gains(base), th, rate) / [1.25, 0.8], rtol=1e-8)
+    with pytest.raises(ValueError, match="forcer gains differ"):
+        R.model_gains(r)
+
+
+def test_temperature_profile_is_followed_quasi_statically():
+    """A slow ramp (−20 → +60 °C over 200 s) with temperature coefficients on τ₁, τ₂, k and P_y: the outputs track
+    eq. (12) of the instantaneous parameters. The output normalisation P_xP_y/(ωa) is the electronics' fixed
+    constant at T₀, so D_x = P_x0 P_y0/P_x(T) and D_y = P_x0 P_y0/P_y(T)."""
+    tempco = {"tau1_s": -3e-3, "tau2_s": -2e-3, "k": -1e-4, "p_y": 2e-4}
+    loops = R.default_loops(RES)
+    th, rate, dt = 24.0, 60.0, 1e-2
+    n = int(200.0 / dt)
+    T = np.linspace(-20.0, 60.0, n)
+    _, S = R.simulate_averaged(RES, loops, "differential", th, rate, 200.0, dt, temperature_c=T, tempco=tempco)
+    z = np.asarray(R.differential_outputs(RES, loops, th, S))
+    for i in (n // 2, n - 1):
+        rT = R.at_temperature(RES, tempco, T[i])
+        g = R.model_gains(rT)
+        g["D_x"], g["D_y"] = RES.p_x * RES.p_y / rT.p_x, RES.p_x * RES.p_y / rT.p_y
+        np.testing.assert_allclose(z[i], _eq12(g, th, rate), rtol=2e-4)
+    assert abs(z[-1, 0] - z[n // 2, 0]) > 0.01 * abs(z[-1, 0])        # the ramp did move the outputs
