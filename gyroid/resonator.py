@@ -28,7 +28,8 @@ Closed loops for the differential mode, after seed eqs. (4)–(7):
 
 Force-rebalance mode is the same loops at θ = 0. Whole-angle mode drops the angle loops: an
 energy loop applies isotropic velocity feedback f = g(t) (ẋ_o/P_x, ẏ_o/P_y) with g adapted to hold
-the amplitude, and the wave precesses freely. Ring-down switches every force off.
+the amplitude, a quadrature loop nulls the ellipticity of the wave (`_whole_angle_control`), and the
+wave precesses freely. Ring-down switches every force off.
 
 What the steady state gives (averaging the loops; tests/test_resonator.py checks it): with the
 electrical angle held, the mechanical amplitudes are (a cos 2θ/P_x, a sin 2θ/P_y). So
@@ -127,6 +128,27 @@ def default_loops(r: Resonator, a: float = 1.0, bandwidth_hz: float = 2.0, quadr
 MODES = ("differential", "whole_angle", "ringdown")
 
 
+def _whole_angle_control(r, loops, M, I):
+    """Whole-angle loops from the demodulated signals M (pickoff units) and integrators I.
+
+    Energy: isotropic velocity feedback of gain g/ω·… holding the mechanical amplitude |Q| at ``a``.
+    Quadrature: with the pattern direction e = (cos φ_p, sin φ_p) (φ_p = atan2(Re Q_y, Re Q_x), the angle in
+    the (x, y) plane) and e⊥ = (−sin φ_p, cos φ_p), the quadrature is q = Im(Q)·e⊥. A displacement-phase
+    force F = κ(q) e⊥ gives q̇ = −κ/(2ω) (averaging), so a PI on q nulls it. Returns (g, F_q (2,), İ)."""
+    w = 2 * jnp.pi * r.f_hz
+    Qr = jnp.array([M[0] / r.p_x, M[2] / r.p_y])
+    Qi = jnp.array([M[1] / r.p_x, M[3] / r.p_y])
+    amp = jnp.sqrt(jnp.sum(Qr**2) + jnp.sum(Qi**2))
+    e = loops.a - amp
+    g = loops.kp_amp * e / w + loops.ki_amp * I[0] / w
+    phi = jnp.arctan2(Qr[1], Qr[0])
+    e_perp = jnp.array([-jnp.sin(phi), jnp.cos(phi)])
+    quad = jnp.dot(Qi, e_perp) * (1.0 if loops.quadrature_on else 0.0)
+    p = jnp.sqrt(r.p_x * r.p_y * r.g_x * r.g_y)
+    kappa = p * (loops.kp_quad * quad + loops.ki_quad * I[1])
+    return g, kappa * e_perp, jnp.array([e, quad, 0.0, 0.0])
+
+
 def _rhs(mode, r, loops, theta_deg, rate_dps, t, s):
     """Time derivative of the full state s = (x, y, ẋ, ẏ, M₁[4], M[4], I[4]) (module docstring)."""
     q, v, M1, M, I = s[0:2], s[2:4], s[4:8], s[8:12], s[12:16]
@@ -149,11 +171,8 @@ def _rhs(mode, r, loops, theta_deg, rate_dps, t, s):
         f = jnp.array([r.g_x, r.g_y]) * (u * cp + vq * sp)
         Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
-        amp = jnp.sqrt((M[0] / r.p_x) ** 2 + (M[1] / r.p_x) ** 2 + (M[2] / r.p_y) ** 2 + (M[3] / r.p_y) ** 2)
-        e = loops.a - amp
-        g = loops.kp_amp * e / w + loops.ki_amp * I[0] / w
-        f = g * vo / P
-        Idot = jnp.array([e, 0.0, 0.0, 0.0])
+        g, Fq, Idot = _whole_angle_control(r, loops, M, I)
+        f = g * vo / P + Fq * sp
     else:
         f = jnp.zeros(2)
         Idot = jnp.zeros(4)
@@ -240,11 +259,8 @@ def _avg_rhs(mode, r, loops, theta_deg, rate_dps, s):
         F = jnp.array([r.g_x, r.g_y]) * (vq + 1j * u)
         Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
-        amp = jnp.sqrt((M[0] / r.p_x) ** 2 + (M[1] / r.p_x) ** 2 + (M[2] / r.p_y) ** 2 + (M[3] / r.p_y) ** 2)
-        e = loops.a - amp
-        g = loops.kp_amp * e / w + loops.ki_amp * I[0] / w
-        F = g * 1j * w * Q
-        Idot = jnp.array([e, 0.0, 0.0, 0.0])
+        g, Fq, Idot = _whole_angle_control(r, loops, M, I)
+        F = g * 1j * w * Q + Fq
     else:
         F = jnp.zeros(2, dtype=jnp.complex128)
         Idot = jnp.zeros(4)

@@ -147,3 +147,29 @@ def test_temperature_profile_is_followed_quasi_statically():
         g["D_x"], g["D_y"] = RES.p_x * RES.p_y / rT.p_x, RES.p_x * RES.p_y / rT.p_y
         np.testing.assert_allclose(z[i], _eq12(g, th, rate), rtol=2e-4)
     assert abs(z[-1, 0] - z[n // 2, 0]) > 0.01 * abs(z[-1, 0])        # the ramp did move the outputs
+
+
+def test_whole_angle_quadrature_loop_holds_the_wave_straight():
+    """A 0.05 Hz split makes the free wave elliptic (quadrature); the whole-angle quadrature loop nulls it,
+    in the averaged and in the full model, and the wave still precesses at ≈ −(k/2)Ω."""
+    r = RES._replace(tau1_s=0.6, tau2_s=0.6, df_hz=0.05, theta_omega_deg=10.0)
+
+    def quadrature(S):
+        S = np.asarray(S)
+        Qr, Qi = S[:, [8, 10]] / [r.p_x, r.p_y], S[:, [9, 11]] / [r.p_x, r.p_y]     # demodulated, mechanical
+        phi = np.arctan2(Qr[:, 1], Qr[:, 0])
+        return np.abs(np.sum(Qi * np.stack([-np.sin(phi), np.cos(phi)], axis=1), axis=1)), phi
+
+    peak = {}
+    for on in (True, False):
+        loops = R.default_loops(r, quadrature_on=on)
+        t, S = R.simulate_averaged(r, loops, "whole_angle", 10.0, 90.0, 4.0)
+        q, phi = quadrature(S)
+        peak[on] = q[len(q) // 4:].max()
+        slope = np.polyfit(np.asarray(t), np.degrees(np.unwrap(2 * phi) / 2) / 2, 1)[0]
+        assert slope == pytest.approx(-0.5 * r.k * 90.0, rel=0.02)
+    assert peak[True] < 0.1 * peak[False]
+    loops = R.default_loops(r)
+    _, S = R.simulate(r, loops, "whole_angle", 10.0, 90.0, 1.0, record_every=16)
+    q, _ = quadrature(S)
+    assert q[len(q) // 2:].max() < 0.1 * peak[False]
