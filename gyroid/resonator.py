@@ -190,13 +190,15 @@ def differential_outputs(r: Resonator, loops: Loops, theta_deg, states):
 
 
 def simulate(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps, t_end_s: float,
-             steps_per_period: int = 64, record_every: int = 1, s0=None, rate_of=None):
+             steps_per_period: int = 64, record_every: int = 1, s0=None, rate_of=None, temperature_of=None,
+             tempco: dict | None = None, t0_c: float = 25.0):
     """Fixed-step RK4 of the full model; returns (t, states (n, 16)) every `record_every` steps.
 
     RK4's numerical dissipation acts like extra damping of relative size ~(ω dt)⁵/ (ω τ): with 64 steps
     per period the steady outputs are within 3e-5 of seed eq. (12), with 32 within 1e-3.
 
-    `theta_deg` and `rate_dps` are constants (or `rate_of(t)` a JAX-traceable function of time).
+    `theta_deg` and `rate_dps` are constants (or `rate_of(t)` a JAX-traceable function of time); a temperature
+    profile `temperature_of(t)` acts through `tempco` (`at_temperature`).
     s0 defaults to the wave at θ with the set-point amplitude (mechanical amplitudes a cos 2θ/P_x,
     a sin 2θ/P_y), demodulators and integrators at their steady values where known (zero).
     """
@@ -211,9 +213,11 @@ def simulate(r: Resonator, loops: Loops, mode: str, theta_deg, rate_dps, t_end_s
         m0 = jnp.array([loops.a * c2, 0.0, loops.a * s2, 0.0])
         s0 = jnp.concatenate([jnp.zeros(2), jnp.array([w * X, w * Y]), m0, m0, jnp.zeros(4)])
     rate = (lambda t: rate_dps) if rate_of is None else rate_of
+    tempco = dict(tempco or {})
 
     def f(t, s):
-        return _rhs(mode, r, loops, theta_deg, rate(t), t, s)
+        rT = at_temperature(r, tempco, temperature_of(t), t0_c) if (tempco and temperature_of) else r
+        return _rhs(mode, rT, loops, theta_deg, rate(t), t, s)
 
     def step(carry, _):
         t, s = carry

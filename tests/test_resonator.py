@@ -173,3 +173,22 @@ def test_whole_angle_quadrature_loop_holds_the_wave_straight():
     _, S = R.simulate(r, loops, "whole_angle", 10.0, 90.0, 1.0, record_every=16)
     q, _ = quadrature(S)
     assert q[len(q) // 2:].max() < 0.1 * peak[False]
+
+
+def test_full_and_averaged_models_follow_the_same_temperature_and_rate_profiles():
+    tempco = {"tau1_s": -3e-3, "tau2_s": -2e-3, "k": -1e-4, "p_y": 2e-4}
+    loops = R.default_loops(RES)
+    th = 24.0
+    temp = lambda t: 25.0 + 20.0 * t          # noqa: E731  (+40 °C over 2 s: fast, to exercise it)
+    rate = lambda t: 30.0 * jnp.sin(2 * jnp.pi * 0.5 * t)  # noqa: E731
+    t, S = R.simulate(RES, loops, "differential", th, 0.0, 2.0, record_every=64, rate_of=rate, temperature_of=temp,
+                      tempco=tempco)
+    dt = 1e-3
+    ta = dt * (1 + np.arange(2000))
+    _, Sa = R.simulate_averaged(RES, loops, "differential", th, np.asarray(rate(ta - dt)), 2.0, dt,
+                                temperature_c=np.asarray(temp(ta - dt)), tempco=tempco)
+    z, za = (np.asarray(R.differential_outputs(RES, loops, th, x)) for x in (S, Sa))
+    za_at = np.stack([np.interp(np.asarray(t), ta, za[:, i]) for i in (0, 1)], axis=1)
+    sel = np.asarray(t) > 0.5
+    assert np.max(np.abs(z - za_at)[sel]) < 2e-3 * np.abs(z).max()
+    assert np.ptp(z[sel, 1]) > 0.1                                # the rate profile shows in z_y
