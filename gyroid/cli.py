@@ -183,8 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gyroid",
         description="System identification for differential-mode Coriolis vibratory gyroscopes "
                     "(axisymmetric resonators: ring, hemisphere, cylinder, MEMS disk).",
-        epilog=EPILOG_CONVENTIONS + "\nexample:\n  gyroid synth turntable --preset paper --out paper.csv\n"
-               "  gyroid fit paper.csv --out fit/ --latitude-deg 50.45 --fix k=0.6\n",
+        epilog=EPILOG_CONVENTIONS + "\nexamples:\n  gyroid synth turntable --preset paper --out paper.csv\n"
+               "  gyroid fit paper.csv --out fit/ --latitude-deg 50.45 --fix k=0.6\n"
+               "  gyroid synth static --out static.csv && gyroid noise static.csv --model fit/ --out noise/\n"
+               "  gyroid zero-search --model fit/ --out zs/ --replicates 20\n"
+               "  gyroid design --budget-s 3600 --out plan/ && gyroid synth turntable --plan plan/plan.csv --out p.csv\n"
+               "  gyroid synth ringdown --out rd.csv && gyroid fit paper.csv --ringdown rd.csv --latitude-deg 50.45 --out fitA/\n",
         formatter_class=_Formatter,
     )
     parser.add_argument("--version", action="version", version=f"gyroid {_version()}")
