@@ -75,3 +75,29 @@ def test_help_is_fast_and_does_not_import_jax():
         assert res.returncode == 0 and "usage" in res.stdout
     assert "°/s" in subprocess.run([sys.executable, "-m", "gyroid.cli", "fit", "--help"],
                                    capture_output=True, text=True).stdout
+
+
+def test_new_commands_reject_bad_input_with_one_line(tmp_path, small_log, capsys):
+    """kalman, schedule, design, fit --ringdown: bad files and requests give file:line errors, exit 2, no outputs."""
+    fit = tmp_path / "fit"
+    assert main(["fit", str(small_log), "--out", str(fit), "--latitude-deg", "50.45", "--no-plots", "--quiet"]) == 0
+    capsys.readouterr()
+    static = tmp_path / "static.csv"
+    assert main(["synth", "static", "--out", str(static), "--duration-s", "20", "--sample-rate-hz", "50", "--quiet"]) == 0
+    (tmp_path / "notnoise.json").write_text('{"hello": 1}')
+    (tmp_path / "prof.csv").write_text("time_s,temperature_c\n0,25\n2,26\n1,27\n")
+    (tmp_path / "rd.csv").write_text("record,time_s,theta_deg,temperature_c,x_out\n0,0,0,25,1\n")
+    cases = [
+        (["kalman", str(static), "--model", str(fit), "--noise", str(tmp_path / "notnoise.json")], "notnoise.json"),
+        (["schedule", "--model", str(fit), "--temperature-profile", str(tmp_path / "prof.csv")], "prof.csv:4"),
+        (["design", "--budget-s", "40000", "--target", "lut", "--temperatures", "10,20", "--degree", "2"], "--temperatures"),
+        (["fit", str(small_log), "--ringdown", str(tmp_path / "rd.csv"), "--latitude-deg", "50.45"], "missing column 'y_out'"),
+        (["zero-search", "--model", str(fit), "--mismatch", "D_y_d_xy=1.1"], "D_y_d_xy follows"),
+    ]
+    for args, needle in cases:
+        out = tmp_path / "o"
+        code = main(args + ["--out", str(out), "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2, (args, err)
+        assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (args, err)
+        assert not out.exists()
