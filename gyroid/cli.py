@@ -1298,15 +1298,10 @@ def cmd_zero_search(a) -> int:
             runs[p].append(Z.search(p, gyro, q_model, we, a.settle_s, a.average_s, a.tol_dps, a.max_measurements,
                                     a.h_deg, a.a_an))
         say(f"{p}: {len(runs[p])} search(es)")
-    summary = {p: {"n_measurements_median": float(np.median([r.n_measurements for r in rs])),
-                   "n_measurements_max": int(max(r.n_measurements for r in rs)),
-                   "test_time_s_median": float(np.median([r.test_time_s for r in rs])),
-                   "abs_v_true_median_dps": float(np.median([abs(r.final_v_true_dps) for r in rs])),
-                   "abs_v_true_max_dps": float(max(abs(r.final_v_true_dps) for r in rs)),
-                   "converged_fraction": float(np.mean([r.converged for r in rs]))} for p, rs in runs.items()}
+    summary = {p: Z.summarize(rs) for p, rs in runs.items()}
     doc = {"model": dev.source, "temperature_c": T, "theta0_model_deg": Z.model_zero_deg(q_model),
            "theta0_device_deg": Z.model_zero_deg(q_dev), "a_an_dps_per_rad": a.a_an or Z.antinode_slope(q_model),
-           "v_y_at_0_dps": Z._y_bias(q_dev, 0.0)[0] / Z._y_bias(q_dev, 0.0)[1],
+           "v_y_at_0_dps": Z.v_y_dps(q_dev, 0.0),
            "settings": {k: getattr(a, k) for k in ("average_s", "settle_s", "settle_tau_s", "tol_dps", "max_measurements",
                                                    "h_deg", "seed", "replicates")},
            "mismatch": dict(a.mismatch), "summary": summary,
@@ -1331,18 +1326,6 @@ def cmd_zero_search(a) -> int:
         print(f"{p:10s} {s_['n_measurements_median']:12.1f} {s_['n_measurements_max']:4d} {s_['test_time_s_median']:13.1f} "
               f"{s_['abs_v_true_median_dps']:19.3g} {s_['converged_fraction']:8.0%}")
     return 0 if all(s_["converged_fraction"] == 1.0 for s_ in summary.values()) else 1
-
-
-def _budget_columns(qs, theta, noise, dist) -> dict:
-    """Predicted budget terms at theta in rate units (scenario means of the squares, then the root)."""
-    import numpy as np
-
-    from .schedule import terms
-
-    per = [terms(q, theta, noise, dist) for q in qs]
-    return {"differential_bias_dps": np.sqrt(np.mean([p["bias"] for p in per], axis=0)),
-            "disturbance_leakage_dps": np.sqrt(np.mean([p["disturbance"] for p in per], axis=0)),
-            "noise_arw_dps_per_sqrt_hz": np.sqrt(np.mean([p["noise"] for p in per], axis=0))}
 
 
 def cmd_schedule(a) -> int:
@@ -1396,7 +1379,7 @@ def cmd_schedule(a) -> int:
         return 1
     theta = r["theta_deg"]
     cols = {"time_s": t, "temperature_c": T, "theta_deg": theta, "theta_b_deg": th_b, "theta_mk_deg": th_mk,
-            **_budget_columns(qs, theta, noise, a.disturbance_dps)}
+            **S.budget_columns(qs, theta, noise, a.disturbance_dps)}
     report["predicted_rms"] = {k: float(np.sqrt(np.mean(v**2))) for k, v in cols.items() if k.endswith(("dps", "hz"))}
     report["max_slew_dps"] = float(np.max(np.abs(np.diff(theta)) / np.diff(t)))
     report["theta_range_deg"] = [float(theta.min()), float(theta.max())]
@@ -1438,7 +1421,7 @@ def _schedule_static(a, say, S, devices, t, T, qs, weights, noise, bounds, setti
     rows = {"temperature_c": grid, "theta_deg": th, "theta_b_deg": th_b, "theta_mk_deg": th_mk,
             "from_theta_b_deg": th - th_b, "from_theta_mk_deg": th - th_mk, "cost_dps2": cost(th),
             "cost_at_theta_b_dps2": cost(th_b), "cost_at_theta_mk_dps2": cost(th_mk),
-            **_budget_columns(qg, th, noise, dist)}
+            **S.budget_columns(qg, th, noise, dist)}
     doc = {"per_temperature": rows,
            "solver": {"per_temperature": None if r is None else {k: r[k] for k in ("status", "iterations", "wall_s")},
                       "overall": overall},

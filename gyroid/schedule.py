@@ -202,6 +202,14 @@ def solve(t_s, qs, weights: Weights, noise: Noise, disturbance_dps: float = 0.0,
     return out
 
 
+def budget_columns(qs, theta, noise: Noise, dist: float) -> dict:
+    """Predicted budget terms at θ in rate units: the root of the scenario mean of each squared term."""
+    per = [terms(q, theta, noise, dist) for q in qs]
+    return {"differential_bias_dps": np.sqrt(np.mean([p["bias"] for p in per], axis=0)),
+            "disturbance_leakage_dps": np.sqrt(np.mean([p["disturbance"] for p in per], axis=0)),
+            "noise_arw_dps_per_sqrt_hz": np.sqrt(np.mean([p["noise"] for p in per], axis=0))}
+
+
 def static_angle(qs, weights, noise, dist, bounds=(2.0, 43.0), w_time=None, tol: float = 1e-12) -> dict:
     """The single θ minimising Σ_k w_k f(θ, T_k) (all instants, or one temperature): IPOPT on one variable."""
     import casadi as ca

@@ -159,6 +159,22 @@ class _Bench:
         return v
 
 
+def v_y_dps(q, theta_deg: float) -> float:
+    """The Y-channel bias in rate units, V_y = B_y/MK_y [°/s] (module docstring)."""
+    b, mk = _y_bias(q, theta_deg)
+    return b / mk
+
+
+def summarize(searches: list[Search]) -> dict:
+    """Medians and worst cases over repeated searches of one procedure."""
+    return {"n_measurements_median": float(np.median([r.n_measurements for r in searches])),
+            "n_measurements_max": int(max(r.n_measurements for r in searches)),
+            "test_time_s_median": float(np.median([r.test_time_s for r in searches])),
+            "abs_v_true_median_dps": float(np.median([abs(r.final_v_true_dps) for r in searches])),
+            "abs_v_true_max_dps": float(max(abs(r.final_v_true_dps) for r in searches)),
+            "converged_fraction": float(np.mean([r.converged for r in searches]))}
+
+
 def antinode_slope(q) -> float:
     """A_an = 2B/MK_y(0) [°/s per rad]: slope amplitude of the harmonic Y-bias model (seed eqs. 18–19)."""
     b0, mk0 = _y_bias(q, 0.0)
