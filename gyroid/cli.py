@@ -1503,15 +1503,8 @@ def cmd_design(a) -> int:
         M, groups, cand = D.lut_information(p_of_T, a.temperatures, TH, W, noise, we, a.degree, t_ref, t_scale)
         c = D.lut_gradients(p_of_T, a.table, a.degree, t_ref, t_scale)
         target, p = "lut", None
-        # the comparison: synth thermal's default plateaus (every candidate temperature, 5 angles, 3 rates)
-        base = [(T, th, w) for T in a.temperatures for th in (0.0, 11.25, 22.5, 33.75, 45.0) for w in (60.0, -60.0, 0.0)]
-        dwell = (a.budget_s - a.soak_s * len(a.temperatures)) / len(base)
-        if dwell > a.settle_s:
-            Mb, _, _ = D.lut_information(p_of_T, a.temperatures, np.array([0.0, 11.25, 22.5, 33.75, 45.0]).repeat(3),
-                                         np.tile([60.0, -60.0, 0.0], 5), noise, we, a.degree, t_ref, t_scale)
-            lut_baseline = D.criterion(np.einsum("i,ijk->jk", np.full(len(Mb), dwell - a.settle_s), Mb), "lut", c)
-        else:
-            lut_baseline = None
+        baseline = D.lut_baseline(p_of_T, a.temperatures, noise, we, a.degree, t_ref, t_scale, c, a.budget_s,
+                                  a.soak_s, a.settle_s)
     else:
         p0 = p_of_T(25.0)
         M = D.plateau_information(p0, TH, W, noise, we)
@@ -1540,19 +1533,15 @@ def cmd_design(a) -> int:
         plan["temperature_c"] = [cand[i][0] for i in used]
         order = np.lexsort((plan["theta_deg"], plan["temperature_c"]))
         plan = {k: [v[i] for i in order] for k, v in plan.items()}
-    report["predicted"] = {"designed": r["criterion"]}
-    if a.target != "lut":
-        Mof = lambda t, w: D.plateau_information(p, t, w, noise, we)  # noqa: E731
-        for name, pl in (("uniform_4.5deg", D.uniform_plan(a.budget_s)), ("two_angle_0_45", D.two_angle_plan(a.budget_s))):
-            report["predicted"][name] = D.criterion(D.plan_information(Mof, pl, a.settle_s), target, c, p)
-        d = report["predicted"]
-        better = (lambda x: math.exp(x - d["designed"])) if target == "D" else (lambda x: x / d["designed"])
-        report["improvement"] = {k: better(v) for k, v in d.items() if k != "designed"}
-        if a.target == "theta_b":
-            report["predicted_sd_theta_b_deg"] = {k: math.sqrt(v) for k, v in d.items()}
-    if a.target == "lut" and lut_baseline is not None:
-        report["predicted"]["thermal_plateaus_default"] = lut_baseline
-        report["improvement"] = {"thermal_plateaus_default": lut_baseline / r["criterion"]}
+    if a.target == "lut":
+        others = {} if baseline is None else {"thermal_plateaus_default": baseline}
+    else:
+        others = D.turntable_comparisons(p, noise, we, a.budget_s, a.settle_s, target, c)
+    report["predicted"] = {"designed": r["criterion"], **others}
+    if others:
+        report["improvement"] = D.improvements(report["predicted"], target)
+    if a.target == "theta_b":
+        report["predicted_sd_theta_b_deg"] = {k: math.sqrt(v) for k, v in report["predicted"].items()}
     report["improvement_note"] = ("ratio of the predicted variance (theta_b, lut, A) or of the generalised variance "
                                   "(D: det ratio) of the comparison plan to the designed plan, at equal total time")
     report["plan"] = plan

@@ -193,3 +193,27 @@ def lut_gradients(p_of_T, table_temperatures, degree: int, t_ref: float, t_scale
         _, g = angle_gradients(p_of_T(T))
         rows += [np.kron(g[0], b), np.kron(g[1], b)]
     return np.array(rows)
+
+
+def turntable_comparisons(p, noise, earth_rate_dps, budget_s: float, settle_s: float, target: str, c=None) -> dict:
+    """The criterion of the paper's uniform 4.5° plan and of the two-angle 0°/45° plan at the same total time."""
+    M_of = lambda t, w: plateau_information(p, t, w, noise, earth_rate_dps)  # noqa: E731
+    return {name: criterion(plan_information(M_of, plan, settle_s), target, c, p)
+            for name, plan in (("uniform_4.5deg", uniform_plan(budget_s)), ("two_angle_0_45", two_angle_plan(budget_s)))}
+
+
+def lut_baseline(p_of_T, temperatures, noise, earth_rate_dps, degree, t_ref, t_scale, c, budget_s, soak_s, settle_s):
+    """The lut criterion of `synth thermal`'s default plateaus (each temperature: θ = 0, 11.25, 22.5, 33.75, 45° at
+    +60, −60 and 0 °/s, equal dwell) at the same total time, soaks included; None when the budget cannot pay them."""
+    thetas, rates = np.array([0.0, 11.25, 22.5, 33.75, 45.0]).repeat(3), np.tile([60.0, -60.0, 0.0], 5)
+    dwell = (budget_s - soak_s * len(temperatures)) / (len(temperatures) * len(thetas))
+    if dwell <= settle_s:
+        return None
+    M, _, _ = lut_information(p_of_T, temperatures, thetas, rates, noise, earth_rate_dps, degree, t_ref, t_scale)
+    return criterion(np.einsum("i,ijk->jk", np.full(len(M), dwell - settle_s), M), "lut", c)
+
+
+def improvements(predicted: dict, target: str) -> dict:
+    """Comparison plan / designed plan: variance ratios, or for D-optimality the ratio of determinants."""
+    d = predicted["designed"]
+    return {k: (math.exp(v - d) if target == "D" else v / d) for k, v in predicted.items() if k != "designed"}
