@@ -128,6 +128,18 @@ def default_loops(r: Resonator, a: float = 1.0, bandwidth_hz: float = 2.0, quadr
 MODES = ("differential", "whole_angle", "ringdown")
 
 
+def _differential_control(loops, theta_deg, M, I):
+    """Differential-mode PI loops on the demodulated signals M (pickoff units): the drives in phase with the
+    velocity u (amplitude and angle, X_s → a cos 2θ, Y_s → a sin 2θ) and with the displacement v (quadrature
+    X_c, Y_c → 0), and the integrators' derivatives."""
+    tgt = loops.a * jnp.array([jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)])
+    e_amp = tgt - jnp.array([M[0], M[2]])
+    e_quad = jnp.array([M[1], M[3]]) * (1.0 if loops.quadrature_on else 0.0)
+    u = loops.kp_amp * e_amp + loops.ki_amp * I[0:2]
+    v = loops.kp_quad * e_quad + loops.ki_quad * I[2:4]
+    return u, v, jnp.concatenate([e_amp, e_quad])
+
+
 def _whole_angle_control(r, loops, M, I):
     """Whole-angle loops from the demodulated signals M (pickoff units) and integrators I.
 
@@ -163,13 +175,8 @@ def _rhs(mode, r, loops, theta_deg, rate_dps, t, s):
     om = rate_dps * DEG
     G = jnp.array([[0.0, -2 * r.k * om], [2 * r.k * om, 0.0]])
     if mode == "differential":
-        tgt = loops.a * jnp.array([jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)])
-        e_amp = tgt - jnp.array([M[0], M[2]])
-        e_quad = jnp.array([M[1], M[3]]) * (1.0 if loops.quadrature_on else 0.0)
-        u = loops.kp_amp * e_amp + loops.ki_amp * I[0:2]
-        vq = loops.kp_quad * e_quad + loops.ki_quad * I[2:4]
+        u, vq, Idot = _differential_control(loops, theta_deg, M, I)
         f = jnp.array([r.g_x, r.g_y]) * (u * cp + vq * sp)
-        Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
         g, Fq, Idot = _whole_angle_control(r, loops, M, I)
         f = g * vo / P + Fq * sp
@@ -255,13 +262,8 @@ def _avg_rhs(mode, r, loops, theta_deg, rate_dps, s):
     M1dot = (comp - M1) / loops.tau_demod_s
     Mdot = (M1 - M) / loops.tau_demod_s
     if mode == "differential":
-        tgt = loops.a * jnp.array([jnp.cos(2 * theta_deg * DEG), jnp.sin(2 * theta_deg * DEG)])
-        e_amp = tgt - jnp.array([M[0], M[2]])
-        e_quad = jnp.array([M[1], M[3]]) * (1.0 if loops.quadrature_on else 0.0)
-        u = loops.kp_amp * e_amp + loops.ki_amp * I[0:2]
-        vq = loops.kp_quad * e_quad + loops.ki_quad * I[2:4]
+        u, vq, Idot = _differential_control(loops, theta_deg, M, I)
         F = jnp.array([r.g_x, r.g_y]) * (vq + 1j * u)
-        Idot = jnp.concatenate([e_amp, e_quad])
     elif mode == "whole_angle":
         g, Fq, Idot = _whole_angle_control(r, loops, M, I)
         F = g * 1j * w * Q + Fq
