@@ -289,15 +289,22 @@ def _umask() -> int:
     return mask
 
 
-def read_lut(path) -> dict:
-    """A table written by `gyroid lut` (lut.json): columns as numpy arrays, plus ``metadata``."""
+def _read_json(path, default_name: str | None, what: str):
+    """(path, parsed JSON) of a gyroid output file, or of `default_name` inside a folder; `InputError` otherwise."""
     path = Path(path)
+    if default_name and path.is_dir():
+        path = path / default_name
     try:
-        doc = json.loads(path.read_text())
+        return path, json.loads(path.read_text())
     except OSError as err:
         raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(path, getattr(err, "lineno", None), f"not a JSON lookup table ({err})") from None
+        raise InputError(path, getattr(err, "lineno", None), f"not a JSON {what} ({err})") from None
+
+
+def read_lut(path) -> dict:
+    """A table written by `gyroid lut` (lut.json): columns as numpy arrays, plus ``metadata``."""
+    path, doc = _read_json(path, None, "lookup table")
     cols = doc.get("columns") if isinstance(doc, dict) else None
     need = ("temperature_c", "theta_b_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
     if not isinstance(cols, dict) or any(k not in cols for k in need):
@@ -313,15 +320,7 @@ def read_fit(path):
     """A fit written by `gyroid fit` (fit.json, or the folder holding it) as a `gyroid.fitted.FittedDevice`."""
     from .fitted import from_fit_document
 
-    path = Path(path)
-    if path.is_dir():
-        path = path / "fit.json"
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as err:
-        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(path, getattr(err, "lineno", None), f"not a JSON fit document ({err})") from None
+    path, doc = _read_json(path, "fit.json", "fit document")
     if not isinstance(doc, dict) or "products" not in doc:
         raise InputError(path, None, "not a gyroid fit.json (no 'products' section)")
     try:
@@ -333,15 +332,7 @@ def read_fit(path):
 
 def read_noise(path) -> dict:
     """A result written by `gyroid noise` (noise.json, or its folder), as a dict."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "noise.json"
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as err:
-        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(path, getattr(err, "lineno", None), f"not a JSON noise document ({err})") from None
+    path, doc = _read_json(path, "noise.json", "noise document")
     if not isinstance(doc, dict) or "X+Y" not in doc.get("channels", {}) or "record" not in doc:
         raise InputError(path, None, "not a gyroid noise.json (needs channels.X+Y and record)")
     return doc
