@@ -28,7 +28,7 @@ from .turntable import EARTH_RATE_DPS, noise_output_units
 def resonator_of(device: Device):
     from gyroid.resonator import from_model_parameters
 
-    res = dict(getattr(device, "resonator", None) or {})
+    res = dict(device.resonator or {})
     return from_model_parameters(device.params, float(res.get("f_hz", 4000.0)), float(res.get("df_hz", 0.0)),
                                  float(res.get("theta_omega_deg", 0.0)))
 

@@ -1275,7 +1275,6 @@ def cmd_zero_search(a) -> int:
         raise InputError("<command line>", None, "--max-measurements must be >= 3 and --replicates >= 1")
     T = dev.temperature_model.t_ref_c if a.temperature_c is None else a.temperature_c
     q_model = dev.products(T)
-    q_model = type(q_model)(*(float(v) for v in q_model))
     factors = dict(a.mismatch)
     if "D_y_d_xy" in factors:
         raise InputError("--mismatch", None, "D_y_d_xy follows from the constraint D_y d_xy = D_x d_xy k_D_y/k_D_x "

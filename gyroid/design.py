@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import lru_cache
 
 import numpy as np
 
@@ -37,6 +38,7 @@ def _q_of_p(p):
     return [p[0], p[1], p[2], p[3], p[4], p[4] * p[1] / p[0]]
 
 
+@lru_cache(maxsize=None)
 def _jacobian_fn():
     """casadi Function (p[5], θ, Ω) → ∂(z_x, z_y)/∂p (2 × 5)."""
     import casadi as ca
@@ -46,6 +48,7 @@ def _jacobian_fn():
     return ca.Function("J", [p, th, w], [ca.jacobian(z, p)])
 
 
+@lru_cache(maxsize=None)
 def _angles_fn():
     """casadi Function p[5] → (θ_B, θ_MK) [°] and their gradients (2 × 5)."""
     import casadi as ca

@@ -161,7 +161,7 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
     wa = None
     if whole_angle is not None:
         wa = whole_angle_k(whole_angle, D_y / D_x, earth_rate_dps)
-        h = math.hypot(d_xx - d_yy, 2 * d_xy)                       # 1/τ₁ − 1/τ₂ from the ring-down start
+        h = math.hypot(0.5 * (d_xx - d_yy), d_xy)                   # 1/τ₁ − 1/τ₂ (half the eigenvalue gap of C)
         wa["anisotropy_bias_rel"] = anisotropy_bias(whole_angle["rate"], wa["k"], h)
         wa["stderr_incl_bias"] = math.hypot(wa["stderr"], wa["anisotropy_bias_rel"] * wa["k"])
         wa["stderr"] = wa["stderr_incl_bias"]

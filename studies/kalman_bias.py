@@ -27,7 +27,6 @@ correct Y − X with them. Here:
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 

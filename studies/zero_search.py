@@ -68,13 +68,10 @@ def main():
     cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
     we = EARTH_RATE_DPS * math.sin(math.radians(dev.site["latitude_deg"]))
     q_room = room.products(25.0)
-    q_room = type(q_room)(*(float(v) for v in q_room))
     rows, examples = [], {}
     for T in TEMPERATURES:
         q_true = constant_device({k: float(v) for k, v in params_at(dev, T).items()}).products(T)
-        q_true = type(q_true)(*(float(v) for v in q_true))
         q_th = thermal.products(T)
-        q_th = type(q_th)(*(float(v) for v in q_th))
         for name, proc, model in [("paper", "paper", q_room), ("secant", "secant", q_room), ("brent", "brent", q_room),
                                   ("newton (25 °C fit)", "newton", q_room), ("newton (thermal)", "newton", q_th)]:
             res = []

@@ -2,7 +2,6 @@
 
 import casadi as ca
 import numpy as np
-import pytest
 
 from gyroid import casadi_model as C
 from gyroid import model

@@ -16,8 +16,7 @@ WE = EARTH_RATE_DPS * math.sin(math.radians(50.45))
 
 
 def _products(params):
-    q = constant_device(params).products(25.0)
-    return type(q)(*(float(v) for v in q))
+    return constant_device(params).products(25.0)
 
 
 def _cov(dev):
