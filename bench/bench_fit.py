@@ -45,10 +45,10 @@ def main():
     from scipy.optimize import least_squares
 
     from data_synth import load_device, turntable_log
-    from gyroid import fit as F
+    from gyroid import fitting as F
     from gyroid.drift import plateau_covariance
     from gyroid.io import csv_text, read_log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     tmp = Path(tempfile.mkdtemp())
     log_path = tmp / "paper.csv"

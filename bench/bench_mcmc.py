@@ -38,9 +38,9 @@ def main():
     from data_synth import load_device, turntable_log
     from gyroid import mcmc
     from gyroid.constants import earth_rate_dps
-    from gyroid.fit import fit_turntable
+    from gyroid.fitting import fit_turntable
     from gyroid.io import csv_text, read_log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
     from gyroid.priors import Prior, prior_tree
 
     tmp = Path(tempfile.mkdtemp())

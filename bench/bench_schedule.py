@@ -28,6 +28,7 @@ def problem(n):
     from data_synth.thermal import params_at
     from data_synth.turntable import noise_output_units
     from gyroid import schedule as S
+    from gyroid.noisemodel import ChannelNoise
 
     dev = load_device("paper")
     t = np.linspace(0.0, 4 * 3600.0, n)
@@ -37,7 +38,7 @@ def problem(n):
     qs = np.array([p["k"] * p["D_x"] * d, p["k"] * p["D_y"] * d, p["D_x"] * p["d_xx"], p["D_y"] * p["d_yy"],
                    p["D_x"] * p["d_xy"], p["D_y"] * p["d_xy"]])
     sx, sy = noise_output_units(dev)
-    return t, qs, S.Weights(1.0, 1.0, 1.0, 1e-6), S.Noise(sx, sy, dev.noise["rho"], 500.0)
+    return t, qs, S.Weights(1.0, 1.0, 1.0, 1e-6), ChannelNoise(sx, sy, dev.noise["rho"], 500.0)
 
 
 def slsqp(t, qs, w, nz, dist, slew, bounds):
@@ -45,6 +46,7 @@ def slsqp(t, qs, w, nz, dist, slew, bounds):
     from scipy.optimize import minimize
 
     from gyroid import schedule as S
+    from gyroid.noisemodel import ChannelNoise
 
     n = len(t)
     x = ca.MX.sym("x", n)
@@ -72,6 +74,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     a = ap.parse_args()
     from gyroid import schedule as S
+    from gyroid.noisemodel import ChannelNoise
 
     dist, slew, bounds = 1.0, 5e-4, (2.0, 43.0)
     print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")

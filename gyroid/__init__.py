@@ -1,21 +1,70 @@
 """gyroid: system identification for differential-mode Coriolis vibratory gyroscopes.
 
-Modules (each holds what its name says):
+The Python API (docs/api.md)::
 
-- `gyroid.params`   — `Params` (k, D_x, D_y, d_xx, d_yy, d_xy) and their fit `Spec`
-- `gyroid.model`    — the measurement model of seed eqs. (12)–(20) in the identifiable `Products`
-- `gyroid.plateaus` — reduction of a log to plateau statistics
-- `gyroid.fit`      — optimistix least squares with honest errors and explicit identifiability
-- `gyroid.io`       — all file access: CSV reading/validation, atomic writers
-- `gyroid.plots`    — figures
-- `gyroid.cli`      — the ``gyroid`` command
+    import gyroid
+    log = gyroid.read_log("run.csv")
+    res = gyroid.fit(log, latitude_deg=50.45, fix={"k": 0.3})
+    print(res.summary()); res.plot()
+    post = gyroid.sample(res, priors={"k": "normal(0.3,0.01)"}, n_steps=2000)
+    table = gyroid.build_lut(gyroid.fit(gyroid.read_log("chamber.csv"), latitude_deg=50.45, fix={"k": 0.3},
+                                        temperature_model="poly:auto"))
 
-This package imports nothing heavy at import time; the numerical modules enable float64 JAX.
+Where things live (each module holds what its name says):
+
+- the model: `gyroid.params` (`Params`, `Spec`), `gyroid.model` (seed eqs. 12–20 in the `Products`),
+  `gyroid.temperature`, `gyroid.noisemodel`, `gyroid.resonator` (the closed-loop simulator);
+- the data: `gyroid.log` (the `Log` type and schemas), `gyroid.reduction` (log → plateau statistics);
+- the fitters: `gyroid.fitting` (least squares), `gyroid.drift` (the plateau-mean noise model),
+  `gyroid.mcmc` (emcee), `gyroid.joint` (ring-down and whole-angle), `gyroid.lut` (tables);
+- the tools: `gyroid.noise`, `gyroid.kalman`, `gyroid.zerosearch`, `gyroid.schedule`, `gyroid.design`;
+- the surface: `gyroid.io` (every file read and write), `gyroid.reports` (every document),
+  `gyroid.plots` (figures), `gyroid.cli` (the ``gyroid`` command).
+
+Names are imported on first use, so ``import gyroid`` and ``gyroid --help`` stay fast; the numerical
+modules enable float64 JAX.
 """
 
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
 try:
     __version__ = version("gyroid")
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
+
+_EXPORTS = {
+    "read_log": "io", "read_fit": "io", "read_lut": "io",
+    "Log": "log",
+    "plateaus": "reduction", "Plateaus": "reduction",
+    "fit": "fitting", "fit_temperature": "fitting", "fit_turntable": "fitting", "FitResult": "fitting",
+    "Params": "params", "Spec": "params",
+    "Products": "model",
+    "ChannelNoise": "noisemodel",
+    "sample": ("mcmc", "sample_posterior"), "Posterior": "mcmc",
+    "build_lut": ("lut", "build"), "LookupTable": "lut", "apply_lut": ("lut", "apply_table"),
+    "analyse_noise": ("noise", "analyse_record"),
+    "kalman_replay": ("kalman", "replay"),
+    "rehearse_zero_search": ("zerosearch", "rehearse"),
+    "plan_schedule": ("schedule", "schedule"), "static_schedule": "schedule",
+    "design_plan": ("design", "design"),
+    "GyroidError": "errors", "InputError": "errors", "OptionError": "errors",
+}
+"""Public name → module (or (module, name there)). `__all__` lists them."""
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str):
+    try:
+        target = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'gyroid' has no attribute {name!r}") from None
+    module, attr = target if isinstance(target, tuple) else (target, name)
+    value = getattr(import_module(f".{module}", __name__), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

@@ -3,7 +3,7 @@
 The same equations as `gyroid.model` (seed eqs. 12–15; conventions there: θ in mechanical degrees,
 Ω in °/s, products in report units), written with casadi operations so that `gyroid schedule` and
 `gyroid design` get exact derivatives and sparse Hessians from casadi instead of calling JAX through
-a callback (which ../shared/docs/numerics.md measured 20× slower). Every function accepts casadi
+a callback (measured 20× slower: docs/numerics.md). Every function accepts casadi
 SX/MX/DM or plain floats / numpy arrays (evaluated with numpy then; casadi's ``*`` and ``/`` are
 element-wise), and
 tests/test_casadi_model.py checks outputs and gradients against the JAX model at random points.
@@ -13,12 +13,10 @@ tests/test_casadi_model.py checks outputs and gradients against the JAX model at
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
-DEG = math.pi / 180.0
+from .constants import DEG
 
 
 def _s2c2(theta_deg):
@@ -65,11 +63,21 @@ def leakage_dps(q, theta_deg, disturbance_dps):
     return disturbance_dps * (mk_y - mk_x) / (mk_x + mk_y)
 
 
-def differential_arw2(q, theta_deg, sigma_x, sigma_y, rho, sample_rate_hz):
+def differential_arw2(q, theta_deg, noise):
     """Squared angle random walk of Y − X [(°/s)²/Hz = variance of a 1 s mean]: eq. 17 with σ in output units,
-    (σ_x² + σ_y² − 2ρσ_xσ_y)/((MK_x + MK_y)² f_s)."""
+    (σ_x² + σ_y² − 2ρσ_xσ_y)/((MK_x + MK_y)² f_s), for a `gyroid.noisemodel.ChannelNoise`."""
     mk_x, mk_y = scale_factors(q, theta_deg)
-    return (sigma_x**2 + sigma_y**2 - 2 * rho * sigma_x * sigma_y) / ((mk_x + mk_y) ** 2 * sample_rate_hz)
+    return noise.difference_variance() / ((mk_x + mk_y) ** 2 * noise.sample_rate_hz)
+
+
+def theta_b_deg(q):
+    """Zero-differential-bias angle, tan 2θ_B = (D_x d_xx − D_x d_xy)/(D_y d_yy − D_y d_xy) (seed eq. 14) [°]."""
+    return 0.5 * ca.atan((q[2] - q[4]) / (q[3] - q[5])) / DEG
+
+
+def theta_mk_deg(q):
+    """Equal-scale-factor angle, tan 2θ_MK = kD_x / kD_y (seed eq. 14) [°]."""
+    return 0.5 * ca.atan2(q[0], q[1]) / DEG
 
 
 def products_poly(coef, temperature_c, t_ref_c: float, t_scale_c: float):

@@ -27,11 +27,13 @@ import math
 import time
 from functools import lru_cache
 
+from typing import Callable, NamedTuple
+
 import numpy as np
 
 from . import casadi_model as C
-
-DEG = math.pi / 180.0
+from .constants import DEG
+from .noisemodel import ChannelNoise
 
 
 def _q_of_p(p):
@@ -55,7 +57,7 @@ def _angles_fn():
 
     p = ca.SX.sym("p", 5)
     q = _q_of_p(p)
-    a = ca.vertcat(0.5 * ca.atan((q[2] - q[4]) / (q[3] - q[5])) / DEG, 0.5 * ca.atan2(q[0], q[1]) / DEG)
+    a = ca.vertcat(C.theta_b_deg(q), C.theta_mk_deg(q))
     return ca.Function("A", [p], [a, ca.jacobian(a, p)])
 
 
@@ -66,8 +68,8 @@ def independent_products(q) -> np.ndarray:
 
 def plateau_information(p: np.ndarray, theta_deg, rate_dps, noise, earth_rate_dps: float) -> np.ndarray:
     """(n, 5, 5) information per second of averaging, f_s JᵀΣ⁻¹J, for candidates at (θ, Ω); `p` (n, 5) or (5,)."""
-    sx, sy, rho, fs = noise
-    Si = np.linalg.inv(np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]]))
+    fs = noise.sample_rate_hz
+    Si = np.linalg.inv(noise.covariance())
     J = _jacobian_fn()
     theta, rate = np.broadcast_arrays(np.asarray(theta_deg, np.float64), np.asarray(rate_dps, np.float64))
     p = np.broadcast_to(p, theta.shape + (5,))
@@ -220,3 +222,118 @@ def improvements(predicted: dict, target: str) -> dict:
     """Comparison plan / designed plan: variance ratios, or for D-optimality the ratio of determinants."""
     d = predicted["designed"]
     return {k: (math.exp(v - d) if target == "D" else v / d) for k, v in predicted.items() if k != "designed"}
+
+
+class Nominal(NamedTuple):
+    """The nominal device a plan is designed for: p(T) (the five independent products at T [°C]), the
+    per-sample noise, the Earth rate [°/s] and where it came from."""
+
+    p_of_T: Callable[[float], np.ndarray]
+    noise: ChannelNoise
+    earth_rate_dps: float
+    source: str
+
+
+def nominal_from_fit(device, sample_rate_hz: float | None = None, latitude_deg: float | None = None) -> Nominal:
+    """A fitted device (`gyroid.fitted.FittedDevice`) as the nominal: its products, noise and site."""
+    from .constants import earth_rate_dps
+
+    noise = device.channel_noise(sample_rate_hz)
+    we = device.earth_rate_dps if latitude_deg is None else earth_rate_dps(latitude_deg)
+    return Nominal(lambda T: independent_products(device.products(float(T))), noise, we, device.source)
+
+
+def nominal_from_device(device, sample_rate_hz: float | None = None, latitude_deg: float | None = None) -> Nominal:
+    """A `data_synth` device (preset or TOML) as the nominal: its parameter laws p(T), noise and site."""
+    from data_synth.thermal import params_at
+    from data_synth.turntable import noise_output_units
+
+    from .constants import earth_rate_dps
+    from .model import products
+    from .params import Params
+
+    sx, sy = noise_output_units(device)
+    fs = sample_rate_hz or float(device.plan.get("sample_rate_hz", 500.0))
+    lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
+    p_of_T = lambda T: independent_products(products(Params(**params_at(device, float(T)))))  # noqa: E731
+    return Nominal(p_of_T, ChannelNoise(sx, sy, float(device.noise.get("rho", 0.0)), fs), earth_rate_dps(lat),
+                   f"preset {device.name}")
+
+
+MAX_CANDIDATES = 20_000
+
+
+def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0, criterion: str = "A",
+           rates=(60.0, -60.0, 0.0), angles=tuple(np.arange(0.0, 90.0 + 1e-9, 4.5)), temperatures=tuple(range(-40, 71, 10)),
+           degree: int = 2, soak_s: float = 1800.0, table=tuple(range(-40, 71, 5)), progress=None) -> dict:
+    """The optimal test plan (module docstring) for `target` ("theta_b", "products" or "lut") within
+    `budget_s` seconds, compared with the uniform and two-angle plans at equal time.
+
+    Returns the solver's result with the plan (columns theta_deg, table_rate_dps, dwell_s[, temperature_c]),
+    the predicted criteria and the improvements; ``success`` False when IPOPT failed (no plan).
+    """
+    from .errors import OptionError
+
+    angles, rates, temperatures = (np.asarray(v, np.float64) for v in (angles, rates, temperatures))
+    for name, v in (("angles_grid", angles), ("rates", rates), ("temperatures", temperatures), ("table", table)):
+        if len(v) == 0 or not np.all(np.isfinite(v)):
+            raise OptionError(name, "give one or more finite values")
+    if not (np.isfinite(budget_s) and 0 < budget_s <= 1e8):
+        raise OptionError("budget_s", f"{budget_s:g} s is not a test time (0 < budget <= 1e8 s)")
+    if not np.any(rates != 0):
+        raise OptionError("rates", "the scale factors need at least one non-zero table rate")
+    if len(np.unique(np.mod(angles, 180.0))) < 2:
+        raise OptionError("angles_grid", "the model needs two or more wave angles")
+    n_cand = len(angles) * len(rates) * (len(temperatures) if target == "lut" else 1)
+    if n_cand > MAX_CANDIDATES:
+        raise OptionError("angles_grid", f"{n_cand} candidate plateaus; the limit is {MAX_CANDIDATES}")
+    one = min(settle_s + 1.0 / nominal.noise.sample_rate_hz, budget_s)
+    if budget_s <= settle_s + (soak_s if target == "lut" else 0.0) or budget_s < one:
+        raise OptionError("budget_s", f"a budget of {budget_s:g} s is shorter than one plateau (settling {settle_s:g} s"
+                          + (f" + soak {soak_s:g} s" if target == "lut" else "") + ")")
+    TH, W = (v.ravel() for v in np.meshgrid(angles, rates, indexing="ij"))
+    p_of_T, noise, we = nominal.p_of_T, nominal.noise, nominal.earth_rate_dps
+    if target == "lut":
+        if not 0 <= degree <= 6:
+            raise OptionError("degree", f"must be 0..6, got {degree}")
+        if len(temperatures) < degree + 1:
+            raise OptionError("temperatures", f"a degree-{degree} model needs {degree + 1} or more temperatures")
+        t_ref = 0.5 * (temperatures.min() + temperatures.max())
+        t_scale = max(0.5 * (temperatures.max() - temperatures.min()), 1.0)
+        M, groups, cand = lut_information(p_of_T, temperatures, TH, W, noise, we, degree, t_ref, t_scale)
+        c = lut_gradients(p_of_T, table, degree, t_ref, t_scale)
+        crit, p = "lut", None
+        baseline = lut_baseline(p_of_T, temperatures, noise, we, degree, t_ref, t_scale, c, budget_s, soak_s, settle_s)
+    else:
+        p = p_of_T(25.0)
+        M = plateau_information(p, TH, W, noise, we)
+        groups, cand = None, [(None, float(t), float(w)) for t, w in zip(TH, W)]
+        crit = "theta_b" if target == "theta_b" else criterion
+        c = angle_gradients(p)[1][:1] if target == "theta_b" else None
+    if progress:
+        progress(f"{len(M)} candidate plateaus, {M.shape[1]} parameters, target {target}"
+                 + (f" ({criterion}-optimal)" if target == "products" else ""))
+    try:
+        r = optimise(M, crit, budget_s, settle_s, c=c, p=p, groups=groups, soak_s=soak_s if target == "lut" else 0.0)
+    except ValueError as err:
+        raise OptionError("budget_s", str(err)) from None
+    r.update(target=target, criterion_name=crit, budget_s=budget_s, settle_s=settle_s, nominal=nominal.source,
+             noise=noise._asdict(), earth_rate_dps=we)
+    if not r["success"]:
+        return r
+    used = np.flatnonzero(r["tau_s"] > 0)
+    plan = {"theta_deg": [cand[i][1] for i in used], "table_rate_dps": [cand[i][2] for i in used],
+            "dwell_s": [float(r["tau_s"][i] + settle_s) for i in used]}
+    if target == "lut":
+        plan["temperature_c"] = [cand[i][0] for i in used]
+        order = np.lexsort((plan["theta_deg"], plan["temperature_c"]))
+        plan = {k: [v[i] for i in order] for k, v in plan.items()}
+        others = {} if baseline is None else {"thermal_plateaus_default": baseline}
+    else:
+        others = turntable_comparisons(p, noise, we, budget_s, settle_s, crit, c)
+    r["plan"] = plan
+    r["predicted"] = {"designed": r["criterion"], **others}
+    r["improvement"] = improvements(r["predicted"], crit) if others else {}
+    if target == "theta_b":
+        r["predicted_sd_theta_b_deg"] = {k: math.sqrt(v) for k, v in r["predicted"].items()}
+    return r

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .plateaus import Plateaus
+from .reduction import Plateaus
 
 
 def _x_minus_1_plus_exp_minus_x(x):

@@ -13,8 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import DEG
-from .model import Products
+from .errors import InputError
+from .model import Products, products
+from .noisemodel import ChannelNoise
+from .params import Params
 from .temperature import TemperatureModel
 
 
@@ -45,8 +47,22 @@ class FittedDevice:
 
     def products(self, temperature_c) -> Products:
         """The six products at T [°C], in report units (k_D_* per °/s), numpy arrays of T's shape."""
-        k, d_x, d_y, d_xx, d_yy, d_xy = self.params(temperature_c)
-        return Products(k * d_x * DEG, k * d_y * DEG, d_x * d_xx, d_y * d_yy, d_x * d_xy, d_y * d_xy)
+        return products(Params(*self.params(temperature_c)))
+
+    def channel_noise(self, sample_rate_hz: float | None = None) -> ChannelNoise:
+        """The fit's per-sample noise (and drift) as a `ChannelNoise`; `InputError` when fit.json lacks it."""
+        fs = sample_rate_hz or self.sample_rate_hz
+        try:
+            return ChannelNoise.from_fit_section(self.noise, fs)
+        except (KeyError, TypeError, ValueError):
+            raise InputError(self.source, None, "fit.json has no per-sample noise and sample rate; "
+                                                "refit with this version of gyroid") from None
+
+    def covers(self, temperature_c) -> bool:
+        """True when every temperature [°C] lies inside the fitted range (1e-9 °C slack)."""
+        T = np.asarray(temperature_c, dtype=np.float64)
+        lo, hi = self.t_range_c
+        return bool(np.all((T >= lo - 1e-9) & (T <= hi + 1e-9)))
 
 
 def constant_device(params_si, noise: dict | None = None, earth_rate_dps: float = 0.0,

@@ -1,86 +1,29 @@
-"""All file access of gyroid: reading and validating CSV logs, writing outputs atomically.
+"""All file access of gyroid: reading and validating logs and documents, writing result sets atomically.
 
-Turntable / thermal log schema (one row per sample, header on line 1, comma separated):
-
-================  =======  ======================================================================
-column            unit     meaning
-================  =======  ======================================================================
-``time_s``        s        sample time; strictly increasing within a file
-``theta_deg``     °        commanded wave angle from X_in (mechanical)
-``table_rate_dps`` °/s     turntable rate, without the Earth rate (positive: right-handed about
-                           the sensitive axis)
-``temperature_c`` °C       device temperature
-``z_x``, ``z_y``  output   demodulated channel outputs
-================  =======  ======================================================================
-
-Ring-down logs (`gyroid fit --ringdown`): ``record, time_s, theta_deg, temperature_c, x_out, y_out``, one
-record per free decay, x_out/y_out the demodulated in-phase pickoff amplitudes. Whole-angle logs
-(``--whole-angle``): ``time_s, table_rate_dps, temperature_c, x_out, y_out``.
-
-Static noise records (`gyroid noise`) have the same columns, θ and table rate constant, and may add
-``vibration_g`` [g] and ``vibration_hz`` [Hz] (0 g: no vibration) to label vibration conditions.
-
-Extra columns are allowed and ignored. Every problem found is raised as `InputError` naming the
-file and the 1-based line of the file (the header is line 1).
+The schemas of the logs are in `gyroid.log`. Every problem found is raised as `InputError` naming the
+file and the 1-based line of the file (the header is line 1) or the key.
 """
 
 from __future__ import annotations
 
 import csv
+import ctypes
 import difflib
+import glob
 import hashlib
 import io
 import json
 import os
 import re
 import shutil
+import tomllib
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-
-TURNTABLE_COLUMNS = ("time_s", "theta_deg", "table_rate_dps", "temperature_c", "z_x", "z_y")
-
-# Physical plausibility limits: values outside are rejected as impossible, not clipped.
-LIMITS = {
-    "theta_deg": (-720.0, 720.0, "a wave angle beyond ±720°"),
-    "table_rate_dps": (-20000.0, 20000.0, "a table rate beyond ±20000 °/s"),
-    "temperature_c": (-273.15, 500.0, "a temperature below absolute zero or above 500 °C"),
-    "vibration_g": (0.0, 1000.0, "a vibration amplitude below 0 or above 1000 g"),
-    "vibration_hz": (0.0, 1e6, "a vibration frequency below 0 or above 1 MHz"),
-    "dwell_s": (1e-6, 1e7, "a plateau dwell that is not positive or longer than 10^7 s"),
-}
-
-
-@dataclass(frozen=True)
-class Log:
-    """Columns of one or more concatenated logs, as float64 arrays, with their provenance.
-
-    ``file_index[i]`` indexes ``files`` for row i; ``line[i]`` is its 1-based line in that file.
-    """
-
-    files: tuple[str, ...]
-    sha256: tuple[str, ...]
-    columns: dict[str, np.ndarray]
-    file_index: np.ndarray
-    line: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.file_index)
-
-    @classmethod
-    def from_columns(cls, columns: dict, name: str = "<memory>") -> "Log":
-        """A log held in memory (e.g. from `data_synth`), as if read from one file named `name`."""
-        n = len(columns["time_s"])
-        cols = {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
-        return cls((name,), ("-",), cols, np.zeros(n, dtype=np.int64), np.arange(2, n + 2))
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.columns[name]
-
+from .errors import InputError, OptionError
+from .log import LIMITS, TURNTABLE_COLUMNS, Log
 
 def _decode(path: Path, raw: bytes) -> str:
     try:
@@ -227,26 +170,134 @@ def write_atomic(path, data: bytes | str) -> None:
         raise
 
 
-def write_outputs(out_dir, files: dict[str, bytes | str]) -> list[Path]:
-    """Write a set of output files into `out_dir` so that none is left half-written.
+STAGE_TAG = ".gyroid-stage-"
 
-    All files are first written to a hidden staging folder beside `out_dir`; only when every
-    one is complete are they moved into place.
+
+def _stage_name(out: Path, what: str) -> Path:
+    return out.parent / f".{out.name}{STAGE_TAG}{os.getpid()}.{what}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_stages(out) -> None:
+    """Remove staging folders of earlier gyroid runs on `out` that died (their process is gone).
+
+    A run killed between the two renames of the fallback swap left its old set as ``….old``
+    and no `out`: that old set is put back.
+    """
+    out = Path(out)
+    if not out.parent.is_dir():
+        return
+    for p in out.parent.glob(f".{glob.escape(out.name)}{STAGE_TAG}*"):
+        try:
+            pid = int(p.name[len(out.name) + 1 + len(STAGE_TAG):].split(".")[0])
+        except ValueError:
+            continue
+        if pid == os.getpid() or _alive(pid):
+            continue
+        if p.name.endswith(".old") and not out.exists():
+            os.rename(p, out)
+        else:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+def check_output(out, inputs=(), overwrite: bool = False, folder: bool = True) -> Path:
+    """Refuse an output path before any work is done (`OptionError` on ``out``).
+
+    - a folder `out` that exists and is not empty, or a file `out` that exists, unless `overwrite`;
+    - a folder `out` that is a file, or a file `out` that is a folder;
+    - an `out` that is one of the `inputs`, or (folder) holds one of them: writing it would replace an input.
+    """
+    out = Path(out)
+    clean_stale_stages(out)
+    target = out.resolve()
+    for i in inputs:
+        if i is None:
+            continue
+        src = Path(i).resolve()
+        if src == target or (folder and target in src.parents):
+            raise OptionError("out", f"{out} would overwrite the input {i}: choose another output")
+    if folder:
+        if out.exists() and not out.is_dir():
+            raise OptionError("out", f"{out} is a file; the results need a folder")
+        if out.is_dir() and any(out.iterdir()) and not overwrite:
+            raise OptionError("out", f"{out} exists and is not empty: choose a new folder or add --overwrite")
+    else:
+        if out.is_dir():
+            raise OptionError("out", f"{out} is a folder; give a file name")
+        if out.exists() and not overwrite:
+            raise OptionError("out", f"{out} exists: choose a new file name or add --overwrite")
+    return out
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return fn(at_fdcwd, os.fsencode(str(a)), at_fdcwd, os.fsencode(str(b)), rename_exchange) == 0
+
+
+def write_result_set(out_dir, files: dict[str, bytes | str], overwrite: bool = False) -> list[Path]:
+    """Write a result set so that `out_dir` holds either the old set or the whole new one, never a mix.
+
+    Every file goes into a staging folder beside `out_dir`; the finished folder then takes the place
+    of `out_dir` in one rename (an atomic exchange where `out_dir` exists), and the old set is removed.
+    `out_dir` must not exist or must be empty unless `overwrite` (see `check_output`).
     """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise OptionError("out", f"{out_dir} exists and is not empty: choose a new folder or add --overwrite")
+    stage = _stage_name(out_dir, "stage")
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir()
     try:
         for name, data in files.items():
-            (stage / name).write_bytes(data.encode() if isinstance(data, str) else data)
-        out_dir.mkdir(exist_ok=True)
-        written = []
-        for name in files:
-            os.replace(stage / name, out_dir / name)
-            written.append(out_dir / name)
-        return written
+            with open(stage / name, "wb") as fh:
+                fh.write(data.encode() if isinstance(data, str) else data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.chmod(stage, 0o777 & ~_umask())
+        if not out_dir.exists():
+            os.rename(stage, out_dir)
+        elif _exchange(stage, out_dir):
+            shutil.rmtree(stage, ignore_errors=True)          # the old set, now in the staging name
+        else:
+            old = _stage_name(out_dir, "old")
+            os.rename(out_dir, old)
+            os.rename(stage, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        return [out_dir / name for name in files]
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+def write_file(path, data: bytes | str, overwrite: bool = False) -> Path:
+    """One output file (a synthetic log), written atomically; an existing file is kept unless `overwrite`."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OptionError("out", f"{path} exists: choose a new file name or add --overwrite")
+    write_atomic(path, data)
+    return path
+
+
+def checkpoint_path(out_dir) -> Path:
+    """Where `gyroid mcmc` keeps its resumable chain while a run is under way (beside `out_dir`)."""
+    out_dir = Path(out_dir)
+    return out_dir.parent / f".{out_dir.name}.chain-checkpoint.npz"
 
 
 def to_json(obj) -> str:
@@ -264,6 +315,44 @@ def to_json(obj) -> str:
         return o
 
     return json.dumps(conv(obj), indent=2, allow_nan=False) + "\n"
+
+
+def render(files: dict) -> dict[str, bytes | str]:
+    """Serialise a result set: name → JSON text (``.json``: a dict), CSV text (``.csv``: a column dict),
+    PNG bytes (``.png``: a matplotlib Figure); str and bytes pass through."""
+    out = {}
+    for name, doc in files.items():
+        if isinstance(doc, (str, bytes)):
+            out[name] = doc
+        elif name.endswith(".json"):
+            out[name] = to_json(doc)
+        elif name.endswith(".csv"):
+            out[name] = csv_text(doc)
+        elif name.endswith(".png"):
+            out[name] = figure_png(doc)
+        else:
+            raise ValueError(f"cannot serialise {name}")
+    return out
+
+
+def input_record(path, default_name: str | None = None) -> tuple[str, str]:
+    """(path, SHA-256) of an input file, or of `default_name` inside the folder `path`."""
+    p = Path(path)
+    if default_name and p.is_dir():
+        p = p / default_name
+    try:
+        return str(p), hashlib.sha256(p.read_bytes()).hexdigest()
+    except OSError as err:
+        raise InputError(p, None, f"cannot read file ({err.strerror or err})") from None
+
+
+def posterior_store(post, fingerprint: str, fit, sources) -> bytes:
+    """chain.npz of a finished `gyroid mcmc` run, with the coefficient samples that `gyroid lut --posterior`
+    and `gyroid schedule --robust` read, the temperature model and the SHA-256 of the source logs."""
+    from .mcmc import coefficient_samples
+
+    return chain_bytes(post, fingerprint, coef_samples=coefficient_samples(post),
+                       temperature_model=json.dumps(fit.temperature_model._asdict()), sources=np.array(sources))
 
 
 def csv_text(columns: dict[str, np.ndarray], float_format: str = "%.10g") -> str:
@@ -309,10 +398,18 @@ def read_lut(path) -> dict:
     need = ("temperature_c", "theta_b_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
     if not isinstance(cols, dict) or any(k not in cols for k in need):
         raise InputError(path, None, f"not a gyroid lookup table: needs columns {', '.join(need)}")
-    table = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
-    if len(table["temperature_c"]) < 2 or np.any(np.diff(table["temperature_c"]) <= 0):
+    try:
+        table = {k: np.asarray([np.nan if x is None else x for x in v], dtype=np.float64) for k, v in cols.items()}
+    except (TypeError, ValueError):
+        raise InputError(path, None, "columns must be lists of numbers") from None
+    n = len(table["temperature_c"])
+    for k, v in table.items():
+        if v.ndim != 1 or len(v) != n:
+            raise InputError(path, None, f"column {k!r} has {v.size} values, temperature_c has {n}")
+    if n < 2 or not np.all(np.isfinite(table["temperature_c"])) or np.any(np.diff(table["temperature_c"]) <= 0):
         raise InputError(path, None, "temperature_c must increase, with two or more rows")
-    table["metadata"] = doc.get("metadata", {})
+    table["metadata"] = doc.get("metadata", {}) if isinstance(doc.get("metadata"), dict) else {}
+    table["_path"] = str(path)
     return table
 
 
@@ -362,3 +459,91 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
     if max_samples is not None and len(coef) > max_samples:
         coef = coef[np.sort(np.random.default_rng(seed).choice(len(coef), max_samples, replace=False))]
     return [FittedDevice(str(path), tm, c, {}, None, 0.0, None, (tm.t_lo_c, tm.t_hi_c)) for c in coef]
+
+
+# ---------------------------------------------------------------------------------------------
+# Stores and configuration files of other commands: chain.npz (gyroid mcmc), priors TOML.
+
+
+def chain_bytes(post, fingerprint: str, **extra) -> bytes:
+    """The chain store; `extra` arrays (e.g. coefficient samples for `gyroid lut`) are stored beside it."""
+    rs = post.random_state
+    buf = io.BytesIO()
+    np.savez(buf, names=np.array(post.names), chain=post.chain, log_prob=post.log_prob, accepted=post.accepted,
+             rs_key=rs[1], rs_pos=rs[2], rs_has_gauss=rs[3], rs_cached=rs[4], fingerprint=fingerprint,
+             priors=np.array([str(p) for p in post.priors]), gauge_pinned=post.gauge_pinned, kind=post.kind, **extra)
+    return buf.getvalue()
+
+
+def read_chain(path, fingerprint: str):
+    from .mcmc import Posterior
+    from .params import Params
+    from .priors import parse_prior
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    if "fingerprint" not in z or "chain" not in z:
+        raise InputError(path, None, "not a gyroid chain store (no fingerprint or chain)")
+    if str(z["fingerprint"]) != fingerprint:
+        raise InputError(path, None, "cannot resume: the chain was sampled from other data, priors or settings")
+    rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
+    priors = Params(*(parse_prior(s) for s in z["priors"]))
+    return Posterior(tuple(str(n) for n in z["names"]), z["chain"], z["log_prob"], z["accepted"], rs,
+                     bool(z["gauge_pinned"]), priors, kind=str(z["kind"]))
+
+
+def read_posterior_coefficients(path, model, sources) -> np.ndarray:
+    """Coefficient samples (K, 6, n_basis) stored by `gyroid mcmc` with a temperature model; checked against
+    the table's own model and source logs."""
+    from .temperature import TemperatureModel
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    if "coef_samples" not in z or "temperature_model" not in z or "sources" not in z:
+        raise InputError(path, None, "no temperature-model posterior here: run gyroid mcmc with --temperature-model")
+    stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
+    if stored != model:
+        raise InputError(path, None, f"the posterior's temperature model ({stored.describe()}) is not the table's "
+                         f"({model.describe()})")
+    if list(z["sources"]) != list(sources):
+        raise InputError(path, None, "the posterior was sampled from other logs")
+    return z["coef_samples"]
+
+
+def read_priors_toml(path) -> dict:
+    """Priors from a TOML file (``[priors]`` table, or top-level keys); errors name the file and line."""
+    from .params import PARAM_NAMES
+    from .priors import parse_prior
+
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise InputError(path, 1, "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as err:
+        m = re.search(r"line (\d+)", str(err))
+        raise InputError(path, int(m.group(1)) if m else None, f"malformed TOML: {err}") from None
+    table = doc.get("priors", doc)
+    if not isinstance(table, dict):
+        raise InputError(path, None, "[priors] must be a table of NAME = \"DIST\" entries")
+    text = raw.decode("utf-8").splitlines()
+    out = {}
+    for name, value in table.items():
+        line = next((i + 1 for i, t in enumerate(text) if re.match(rf"\s*{re.escape(name)}\s*=", t)), None)
+        if name not in PARAM_NAMES:
+            raise InputError(path, line, f"unknown parameter {name!r}; choose from {', '.join(PARAM_NAMES)}")
+        if not isinstance(value, str):
+            raise InputError(path, line, f"{name}: expected a string like \"normal(0.6, 0.03)\"")
+        try:
+            out[name] = parse_prior(value)
+        except ValueError as err:
+            raise InputError(path, line, f"{name}: {err}") from None
+    return out

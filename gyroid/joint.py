@@ -138,6 +138,25 @@ def anisotropy_bias(wa_rates_dps, k: float, h_per_s: float) -> float:
     return float((h_per_s / 4) ** 2 / (2 * (0.5 * k * om) ** 2)) if om > 0 else math.inf
 
 
+def records_from_log(rd) -> list[dict]:
+    """Ring-down records of a `gyroid.log.Log` (RINGDOWN_COLUMNS): per record, time from its first sample."""
+    from .errors import InputError
+
+    records = []
+    for rec in np.unique(rd["record"]):
+        sel = rd["record"] == rec
+        if sel.sum() < 5:
+            raise InputError(*rd.where(int(np.argmax(sel))), f"record {rec:g} has fewer than 5 samples")
+        t = rd["time_s"][sel]
+        records.append({"t": t - t[0], "x": rd["x_out"][sel], "y": rd["y_out"][sel]})
+    return records
+
+
+def whole_angle_from_log(w) -> dict:
+    """The whole-angle record of a `gyroid.log.Log` (WHOLE_ANGLE_COLUMNS) as `fit_joint` takes it."""
+    return {"t": w["time_s"], "x": w["x_out"], "y": w["y_out"], "rate": w["table_rate_dps"]}
+
+
 def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_dps: float = 0.0,
               resonant_frequency_hz: float | None = None, max_steps: int = 300) -> dict:
     """Joint least squares (module docstring). `products_hat`, `cov_products`: the six products of a turntable

@@ -42,6 +42,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import math
+
 import numpy as np
 
 from ._jax import jax, jnp
@@ -197,6 +199,8 @@ def estimate(device, time_s, theta_deg, temperature_c, z_x, z_y, tuning: Tuning,
                       jnp.asarray(Q), jnp.zeros(n), jnp.asarray(P0))
     xs, Ps = rts_smoother(f, jnp.eye(n))
     xf, Pf, xs, Ps = (np.asarray(v) for v in (f.x_filt, f.P_filt, xs, Ps))
+    xp, Pp = np.asarray(f.x_pred), np.asarray(f.P_pred)
+    innovation = (y_sum - np.einsum("kn,kn->k", H, xp)) / np.sqrt(np.einsum("kn,knm,km->k", H, Pp, H) + R[:, 0, 0])
     corr_f = np.einsum("kn,kn->k", Hd, xf)
     corr_s = np.einsum("kn,kn->k", Hd, xs)
     sd_f = np.sqrt(np.maximum(np.einsum("kn,knm,km->k", Hd, Pf, Hd), 0))
@@ -204,7 +208,7 @@ def estimate(device, time_s, theta_deg, temperature_c, z_x, z_y, tuning: Tuning,
     k_mid = len(T) // 2
     return {
         "time_s": blk["time_s"], "theta_deg": th, "temperature_c": T, "samples": counts,
-        "sum_residual": y_sum, "x_filt": xf, "x_smooth": xs,
+        "sum_residual": y_sum, "x_filt": xf, "x_smooth": xs, "normalized_innovation": innovation,
         "x_filt_sd": np.sqrt(np.maximum(np.diagonal(Pf, axis1=1, axis2=2), 0)),
         "rate_uncorrected_dps": rate_raw,
         "rate_filter_dps": rate_raw - corr_f / mk_sum, "rate_smoother_dps": rate_raw - corr_s / mk_sum,
@@ -238,3 +242,93 @@ def tuning_from_noise(noise_doc: dict, mk_sum: float, common_fraction: float, b0
     q_c = np.sqrt(common_fraction * rate) / abs(hb) if hb else 0.0
     q_i = np.sqrt((1 - common_fraction) * rate / float(h_s @ h_s))
     return r, float(q_c), float(q_i)
+
+
+def replay(device, log, q_common=None, q_independent=None, noise_doc=None, common_fraction: float = 1.0,
+           beta_sd: float = 0.0, p0_sd: float = 0.0, block_s: float = 1.0, latitude_deg=None,
+           source: str = "<log>", noise_source: str = "noise.json") -> dict:
+    """Replay a record (`gyroid.log.Log`) through filter and smoother, and check the filter's claims.
+
+    Tuning: the measurement noise from the fit's `ChannelNoise` (or the X+Y ARW of `noise_doc`, a
+    `gyroid noise` result), the drift from `q_common` [1/√s] and `q_independent` [output/√s] or from the
+    X+Y rate random walk of `noise_doc`. A tuning with no drift and no prior uncertainty makes the filter
+    a no-op and is refused (`OptionError`).
+
+    Checks, reported under ``checks`` (and as ``warnings``):
+    - the normalized innovations ν_k (the sum-channel residual over its predicted σ) must have mean
+      square 1 within 4√(2/n): otherwise the drift model is rejected by the data;
+    - the record's table rate plus the Earth rate is the truth, so the claimed removable fraction ρ_sd²
+      is checked against what the correction did: when the filter does not reduce the rate error, the
+      common-mode assumption behind ρ_sd is rejected and the removable fraction is reported as unsupported.
+    """
+    from .constants import earth_rate_dps
+    from .errors import InputError, OptionError
+    from .model import scale_factors, theta_mk_deg
+
+    T_mean, th0 = float(np.mean(log["temperature_c"])), float(log["theta_deg"][0])
+    q_mean = device.products(T_mean)
+    mk_x, mk_y = (float(v) for v in scale_factors(q_mean, th0))
+    if min(mk_x, mk_y) <= 0:
+        raise InputError(*log.where(0), f"theta = {th0:g} deg leaves a channel without rate sensitivity; "
+                                        "the differential mode needs 0 < theta < 45 deg")
+    h_s, _ = sensitivities(q_mean, th0)
+    b0 = np.array([q_mean.D_x_d_xx, q_mean.D_y_d_yy, q_mean.D_x_d_xy])
+    r_sum = device.channel_noise().sum_variance()
+    q_c, q_i, tuned_by = q_common, q_independent, "given drift densities"
+    if noise_doc is not None:
+        try:
+            r_sum, qc_n, qi_n = tuning_from_noise(noise_doc, mk_x + mk_y, common_fraction, b0, h_s)
+        except (ValueError, KeyError, TypeError) as err:
+            raise InputError(noise_source, None, f"incomplete gyroid noise.json ({err})") from None
+        if q_c is None and q_i is None and qc_n == 0 and qi_n == 0:
+            raise InputError(noise_source, None, "its X+Y channel shows no rate random walk (white noise only): "
+                             "a filter tuned to zero drift would do nothing; give --q-common / --q-independent")
+        q_c = qc_n if q_c is None else q_c
+        q_i = qi_n if q_i is None else q_i
+        tuned_by = f"{noise_source} (X+Y ARW and RRW, common fraction {common_fraction:g})"
+    if q_c is None and q_i is None:
+        raise OptionError("q_common", "no drift model: give q_common and/or q_independent, or a noise.json with a "
+                                      "rate random walk of X+Y")
+    for name, v in (("q_common", q_c), ("q_independent", q_i), ("beta_sd", beta_sd), ("p0_sd", p0_sd)):
+        if v is not None and not (np.isfinite(v) and 0 <= v < 1e6):
+            raise OptionError(name, f"{v:g} is not a usable drift density (finite, 0 <= q < 1e6)")
+    if not (q_c or q_i or beta_sd or p0_sd):
+        raise OptionError("q_common", "zero drift and zero prior uncertainty make the filter a no-op: "
+                                      "it would return the fitted model unchanged")
+    tun = Tuning(r_sum, q_c or 0.0, q_i or 0.0, beta_sd, p0_sd)
+    try:
+        res = estimate(device, log["time_s"], log["theta_deg"], log["temperature_c"], log["z_x"], log["z_y"], tun,
+                       block_s)
+    except ValueError as err:
+        raise InputError(source, None, str(err)) from None
+    omega_e = device.earth_rate_dps if latitude_deg is None else earth_rate_dps(latitude_deg)
+    blk, _ = block_means(log["time_s"], {"r": log["table_rate_dps"]}, block_s)
+    truth = blk["r"] + omega_e
+    errs = {k: float(np.sqrt(np.mean((res[f"rate_{k}_dps"] - truth) ** 2))) for k in ("uncorrected", "filter", "smoother")}
+    nu = res["normalized_innovation"]
+    n = len(nu)
+    ms, band = float(np.mean(nu**2)), 4.0 * math.sqrt(2.0 / n)
+    th_mk = float(theta_mk_deg(q_mean))
+    warnings = []
+    if abs(th0 - th_mk) > 0.5:
+        warnings.append(f"theta = {th0:g} deg is {th0 - th_mk:+.2f} deg from theta_MK = {th_mk:.3f} deg: the sum "
+                        "channel carries rate leakage (MK_y - MK_x) Omega, removed with the differential estimate")
+    innov_ok = abs(ms - 1.0) <= band
+    if not innov_ok:
+        warnings.append(f"the drift model is rejected by the innovations: mean square of the normalized "
+                        f"innovations {ms:.3g}, expected 1 +- {band:.2g}; retune --q-common/--q-independent")
+    claim = res["rho_sum_diff"] ** 2
+    supported = errs["filter"] < errs["uncorrected"]
+    if not supported:
+        warnings.append(f"the common-mode assumption is rejected by the data: the correction did not reduce the "
+                        f"rate error (RMS {errs['uncorrected']:.4g} -> {errs['filter']:.4g} deg/s), so the claimed "
+                        f"removable fraction {claim:.3f} is not supported")
+    res.update(
+        tuning=tun, tuned_by=tuned_by, truth_dps=truth, table_rate_dps=blk["r"], rate_error_rms_dps=errs,
+        warnings=warnings, theta_mk_deg=th_mk, theta_record_deg=th0, temperature_c_mean=T_mean, block_s=block_s,
+        n_samples=len(log), model=device.source, log=source,
+        checks={"innovations": {"mean_square": ms, "expected": 1.0, "tolerance": band, "n": n,
+                                "result": "pass" if innov_ok else "fail"},
+                "removable_fraction": {"claimed": claim, "supported_by_rate_error": bool(supported),
+                                       "result": "pass" if supported else "fail"}})
+    return res

@@ -18,12 +18,138 @@ two parameters), and θ_B(T) follows from eq. 20.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from ._jax import jnp
-from .fit import FitResult, delta_on_grid, on_temperature_grid
+from .fitting import FitResult, delta_on_grid, on_temperature_grid
 from .model import biases, scale_factors, theta_b_from_biases_deg
-from .plateaus import Plateaus
+from .errors import InputError, OptionError
+from .params import PARAM_NAMES
+from .reduction import Plateaus
+
+
+MAX_TABLE_ROWS = 100_000
+
+
+def check_grid(t_min: float, t_max: float, t_step: float) -> int:
+    """The number of table rows of the grid t_min, t_min + t_step, …, t_max [°C]; `OptionError` if unusable."""
+    for name, v in (("t_min", t_min), ("t_max", t_max), ("t_step", t_step)):
+        if not np.isfinite(v):
+            raise OptionError(name, f"must be a finite temperature, got {v}")
+    if not t_max > t_min:
+        raise OptionError("t_max", f"must be above --t-min ({t_max:g} <= {t_min:g})")
+    if not t_step > 0:
+        raise OptionError("t_step", "must be > 0")
+    n = int(round((t_max - t_min) / t_step)) + 1
+    if n > MAX_TABLE_ROWS:
+        raise OptionError("t_step", f"{t_step:g} degC makes {n} rows; the limit is {MAX_TABLE_ROWS}")
+    return n
+
+
+@dataclass(frozen=True)
+class LookupTable:
+    """A firmware table and what stands behind it (`build`, `build_two_angle`).
+
+    ``columns``: the table (module docstring), one row per grid temperature; ``interpolation_error_deg``:
+    the largest linear-interpolation error of the angle columns against the model; ``estimates``:
+    per-temperature fits for the figure; ``two_angle_deg``: θ_B(T) of the paper's method on the same data.
+    """
+
+    columns: dict
+    interpolation_error_deg: dict
+    uncertainty: str
+    model_description: str
+    tested_range_c: tuple[float, float]
+    extra_metadata: dict = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    estimates: dict | None = None
+    two_angle_deg: np.ndarray | None = None
+
+    def summary(self) -> str:
+        c = self.columns
+        inside = c["extrapolated"] == 0
+        lo, hi = self.tested_range_c
+        th = c["theta_b_deg"][inside]
+        lines = [f"theta_B(T): {np.nanmin(th):.4f} .. {np.nanmax(th):.4f} deg over the tested {lo:.1f} .. {hi:.1f} degC "
+                 f"(max 1 sigma {np.nanmax(c['theta_b_sigma_deg'][inside]):.2g} deg)"]
+        err = self.interpolation_error_deg
+        lines.append("max linear-interpolation error: " + ", ".join(f"{k} {v:.2g} deg" for k, v in err.items()))
+        d = self.extra_metadata.get("two_angle") or {}
+        if d.get("max_abs_difference_from_model_deg_in_tested_range") is not None:
+            lines.append(f"two-angle method (eq. 20) differs from the full model by up to "
+                         f"{d['max_abs_difference_from_model_deg_in_tested_range']:.3g} deg")
+        return "\n".join(lines)
+
+    def plot(self):
+        """θ_B(T), θ_MK(T) with their bands, the per-temperature estimates and the two-angle method."""
+        from .plots import lut_figure
+
+        return lut_figure(self.columns, self.estimates, self.two_angle_deg)
+
+
+def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: float = 1.0,
+          posterior_coefficients: np.ndarray | None = None) -> LookupTable:
+    """The lookup table of a temperature-model fit: ``gyroid.build_lut(gyroid.fit(log, …))``.
+
+    Grid t_min … t_max step t_step [°C]. The 1σ columns come from the delta method through the
+    temperature model, or from `posterior_coefficients` (K, 6, n_basis) of a `gyroid mcmc` run.
+    """
+    check_grid(t_min, t_max, t_step)
+    pl = res.plateaus
+    table = build_table(res, pl, t_min, t_max, t_step)
+    uncertainty = "delta method through the temperature model"
+    if posterior_coefficients is not None:
+        table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = posterior_sigmas(
+            res.temperature_model, posterior_coefficients, table["temperature_c"])
+        uncertainty = f"posterior: half the 16-84 % interval of {len(posterior_coefficients)} samples"
+    err = interpolation_error(table, model_curve(res))
+    fixed = {n: v for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None}
+    source = res.inputs[0][0] if res.inputs else "<log>"
+    est = temperature_estimates(pl, fixed, res.latitude_deg, source)
+    tm = res.temperature_model
+    deg2 = 4 if tm.kind == "spline" else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
+    inside = table["extrapolated"] == 0
+    notes, two, two_doc = [], None, None
+    try:
+        two = two_angle(pl, res.earth_rate_dps, deg2, table["temperature_c"])["theta_b_deg"]
+        two_doc = {"degree": deg2, "max_abs_difference_from_model_deg_in_tested_range":
+                   float(np.max(np.abs(two - table["theta_b_deg"])[inside])) if inside.any() else None}
+    except ValueError as e:
+        notes.append(f"two-angle method skipped: {e}")
+    return LookupTable(table, err, uncertainty, tm.describe(),
+                       (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
+                       {"two_angle": two_doc}, tuple(notes), est, two)
+
+
+def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model: str = "poly:4",
+                    t_min: float = -40.0, t_max: float = 85.0, t_step: float = 1.0,
+                    source: str = "<log>") -> LookupTable:
+    """θ_B(T) by the two-angle method alone (seed eq. 20), for logs at rest (no table rates).
+
+    θ_MK and the scale factors are not identifiable at rest: those columns are NaN.
+    """
+    from .constants import earth_rate_dps
+    from .temperature import parse_temperature_model
+
+    check_grid(t_min, t_max, t_step)
+    sel, degree, *_ = parse_temperature_model(temperature_model)
+    if sel == "spline":
+        raise OptionError("temperature_model", "logs at rest use the two-angle method: give poly:DEGREE")
+    degree = degree or 4
+    omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
+    try:
+        table = two_angle_table(pl, omega_e, degree, t_min, t_max, t_step)
+    except ValueError as err:
+        raise InputError(source, None, str(err)) from None
+    err = interpolation_error(table, lambda T: {"theta_b_deg": two_angle(pl, omega_e, degree, T)["theta_b_deg"]})
+    extra = {"systematic": "at rest, B_y(0) and B_x(45) include the Earth-rate term MK * Omega_E sin(phi), which "
+                           "static data cannot separate (about 1e-3 deg of theta_B for the paper preset at 50.45 deg); "
+                           "it is not in the 1-sigma"}
+    return LookupTable(table, err, "delta method through eq. 20 (residual-scaled bias covariance)",
+                       f"two-angle method (eq. 20), bias polynomials of degree {degree}",
+                       (float(pl.temperature_c.min()), float(pl.temperature_c.max())), extra)
 
 
 def _bias_at_angle(q, theta):
@@ -49,29 +175,6 @@ def build_table(res: FitResult, pl: Plateaus, t_min: float, t_max: float, t_step
         "scale_factor_per_dps": rb[:, 1], "raw_bias_theta0_dps": g["v_y_0_dps"][0],
         "extrapolated": ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int),
     }
-
-
-def read_posterior_coefficients(path, model, sources) -> np.ndarray:
-    """Coefficient samples (K, 6, n_basis) stored by `gyroid mcmc` with a temperature model; checked against
-    the table's own model and source logs."""
-    import json
-
-    from .errors import InputError
-    from .temperature import TemperatureModel
-
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise InputError(path, None, f"cannot read the chain store ({err})") from None
-    if "coef_samples" not in z:
-        raise InputError(path, None, "no temperature-model posterior here: run gyroid mcmc with --temperature-model")
-    stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
-    if stored != model:
-        raise InputError(path, None, f"the posterior's temperature model ({stored.describe()}) is not the table's "
-                         f"({model.describe()})")
-    if list(z["sources"]) != list(sources):
-        raise InputError(path, None, "the posterior was sampled from other logs")
-    return z["coef_samples"]
 
 
 def _angles(c, rows):
@@ -175,36 +278,6 @@ def two_angle_table(pl: Plateaus, earth_rate_dps: float, degree: int, t_min: flo
             "extrapolated": ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int)}
 
 
-def metadata(log, device: str | None, model: dict, pl: Plateaus, grid: dict, uncertainty: str,
-             interp_err: dict, version: str, **extra) -> dict:
-    """The ``metadata`` of lut.json: device, source logs and hashes, model, creation time, gyroid version."""
-    import datetime
-    from pathlib import Path
-
-    return {"device": device or Path(log.files[0]).stem,
-            "sources": [{"file": f, "sha256": h} for f, h in zip(log.files, log.sha256)],
-            "model": model,
-            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "gyroid_version": version,
-            "tested_range_c": (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
-            "uncertainty": uncertainty, "grid": grid, "max_linear_interpolation_error_deg": interp_err, **extra}
-
-
-def table_files(table: dict, meta: dict, interp_err: dict, formats, figure_png_bytes: bytes) -> dict:
-    """The output files of `gyroid lut` for the requested formats (csv, json, c) plus the figure."""
-    from .io import csv_text, to_json
-
-    files = {}
-    if "csv" in formats:
-        files["lut.csv"] = csv_text(table)
-    if "json" in formats:
-        files["lut.json"] = to_json({"metadata": meta, "columns": table})
-    if "c" in formats:
-        files["lut.h"] = c_header(table, meta, interp_err)
-    files["lut.png"] = figure_png_bytes
-    return files
-
-
 def _cf(v: float) -> str:
     """A C float literal (always with a decimal point or an exponent)."""
     t = f"{float(v):.7g}"
@@ -223,8 +296,9 @@ def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut"
         return f"static const float {name}_{col}[{up}_N] {up}_UNUSED = {{\n    {vals}\n}};\n"
 
     lines = [
-        f"/* {name}.h: temperature -> wave-angle lookup table, generated by gyroid {meta['gyroid_version']}",
-        f" * on {meta['created_utc']} from {', '.join(s['file'] for s in meta['sources'])}.",
+        f"/* {name}.h: temperature -> wave-angle lookup table, generated by gyroid {meta['provenance']['gyroid_version']}",
+        f" * on {meta['provenance']['created_utc']} from "
+        f"{', '.join(s['path'] for s in meta['provenance']['inputs'])}.",
         f" * Model: {meta['model']['temperature_model']}. Angles in mechanical degrees from X_in.",
         f" * Tested temperatures: {meta['tested_range_c'][0]:g} .. {meta['tested_range_c'][1]:g} degC; rows outside",
         " * are extrapolated (see the _extrapolated table).",
@@ -272,8 +346,8 @@ def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str =
     (too few angles or rates) are skipped.
     """
     from .errors import InputError
-    from .fit import _temperature_clusters, fit_turntable
-    from .plateaus import subset
+    from .fitting import _temperature_clusters, fit_turntable
+    from .reduction import subset
 
     labels = _temperature_clusters(pl.temperature_c)
     out = {k: [] for k in ("temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg")}
@@ -290,38 +364,56 @@ def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str =
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def apply_table(log_cols: dict, table: dict, earth_rate_dps: float, bin_c: float = 1.0) -> dict:
+def apply_table(log, table: dict, latitude_deg: float | None, bin_c: float = 1.0) -> dict:
     """Residual differential bias of a log recorded while θ followed the table, in temperature bins.
 
     Per sample V = (z_y − z_x)/SF(T) − Ω, with SF the table's differential scale factor and Ω the
-    table rate plus the Earth rate [°/s]. Returns per-bin columns and the reduction against the
-    table's raw θ = 0 bias: the point value |V_0|/|V| and the bound |V_0|/(|V| + 2σ), which stays
-    meaningful when the residual is below the noise.
+    table rate plus the Earth rate Ω_E sin φ [°/s]. Per bin: the mean V and its standard error, the
+    table's raw θ = 0 bias, the reduction |V_0|/|V| and its 95 % lower bound |V_0|/(|V| + 2σ) (which
+    stays meaningful when the residual is below the noise), and whether the bin lies outside the
+    temperatures the table was calibrated on (``extrapolated``). A log outside the table's grid is
+    refused (`InputError`): the table says nothing there.
     """
-    T = log_cols["temperature_c"]
-    sf = np.interp(T, table["temperature_c"], table["scale_factor_per_dps"])
-    v = (log_cols["z_y"] - log_cols["z_x"]) / sf - (log_cols["table_rate_dps"] + earth_rate_dps)
+    from .constants import earth_rate_dps
+    from .errors import InputError
+
+    earth = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
+    T = log["temperature_c"]
+    Tt = table["temperature_c"]
+    for name in ("scale_factor_per_dps", "raw_bias_theta0_dps", "theta_b_deg"):
+        col = table.get(name)
+        if col is None or len(col) != len(Tt) or not np.all(np.isfinite(col)):
+            raise InputError(table.get("_path", "lut.json"), None, f"column {name!r} must hold {len(Tt)} finite "
+                             "numbers (a two-angle table has no scale factors: it cannot be applied to a rate log)")
+    step = float(np.min(np.diff(Tt)))
+    out = (T < Tt[0] - step) | (T > Tt[-1] + step)        # up to one grid step beyond: held at the end row
+    if out.any():
+        i = int(np.argmax(out))
+        raise InputError(*log.where(i), f"temperature {T[i]:g} degC is outside the table "
+                                        f"({Tt[0]:g} .. {Tt[-1]:g} degC)")
+    lo, hi = table.get("metadata", {}).get("tested_range_c", (Tt[0], Tt[-1]))
+    sf = np.interp(T, Tt, table["scale_factor_per_dps"])
+    v = (log["z_y"] - log["z_x"]) / sf - (log["table_rate_dps"] + earth)
     edges = np.arange(np.floor(T.min() / bin_c) * bin_c, T.max() + bin_c, bin_c)
     idx = np.digitize(T, edges) - 1
     rows = {"temperature_c": [], "n": [], "residual_bias_dps": [], "residual_bias_stderr_dps": [],
-            "raw_bias_theta0_dps": [], "reduction": [], "reduction_lower_95": []}
+            "raw_bias_theta0_dps": [], "reduction": [], "reduction_lower_95": [], "extrapolated": []}
     counts = np.bincount(idx)
     for b in np.unique(idx):
         sel = idx == b
         if sel.sum() < max(10, 0.25 * np.median(counts[counts > 0])):  # partial bins at the ends
             continue
         tc = float(T[sel].mean())
-        raw = float(np.interp(tc, table["temperature_c"], table["raw_bias_theta0_dps"])) - earth_rate_dps
+        raw = float(np.interp(tc, Tt, table["raw_bias_theta0_dps"])) - earth
         m = float(v[sel].mean())
-        rows["temperature_c"].append(tc)
-        rows["n"].append(int(sel.sum()))
-        rows["residual_bias_dps"].append(m)
         se = float(v[sel].std(ddof=1) / np.sqrt(sel.sum()))
-        rows["residual_bias_stderr_dps"].append(se)
-        rows["raw_bias_theta0_dps"].append(raw)
-        rows["reduction"].append(abs(raw) / max(abs(m), 1e-300))
-        rows["reduction_lower_95"].append(abs(raw) / (abs(m) + 2 * se))
-    return {k: np.asarray(x) for k, x in rows.items()}
+        for k, x in zip(rows, (tc, int(sel.sum()), m, se, raw, abs(raw) / max(abs(m), 1e-300),
+                               abs(raw) / (abs(m) + 2 * se), int(tc < lo - 1e-9 or tc > hi + 1e-9))):
+            rows[k].append(x)
+    if not rows["n"]:
+        raise InputError(log.files[0], None, "too few samples per temperature bin: make --bin-c larger")
+    return {"bins": {k: np.asarray(x) for k, x in rows.items()}, "tested_range_c": (float(lo), float(hi)),
+            "earth_rate_dps": earth, "lut": table.get("_path"), "log": log.files[0]}
 
 
 def angle_of(table: dict):

@@ -1,6 +1,6 @@
 """Posterior sampling of the turntable model with emcee (affine-invariant ensemble sampler).
 
-Likelihood: the same GLS likelihood as `gyroid.fit`, on plateau means, log L = −½‖W(m − z(p))‖²
+Likelihood: the same GLS likelihood as `gyroid.fitting`, on plateau means, log L = −½‖W(m − z(p))‖²
 with W the whitening of the plateau-mean covariance C. The noise is **profiled**: C (white
 within-plateau covariance plus the REML Gauss–Markov drift) is fixed at its least-squares
 estimate, so the posterior carries the fit's honest noise model, not a white-noise one.
@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jax import jax, jnp
-from .errors import InputError
-from .fit import FitResult, whitened_residuals
+from .errors import InputError, OptionError
+from .fitting import FitResult, whitened_residuals
 from .model import PRODUCT_NAMES, derived, products
 from .params import PARAM_NAMES, Params
-from .plateaus import Plateaus
+from .reduction import Plateaus
 from .priors import Prior, pins_gauge
 
 REPORTED_DERIVED = ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "theta0_x_deg", "mk_d",
@@ -57,6 +57,29 @@ class Posterior:
     kind: str = "gauge"          # "gauge": u-coordinates (`U_NAMES`); "coefficients": temperature-model coefficients
     to_params: object = None     # chain rows (K, ndim) -> parameters at T_ref (K, 6)
     to_coef: object = None       # chain rows (K, ndim) -> coefficient matrices (K, 6, n_basis), coefficient runs
+
+    def summary(self) -> str:
+        """Median, sd and ESS of the derived angles, one line each."""
+        lines = [f"{'quantity':<22}{'median':>14}{'sd':>11}{'ESS':>9}"]
+        for k in ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "mk_d", "diff_bias_at_mk_dps"):
+            d = stats(self.samples[k])
+            lines.append(f"{k:<22}{d['median']:>14.6g}{d['sd']:>11.3g}{self.ess[k] or float('nan'):>9.0f}")
+        return "\n".join(lines)
+
+    def plot(self) -> dict:
+        """Corner plots of the parameters (or products) and derived angles, and the trace: name → Figure."""
+        from .plots import corner_figure, trace_figure
+
+        figs = {}
+        if self.gauge_pinned:
+            figs["corner_parameters"] = corner_figure(self.samples, self.sampled_parameters)
+        else:
+            figs["corner_products"] = corner_figure(self.samples, list(PRODUCT_NAMES))
+        figs["corner_derived"] = corner_figure(
+            self.samples, ["theta_mk_deg", "theta_b_deg", "theta0_y_deg", "diff_bias_at_mk_dps"],
+            ["θ_MK [°]", "θ_B [°]", "θ₀ [°]", "B_d [°/s]"])
+        figs["trace"] = trace_figure(self)
+        return figs
 
     @property
     def sampled_parameters(self) -> list[str]:
@@ -146,9 +169,9 @@ def make_coefficient_log_posterior(pl: Plateaus, fit: FitResult):
     The likelihood is the fit's, penalty rows of a smoothing spline included (they act as its
     Gaussian smoothness prior). Returns (logp, to_coef, to_params).
     """
-    from .fit import _coef
+    from .fitting import _coef
 
-    y_ls, scale, fixed_flat, free_index, cov_y = fit._solution
+    y_ls, scale, fixed_flat, free_index, cov_y = fit.solution
     tm = fit.temperature_model
     m = tm.n_basis
     n_free = len(free_index) // m
@@ -221,7 +244,7 @@ def run_ensemble(logp, x0, n_steps: int, seed: int = 0, start=None, progress: bo
         rs = np.random.RandomState(seed).get_state()
         x, lp = x0, logp(x0)
         if not np.all(np.isfinite(lp)):
-            raise InputError("--prior", None, "the starting point lies outside the prior support")
+            raise OptionError("priors", "the starting point lies outside the prior support")
     n_walkers, ndim = x.shape
     sampler = emcee.EnsembleSampler(n_walkers, ndim, logp, vectorize=True)
     state = emcee.State(x, log_prob=lp, random_state=rs)
@@ -254,8 +277,8 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
     to_coef = None
     if kind == "coefficients":
         if any(p.kind not in ("flat", "fixed") for p in priors) or not fit.identifiable:
-            raise InputError("--prior", None, "with a temperature model, pin the gauge with --fix (e.g. k=0.6); "
-                             "the coefficients get flat priors (and a spline its smoothness penalty)")
+            raise OptionError("priors", "with a temperature model, pin the gauge with a fixed value (e.g. k=0.6); "
+                              "the coefficients get flat priors (and a spline its smoothness penalty)")
         logp, to_coef, to_params = make_coefficient_log_posterior(pl, fit)
         names, tree = fit.free_names, priors
     else:
@@ -269,11 +292,11 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
         start = (previous.chain, previous.log_prob, previous.accepted, previous.random_state)
     else:
         if n_walkers < 2 * len(names):
-            raise InputError("--walkers", None, f"need at least {2 * len(names)} walkers for {len(names)} "
-                             "sampled coordinates")
+            raise OptionError("n_walkers", f"need at least {2 * len(names)} walkers for {len(names)} "
+                              "sampled coordinates")
         rng = np.random.default_rng(seed)
         if kind == "coefficients":
-            y_ls, cov_y = fit._solution[0], fit._solution[4]
+            y_ls, cov_y = fit.solution.y, fit.solution.cov_y
             x0 = y_ls + 0.1 * rng.standard_normal((n_walkers, len(y_ls))) @ np.linalg.cholesky(cov_y).T
         else:
             x0 = initial_walkers(fit, tree, sampled, n_walkers, rng)
@@ -288,6 +311,31 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
     post = wrap(r)
     post.timings_s = {"setup_incl_compile": compile_s, "sampling": time.perf_counter() - t0 - compile_s}
     return post
+
+
+def sample_posterior(fit: FitResult, priors: dict | None = None, n_walkers: int = 32, n_steps: int = 3000,
+                     seed: int = 0, previous: Posterior | None = None, progress: bool = False,
+                     checkpoint=None) -> Posterior:
+    """The posterior around a least-squares fit, summarized: ``gyroid.sample(fit, {"k": "normal(0.6,0.03)"})``.
+
+    priors : parameter name → `gyroid.priors.Prior` or its text (``normal(mu,sigma)``, ``lognormal``,
+        ``uniform``, ``halfnormal``, ``flat``, ``fixed(v)``), SI units; the fit's fixed values are kept.
+    Same likelihood and profiled noise model as the fit (module docstring).
+    """
+    from .priors import parse_prior, prior_tree
+
+    fixed = {n: v for n, v in zip(PARAM_NAMES, fit.spec.fixed) if v is not None}
+    given = {n: parse_prior(p) if isinstance(p, str) else p for n, p in (priors or {}).items()}
+    both = sorted(set(given) & set(fixed))
+    if both:
+        raise OptionError("priors", f"{both[0]} is both fixed and given a prior")
+    unknown = sorted(set(given) - set(PARAM_NAMES))
+    if unknown:
+        raise OptionError("priors", f"unknown parameter {unknown[0]!r}; choose from {', '.join(PARAM_NAMES)}")
+    if n_walkers < 2 or n_steps < 1:
+        raise OptionError("n_walkers" if n_walkers < 2 else "n_steps", "must be a positive count (walkers >= 2)")
+    post = sample(fit.plateaus, fit, prior_tree(given, fixed), n_walkers, n_steps, seed, previous, progress, checkpoint)
+    return summarize(post)
 
 
 def _quantities(post: Posterior, chain: np.ndarray) -> dict:
@@ -352,67 +400,5 @@ def stats(x: np.ndarray) -> dict:
             "q2.5": float(q[0]), "q16": float(q[1]), "q84": float(q[3]), "q97.5": float(q[4])}
 
 
-def posterior_summary(post: Posterior, fit: FitResult, files, sha256) -> dict:
-    """The ``posterior.json`` document."""
-    from .fit import NOT_IDENTIFIABLE
-
-    def entry(k):
-        d = stats(post.samples[k])
-        d.update(tau=post.tau[k], ess=post.ess[k])
-        return d
-
-    params = {n: (entry(n) | {"prior": str(post.priors[PARAM_NAMES.index(n)])}) if post.gauge_pinned else None
-              for n in PARAM_NAMES}
-    lsq = {k: {"value": fit.derived[k], "stderr": fit.derived_stderr[k]} for k in REPORTED_DERIVED}
-    lsq.update({k: {"value": v, "stderr": e} for k, v, e in zip(PRODUCT_NAMES, fit.products, fit.product_stderr)})
-    return {
-        "parameters": params,
-        "parameters_note": "sampled in SI units with the priors listed" if post.gauge_pinned else NOT_IDENTIFIABLE
-        + " Or give one a proper prior, e.g. --prior k=normal(0.6,0.03).",
-        "products": {k: entry(k) for k in PRODUCT_NAMES},
-        "derived": {k: entry(k) for k in REPORTED_DERIVED},
-        "sampler": {
-            "package": "emcee", "walkers": int(post.chain.shape[1]), "steps": int(len(post.chain)),
-            "sampled": list(post.names), "burn_in": post.burn, "thin": post.thin,
-            "n_samples_kept": int(len(post.samples[PRODUCT_NAMES[0]])),
-            "acceptance_fraction": float(post.acceptance_fraction.mean()),
-            "acceptance_fraction_min": float(post.acceptance_fraction.min()),
-            "tau_max": max(t for t in post.tau.values() if t is not None),
-            "ess_min": min(e for e in post.ess.values() if e is not None),
-            "warnings": post.warnings, "timings_s": post.timings_s,
-        },
-        "noise": "profiled: plateau-mean covariance fixed at the least-squares estimate ("
-                 + fit.noise["estimator"] + ")",
-        "priors": {n: str(p) for n, p in zip(PARAM_NAMES, post.priors)},
-        "least_squares": lsq,
-        "inputs": [{"file": f, "sha256": h} for f, h in zip(files, sha256)],
-    }
-
-
 # --- the resumable store: one .npz, rewritten atomically at every checkpoint ---------------------
 
-def to_npz_bytes(post: Posterior, fingerprint: str, **extra) -> bytes:
-    """The chain store; `extra` arrays (e.g. coefficient samples for `gyroid lut`) are stored beside it."""
-    import io
-
-    rs = post.random_state
-    buf = io.BytesIO()
-    np.savez(buf, names=np.array(post.names), chain=post.chain, log_prob=post.log_prob, accepted=post.accepted,
-             rs_key=rs[1], rs_pos=rs[2], rs_has_gauss=rs[3], rs_cached=rs[4], fingerprint=fingerprint,
-             priors=np.array([str(p) for p in post.priors]), gauge_pinned=post.gauge_pinned, kind=post.kind, **extra)
-    return buf.getvalue()
-
-
-def from_npz(path, fingerprint: str) -> Posterior:
-    from .priors import parse_prior
-
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise InputError(path, None, f"cannot read the chain store ({err})") from None
-    if str(z["fingerprint"]) != fingerprint:
-        raise InputError(path, None, "cannot resume: the chain was sampled from other data, priors or settings")
-    rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
-    priors = Params(*(parse_prior(s) for s in z["priors"]))
-    return Posterior(tuple(str(n) for n in z["names"]), z["chain"], z["log_prob"], z["accepted"], rs,
-                     bool(z["gauge_pinned"]), priors, kind=str(z["kind"]))

@@ -188,7 +188,7 @@ def sigma_differential(sigma_x, sigma_y, rho):
     σ_x, σ_y are the channel noises in rate units; the ½ is MK_{y−x} ≈ 2MK. Below min(σ_x, σ_y)
     when ρ > 0.
     """
-    return 0.5 * jnp.sqrt(sigma_x**2 + sigma_y**2 - 2.0 * rho * sigma_x * sigma_y)
+    return 0.5 * (sigma_x**2 + sigma_y**2 - 2.0 * rho * sigma_x * sigma_y) ** 0.5
 
 
 def derived(q: Products) -> dict:

@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from .model import sigma_differential
+
 CHANNELS = ("X", "Y", "Y-X", "X+Y")
 MIN_M = 8   # the RRW line uses τ ≥ 8 samples: at shorter τ the sampled RRW deviates (σ² ∝ 1 + 1/(2m²))
 BI_FACTOR = math.sqrt(2 * math.log(2) / math.pi)   # 0.6643: σ_min = BI_FACTOR · B (IEEE 952 flicker floor)
@@ -49,16 +51,11 @@ def rate_channels(z_x, z_y, mk_x, mk_y) -> dict[str, np.ndarray]:
     return {"X": z_x / mk_x, "Y": z_y / mk_y, "Y-X": (z_y - z_x) / s, "X+Y": (z_x + z_y) / s}
 
 
-def sigma_eq17(sigma_x: float, sigma_y: float, rho: float) -> float:
-    """Seed eq. (17): σ_{y−x} = ½ √(σ_x² + σ_y² − 2ρσ_xσ_y)."""
-    return 0.5 * math.sqrt(max(sigma_x**2 + sigma_y**2 - 2 * rho * sigma_x * sigma_y, 0.0))
-
-
 def statistics(ch: dict[str, np.ndarray]) -> dict:
     """σ of each channel, ρ = corrcoef(X, Y), eq. (17) and the reduction min(σ_x, σ_y)/σ_{y−x}."""
     sig = {c: float(np.std(v, ddof=1)) for c, v in ch.items()}
     rho = float(np.corrcoef(ch["X"], ch["Y"])[0, 1])
-    pred = sigma_eq17(sig["X"], sig["Y"], rho)
+    pred = float(np.real(sigma_differential(sig["X"], sig["Y"], rho)))
     return {"sigma_dps": sig, "rho": rho, "sigma_y_minus_x_eq17_dps": pred,
             "eq17_relative_error": sig["Y-X"] / pred - 1.0 if pred > 0 else math.nan,
             "reduction": min(sig["X"], sig["Y"]) / sig["Y-X"] if sig["Y-X"] > 0 else math.inf}
@@ -168,3 +165,80 @@ def vibration_table(ch: dict[str, np.ndarray], g: np.ndarray, hz: np.ndarray) ->
         st = statistics({c: v[sel] for c, v in ch.items()})
         rows.append({"vibration_g": gi, "vibration_hz": fi, "n": int(sel.sum()), **st})
     return rows
+
+
+def check_static(log) -> float:
+    """Check that a `gyroid.log.Log` is one static record with uniform sampling; its sampling rate [Hz]."""
+    from .errors import InputError
+
+    for col, what in (("theta_deg", "wave angle"), ("table_rate_dps", "table rate")):
+        v = log[col]
+        bad = np.flatnonzero(np.abs(v - v[0]) > 1e-9)
+        if bad.size:
+            raise InputError(*log.where(bad[0]),
+                             f"the {what} changes ({v[bad[0]]:g} after {v[0]:g}): noise analysis needs a static record")
+    if len(log) < 64:
+        raise InputError(log.files[0], None, f"only {len(log)} samples: noise analysis needs at least 64")
+    for c in ("z_x", "z_y"):
+        if np.ptp(log[c]) == 0:
+            raise InputError(log.files[0], None, f"column {c!r} is constant: a live gyro output always has noise")
+    t = log["time_s"]
+    dt = np.diff(t)
+    med = float((t[-1] - t[0]) / (len(t) - 1))
+    bad = np.flatnonzero(np.abs(dt - med) > 0.01 * med)
+    if bad.size:
+        i = bad[0] + 1
+        raise InputError(*log.where(i),
+                         f"sampling is not uniform (step {dt[i - 1]:g} s, median {med:g} s): Allan deviation needs it")
+    return 1.0 / med
+
+
+def analyse_record(log, model=None, scale_factors=None) -> dict:
+    """The noise analysis of a static record: ``gyroid.analyse_noise(log, model=gyroid.read_fit("fit/"))``.
+
+    The scale factors MK_x, MK_y [output/(°/s)] come from a fitted `model` (a `gyroid.fitted.FittedDevice`,
+    at the record's θ and mean temperature) or are given as `scale_factors` = (MK_x, MK_y). With
+    vibration columns, the statistics per vibration condition are added and the Allan analysis uses
+    the quiet part (0 g) when it has 64 samples or more.
+    """
+    from .errors import InputError, OptionError
+    from .model import scale_factors as model_scale_factors
+
+    fs = check_static(log)
+    theta, temp = float(log["theta_deg"][0]), float(np.mean(log["temperature_c"]))
+    if model is not None:
+        mk_x, mk_y = (float(v) for v in model_scale_factors(model.products(temp), theta))
+        sf_source = f"{model.source} at theta {theta:g} deg, {temp:.2f} degC"
+    else:
+        if scale_factors is None or len(scale_factors) != 2 or not all(math.isfinite(v) for v in scale_factors):
+            raise OptionError("scale_factors", "give two finite values, MK_x,MK_y [output/(deg/s)], or a fitted model")
+        mk_x, mk_y = (float(v) for v in scale_factors)
+        sf_source = "given scale factors"
+    if min(mk_x, mk_y) <= 1e-12 * max(abs(mk_x), abs(mk_y), 1e-300):
+        raise InputError(log.files[0], None, f"at theta = {theta:g} deg the scale factors are MK_x = {mk_x:.3g}, "
+                         f"MK_y = {mk_y:.3g}: a channel without positive rate sensitivity has no rate-unit noise "
+                         "(keep theta between the electrodes, 0 < theta < 45 deg)")
+    ch = rate_channels(log["z_x"], log["z_y"], mk_x, mk_y)
+    vib = "vibration_g" in log.columns and "vibration_hz" in log.columns
+    rows = vibration_table(ch, log["vibration_g"], log["vibration_hz"]) if vib else []
+    sel = np.ones(len(log), bool)
+    if vib and (log["vibration_g"] == 0).sum() >= 64:
+        sel = log["vibration_g"] == 0
+    res = analyse({c: v[sel] for c, v in ch.items()}, fs)
+    res["record"] = {"file": log.files[0], "n_samples": len(log), "n_analysed": int(sel.sum()),
+                     "sample_rate_hz": fs, "duration_s": len(log) / fs, "theta_deg": theta, "temperature_c": temp,
+                     "scale_factors_per_dps": {"x": mk_x, "y": mk_y}, "scale_factor_source": sf_source}
+    res["vibration"] = rows
+    res["series"] = ch
+    return res
+
+
+def figures(res: dict, time_s) -> dict:
+    """The figures of an `analyse_record` result: name → matplotlib Figure."""
+    from .plots import allan_figure, channels_figure, psd_figure, vibration_figure
+
+    figs = {"fig5_channels.png": channels_figure(time_s, res["series"]), "allan.png": allan_figure(res["channels"]),
+            "psd.png": psd_figure(res["channels"])}
+    if res["vibration"]:
+        figs["fig6_vibration.png"] = vibration_figure(res["vibration"])
+    return figs

@@ -111,36 +111,6 @@ def parse_assignment(text: str) -> tuple[str, Prior]:
     return name, parse_prior(rest)
 
 
-def read_priors_toml(path) -> dict[str, Prior]:
-    """Priors from a TOML file (``[priors]`` table, or top-level keys); errors name the file and line."""
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as err:
-        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise InputError(path, 1, "not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as err:
-        m = re.search(r"line (\d+)", str(err))
-        raise InputError(path, int(m.group(1)) if m else None, f"malformed TOML: {err}") from None
-    table = doc.get("priors", doc)
-    text = raw.decode("utf-8").splitlines()
-    out = {}
-    for name, value in table.items():
-        line = next((i + 1 for i, t in enumerate(text) if re.match(rf"\s*{re.escape(name)}\s*=", t)), None)
-        if name not in PARAM_NAMES:
-            raise InputError(path, line, f"unknown parameter {name!r}; choose from {', '.join(PARAM_NAMES)}")
-        if not isinstance(value, str):
-            raise InputError(path, line, f"{name}: expected a string like \"normal(0.6, 0.03)\"")
-        try:
-            out[name] = parse_prior(value)
-        except ValueError as err:
-            raise InputError(path, line, f"{name}: {err}") from None
-    return out
-
-
 def prior_tree(priors: dict[str, Prior] | None, fixed: dict[str, float] | None = None) -> Params:
     """A `Params` of `Prior`: the given priors, ``fixed(v)`` for `fixed`, flat elsewhere."""
     priors = dict(priors or {})

@@ -32,6 +32,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .noisemodel import ChannelNoise
+
 from . import casadi_model as C
 
 SUCCESS = "Solve_Succeeded"
@@ -44,27 +46,18 @@ class Weights(NamedTuple):
     slew: float = 1e-6
 
 
-class Noise(NamedTuple):
-    """Per-sample channel noise in output units, their correlation and the sampling rate [Hz]."""
-
-    sigma_x: float
-    sigma_y: float
-    rho: float
-    sample_rate_hz: float
-
-
 class Infeasible(ValueError):
     """A request no schedule can meet (slew limit, bounds, endpoints, empty profile)."""
 
 
-def terms(q, theta_deg, noise: Noise, disturbance_dps: float) -> dict:
+def terms(q, theta_deg, noise: ChannelNoise, disturbance_dps: float) -> dict:
     """The three budget terms at θ for products `q` (6 rows, numeric or casadi), each in (°/s)²."""
     return {"bias": C.differential_bias_dps(q, theta_deg) ** 2,
             "disturbance": C.leakage_dps(q, theta_deg, disturbance_dps) ** 2,
-            "noise": C.differential_arw2(q, theta_deg, *noise)}
+            "noise": C.differential_arw2(q, theta_deg, noise)}
 
 
-def pointwise(q, theta_deg, weights: Weights, noise: Noise, disturbance_dps: float):
+def pointwise(q, theta_deg, weights: Weights, noise: ChannelNoise, disturbance_dps: float):
     """f(θ, T) of the module docstring (numpy or casadi), `q` of shape (6, …) broadcasting against θ."""
     t = terms(q, theta_deg, noise, disturbance_dps)
     return weights.bias * t["bias"] + weights.disturbance * t["disturbance"] + weights.noise * t["noise"]
@@ -139,7 +132,7 @@ def objective_value(theta, t_s, qs, weights, noise, dist) -> float:
     return float((trapezoid(t_s) @ f + weights.slew * np.sum(np.diff(theta) ** 2 / np.diff(t_s))) / span)
 
 
-def solve(t_s, qs, weights: Weights, noise: Noise, disturbance_dps: float = 0.0, slew_dps: float = math.inf,
+def solve(t_s, qs, weights: Weights, noise: ChannelNoise, disturbance_dps: float = 0.0, slew_dps: float = math.inf,
           bounds=(2.0, 43.0), theta_start=None, theta_end=None, tol: float = 1e-10, max_iter: int = 500,
           warm_start: bool = True) -> dict:
     """Solve for θ(t) (module docstring). `qs`: products (6, N) or scenarios (S, 6, N) at the profile's times.
@@ -202,7 +195,7 @@ def solve(t_s, qs, weights: Weights, noise: Noise, disturbance_dps: float = 0.0,
     return out
 
 
-def budget_columns(qs, theta, noise: Noise, dist: float) -> dict:
+def budget_columns(qs, theta, noise: ChannelNoise, dist: float) -> dict:
     """Predicted budget terms at θ in rate units: the root of the scenario mean of each squared term."""
     per = [terms(q, theta, noise, dist) for q in qs]
     return {"differential_bias_dps": np.sqrt(np.mean([p["bias"] for p in per], axis=0)),
@@ -235,3 +228,116 @@ def static_angle(qs, weights, noise, dist, bounds=(2.0, 43.0), w_time=None, tol:
     st = opti.stats()
     return {"theta_deg": float(sol.value(th)), "status": st.get("return_status"),
             "success": st.get("return_status") == SUCCESS, "iterations": int(st.get("iter_count", -1))}
+
+
+TEMPERATURE_SLACK_C = 1.0
+"""How far [°C] a profile may leave the temperatures a model was fitted on before it is refused."""
+
+
+def _scenarios(device, temperature_c, devices, source: str):
+    """Products (S, 6, N) of the scenarios over the profile, after checking that every model covers it."""
+    from .errors import OptionError
+
+    T = np.asarray(temperature_c, np.float64)
+    if not np.all(np.isfinite(T)) or T.min() < -273.15 or T.max() > 500.0:
+        raise OptionError("temperature_profile", f"{source}: temperatures must lie in -273.15 .. 500 degC")
+    for d, what in [(device, "the model")] + [(d, "the --robust posterior") for d in (devices or [])[:1]]:
+        lo, hi = d.t_range_c
+        if T.min() < lo - TEMPERATURE_SLACK_C or T.max() > hi + TEMPERATURE_SLACK_C:
+            raise OptionError("robust" if d is not device else "temperature_profile",
+                              f"the profile spans {T.min():g} .. {T.max():g} degC but {what} was fitted on "
+                              f"{lo:g} .. {hi:g} degC: it says nothing outside (fit a temperature model over the "
+                              "profile's range)")
+    devs = devices or [device]
+    return np.stack([np.stack([np.asarray(v, np.float64) for v in d.products(T)]) for d in devs])
+
+
+def _settings(device, weights, disturbance_dps, max_slew_dps, theta_bounds_deg):
+    from .errors import OptionError
+
+    w = Weights(**(weights or {}))
+    if not any(w[:3]):
+        raise OptionError("weights", "all budget weights are zero: every schedule would be optimal")
+    if len(theta_bounds_deg) != 2:
+        raise OptionError("theta_bounds", "give two angles, LO,HI")
+    return w, device.channel_noise(), tuple(float(b) for b in theta_bounds_deg)
+
+
+def schedule(device, time_s, temperature_c, devices=None, weights=None, disturbance_dps: float = 0.0,
+             max_slew_dps: float = math.inf, theta_bounds_deg=(2.0, 43.0), theta_start_deg=None, theta_end_deg=None,
+             tol: float = 1e-10, max_iter: int = 500, source: str = "<profile>") -> dict:
+    """The optimal θ(t) over a temperature profile for a fitted device (`gyroid.fitted.FittedDevice`).
+
+    `devices`: posterior scenarios (`gyroid.io.read_posterior_devices`) for the robust schedule. The budget
+    and the constraints are those of `solve` (module docstring). A failed solve has ``success`` False.
+    """
+    from .errors import OptionError
+    from .model import theta_b_deg, theta_mk_deg
+
+    qs = _scenarios(device, temperature_c, devices, source)
+    w, noise, bounds = _settings(device, weights, disturbance_dps, max_slew_dps, theta_bounds_deg)
+    t = np.asarray(time_s, np.float64)
+    try:
+        r = solve(t, qs, w, noise, disturbance_dps, max_slew_dps, bounds, theta_start_deg, theta_end_deg, tol, max_iter)
+    except Infeasible as err:
+        raise OptionError("temperature_profile", f"{source}: infeasible request: {err}") from None
+    r.update(warnings=[], time_s=t, temperature_c=np.asarray(temperature_c), noise=noise, weights=w,
+             settings={"weights": w._asdict(), "disturbance_dps": disturbance_dps, "max_slew_dps": max_slew_dps,
+                       "theta_bounds_deg": bounds, "theta_start_deg": theta_start_deg, "theta_end_deg": theta_end_deg,
+                       "scenarios": len(qs), "noise": noise._asdict(), "model": device.source})
+    if r["success"]:
+        q0 = device.products(np.asarray(temperature_c))
+        cols = {"time_s": t, "temperature_c": np.asarray(temperature_c), "theta_deg": r["theta_deg"],
+                "theta_b_deg": np.asarray(theta_b_deg(q0)), "theta_mk_deg": np.asarray(theta_mk_deg(q0)),
+                **budget_columns(qs, r["theta_deg"], noise, disturbance_dps)}
+        r["columns"] = cols
+        r["predicted_rms"] = {k: float(np.sqrt(np.mean(v**2))) for k, v in cols.items() if k.endswith(("dps", "hz"))}
+        r["max_slew_dps"] = float(np.max(np.abs(np.diff(r["theta_deg"])) / np.diff(t))) if len(t) > 1 else 0.0
+    return r
+
+
+def static_schedule(device, time_s, temperature_c, devices=None, weights=None, disturbance_dps: float = 0.0,
+                    theta_bounds_deg=(2.0, 43.0), t_step_c: float = 1.0, tol: float = 1e-10, max_iter: int = 500,
+                    source: str = "<profile>", **_ignored) -> dict:
+    """The best single angle per temperature (grid step `t_step_c` over the profile's range) and the best
+    single angle for the whole profile (time-weighted), each against θ_B and θ_MK."""
+    from .model import theta_b_deg, theta_mk_deg
+
+    T = np.asarray(temperature_c, np.float64)
+    t = np.asarray(time_s, np.float64)
+    qs = _scenarios(device, T, devices, source)
+    w, noise, bounds = _settings(device, weights, disturbance_dps, math.inf, theta_bounds_deg)
+    n_grid = (T.max() - T.min()) / t_step_c
+    if not n_grid < 100_000:
+        from .errors import OptionError
+
+        raise OptionError("t_step", f"{t_step_c:g} degC makes {n_grid:.3g} grid temperatures; the limit is 100000")
+    grid = np.unique(np.clip(np.arange(math.floor(T.min() / t_step_c) * t_step_c, T.max() + t_step_c, t_step_c),
+                             T.min(), T.max()))
+    devs = devices or [device]
+    qg = np.stack([np.stack([np.asarray(v, np.float64) for v in d.products(grid)]) for d in devs])
+    dist = disturbance_dps
+    r = solve(np.arange(len(grid), dtype=np.float64), qg, w._replace(slew=0.0), noise, dist, math.inf, bounds,
+              tol=tol, max_iter=max_iter) if len(grid) > 1 else None
+    overall = static_angle(qs, w, noise, dist, bounds, trapezoid(t) if len(t) > 1 else None)
+    ok = overall["success"] and (r is None or r["success"])
+    th = r["theta_deg"] if r is not None else np.array([static_angle(qg, w, noise, dist, bounds)["theta_deg"]])
+    q0 = device.products(grid)
+    th_b, th_mk = np.asarray(theta_b_deg(q0)), np.asarray(theta_mk_deg(q0))
+    cost = lambda x: scenario_mean(qg, x, w, noise, dist)  # noqa: E731
+    rows = {"temperature_c": grid, "theta_deg": th, "theta_b_deg": th_b, "theta_mk_deg": th_mk,
+            "from_theta_b_deg": th - th_b, "from_theta_mk_deg": th - th_mk, "cost_dps2": cost(th),
+            "cost_at_theta_b_dps2": cost(th_b), "cost_at_theta_mk_dps2": cost(th_mk),
+            **budget_columns(qg, th, noise, dist)}
+    status = overall["status"] if not overall["success"] or r is None else r["status"]
+    return {"success": ok, "status": status, "rows": rows, "overall": overall, "warnings": [],
+            "per_temperature_solver": None if r is None else {k: r[k] for k in ("status", "iterations", "wall_s")},
+            "settings": {"weights": w._asdict(), "disturbance_dps": dist, "theta_bounds_deg": bounds,
+                         "t_step_c": t_step_c, "scenarios": len(qs), "noise": noise._asdict(), "model": device.source}}
+
+
+def figure(r: dict):
+    """θ(t) against θ_B(T(t)) and θ_MK(T(t)), and the predicted budget terms."""
+    from .plots import schedule_figure
+
+    return schedule_figure(r["columns"])

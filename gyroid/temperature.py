@@ -4,7 +4,7 @@
 
 ``poly:D`` — polynomial of degree D in τ = (T − T_ref)/T_scale, b_j = τ^j (coefficients are reported
 in physical units of (T − T_ref)^j as well). ``poly:auto`` picks D by BIC, ``poly:cv`` by
-leave-one-temperature-out cross-validation (see `gyroid.fit.select_temperature_model`).
+leave-one-temperature-out cross-validation (see `gyroid.fitting.fit_temperature`).
 ``const`` (the default) is degree 0: no temperature dependence.
 ``spline:K`` — a cubic B-spline with K basis functions on uniform knots over the tested range, with
 a roughness penalty λ Σ (Δ²c)² on each parameter's (scaled) coefficients: a smoothing spline.

@@ -260,3 +260,58 @@ def search(procedure: str, gyro: VirtualGyro, model_products, earth_rate_dps: fl
     except _Done:
         pass
     return b.rec
+
+
+def mismatched(q, factors: dict):
+    """Products `q` with some scaled by `factors` (name → factor); D_y_d_xy follows the constraint
+    D_y d_xy = D_x d_xy · k_D_y / k_D_x (docs/physics.md §5), so it cannot be scaled by itself."""
+    from .errors import OptionError
+
+    if "D_y_d_xy" in factors:
+        raise OptionError("mismatch", "D_y_d_xy follows from the constraint D_y d_xy = D_x d_xy k_D_y/k_D_x "
+                                      "(docs/physics.md §5): scale D_x_d_xy or the k_D_* instead")
+    q = q._replace(**{n: getattr(q, n) * f for n, f in factors.items()})
+    return q._replace(D_y_d_xy=q.D_x_d_xy * q.k_D_y / q.k_D_x)
+
+
+def rehearse(device, procedures=PROCEDURES, temperature_c: float | None = None, mismatch: dict | None = None,
+             latitude_deg: float | None = None, replicates: int = 1, seed: int = 0, settle_s: float = 1.0,
+             settle_tau_s: float = 0.08, average_s: float = 10.0, tol_dps: float = 0.002,
+             max_measurements: int = 40, h_deg: float = 4.5, a_an: float | None = None, progress=None) -> dict:
+    """Rehearse the θ₀ search on a virtual gyro built from a fit (`gyroid.fitted.FittedDevice`).
+
+    The virtual device has the fit's products at `temperature_c` [°C] (default: the model's T_ref),
+    scaled by `mismatch`, and the fit's per-sample noise; each procedure runs `replicates` times with
+    seeds seed, seed + 1, …. A temperature outside the fitted range is refused (`OptionError`).
+    """
+    from .constants import earth_rate_dps
+    from .errors import OptionError
+
+    T = device.temperature_model.t_ref_c if temperature_c is None else float(temperature_c)
+    lo, hi = device.t_range_c
+    if not (math.isfinite(T) and -273.15 <= T <= 500.0):
+        raise OptionError("temperature_c", f"{T:g} degC is not a device temperature")
+    warnings = []
+    if not device.covers(T):
+        if device.temperature_model.n_basis > 1:
+            raise OptionError("temperature_c", f"{T:g} degC is outside the fitted range {lo:g} .. {hi:g} degC: "
+                                               "the temperature model would be extrapolated")
+        warnings.append(f"{T:g} degC is outside the fitted range {lo:g} .. {hi:g} degC: the constant-temperature "
+                        "model is used there as it is")
+    q_model = device.products(T)
+    q_dev = mismatched(q_model, dict(mismatch or {}))
+    noise = device.channel_noise()
+    we = device.earth_rate_dps if latitude_deg is None else earth_rate_dps(latitude_deg)
+    runs = {p: [] for p in procedures}
+    for p in procedures:
+        for i in range(replicates):
+            gyro = VirtualGyro(q_dev, noise.sample_rate_hz, noise.covariance(), we, settle_tau_s, seed=seed + i)
+            runs[p].append(search(p, gyro, q_model, we, settle_s, average_s, tol_dps, max_measurements, h_deg, a_an))
+        if progress:
+            progress(f"{p}: {len(runs[p])} search(es)")
+    return {"model": device.source, "temperature_c": T, "theta0_model_deg": model_zero_deg(q_model),
+            "theta0_device_deg": model_zero_deg(q_dev), "a_an_dps_per_rad": a_an or antinode_slope(q_model),
+            "v_y_at_0_dps": v_y_dps(q_dev, 0.0), "mismatch": dict(mismatch or {}), "runs": runs,
+            "summary": {p: summarize(rs) for p, rs in runs.items()}, "warnings": warnings,
+            "settings": {"average_s": average_s, "settle_s": settle_s, "settle_tau_s": settle_tau_s, "tol_dps": tol_dps,
+                         "max_measurements": max_measurements, "h_deg": h_deg, "seed": seed, "replicates": replicates}}

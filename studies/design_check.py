@@ -7,7 +7,7 @@ Run:  .venv/bin/python studies/design_check.py --out studies/out/design_check [-
    so that each replicate is quick to simulate).
 2. The designed plan, the paper's uniform 4.5° plan (0…180°, ±60 °/s) and the two-angle 0°/45° plan,
    all of 3600 s, are each simulated N times by the independent generator (`data_synth`: settling,
-   correlated white noise, Earth rate) and fitted by `gyroid.fit` (white-noise errors, 1 s settling
+   correlated white noise, Earth rate) and fitted by `gyroid.fitting` (white-noise errors, 1 s settling
    dropped).
 3. The empirical variance of the fitted θ_B over the replicates is compared with the prediction
    (target: within 15 %; the sampling s.e. of a variance from N replicates is √(2/(N−1))), and the
@@ -35,10 +35,11 @@ def main():
     from data_synth import load_device, turntable_log
     from data_synth.turntable import EARTH_RATE_DPS, noise_output_units
     from gyroid import design as D
-    from gyroid.fit import fit_turntable
+    from gyroid.noisemodel import ChannelNoise
+    from gyroid.fitting import fit_turntable
     from gyroid.fitted import constant_device
     from gyroid.io import Log, figure_png, to_json, write_atomic
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     dev = load_device("paper")
     fs, budget, settle = 50.0, 600.0 if a.quick else 3600.0, 1.0
@@ -46,7 +47,7 @@ def main():
     lat = dev.site["latitude_deg"]
     we = EARTH_RATE_DPS * math.sin(math.radians(lat))
     sx, sy = noise_output_units(dev)
-    noise = (sx, sy, dev.noise["rho"], fs)
+    noise = ChannelNoise(sx, sy, dev.noise["rho"], fs)
     p = D.independent_products(constant_device(dev.params).products(25.0))
     TH, W = (v.ravel() for v in np.meshgrid(np.arange(0, 90.01, 4.5), [60.0, -60.0, 0.0], indexing="ij"))
     M = D.plateau_information(p, TH, W, noise, we)

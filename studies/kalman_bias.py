@@ -42,15 +42,16 @@ SCENARIOS = {
 
 def calibrated_device(dev, quick: bool, seed: int):
     from data_synth.thermal import plateau_plan, thermal_log
-    from gyroid.fit import fit_summary, fit_temperature
+    from gyroid.fitting import fit_temperature
+    from gyroid.reports import fit_document
     from gyroid.fitted import from_fit_document
     from gyroid.io import Log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     cols = thermal_log(dev, plateau_plan(dwell_s=10.0 if quick else 30.0), seed=seed)
     pl = plateaus(Log.from_columns(cols, "thermal"))
     res, _ = fit_temperature(pl, "bic", None, latitude_deg=dev.site["latitude_deg"])
-    return from_fit_document(fit_summary(res, pl, ["thermal"], ["-"], 1.0), "thermal-chamber fit"), res
+    return from_fit_document(fit_document(res), "thermal-chamber fit"), res
 
 
 def run_one(dev, fitted, scen: dict, duration_s: float, seed: int, tuning=None, block_s: float = 1.0) -> dict:

@@ -24,10 +24,10 @@ def main():
     a = ap.parse_args()
     from data_synth import load_device, products_from_targets, turntable_log
     from data_synth.presets import PRESET_DIR
-    from gyroid.fit import fit_turntable
+    from gyroid.fitting import fit_turntable
     from gyroid.io import Log
     from gyroid.model import PRODUCT_NAMES
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     dev = load_device("paper")
     with open(PRESET_DIR / "paper.toml", "rb") as fh:

@@ -33,7 +33,7 @@ QUANTITIES = ("theta_b_deg", "theta_mk_deg", "k_D_x", "k_D_y", "D_x_d_xx", "D_y_
 
 def as_plateaus(cols):
     from gyroid.io import Log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     return plateaus(Log.from_columns(cols, "synthetic"))
 
@@ -57,7 +57,7 @@ def cramer_rao(pl, device, latitude_deg):
     from data_synth.turntable import noise_output_units
     from gyroid.constants import earth_rate_dps
     from gyroid.drift import plateau_covariance
-    from gyroid.fit import whitened_residuals
+    from gyroid.fitting import whitened_residuals
     from gyroid.model import derived, products
     from gyroid.params import Params
 
@@ -68,7 +68,7 @@ def cramer_rao(pl, device, latitude_deg):
     p_true = jnp.asarray([device.params[n] for n in Params._fields])
     rate = jnp.asarray(pl.table_rate_dps + earth_rate_dps(latitude_deg))
     theta = jnp.asarray(pl.theta_deg)
-    from gyroid.fit import _means
+    from gyroid.fitting import _means
 
     expected = _means(p_true, theta, rate)  # noise-free plateau means: Fisher information at the truth
 
@@ -94,7 +94,7 @@ def cramer_rao(pl, device, latitude_deg):
 def replicate(device, seed, steps, walkers, sample_rate_hz, latitude_deg):
     from data_synth import turntable_log
     from gyroid import mcmc
-    from gyroid.fit import fit_turntable
+    from gyroid.fitting import fit_turntable
     from gyroid.priors import prior_tree
 
     pl = as_plateaus(turntable_log(device, seed=seed, sample_rate_hz=sample_rate_hz))
@@ -114,7 +114,7 @@ def replicate(device, seed, steps, walkers, sample_rate_hz, latitude_deg):
 def plan_widths(device, plan, seed, sample_rate_hz, latitude_deg, steps, walkers):
     from data_synth import turntable_log
     from gyroid import mcmc
-    from gyroid.fit import fit_turntable
+    from gyroid.fitting import fit_turntable
     from gyroid.priors import prior_tree
 
     pl = as_plateaus(turntable_log(device, seed=seed, plan=plan, sample_rate_hz=sample_rate_hz))
@@ -146,7 +146,7 @@ def main():
 
     from data_synth import load_device, paper_plan
     from gyroid import mcmc
-    from gyroid.fit import fit_turntable
+    from gyroid.fitting import fit_turntable
     from gyroid.priors import Prior, prior_tree
 
     device = load_device("paper")

@@ -46,10 +46,10 @@ def main():
     from data_synth import load_device
     from data_synth.thermal import params_at, plateau_plan, thermal_log
     from data_synth.turntable import steady_outputs
-    from gyroid.fit import fit_temperature
+    from gyroid.fitting import fit_temperature
     from gyroid.io import Log
     from gyroid.lut import build_table, two_angle
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     dev = load_device("paper")
     cols = thermal_log(dev, plateau_plan(dwell_s=10.0 if a.quick else 30.0), seed=a.seed)

@@ -28,18 +28,19 @@ TEMPERATURES = (-40.0, 25.0, 70.0)
 def fitted_models(dev, quick: bool, seed: int):
     from data_synth import turntable_log
     from data_synth.thermal import plateau_plan, thermal_log
-    from gyroid.fit import fit_summary, fit_temperature
+    from gyroid.fitting import fit_temperature
+    from gyroid.reports import fit_document
     from gyroid.fitted import from_fit_document
     from gyroid.io import Log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     lat = dev.site["latitude_deg"]
     pl = plateaus(Log.from_columns(turntable_log(dev, seed=seed, sample_rate_hz=100.0 if quick else 500.0), "tt"))
     res, _ = fit_temperature(pl, "fixed", 0, latitude_deg=lat)
-    room = from_fit_document(fit_summary(res, pl, ["tt"], ["-"], 1.0), "turntable fit at 25 degC")
+    room = from_fit_document(fit_document(res), "turntable fit at 25 degC")
     pl = plateaus(Log.from_columns(thermal_log(dev, plateau_plan(dwell_s=10.0 if quick else 30.0), seed=seed + 1), "th"))
     res, _ = fit_temperature(pl, "bic", None, latitude_deg=lat)
-    thermal = from_fit_document(fit_summary(res, pl, ["th"], ["-"], 1.0), "thermal-chamber fit")
+    thermal = from_fit_document(fit_document(res), "thermal-chamber fit")
     return room, thermal
 
 

@@ -32,7 +32,7 @@ def paper_log(tmp_path_factory, paper_device):
 @pytest.fixture(scope="session")
 def paper_plateaus(paper_log):
     from gyroid.io import read_log
-    from gyroid.plateaus import plateaus
+    from gyroid.reduction import plateaus
 
     return plateaus(read_log(paper_log), settle_s=1.0)
 

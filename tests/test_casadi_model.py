@@ -4,6 +4,7 @@ import casadi as ca
 import numpy as np
 
 from gyroid import casadi_model as C
+from gyroid.noisemodel import ChannelNoise
 from gyroid import model
 from gyroid._jax import jax, jnp
 from gyroid.model import Products
@@ -32,7 +33,7 @@ def test_measurement_model_and_gradients_match_jax():
     dist, sx, sy, rho, fs = 0.7, 0.3, 0.4, 0.6, 500.0
     z_x, z_y = C.outputs(q, th, w)
     e = ca.vertcat(z_x, z_y, C.differential_bias_dps(q, th), C.leakage_dps(q, th, dist),
-                   C.differential_arw2(q, th, sx, sy, rho, fs))
+                   C.differential_arw2(q, th, ChannelNoise(sx, sy, rho, fs)))
     x = ca.vertcat(q, th, w)
     f = ca.Function("f", [x], [e, ca.jacobian(e, x)])
     jf = jax.jit(lambda v: _jax_terms(v[:6], v[6], v[7], dist, sx, sy, rho, fs))

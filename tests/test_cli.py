@@ -56,7 +56,7 @@ def test_fit_end_to_end(tmp_path, small_log, capsys):
 
 def test_fit_without_gauge_reports_null_parameters(tmp_path, small_log, capsys):
     out = tmp_path / "fit"
-    assert main(["fit", str(small_log), "--out", str(out), "--no-plots", "--quiet"]) == 0
+    assert main(["fit", str(small_log), "--out", str(out), "--no-plots", "--quiet", "--latitude-deg", "50.45"]) == 0
     doc = json.loads((out / "fit.json").read_text())
     assert all(v is None for v in doc["parameters"].values())
     assert "not identifiable" in doc["parameters_note"]

@@ -8,10 +8,10 @@ import pytest
 from data_synth import turntable_log
 from gyroid import model as M
 from gyroid.constants import EARTH_RATE_DPS, earth_rate_dps
-from gyroid.fit import fit_turntable
+from gyroid.fitting import fit_turntable
 from gyroid.io import Log
 from gyroid.params import Params
-from gyroid.plateaus import plateaus
+from gyroid.reduction import plateaus
 
 P = Params(k=0.6, D_x=0.8, D_y=0.7, d_xx=2.3, d_yy=1.8, d_xy=0.24)
 

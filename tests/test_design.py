@@ -9,11 +9,12 @@ import pytest
 from data_synth import turntable_log
 from data_synth.turntable import EARTH_RATE_DPS, noise_output_units
 from gyroid import design as D
+from gyroid.noisemodel import ChannelNoise
 from gyroid.cli import main
-from gyroid.fit import fit_turntable
+from gyroid.fitting import fit_turntable
 from gyroid.fitted import constant_device
 from gyroid.io import Log
-from gyroid.plateaus import plateaus
+from gyroid.reduction import plateaus
 
 WE = EARTH_RATE_DPS * math.sin(math.radians(50.45))
 FS = 25.0
@@ -22,7 +23,7 @@ FS = 25.0
 @pytest.fixture(scope="module")
 def setup(paper_device):
     sx, sy = noise_output_units(paper_device)
-    noise = (sx, sy, paper_device.noise["rho"], FS)
+    noise = ChannelNoise(sx, sy, paper_device.noise["rho"], FS)
     p = D.independent_products(constant_device(paper_device.params).products(25.0))
     TH, W = (v.ravel() for v in np.meshgrid(np.arange(0, 90.01, 9.0), [60.0, -60.0, 0.0], indexing="ij"))
     M = D.plateau_information(p, TH, W, noise, WE)

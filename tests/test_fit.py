@@ -1,4 +1,4 @@
-"""`gyroid.fit` on logs of the independent numpy generator (`data_synth`): truth, gauge, honesty."""
+"""`gyroid.fitting` on logs of the independent numpy generator (`data_synth`): truth, gauge, honesty."""
 
 import dataclasses
 import math
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from data_synth import turntable_log
-from gyroid.fit import fit_turntable
+from gyroid.fitting import fit_turntable
 from gyroid.io import Log
 from gyroid.model import PRODUCT_NAMES
-from gyroid.plateaus import plateaus
+from gyroid.reduction import plateaus
 
 
 def as_log(cols):
@@ -70,14 +70,14 @@ def test_gauge_symmetry(paper_plateaus, fit_k06):
 
 
 def test_without_gauge_parameters_are_not_identifiable(paper_plateaus, fit_k06):
-    from gyroid.fit import fit_summary
+    from gyroid.reports import fit_document
 
     r = fit_turntable(paper_plateaus, None, latitude_deg=50.45)
     assert not r.identifiable
     np.testing.assert_allclose(r.products, fit_k06.products, rtol=1e-8)
-    doc = fit_summary(r, paper_plateaus, ["a.csv"], ["0"], 1.0)
+    doc = fit_document(r)
     assert all(v is None for v in doc["parameters"].values())
-    assert "not identifiable" in doc["parameters_note"] and "--fix" in doc["parameters_note"]
+    assert "not identifiable" in doc["parameters_note"] and "Fix one parameter" in doc["parameters_note"]
     # a zero-valued fix does not pin the gauge
     assert not fit_turntable(paper_plateaus, {"d_xy": 0.0}, latitude_deg=50.45).identifiable
 

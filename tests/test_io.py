@@ -62,7 +62,7 @@ def test_bad_input(tmp_path, capsys, name, content, line, words):
     path = tmp_path / "bad.csv"
     path.write_bytes(content.encode() if isinstance(content, str) else content)
     out = tmp_path / "out"
-    code = main(["fit", str(path), "--out", str(out), "--quiet", "--no-plots"])
+    code = main(["fit", str(path), "--out", str(out), "--quiet", "--no-plots", "--no-earth-rate"])
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
@@ -73,7 +73,7 @@ def test_bad_input(tmp_path, capsys, name, content, line, words):
 
 
 def test_missing_file(tmp_path, capsys):
-    code = main(["fit", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "o"), "--quiet"])
+    code = main(["fit", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "o"), "--quiet", "--no-earth-rate"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith(f"{tmp_path / 'nope.csv'}: cannot read file")
 
@@ -82,7 +82,7 @@ def test_error_names_the_second_file(tmp_path, capsys):
     good, bad = tmp_path / "a.csv", tmp_path / "b.csv"
     good.write_text(text(good_rows()))
     bad.write_text(edit(2, 4, "x1"))
-    code = main(["fit", str(good), str(bad), "--out", str(tmp_path / "o"), "--quiet"])
+    code = main(["fit", str(good), str(bad), "--out", str(tmp_path / "o"), "--quiet", "--no-earth-rate"])
     assert code == 2 and capsys.readouterr().err.startswith(f"{bad}:4: ")
 
 
@@ -90,7 +90,7 @@ def test_unusable_plan_is_exit_2(tmp_path, capsys):
     rows = [f"{i * 0.5},10,60,25,{1 + 0.001 * (i % 3)},{0.5 + 0.001 * (i % 2)}" for i in range(40)]
     path = tmp_path / "one_plateau.csv"
     path.write_text(text(rows))
-    code = main(["fit", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
+    code = main(["fit", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots", "--no-earth-rate"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith(f"{path}: ") and "cannot identify" in err
 

@@ -11,12 +11,12 @@ import pytest
 from data_synth.thermal import params_at, plateau_plan, ramp_log, thermal_log
 from data_synth.turntable import steady_outputs
 from gyroid.cli import main
-from gyroid.fit import fit_temperature, on_temperature_grid
+from gyroid.fitting import fit_temperature, on_temperature_grid
 from gyroid.io import Log
 from gyroid.lut import build_table, two_angle
 from gyroid.model import derived, products
 from gyroid.params import Params
-from gyroid.plateaus import plateaus
+from gyroid.reduction import plateaus
 
 
 def as_plateaus(cols):
@@ -59,7 +59,8 @@ def test_lut_acceptance_against_truth(lut_dir, paper_device):
     assert list(c["extrapolated"][c["temperature_c"] > 70.5]) == [1] * 15
     assert c["extrapolated"][inside].sum() == 0
     meta = doc["metadata"]
-    assert meta["sources"][0]["sha256"] and meta["gyroid_version"] and meta["created_utc"]
+    prov = meta["provenance"]
+    assert prov["inputs"][0]["sha256"] and prov["gyroid_version"] and prov["created_utc"] and prov["command_line"]
     assert meta["max_linear_interpolation_error_deg"]["theta_b_deg"] < 1e-4
     # the residual differential bias at the tabulated angle is zero by construction, with its 1σ
     assert np.abs(c["residual_bias_dps"]).max() < 1e-9 and np.all(c["residual_bias_sigma_dps"] > 0)
@@ -166,7 +167,9 @@ def test_apply_lut_reduces_the_bias_over_temperature(tmp_path, lut_dir, paper_de
     assert main(["apply-lut", str(log), "--lut", str(lut_dir / "lut.json"), "--out", str(out),
                  "--latitude-deg", "50.45", "--quiet"]) == 0
     s = json.loads((out / "apply.json").read_text())
-    assert s["median_reduction_lower_95"] > 3000
+    assert s["calibrated_bins"]["median_reduction_lower_95"] > 3000
+    # the bins above the tested 70 degC are flagged as extrapolated, apart from the headline
+    assert s["n_extrapolated_bins"] > 0 and s["extrapolated_bins"] is not None
     assert s["temperature_range_c"][0] < -38 and s["temperature_range_c"][1] > 83
     # and the residual agrees with the truth at the tabulated angle (noise-free device evaluation)
     rows = np.genfromtxt(out / "apply.csv", delimiter=",", names=True)

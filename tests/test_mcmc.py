@@ -9,7 +9,7 @@ from scipy import integrate, stats
 
 from gyroid import mcmc
 from gyroid.cli import main
-from gyroid.fit import fit_turntable
+from gyroid.fitting import fit_turntable
 from gyroid.priors import Prior, parse_prior, prior_tree
 
 
@@ -113,10 +113,10 @@ def test_cli_outputs_determinism_and_resume(tmp_path, small_log, capsys):
     for name in ("posterior.json", "chain.npz", "corner_parameters.png", "corner_derived.png", "trace.png"):
         assert (a / name).stat().st_size > 0
     d = da["derived"]["theta_b_deg"]
-    assert set(d) >= {"mean", "sd", "median", "q2.5", "q16", "q84", "q97.5", "tau", "ess"}
+    assert set(d) >= {"mean", "sd", "median", "q2.5", "q16", "q84", "q97.5", "tau_steps", "ess", "unit"}
     assert 0.2 < da["sampler"]["acceptance_fraction"] < 0.8
     assert any("shorter than 50" in w for w in da["sampler"]["warnings"])
-    assert "warning: chain of 400 steps" in capsys.readouterr().err
+    assert "WARNING: chain of 400 steps" in capsys.readouterr().err
     assert _run(small_log, b, "--steps", "300", "--seed", "5", "--prior", "k=normal(0.6,0.03)", "--no-plots",
                 "--resume") == 0
     assert json.loads((b / "posterior.json").read_text())["sampler"]["steps"] == 700

@@ -8,6 +8,7 @@ import pytest
 
 from data_synth.turntable import static_log, theta_mk_deg
 from gyroid import noise
+from gyroid.model import sigma_differential
 from gyroid.cli import main
 
 from .conftest import write_log
@@ -59,9 +60,9 @@ def test_rrw_of_random_walk_within_10_percent():
 
 def test_eq17_closed_form_and_paper_numbers():
     # physics.md §7: eq. 17 with the seed's σ_x, σ_y, ρ gives 0.01208 (the paper prints 0.0127)
-    assert noise.sigma_eq17(0.02579, 0.030276, 0.6391) == pytest.approx(0.01208, abs=5e-6)
-    assert noise.sigma_eq17(1.0, 1.0, 1.0) == 0.0
-    assert noise.sigma_eq17(1.0, 1.0, 0.0) == pytest.approx(math.sqrt(2) / 2)
+    assert sigma_differential(0.02579, 0.030276, 0.6391) == pytest.approx(0.01208, abs=5e-6)
+    assert sigma_differential(1.0, 1.0, 1.0) == 0.0
+    assert sigma_differential(1.0, 1.0, 0.0) == pytest.approx(math.sqrt(2) / 2)
 
 
 def _mk(p, theta):
@@ -75,7 +76,7 @@ def test_paper_noise_record_gives_sigma_eq17(paper_device):
     ch = noise.rate_channels(cols["z_x"], cols["z_y"], *_mk(p, theta_mk_deg(p)))
     st = noise.statistics(ch)
     n = paper_device.noise
-    pred = noise.sigma_eq17(n["sigma_x_dps"], n["sigma_y_dps"], n["rho"])
+    pred = sigma_differential(n["sigma_x_dps"], n["sigma_y_dps"], n["rho"])
     assert st["sigma_dps"]["Y-X"] == pytest.approx(pred, rel=0.03)
     assert st["sigma_dps"]["Y-X"] == pytest.approx(0.012016, rel=0.03)     # the seed's measured value
     assert st["rho"] == pytest.approx(n["rho"], abs=0.01)
@@ -103,7 +104,7 @@ def test_vibration_reduction_matches_its_closed_form(paper_device):
         sv = vib["sigma_dps_per_g"] * r["vibration_g"] * (r["vibration_hz"] / 100) ** vib["freq_exponent"]
         vx = math.sqrt(sx**2 + ((1 - eps / 2) * sv) ** 2)
         vy = math.sqrt(sy**2 + ((1 + eps / 2) * sv) ** 2)
-        vd = math.sqrt(noise.sigma_eq17(sx, sy, rho) ** 2 + (eps * sv / 2) ** 2)
+        vd = math.sqrt(sigma_differential(sx, sy, rho) ** 2 + (eps * sv / 2) ** 2)
         assert r["sigma_dps"]["Y-X"] == pytest.approx(vd, rel=0.03)
         assert r["reduction"] == pytest.approx(min(vx, vy) / vd, rel=0.04)
 
@@ -129,7 +130,7 @@ def test_noise_cli_end_to_end(tmp_path, static_file, paper_device, capsys):
     assert "reduction" in capsys.readouterr().out
     # the white-noise ARW of Y−X: σ_{y−x}/√fs
     n = paper_device.noise
-    arw = noise.sigma_eq17(n["sigma_x_dps"], n["sigma_y_dps"], n["rho"]) / math.sqrt(600.0)
+    arw = sigma_differential(n["sigma_x_dps"], n["sigma_y_dps"], n["rho"]) / math.sqrt(600.0)
     assert doc["channels"]["Y-X"]["arw_dps_per_sqrt_hz"] == pytest.approx(arw, rel=0.05)
 
 

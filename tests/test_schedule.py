@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gyroid import schedule as S
+from gyroid.noisemodel import ChannelNoise
 
 DEG = math.pi / 180
 
@@ -18,7 +19,7 @@ def _products(device, T):
     return np.array([k * dx * DEG, k * dy * DEG, dx * dxx, dy * dyy, dx * dxy, dy * dxy])
 
 
-NOISE = S.Noise(3e-4, 3.2e-4, 0.64, 500.0)
+NOISE = ChannelNoise(3e-4, 3.2e-4, 0.64, 500.0)
 
 
 def _global_optimum(t, qs, w, dist, slew, bounds, step=0.02):
@@ -79,7 +80,7 @@ def test_no_slew_limit_no_disturbance_schedule_is_the_pointwise_theta_b(paper_de
     T = 25 + 45 * np.sin(2 * np.pi * t / 7200)
     qs = _products(paper_device, T)
     sx, sy = noise_output_units(paper_device)
-    r = S.solve(t, qs, weights, S.Noise(sx, sy, paper_device.noise["rho"], 500.0))
+    r = S.solve(t, qs, weights, ChannelNoise(sx, sy, paper_device.noise["rho"], 500.0))
     assert r["success"]
     theta_b = 0.5 * np.arctan((qs[2] - qs[4]) / (qs[3] - qs[5])) / DEG      # eq. 14, from the products
     np.testing.assert_allclose(r["theta_deg"], theta_b, atol=1e-6)

@@ -33,32 +33,48 @@ are reported as not identifiable. Any one fixed non-zero parameter (``k=0.3``) p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
 from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 
 from ._jax import jax, jnp
 from .constants import DEG, earth_rate_dps
-from .errors import InputError
+from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import estimate_drift, plateau_covariance
-from .plateaus import Plateaus
+from .reduction import Plateaus
 from .temperature import TemperatureModel
 
-NOT_IDENTIFIABLE = (
-    "not identifiable from turntable data: (D_x, D_y, k, d_*) -> (c D_x, c D_y, k/c, d_*/c) leaves "
-    "every output unchanged (physics.md §5). Fix one parameter (e.g. --fix k=0.6 from geometry or FEM), "
-    "or add ring-down / whole-angle records."
-)
 
 
-@dataclass
+class Solution(NamedTuple):
+    """The optimum in the solver's own coordinates, for delta-method and posterior code.
+
+    The free basis coefficients are ``y * scale`` at positions ``free_index`` of the flattened
+    (6, n_basis) coefficient matrix ``fixed_flat`` (which holds the fixed values elsewhere);
+    ``cov_y`` is the covariance of y.
+    """
+
+    y: np.ndarray
+    scale: np.ndarray
+    fixed_flat: np.ndarray
+    free_index: tuple[int, ...]
+    cov_y: np.ndarray
+
+
+@dataclass(frozen=True)
 class FitResult:
-    """Everything `fit_turntable` found. Arrays are numpy; covariances are over the listed names."""
+    """Everything `fit_turntable` found (immutable). Arrays are numpy; covariances are over the listed names.
+
+    ``products`` and ``derived`` are at the temperature model's T_ref; ``plateaus`` are the data it
+    was fitted to and ``inputs`` the (file, sha256) pairs they came from.
+    """
 
     params: Params
     spec: Spec
@@ -90,7 +106,10 @@ class FitResult:
     coef: np.ndarray | None = None
     param_stderr_ref: Params | None = None
     edf: float = 0.0
-    _solution: tuple | None = None
+    solution: Solution | None = None
+    plateaus: Plateaus | None = None
+    inputs: tuple[tuple[str, str], ...] = ()
+    selection_scores: dict = field(default_factory=dict)
 
     @property
     def param_stderr(self) -> Params:
@@ -108,6 +127,27 @@ class FitResult:
     @property
     def product_stderr(self) -> Products:
         return Products(*np.sqrt(np.clip(np.diag(self.cov_products), 0.0, None)))
+
+    def to_document(self, provenance: dict | None = None) -> dict:
+        """The ``fit.json`` document (`gyroid.reports.fit_document`)."""
+        from .reports import fit_document
+
+        return fit_document(self, provenance)
+
+    def summary(self) -> str:
+        """A plain-text table of products, derived angles and parameters, with errors and units."""
+        from .reports import fit_text
+
+        return fit_text(self.to_document())
+
+    def plot(self) -> dict:
+        """The fit's figures (seed Figs. 3–4 and the residuals): name → matplotlib Figure."""
+        from . import plots
+
+        est = plots.per_angle_estimates(self.plateaus, self)
+        return {"fig3_scale_factors": plots.scale_factor_figure(est, self),
+                "fig4_biases": plots.bias_figure(est, self),
+                "residuals": plots.residual_figure(self.plateaus, self)}
 
 
 def _means(p, theta_deg, rate_dps):
@@ -179,35 +219,6 @@ def _scales(p: Params, free_index) -> np.ndarray:
     return s[list(free_index)]
 
 
-def _temperature_summary(res: FitResult) -> dict:
-    tm = res.temperature_model
-    doc = {"kind": tm.kind, "degree": tm.degree, "t_ref_c": tm.t_ref_c, "t_scale_c": tm.t_scale_c,
-           "t_lo_c": tm.t_lo_c, "t_hi_c": tm.t_hi_c, "smoothing": tm.smoothing,
-           "description": tm.describe(),
-           "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T",
-           # What `gyroid.fitted` reads back: SI parameters p_i(T) = sum_j c_ij b_j(T) in the model's own
-           # basis. Without a pinned gauge they sit at the internal gauge k = 1; products are unaffected.
-           "basis_coefficients": {"names": list(PARAM_NAMES), "matrix": res.coef,
-                                  "gauge": "user" if res.identifiable else "internal k=1 (not physical)"}}
-    if tm.degree and res.identifiable:
-        se = np.zeros_like(res.coef)
-        for n, v in zip(res.free_names, np.sqrt(np.diag(res.cov_free))):
-            name, _, j = n.partition("[")
-            se[PARAM_NAMES.index(name), int(j[:-1])] = v
-        if tm.kind == "spline":
-            doc["coefficients"] = {n: {"value": res.coef[i], "stderr": se[i],
-                                       "unit": f"{PARAM_UNITS[i]} (B-spline coefficients)"}
-                                   for i, n in enumerate(PARAM_NAMES)}
-        else:
-            doc["coefficients"] = {n: {"value": tm.physical(res.coef[i]), "stderr": tm.physical(se[i]),
-                                       "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}"}
-                                   for i, n in enumerate(PARAM_NAMES)}
-        doc["edf"] = res.edf
-        doc["coefficient_covariance"] = {"names": list(res.free_names), "matrix": res.cov_free,
-                                         "basis": "tau^j, tau = (T - t_ref_c)/t_scale_c"}
-    return doc
-
-
 def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
     """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model."""
     sv = np.linalg.svd(J, compute_uv=False)
@@ -230,6 +241,7 @@ def fit_turntable(
     source: str = "<log>",
     temperature_model: TemperatureModel | None = None,
     noise_cov: np.ndarray | None = None,
+    inputs=(),
 ) -> FitResult:
     """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
 
@@ -349,7 +361,9 @@ def fit_turntable(
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
-        temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf, _solution=(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y),
+        temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
+        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y), plateaus=pl,
+        inputs=tuple(inputs),
     )
 
 
@@ -370,7 +384,7 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None):
     `fn` must be a module-level function (it is a static jit argument); `extra` holds one row per
     temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)).
     """
-    y, scale, fixed_flat, free_index, cov_y = res._solution
+    y, scale, fixed_flat, free_index, cov_y = res.solution
     T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
     rows = res.temperature_model.basis(T)
     extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
@@ -395,47 +409,52 @@ def on_temperature_grid(res: FitResult, temperature_c) -> dict:
     return {n: (v[:, i], se[:, i]) for i, n in enumerate(names)}
 
 
-def fit_summary(res: FitResult, pl: Plateaus, files, sha256, settle_s: float) -> dict:
-    """The ``fit.json`` document for a fit (schema in the README)."""
-    perr = res.param_stderr
-    if res.identifiable:
-        params = {n: {"value": v, "stderr": e, "fixed": res.spec.fixed[i] is not None, "unit": u}
-                  for i, (n, v, e, u) in enumerate(zip(PARAM_NAMES, res.params, perr, PARAM_UNITS))}
+def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> None:
+    """`OptionError` unless exactly one of a latitude φ [°] in [−90, 90] and ``earth_rate=False`` is given."""
+    if latitude_deg is None and earth_rate:
+        raise OptionError("latitude_deg", "required: the Earth rate Ω_E sin φ is part of the measured rate "
+                                          "(leaving it out moves θ₀ by many σ); give the site latitude, or "
+                                          "no Earth rate explicitly (--no-earth-rate, earth_rate=False)")
+    if latitude_deg is not None and not earth_rate:
+        raise OptionError("latitude_deg", "a latitude and no Earth rate contradict each other")
+    if latitude_deg is not None and not -90.0 <= latitude_deg <= 90.0:
+        raise OptionError("latitude_deg", f"{latitude_deg:g}° is outside [-90, 90]")
+
+
+def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix: dict | None = None,
+        temperature_model: str = "const", settle_s: float = 1.0, max_steps: int = 200,
+        white_noise_errors: bool = False, inputs=()) -> FitResult:
+    """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
+
+    data : a `gyroid.log.Log` (from `gyroid.read_log`) or its `gyroid.reduction.Plateaus`.
+    latitude_deg : site latitude φ [°]; Ω_E sin φ (Ω_E = 15.041 °/h) is added to the table rate.
+        Required unless ``earth_rate=False``: leaving it out moves θ₀ by tens of σ on a real log.
+    fix : parameter name → value [SI units of `gyroid.params.Params`]; one non-zero value pins the
+        gauge (D, k, d) → (cD, k/c, d/c), so that the six parameters are reported; without one only the
+        products and the derived angles are (docs/physics.md §5).
+    temperature_model : ``const``, ``poly:D``, ``poly:auto`` (BIC), ``poly:cv``, ``spline:K[:λ]``.
+    settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log).
+    inputs : (file, sha256) of the logs behind `data` when it is `Plateaus` (for provenance and messages).
+    Returns an immutable `FitResult`; ``.summary()`` prints it, ``.plot()`` draws seed Figs. 3–4.
+    """
+    from .log import Log
+    from .reduction import plateaus
+    from .temperature import parse_temperature_model
+
+    check_earth_rate(latitude_deg, earth_rate)
+    try:
+        selection, degree, *lam = parse_temperature_model(temperature_model)
+    except ValueError as err:
+        raise OptionError("temperature_model", str(err)) from None
+    if isinstance(data, Log):
+        inputs, pl = tuple(zip(data.files, data.sha256)), plateaus(data, settle_s=settle_s)
     else:
-        params = dict.fromkeys(PARAM_NAMES)
-    return {
-        "products": {n: {"value": v, "stderr": e, "unit": u}
-                     for n, v, e, u in zip(PRODUCT_NAMES, res.products, res.product_stderr, PRODUCT_UNITS)},
-        "parameters": params,
-        "parameters_note": ("absolute parameters in SI units, gauge pinned by the fixed value(s): "
-                            + ", ".join(f"{n}={v:g}" for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None))
-        if res.identifiable else NOT_IDENTIFIABLE,
-        "derived": {n: {"value": res.derived[n], "stderr": res.derived_stderr[n], "unit": DERIVED_UNITS[n]}
-                    for n in res.derived},
-        "covariance": {"products": {"names": list(PRODUCT_NAMES), "matrix": res.cov_products},
-                       "parameters": {"names": list(res.free_names), "matrix": res.cov_free,
-                                      "gauge": "user" if res.identifiable else "internal k=1 (not physical)"}},
-        "noise": res.noise,
-        "fit": {
-            "converged": res.converged, "message": res.message, "solver": "optimistix.Dogleg",
-            "solver_steps": res.solver_steps, "noise_iterations": res.n_iterations,
-            "n_samples": res.n_samples, "n_rows": pl.n_rows,
-            "sample_rate_hz": float(np.median(pl.n / np.maximum(pl.kept_s, 1e-300))), "n_plateaus": len(pl),
-            "n_plateaus_dropped": pl.n_dropped_plateaus, "settle_s": settle_s,
-            "rms_x": res.rms[0], "rms_y": res.rms[1], "chi2": res.chi2, "dof": res.dof,
-            "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,
-            "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,
-        },
-        "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
-        "temperature_model": _temperature_summary(res),
-        "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
-        "inputs": [{"file": f, "sha256": h} for f, h in zip(files, sha256)],
-        "conventions": {
-            "theta": "mechanical degrees from X_in", "rate": "deg/s, right-handed about the sensitive axis",
-            "k": "Coriolis coupling of x'' - 2k Omega y'' (seed eq. 2); wave precesses at -(k/2) Omega",
-            "earth_rate": "Omega_E sin(latitude) added to the table rate",
-        },
-    }
+        pl = data
+    source = inputs[0][0] if inputs else "<plateaus>"
+    res, scores = fit_temperature(pl, selection, degree, fixed=dict(fix or {}), latitude_deg=latitude_deg,
+                                  max_steps=max_steps, excess_noise=not white_noise_errors, source=source,
+                                  smoothing=lam[0] if lam else None, inputs=inputs)
+    return dataclasses.replace(res, selection_scores=scores)
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,

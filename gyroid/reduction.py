@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .io import Log
+from .log import Log
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,7 @@ class Plateaus:
     first_line: np.ndarray
     n_rows: int
     n_dropped_plateaus: int
+    settle_s: float = 0.0
 
     def __len__(self) -> int:
         return len(self.n)
@@ -83,6 +84,7 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
+        settle_s=float(settle_s),
     )
 
 

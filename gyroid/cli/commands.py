@@ -1,0 +1,584 @@
+"""The subcommands of ``gyroid``: each one reads its inputs, calls the library, assembles its
+documents through `gyroid.reports`, writes them as one result set and prints a short summary.
+
+No formula and no document layout lives here. Heavy modules (jax, pandas, matplotlib) are imported
+inside the commands, so that ``gyroid --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Run:
+    """One command run: progress on stderr, the inputs it read, and the result set it writes.
+
+    The output path is checked before any work (`gyroid.io.check_output`): an existing, non-empty
+    folder needs ``--overwrite``, and no output may replace an input.
+    """
+
+    def __init__(self, a, inputs=(), folder: bool = True, check: bool = True):
+        from ..io import check_output
+
+        self.a = a
+        self.t0 = time.perf_counter()
+        self.inputs: list[tuple[str, str]] = []
+        if check:
+            check_output(a.out, [p for p in inputs if p], getattr(a, "overwrite", False), folder=folder)
+
+    def say(self, msg: str) -> None:
+        if not getattr(self.a, "quiet", False):
+            print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
+
+    def read(self, log):
+        """Record a `Log`'s files as inputs; returns the log."""
+        self.inputs += list(zip(log.files, log.sha256))
+        return log
+
+    def read_document(self, path, default_name=None):
+        """Record a JSON/NPZ/TOML input file (or `default_name` in a folder) by its SHA-256."""
+        from ..io import input_record
+
+        self.inputs.append(input_record(path, default_name))
+
+    def provenance(self) -> dict:
+        from ..reports import provenance
+
+        options = {k: v for k, v in vars(self.a).items() if k not in ("func",)}
+        return provenance(self.inputs, options, getattr(self.a, "_argv", None))
+
+    def write(self, files: dict) -> None:
+        """Render and write the result set (name → document dict, column dict, Figure, text or bytes)."""
+        from ..io import render, write_result_set
+
+        write_result_set(self.a.out, render(files), overwrite=getattr(self.a, "overwrite", False)
+                         or getattr(self.a, "resume", False))
+        self.say(f"wrote {', '.join(files)} to {self.a.out}")
+
+
+def _earth_rate(a) -> dict:
+    return {"latitude_deg": a.latitude_deg, "earth_rate": not a.no_earth_rate}
+
+
+def _load(run: Run, a):
+    """Read the logs and reduce them to plateaus (fit, mcmc, lut)."""
+    from ..fitting import check_earth_rate
+    from ..io import read_log
+    from ..reduction import plateaus
+
+    check_earth_rate(**_earth_rate(a))
+    log = run.read(read_log(a.logs))
+    run.say(f"read {len(log)} rows from {len(log.files)} file(s)")
+    pl = plateaus(log, settle_s=a.settle_s)
+    run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
+            + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
+    return log, pl
+
+
+def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = False):
+    """The least-squares fit with the chosen temperature model (fit, mcmc, lut)."""
+    from ..fitting import fit
+
+    res = fit(pl, fix=fixed, temperature_model=a.temperature_model, max_steps=max_steps,
+              white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a))
+    if res.selection_scores:
+        tm = res.temperature_model
+        what = "lambda" if tm.kind == "spline" else "degree"
+        run.say(f"temperature model by score: " + ", ".join(f"{what} {d:g}: {v:.4g}" for d, v in
+                                                              res.selection_scores.items()) + f" -> {tm.describe()}")
+    run.say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
+            f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
+            f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
+    return res
+
+
+def _figures(a, make) -> dict:
+    """``make()`` → {file name: Figure}, unless --no-plots."""
+    return {} if getattr(a, "no_plots", False) else make()
+
+
+def _solver_failed(run: Run, what: str) -> int:
+    print(f"WARNING: {what}; the results are written and marked (exit 1)", file=sys.stderr)
+    return 1
+
+
+# --- fit ----------------------------------------------------------------------------------------
+
+def cmd_fit(a) -> int:
+    from ..errors import OptionError
+    from ..reports import fit_document, fit_text, plateau_table
+
+    run = Run(a, [*a.logs, a.ringdown, a.whole_angle])
+    if a.whole_angle and not a.ringdown:
+        raise OptionError("whole_angle", "needs --ringdown too (the pickoff ratio P_x/P_y comes from it)")
+    if a.max_steps < 1:
+        raise OptionError("max_steps", f"must be a positive number of steps, got {a.max_steps}")
+    log, pl = _load(run, a)
+    res = _fit(run, a, log, pl, dict(a.fix), a.max_steps, a.white_noise_errors)
+    joint = _joint(run, a, res) if a.ringdown else None
+    doc = fit_document(res, run.provenance())
+    if joint is not None:
+        from ..reports import joint_sections
+
+        doc.update(joint_sections(joint, joint["inputs"]))
+    files = {"fit.json": doc, "plateaus.csv": plateau_table(res)}
+    files.update(_figures(a, lambda: {f"{k}.png": v for k, v in res.plot().items()}))
+    run.write(files)
+    print(fit_text(doc))
+    ok = res.converged and (joint is None or joint["converged"])
+    return 0 if ok else _solver_failed(run, "the least-squares solver did not converge")
+
+
+def _joint(run: Run, a, res) -> dict:
+    """--ringdown / --whole-angle: the joint fit of `gyroid.joint` (absolute parameters)."""
+    import numpy as np
+
+    from .. import joint
+    from ..errors import OptionError
+    from ..io import read_log
+    from ..log import RINGDOWN_COLUMNS, WHOLE_ANGLE_COLUMNS
+
+    if res.temperature_model.n_basis > 1 or a.fix:
+        raise OptionError("ringdown", "the joint fit takes a constant-temperature turntable fit without --fix")
+    rd = run.read(read_log(a.ringdown, required=RINGDOWN_COLUMNS))
+    records = joint.records_from_log(rd)
+    wa = None
+    if a.whole_angle:
+        wa = joint.whole_angle_from_log(run.read(read_log(a.whole_angle, required=WHOLE_ANGLE_COLUMNS)))
+    out = joint.fit_joint(np.array(res.products), res.cov_products, records, wa, res.earth_rate_dps,
+                          a.resonant_frequency_hz)
+    run.say(f"joint fit with {len(records)} ring-down record(s){' and a whole-angle record' if wa else ''}: "
+            f"{'converged' if out['converged'] else 'DID NOT CONVERGE'} in {out['solver_steps']} steps, "
+            f"chi2/dof {out['chi2'] / out['dof']:.3f}")
+    out["inputs"] = [a.ringdown] + ([a.whole_angle] if wa else [])
+    return out
+
+
+# --- mcmc ---------------------------------------------------------------------------------------
+
+def cmd_mcmc(a) -> int:
+    import hashlib
+    from pathlib import Path
+
+    from .. import mcmc
+    from ..errors import InputError
+    from ..io import checkpoint_path, chain_bytes, posterior_store, read_chain, read_priors_toml, write_atomic
+    from ..reports import posterior_document
+
+    run = Run(a, [*a.logs, a.priors], check=not a.resume)
+    priors = {}
+    if a.priors:
+        run.read_document(a.priors)
+        priors = read_priors_toml(a.priors)
+    priors.update(dict(a.prior))
+    log, pl = _load(run, a)
+    fixed = dict(a.fix) | {n: p.a for n, p in priors.items() if p.kind == "fixed"}
+    res = _fit(run, a, log, pl, fixed)
+    out = Path(a.out)
+    store = checkpoint_path(out)
+    fingerprint = hashlib.sha256(repr((log.sha256, a.settle_s, a.latitude_deg, sorted(map(str, priors.items())),
+                                       sorted(fixed.items()), a.walkers, a.temperature_model)).encode()).hexdigest()
+    previous = None
+    if a.resume:
+        src = store if store.exists() else out / "chain.npz"
+        if not src.exists():
+            raise InputError(out / "chain.npz", None, "--resume: no stored chain here")
+        previous = read_chain(src, fingerprint)
+        run.say(f"resuming a chain of {len(previous.chain)} steps from {src} (the stored random state is used; "
+                "--seed is ignored)")
+    shown = ", ".join(f"{n}={p}" for n, p in priors.items() if p.kind != "flat")
+    run.say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: {shown or 'flat'})")
+    post = mcmc.sample_posterior(res, {n: p for n, p in priors.items() if p.kind != "fixed"}, a.walkers, a.steps,
+                                 a.seed, previous, progress=not a.quiet and sys.stderr.isatty(),
+                                 checkpoint=lambda p: write_atomic(store, chain_bytes(p, fingerprint)))
+    if not post.gauge_pinned:
+        run.say("gauge not pinned: products and derived quantities only (internal k = 1)")
+    run.say(f"sampled in {post.timings_s['sampling']:.2f} s (setup incl. compile {post.timings_s['setup_incl_compile']:.2f} s); "
+            f"max τ = {max(t for t in post.tau.values() if t):.1f} steps, burn-in {post.burn}, thin {post.thin}, "
+            f"acceptance {post.acceptance_fraction.mean():.2f}")
+    for w in post.warnings:
+        print(f"WARNING: {w}", file=sys.stderr)
+    doc = posterior_document(post, res, run.provenance())
+    files = {"posterior.json": doc, "chain.npz": posterior_store(post, fingerprint, res, log.sha256)}
+    files.update(_figures(a, lambda: {f"{k}.png": v for k, v in post.plot().items()}))
+    run.write(files)
+    store.unlink(missing_ok=True)
+    print(post.summary())
+    return 0
+
+
+# --- lut, apply-lut -----------------------------------------------------------------------------
+
+def cmd_lut(a) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from .. import lut as L
+    from ..errors import OptionError
+    from ..io import read_posterior_coefficients
+    from ..reports import fit_document, lut_document, lut_metadata
+
+    run = Run(a, [*a.logs, a.posterior])
+    formats = {f.strip() for f in a.format.split(",") if f.strip()}
+    if not formats or formats - {"csv", "json", "c"}:
+        raise OptionError("format", f"{a.format!r}: choose from csv, json, c")
+    L.check_grid(a.t_min, a.t_max, a.t_step)
+    log, pl = _load(run, a)
+    grid = {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step}
+    device = a.device or Path(log.files[0]).stem
+    if np.all(pl.table_rate_dps == 0):          # logs at rest: the paper's two-angle procedure is all there is
+        run.say("no table rates in the logs: two-angle method (eq. 20); θ_MK and the scale factors are not "
+                "identifiable at rest")
+        tab = L.build_two_angle(pl, a.latitude_deg if not a.no_earth_rate else None, a.temperature_model,
+                                a.t_min, a.t_max, a.t_step, source=log.files[0])
+        res = None
+    else:
+        res = _fit(run, a, log, pl, dict(a.fix))
+        coef = None
+        if a.posterior:
+            chain = Path(a.posterior) / "chain.npz"
+            run.read_document(chain)
+            coef = read_posterior_coefficients(chain, res.temperature_model, log.sha256)
+            run.say(f"1σ from the posterior in {a.posterior} ({len(coef)} samples)")
+        tab = L.build(res, a.t_min, a.t_max, a.t_step, posterior_coefficients=coef)
+        for msg in tab.notes:
+            run.say(msg)
+    model = {"temperature_model": tab.model_description, "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
+             "settle_s": a.settle_s, "selection_scores": res.selection_scores if res else {}}
+    meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
+                        run.provenance(), **tab.extra_metadata)
+    files = {}
+    if "csv" in formats:
+        files["lut.csv"] = tab.columns
+    if "json" in formats:
+        files["lut.json"] = lut_document(tab.columns, meta)
+    if "c" in formats:
+        files["lut.h"] = L.c_header(tab.columns, meta, tab.interpolation_error_deg)
+    files.update(_figures(a, lambda: {"lut.png": tab.plot()}))
+    if res is not None:
+        files["fit.json"] = fit_document(res, meta["provenance"])
+    run.write(files)
+    print(tab.summary())
+    return 0 if res is None or res.converged else _solver_failed(run, "the least-squares solver did not converge")
+
+
+def cmd_apply_lut(a) -> int:
+    from ..fitting import check_earth_rate
+    from ..io import read_log, read_lut
+    from ..lut import apply_table
+    from ..reports import apply_document, apply_text
+
+    run = Run(a, [a.log, a.lut])
+    check_earth_rate(**_earth_rate(a))
+    run.read_document(a.lut)
+    table = read_lut(a.lut)
+    log = run.read(read_log(a.log))
+    run.say(f"read {len(log)} rows; table of {len(table['temperature_c'])} temperatures")
+    res = apply_table(log, table, a.latitude_deg, a.bin_c)
+    doc = apply_document(res, run.provenance())
+    from ..plots import apply_figure
+
+    run.write({"apply.csv": res["bins"], "apply.json": doc, **_figures(a, lambda: {"apply.png": apply_figure(res["bins"])})})
+    print(apply_text(doc))
+    for w in doc["warnings"]:
+        print(f"WARNING: {w}", file=sys.stderr)
+    return 0
+
+
+# --- synth --------------------------------------------------------------------------------------
+
+def _device(a):
+    from data_synth import load_device
+
+    from ..errors import InputError
+
+    try:
+        return load_device(a.device or a.preset)
+    except (ValueError, OSError, KeyError, TypeError) as err:
+        raise InputError(a.device or a.preset, None, f"cannot load device: {err}") from None
+
+
+def _write_log(run: Run, a, cols, what: str) -> int:
+    from ..io import csv_text, write_file
+
+    write_file(a.out, csv_text(cols), overwrite=a.overwrite)
+    run.say(f"wrote {len(cols['time_s'])} rows ({what}) to {a.out}")
+    return 0
+
+
+def cmd_synth_thermal(a) -> int:
+    from data_synth.thermal import ramp_log, thermal_log
+
+    from ..errors import InputError, OptionError
+    from ..io import read_lut
+
+    run = Run(a, [a.lut, a.device], folder=False)
+    dev = _device(a)
+    if not dev.thermal:
+        raise InputError(a.device or a.preset, None, "the device has no [thermal] table")
+    kw = dict(seed=a.seed, sample_rate_hz=a.sample_rate_hz, latitude_deg=a.latitude_deg)
+    if a.plan == "plateaus":
+        cols = thermal_log(dev, **kw)
+    else:
+        theta_of = None
+        if a.plan == "lut":
+            if not a.lut:
+                raise OptionError("lut", "--plan lut needs --lut lut.json")
+            from ..lut import angle_of
+
+            theta_of = angle_of(read_lut(a.lut))
+        cols = ramp_log(dev, theta_of, a.t_start, a.t_stop, a.ramp_c_per_min, **kw)
+    return _write_log(run, a, cols, f"{dev.name} device, {a.plan} plan, seed {a.seed}")
+
+
+def cmd_synth_turntable(a) -> int:
+    import dataclasses
+
+    from data_synth import paper_plan, turntable_log
+
+    from ..io import read_log
+    from ..log import PLAN_COLUMNS
+
+    run = Run(a, [a.plan, a.device], folder=False)
+    dev = _device(a)
+    plan = dict(dev.plan)
+    for key, v in (("dwell_s", a.dwell_s), ("theta_step_deg", a.theta_step_deg), ("rates_dps", a.rates_dps)):
+        if v:
+            plan[key] = v
+    noise = dict(dev.noise)
+    if a.drift:
+        noise["drift_x_per_sqrt_s"], noise["drift_y_per_sqrt_s"] = (a.drift * 2)[:2]
+    dev = dataclasses.replace(dev, noise=noise, plan=plan)
+    if a.plan:
+        from data_synth.thermal import thermal_log
+
+        pf = read_log(a.plan, required=PLAN_COLUMNS, optional=("temperature_c",))
+        rows = list(zip(pf["theta_deg"], pf["table_rate_dps"], pf["dwell_s"]))
+        if "temperature_c" in pf.columns:
+            cols = thermal_log(dev, [(*r, T) for r, T in zip(rows, pf["temperature_c"])], seed=a.seed,
+                               sample_rate_hz=a.sample_rate_hz or 10.0, latitude_deg=a.latitude_deg)
+            return _write_log(run, a, cols, f"{dev.name} device, plan {a.plan}, seed {a.seed}")
+    else:
+        rows = paper_plan(plan)
+    if a.engine == "dynamic":
+        cols = _dynamic_turntable(a, dev, rows)
+    else:
+        cols = turntable_log(dev, seed=a.seed, plan=rows, latitude_deg=a.latitude_deg, sample_rate_hz=a.sample_rate_hz)
+    return _write_log(run, a, cols, f"{dev.name} device, seed {a.seed}")
+
+
+def _dynamic_turntable(a, dev, plan):
+    from data_synth.dynamic import turntable_log_dynamic
+
+    from ..errors import InputError, OptionError
+
+    if dev.noise.get("drift_x_per_sqrt_s") or dev.noise.get("drift_y_per_sqrt_s"):
+        raise OptionError("drift", "the dynamic engine has no drift model yet; use --engine static")
+    try:
+        return turntable_log_dynamic(dev, plan, seed=a.seed, sample_rate_hz=a.sample_rate_hz or
+                                     float(dev.plan.get("sample_rate_hz", 500.0)), latitude_deg=a.latitude_deg)
+    except ValueError as err:
+        raise InputError(a.device or a.preset, None, str(err)) from None
+
+
+def cmd_synth_ringdown(a) -> int:
+    from data_synth.dynamic import resonator_of, ringdown_log
+
+    from ..errors import InputError
+
+    run = Run(a, [a.device], folder=False)
+    dev = _device(a)
+    try:
+        r = resonator_of(dev)
+    except ValueError as err:
+        raise InputError(a.device or a.preset, None, str(err)) from None
+    cols = ringdown_log(dev, a.thetas, a.duration_s, a.sample_rate_hz, seed=a.seed, noise_scale=a.noise_scale)
+    return _write_log(run, a, cols, f"{len(a.thetas)} free decays; tau1 {r.tau1_s:.4g} s, tau2 {r.tau2_s:.4g} s, "
+                                    f"theta_tau {r.theta_tau_deg:.3f} deg")
+
+
+def cmd_synth_whole_angle(a) -> int:
+    from data_synth.dynamic import whole_angle_log
+
+    run = Run(a, [a.device], folder=False)
+    dev = _device(a)
+    cols = whole_angle_log(dev, a.rate_dps, a.duration_s, a.sample_rate_hz, a.theta_deg, a.seed, a.latitude_deg,
+                           isotropic=a.isotropic)
+    return _write_log(run, a, cols, f"whole-angle, {a.rate_dps:g} deg/s")
+
+
+def cmd_synth_static(a) -> int:
+    import dataclasses
+
+    from data_synth.turntable import static_log
+
+    run = Run(a, [a.device], folder=False)
+    dev = _device(a)
+    if a.drift:
+        qx, qy = (a.drift * 2)[:2]
+        dev = dataclasses.replace(dev, noise={**dev.noise, "drift_x_per_sqrt_s": qx, "drift_y_per_sqrt_s": qy})
+    cols = static_log(dev, a.theta_deg, a.duration_s, a.sample_rate_hz, a.vibration, a.seed, a.latitude_deg)
+    return _write_log(run, a, cols, f"{dev.name} device, theta {cols['theta_deg'][0]:.3f} deg, seed {a.seed}")
+
+
+# --- noise, kalman, zero-search -----------------------------------------------------------------
+
+def cmd_noise(a) -> int:
+    from .. import noise as N
+    from ..io import read_fit, read_log
+    from ..reports import allan_table, noise_document, noise_text, psd_table
+
+    run = Run(a, [a.log, a.model])
+    log = run.read(read_log(a.log, optional=("vibration_g", "vibration_hz")))
+    model = None
+    if a.model:
+        run.read_document(a.model, "fit.json")
+        model = read_fit(a.model)
+    res = N.analyse_record(log, model=model, scale_factors=a.scale_factors)
+    run.say(f"read {len(log)} samples at {res['record']['sample_rate_hz']:g} Hz; theta {res['record']['theta_deg']:g} "
+            f"deg; MK_x = {res['record']['scale_factors_per_dps']['x']:.6g}, "
+            f"MK_y = {res['record']['scale_factors_per_dps']['y']:.6g} per deg/s")
+    doc = noise_document(res, run.provenance())
+    files = {"noise.json": doc, "allan.csv": allan_table(res), "psd.csv": psd_table(res)}
+    files.update(_figures(a, lambda: N.figures(res, log["time_s"])))
+    run.write(files)
+    print(noise_text(doc))
+    return 0
+
+
+def cmd_kalman(a) -> int:
+    from .. import kalman as K
+    from ..io import read_fit, read_log, read_noise
+    from ..reports import kalman_document, kalman_table, kalman_text
+
+    run = Run(a, [a.log, a.model, a.noise])
+    log = run.read(read_log(a.log))
+    run.read_document(a.model, "fit.json")
+    dev = read_fit(a.model)
+    noise_doc = None
+    if a.noise:
+        run.read_document(a.noise, "noise.json")
+        noise_doc = read_noise(a.noise)
+    res = K.replay(dev, log, q_common=a.q_common, q_independent=a.q_independent, noise_doc=noise_doc,
+                   common_fraction=a.common_fraction, beta_sd=a.beta_sd, p0_sd=a.p0_sd, block_s=a.block_s,
+                   latitude_deg=a.latitude_deg, source=a.log, noise_source=a.noise)
+    run.say(f"filtered and smoothed {len(res['time_s'])} blocks of {a.block_s:g} s")
+    doc = kalman_document(res, run.provenance())
+    files = {"kalman.csv": kalman_table(res), "kalman.json": doc}
+    if not a.no_plots:
+        from ..plots import kalman_figure
+
+        files["kalman.png"] = kalman_figure(res, res["truth_dps"])
+    run.write(files)
+    print(kalman_text(doc))
+    for w in doc["warnings"]:
+        print(f"WARNING: {w}", file=sys.stderr)
+    return 0
+
+
+def cmd_zero_search(a) -> int:
+    from .. import zerosearch as Z
+    from ..errors import OptionError
+    from ..io import read_fit
+    from ..reports import zero_search_document, zero_search_table, zero_search_text
+
+    run = Run(a, [a.model])
+    if a.max_measurements < 3 or a.replicates < 1:
+        raise OptionError("max_measurements" if a.max_measurements < 3 else "replicates",
+                          "--max-measurements must be >= 3 and --replicates >= 1")
+    run.read_document(a.model, "fit.json")
+    dev = read_fit(a.model)
+    reh = Z.rehearse(dev, procedures=Z.PROCEDURES if a.procedure == "all" else (a.procedure,),
+                     temperature_c=a.temperature_c, mismatch=dict(a.mismatch), latitude_deg=a.latitude_deg,
+                     replicates=a.replicates, seed=a.seed, settle_s=a.settle_s, settle_tau_s=a.settle_tau_s,
+                     average_s=a.average_s, tol_dps=a.tol_dps, max_measurements=a.max_measurements, h_deg=a.h_deg,
+                     a_an=a.a_an, progress=run.say)
+    for w in reh["warnings"]:
+        print(f"WARNING: {w}", file=sys.stderr)
+    doc = zero_search_document(reh, run.provenance())
+    files = {"zero_search.json": doc, "zero_search.csv": zero_search_table(reh)}
+    if not a.no_plots:
+        from ..plots import zero_search_figure
+
+        files["zero_search.png"] = zero_search_figure({p: rs[0] for p, rs in reh["runs"].items()}, a.tol_dps)
+    run.write(files)
+    print(zero_search_text(doc))
+    ok = all(s["converged_fraction"] == 1.0 for s in doc["summary"].values())
+    return 0 if ok else _solver_failed(run, "some searches did not reach --tol-dps")
+
+
+# --- schedule, design ---------------------------------------------------------------------------
+
+def cmd_schedule(a) -> int:
+    from .. import schedule as S
+    from ..io import read_fit, read_log, read_posterior_devices
+    from ..log import PROFILE_COLUMNS
+    from ..reports import schedule_document, schedule_text, static_schedule_document, static_schedule_text
+
+    run = Run(a, [a.model, a.temperature_profile, a.robust])
+    run.read_document(a.model, "fit.json")
+    dev = read_fit(a.model)
+    prof = run.read(read_log(a.temperature_profile, required=PROFILE_COLUMNS))
+    devices = None
+    if a.robust:
+        run.read_document(a.robust, "chain.npz")
+        devices = read_posterior_devices(a.robust, a.scenarios)
+        run.say(f"robust: {len(devices)} posterior scenarios from {a.robust}")
+    settings = {"weights": a.weights or {}, "disturbance_dps": a.disturbance_dps, "max_slew_dps": a.max_slew_dps,
+                "theta_bounds_deg": tuple(a.theta_bounds), "theta_start_deg": a.theta_start,
+                "theta_end_deg": a.theta_end, "tol": a.tol, "max_iter": a.max_iter}
+    if a.static:
+        r = S.static_schedule(dev, prof["time_s"], prof["temperature_c"], devices=devices, t_step_c=a.t_step,
+                              source=a.temperature_profile, **settings)
+        doc = static_schedule_document(r, run.provenance())
+        files = {"static.json": doc} | ({"static.csv": r["rows"]} if r["success"] else {})
+        text = static_schedule_text
+    else:
+        r = S.schedule(dev, prof["time_s"], prof["temperature_c"], devices=devices, source=a.temperature_profile,
+                       **settings)
+        doc = schedule_document(r, run.provenance())
+        files = {"schedule.json": doc}
+        if r["success"]:
+            files["schedule.csv"] = r["columns"]
+            files.update(_figures(a, lambda: {"schedule.png": S.figure(r)}))
+        text = schedule_text
+    for w in r["warnings"]:
+        print(f"WARNING: {w}", file=sys.stderr)
+    run.write(files)
+    if not r["success"]:
+        return _solver_failed(run, f"IPOPT did not succeed ({r['status']}): no schedule written, see {a.out}/"
+                                   + ("static.json" if a.static else "schedule.json"))
+    print(text(doc))
+    return 0
+
+
+def cmd_design(a) -> int:
+    from .. import design as D
+    from ..reports import design_document, design_text
+
+    run = Run(a, [a.model, a.device])
+    if a.model:
+        from ..io import read_fit
+
+        run.read_document(a.model, "fit.json")
+        nominal = D.nominal_from_fit(read_fit(a.model), a.sample_rate_hz, a.latitude_deg)
+    else:
+        nominal = D.nominal_from_device(_device(a), a.sample_rate_hz, a.latitude_deg)
+    r = D.design(nominal, a.target, a.budget_s, a.settle_s, criterion=a.criterion, rates=a.rates,
+                 angles=a.angles_grid, temperatures=a.temperatures, degree=a.degree, soak_s=a.soak_s, table=a.table,
+                 progress=run.say)
+    doc = design_document(r, run.provenance())
+    files = {"design.json": doc}
+    if r["success"]:
+        files["plan.csv"] = r["plan"]
+        if not a.no_plots:
+            from ..plots import design_figure
+
+            files["design.png"] = design_figure(r["plan"], a.target)
+    run.write(files)
+    if not r["success"]:
+        return _solver_failed(run, f"IPOPT did not succeed ({r['status']}): no plan written, see {a.out}/design.json")
+    print(design_text(doc))
+    return 0

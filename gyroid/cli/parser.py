@@ -1,0 +1,615 @@
+"""The argument parser of the ``gyroid`` command: argparse only, no numerics.
+
+Every option is parsed and checked for its type and range here; what the values mean is the library's
+business (`gyroid.cli.commands` calls it). Nothing heavy is imported, so ``gyroid --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+EPILOG_CONVENTIONS = """\
+conventions:
+  theta_deg       wave angle from X_in, mechanical degrees (scale factors and biases have period 180°)
+  rates           °/s, positive right-handed about the sensitive axis; the Earth rate Ω_E sin φ
+                  (Ω_E = 15.041 °/h) is added to the table rate when --latitude-deg is given
+  k               Coriolis coupling of seed eq. (2): the mechanical wave precesses at −(k/2)Ω
+  products        k_D_x, k_D_y in output/(°/s); D_x_d_xx, D_y_d_yy, D_x_d_xy, D_y_d_xy in output
+  parameters      SI: D_x, D_y in output/(rad/s), d_* in 1/s, k dimensionless
+"""
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
+def _fix_pair(text: str) -> tuple[str, float]:
+    from ..params import PARAM_NAMES
+
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    if name not in PARAM_NAMES:
+        raise argparse.ArgumentTypeError(f"unknown parameter {name!r}; choose from {', '.join(PARAM_NAMES)}")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: {value!r} is not a number") from None
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"{name}: value must be finite")
+    return name, v
+
+
+def _latitude(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not -90.0 <= v <= 90.0:
+        raise argparse.ArgumentTypeError(f"latitude {v:g}° is outside [-90, 90]")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"{v:g} must be >= 0")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _nonneg(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return v
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+
+
+def _vibrations(text: str) -> tuple[tuple[float, float], ...]:
+    out = []
+    for part in text.split(","):
+        g, sep, hz = part.partition("@")
+        try:
+            out.append((float(g), float(hz)))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected G@HZ pairs like 1@100,3@300, got {part!r}") from None
+        if not sep or out[-1][0] <= 0 or out[-1][1] <= 0:
+            raise argparse.ArgumentTypeError(f"expected positive G@HZ pairs like 1@100, got {part!r}")
+    return tuple(out)
+
+
+def _fix_product(text: str) -> tuple[str, float]:
+    from ..model import PRODUCT_NAMES
+
+    name, sep, value = text.partition("=")
+    if not sep or name.strip() not in PRODUCT_NAMES:
+        raise argparse.ArgumentTypeError(f"expected PRODUCT=FACTOR with PRODUCT one of {', '.join(PRODUCT_NAMES)}")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"factor {value!r} is not a number") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"factor must be positive and finite, got {value}")
+    return name.strip(), v
+
+
+def _weights(text: str) -> dict:
+    from ..schedule import Weights
+
+    out = {}
+    for part in text.split(","):
+        name, sep, value = part.partition("=")
+        name = name.strip()
+        if not sep or name not in Weights._fields:
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(Weights._fields)}, got {part!r}")
+        try:
+            out[name] = _nonneg(value)
+        except argparse.ArgumentTypeError as err:
+            raise argparse.ArgumentTypeError(f"{name}: {err}") from None
+    return out
+
+
+def _grid(text: str) -> list[float]:
+    """START:STOP:STEP (inclusive) or a comma-separated list of numbers."""
+    try:
+        if ":" in text:
+            a, b, c = (float(v) for v in text.split(":"))
+            if c <= 0 or b < a:
+                raise ValueError
+            return [round(a + i * c, 9) for i in range(int(math.floor((b - a) / c + 1e-9)) + 1)]
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma-separated list, got {text!r}") from None
+
+
+def _fraction(text: str) -> float:
+    v = float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
+    return v
+
+
+def _tmodel(text: str):
+    from ..temperature import parse_temperature_model
+
+    try:
+        parse_temperature_model(text)
+        return text
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> None:
+    """Options shared by every command that reads turntable logs and fits them."""
+    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="turntable log(s); several are concatenated")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (must not exist or be empty, "
+                   "unless --overwrite; written whole or not at all)")
+    p.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
+                   help="site latitude [°]; adds Ω_E sin φ to the table rate. Required unless --no-earth-rate")
+    p.add_argument("--no-earth-rate", action="store_true",
+                   help="fit without the Earth rate (only for logs that do not contain it, e.g. synthetic ones)")
+    p.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
+                   help="fix a parameter in SI units (e.g. k=0.6); one non-zero value pins the gauge "
+                        "so that all six parameters are reported. Repeatable")
+    p.add_argument("--settle-s", type=_nonneg, default=1.0, metavar="S",
+                   help="seconds dropped at the start of each plateau (control-loop settling)")
+    p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
+                   help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
+                        "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
+                        "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+
+
+def _prior_arg(text: str):
+    from ..priors import parse_assignment
+
+    try:
+        return parse_assignment(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gyroid",
+        description="System identification for differential-mode Coriolis vibratory gyroscopes "
+                    "(axisymmetric resonators: ring, hemisphere, cylinder, MEMS disk).",
+        epilog=EPILOG_CONVENTIONS + "\nexamples:\n  gyroid synth turntable --preset paper --out paper.csv\n"
+               "  gyroid fit paper.csv --out fit/ --latitude-deg 50.45 --fix k=0.6\n"
+               "  gyroid synth static --out static.csv && gyroid noise static.csv --model fit/ --out noise/\n"
+               "  gyroid zero-search --model fit/ --out zs/ --replicates 20\n"
+               "  gyroid design --budget-s 3600 --out plan/ && gyroid synth turntable --plan plan/plan.csv --out p.csv\n"
+               "  gyroid synth ringdown --out rd.csv && gyroid fit paper.csv --ringdown rd.csv --latitude-deg 50.45 --out fitA/\n",
+        formatter_class=_Formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"gyroid {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    fit = sub.add_parser(
+        "fit", help="fit the measurement model to turntable CSV logs",
+        description="Fit seed eq. (12) to turntable logs (schema: time_s, theta_deg, table_rate_dps, "
+                    "temperature_c, z_x, z_y; extra columns ignored). Plateaus are runs of constant "
+                    "(theta_deg, table_rate_dps); their first --settle-s seconds are dropped. The fit is "
+                    "optimistix Dogleg (trust-region least squares) on the plateau means, with errors from the scatter of "
+                    "the plateau means about the model (honest under drift). Without a fixed parameter "
+                    "only the six products and the derived angles are identifiable, and the absolute "
+                    "parameters are reported as null (physics.md §5).",
+        epilog=EPILOG_CONVENTIONS + "\noutputs in DIR: fit.json, plateaus.csv, fig3_scale_factors.png, "
+               "fig4_biases.png, residuals.png\n",
+        formatter_class=_Formatter,
+    )
+    _data_options(fit)
+    fit.add_argument("--white-noise-errors", action="store_true",
+                     help="report sample-level white-noise errors instead of the plateau-scatter ones "
+                          "(overconfident on real logs with drift; for comparison only)")
+    fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
+    fit.add_argument("--ringdown", metavar="RD.csv", help="ring-down log (record, time_s, theta_deg, temperature_c, "
+                     "x_out, y_out): makes d_xx, d_yy, d_xy absolute and, with the turntable, all six parameters")
+    fit.add_argument("--whole-angle", metavar="WA.csv", help="whole-angle log (time_s, table_rate_dps, temperature_c, "
+                     "x_out, y_out): k from the precession rate (needs --ringdown for the pickoff ratio)")
+    fit.add_argument("--resonant-frequency-hz", type=_positive, help="report Q = pi f tau (with --ringdown)")
+    fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures (saves ~2 s)")
+    fit.set_defaults(func="fit")
+
+    mc = sub.add_parser(
+        "mcmc", help="posterior of the turntable model with emcee", formatter_class=_Formatter,
+        description="Sample the posterior of the turntable model with emcee's ensemble sampler, started from "
+                    "the least-squares fit. The likelihood is the fit's (plateau means, white noise plus REML "
+                    "drift); the noise is profiled, i.e. fixed at its least-squares estimate. Priors per "
+                    "parameter (SI units): normal(mu,sigma), lognormal(mu,sigma) (of log x), uniform(lo,hi), "
+                    "halfnormal(sigma), flat (default), fixed(value). Without a prior or fixed value that pins "
+                    "the gauge (physics.md §5) only products and derived quantities are reported.",
+        epilog="example:\n  gyroid mcmc paper.csv --out post/ --latitude-deg 50.45 --prior k=normal(0.6,0.03)\n\n"
+               "outputs in DIR: posterior.json, chain.npz (resumable with --resume), corner_parameters.png "
+               "(or corner_products.png), corner_derived.png, trace.png\n",
+    )
+    _data_options(mc)
+    mc.add_argument("--prior", type=_prior_arg, action="append", default=[], metavar="NAME=DIST",
+                    help="prior on a parameter, e.g. k=normal(0.6,0.03). Repeatable; overrides --priors")
+    mc.add_argument("--priors", metavar="FILE.toml", help="priors from a TOML file ([priors] NAME = \"DIST\")")
+    mc.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x sampled parameters)")
+    mc.add_argument("--steps", type=int, default=3000, help="steps per walker (added to the stored chain with --resume)")
+    mc.add_argument("--seed", type=int, default=0, help="random seed (walker start and sampler)")
+    mc.add_argument("--resume", action="store_true", help="continue the chain stored in DIR/chain.npz")
+    mc.add_argument("--no-plots", action="store_true", help="skip the corner and trace plots")
+    mc.set_defaults(func="mcmc")
+
+    lut = sub.add_parser(
+        "lut", help="temperature -> wave-angle lookup tables for firmware", formatter_class=_Formatter,
+        description="Fit the temperature model to thermal-chamber logs (temperature plateaus with rotation, "
+                    "or ramps) and tabulate θ_B(T) and θ_MK(T) with 1σ, the predicted residual differential "
+                    "bias and the scale factor at the tabulated angle, and an extrapolation flag. The paper's "
+                    "two-angle procedure (eq. 20) is computed on the same data for comparison.",
+        epilog="example:\n  gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85\n\n"
+               "outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
+    )
+    _data_options(lut, temperature_default="poly:auto")
+    lut.add_argument("--t-min", type=float, default=-40.0, help="first table temperature [°C]")
+    lut.add_argument("--t-max", type=float, default=85.0, help="last table temperature [°C]")
+    lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
+    lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
+    lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
+    lut.add_argument("--posterior", metavar="DIR", help="take the 1σ of θ_B(T), θ_MK(T) from a `gyroid mcmc` run "
+                     "on the same logs with the same --temperature-model and --fix (DIR/chain.npz)")
+    lut.set_defaults(func="lut")
+
+    ap = sub.add_parser(
+        "apply-lut", help="residual bias of a log recorded while θ followed a table", formatter_class=_Formatter,
+        description="Evaluate a log recorded while the wave angle followed a gyroid table: the residual "
+                    "differential bias per temperature bin, V = (z_y − z_x)/SF(T) − Ω [°/s], against the raw "
+                    "θ = 0 bias of the table's model (the paper's 3000× claim, over temperature).",
+    )
+    ap.add_argument("log", metavar="LOG.csv")
+    ap.add_argument("--lut", required=True, metavar="lut.json", help="table written by gyroid lut")
+    ap.add_argument("--out", required=True, metavar="DIR")
+    ap.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
+                    help="site latitude [°]: the Earth rate is subtracted. Required unless --no-earth-rate")
+    ap.add_argument("--no-earth-rate", action="store_true", help="the log has no Earth rate in it")
+    ap.add_argument("--bin-c", type=_positive, default=1.0, help="temperature bin [°C]")
+    ap.add_argument("--quiet", action="store_true")
+    ap.set_defaults(func="apply_lut")
+
+    synth = sub.add_parser("synth", help="generate synthetic logs", formatter_class=_Formatter,
+                           description="Generate synthetic logs of a simulated device.")
+    ssub = synth.add_subparsers(dest="kind", metavar="KIND")
+    ssub.required = True
+    tt = ssub.add_parser(
+        "turntable", help="a turntable log (41 angles × ±60 °/s by default)", formatter_class=_Formatter,
+        description="Turntable log from the steady-state equations (seed eq. 12) with first-order "
+                    "settling after each plateau change, correlated channel noise (σ_x, σ_y, ρ of seed "
+                    "Fig. 5) and the Earth rate at the preset's latitude. The same seed gives the same file.",
+    )
+    tt.add_argument("--preset", default="paper", help="device preset name (data_synth/presets/NAME.toml)")
+    tt.add_argument("--device", metavar="FILE.toml", help="device TOML file (overrides --preset)")
+    tt.add_argument("--out", required=True, metavar="LOG.csv", help="output CSV (written atomically)")
+    tt.add_argument("--seed", type=int, default=0, help="random seed")
+    tt.add_argument("--sample-rate-hz", type=_positive, help="sampling rate [Hz] (preset: 500)")
+    tt.add_argument("--dwell-s", type=_positive, help="plateau length [s] (preset: 6)")
+    tt.add_argument("--theta-step-deg", type=_positive, help="wave-angle step [°] (preset: 4.5, from 0 to 180)")
+    tt.add_argument("--rates-dps", type=_floats, help="table rates per angle [°/s], comma separated (preset: 60,-60)")
+    tt.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
+    tt.add_argument("--drift", type=_floats, metavar="QX,QY",
+                    help="random-walk bias density per channel [output/√s] (preset: 0,0)")
+    tt.add_argument("--engine", choices=("static", "dynamic"), default="static",
+                    help="static: the steady-state equations with first-order settling; dynamic: the closed-loop "
+                         "resonator simulator (averaged model), settling from the loops")
+    tt.add_argument("--plan", metavar="plan.csv", help="plateaus from a CSV (theta_deg, table_rate_dps, dwell_s"
+                    "[, temperature_c]), e.g. written by gyroid design; replaces the preset's plan")
+    tt.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    tt.set_defaults(func="synth_turntable")
+    th = ssub.add_parser(
+        "thermal", help="a thermal-chamber log", formatter_class=_Formatter,
+        description="Thermal-chamber log of a device whose parameters follow its [thermal] laws (smooth, not "
+                    "polynomial). Plans: plateaus (every 10 °C from −40 to +70, θ = 0/11.25/22.5/33.75/45° at "
+                    "±60 °/s and at rest, 30 s each), two-angle (a ramp at rest, θ alternating 0/45° every 60 s), "
+                    "lut (a ramp at rest, θ following --lut).",
+    )
+    th.add_argument("--preset", default="paper")
+    th.add_argument("--device", metavar="FILE.toml")
+    th.add_argument("--out", required=True, metavar="LOG.csv")
+    th.add_argument("--plan", choices=("plateaus", "two-angle", "lut"), default="plateaus")
+    th.add_argument("--lut", metavar="lut.json", help="table for --plan lut")
+    th.add_argument("--seed", type=int, default=0)
+    th.add_argument("--sample-rate-hz", type=_positive, default=10.0)
+    th.add_argument("--t-start", type=float, default=-40.0, help="ramp start [°C]")
+    th.add_argument("--t-stop", type=float, default=85.0, help="ramp end [°C]")
+    th.add_argument("--ramp-c-per-min", type=_positive, default=1.0, help="ramp rate [°C/min]")
+    th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
+    th.add_argument("--quiet", action="store_true")
+    th.set_defaults(func="synth_thermal")
+    st = ssub.add_parser(
+        "static", help="a static noise record (seed Figs. 5-6)", formatter_class=_Formatter,
+        description="Static record at one wave angle (default θ_MK), table at rest, with the preset's correlated "
+                    "channel noise (σ_x, σ_y, ρ of seed Fig. 5), optional random-walk drift and vibration segments "
+                    "(a common-mode disturbance: the device file's [vibration] table). Columns vibration_g and "
+                    "vibration_hz are added when --vibration is given.",
+    )
+    st.add_argument("--preset", default="paper")
+    st.add_argument("--device", metavar="FILE.toml")
+    st.add_argument("--out", required=True, metavar="LOG.csv")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--duration-s", type=_positive, default=600.0, help="record length [s]")
+    st.add_argument("--sample-rate-hz", type=_positive, default=600.0, help="sampling rate [Hz] (seed Fig. 5: 600)")
+    st.add_argument("--theta-deg", type=float, default=None, help="wave angle [°] (default: the device's θ_MK)")
+    st.add_argument("--vibration", type=_vibrations, default=(), metavar="G@HZ,...",
+                    help="vibration conditions, e.g. 1@100,3@100,1@300,3@300: each gets an equal share of the "
+                         "record after a quiet first share")
+    st.add_argument("--drift", type=_floats, metavar="QX,QY", help="random-walk bias density [output/√s]")
+    st.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
+    st.add_argument("--quiet", action="store_true")
+    st.set_defaults(func="synth_static")
+
+    rd = ssub.add_parser(
+        "ringdown", help="free-decay (ring-down) records through the resonator model", formatter_class=_Formatter,
+        description="Free decays of the device's resonator (gyroid/resonator.py): one record per wave angle, starting "
+                    "when the drive is switched off with the wave at theta_deg. The averaged free decay is exact: "
+                    "Q(t) = expm(-C t/2) Q0. Columns: record, time_s, theta_deg, temperature_c, x_out, y_out, where "
+                    "x_out = P_x (in-phase amplitude of x) and P_x is the x pickoff gain (= D_y of eq. 12).",
+    )
+    rd.add_argument("--preset", default="paper")
+    rd.add_argument("--device", metavar="FILE.toml")
+    rd.add_argument("--out", required=True, metavar="LOG.csv")
+    rd.add_argument("--thetas", type=_floats, default="0,15,30,45,60,75", metavar="DEG,...",
+                    help="wave angles of the free decays [°]")
+    rd.add_argument("--duration-s", type=_positive, default=5.0, help="length of each record [s]")
+    rd.add_argument("--sample-rate-hz", type=_positive, default=100.0)
+    rd.add_argument("--noise-scale", type=_nonneg, default=1.0, help="multiplies the preset's channel noise")
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--quiet", action="store_true")
+    rd.set_defaults(func="synth_ringdown")
+    wa = ssub.add_parser(
+        "whole-angle", help="a whole-angle (rate-integrating) record", formatter_class=_Formatter,
+        description="The wave left free (energy loop on) on a constant table rate. Columns: time_s, table_rate_dps, "
+                    "temperature_c, x_out, y_out (in-phase pickoff amplitudes); the mechanical angle is "
+                    "1/2 atan2(y_out/P_y, x_out/P_x) and precesses at -(k/2) Omega.",
+    )
+    wa.add_argument("--preset", default="paper")
+    wa.add_argument("--device", metavar="FILE.toml")
+    wa.add_argument("--out", required=True, metavar="LOG.csv")
+    wa.add_argument("--rate-dps", type=float, default=100.0)
+    wa.add_argument("--duration-s", type=_positive, default=20.0)
+    wa.add_argument("--sample-rate-hz", type=_positive, default=100.0)
+    wa.add_argument("--theta-deg", type=float, default=0.0, help="initial (electrical) wave angle")
+    wa.add_argument("--isotropic", action="store_true", help="make the damping isotropic (no angle-dependent drift)")
+    wa.add_argument("--latitude-deg", type=_latitude)
+    wa.add_argument("--seed", type=int, default=0)
+    wa.add_argument("--quiet", action="store_true")
+    wa.set_defaults(func="synth_whole_angle")
+
+    nz = sub.add_parser(
+        "noise", help="Allan deviation, IEEE 952 coefficients, PSD and eq. 17 of a static record",
+        formatter_class=_Formatter,
+        description="Noise analysis of a static record (θ and table rate constant) in the four channels X, Y, "
+                    "Y−X and X+Y, in rate units: X = z_x/MK_x, Y = z_y/MK_y, Y−X = (z_y−z_x)/(MK_x+MK_y), "
+                    "X+Y = (z_x+z_y)/(MK_x+MK_y) (X reads −Ω). Overlapping Allan deviation (allantools) with "
+                    "χ² intervals (Greenhall EDF); angle random walk, bias instability and rate random walk by the "
+                    "IEEE Std 952 conventions; inter-channel correlation ρ and σ_{y−x} against seed eq. (17); a "
+                    "Welch PSD. With vibration_g / vibration_hz columns, the σ reduction min(σ_x,σ_y)/σ_{y−x} per "
+                    "vibration condition (seed Fig. 6).",
+        epilog="scale factors (one is needed):\n  --model DIR/fit.json   MK_x, MK_y of the fitted model at the record's θ "
+               "and mean temperature\n  --scale-factors MX,MY  given directly [output/(°/s)]\n\n"
+               "outputs in DIR: noise.json, allan.csv, psd.csv, fig5_channels.png, allan.png, psd.png "
+               "(+ fig6_vibration.png)\n",
+    )
+    nz.add_argument("log", metavar="LOG.csv")
+    nz.add_argument("--out", required=True, metavar="DIR")
+    src = nz.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", metavar="fit.json", help="fit written by gyroid fit (file or its folder)")
+    src.add_argument("--scale-factors", type=_floats, metavar="MX,MY", help="MK_x, MK_y [output/(°/s)]")
+    nz.add_argument("--no-plots", action="store_true")
+    nz.add_argument("--quiet", action="store_true")
+    nz.set_defaults(func="noise")
+
+    kf = sub.add_parser(
+        "kalman", help="replay a log through the sum-channel Kalman filter (real-time bias correction)",
+        formatter_class=_Formatter,
+        description="Estimate the drift of the bias components (seed eq. 16) from the sum channel X+Y with a Kalman "
+                    "filter (online) and an RTS smoother (offline), and correct the differential channel with them. "
+                    "The state is the deviation of (D_x d_xx, D_y d_yy, D_x d_xy) from the fitted model (a random "
+                    "walk: common fractional damping drift --q-common plus independent drift --q-independent), "
+                    "optionally with linear temperature coefficients (--beta-sd). The sum channel measures one "
+                    "combination of the three; the differential bias is corrected only as far as the drift model "
+                    "correlates the two (rho_sum_diff in the report; see gyroid/kalman.py).",
+        epilog="tuning: --noise DIR/noise.json (from gyroid noise on a static record) sets the measurement noise from "
+               "the X+Y angle random walk and the drift from its rate random walk, split by --common-fraction; "
+               "--q-common / --q-independent override. Without --noise the measurement noise comes from fit.json.\n\n"
+               "outputs in DIR: kalman.csv (per block), kalman.json, kalman.png\n",
+    )
+    kf.add_argument("log", metavar="LOG.csv", help="a record at a fixed wave angle, ideally theta_MK")
+    kf.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    kf.add_argument("--out", required=True, metavar="DIR")
+    kf.add_argument("--noise", metavar="noise.json", help="gyroid noise result for the tuning")
+    kf.add_argument("--q-common", type=_nonneg, metavar="Q", help="common fractional damping drift [1/sqrt(s)]")
+    kf.add_argument("--q-independent", type=_nonneg, metavar="Q", help="independent product drift [output/sqrt(s)]")
+    kf.add_argument("--common-fraction", type=_fraction, default=1.0,
+                    help="share of the sum-channel RRW attributed to common-mode drift (with --noise)")
+    kf.add_argument("--beta-sd", type=_nonneg, default=0.0, help="prior sd of linear temperature coefficients "
+                    "[output/degC] (0: not estimated)")
+    kf.add_argument("--p0-sd", type=_nonneg, default=0.0, help="prior sd of the bias products at the start [output]")
+    kf.add_argument("--block-s", type=_positive, default=1.0, help="filter step: samples are averaged in blocks [s]")
+    kf.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude for the rate error against "
+                    "the table (default: the fit's)")
+    kf.add_argument("--no-plots", action="store_true")
+    kf.add_argument("--quiet", action="store_true")
+    kf.set_defaults(func="kalman")
+
+    zs = sub.add_parser(
+        "zero-search", help="rehearse the Y-channel zero-bias angle search on a virtual gyro",
+        formatter_class=_Formatter,
+        description="Search the wave angle theta_0 where the Y-channel bias V_y = B_y/MK_y vanishes (seed Fig. 7) on a "
+                    "virtual gyro built from a fit: each measurement sets theta, waits --settle-s (first-order settling, "
+                    "--settle-tau-s), averages --average-s of samples with the fit's channel noise, and reads "
+                    "V_y = mean(z_y)/MK_y - Omega_E sin(phi). Procedures: paper (linear extrapolation through 0 and "
+                    "--h-deg, then bisection of the step from dtheta = V/A_an), secant, brent, newton (from the model's "
+                    "theta_0 with the model's slope). Each stops at measured |V_y| < --tol-dps.",
+        epilog="The virtual device equals the fitted model unless --mismatch scales its products (e.g. "
+               "--mismatch D_x_d_xy=1.02), which rehearses a model that is slightly wrong.\n\n"
+               "outputs in DIR: zero_search.json, zero_search.csv (every measurement), zero_search.png\n",
+    )
+    zs.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    zs.add_argument("--out", required=True, metavar="DIR")
+    zs.add_argument("--procedure", default="all", choices=("all", "paper", "secant", "brent", "newton"))
+    zs.add_argument("--temperature-c", type=float, default=None, help="device temperature (default: the fit's reference)")
+    zs.add_argument("--average-s", type=_positive, default=10.0, help="averaging time per measurement [s]")
+    zs.add_argument("--settle-s", type=_nonneg, default=1.0, help="wait after each change of theta [s]")
+    zs.add_argument("--settle-tau-s", type=_nonneg, default=0.08, help="settling time constant of the virtual gyro [s]")
+    zs.add_argument("--tol-dps", type=_positive, default=0.002, help="stop at measured |V_y| below this [deg/s]")
+    zs.add_argument("--max-measurements", type=int, default=40)
+    zs.add_argument("--h-deg", type=_positive, default=4.5, help="second angle of the paper/secant start, bracket width")
+    zs.add_argument("--a-an", type=_positive, default=None, help="A_an of the paper's step [deg/s per rad] "
+                    "(default 2B/MK_y(0) from the model's harmonic bias, seed eqs. 18-19)")
+    zs.add_argument("--mismatch", type=_fix_product, action="append", default=[], metavar="PRODUCT=FACTOR",
+                    help="scale a product of the virtual device (repeatable; D_y_d_xy follows the constraint)")
+    zs.add_argument("--replicates", type=int, default=1, help="repeat each procedure with seeds seed..seed+N-1")
+    zs.add_argument("--seed", type=int, default=0)
+    zs.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude (default: the fit's)")
+    zs.add_argument("--no-plots", action="store_true")
+    zs.add_argument("--quiet", action="store_true")
+    zs.set_defaults(func="zero_search")
+
+    sc = sub.add_parser(
+        "schedule", help="optimal wave-angle schedule theta(t) over a temperature profile (casadi/IPOPT)",
+        formatter_class=_Formatter,
+        description="Solve for the wave angle theta(t) on the profile's time grid that minimises the time-averaged "
+                    "error budget: w_bias V_d^2 (differential bias, deg/s) + w_disturbance L^2 (leakage of a "
+                    "common-mode disturbance --disturbance-dps through MK_y - MK_x) + w_noise N_d^2 (ARW^2 of Y-X, "
+                    "eq. 17) + w_slew (dtheta/dt)^2, subject to |dtheta/dt| <= --max-slew-dps and --theta-bounds. "
+                    "IPOPT (casadi), warm-started from the pointwise optimum. --static gives the single best angle "
+                    "per temperature and over the whole profile instead. --robust DIR minimises the mean budget over "
+                    "posterior samples of a gyroid mcmc run.",
+        epilog="temperature profile CSV: columns time_s, temperature_c (time increasing).\n"
+               "A solve that fails or stops early is reported (schedule.json, exit 1) and no schedule is written.\n\n"
+               "outputs in DIR: schedule.csv, schedule.json, schedule.png (--static: static.csv, static.json)\n",
+    )
+    sc.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
+    sc.add_argument("--temperature-profile", required=True, metavar="T.csv")
+    sc.add_argument("--out", required=True, metavar="DIR")
+    sc.add_argument("--weights", type=_weights, default=None, metavar="bias=1,disturbance=1,noise=1,slew=1e-6",
+                    help="weights of the budget terms (any subset; others keep their defaults)")
+    sc.add_argument("--disturbance-dps", type=_nonneg, default=0.0, help="common-mode disturbance level delta [deg/s]")
+    sc.add_argument("--max-slew-dps", type=_positive, default=float("inf"), help="slew limit |dtheta/dt| [deg/s]")
+    sc.add_argument("--theta-bounds", type=_floats, default="2,43", metavar="LO,HI",
+                    help="bounds on theta [deg], between two electrodes")
+    sc.add_argument("--theta-start", type=float, default=None, help="fixed theta at the first time [deg]")
+    sc.add_argument("--theta-end", type=float, default=None, help="fixed theta at the last time [deg]")
+    sc.add_argument("--robust", metavar="DIR", help="gyroid mcmc output: minimise the mean budget over its samples")
+    sc.add_argument("--scenarios", type=int, default=64, help="posterior samples used by --robust")
+    sc.add_argument("--static", action="store_true", help="best single angle per temperature and over the profile")
+    sc.add_argument("--t-step", type=_positive, default=1.0, help="temperature grid step of --static [degC]")
+    sc.add_argument("--tol", type=_positive, default=1e-10, help="IPOPT tolerance")
+    sc.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration limit")
+    sc.add_argument("--no-plots", action="store_true")
+    sc.add_argument("--quiet", action="store_true")
+    sc.set_defaults(func="schedule")
+
+    de = sub.add_parser(
+        "design", help="optimal calibration test plan (dwell per angle and rate) from the Fisher information",
+        formatter_class=_Formatter,
+        description="Choose the averaging time of every candidate plateau (theta, table rate[, temperature]) that "
+                    "minimises the predicted variance of the target, within --budget-s of total test time with "
+                    "--settle-s charged per plateau (and --soak-s per temperature for --target lut). Fisher "
+                    "information of the measurement model under white noise (the fit's sigma_x, sigma_y, rho); "
+                    "c-optimal for theta_b, A- or D-optimal for the products, the mean variance of theta_B(T) and "
+                    "theta_MK(T) over the table for lut. Solved with casadi/IPOPT. The design is compared with the "
+                    "paper's uniform 4.5 deg plan and the two-angle 0/45 deg plan at equal time.",
+        epilog="The plan CSV (theta_deg, table_rate_dps, dwell_s[, temperature_c]) runs with\n"
+               "  gyroid synth turntable --plan DIR/plan.csv   (or synth thermal --plan-file for lut)\n"
+               "so that the prediction can be checked by simulation (studies/design_check.py does).\n\n"
+               "outputs in DIR: plan.csv, design.json, design.png\n",
+    )
+    de.add_argument("--budget-s", type=_positive, required=True, help="total test time [s], settling included")
+    de.add_argument("--out", required=True, metavar="DIR")
+    src = de.add_mutually_exclusive_group()
+    src.add_argument("--model", metavar="fit.json", help="nominal device: a fit (file or folder)")
+    src.add_argument("--preset", default="paper", help="nominal device: a data_synth preset (default)")
+    src.add_argument("--device", metavar="FILE.toml", help="nominal device: a device TOML file")
+    de.add_argument("--target", choices=("theta_b", "products", "lut"), default="theta_b")
+    de.add_argument("--criterion", choices=("A", "D"), default="A", help="for --target products")
+    de.add_argument("--rates", type=_floats, default="60,-60,0", metavar="R,...", help="candidate table rates [deg/s]")
+    de.add_argument("--angles-grid", type=_grid, default="0:90:4.5", metavar="START:STOP:STEP",
+                    help="candidate wave angles [deg] (or a comma-separated list)")
+    de.add_argument("--settle-s", type=_nonneg, default=1.0, help="settling charged per plateau (dropped by the fit)")
+    de.add_argument("--temperatures", type=_grid, default="-40:70:10", metavar="START:STOP:STEP",
+                    help="candidate chamber temperatures [degC] (--target lut)")
+    de.add_argument("--degree", type=int, default=2, help="polynomial temperature model degree (--target lut)")
+    de.add_argument("--soak-s", type=_nonneg, default=1800.0, help="chamber soak charged per temperature (--target lut)")
+    de.add_argument("--table", type=_grid, default="-40:70:5", metavar="START:STOP:STEP",
+                    help="temperatures where the lut target's variance is averaged [degC]")
+    de.add_argument("--sample-rate-hz", type=_positive, help="sampling rate (default: the model's)")
+    de.add_argument("--latitude-deg", type=_latitude, help="site latitude (default: the model's)")
+    de.add_argument("--no-plots", action="store_true")
+    de.add_argument("--quiet", action="store_true")
+    de.set_defaults(func="design")
+    for name, p in [*sub.choices.items(), *(("synth " + k, v) for k, v in ssub.choices.items())]:
+        _finish(name, p)
+    return parser
+
+
+EXAMPLES = {
+    "fit": ["gyroid synth turntable --out tt.csv --seed 1",
+            "gyroid fit tt.csv --out fit/ --latitude-deg 50.45              # products and angles; parameters null",
+            "gyroid fit tt.csv --out fitk/ --latitude-deg 50.45 --fix k=0.6  # one gauge fixed: all six parameters"],
+    "mcmc": ["gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 3000",
+             "gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 1000 --resume"],
+    "lut": ["gyroid synth thermal --out thermal.csv",
+            "gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85"],
+    "apply-lut": ["gyroid synth thermal --plan lut --lut lut/lut.json --out follow.csv",
+                  "gyroid apply-lut follow.csv --lut lut/lut.json --out applied/ --latitude-deg 50.45"],
+    "synth": ["gyroid synth turntable --out tt.csv --seed 1", "gyroid synth thermal --out thermal.csv"],
+    "synth turntable": ["gyroid synth turntable --out tt.csv --seed 1",
+                        "gyroid synth turntable --out fast.csv --sample-rate-hz 50 --theta-step-deg 9",
+                        "gyroid synth turntable --engine dynamic --out dyn.csv"],
+    "synth thermal": ["gyroid synth thermal --out thermal.csv",
+                      "gyroid synth thermal --plan two-angle --out ramp.csv --ramp-c-per-min 2"],
+    "synth static": ["gyroid synth static --out static.csv --vibration 1@100,3@300"],
+    "synth ringdown": ["gyroid synth ringdown --out rd.csv --thetas 0,22.5,45,67.5"],
+    "synth whole-angle": ["gyroid synth whole-angle --out wa.csv --isotropic --rate-dps 100"],
+    "noise": ["gyroid synth static --out static.csv --duration-s 120",
+              "gyroid noise static.csv --model fit/ --out noise/",
+              "gyroid noise static.csv --scale-factors 0.0114,0.0114 --out noise2/"],
+    "kalman": ["gyroid synth static --out static.csv --drift 2e-4,2e-4",
+               "gyroid kalman static.csv --model fit/ --q-common 2e-5 --out kf/"],
+    "zero-search": ["gyroid zero-search --model fit/ --out zs/ --replicates 20",
+                    "gyroid zero-search --model fit/ --out zs2/ --procedure secant --mismatch D_x_d_xy=1.02"],
+    "schedule": ["gyroid schedule --model fitT/ --temperature-profile profile.csv --out sched/ --max-slew-dps 0.01",
+                 "gyroid schedule --model fitT/ --temperature-profile profile.csv --out best/ --static"],
+    "design": ["gyroid design --budget-s 3600 --out plan/",
+               "gyroid synth turntable --plan plan/plan.csv --out planned.csv"],
+}
+"""One or more example command lines per subcommand, printed at the end of its --help."""
+
+
+def _finish(name: str, p: argparse.ArgumentParser) -> None:
+    """Common options and the examples of one subcommand's parser."""
+    if any("--out" in a.option_strings for a in p._actions):
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace an existing --out (the old result set is swapped out in one rename)")
+    if name in EXAMPLES:
+        p.epilog = (p.epilog.rstrip() + "\n\n" if p.epilog else "") + "examples:\n" + "".join(
+            f"  {line}\n" for line in EXAMPLES[name])
+        p.formatter_class = _Formatter
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("gyroid")
+    except PackageNotFoundError:
+        return "unknown"
+
+
