@@ -30,7 +30,7 @@ class Device:
 
 
 def products_from_targets(t: dict) -> dict:
-    """Solve the products from θ_MK, θ_B, θ₀, MK_y(0), B_y(0) (inverting physics.md §3–§4).
+    """Solve the products from θ_MK, θ_B, θ₀, MK_y(0), B_y(0) (inverting docs/physics.md §3–§4).
 
     kD_x = MK_y(0)/2;  kD_y = kD_x / tan 2θ_MK;  D_x d_xy = B_y(0);  D_y d_xy = D_x d_xy · kD_y/kD_x;
     D_y d_yy = −D_x d_xy / tan 2θ₀;  D_x d_xx = D_x d_xy + tan 2θ_B · (D_y d_yy − D_y d_xy).

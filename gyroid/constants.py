@@ -1,6 +1,6 @@
 """Physical constants and unit conversions used across gyroid.
 
-Conventions (physics.md §6):
+Conventions (docs/physics.md §6):
 - angles in logs and reports are in degrees; the numerical core works in radians;
 - rates in logs and reports are in °/s;
 - the Earth's rotation rate is Ω_E = 15.041 °/h (sidereal), its vertical component at latitude φ is
@@ -16,7 +16,7 @@ DEG = math.pi / 180.0
 """One degree in radians."""
 
 def earth_rate_dps(latitude_deg: float) -> float:
-    """Vertical component of the Earth rate, Ω_E sin φ [°/s], at latitude φ [°] (physics.md §6)."""
+    """Vertical component of the Earth rate, Ω_E sin φ [°/s], at latitude φ [°] (docs/physics.md §6)."""
     if not -90.0 <= latitude_deg <= 90.0:
         raise ValueError(f"latitude {latitude_deg}° is outside [-90, 90]")
     return EARTH_RATE_DPS * math.sin(latitude_deg * DEG)

@@ -1,7 +1,7 @@
 """Optimal calibration test plans from the Fisher information of the measurement model (casadi + IPOPT).
 
 Parameters: the five independent products p = (k_D_x, k_D_y, D_x d_xx, D_y d_yy, D_x d_xy), with
-D_y d_xy = D_x d_xy · k_D_y/k_D_x (physics.md §5); with a temperature target each is a polynomial of
+D_y d_xy = D_x d_xy · k_D_y/k_D_x (docs/physics.md §5); with a temperature target each is a polynomial of
 degree d in τ = (T − T_ref)/T_scale, p_i(T) = Σ_j a_ij τ^j. A plateau at (θ, Ω, T) averaged for τ_i
 seconds at f_s with per-sample noise covariance Σ (σ_x, σ_y, ρ of the fit) contributes
 

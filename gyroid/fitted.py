@@ -1,7 +1,7 @@
 """A fitted device read back from ``fit.json``: the identifiable products at any temperature, its noise.
 
 `gyroid fit` stores the temperature model and its basis coefficients (``temperature_model``
-section): the SI parameters are p_i(T) = Σ_j c_ij b_j(T), and the products (physics.md §5) follow
+section): the SI parameters are p_i(T) = Σ_j c_ij b_j(T), and the products (docs/physics.md §5) follow
 from them. Without a pinned gauge the coefficients sit at the internal gauge k = 1; every product,
 and so everything here, is gauge invariant. Used by `gyroid noise`, `gyroid kalman` and
 `gyroid zero-search` (`gyroid.io.read_fit` builds it).

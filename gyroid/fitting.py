@@ -26,7 +26,7 @@ Covariance and identifiability
 Cov(free parameters) = (JᵀJ)⁻¹ with J the Jacobian of the whitened residuals at the optimum
 (forward-mode JAX). Products and derived angles get their covariance by the delta method,
 G Cov Gᵀ with G from JAX derivatives. Turntable data fix the five independent numbers in the six
-products only (physics.md §5). If the user fixes no non-zero parameter, the fit runs in the
+products only (docs/physics.md §5). If the user fixes no non-zero parameter, the fit runs in the
 internal gauge k = 1 and reports the products and derived quantities; the absolute parameters
 are reported as not identifiable. Any one fixed non-zero parameter (``k=0.3``) pins the gauge.
 """

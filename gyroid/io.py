@@ -229,12 +229,12 @@ def check_output(out, inputs=(), overwrite: bool = False, folder: bool = True) -
         if out.exists() and not out.is_dir():
             raise OptionError("out", f"{out} is a file; the results need a folder")
         if out.is_dir() and any(out.iterdir()) and not overwrite:
-            raise OptionError("out", f"{out} exists and is not empty: choose a new folder or add --overwrite")
+            raise OptionError("out", f"{out} exists and is not empty: choose a new folder or allow overwriting (--overwrite)")
     else:
         if out.is_dir():
             raise OptionError("out", f"{out} is a folder; give a file name")
         if out.exists() and not overwrite:
-            raise OptionError("out", f"{out} exists: choose a new file name or add --overwrite")
+            raise OptionError("out", f"{out} exists: choose a new file name or allow overwriting (--overwrite)")
     return out
 
 
@@ -259,7 +259,7 @@ def write_result_set(out_dir, files: dict[str, bytes | str], overwrite: bool = F
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise OptionError("out", f"{out_dir} exists and is not empty: choose a new folder or add --overwrite")
+        raise OptionError("out", f"{out_dir} exists and is not empty: choose a new folder or allow overwriting (--overwrite)")
     stage = _stage_name(out_dir, "stage")
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir()
@@ -289,7 +289,7 @@ def write_file(path, data: bytes | str, overwrite: bool = False) -> Path:
     """One output file (a synthetic log), written atomically; an existing file is kept unless `overwrite`."""
     path = Path(path)
     if path.exists() and not overwrite:
-        raise OptionError("out", f"{path} exists: choose a new file name or add --overwrite")
+        raise OptionError("out", f"{path} exists: choose a new file name or allow overwriting (--overwrite)")
     write_atomic(path, data)
     return path
 
@@ -504,7 +504,7 @@ def read_posterior_coefficients(path, model, sources) -> np.ndarray:
     except (OSError, ValueError) as err:
         raise InputError(path, None, f"cannot read the chain store ({err})") from None
     if "coef_samples" not in z or "temperature_model" not in z or "sources" not in z:
-        raise InputError(path, None, "no temperature-model posterior here: run gyroid mcmc with --temperature-model")
+        raise InputError(path, None, "no temperature-model posterior here: sample one with a temperature model (gyroid mcmc --temperature-model)")
     stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
     if stored != model:
         raise InputError(path, None, f"the posterior's temperature model ({stored.describe()}) is not the table's "

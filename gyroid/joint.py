@@ -1,7 +1,7 @@
 """Absolute parameters: the turntable products joined with ring-down (and whole-angle) records.
 
 Turntable data fix five independent products, q = (k_D_x, k_D_y, D_x d_xx, D_y d_yy, D_x d_xy)
-(physics.md §5). The turntable model is linear in the products and the fit's noise model is
+(docs/physics.md §5). The turntable model is linear in the products and the fit's noise model is
 Gaussian, so its likelihood in q is the Gaussian N(q̂, Σ_q) of `gyroid fit` (to first order in the
 constraint). That Gaussian is the turntable term here.
 
@@ -33,8 +33,7 @@ import numpy as np
 
 from ._jax import jax, jnp
 from .constants import DEG
-
-PARAM_NAMES = ("k", "D_x", "D_y", "d_xx", "d_yy", "d_xy")
+from .params import PARAM_NAMES
 
 
 def _decay(C, ratio, t, o):

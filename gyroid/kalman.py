@@ -10,7 +10,7 @@ problem (tests/test_kalman.py checks this to 1e-8).
 
 The gyro model (`BiasModel`, seed eqs. 12–16). The state holds deviations of the bias products from
 the fitted model, b = (δ(D_x d_xx), δ(D_y d_yy), δ(D_x d_xy)) [output], with δ(D_y d_xy) =
-r·δ(D_x d_xy), r = k_D_y/k_D_x (the constraint of physics.md §5), optionally followed by three
+r·δ(D_x d_xy), r = k_D_y/k_D_x (the constraint of docs/physics.md §5), optionally followed by three
 unknown linear temperature coefficients β [output/°C] of the same products. At wave angle θ
 (s₂ = sin 2θ, c₂ = cos 2θ):
 
@@ -316,7 +316,7 @@ def replay(device, log, q_common=None, q_independent=None, noise_doc=None, commo
     innov_ok = abs(ms - 1.0) <= band
     if not innov_ok:
         warnings.append(f"the drift model is rejected by the innovations: mean square of the normalized "
-                        f"innovations {ms:.3g}, expected 1 +- {band:.2g}; retune --q-common/--q-independent")
+                        f"innovations {ms:.3g}, expected 1 +- {band:.2g}; retune the drift densities q_common, q_independent")
     claim = res["rho_sum_diff"] ** 2
     supported = errs["filter"] < errs["uncorrected"]
     if not supported:

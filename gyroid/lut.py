@@ -39,7 +39,7 @@ def check_grid(t_min: float, t_max: float, t_step: float) -> int:
         if not np.isfinite(v):
             raise OptionError(name, f"must be a finite temperature, got {v}")
     if not t_max > t_min:
-        raise OptionError("t_max", f"must be above --t-min ({t_max:g} <= {t_min:g})")
+        raise OptionError("t_max", f"must be above t_min ({t_max:g} <= {t_min:g})")
     if not t_step > 0:
         raise OptionError("t_step", "must be > 0")
     n = int(round((t_max - t_min) / t_step)) + 1
@@ -411,7 +411,7 @@ def apply_table(log, table: dict, latitude_deg: float | None, bin_c: float = 1.0
                                abs(raw) / (abs(m) + 2 * se), int(tc < lo - 1e-9 or tc > hi + 1e-9))):
             rows[k].append(x)
     if not rows["n"]:
-        raise InputError(log.files[0], None, "too few samples per temperature bin: make --bin-c larger")
+        raise InputError(log.files[0], None, "too few samples per temperature bin: make the bin (bin_c) larger")
     return {"bins": {k: np.asarray(x) for k, x in rows.items()}, "tested_range_c": (float(lo), float(hi)),
             "earth_rate_dps": earth, "lut": table.get("_path"), "log": log.files[0]}
 

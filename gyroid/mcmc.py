@@ -7,7 +7,7 @@ estimate, so the posterior carries the fit's honest noise model, not a white-noi
 Working on the ~80 plateau means instead of ~400k samples is exact for a Gaussian model (the
 plateau statistics are sufficient) and makes one ensemble step cost microseconds.
 
-Priors: `gyroid.priors`, one per parameter. If no prior pins the gauge (physics.md §5), the
+Priors: `gyroid.priors`, one per parameter. If no prior pins the gauge (docs/physics.md §5), the
 sampler runs in the internal gauge k = 1 and only products and derived quantities are reported.
 
 Convergence: the integrated autocorrelation time τ of every reported quantity is emcee's
@@ -96,7 +96,7 @@ class Posterior:
 U_NAMES = ("k", "k*D_x", "k*D_y", "D_x*d_xx", "D_y*d_yy", "D_x*d_xy")
 """Sampling coordinates u: the gauge k and five identifiable products, in SI units.
 
-The posterior in the SI parameters is a thin curved ridge along the gauge symmetry (physics.md §5),
+The posterior in the SI parameters is a thin curved ridge along the gauge symmetry (docs/physics.md §5),
 which an affine-invariant ensemble cannot cross efficiently. In u the ridge is straight and
 axis-aligned (products fixed by the data, k by its prior). The map θ(u) =
 (k, u₁/k, u₂/k, u₃k/u₁, u₄k/u₂, u₅k/u₁) is triangular, so a fixed parameter fixes its own

@@ -1,17 +1,17 @@
-"""The steady-state measurement model of the differential mode (physics.md §3–§5, seed §3).
+"""The steady-state measurement model of the differential mode (docs/physics.md §3–§5, seed §3).
 
 Conventions, used by every function here:
 
-- ``theta_deg``: wave angle from X_in, mechanical degrees (physics.md §1). Every scale factor and
+- ``theta_deg``: wave angle from X_in, mechanical degrees (docs/physics.md §1). Every scale factor and
   bias is a sinusoid of 2θ, with period 180°.
 - ``rate_dps``: total angular rate about the sensitive axis in °/s, turntable plus the vertical
   Earth rate Ω_E sin φ. Positive Ω is counter-clockwise seen from the tip of the sensitive axis
   (right-handed); with positive products, z_y rises and z_x falls with Ω (seed eq. 12).
-- ``k``: the Coriolis coupling of seed eq. (2), ``ẍ − 2kΩẏ``; the mechanical wave precesses at
-  −(k/2)Ω relative to the case (physics.md §5).
+- ``k``: the Coriolis coupling of seed eq. (3), ``ẍ − 2kΩẏ``; the mechanical wave precesses at
+  −(k/2)Ω relative to the case (docs/physics.md §5).
 - Outputs z_x, z_y are demodulated pickoff signals in the gyro's own "output units".
 
-The model is written in the six identifiable products (physics.md §5), in the units the paper
+The model is written in the six identifiable products (docs/physics.md §5), in the units the paper
 reports them: ``k_D_x`` and ``k_D_y`` in output/(°/s), the four ``D_*_d_*`` in output units. They
 are linked by one constraint, ``D_y_d_xy / D_x_d_xy = k_D_y / k_D_x``. `products` maps the SI
 `Params` onto them; every function below is therefore gauge invariant by construction.
@@ -27,7 +27,7 @@ from .params import Params
 
 
 class Products(NamedTuple):
-    """The six identifiable products (physics.md §5), in report units.
+    """The six identifiable products (docs/physics.md §5), in report units.
 
     ``k_D_x``, ``k_D_y`` [output/(°/s)] = k·D·π/180; ``D_x_d_xx``, ``D_y_d_yy``, ``D_x_d_xy``,
     ``D_y_d_xy`` [output].
@@ -46,7 +46,7 @@ PRODUCT_UNITS = Products("output/(deg/s)", "output/(deg/s)", "output", "output",
 
 
 def products(p: Params) -> Products:
-    """The identifiable products of `p` (physics.md §5); k_D_* converted to output per °/s."""
+    """The identifiable products of `p` (docs/physics.md §5); k_D_* converted to output per °/s."""
     return Products(
         k_D_x=p.k * p.D_x * DEG,
         k_D_y=p.k * p.D_y * DEG,
@@ -83,7 +83,7 @@ def outputs(q: Products, theta_deg, rate_dps):
 
 
 def differential(q: Products, theta_deg, rate_dps):
-    """Differential channel z_y − z_x [output] (physics.md §4; at θ_MK it is seed eq. 15)."""
+    """Differential channel z_y − z_x [output] (docs/physics.md §4; at θ_MK it is seed eq. 15)."""
     z_x, z_y = outputs(q, theta_deg, rate_dps)
     return z_y - z_x
 
@@ -113,12 +113,12 @@ def theta_b_deg(q: Products):
 
 
 def theta0_y_deg(q: Products):
-    """θ₀, zero bias of Y alone: tan 2θ₀ = −D_x d_xy / (D_y d_yy) (physics.md §4) [°]."""
+    """θ₀, zero bias of Y alone: tan 2θ₀ = −D_x d_xy / (D_y d_yy) (docs/physics.md §4) [°]."""
     return _half_atan_deg(-q.D_x_d_xy, q.D_y_d_yy)
 
 
 def theta0_x_deg(q: Products):
-    """Zero bias of X alone: tan 2θ = −D_x d_xx / (D_y d_xy) (physics.md §4) [°]."""
+    """Zero bias of X alone: tan 2θ = −D_x d_xx / (D_y d_xy) (docs/physics.md §4) [°]."""
     return _half_atan_deg(-q.D_x_d_xx, q.D_y_d_xy)
 
 
@@ -145,7 +145,7 @@ def sum_at_mk(q: Products):
 
 
 def rate_bias_dps(bias, scale_factor_per_dps, earth_rate_dps=0.0):
-    """Bias in rate units, V = B/MK − Ω_E sin φ [°/s] (physics.md §6; the paper subtracts Ω_E sin φ)."""
+    """Bias in rate units, V = B/MK − Ω_E sin φ [°/s] (docs/physics.md §6; the paper subtracts Ω_E sin φ)."""
     return bias / scale_factor_per_dps - earth_rate_dps
 
 

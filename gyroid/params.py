@@ -1,12 +1,12 @@
 """Device parameters and their fit specification, as pytrees of one shape.
 
-`Params` holds the six physical parameters of the 2-D pendulum model (physics.md §2–§3, seed
+`Params` holds the six physical parameters of the 2-D pendulum model (docs/physics.md §2–§3, seed
 eqs. 2–3 and 12–13), in SI units:
 
 =========  ======================  ==================================================
 name       unit                    meaning
 =========  ======================  ==================================================
-``k``      1                       Coriolis coupling in ``ẍ − 2kΩẏ …`` (seed eq. 2, with the
+``k``      1                       Coriolis coupling in ``ẍ − 2kΩẏ …`` (seed eq. 3, with the
                                    sign of misprint 1 fixed). The pattern in the (x, y) plane
                                    precesses at −kΩ, the mechanical wave angle at −(k/2)Ω.
 ``D_x``    output / (rad/s)        pickoff gain of X_out (demodulated output per unit of
@@ -20,7 +20,7 @@ name       unit                    meaning
 
 A `Spec` says for each leaf whether it is free or fixed (and later carries priors and
 transforms). Turntable data determine only products of these parameters: the map
-(D, k, d) → (cD, k/c, d/c) leaves every output unchanged (physics.md §5). `Spec.breaks_gauge`
+(D, k, d) → (cD, k/c, d/c) leaves every output unchanged (docs/physics.md §5). `Spec.breaks_gauge`
 tells whether the fixed values pin that symmetry.
 """
 
@@ -53,7 +53,7 @@ GAUGE_POWER = Params(k=-1, D_x=1, D_y=1, d_xx=-1, d_yy=-1, d_xy=-1)
 
 
 def regauge(p: Params, c: float) -> Params:
-    """Move `p` along the symmetry ridge by the factor c (physics.md §5); outputs are unchanged."""
+    """Move `p` along the symmetry ridge by the factor c (docs/physics.md §5); outputs are unchanged."""
     return Params(*(v * c**e for v, e in zip(p, GAUGE_POWER)))
 
 

@@ -125,8 +125,9 @@ def _no_offset(ax) -> None:
             fmt.set_useOffset(False)
 
 
-def _overlap(a, b, pad: float = 0.0) -> bool:
-    return not (a.x1 + pad <= b.x0 or b.x1 + pad <= a.x0 or a.y1 + pad <= b.y0 or b.y1 + pad <= a.y0)
+def _overlap(a, b, pad_x: float = 0.0, pad_y: float = 0.0) -> bool:
+    """Whether two display boxes overlap, or come closer than the pads [px]."""
+    return not (a.x1 + pad_x <= b.x0 or b.x1 + pad_x <= a.x0 or a.y1 + pad_y <= b.y0 or b.y1 + pad_y <= a.y0)
 
 
 def _temperature_clusters(T: np.ndarray, gap_c: float = 2.0) -> np.ndarray:
@@ -208,7 +209,8 @@ def _temperature_note(est: dict, res) -> str:
     pts = f"{a} °C" if a == b else f"{a}…{b} °C"
     rng = _minus(f"{lo:.0f}…{hi:.0f} °C")
     if _has_temperature_model(res):
-        return f"curves: temperature model at T = {_minus(f'{T:.1f}')} °C (fitted to {n} temperatures, {rng}); points: plateaus at {pts}"
+        return (f"curves: temperature model at T = {_minus(f'{T:.1f}')} °C (fitted to {n} temperatures, {rng}); "
+                f"points: plateaus at {pts}")
     return f"curves: constant-temperature fit to {n} temperatures ({rng}); points: plateaus at {pts} only"
 
 
@@ -242,7 +244,7 @@ def _mark_lines(ax, marks, lo: float, hi: float, fontsize: float = 8.0):
                                 color=style.get("color", "0.3"), annotation_clip=False,
                                 bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.85})
                 bb = t.get_window_extent(r)
-                if bb.x0 >= box.x0 + 2 and bb.x1 <= box.x1 - 2 and not any(_overlap(bb, p, 4) for p in placed):
+                if bb.x0 >= box.x0 + 2 and bb.x1 <= box.x1 - 2 and not any(_overlap(bb, p, 8, 1) for p in placed):
                     break
                 t.remove()
                 t = None
@@ -299,7 +301,15 @@ def _angle_figure(est, res, key, label, curve_fn, mark, title=""):
     axr.grid(alpha=0.25)
     note = _temperature_note(est, res)
     fig.suptitle(title + (f"\n{note}" if note else ""), fontsize=10)
-    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    from matplotlib.lines import Line2D
+
+    handles, names = ax.get_legend_handles_labels()
+    for primary, ls, col in ((True, "--", "0.25"), (False, ":", "0.45")):
+        which = [name for name, _, p in mark if p == primary]
+        if which:
+            handles.append(Line2D([], [], color=col, ls=ls, lw=0.9))
+            names.append(f"{', '.join(which)}" + (" (each repeats every 90°)" if primary else ", for reference"))
+    fig.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8, frameon=False)
     ymin, ymax = (float(np.nanmin(np.concatenate(shown))), float(np.nanmax(np.concatenate(shown))))
     span = ymax - ymin if ymax > ymin else 1.0
     ax.set_ylim(ymin - 0.05 * span, ymax + 0.05 * span)
@@ -322,29 +332,52 @@ def scale_factor_figure(est, res):
 def bias_figure(est, res):
     """Seed Fig. 4: B_x and B_y against θ, per-angle estimates and fitted curves; θ_B, θ₀ (and θ_MK) marked."""
     return _angle_figure(est, res, "b", "B", biases,
-                         [("θ_B", "theta_b_deg", True), ("θ₀", "theta0_y_deg", True), ("θ_MK", "theta_mk_deg", False)],
+                         [("θ_B", "theta_b_deg", True), ("θ₀", "theta0_y_deg", True),
+                          ("θ_MK", "theta_mk_deg", False)],
                          "Biases B_x, B_y against the wave angle (seed Fig. 4)")
 
 
 def residual_figure(pl: Plateaus, res: FitResult):
     """Plateau-mean residuals against θ, per channel and table-rate sign, in output units (±1σ of the
-    plateau mean under the fitted noise model)."""
-    fig, axes = _figure(2, 1, figsize=(8.0, 5.8), sharex=True)
+    plateau mean under the fitted noise model). With several temperatures, each has its colour and its
+    points are set side by side about their angle (the title says by how much)."""
+    from matplotlib.lines import Line2D
+
+    fig, axes = _figure(2, 1, figsize=(8.0, 6.0), sharex=True)
     sig = res.plateau_stderr
+    T = np.asarray(pl.temperature_c, dtype=np.float64)
+    labels = _temperature_clusters(T)
+    clusters = np.unique(labels)
+    n_T = len(clusters)
+    th_u = np.unique(pl.theta_deg)
+    step = float(np.min(np.diff(th_u))) if len(th_u) > 1 else 1.0
+    dodge = 0.6 * step / n_T if n_T > 1 else 0.0
+    cmap = _plt().get_cmap("coolwarm")
+    colour = {c: (cmap(i / (n_T - 1)) if n_T > 1 else None) for i, c in enumerate(clusters)}
+    markers = ((1, "o", "Ω > 0"), (-1, "s", "Ω < 0"), (0, "^", "Ω = 0"))
     for c, ax in enumerate(axes):
-        for sgn, mk, lab in ((1, "o", "Ω > 0"), (-1, "s", "Ω < 0"), (0, "^", "Ω = 0")):
-            sel = np.sign(pl.table_rate_dps) == sgn
-            if sel.any():
-                ax.errorbar(pl.theta_deg[sel], res.residuals[sel, c], yerr=sig[sel, c], fmt=mk, ms=3,
-                            label=f"{lab}, ±1σ")
+        for i, cl in enumerate(clusters):
+            for j, (sgn, mk, lab) in enumerate(markers):
+                sel = (np.sign(pl.table_rate_dps) == sgn) & (labels == cl)
+                if sel.any():
+                    kw = {"color": colour[cl]} if n_T > 1 else {"color": f"C{j}"}
+                    ax.errorbar(pl.theta_deg[sel] + (i - (n_T - 1) / 2) * dodge, res.residuals[sel, c],
+                                yerr=sig[sel, c], fmt=mk, ms=3, lw=1, **kw)
         ax.axhline(0, color="0.6", lw=0.6)
         _label_scaled(ax, "y", np.r_[res.residuals[:, c] - sig[:, c], res.residuals[:, c] + sig[:, c]],
                       f"z_{'xy'[c]} residual", "output")
         ax.grid(alpha=0.25)
-    axes[0].legend(fontsize=8, ncols=3, loc="upper right")
-    T = np.asarray(pl.temperature_c)
-    n_T = len(np.unique(_temperature_clusters(T)))
-    temps = (f"; {n_T} temperatures {T.min():.0f}…{T.max():.0f} °C against the temperature model" if n_T > 1 else "")
+    present = [m for m in markers if np.any(np.sign(pl.table_rate_dps) == m[0])]
+    handles = [Line2D([], [], ls="none", marker=mk, ms=4, color="0.3" if n_T > 1 else f"C{j}")
+               for j, (_, mk, _) in enumerate(markers) if any(mk == p[1] for p in present)]
+    names = [f"{lab}, ±1σ" for _, _, lab in present]
+    if n_T > 1:
+        for cl in clusters:
+            handles.append(Line2D([], [], ls="none", marker="o", ms=5, color=colour[cl]))
+            names.append(f"{_minus(f'{T[labels == cl].mean():.0f}')} °C")
+    fig.legend(handles, names, loc="outside lower center", ncols=min(len(names), 8), fontsize=8, frameon=False)
+    temps = (f"; {n_T} temperatures {_minus(f'{T.min():.0f}')}…{_minus(f'{T.max():.0f}')} °C against the temperature "
+             f"model (set {_fmt(dodge, 2)}° apart)" if n_T > 1 else "")
     fig.suptitle(f"Plateau-mean residuals (data − fit){temps}\nχ²/dof = {res.chi2 / max(res.dof, 1):.2f}; "
                  f"per-sample rms: x {_fmt(res.rms[0], 3)}, y {_fmt(res.rms[1], 3)} output", fontsize=10)
     axes[1].set_xlabel("wave angle θ [° from X_in]")
@@ -378,7 +411,7 @@ def _relative_axis(x, name: str, unit: str):
     label = (f"{name} {'−' if base > 0 else '+'} {repr(abs(base))}" if base else name) + f"\n[{u}]"
     f = 10.0**e
     digits = max(3, int(math.ceil(math.log10(abs(med) / (q84 - q16)))) + 2) if med and q84 > q16 else 3
-    title = (f"{name} = {_minus(f'{med:.{digits}g}')}" + ("" if unit == "1" else f" {unit}")
+    title = (f"{name} = {_minus(f'{med:.{digits}g}')}" + ("" if unit == "1" else unit if unit == "°" else f" {unit}")
              + f"\n+{_fmt((q84 - med) / f, 2)} / −{_fmt((med - q16) / f, 2)} [{u}]")
     return base, e, label, title
 
@@ -467,38 +500,35 @@ def lut_figure(table: dict, estimates: dict | None = None, two_angle: np.ndarray
     """θ_B(T) and θ_MK(T) (left), and on the right the per-temperature estimates and the two-angle
     θ_B minus the model, against the model's ±1σ and ±3σ bands (too narrow to see on the left)."""
     T = table["temperature_c"]
-    fig, axes = _figure(2, 2, figsize=(11.5, 7.2), sharex=True)
     ext = table["extrapolated"].astype(bool)
     at_rest = "bias_x_0" in table  # a table of the two-angle method alone (logs at rest)
     model_name = "two-angle method (eq. 20)" if at_rest else "model"
-    for row, (key, label) in enumerate((("theta_b", "θ_B"), ("theta_mk", "θ_MK"))):
+    rows = [(k, lab) for k, lab in (("theta_b", "θ_B"), ("theta_mk", "θ_MK"))
+            if np.isfinite(np.asarray(table[f"{k}_deg"], float)).any()] or [("theta_b", "θ_B")]  # θ_MK: NaN at rest
+    fig, axes = _figure(len(rows), 2, figsize=(11.5, 1.0 + 3.1 * len(rows)), sharex=True, squeeze=False)
+    for row, (key, label) in enumerate(rows):
         ax, axd = axes[row]
         v, s = np.asarray(table[f"{key}_deg"], float), np.asarray(table[f"{key}_sigma_deg"], float)
-        if not np.isfinite(v).any():
-            for a_ in (ax, axd):
-                a_.text(0.5, 0.5, f"{label} is not identifiable from logs at rest", transform=a_.transAxes,
-                        ha="center", va="center", fontsize=9, color="0.3")
-        else:
-            ax.plot(T, v, color="C0", label=f"{label}(T), {model_name}")
-            axd.fill_between(T, -3 * s, 3 * s, color="C0", alpha=0.15, label=f"{model_name} ±3σ")
-            axd.fill_between(T, -s, s, color="C0", alpha=0.3, label=f"{model_name} ±1σ")
-            if estimates is not None and len(estimates["temperature_c"]):
-                te = estimates["temperature_c"]
-                ax.errorbar(te, estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"], fmt="o", ms=4,
-                            color="C1", label="per-temperature fit ±1σ")
-                axd.errorbar(te, estimates[f"{key}_deg"] - np.interp(te, T, v), yerr=estimates[f"{key}_sigma_deg"],
-                             fmt="o", ms=4, color="C1", label="per-temperature fit − model")
-            if key == "theta_b" and two_angle is not None:
-                ax.plot(T, two_angle, "--", color="C2", label="two-angle method (eq. 20)")
-                axd.plot(T, two_angle - v, "--", color="C2", label="two-angle − model")
-            for a_ in (ax, axd):
-                if ext.any():
-                    a_.fill_between(T, 0, 1, where=ext, transform=a_.get_xaxis_transform(), color="0.85", alpha=0.5,
-                                    label="extrapolated")
-                a_.legend(fontsize=7)
+        ax.plot(T, v, color="C0", label=f"{label}(T), {model_name}")
+        axd.fill_between(T, -3 * s, 3 * s, color="C0", alpha=0.15, label=f"{model_name} ±3σ")
+        axd.fill_between(T, -s, s, color="C0", alpha=0.3, label=f"{model_name} ±1σ")
+        if estimates is not None and len(estimates["temperature_c"]):
+            te = estimates["temperature_c"]
+            ax.errorbar(te, estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"], fmt="o", ms=4,
+                        color="C1", label="per-temperature fit ±1σ")
+            axd.errorbar(te, estimates[f"{key}_deg"] - np.interp(te, T, v), yerr=estimates[f"{key}_sigma_deg"],
+                         fmt="o", ms=4, color="C1", label="per-temperature fit − model")
+        if key == "theta_b" and two_angle is not None:
+            ax.plot(T, two_angle, "--", color="C2", label="two-angle method (eq. 20)")
+            axd.plot(T, two_angle - v, "--", color="C2", label="two-angle − model")
+        for a_ in (ax, axd):
+            if ext.any():
+                a_.fill_between(T, 0, 1, where=ext, transform=a_.get_xaxis_transform(), color="0.85", alpha=0.5,
+                                label="extrapolated")
+            a_.legend(fontsize=7)
         ax.set_ylabel(f"{label} [°]")
         vals = [3 * s, -3 * s]
-        if estimates is not None and len(estimates["temperature_c"]) and np.isfinite(v).any():
+        if estimates is not None and len(estimates["temperature_c"]):
             d = estimates[f"{key}_deg"] - np.interp(estimates["temperature_c"], T, v)
             vals += [d + estimates[f"{key}_sigma_deg"], d - estimates[f"{key}_sigma_deg"]]
         if key == "theta_b" and two_angle is not None:
@@ -510,10 +540,14 @@ def lut_figure(table: dict, estimates: dict | None = None, two_angle: np.ndarray
             _no_offset(a_)
     axes[0, 0].set_title("wave angles against temperature", fontsize=9)
     axes[0, 1].set_title(f"difference from the {model_name}, with its ±1σ and ±3σ bands", fontsize=9)
-    for ax in axes[1]:
+    for ax in axes[-1]:
         ax.set_xlabel("temperature [°C]")
-    fig.suptitle("Lookup table: zero-differential-bias angle θ_B(T) and equal-scale-factor angle θ_MK(T)"
-                 + (" (two-angle method, logs at rest)" if at_rest else ""), fontsize=10)
+    if len(rows) == 2:
+        what = "zero-differential-bias angle θ_B(T) and equal-scale-factor angle θ_MK(T)"
+    else:
+        what = "zero-differential-bias angle θ_B(T)" + (" by the two-angle method (logs at rest: θ_MK and the scale "
+                                                        "factors are not identifiable)" if at_rest else "")
+    fig.suptitle(f"Lookup table: {what}", fontsize=10)
     return fig
 
 
@@ -521,7 +555,8 @@ def apply_figure(result: dict):
     """Residual differential bias along a log that followed the table, against the raw θ = 0 bias.
 
     `result`: the per-bin columns of `gyroid.lut.apply_table` (temperature_c, residual_bias_dps,
-    residual_bias_stderr_dps, raw_bias_theta0_dps, reduction; optionally extrapolated). On the log axis a lower error bar |V| − σ ≤ 0 cannot be drawn: such bars are clipped at a floor a
+    residual_bias_stderr_dps, raw_bias_theta0_dps, reduction; optionally extrapolated). On the log axis
+    a lower error bar |V| − σ ≤ 0 cannot be drawn: such bars are clipped at a floor a
     decade below the smallest |V| + σ and marked with a downward triangle (the legend says so)."""
     fig, ax = _figure(figsize=(8.0, 4.6))
     T = np.asarray(result["temperature_c"], dtype=np.float64)
@@ -540,7 +575,7 @@ def apply_figure(result: dict):
     if clipped.any():
         ax.plot(T[clipped], lower[clipped], "v", ms=4, color="C1", ls="none",
                 label=f"lower bar clipped at {_fmt(floor, 2)} °/s (|V| − σ ≤ 0)")
-    ax.set_ylim(floor / 2, max(float(np.max(raw)) if raw.size else 1.0, float(np.max(upper)) if upper.size else 1.0) * 3)
+    ax.set_ylim(floor / 2, 3 * max(float(np.max(raw)) if raw.size else 1.0, float(np.max(upper)) if upper.size else 1.0))
     ext = np.asarray(result.get("extrapolated", np.zeros(len(T))), dtype=bool)
     if ext.any():
         ax.fill_between(T, 0, 1, where=ext, transform=ax.get_xaxis_transform(), color="0.85", alpha=0.6, lw=0,
@@ -548,8 +583,9 @@ def apply_figure(result: dict):
     ax.set_xlabel("temperature [°C]")
     ax.set_ylabel("|bias| [°/s]")
     ax.grid(alpha=0.25, which="both")
-    ax.set_title(f"Residual differential bias along a log that followed the lookup table\n"
-                 f"median reduction against θ = 0: {np.median(result['reduction']):.0f}×", fontsize=10)
+    red = np.asarray(result.get("reduction", []), dtype=np.float64)
+    ax.set_title("Residual differential bias along a log that followed the lookup table"
+                 + (f"\nmedian reduction against θ = 0: {np.median(red):.0f}×" if red.size else ""), fontsize=10)
     ax.legend(fontsize=8, loc="center right")
     return fig
 
@@ -654,7 +690,8 @@ def kalman_figure(res: dict, truth_dps):
     w = max(1, len(t) // 100)
     run = lambda v: np.convolve(v, np.ones(w) / w, mode="valid")  # noqa: E731
     tr = run(t)
-    rms = {k: float(np.sqrt(np.mean((res[f"rate_{k}_dps"] - truth) ** 2))) for k in ("uncorrected", "filter", "smoother")}
+    rms = {k: float(np.sqrt(np.mean((res[f"rate_{k}_dps"] - truth) ** 2)))
+           for k in ("uncorrected", "filter", "smoother")}
     e_raw = res["rate_uncorrected_dps"] - truth
     e_f = res["rate_filter_dps"] - truth
     vals = []
@@ -707,7 +744,8 @@ def zero_search_figure(searches: dict, tol_dps: float):
         ax2.plot(n, r.thetas_deg, "o-", ms=4, color=line.get_color(), label=name)
     ax1.axhline(tol_dps, color="k", lw=0.8, ls="--", label=f"tolerance {tol_dps:g} °/s")
     handles, labels = ax1.get_legend_handles_labels()
-    handles += [Line2D([], [], color="0.3", marker="o", ls="-", ms=4), Line2D([], [], color="0.3", marker="x", ls=":", ms=5)]
+    handles += [Line2D([], [], color="0.3", marker="o", ls="-", ms=4),
+                Line2D([], [], color="0.3", marker="x", ls=":", ms=5)]
     labels += ["measured", "true (virtual gyro)"]
     for ax in (ax1, ax2):
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
@@ -741,7 +779,8 @@ def schedule_figure(cols: dict):
     _label_scaled(ax2, "y", th - tb, "θ − θ_B(T)", "°")
     ax3.plot(t, cols["temperature_c"], color="tab:orange")
     ax3.set_ylabel("T [°C]")
-    for k, lab in (("differential_bias_dps", "|differential bias|"), ("disturbance_leakage_dps", "disturbance leakage")):
+    for k, lab in (("differential_bias_dps", "|differential bias|"),
+                   ("disturbance_leakage_dps", "disturbance leakage")):
         ax4.semilogy(t, np.maximum(np.abs(cols[k]), 1e-12), lw=1, label=lab)
     ax4.set_ylabel("predicted [°/s]")
     ax4.legend(fontsize=8, loc="best")
@@ -761,8 +800,9 @@ def design_figure(plan: dict, target: str):
     fig, axes = _figure(len(temps), 1, figsize=(8.5, 2.4 + 1.7 * len(temps)), squeeze=False, sharex=True)
     all_th = np.unique(np.asarray(plan["theta_deg"], dtype=np.float64))
     step = float(np.min(np.diff(all_th))) if len(all_th) > 1 else 4.5
+    span = max(float(np.ptp(all_th)) if len(all_th) else 0.0, 45.0)
     rates_all = sorted(set(plan["table_rate_dps"]))
-    width = 0.8 * step / max(len(rates_all), 1)
+    width = 0.8 * min(step, span / 20) / max(len(rates_all), 1)  # a group of bars per angle, at most 1/20 of the axis
     colours = {r: f"C{i}" for i, r in enumerate(rates_all)}
     for ax, T in zip(axes[:, 0], temps):
         sel = [i for i in range(len(plan["theta_deg"])) if T is None or plan["temperature_c"][i] == T]
@@ -771,13 +811,19 @@ def design_figure(plan: dict, target: str):
             if not idx:
                 continue
             ax.bar(np.array([plan["theta_deg"][i] for i in idx]) + (j - (len(rates_all) - 1) / 2) * width,
-                   [plan["dwell_s"][i] for i in idx], width, color=colours[r], label=f"{r:g} °/s")
+                   [plan["dwell_s"][i] for i in idx], width, color=colours[r], label=f"{_minus(f'{r:g}')} °/s")
         ax.set_ylabel("dwell [s]")
         if T is not None:
-            ax.set_title(f"{T:g} °C: {sum(plan['dwell_s'][i] for i in sel):.0f} s", fontsize=9)
+            ax.set_title(f"{_minus(f'{T:g}')} °C: {sum(plan['dwell_s'][i] for i in sel):.0f} s", fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, title="table rate", title_fontsize=8, loc="upper right")
+    handles = [_plt().Rectangle((0, 0), 1, 1, color=colours[r]) for r in rates_all]
+    fig.legend(handles, [f"{_minus(f'{r:g}')} °/s" for r in rates_all], title="table rate", title_fontsize=8,
+               fontsize=8, loc="outside lower center", ncols=max(len(rates_all), 1), frameon=False)
     axes[-1, 0].set_xlabel("wave angle θ [°]")
+    if len(all_th):
+        lo, hi = float(all_th.min()), float(all_th.max())
+        pad = max(0.05 * (hi - lo), 3.0)
+        axes[-1, 0].set_xlim(lo - pad, max(hi, lo + 45.0) + pad)
     fig.suptitle(f"Designed test plan, target {target}: {len(plan['theta_deg'])} plateaus, "
                  f"{sum(plan['dwell_s']):.0f} s in total (settling included)", fontsize=10)
     return fig

@@ -11,7 +11,7 @@ Syntax, on the command line (``--prior k=normal(0.6,0.03)``) or in a TOML file::
     k = "fixed(0.6)"            # not sampled
 
 Values are in the SI units of `Params` (D in output/(rad/s), d in 1/s). A parameter pins the gauge
-(physics.md §5) when it is fixed to a non-zero value or has a proper prior (normal, log-normal,
+(docs/physics.md §5) when it is fixed to a non-zero value or has a proper prior (normal, log-normal,
 uniform, half-normal).
 """
 
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from typing import NamedTuple
 
 from .errors import InputError

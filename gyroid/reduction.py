@@ -77,7 +77,7 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
                      t[a], t[keep], (b - keep) * dt, log.file_index[a], log.line[a]))
     if not rows:
         raise InputError(log.files[0], None,
-                         f"no plateau is longer than --settle-s {settle_s:g} s plus {min_samples} samples")
+                         f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
     cols = list(zip(*rows))
     return Plateaus(
         theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),

@@ -19,7 +19,7 @@ from .params import PARAM_NAMES, PARAM_UNITS
 CONVENTIONS = {
     "theta": "mechanical degrees from X_in (scale factors and biases have period 180 deg)",
     "rate": "deg/s, right-handed about the sensitive axis; X reads -Omega, Y reads +Omega (seed eq. 12)",
-    "k": "Coriolis coupling of x'' - 2k Omega y' (seed eq. 2); the mechanical wave precesses at -(k/2) Omega",
+    "k": "Coriolis coupling of x'' - 2k Omega y' (seed eq. 3); the mechanical wave precesses at -(k/2) Omega",
     "earth_rate": "Omega_E sin(latitude), Omega_E = 15.041067 deg/h, added to the table rate",
 }
 """The sign and unit conventions every fit document states (docs/physics.md, 'Conventions used by gyroid')."""

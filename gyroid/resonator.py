@@ -1,6 +1,6 @@
 """A differentiable resonator simulator (JAX, `lax.scan`): the 2-D pendulum model with closed loops.
 
-Equations of motion (physics.md §2, seed eq. 3 with misprint 1 fixed), mechanical coordinates q = (x, y):
+Equations of motion (docs/physics.md §2, seed eq. 3 with misprint 1 fixed), mechanical coordinates q = (x, y):
 
     q̈ + (C + Γ) q̇ + K q = f,     Γ = [[0, −2kΩ], [2kΩ, 0]]  (Ω in rad/s),
 
@@ -57,8 +57,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._jax import jax, jnp
-
-DEG = math.pi / 180.0
+from .constants import DEG
 
 
 class Resonator(NamedTuple):
@@ -70,7 +69,7 @@ class Resonator(NamedTuple):
     tau1_s: float = 0.5            # shortest amplitude decay time
     tau2_s: float = 0.6            # longest amplitude decay time
     theta_tau_deg: float = 0.0     # axis of τ₁ (the most damped axis)
-    k: float = 0.6                 # Coriolis coupling of eq. (2)
+    k: float = 0.6                 # Coriolis coupling of seed eq. (3)
     p_x: float = 1.0               # pickoff gains [output per unit displacement]
     p_y: float = 1.0
     g_x: float = 1.0               # forcer gains: force per unit drive (the electronics assumes 1)
@@ -78,7 +77,7 @@ class Resonator(NamedTuple):
 
 
 def damping_matrix(r: Resonator):
-    """C of the module docstring [1/s]: d_xx, d_xy, d_yy from τ₁, τ₂, θ_τ (physics.md §2)."""
+    """C of the module docstring [1/s]: d_xx, d_xy, d_yy from τ₁, τ₂, θ_τ (docs/physics.md §2)."""
     two_tau = 1.0 / r.tau1_s + 1.0 / r.tau2_s
     h = 1.0 / r.tau1_s - 1.0 / r.tau2_s
     c, s = jnp.cos(2 * r.theta_tau_deg * DEG), jnp.sin(2 * r.theta_tau_deg * DEG)
@@ -86,7 +85,7 @@ def damping_matrix(r: Resonator):
 
 
 def stiffness_matrix(r: Resonator):
-    """K of the module docstring [1/s²] from f, Δf and θ_ω (physics.md §2, standard form)."""
+    """K of the module docstring [1/s²] from f, Δf and θ_ω (docs/physics.md §2, standard form)."""
     w1 = 2 * jnp.pi * (r.f_hz + 0.5 * r.df_hz)
     w2 = 2 * jnp.pi * (r.f_hz - 0.5 * r.df_hz)
     w2m = 0.5 * (w1**2 + w2**2)

@@ -20,7 +20,7 @@ pointwise term is their mean (a scenario program).
 
 IPOPT (bundled with casadi; MUMPS) solves it with exact derivatives; it is warm-started from the
 pointwise optimum, clamped onto the slew limit (a grid search per instant), which is what makes
-N = 10 000 solve in about a second (a cold start took 10–14 s, ../shared/docs/numerics.md).
+N = 10 000 solve in about a second (a cold start took 10–14 s: docs/numerics.md).
 A solve that does not report ``Solve_Succeeded`` is returned as failed, never as a schedule.
 """
 

@@ -1,6 +1,6 @@
 """Zero-bias angle search for the Y channel against a virtual gyro (seed §"bias auto-compensation", Fig. 7).
 
-The Y channel's bias in rate units (physics.md §3, §6; Earth rate subtracted as the paper does):
+The Y channel's bias in rate units (docs/physics.md §3, §6; Earth rate subtracted as the paper does):
 
     V_y(θ) = B_y(θ)/MK_y(θ),   B_y = D_y d_yy sin 2θ + D_x d_xy cos 2θ,   MK_y = 2kD_x cos 2θ,
 
@@ -183,7 +183,7 @@ def antinode_slope(q) -> float:
 
 
 def model_zero_deg(q) -> float:
-    """θ₀ of the model, tan 2θ₀ = −D_x d_xy/(D_y d_yy) (physics.md §4), principal value."""
+    """θ₀ of the model, tan 2θ₀ = −D_x d_xy/(D_y d_yy) (docs/physics.md §4), principal value."""
     return 0.5 * math.atan(-q.D_x_d_xy / q.D_y_d_yy) / DEG
 
 

@@ -53,7 +53,7 @@ def main():
     lines += ["", f"Eq. 17 with the paper's σ_x = 0.02579, σ_y = 0.030276, ρ = 0.6391: σ_y−x = {s:.5f} °/s "
               "(paper prints 0.0127; measured 0.012016).", "",
               "The fitted values reproduce the preset's targets; the MK at θ_MK differs from the paper's "
-              "measured 0.01145 because the ideal model with MK_y(0) = 0.0164 predicts 0.01094 (physics.md §7).",
+              "measured 0.01145 because the ideal model with MK_y(0) = 0.0164 predicts 0.01094 (docs/physics.md §7).",
               "", "Figures: `fit/fig3_scale_factors.png`, `fit/fig4_biases.png`, `fit/residuals.png`."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

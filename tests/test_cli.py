@@ -64,8 +64,10 @@ def test_fit_without_gauge_reports_null_parameters(tmp_path, small_log, capsys):
 
 
 def test_help_is_fast_and_does_not_import_jax():
-    code = ("import sys; from gyroid import cli; p = cli.build_parser(); "
-            "[p.parse_args([c, '--help']) if False else None for c in ()]; "
+    code = ("import sys, contextlib, io; from gyroid import cli; p = cli.build_parser()\n"
+            "for c in ('fit', 'lut', 'mcmc'):\n"
+            "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+            "        p.parse_args([c, '--help'])\n"
             "print('jax' in sys.modules, 'pandas' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False False"

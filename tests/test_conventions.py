@@ -30,7 +30,7 @@ def test_theta_in_degrees_with_period_180():
 
 
 def test_sign_of_rate():
-    """Positive Ω: z_y rises and z_x falls (X gives −Ω, Y gives +Ω, physics.md §1)."""
+    """Positive Ω: z_y rises and z_x falls (X gives −Ω, Y gives +Ω, docs/physics.md §1)."""
     q = M.products(P)
     zx0, zy0 = M.outputs(q, 20.0, 0.0)
     zx1, zy1 = M.outputs(q, 20.0, 1.0)

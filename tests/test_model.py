@@ -1,4 +1,4 @@
-"""Closed forms of physics.md §3–§4 against the paper's numbers and against brute-force roots.
+"""Closed forms of docs/physics.md §3–§4 against the paper's numbers and against brute-force roots.
 
 The brute-force side uses `data_synth.turntable.steady_outputs`, a separate numpy implementation
 of seed eq. (12), and scipy's brentq: nothing here compares gyroid.model with itself.
@@ -135,7 +135,7 @@ def test_paper_preset_reproduces_seed_targets(paper_device, true_products):
     assert float(d["theta0_y_deg"]) == pytest.approx(-4.182, abs=1e-9)
     assert float(d["mk_y_0"]) == pytest.approx(0.0164, rel=1e-12)
     assert float(d["b_y_0"]) == pytest.approx(0.186, rel=1e-12)
-    # physics.md §7: the ideal model gives MK(θ_MK) = 0.01094 and B_x(0) = D_x d_xx ≈ 1.824
+    # docs/physics.md §7: the ideal model gives MK(θ_MK) = 0.01094 and B_x(0) = D_x d_xx ≈ 1.824
     assert float(d["mk_at_theta_mk"]) == pytest.approx(0.01094, abs=5e-6)
     assert float(d["b_x_0"]) == pytest.approx(1.824, abs=5e-4)
     np.testing.assert_allclose(np.array(q), np.array([true_products[n] for n in M.PRODUCT_NAMES]), rtol=1e-12)

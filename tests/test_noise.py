@@ -59,7 +59,7 @@ def test_rrw_of_random_walk_within_10_percent():
 
 
 def test_eq17_closed_form_and_paper_numbers():
-    # physics.md §7: eq. 17 with the seed's σ_x, σ_y, ρ gives 0.01208 (the paper prints 0.0127)
+    # docs/physics.md §7: eq. 17 with the seed's σ_x, σ_y, ρ gives 0.01208 (the paper prints 0.0127)
     assert sigma_differential(0.02579, 0.030276, 0.6391) == pytest.approx(0.01208, abs=5e-6)
     assert sigma_differential(1.0, 1.0, 1.0) == 0.0
     assert sigma_differential(1.0, 1.0, 0.0) == pytest.approx(math.sqrt(2) / 2)

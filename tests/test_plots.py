@@ -35,30 +35,10 @@ WE = EARTH_RATE_DPS * math.sin(math.radians(LAT))
 UNIT = re.compile(r"\[[^\[\]]+\]")
 
 
-def _import(*candidates):
-    """The first importable (module, attribute) of `candidates` (modules move during refactors)."""
-    import importlib
-
-    for mod, name in candidates:
-        try:
-            return getattr(importlib.import_module(mod), name)
-        except (ImportError, AttributeError):
-            continue
-    raise ImportError(f"none of {candidates}")
-
-
-Log = _import(("gyroid.log", "Log"), ("gyroid.io", "Log"))
-plateaus = _import(("gyroid.reduction", "plateaus"), ("gyroid.plateaus", "plateaus"))
-fit_temperature = _import(("gyroid.fitting", "fit_temperature"), ("gyroid.fit", "fit_temperature"))
-
-
-def _channel_noise(sx, sy, rho, fs, old):
-    """The noise argument of design/schedule: `gyroid.noisemodel.ChannelNoise`, or the older `old(...)`."""
-    try:
-        from gyroid.noisemodel import ChannelNoise
-    except ImportError:
-        return old(sx, sy, rho, fs)
-    return ChannelNoise(sx, sy, rho, fs)
+from gyroid.fitting import fit_temperature  # noqa: E402
+from gyroid.log import Log  # noqa: E402
+from gyroid.noisemodel import ChannelNoise  # noqa: E402
+from gyroid.reduction import plateaus  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -89,13 +69,7 @@ def thermal(paper_device):
     two = L.two_angle(pl, res.earth_rate_dps, 2, table["temperature_c"])["theta_b_deg"]
     follow = ramp_log(paper_device, L.angle_of(table), -39.0, 69.0, rate_c_per_min=5.0, sample_rate_hz=2.0, seed=3,
                       latitude_deg=LAT)
-    import inspect
-
-    if next(iter(inspect.signature(L.apply_table).parameters)) == "log":   # apply_table(log, table, latitude_deg, …)
-        applied = L.apply_table(Log.from_columns(follow, "follow.csv"), table, LAT, 2.0)
-    else:                                                                   # apply_table(columns, table, Ω_E, …)
-        applied = L.apply_table(follow, table, WE, 2.0)
-    applied = applied.get("bins", applied)                                  # the per-bin columns
+    applied = L.apply_table(Log.from_columns(follow, "follow.csv"), table, LAT, 2.0)["bins"]
     return {"pl": pl, "res": res, "est": P.per_angle_estimates(pl, res), "table": table, "est_T": est_T, "two": two,
             "applied": applied}
 
@@ -182,7 +156,7 @@ def schedule_cols(paper_device):
     T = 25.0 + 40.0 * np.sin(2 * np.pi * t / 3600.0)
     qs = _products_of_T(paper_device, T)
     sx, sy = noise_output_units(paper_device)
-    noise = _channel_noise(sx, sy, paper_device.noise["rho"], 500.0, getattr(S, "Noise", None))
+    noise = ChannelNoise(sx, sy, paper_device.noise["rho"], 500.0)
     r = S.solve(t, qs, S.Weights(), noise, 1.0, 0.01, (10.0, 40.0))
     q = Products(*qs)
     return {"cols": {"time_s": t, "temperature_c": T, "theta_deg": r["theta_deg"],
@@ -196,7 +170,7 @@ def design_plans(paper_device):
     from gyroid import design as D
 
     sx, sy = noise_output_units(paper_device)
-    noise = _channel_noise(sx, sy, paper_device.noise["rho"], 25.0, lambda *a: tuple(a))
+    noise = ChannelNoise(sx, sy, paper_device.noise["rho"], 25.0)
     p_of_T = lambda T: D.independent_products(_products_of_T(paper_device, T))  # noqa: E731
 
     def plan_of(r, cand, lut):

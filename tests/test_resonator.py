@@ -1,4 +1,4 @@
-"""The resonator simulator against analytic results (physics.md §2–§5)."""
+"""The resonator simulator against analytic results (docs/physics.md §2–§5)."""
 
 import math
 
@@ -32,7 +32,7 @@ def test_closed_loop_steady_state_is_eq12(th, rate):
 
 
 def test_whole_angle_precession_is_minus_half_k_omega():
-    """Isotropic damping, no split: the mechanical wave angle precesses at θ̇ = −(k/2)Ω (physics.md §5)."""
+    """Isotropic damping, no split: the mechanical wave angle precesses at θ̇ = −(k/2)Ω (docs/physics.md §5)."""
     r = RES._replace(tau1_s=0.6, tau2_s=0.6)
     loops = R.default_loops(r)
     rate = 90.0

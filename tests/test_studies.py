@@ -1,8 +1,16 @@
-"""The studies' quick modes run end to end and produce their summaries (the full studies run outside CI)."""
+"""The studies' quick modes run end to end and produce their summaries.
+
+They are heavy (minutes on 2 cores), so they are marked ``slow`` and run outside the CI suite, as the
+second stage: ``bash scripts/test.sh -m slow`` (weekly, or before recording a study's results).
+"""
 
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -98,6 +98,17 @@ def _figures(a, make) -> dict:
     return {} if getattr(a, "no_plots", False) else make()
 
 
+def _checked(a, warnings) -> int:
+    """Print every failed check as a WARNING line; exit 3 under --strict when there is one, else 0."""
+    for w in warnings:
+        print(f"WARNING: {w}", file=sys.stderr)
+    if warnings and getattr(a, "strict", False):
+        print(f"WARNING: {len(warnings)} check(s) failed under --strict (exit 3); the results are written and marked",
+              file=sys.stderr)
+        return 3
+    return 0
+
+
 def _solver_failed(run: Run, what: str) -> int:
     print(f"WARNING: {what}; the results are written and marked (exit 1)", file=sys.stderr)
     return 1
@@ -197,15 +208,13 @@ def cmd_mcmc(a) -> int:
     run.say(f"sampled in {post.timings_s['sampling']:.2f} s (setup incl. compile {post.timings_s['setup_incl_compile']:.2f} s); "
             f"max τ = {max(t for t in post.tau.values() if t):.1f} steps, burn-in {post.burn}, thin {post.thin}, "
             f"acceptance {post.acceptance_fraction.mean():.2f}")
-    for w in post.warnings:
-        print(f"WARNING: {w}", file=sys.stderr)
     doc = posterior_document(post, res, run.provenance())
     files = {"posterior.json": doc, "chain.npz": posterior_store(post, fingerprint, res, log.sha256)}
     files.update(_figures(a, lambda: {f"{k}.png": v for k, v in post.plot().items()}))
     run.write(files)
     store.unlink(missing_ok=True)
     print(post.summary())
-    return 0
+    return _checked(a, post.warnings)
 
 
 # --- lut, apply-lut -----------------------------------------------------------------------------
@@ -282,9 +291,7 @@ def cmd_apply_lut(a) -> int:
 
     run.write({"apply.csv": res["bins"], "apply.json": doc, **_figures(a, lambda: {"apply.png": apply_figure(res["bins"])})})
     print(apply_text(doc))
-    for w in doc["warnings"]:
-        print(f"WARNING: {w}", file=sys.stderr)
-    return 0
+    return _checked(a, doc["warnings"])
 
 
 # --- synth --------------------------------------------------------------------------------------
@@ -473,9 +480,7 @@ def cmd_kalman(a) -> int:
         files["kalman.png"] = kalman_figure(res, res["truth_dps"])
     run.write(files)
     print(kalman_text(doc))
-    for w in doc["warnings"]:
-        print(f"WARNING: {w}", file=sys.stderr)
-    return 0
+    return _checked(a, doc["warnings"])
 
 
 def cmd_zero_search(a) -> int:

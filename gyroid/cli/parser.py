@@ -16,7 +16,7 @@ conventions:
   theta_deg       wave angle from X_in, mechanical degrees (scale factors and biases have period 180°)
   rates           °/s, positive right-handed about the sensitive axis; the Earth rate Ω_E sin φ
                   (Ω_E = 15.041 °/h) is added to the table rate when --latitude-deg is given
-  k               Coriolis coupling of seed eq. (2): the mechanical wave precesses at −(k/2)Ω
+  k               Coriolis coupling of seed eq. (3): the mechanical wave precesses at −(k/2)Ω
   products        k_D_x, k_D_y in output/(°/s); D_x_d_xx, D_y_d_yy, D_x_d_xy, D_y_d_xy in output
   parameters      SI: D_x, D_y in output/(rad/s), d_* in 1/s, k dimensionless
 """
@@ -207,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "optimistix Dogleg (trust-region least squares) on the plateau means, with errors from the scatter of "
                     "the plateau means about the model (honest under drift). Without a fixed parameter "
                     "only the six products and the derived angles are identifiable, and the absolute "
-                    "parameters are reported as null (physics.md §5).",
+                    "parameters are reported as null (docs/physics.md §5).",
         epilog=EPILOG_CONVENTIONS + "\noutputs in DIR: fit.json, plateaus.csv, fig3_scale_factors.png, "
                "fig4_biases.png, residuals.png\n",
         formatter_class=_Formatter,
@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "drift); the noise is profiled, i.e. fixed at its least-squares estimate. Priors per "
                     "parameter (SI units): normal(mu,sigma), lognormal(mu,sigma) (of log x), uniform(lo,hi), "
                     "halfnormal(sigma), flat (default), fixed(value). Without a prior or fixed value that pins "
-                    "the gauge (physics.md §5) only products and derived quantities are reported.",
+                    "the gauge (docs/physics.md §5) only products and derived quantities are reported.",
         epilog="example:\n  gyroid mcmc paper.csv --out post/ --latitude-deg 50.45 --prior k=normal(0.6,0.03)\n\n"
                "outputs in DIR: posterior.json, chain.npz (resumable with --resume), corner_parameters.png "
                "(or corner_products.png), corner_derived.png, trace.png\n",
@@ -593,11 +593,23 @@ EXAMPLES = {
 """One or more example command lines per subcommand, printed at the end of its --help."""
 
 
+STRICT = {
+    "mcmc": "a chain shorter than 50 autocorrelation times",
+    "apply-lut": "bins outside the table's tested temperatures",
+    "kalman": "innovations inconsistent with the drift model, or a removable fraction the rate error contradicts",
+}
+"""Commands whose results carry checks, and what `--strict` turns into exit 3."""
+
+
 def _finish(name: str, p: argparse.ArgumentParser) -> None:
     """Common options and the examples of one subcommand's parser."""
     if any("--out" in a.option_strings for a in p._actions):
         p.add_argument("--overwrite", action="store_true",
                        help="replace an existing --out (the old result set is swapped out in one rename)")
+    if name in STRICT:
+        p.add_argument("--strict", action="store_true",
+                       help="exit 3 when a check of the result fails (" + STRICT[name] + "); results are still "
+                            "written and marked")
     if name in EXAMPLES:
         p.epilog = (p.epilog.rstrip() + "\n\n" if p.epilog else "") + "examples:\n" + "".join(
             f"  {line}\n" for line in EXAMPLES[name])

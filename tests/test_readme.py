@@ -1,0 +1,90 @@
+"""Every shell block of README.md runs, in order, in one scratch folder, as a newcomer would paste it.
+
+Blocks preceded by a ``<!-- readme-test: skip ... -->`` line are the machine set-up commands. Commands get
+short-duration flags appended (argparse keeps the last occurrence of an option), so that the walk
+through the README costs seconds, not minutes; the flags are listed in `FAST`. The Python block of
+the README runs afterwards in the same folder.
+"""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FAST = [  # (a command containing this, the flags appended to it)
+    ("synth turntable --preset paper", "--sample-rate-hz 50 --theta-step-deg 9"),
+    ("synth turntable --engine dynamic", "--sample-rate-hz 50 --theta-step-deg 9"),
+    ("synth thermal --preset paper --out thermal.csv", "--sample-rate-hz 2"),
+    ("synth static --preset paper --out static.csv", "--duration-s 120 --sample-rate-hz 100"),
+    ("--out drift.csv", "--duration-s 600 --sample-rate-hz 20"),
+    ("mcmc paper.csv --out post/ --latitude-deg 50.45 --prior \"k=normal(0.6,0.03)\" --steps 3000", "--steps 300"),
+    ("--resume", "--steps 100"),
+    ("mcmc thermal.csv", "--steps 200"),
+    ("zero-search", "--replicates 2"),
+]
+
+
+def blocks(kind: str) -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    out = []
+    for m in re.finditer(rf"(<!-- readme-test: skip[^\n]*-->\n)?```{kind}\n(.*?)```", text, re.S):
+        if not m.group(1):
+            out.append(m.group(2))
+    return out
+
+
+def fast(line: str) -> str:
+    code, sep, comment = line.partition("  #")
+    for needle, flags in FAST:
+        if code.lstrip().startswith("gyroid ") and needle in code:
+            code = code.rstrip() + " " + flags
+    return code
+
+
+def test_readme_has_the_examples_it_promises():
+    shell = blocks("bash")
+    assert len(shell) >= 6 and len(blocks("python")) >= 1
+    used = {line.split()[1] for b in shell for line in b.splitlines() if line.startswith("gyroid ")}
+    assert used >= {"synth", "fit", "mcmc", "lut", "apply-lut", "noise", "kalman", "zero-search", "schedule", "design"}
+
+
+@pytest.fixture(scope="module")
+def walked(tmp_path_factory):
+    d = tmp_path_factory.mktemp("readme")
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+               GYROID_JAX_CACHE=str(tmp_path_factory.mktemp("jaxcache")), MPLBACKEND="Agg")
+    results = []
+    for b in blocks("bash"):
+        script = "set -euo pipefail\n" + "\n".join(fast(line) for line in b.splitlines())
+        r = subprocess.run(["bash", "-c", script], cwd=d, env=env, capture_output=True, text=True, timeout=600)
+        results.append((b, r))
+        if r.returncode != 0:
+            break
+    return d, env, results
+
+
+def test_every_shell_block_runs_in_order(walked):
+    d, _, results = walked
+    for block, r in results:
+        assert r.returncode == 0, f"README block failed:\n{block}\nstderr:\n{r.stderr[-3000:]}"
+        assert "Traceback" not in r.stderr
+    for made in ("fit/fit.json", "fitk/fit.json", "post/posterior.json", "lut/lut.json", "lut/lut.h",
+                 "applied/apply.json", "fitT/fit.json", "fitA/fit.json", "noise/noise.json", "kf/kalman.json",
+                 "zs/zero_search.json", "sched/schedule.json", "static/static.json", "rob/static.json",
+                 "plan/plan.csv", "planned.csv"):
+        assert (d / made).is_file(), made
+    assert not list(d.glob(".*gyroid-stage*")), "staging folders left behind"
+
+
+def test_python_block_runs(walked):
+    d, env, results = walked
+    assert all(r.returncode == 0 for _, r in results)
+    code = blocks("python")[0].replace("n_steps=1500", "n_steps=200")
+    r = subprocess.run([sys.executable, "-c", code], cwd=d, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "theta_mk_deg" in r.stdout and "theta_B(T)" in r.stdout
