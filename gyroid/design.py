@@ -274,6 +274,10 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     """
     from .errors import OptionError
 
+    if not isinstance(nominal, Nominal):          # a fit (FitResult or FittedDevice) as the nominal device
+        from .fitted import as_device
+
+        nominal = nominal_from_fit(as_device(nominal))
     angles, rates, temperatures = (np.asarray(v, np.float64) for v in (angles, rates, temperatures))
     for name, v in (("angles_grid", angles), ("rates", rates), ("temperatures", temperatures), ("table", table)):
         if len(v) == 0 or not np.all(np.isfinite(v)):

@@ -91,3 +91,8 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
     return FittedDevice(source, tm, coef, dict(doc.get("noise", {})), site.get("latitude_deg"),
                         float(site.get("earth_rate_dps") or 0.0), doc.get("fit", {}).get("sample_rate_hz"),
                         (float(t.get("min", tm.t_ref_c)), float(t.get("max", tm.t_ref_c))))
+
+
+def as_device(model) -> FittedDevice:
+    """A `FittedDevice` from a `FittedDevice` or a `gyroid.fitting.FitResult` (its ``device()``)."""
+    return model.device() if hasattr(model, "device") and callable(model.device) else model

@@ -129,10 +129,18 @@ class FitResult:
         return Products(*np.sqrt(np.clip(np.diag(self.cov_products), 0.0, None)))
 
     def to_document(self, provenance: dict | None = None) -> dict:
-        """The ``fit.json`` document (`gyroid.reports.fit_document`)."""
+        """The ``fit.json`` document (`gyroid.reports.fit_document`); by default with the provenance of a
+        call from Python (inputs and their SHA-256, no command line)."""
         from .reports import fit_document
+        from .reports import provenance as make_provenance
 
-        return fit_document(self, provenance)
+        return fit_document(self, provenance or make_provenance(self.inputs))
+
+    def device(self):
+        """This fit as a `gyroid.fitted.FittedDevice` (what noise, kalman, zero-search, schedule and design take)."""
+        from .fitted import from_fit_document
+
+        return from_fit_document(self.to_document(), self.inputs[0][0] if self.inputs else "<fit>")
 
     def summary(self) -> str:
         """A plain-text table of products, derived angles and parameters, with errors and units."""
@@ -188,13 +196,66 @@ def linear_products(pl: Plateaus, rate_dps: np.ndarray) -> Products:
 
     z_x is linear in (k_D_y, D_x_d_xx, D_y_d_xy), z_y in (k_D_x, D_y_d_yy, D_x_d_xy) (seed eq. 12).
     """
-    s2, c2 = np.sin(2 * pl.theta_deg * DEG), np.cos(2 * pl.theta_deg * DEG)
-    w = np.sqrt(pl.n)[:, None]
+    return _linear_chi2(pl, pl.theta_deg, rate_dps, pl.mean)[0]
+
+
+def _linear_chi2(pl: Plateaus, theta_deg, rate_dps, mean, with_se: bool = False):
+    """`linear_products` of (θ, Ω, means), its white-noise χ² (per-channel variance from the pooled S) and,
+    `with_se`, the white-noise standard errors of (k_D_x, k_D_y)."""
+    S = pl.pooled_covariance()
+    s2, c2 = np.sin(2 * theta_deg * DEG), np.cos(2 * theta_deg * DEG)
     ax = np.stack([-2 * s2 * rate_dps, c2, s2], axis=1)
     ay = np.stack([2 * c2 * rate_dps, s2, c2], axis=1)
-    bx = np.linalg.lstsq(ax * w, pl.mean[:, 0] * w[:, 0], rcond=None)[0]
-    by = np.linalg.lstsq(ay * w, pl.mean[:, 1] * w[:, 0], rcond=None)[0]
-    return Products(k_D_x=by[0], k_D_y=bx[0], D_x_d_xx=bx[1], D_y_d_yy=by[1], D_x_d_xy=by[2], D_y_d_xy=bx[2])
+    chi2, coef, se = 0.0, [], []
+    for c, A in ((0, ax), (1, ay)):
+        w = np.sqrt(pl.n / S[c, c])
+        b = np.linalg.lstsq(A * w[:, None], mean[:, c] * w, rcond=None)[0]
+        chi2 += float(np.sum(((A @ b - mean[:, c]) * w) ** 2))
+        coef.append(b)
+        se.append(np.sqrt(np.diag(np.linalg.pinv((A * w[:, None]).T @ (A * w[:, None])))))
+    bx, by = coef
+    q = Products(k_D_x=by[0], k_D_y=bx[0], D_x_d_xx=bx[1], D_y_d_yy=by[1], D_x_d_xy=by[2], D_y_d_xy=bx[2])
+    return (q, chi2, (se[1][0], se[0][0])) if with_se else (q, chi2)
+
+
+def check_conventions(pl: Plateaus, rate_dps: np.ndarray, source: str = "<log>") -> None:
+    """Refuse a log whose conventions are not gyroid's (`InputError` naming the likely cause).
+
+    Physically k > 0 and D_x, D_y > 0 (docs/physics.md §11), so both scale-factor products are positive
+    and θ_MK lies in (0°, 45°). The linear least-squares products (each channel is linear in three of
+    them, seed eq. 12) tell the classic mistakes apart, because each maps the data exactly onto the
+    model with some signs flipped, or fits far better under its own hypothesis:
+    - both k·D negative: the table-rate sign is reversed (or both outputs are inverted);
+    - k_D_y alone negative: θ is measured the other way round (or z_x is inverted);
+    - k_D_x alone negative: z_y is inverted;
+    - the fit with z_x and z_y exchanged is far better: the channels are swapped;
+    - the fit with θ read as radians is far better: the angles were logged in radians.
+    """
+    dof = max(2 * len(pl) - 6, 1)
+    q, chi2, (se_x, se_y) = _linear_chi2(pl, pl.theta_deg, rate_dps, pl.mean, with_se=True)
+    if chi2 / dof > 25.0:
+        alternatives = {"z_x and z_y look swapped (the fit with the two columns exchanged is far better)":
+                        (pl.theta_deg, pl.mean[:, ::-1]),
+                        "theta_deg looks logged in radians (the fit with theta read as radians is far better)":
+                        (pl.theta_deg / DEG, pl.mean)}
+        for cause, (th, m) in alternatives.items():
+            _, alt = _linear_chi2(pl, th, rate_dps, m)
+            if alt < chi2 / 25.0:
+                raise InputError(source, None, f"{cause}: chi2/dof {chi2 / dof:.3g} as logged, {alt / dof:.3g} "
+                                               "so; fix the log (or its column map) and refit")
+    kx, ky = q.k_D_x, q.k_D_y
+    neg_x, neg_y = kx < -5 * se_x, ky < -5 * se_y          # clearly negative, not zero within the noise
+    if not (neg_x or neg_y):
+        return
+    if neg_x and neg_y:
+        cause = "the table-rate sign is reversed (or both outputs are inverted)"
+    elif neg_y:
+        cause = "theta is measured the other way round (or z_x is inverted)"
+    else:
+        cause = "z_y is inverted (its rate term has the wrong sign)"
+    raise InputError(source, None, f"the scale-factor products come out negative (k_D_x = {kx:.4g}, k_D_y = {ky:.4g} "
+                                   f"output/(deg/s); physically k > 0, D_x, D_y > 0 and theta_MK lies in 0..45 deg): "
+                                   f"likely cause: {cause}")
 
 
 def params_from_products(q: Products, spec: Spec) -> Params:
@@ -242,6 +303,7 @@ def fit_turntable(
     temperature_model: TemperatureModel | None = None,
     noise_cov: np.ndarray | None = None,
     inputs=(),
+    check_signs: bool = True,
 ) -> FitResult:
     """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
 
@@ -256,6 +318,7 @@ def fit_turntable(
     temperature_model : each free parameter as a linear basis in T (`gyroid.temperature`);
         None is constant. Products and derived quantities are then reported at its T_ref.
     noise_cov : use this (2N, 2N) plateau-mean covariance instead of estimating one.
+    check_signs : refuse logs whose sign conventions are not gyroid's (`check_conventions`).
     """
     t0 = time.perf_counter()
     tm = temperature_model or TemperatureModel("poly", 0, float(np.mean(pl.temperature_c)), 1.0)
@@ -268,6 +331,8 @@ def fit_turntable(
     rate = pl.table_rate_dps + omega_e
     basis = tm.basis(pl.temperature_c)
 
+    if check_signs:
+        check_conventions(pl, rate, source)
     p0 = params_from_products(linear_products(pl, rate), gspec)
     scale = np.repeat(_scales(p0, free_params), m)
     coef0 = np.array([tm.constant(v) for v in np.where([v is None for v in gspec.fixed], np.asarray(p0),
@@ -446,6 +511,10 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         selection, degree, *lam = parse_temperature_model(temperature_model)
     except ValueError as err:
         raise OptionError("temperature_model", str(err)) from None
+    try:
+        Spec.from_dict(fix)
+    except (ValueError, TypeError) as err:
+        raise OptionError("fix", str(err)) from None
     if isinstance(data, Log):
         inputs, pl = tuple(zip(data.files, data.sha256)), plateaus(data, settle_s=settle_s)
     else:

@@ -263,8 +263,10 @@ def replay(device, log, q_common=None, q_independent=None, noise_doc=None, commo
     """
     from .constants import earth_rate_dps
     from .errors import InputError, OptionError
+    from .fitted import as_device
     from .model import scale_factors, theta_mk_deg
 
+    device = as_device(device)
     T_mean, th0 = float(np.mean(log["temperature_c"])), float(log["theta_deg"][0])
     q_mean = device.products(T_mean)
     mk_x, mk_y = (float(v) for v in scale_factors(q_mean, th0))
@@ -309,9 +311,9 @@ def replay(device, log, q_common=None, q_independent=None, noise_doc=None, commo
     n = len(nu)
     ms, band = float(np.mean(nu**2)), 4.0 * math.sqrt(2.0 / n)
     th_mk = float(theta_mk_deg(q_mean))
-    warnings = []
+    warnings, notes = [], []
     if abs(th0 - th_mk) > 0.5:
-        warnings.append(f"theta = {th0:g} deg is {th0 - th_mk:+.2f} deg from theta_MK = {th_mk:.3f} deg: the sum "
+        notes.append(f"theta = {th0:g} deg is {th0 - th_mk:+.2f} deg from theta_MK = {th_mk:.3f} deg: the sum "
                         "channel carries rate leakage (MK_y - MK_x) Omega, removed with the differential estimate")
     innov_ok = abs(ms - 1.0) <= band
     if not innov_ok:
@@ -325,7 +327,7 @@ def replay(device, log, q_common=None, q_independent=None, noise_doc=None, commo
                         f"removable fraction {claim:.3f} is not supported")
     res.update(
         tuning=tun, tuned_by=tuned_by, truth_dps=truth, table_rate_dps=blk["r"], rate_error_rms_dps=errs,
-        warnings=warnings, theta_mk_deg=th_mk, theta_record_deg=th0, temperature_c_mean=T_mean, block_s=block_s,
+        warnings=warnings, notes=notes, theta_mk_deg=th_mk, theta_record_deg=th0, temperature_c_mean=T_mean, block_s=block_s,
         n_samples=len(log), model=device.source, log=source,
         checks={"innovations": {"mean_square": ms, "expected": 1.0, "tolerance": band, "n": n,
                                 "result": "pass" if innov_ok else "fail"},

@@ -364,7 +364,7 @@ def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str =
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def apply_table(log, table: dict, latitude_deg: float | None, bin_c: float = 1.0) -> dict:
+def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.0, earth_rate: bool = True) -> dict:
     """Residual differential bias of a log recorded while θ followed the table, in temperature bins.
 
     Per sample V = (z_y − z_x)/SF(T) − Ω, with SF the table's differential scale factor and Ω the
@@ -376,7 +376,13 @@ def apply_table(log, table: dict, latitude_deg: float | None, bin_c: float = 1.0
     """
     from .constants import earth_rate_dps
     from .errors import InputError
+    from .fitting import check_earth_rate
 
+    check_earth_rate(latitude_deg, earth_rate)
+    if isinstance(table, LookupTable):
+        table = {**table.columns, "metadata": {"tested_range_c": table.tested_range_c}}
+    if not 0 < bin_c < 1e4:
+        raise OptionError("bin_c", f"{bin_c:g} degC is not a usable temperature bin")
     earth = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
     T = log["temperature_c"]
     Tt = table["temperature_c"]

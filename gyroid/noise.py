@@ -204,7 +204,11 @@ def analyse_record(log, model=None, scale_factors=None) -> dict:
     from .errors import InputError, OptionError
     from .model import scale_factors as model_scale_factors
 
+    from .fitted import as_device
+
     fs = check_static(log)
+    if model is not None:
+        model = as_device(model)
     theta, temp = float(log["theta_deg"][0]), float(np.mean(log["temperature_c"]))
     if model is not None:
         mk_x, mk_y = (float(v) for v in model_scale_factors(model.products(temp), theta))

@@ -391,6 +391,7 @@ def kalman_document(res: dict, provenance: dict) -> dict:
         "state_unit": "output (beta_*: output/degC)",
         "log_likelihood": res["log_likelihood"],
         "warnings": res["warnings"],
+        "notes": res["notes"],
     }
 
 

@@ -47,7 +47,11 @@ class Weights(NamedTuple):
 
 
 class Infeasible(ValueError):
-    """A request no schedule can meet (slew limit, bounds, endpoints, empty profile)."""
+    """A request no schedule can meet (slew limit, bounds, endpoints, empty profile); ``option`` names it."""
+
+    def __init__(self, message: str, option: str = "temperature_profile"):
+        super().__init__(message)
+        self.option = option
 
 
 def terms(q, theta_deg, noise: ChannelNoise, disturbance_dps: float) -> dict:
@@ -104,17 +108,17 @@ def check_feasible(t_s, bounds, slew_dps, start=None, end=None) -> None:
         raise Infeasible("the temperature profile needs at least two time points")
     lo, hi = bounds
     if not lo < hi:
-        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg are empty")
+        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg are empty", "theta_bounds")
     if math.floor(lo / 45.0) != math.floor(hi / 45.0) or lo % 45.0 == 0 or hi % 45.0 == 0:
-        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg touch or cross an electrode (a multiple of 45 deg)")
+        raise Infeasible(f"theta bounds {lo:g}..{hi:g} deg touch or cross an electrode (a multiple of 45 deg)", "theta_bounds")
     for name, v in (("start", start), ("end", end)):
         if v is not None and not lo <= v <= hi:
-            raise Infeasible(f"theta {name} {v:g} deg lies outside the bounds {lo:g}..{hi:g} deg")
+            raise Infeasible(f"theta {name} {v:g} deg lies outside the bounds {lo:g}..{hi:g} deg", f"theta_{name}")
     if slew_dps <= 0:
-        raise Infeasible("the slew limit must be positive")
+        raise Infeasible("the slew limit must be positive", "max_slew_dps")
     if start is not None and end is not None and abs(end - start) > slew_dps * (t_s[-1] - t_s[0]) + 1e-12:
         raise Infeasible(f"going from {start:g} to {end:g} deg needs {abs(end - start) / slew_dps:.4g} s at "
-                         f"{slew_dps:g} deg/s, the profile lasts {t_s[-1] - t_s[0]:.4g} s")
+                         f"{slew_dps:g} deg/s, the profile lasts {t_s[-1] - t_s[0]:.4g} s", "max_slew_dps")
 
 
 def trapezoid(t_s: np.ndarray) -> np.ndarray:
@@ -224,10 +228,15 @@ def static_angle(qs, weights, noise, dist, bounds=(2.0, 43.0), w_time=None, tol:
     opti.set_initial(th, start)
     opti.solver("ipopt", {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": tol,
                           "ipopt.bound_relax_factor": 0.0})
-    sol = opti.solve_limited()
+    try:
+        theta = float(opti.solve_limited().value(th))
+    except RuntimeError:            # casadi raises on statuses it does not count as "limited"
+        theta = float(opti.debug.value(th))
     st = opti.stats()
-    return {"theta_deg": float(sol.value(th)), "status": st.get("return_status"),
-            "success": st.get("return_status") == SUCCESS, "iterations": int(st.get("iter_count", -1))}
+    status = st.get("return_status")
+    # one variable: a search direction below machine precision is convergence, not failure
+    ok = status in (SUCCESS, "Search_Direction_Becomes_Too_Small") and bounds[0] <= theta <= bounds[1]
+    return {"theta_deg": theta, "status": status, "success": ok, "iterations": int(st.get("iter_count", -1))}
 
 
 TEMPERATURE_SLACK_C = 1.0
@@ -272,15 +281,18 @@ def schedule(device, time_s, temperature_c, devices=None, weights=None, disturba
     and the constraints are those of `solve` (module docstring). A failed solve has ``success`` False.
     """
     from .errors import OptionError
+    from .fitted import as_device
     from .model import theta_b_deg, theta_mk_deg
 
+    device = as_device(device)
     qs = _scenarios(device, temperature_c, devices, source)
     w, noise, bounds = _settings(device, weights, disturbance_dps, max_slew_dps, theta_bounds_deg)
     t = np.asarray(time_s, np.float64)
     try:
         r = solve(t, qs, w, noise, disturbance_dps, max_slew_dps, bounds, theta_start_deg, theta_end_deg, tol, max_iter)
     except Infeasible as err:
-        raise OptionError("temperature_profile", f"{source}: infeasible request: {err}") from None
+        where = f"{source}: " if err.option == "temperature_profile" else ""
+        raise OptionError(err.option, f"{where}infeasible request: {err}") from None
     r.update(warnings=[], time_s=t, temperature_c=np.asarray(temperature_c), noise=noise, weights=w,
              settings={"weights": w._asdict(), "disturbance_dps": disturbance_dps, "max_slew_dps": max_slew_dps,
                        "theta_bounds_deg": bounds, "theta_start_deg": theta_start_deg, "theta_end_deg": theta_end_deg,
@@ -298,11 +310,13 @@ def schedule(device, time_s, temperature_c, devices=None, weights=None, disturba
 
 def static_schedule(device, time_s, temperature_c, devices=None, weights=None, disturbance_dps: float = 0.0,
                     theta_bounds_deg=(2.0, 43.0), t_step_c: float = 1.0, tol: float = 1e-10, max_iter: int = 500,
-                    source: str = "<profile>", **_ignored) -> dict:
+                    source: str = "<profile>") -> dict:
     """The best single angle per temperature (grid step `t_step_c` over the profile's range) and the best
     single angle for the whole profile (time-weighted), each against θ_B and θ_MK."""
+    from .fitted import as_device
     from .model import theta_b_deg, theta_mk_deg
 
+    device = as_device(device)
     T = np.asarray(temperature_c, np.float64)
     t = np.asarray(time_s, np.float64)
     qs = _scenarios(device, T, devices, source)

@@ -286,7 +286,9 @@ def rehearse(device, procedures=PROCEDURES, temperature_c: float | None = None, 
     """
     from .constants import earth_rate_dps
     from .errors import OptionError
+    from .fitted import as_device
 
+    device = as_device(device)
     T = device.temperature_model.t_ref_c if temperature_c is None else float(temperature_c)
     lo, hi = device.t_range_c
     if not (math.isfinite(T) and -273.15 <= T <= 500.0):

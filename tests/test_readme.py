@@ -2,12 +2,14 @@
 
 Blocks preceded by a ``<!-- readme-test: skip ... -->`` line are the machine set-up commands. Commands get
 short-duration flags appended (argparse keeps the last occurrence of an option), so that the walk
-through the README costs seconds, not minutes; the flags are listed in `FAST`. The Python block of
-the README runs afterwards in the same folder.
+through the README costs seconds, not minutes; the flags are listed in `FAST`. `gyroid` lines run
+in-process (one JAX start-up for all of them), other lines in bash. The Python block of the README
+runs afterwards, in a fresh interpreter, in the same folder.
 """
 
 import os
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -55,24 +57,41 @@ def test_readme_has_the_examples_it_promises():
 
 @pytest.fixture(scope="module")
 def walked(tmp_path_factory):
+    """Run the blocks: `gyroid ...` lines in-process through `gyroid.cli.main` (as the shell would call it,
+    argv split by shlex, comments dropped), other lines (awk) through bash, all in one scratch folder."""
+    from gyroid.cli import main
+
     d = tmp_path_factory.mktemp("readme")
-    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-               GYROID_JAX_CACHE=str(tmp_path_factory.mktemp("jaxcache")), MPLBACKEND="Agg")
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}", MPLBACKEND="Agg")
     results = []
-    for b in blocks("bash"):
-        script = "set -euo pipefail\n" + "\n".join(fast(line) for line in b.splitlines())
-        r = subprocess.run(["bash", "-c", script], cwd=d, env=env, capture_output=True, text=True, timeout=600)
-        results.append((b, r))
-        if r.returncode != 0:
-            break
+    cwd = os.getcwd()
+    os.chdir(d)
+    try:
+        for b in blocks("bash"):
+            for line in b.replace("\\\n", " ").splitlines():
+                if not line.strip():
+                    continue
+                if line.startswith("gyroid "):
+                    argv = shlex.split(fast(line), comments=True)[1:]
+                    try:
+                        code = main(argv)
+                    except SystemExit as e:          # --help
+                        code = e.code
+                    results.append((line, code, ""))
+                else:
+                    r = subprocess.run(["bash", "-c", line], env=env, capture_output=True, text=True, timeout=60)
+                    results.append((line, r.returncode, r.stderr))
+                if results[-1][1] != 0:
+                    return d, env, results
+    finally:
+        os.chdir(cwd)
     return d, env, results
 
 
 def test_every_shell_block_runs_in_order(walked):
     d, _, results = walked
-    for block, r in results:
-        assert r.returncode == 0, f"README block failed:\n{block}\nstderr:\n{r.stderr[-3000:]}"
-        assert "Traceback" not in r.stderr
+    for line, code, err in results:
+        assert code == 0, f"README line failed (exit {code}):\n{line}\n{err}"
     for made in ("fit/fit.json", "fitk/fit.json", "post/posterior.json", "lut/lut.json", "lut/lut.h",
                  "applied/apply.json", "fitT/fit.json", "fitA/fit.json", "noise/noise.json", "kf/kalman.json",
                  "zs/zero_search.json", "sched/schedule.json", "static/static.json", "rob/static.json",
@@ -83,7 +102,7 @@ def test_every_shell_block_runs_in_order(walked):
 
 def test_python_block_runs(walked):
     d, env, results = walked
-    assert all(r.returncode == 0 for _, r in results)
+    assert all(code == 0 for _, code, _ in results)
     code = blocks("python")[0].replace("n_steps=1500", "n_steps=200")
     r = subprocess.run([sys.executable, "-c", code], cwd=d, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -285,7 +285,7 @@ def cmd_apply_lut(a) -> int:
     table = read_lut(a.lut)
     log = run.read(read_log(a.log))
     run.say(f"read {len(log)} rows; table of {len(table['temperature_c'])} temperatures")
-    res = apply_table(log, table, a.latitude_deg, a.bin_c)
+    res = apply_table(log, table, a.latitude_deg, a.bin_c, earth_rate=not a.no_earth_rate)
     doc = apply_document(res, run.provenance())
     from ..plots import apply_figure
 
@@ -480,6 +480,8 @@ def cmd_kalman(a) -> int:
         files["kalman.png"] = kalman_figure(res, res["truth_dps"])
     run.write(files)
     print(kalman_text(doc))
+    for n in doc["notes"]:
+        run.say(f"note: {n}")
     return _checked(a, doc["warnings"])
 
 
@@ -531,9 +533,8 @@ def cmd_schedule(a) -> int:
         run.read_document(a.robust, "chain.npz")
         devices = read_posterior_devices(a.robust, a.scenarios)
         run.say(f"robust: {len(devices)} posterior scenarios from {a.robust}")
-    settings = {"weights": a.weights or {}, "disturbance_dps": a.disturbance_dps, "max_slew_dps": a.max_slew_dps,
-                "theta_bounds_deg": tuple(a.theta_bounds), "theta_start_deg": a.theta_start,
-                "theta_end_deg": a.theta_end, "tol": a.tol, "max_iter": a.max_iter}
+    settings = {"weights": a.weights or {}, "disturbance_dps": a.disturbance_dps,
+                "theta_bounds_deg": tuple(a.theta_bounds), "tol": a.tol, "max_iter": a.max_iter}
     if a.static:
         r = S.static_schedule(dev, prof["time_s"], prof["temperature_c"], devices=devices, t_step_c=a.t_step,
                               source=a.temperature_profile, **settings)
@@ -542,6 +543,7 @@ def cmd_schedule(a) -> int:
         text = static_schedule_text
     else:
         r = S.schedule(dev, prof["time_s"], prof["temperature_c"], devices=devices, source=a.temperature_profile,
+                       max_slew_dps=a.max_slew_dps, theta_start_deg=a.theta_start, theta_end_deg=a.theta_end,
                        **settings)
         doc = schedule_document(r, run.provenance())
         files = {"schedule.json": doc}

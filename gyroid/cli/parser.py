@@ -23,7 +23,15 @@ conventions:
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
+    """Descriptions as written; a default shown only where it says something (not None, False or empty)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if "default" in text or action.required or d is None or d is False or d == () or d == [] \
+                or d is argparse.SUPPRESS:
+            return text
+        return text + " (default: %(default)s)"
 
 
 def _fix_pair(text: str) -> tuple[str, float]:
@@ -173,6 +181,16 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
 
+def _synth_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every synth subcommand: the device, the output file, the seed, --quiet."""
+    p.add_argument("--preset", default="paper", help="device preset name (data_synth/presets/NAME.toml)")
+    p.add_argument("--device", metavar="FILE.toml", help="device TOML file (overrides --preset)")
+    p.add_argument("--out", required=True, metavar="LOG.csv",
+                   help="output CSV (written atomically; an existing file needs --overwrite)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same file")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+
+
 def _prior_arg(text: str):
     from ..priors import parse_assignment
 
@@ -233,8 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "parameter (SI units): normal(mu,sigma), lognormal(mu,sigma) (of log x), uniform(lo,hi), "
                     "halfnormal(sigma), flat (default), fixed(value). Without a prior or fixed value that pins "
                     "the gauge (docs/physics.md §5) only products and derived quantities are reported.",
-        epilog="example:\n  gyroid mcmc paper.csv --out post/ --latitude-deg 50.45 --prior k=normal(0.6,0.03)\n\n"
-               "outputs in DIR: posterior.json, chain.npz (resumable with --resume), corner_parameters.png "
+        epilog="outputs in DIR: posterior.json, chain.npz (resumable with --resume), corner_parameters.png "
                "(or corner_products.png), corner_derived.png, trace.png\n",
     )
     _data_options(mc)
@@ -254,8 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "or ramps) and tabulate θ_B(T) and θ_MK(T) with 1σ, the predicted residual differential "
                     "bias and the scale factor at the tabulated angle, and an extrapolation flag. The paper's "
                     "two-angle procedure (eq. 20) is computed on the same data for comparison.",
-        epilog="example:\n  gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85\n\n"
-               "outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
+        epilog="outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
     )
     _data_options(lut, temperature_default="poly:auto")
     lut.add_argument("--t-min", type=float, default=-40.0, help="first table temperature [°C]")
@@ -293,10 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "settling after each plateau change, correlated channel noise (σ_x, σ_y, ρ of seed "
                     "Fig. 5) and the Earth rate at the preset's latitude. The same seed gives the same file.",
     )
-    tt.add_argument("--preset", default="paper", help="device preset name (data_synth/presets/NAME.toml)")
-    tt.add_argument("--device", metavar="FILE.toml", help="device TOML file (overrides --preset)")
-    tt.add_argument("--out", required=True, metavar="LOG.csv", help="output CSV (written atomically)")
-    tt.add_argument("--seed", type=int, default=0, help="random seed")
+    _synth_options(tt)
     tt.add_argument("--sample-rate-hz", type=_positive, help="sampling rate [Hz] (preset: 500)")
     tt.add_argument("--dwell-s", type=_positive, help="plateau length [s] (preset: 6)")
     tt.add_argument("--theta-step-deg", type=_positive, help="wave-angle step [°] (preset: 4.5, from 0 to 180)")
@@ -309,7 +322,6 @@ def build_parser() -> argparse.ArgumentParser:
                          "resonator simulator (averaged model), settling from the loops")
     tt.add_argument("--plan", metavar="plan.csv", help="plateaus from a CSV (theta_deg, table_rate_dps, dwell_s"
                     "[, temperature_c]), e.g. written by gyroid design; replaces the preset's plan")
-    tt.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     tt.set_defaults(func="synth_turntable")
     th = ssub.add_parser(
         "thermal", help="a thermal-chamber log", formatter_class=_Formatter,
@@ -318,18 +330,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "±60 °/s and at rest, 30 s each), two-angle (a ramp at rest, θ alternating 0/45° every 60 s), "
                     "lut (a ramp at rest, θ following --lut).",
     )
-    th.add_argument("--preset", default="paper")
-    th.add_argument("--device", metavar="FILE.toml")
-    th.add_argument("--out", required=True, metavar="LOG.csv")
+    _synth_options(th)
     th.add_argument("--plan", choices=("plateaus", "two-angle", "lut"), default="plateaus")
     th.add_argument("--lut", metavar="lut.json", help="table for --plan lut")
-    th.add_argument("--seed", type=int, default=0)
     th.add_argument("--sample-rate-hz", type=_positive, default=10.0)
     th.add_argument("--t-start", type=float, default=-40.0, help="ramp start [°C]")
     th.add_argument("--t-stop", type=float, default=85.0, help="ramp end [°C]")
     th.add_argument("--ramp-c-per-min", type=_positive, default=1.0, help="ramp rate [°C/min]")
     th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
-    th.add_argument("--quiet", action="store_true")
     th.set_defaults(func="synth_thermal")
     st = ssub.add_parser(
         "static", help="a static noise record (seed Figs. 5-6)", formatter_class=_Formatter,
@@ -338,10 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(a common-mode disturbance: the device file's [vibration] table). Columns vibration_g and "
                     "vibration_hz are added when --vibration is given.",
     )
-    st.add_argument("--preset", default="paper")
-    st.add_argument("--device", metavar="FILE.toml")
-    st.add_argument("--out", required=True, metavar="LOG.csv")
-    st.add_argument("--seed", type=int, default=0)
+    _synth_options(st)
     st.add_argument("--duration-s", type=_positive, default=600.0, help="record length [s]")
     st.add_argument("--sample-rate-hz", type=_positive, default=600.0, help="sampling rate [Hz] (seed Fig. 5: 600)")
     st.add_argument("--theta-deg", type=float, default=None, help="wave angle [°] (default: the device's θ_MK)")
@@ -350,7 +355,6 @@ def build_parser() -> argparse.ArgumentParser:
                          "record after a quiet first share")
     st.add_argument("--drift", type=_floats, metavar="QX,QY", help="random-walk bias density [output/√s]")
     st.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
-    st.add_argument("--quiet", action="store_true")
     st.set_defaults(func="synth_static")
 
     rd = ssub.add_parser(
@@ -360,16 +364,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "Q(t) = expm(-C t/2) Q0. Columns: record, time_s, theta_deg, temperature_c, x_out, y_out, where "
                     "x_out = P_x (in-phase amplitude of x) and P_x is the x pickoff gain (= D_y of eq. 12).",
     )
-    rd.add_argument("--preset", default="paper")
-    rd.add_argument("--device", metavar="FILE.toml")
-    rd.add_argument("--out", required=True, metavar="LOG.csv")
+    _synth_options(rd)
     rd.add_argument("--thetas", type=_floats, default="0,15,30,45,60,75", metavar="DEG,...",
                     help="wave angles of the free decays [°]")
     rd.add_argument("--duration-s", type=_positive, default=5.0, help="length of each record [s]")
     rd.add_argument("--sample-rate-hz", type=_positive, default=100.0)
     rd.add_argument("--noise-scale", type=_nonneg, default=1.0, help="multiplies the preset's channel noise")
-    rd.add_argument("--seed", type=int, default=0)
-    rd.add_argument("--quiet", action="store_true")
     rd.set_defaults(func="synth_ringdown")
     wa = ssub.add_parser(
         "whole-angle", help="a whole-angle (rate-integrating) record", formatter_class=_Formatter,
@@ -377,17 +377,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "temperature_c, x_out, y_out (in-phase pickoff amplitudes); the mechanical angle is "
                     "1/2 atan2(y_out/P_y, x_out/P_x) and precesses at -(k/2) Omega.",
     )
-    wa.add_argument("--preset", default="paper")
-    wa.add_argument("--device", metavar="FILE.toml")
-    wa.add_argument("--out", required=True, metavar="LOG.csv")
+    _synth_options(wa)
     wa.add_argument("--rate-dps", type=float, default=100.0)
     wa.add_argument("--duration-s", type=_positive, default=20.0)
     wa.add_argument("--sample-rate-hz", type=_positive, default=100.0)
     wa.add_argument("--theta-deg", type=float, default=0.0, help="initial (electrical) wave angle")
     wa.add_argument("--isotropic", action="store_true", help="make the damping isotropic (no angle-dependent drift)")
     wa.add_argument("--latitude-deg", type=_latitude)
-    wa.add_argument("--seed", type=int, default=0)
-    wa.add_argument("--quiet", action="store_true")
     wa.set_defaults(func="synth_whole_angle")
 
     nz = sub.add_parser(
@@ -527,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "theta_MK(T) over the table for lut. Solved with casadi/IPOPT. The design is compared with the "
                     "paper's uniform 4.5 deg plan and the two-angle 0/45 deg plan at equal time.",
         epilog="The plan CSV (theta_deg, table_rate_dps, dwell_s[, temperature_c]) runs with\n"
-               "  gyroid synth turntable --plan DIR/plan.csv   (or synth thermal --plan-file for lut)\n"
+               "  gyroid synth turntable --plan DIR/plan.csv   (plans with temperature_c give a chamber log)\n"
                "so that the prediction can be checked by simulation (studies/design_check.py does).\n\n"
                "outputs in DIR: plan.csv, design.json, design.png\n",
     )
@@ -585,8 +581,8 @@ EXAMPLES = {
                "gyroid kalman static.csv --model fit/ --q-common 2e-5 --out kf/"],
     "zero-search": ["gyroid zero-search --model fit/ --out zs/ --replicates 20",
                     "gyroid zero-search --model fit/ --out zs2/ --procedure secant --mismatch D_x_d_xy=1.02"],
-    "schedule": ["gyroid schedule --model fitT/ --temperature-profile profile.csv --out sched/ --max-slew-dps 0.01",
-                 "gyroid schedule --model fitT/ --temperature-profile profile.csv --out best/ --static"],
+    "schedule": ["gyroid schedule --model fitT/ --temperature-profile T.csv --out sched/ --max-slew-dps 0.01",
+                 "gyroid schedule --model fitT/ --temperature-profile T.csv --out best/ --static"],
     "design": ["gyroid design --budget-s 3600 --out plan/",
                "gyroid synth turntable --plan plan/plan.csv --out planned.csv"],
 }
@@ -605,7 +601,7 @@ def _finish(name: str, p: argparse.ArgumentParser) -> None:
     """Common options and the examples of one subcommand's parser."""
     if any("--out" in a.option_strings for a in p._actions):
         p.add_argument("--overwrite", action="store_true",
-                       help="replace an existing --out (the old result set is swapped out in one rename)")
+                       help="replace an existing --out (a result folder is swapped in whole, in one rename)")
     if name in STRICT:
         p.add_argument("--strict", action="store_true",
                        help="exit 3 when a check of the result fails (" + STRICT[name] + "); results are still "
