@@ -50,8 +50,34 @@ def drift_covariance(start_s, length_s, group, sigma, tau_s) -> np.ndarray:
     return sigma**2 * np.where(np.equal.outer(group, group), cov, 0.0)
 
 
+FLICKER_TERMS_PER_DECADE = 2
+
+
+def flicker_taus(pl: Plateaus) -> np.ndarray:
+    """Correlation times [s] of the Gauss–Markov terms whose sum stands for flicker noise: log-spaced,
+    `FLICKER_TERMS_PER_DECADE` per decade, from a tenth of the shortest plateau to ten times the run."""
+    span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
+    lo, hi = math.log10(0.1 * pl.kept_s.min()), math.log10(10.0 * span)
+    return 10.0 ** np.linspace(lo, hi, max(int(round((hi - lo) * FLICKER_TERMS_PER_DECADE)) + 1, 2))
+
+
+def flicker_weight(floor: float) -> float:
+    """Variance s² of each term of the flicker mixture for an Allan-deviation floor `floor` [output].
+
+    A Gauss–Markov term (variance s², time τ) has the one-sided PSD 4s²τ/(1 + (2πfτ)²); m terms per decade
+    of τ sum to h/f with h = s² m / ln 10 between the extreme 1/(2πτ); flicker h/f has the ADEV floor
+    σ_A² = 2 ln 2 · h. Hence s² = σ_A² ln 10 / (2 ln 2 · m).
+    """
+    return floor**2 * math.log(10.0) / (2.0 * math.log(2.0) * FLICKER_TERMS_PER_DECADE)
+
+
 def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.ndarray:
-    """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+    """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …].
+
+    `drift` holds per channel a Gauss–Markov term (``sigma_x``, ``tau_x_s``, …) and optionally a flicker
+    floor (``flicker_x``, ``flicker_y`` [output]: the Allan-deviation floor of 1/f bias noise, modelled by
+    the log-spaced Gauss–Markov mixture of `flicker_taus` and `flicker_weight`).
+    """
     n = len(pl)
     C = np.zeros((2 * n, 2 * n))
     idx = np.arange(n)
@@ -63,6 +89,11 @@ def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.nd
             s, tau = drift[f"sigma_{ch}"], drift[f"tau_{ch}_s"]
             if s > 0:
                 C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, s, tau)
+            fl = drift.get(f"flicker_{ch}", 0.0)
+            if fl > 0:
+                w = math.sqrt(flicker_weight(fl))
+                for tau_j in flicker_taus(pl):
+                    C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, w, tau_j)
     return C
 
 
@@ -86,10 +117,12 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray) -> float:
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None) -> dict:
-    """REML estimate of the drift (σ_x, τ_x, σ_y, τ_y) from plateau residuals e (N, 2) and Jacobian J (2N, p).
+    """REML estimate of the drift per channel: a Gauss–Markov term (σ, τ) and a flicker floor, from the plateau
+    residuals e (N, 2) and the Jacobian J (2N, p).
 
-    Search box: τ from a tenth of the shortest plateau to ten times the run; σ from 10⁻³ to 10³ times
-    the white-noise standard error of a plateau mean. A σ at its lower bound means no drift seen.
+    Search box: τ from a tenth of the shortest plateau to ten times the run; σ and the flicker floor from
+    10⁻³ to 10³ times the white-noise standard error of a plateau mean. A value at its lower bound means
+    that term is not seen.
     """
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
@@ -97,26 +130,30 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     se = np.sqrt(np.diag(S) / pl.n.mean())
     span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
     lo_tau, hi_tau = math.log(0.1 * pl.kept_s.min()), math.log(10.0 * span)
-    bounds = [(math.log(1e-3 * se[0]), math.log(1e3 * se[0])), (lo_tau, hi_tau),
-              (math.log(1e-3 * se[1]), math.log(1e3 * se[1])), (lo_tau, hi_tau)]
+    amp = lambda c: (math.log(1e-3 * se[c]), math.log(1e3 * se[c]))  # noqa: E731
+    bounds = [amp(0), (lo_tau, hi_tau), amp(0), amp(1), (lo_tau, hi_tau), amp(1)]
     ev = e.ravel()
+    keys = ("sigma_x", "tau_x_s", "flicker_x", "sigma_y", "tau_y_s", "flicker_y")
+
+    def as_dict(h):
+        return dict(zip(keys, np.exp(h).tolist()))
 
     def f(h):
-        d = {"sigma_x": math.exp(h[0]), "tau_x_s": math.exp(h[1]), "sigma_y": math.exp(h[2]), "tau_y_s": math.exp(h[3])}
-        return neg_reml(plateau_covariance(pl, S, d), ev, J)
+        return neg_reml(plateau_covariance(pl, S, as_dict(h)), ev, J)
 
+    lower = np.array([b[0] for b in bounds])
+    upper = np.array([b[1] for b in bounds])
     if start:
-        h0 = [math.log(max(start["sigma_x"], math.exp(bounds[0][0]))), math.log(start["tau_x_s"]),
-              math.log(max(start["sigma_y"], math.exp(bounds[2][0]))), math.log(start["tau_y_s"])]
-        candidates = [np.clip(h0, [b[0] for b in bounds], [b[1] for b in bounds])]
+        h0 = np.log([max(start.get(k, 0.0), 1e-300) for k in keys])
+        candidates = [np.clip(h0, lower, upper)]
     else:
-        candidates = [np.array([math.log(se[0]), t, math.log(se[1]), t])
+        candidates = [np.array([math.log(se[0]), t, math.log(1e-2 * se[0]), math.log(se[1]), t, math.log(1e-2 * se[1])])
                       for t in (math.log(pl.kept_s.mean()), math.log(0.3 * span))]
+        candidates.append(np.array([lower[0], lo_tau, math.log(se[0]), lower[3], lo_tau, math.log(se[1])]))
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
     with np.errstate(all="ignore"), threadpool_limits(1, user_api="blas"):
         best = min((minimize(f, c, method="L-BFGS-B", bounds=bounds) for c in candidates), key=lambda r: r.fun)
     h = best.x
-    white = f(np.array([bounds[0][0], h[1], bounds[2][0], h[3]]))
-    return {"sigma_x": math.exp(h[0]), "tau_x_s": math.exp(h[1]), "sigma_y": math.exp(h[2]),
-            "tau_y_s": math.exp(h[3]), "neg_reml": float(best.fun), "neg_reml_no_drift": float(white),
+    white = f(np.where([k.startswith(("sigma", "flicker")) for k in keys], lower, h))
+    return {**as_dict(h), "neg_reml": float(best.fun), "neg_reml_no_drift": float(white),
             "optimizer": "scipy L-BFGS-B", "optimizer_success": bool(best.success)}

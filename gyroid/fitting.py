@@ -66,6 +66,7 @@ class Solution(NamedTuple):
     fixed_flat: np.ndarray
     free_index: tuple[int, ...]
     cov_y: np.ndarray
+    jacobian: np.ndarray | None = None   # ∂(plateau means, ordered x_0, y_0, x_1, …)/∂y at the optimum [output]
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,7 @@ class FitResult:
     plateaus: Plateaus | None = None
     inputs: tuple[tuple[str, str], ...] = ()
     selection_scores: dict = field(default_factory=dict)
+    adequacy: tuple = ()
 
     @property
     def param_stderr(self) -> Params:
@@ -207,6 +209,8 @@ def _linear_chi2(pl: Plateaus, theta_deg, rate_dps, mean, with_se: bool = False)
     ax = np.stack([-2 * s2 * rate_dps, c2, s2], axis=1)
     ay = np.stack([2 * c2 * rate_dps, s2, c2], axis=1)
     chi2, coef, se = 0.0, [], []
+    if with_se and min(np.linalg.matrix_rank(ax), np.linalg.matrix_rank(ay)) < 3:
+        return None, math.inf, (math.inf, math.inf)        # the plan cannot identify even the linear model
     for c, A in ((0, ax), (1, ay)):
         w = np.sqrt(pl.n / S[c, c])
         b = np.linalg.lstsq(A * w[:, None], mean[:, c] * w, rcond=None)[0]
@@ -233,6 +237,8 @@ def check_conventions(pl: Plateaus, rate_dps: np.ndarray, source: str = "<log>")
     """
     dof = max(2 * len(pl) - 6, 1)
     q, chi2, (se_x, se_y) = _linear_chi2(pl, pl.theta_deg, rate_dps, pl.mean, with_se=True)
+    if q is None:
+        return                                            # `_check_identifiable` names the problem
     if chi2 / dof > 25.0:
         alternatives = {"z_x and z_y look swapped (the fit with the two columns exchanged is far better)":
                         (pl.theta_deg, pl.mean[:, ::-1]),
@@ -369,7 +375,8 @@ def fit_turntable(
         new = estimate_drift(pl, S, e, L @ jac_d, drift)
         C = plateau_covariance(pl, S, new)
         done = drift is not None and all(
-            abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in ("sigma_x", "tau_x_s", "sigma_y", "tau_y_s"))
+            abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2
+            for k in ("sigma_x", "tau_x_s", "flicker_x", "sigma_y", "tau_y_s", "flicker_y"))
         drift = new
         if done:
             break
@@ -427,7 +434,7 @@ def fit_turntable(
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
-        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y), plateaus=pl,
+        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs),
     )
 
@@ -449,7 +456,7 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None):
     `fn` must be a module-level function (it is a static jit argument); `extra` holds one row per
     temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)).
     """
-    y, scale, fixed_flat, free_index, cov_y = res.solution
+    y, scale, fixed_flat, free_index, cov_y = res.solution[:5]
     T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
     rows = res.temperature_model.basis(T)
     extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
@@ -487,7 +494,7 @@ def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> Non
 
 
 def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix: dict | None = None,
-        temperature_model: str = "const", settle_s: float = 1.0, max_steps: int = 200,
+        temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
         white_noise_errors: bool = False, inputs=()) -> FitResult:
     """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
 
@@ -498,7 +505,8 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         gauge (D, k, d) → (cD, k/c, d/c), so that the six parameters are reported; without one only the
         products and the derived angles are (docs/physics.md §5).
     temperature_model : ``const``, ``poly:D``, ``poly:auto`` (BIC), ``poly:cv``, ``spline:K[:λ]``.
-    settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log).
+    settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log), or ``"auto"``: the
+        control-loop transient measured from the log decides (`gyroid.reduction.plateaus`).
     inputs : (file, sha256) of the logs behind `data` when it is `Plateaus` (for provenance and messages).
     Returns an immutable `FitResult`; ``.summary()`` prints it, ``.plot()`` draws seed Figs. 3–4.
     """
@@ -523,7 +531,10 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     res, scores = fit_temperature(pl, selection, degree, fixed=dict(fix or {}), latitude_deg=latitude_deg,
                                   max_steps=max_steps, excess_noise=not white_noise_errors, source=source,
                                   smoothing=lam[0] if lam else None, inputs=inputs)
-    return dataclasses.replace(res, selection_scores=scores)
+    from .adequacy import check_fit
+
+    res = dataclasses.replace(res, selection_scores=scores)
+    return dataclasses.replace(res, adequacy=check_fit(res))
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,

@@ -171,7 +171,7 @@ def make_coefficient_log_posterior(pl: Plateaus, fit: FitResult):
     """
     from .fitting import _coef
 
-    y_ls, scale, fixed_flat, free_index, cov_y = fit.solution
+    y_ls, scale, fixed_flat, free_index, cov_y = fit.solution[:5]
     tm = fit.temperature_model
     m = tm.n_basis
     n_free = len(free_index) // m

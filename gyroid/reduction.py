@@ -8,11 +8,12 @@ means, the within-plateau covariance and the counts (numerics.md): the fit works
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OptionError
 from .log import Log
 
 
@@ -39,6 +40,11 @@ class Plateaus:
     n_rows: int
     n_dropped_plateaus: int
     settle_s: float = 0.0
+    transient: object = None           # `gyroid.settling.Transient` measured from the log
+    settle_auto: bool = False          # settle_s chosen from the measured transient
+    transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
+    transient_corrected: bool = False  # that leftover (modelled) was subtracted from the means (auto)
+    settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
 
     def __len__(self) -> int:
         return len(self.n)
@@ -52,29 +58,58 @@ class Plateaus:
         return self.scatter.sum(axis=0) / float((self.n - 1).sum())
 
 
-def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
-    """Split `log` into plateaus, drop each one's first `settle_s` seconds, and reduce to statistics."""
-    if settle_s < 0:
-        raise ValueError("settle_s must be >= 0")
+def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> Plateaus:
+    """Split `log` into plateaus, drop each one's settling, and reduce to statistics.
+
+    settle_s : seconds dropped at the start of every plateau, or ``"auto"``: the control-loop transient
+        is measured from the log (`gyroid.settling`) and just enough is dropped to leave less than 0.1σ
+        of it in every plateau mean; a transient longer than half the shortest plateau is subtracted
+        from the means instead. Either way the measured transient and what it leaves are recorded.
+    """
+    from . import settling
+
+    auto = isinstance(settle_s, str)
+    if auto and settle_s != "auto":
+        raise OptionError("settle_s", f"expected seconds or 'auto', got {settle_s!r}")
+    if not auto and not (settle_s >= 0 and math.isfinite(settle_s)):
+        raise OptionError("settle_s", f"must be >= 0 seconds or 'auto', got {settle_s}")
     t, th, rate = log["time_s"], log["theta_deg"], log["table_rate_dps"]
     z = np.stack([log["z_x"], log["z_y"]], axis=1)
     change = np.ones(len(t), dtype=bool)
     change[1:] = (th[1:] != th[:-1]) | (rate[1:] != rate[:-1]) | (log.file_index[1:] != log.file_index[:-1])
     starts = np.flatnonzero(change)
     ends = np.append(starts[1:], len(t))
+    n_all = ends - starts
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    tr, steps, sigma = _transient(z, t, starts, ends, log.file_index, dt)
+    K = tr.profile.shape[0] if tr is not None else 0
+    needed = settling.settle_samples(tr, steps, n_all, sigma, K) if tr is not None else 0
+    needed_s = None if tr is not None and tr.detected and needed >= K and \
+        np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
+    if auto:
+        settle_s = needed * dt
+    leftover, corrected = 0.0, False
+    if tr is not None and tr.detected:
+        user_drop = int(round(settle_s / dt))
+        left = tr.leftover(steps, n_all, user_drop, sigma)
+        leftover = float(left.max())
+        corrected = auto
+        shift = tr.mean_shift(steps, n_all, user_drop) if corrected else None
     rows = []
     dropped = 0
-    for a, b in zip(starts, ends):
-        keep = a + int(np.searchsorted(t[a:b], t[a] + settle_s, side="left"))
+    for i, (a, b) in enumerate(zip(starts, ends)):
+        keep = a + int(np.searchsorted(t[a:b], t[a] + settle_s - 1e-9 * dt, side="left"))
         if b - keep < min_samples:
             dropped += 1
             continue
         zz = z[keep:b]
         m = zz.mean(axis=0)
         d = zz - m
-        dt = (t[b - 1] - t[keep]) / (b - keep - 1)
+        if corrected:
+            m = m - shift[i]
+        dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[keep], (b - keep) * dt, log.file_index[a], log.line[a]))
+                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a]))
     if not rows:
         raise InputError(log.files[0], None,
                          f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
@@ -84,8 +119,41 @@ def plateaus(log: Log, settle_s: float = 1.0, min_samples: int = 2) -> Plateaus:
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
-        settle_s=float(settle_s),
+        settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
+        transient_corrected=corrected, settle_needed_s=needed_s,
     )
+
+
+MAX_PROFILE_SAMPLES = 10_000
+"""The transient profile uses at most this many leading samples per plateau (memory O(plateaus))."""
+
+
+def _transient(z, t, starts, ends, file_index, dt):
+    """The measured transient (`gyroid.settling.estimate`), the steps Δ_i and the white σ per channel."""
+    from . import settling
+
+    n_all = ends - starts
+    half = n_all // 2
+    level = np.array([z[a + h:b].mean(axis=0) for a, b, h in zip(starts, ends, half)])
+    dev2 = sum(((z[a + h:b] - lv) ** 2).sum(axis=0) for a, b, h, lv in zip(starts, ends, half, level))
+    nd = float(np.sum(np.maximum(n_all - half - 1, 0)))
+    sigma = np.sqrt(dev2 / max(nd, 1.0))
+    steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
+    use = np.any(steps != 0, axis=1)
+    if not use.any() or np.any(sigma <= 0):
+        return None, steps, sigma
+    K = int(min(half[use].min(), MAX_PROFILE_SAMPLES))
+    if K < 3:
+        return None, steps, sigma
+    head = z[starts[use][:, None] + np.arange(K)[None, :]]          # (N_use, K, 2)
+    measured = level
+    for _ in range(4):      # a long transient still moves the second-half levels: correct them, re-estimate
+        tr = settling.estimate(head, level[use], steps[use], sigma, dt)
+        if not tr.detected:
+            break
+        level = measured - tr.mean_shift(steps, n_all, half)
+        steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
+    return tr, steps, sigma
 
 
 def subset(pl: Plateaus, mask: np.ndarray) -> Plateaus:

@@ -140,11 +140,29 @@ def fit_document(res, provenance: dict | None = None) -> dict:
             "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,
             "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,
         },
+        "settling": settling_section(pl),
         "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
         "temperature_model": temperature_model_section(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
+        "adequacy": {"checks": [c.as_dict() for c in res.adequacy],
+                     "failed": [c.name for c in res.adequacy if c.result == "fail"],
+                     "note": "score tests at p < 0.001 (gyroid.adequacy; docs/adequacy.md has the false-alarm rates)"},
         "conventions": CONVENTIONS,
     }
+
+
+def settling_section(pl) -> dict:
+    """fit.json ``settling``: the transient measured from the log and what was done about it."""
+    tr = pl.transient
+    return {"settle_s": pl.settle_s, "auto": pl.settle_auto,
+            "transient_detected": bool(tr is not None and tr.detected),
+            "tau_s": None if tr is None else {"x": tr.tau_s[0], "y": tr.tau_s[1]},
+            "amplitude": None if tr is None else {"x": tr.amplitude[0], "y": tr.amplitude[1]},
+            "needed_s": pl.settle_needed_s,
+            "leftover_sigma": pl.transient_leftover_sigma, "corrected": pl.transient_corrected,
+            "method": "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
+                      "every plateau mean is below 0.1 of its white stderr; subtract it when half a plateau is not "
+                      "enough"}
 
 
 def fit_text(doc: dict) -> str:

@@ -100,10 +100,16 @@ def test_every_shell_block_runs_in_order(walked):
     assert not list(d.glob(".*gyroid-stage*")), "staging folders left behind"
 
 
-def test_python_block_runs(walked):
+def test_python_block_runs(walked, capsys):
+    """The README's Python block, run in the scratch folder (in-process: one JAX start-up for the suite)."""
     d, env, results = walked
     assert all(code == 0 for _, code, _ in results)
     code = blocks("python")[0].replace("n_steps=1500", "n_steps=200")
-    r = subprocess.run([sys.executable, "-c", code], cwd=d, env=env, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "theta_mk_deg" in r.stdout and "theta_B(T)" in r.stdout
+    cwd = os.getcwd()
+    os.chdir(d)
+    try:
+        exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})
+    finally:
+        os.chdir(cwd)
+    out = capsys.readouterr().out
+    assert "theta_mk_deg" in out and "theta_B(T)" in out

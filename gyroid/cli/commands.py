@@ -71,7 +71,11 @@ def _load(run: Run, a):
     log = run.read(read_log(a.logs))
     run.say(f"read {len(log)} rows from {len(log.files)} file(s)")
     pl = plateaus(log, settle_s=a.settle_s)
-    run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {a.settle_s:g} s of settling each"
+    tr = pl.transient
+    how = "auto" if pl.settle_auto else "given"
+    run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {pl.settle_s:g} s of settling each ({how}"
+            + (f"; transient tau {max(tr.tau_s):.3g} s measured" if tr is not None and tr.detected else
+               "; no transient detected") + (", its remainder subtracted" if pl.transient_corrected else "") + ")"
             + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
     return log, pl
 
@@ -138,7 +142,17 @@ def cmd_fit(a) -> int:
     run.write(files)
     print(fit_text(doc))
     ok = res.converged and (joint is None or joint["converged"])
-    return 0 if ok else _solver_failed(run, "the least-squares solver did not converge")
+    if not ok:
+        return _solver_failed(run, "the least-squares solver did not converge")
+    return _adequacy(a, res)
+
+
+def _adequacy(a, res) -> int:
+    """One console line per adequacy check; failures as WARNING lines with the advice; exit 3 under --strict."""
+    for c in res.adequacy:
+        print(c.line())
+    return _checked(a, [f"adequacy check {c.name} failed ({c.detail}): {c.advice}" for c in res.adequacy
+                        if c.result == "fail"])
 
 
 def _joint(run: Run, a, res) -> dict:
@@ -255,7 +269,7 @@ def cmd_lut(a) -> int:
         for msg in tab.notes:
             run.say(msg)
     model = {"temperature_model": tab.model_description, "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
-             "settle_s": a.settle_s, "selection_scores": res.selection_scores if res else {}}
+             "settle_s": pl.settle_s, "selection_scores": res.selection_scores if res else {}}
     meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
                         run.provenance(), **tab.extra_metadata)
     files = {}
@@ -270,7 +284,11 @@ def cmd_lut(a) -> int:
         files["fit.json"] = fit_document(res, meta["provenance"])
     run.write(files)
     print(tab.summary())
-    return 0 if res is None or res.converged else _solver_failed(run, "the least-squares solver did not converge")
+    if res is None:
+        return 0
+    if not res.converged:
+        return _solver_failed(run, "the least-squares solver did not converge")
+    return _adequacy(a, res)
 
 
 def cmd_apply_lut(a) -> int:

@@ -72,6 +72,10 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _settle(text: str):
+    return "auto" if text.strip().lower() == "auto" else _nonneg(text)
+
+
 def _positive(text: str) -> float:
     v = _nonneg(text)
     if v == 0:
@@ -172,8 +176,9 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
     p.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
                    help="fix a parameter in SI units (e.g. k=0.6); one non-zero value pins the gauge "
                         "so that all six parameters are reported. Repeatable")
-    p.add_argument("--settle-s", type=_nonneg, default=1.0, metavar="S",
-                   help="seconds dropped at the start of each plateau (control-loop settling)")
+    p.add_argument("--settle-s", type=_settle, default="auto", metavar="S|auto",
+                   help="seconds dropped at the start of each plateau, or auto: measure the control-loop transient "
+                        "in the log and drop just enough to leave < 0.1 sigma of it in every plateau mean")
     p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
                    help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
                         "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
@@ -590,6 +595,8 @@ EXAMPLES = {
 
 
 STRICT = {
+    "fit": "any adequacy check (settling, angle harmonics, rate sign, scale-factor linearity, time order)",
+    "lut": "any adequacy check of the temperature-model fit",
     "mcmc": "a chain shorter than 50 autocorrelation times",
     "apply-lut": "bins outside the table's tested temperatures",
     "kalman": "innovations inconsistent with the drift model, or a removable fraction the rate error contradicts",

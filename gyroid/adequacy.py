@@ -1,0 +1,205 @@
+"""Model adequacy of a turntable fit: is the model (seed eq. 12 with the fitted noise model) what the data say?
+
+A fit can reach reduced χ² ≈ 1 and still be wrong by many σ when the noise model absorbs a systematic
+misfit, or when the misfit has exactly the shape of a model term. Every fit therefore runs these
+checks, and `gyroid fit` prints one line per check (pass, warn, fail or untested, with the number
+behind it), a ``WARNING:`` line for each failure, and exits 3 under ``--strict``.
+
+Score (Lagrange-multiplier) tests
+---------------------------------
+For a misfit direction X (extra columns of the model, in plateau-mean space, ordered x_0, y_0, x_1, …),
+whiten with the fitted plateau-mean covariance C = LLᵀ, project out the fitted model's Jacobian J and
+take LM = rᵀX̃(X̃ᵀX̃)⁺X̃ᵀr with r = L⁻¹e the whitened residuals and X̃ = (I − J(JᵀJ)⁻¹Jᵀ)L⁻¹X. Under
+the model LM ~ χ²_k, k = rank X̃ (columns the model already spans drop out). A check fails at
+p < `P_FAIL` = 0.001, so its nominal false-alarm rate is 0.1 % per check; the measured rates on ideal
+logs are in docs/adequacy.md. The directions:
+
+- ``settling``: per channel, the step Δ_i of the model output from the previous plateau to this one. A
+  control-loop transient left in the kept samples moves each plateau mean by a multiple of Δ_i (for a
+  first-order loop of time constant τ, by Δ_i τ (e^{−s/τ} − e^{−L/τ})/(L − s) after dropping s of L
+  seconds). Steps alternate in sign with the table rate, so slow drift cannot mimic this term.
+- ``angle_harmonics``: cos 4θ, sin 4θ, cos 6θ, sin 6θ per channel. Seed eq. (12) has only 2θ terms.
+- ``rate_sign``: sign(Ω) times the 2θ harmonic that the channel's rate term lacks (x: cos 2θ,
+  y: sin 2θ): structure between the rate directions that no model term carries.
+- ``scale_factor_linearity`` (IEEE Std 1431 terms): a common quadratic Ω²/(100 °/s), cubic
+  Ω³/(100 °/s)² and asymmetric |Ω| term in the sensed rate, each times the fitted scale factors
+  (−MK_x for x, +MK_y for y). With one rate magnitude these have exactly the angle pattern of the
+  d_xy products (docs/physics.md §5) and cannot be tested: the check says so (``untested``) and names
+  the plan that would separate them.
+
+Other checks
+------------
+- ``time_order``: lag-1 autocorrelation ρ₁ of the whitened residuals in time order; |ρ₁|√n > 3.29
+  (p < 0.001) fails: the noise model misses correlated noise or a slow misfit.
+- ``white_noise_chi2``: χ² of the plateau means under the white within-plateau noise alone (S/n_i),
+  per degree of freedom. Above its 0.1 % point it is a ``warn``: there is noise beyond white (bias
+  drift, flicker) or a misfit that the drift model absorbed; the checks above say which.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+P_FAIL = 1e-3
+"""p-value below which a check fails (its nominal false-alarm rate)."""
+
+
+class Check(NamedTuple):
+    """One adequacy check: its name, result (pass / warn / fail / untested), the statistic and its meaning."""
+
+    name: str
+    result: str
+    statistic: float | None
+    p_value: float | None
+    detail: str
+    advice: str = ""
+
+    def line(self) -> str:
+        num = "" if self.statistic is None else f"{self.statistic:.4g}"
+        p = "" if self.p_value is None else f", p = {self.p_value:.2g}"
+        return f"adequacy {self.name:<24} {self.result.upper():<8} {num}{p}  {self.detail}"
+
+    def as_dict(self) -> dict:
+        return self._asdict()
+
+
+def _chi2_sf(x: float, k: int) -> float:
+    from scipy.stats import chi2
+
+    return float(chi2.sf(x, k))
+
+
+def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray) -> tuple[float, int]:
+    """LM statistic and rank of the whitened extra columns X after projecting out the whitened Jacobian J."""
+    Q, _ = np.linalg.qr(J)
+    Xt = X - Q @ (Q.T @ X)
+    if Xt.size == 0:
+        return 0.0, 0
+    U, s, _ = np.linalg.svd(Xt, full_matrices=False)
+    keep = s > 1e-8 * max(np.linalg.norm(X, axis=0).max(), 1e-300)
+    if not keep.any():
+        return 0.0, 0
+    u = U[:, keep]
+    return float(np.sum((u.T @ r) ** 2)), int(keep.sum())
+
+
+def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarray:
+    """Columns in plateau-mean space (x rows get cols_x, y rows cols_y), shape (2N, len)."""
+    n = len(cols_x[0]) if cols_x else len(cols_y[0])
+    out = []
+    for c in cols_x:
+        v = np.zeros(2 * n)
+        v[0::2] = c
+        out.append(v)
+    for c in cols_y:
+        v = np.zeros(2 * n)
+        v[1::2] = c
+        out.append(v)
+    return np.stack(out, axis=1)
+
+
+def _steps(pl, predicted: np.ndarray) -> np.ndarray:
+    """Δ_i = model output of the previous plateau − of this one, (N, 2); 0 where the previous plateau is in
+    another file or ended more than its own length before this one started."""
+    d = np.zeros_like(predicted)
+    d[1:] = predicted[:-1] - predicted[1:]
+    end_prev = pl.t_kept_s[:-1] + pl.kept_s[:-1]
+    joined = (pl.file[1:] == pl.file[:-1]) & (pl.t_start_s[1:] - end_prev <= pl.kept_s[:-1] + 1e-9)
+    d[1:][~joined] = 0.0
+    return d
+
+
+def check_fit(res) -> tuple[Check, ...]:
+    """Run every check on a `gyroid.fitting.FitResult` (module docstring)."""
+    from .constants import DEG
+    from .drift import plateau_covariance
+    from .model import scale_factors
+
+    pl = res.plateaus
+    if pl is None or res.solution is None or res.solution.jacobian is None:
+        return ()
+    e = res.residuals.ravel()
+    L = np.linalg.cholesky(res.plateau_cov)
+    r = np.linalg.solve(L, e)
+    J = np.linalg.solve(L, res.solution.jacobian)
+    n = len(r)
+    dof = max(n - J.shape[1], 1)
+    th = 2 * DEG * pl.theta_deg
+    rate = pl.table_rate_dps + res.earth_rate_dps
+    checks = []
+
+    def score(name, X, detail, advice):
+        if X is None:
+            return
+        lm, k = _score_test(r, J, np.linalg.solve(L, X))
+        if k == 0:
+            checks.append(Check(name, "untested", None, None, "the plan cannot test it", advice))
+            return
+        p = _chi2_sf(lm, k)
+        checks.append(Check(name, "fail" if p < P_FAIL else "pass", lm, p, f"chi2 = {lm:.3g} on {k} dof; {detail}",
+                            advice if p < P_FAIL else ""))
+
+    tr = pl.transient
+    if tr is not None and tr.detected and not pl.settle_auto:
+        from .settling import tolerance
+
+        bad = pl.transient_leftover_sigma >= tolerance(len(pl))
+        need = ("more than half a plateau: use --settle-s auto, which subtracts the rest" if pl.settle_needed_s is None
+                else f"{pl.settle_needed_s:.3g} s")
+        checks.append(Check("settling_time", "fail" if bad else "pass", pl.transient_leftover_sigma, None,
+                            f"transient left in the plateau means, in their sigma (tau = {max(tr.tau_s):.3g} s, "
+                            f"settle_s = {pl.settle_s:g} s)",
+                            f"--settle-s {pl.settle_s:g} leaves a transient in the means; the data need {need}"
+                            if bad else ""))
+    steps = _steps(pl, res.predicted)
+    score("settling", _per_channel([steps[:, 0]], [steps[:, 1]]) if np.any(steps) else None,
+          "plateau means against the step from the previous plateau",
+          "a control-loop transient is left in the plateau means: drop more of each plateau (--settle-s) or log "
+          "longer plateaus")
+    harm = [np.cos(2 * th), np.sin(2 * th), np.cos(3 * th), np.sin(3 * th)]
+    score("angle_harmonics", _per_channel(harm, harm), "4θ and 6θ harmonics of the residuals",
+          "the residuals vary with the wave angle in a way seed eq. (12) cannot: check the angle command and "
+          "its calibration (theta_deg), or pickoff nonlinearity")
+    sgn = np.sign(rate)
+    score("rate_sign", _per_channel([sgn * np.cos(th)], [sgn * np.sin(th)]) if np.ptp(sgn) > 0 else None,
+          "residual structure between the rate directions",
+          "the two rate directions disagree beyond the model: check the table-rate sign and timing, or the "
+          "demodulation phase")
+    mk_x, mk_y = (np.asarray(v) for v in scale_factors(res.products, pl.theta_deg))
+    terms = [rate**2 / 100.0, rate**3 / 1e4, np.abs(rate)]
+    X = np.stack([np.ravel(np.column_stack([-mk_x * t, mk_y * t])) for t in terms], axis=1)
+    mags = np.unique(np.round(np.abs(pl.table_rate_dps[pl.table_rate_dps != 0]), 6))
+    if len(mags) >= 2:
+        score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",
+              "the scale factor is not linear in the rate: model it, or keep to the linear range")
+    else:
+        checks.append(Check("scale_factor_linearity", "untested", None, None,
+                            f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): a quadratic or "
+                            "asymmetric scale-factor term has exactly the angle pattern of the d_xy products",
+                            "to test it (and keep it out of d_xy), log two or more rate magnitudes, e.g. "
+                            "gyroid synth turntable --rates-dps 10,-10,30,-30,60,-60,100,-100"))
+    order = np.argsort(np.repeat(pl.t_kept_s, 2), kind="stable")
+    rt = r[order]
+    rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
+    z = rho1 * math.sqrt(n)
+    p = math.erfc(abs(z) / math.sqrt(2))
+    checks.append(Check("time_order", "fail" if p < P_FAIL else "pass", z, p,
+                        f"lag-1 autocorrelation of the whitened residuals {rho1:+.3f}",
+                        "the residuals are correlated in time beyond the noise model: slow drift or a slow misfit"
+                        if p < P_FAIL else ""))
+    white = plateau_covariance(pl, pl.pooled_covariance(), None)
+    w = np.linalg.solve(np.linalg.cholesky(white), e)
+    chi2_w = float(w @ w)
+    p = _chi2_sf(chi2_w, dof)
+    checks.append(Check("white_noise_chi2", "warn" if p < P_FAIL else "pass", chi2_w / dof, p,
+                        "reduced chi2 of the plateau means under the within-plateau white noise alone",
+                        "noise beyond white noise (bias drift, flicker) or a misfit the drift model absorbed; the "
+                        "checks above tell which" if p < P_FAIL else ""))
+    return tuple(checks)
+
+
+def failed(checks) -> list[Check]:
+    return [c for c in checks if c.result == "fail"]

@@ -1,0 +1,154 @@
+"""The control-loop transient after each set-point change, measured from the log itself (pure numpy).
+
+After a change of (θ, Ω) the outputs move from the previous plateau's level to the new one. Averaging
+a plateau that still holds part of that transient biases its mean by a multiple of the step, the
+same sign for every plateau after a step of the same sign: not noise, a misfit that no error bar
+covers. This module estimates the transient without any model of the gyro:
+
+- every plateau's level is the mean of its second half; the step into plateau i is
+  Δ_i = level_{i−1} − level_i (0 where plateau i − 1 is in another file or not adjacent in time);
+- the pooled transient profile, per channel and sample k after the change, is
+  g_k = Σ_i Δ_i (z_{i,k} − level_i) / Σ_i Δ_i², with standard error √(S/ΣΔ_i²) (S: the white
+  per-sample variance, pooled over the second halves);
+- a transient is *detected* when Σ_k (g_k/se_k)² over the first half of the shortest plateau exceeds
+  its χ² 0.1 % point; then g_k = a e^{−k Δt/τ} is fitted by weighted least squares (a grid in τ from
+  a quarter sample to that half-plateau, a linear in each);
+- the settling time is the least number of leading samples s whose removal leaves, in every
+  plateau mean, a transient below `LEFTOVER_SIGMA`/√N = 0.1/√N of that mean's white-noise standard
+  error (N plateaus): |Δ_i a| Σ_{k≥s} e^{−kΔt/τ}/(n_i − s) < 0.1 √(S/(n_i − s)) / √N.
+  The √N matters: the leftover has the same sign pattern in every plateau (it follows the steps), so
+  it adds up coherently in the products, where 0.1σ per plateau became a bias of 0.1√N ≈ 1σ on an
+  80-plateau plan in our coverage study; 0.1/√N per plateau keeps it below 0.1σ of the products.
+
+Whatever is left after dropping s samples is then subtracted from each mean with the fitted (a, τ) and
+the data-measured Δ_i (``corrected``); when half of the shortest plateau is not enough (a long τ,
+short plateaus) that correction does the work. The adequacy check ``settling`` of the fit tests what
+remains.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+LEFTOVER_SIGMA = 0.1
+"""Largest transient left in a plateau mean, in units of that mean's white-noise standard error."""
+
+
+class Transient(NamedTuple):
+    """What `estimate` found, per channel (x, y): time constant τ [s] (0: none detected), amplitude a
+    (fraction of the step; ≈ 1 for a first-order loop), and the detection statistic (χ², its dof)."""
+
+    tau_s: tuple[float, float]
+    amplitude: tuple[float, float]
+    chi2: tuple[float, float]
+    dof: int
+    sample_s: float
+    profile: np.ndarray          # (K, 2) pooled g_k
+    profile_se: np.ndarray       # (K, 2)
+
+    @property
+    def detected(self) -> bool:
+        return any(t > 0 for t in self.tau_s)
+
+    def leftover(self, steps: np.ndarray, n: np.ndarray, drop: int, sigma: np.ndarray) -> np.ndarray:
+        """Transient left in each plateau mean after dropping `drop` samples, in units of the mean's white
+        standard error, (N, 2); `steps` (N, 2) the steps Δ_i, `n` (N,) the samples per plateau."""
+        out = np.zeros_like(steps, dtype=np.float64)
+        m = np.maximum(n - drop, 1).astype(np.float64)
+        for c in (0, 1):
+            if self.tau_s[c] <= 0:
+                continue
+            r = math.exp(-self.sample_s / self.tau_s[c])
+            tail = r**drop * (1 - r ** m) / (1 - r) if r < 1 else m
+            out[:, c] = np.abs(steps[:, c] * self.amplitude[c]) * tail / m / (sigma[c] / np.sqrt(m))
+        return out
+
+    def mean_shift(self, steps: np.ndarray, n: np.ndarray, drop: int) -> np.ndarray:
+        """The transient's contribution to each plateau mean after dropping `drop` samples [output], (N, 2)."""
+        out = np.zeros_like(steps, dtype=np.float64)
+        m = np.maximum(n - drop, 1).astype(np.float64)
+        for c in (0, 1):
+            if self.tau_s[c] <= 0:
+                continue
+            r = math.exp(-self.sample_s / self.tau_s[c])
+            out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
+        return out
+
+
+def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
+    """Δ_i = level_{i−1} − level_i, (N, 2); 0 for the first plateau of a file or after a gap in time."""
+    d = np.zeros_like(level)
+    d[1:] = level[:-1] - level[1:]
+    gap = t_start[1:] - t_end[:-1]
+    joined = (file[1:] == file[:-1]) & (gap <= 2.0 * np.median(np.maximum(t_end - t_start, 0)) + 1e-9)
+    d[1:][~joined] = 0.0
+    return d
+
+
+def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np.ndarray, sample_s: float,
+             p_detect: float = 1e-3) -> Transient:
+    """The pooled transient (module docstring) from the first K samples of every plateau.
+
+    z_head : (N, K, 2) the first K samples of each plateau; level : (N, 2) second-half means;
+    steps : (N, 2) Δ_i; sigma : (2,) white per-sample standard deviation; sample_s : Δt [s].
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    K = z_head.shape[1]
+    den = np.sum(steps**2, axis=0)                                    # (2,)
+    taus, amps, stats = [], [], []
+    g = np.zeros((K, 2))
+    se = np.full((K, 2), np.inf)
+    for c in (0, 1):
+        if den[c] <= 0 or K < 3:
+            taus.append(0.0), amps.append(0.0), stats.append(0.0)
+            continue
+        g[:, c] = np.einsum("i,ik->k", steps[:, c], z_head[:, :, c] - level[:, c][:, None]) / den[c]
+        se[:, c] = sigma[c] / math.sqrt(den[c])
+        x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
+        stats.append(x2)
+        if chi2_dist.sf(x2, K) >= p_detect:
+            taus.append(0.0), amps.append(0.0)
+            continue
+        from scipy.optimize import minimize_scalar
+
+        k = np.arange(K)
+
+        def cost(log_tau, gc=g[:, c]):
+            b = np.exp(-k * sample_s / math.exp(log_tau))
+            a = float(b @ gc / (b @ b))
+            return float(np.sum((gc - a * b) ** 2)), a
+
+        grid = np.log(np.geomspace(sample_s / 4, K * sample_s, 120))
+        j = int(np.argmin([cost(v)[0] for v in grid]))
+        lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
+        lt = minimize_scalar(lambda v: cost(v)[0], bounds=(lo, hi), method="bounded",
+                             options={"xatol": 1e-7}).x if hi > lo else grid[j]
+        taus.append(float(math.exp(lt)))
+        amps.append(cost(lt)[1])
+    return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se)
+
+
+def tolerance(n_plateaus: int) -> float:
+    """The largest leftover per plateau mean, in its σ: `LEFTOVER_SIGMA`/√N (module docstring)."""
+    return LEFTOVER_SIGMA / math.sqrt(max(n_plateaus, 1))
+
+
+def settle_samples(tr: Transient, steps: np.ndarray, n: np.ndarray, sigma: np.ndarray, most: int) -> int:
+    """The least number of leading samples to drop for a leftover below `tolerance` (at most `most`)."""
+    if not tr.detected:
+        return 0
+    tol = tolerance(len(n))
+    lo, hi = 0, most
+    if np.max(tr.leftover(steps, n, hi, sigma)) >= tol:
+        return most
+    while lo < hi:                               # the leftover falls monotonically with the samples dropped
+        mid = (lo + hi) // 2
+        if np.max(tr.leftover(steps, n, mid, sigma)) < tol:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo

@@ -1,0 +1,126 @@
+"""Coverage of `gyroid.fit` on logs with realistic departures, from the independent generator.
+
+For every case, `--seeds` logs of `data_synth.realistic` (an implementation of the physics apart from
+gyroid's code) are fitted with the defaults of ``gyroid fit`` (latitude given, nothing else), and
+for each product and derived angle z = (estimate − truth)/stderr is collected. A case is honest when
+the spread of z is 0.85–1.2 and |mean z| < 0.3 for every quantity; otherwise it must be flagged by a
+failed adequacy check. The table reports, per case: the worst z spread and mean, the fraction of
+logs with a failed check (and which), and the verdict.
+
+    python studies/fit_coverage.py --out studies/results/fit_coverage --seeds 50
+    python studies/fit_coverage.py --out /tmp/cov --quick            # 6 seeds, for the tests
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+QUANTITIES = ("k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy", "D_x_d_xy", "D_y_d_xy", "theta_mk_deg", "theta_b_deg")
+
+
+def cases():
+    from data_synth.realistic import Noise, ScaleFactor, Settling
+
+    four = (10.0, -10.0, 30.0, -30.0, 60.0, -60.0, 100.0, -100.0)
+    return {
+        "ideal": {},
+        "settling 0.05 s": {"settling": Settling(0.05)},
+        "settling 0.5 s": {"settling": Settling(0.5)},
+        "settling 0.05 s, trimmed 0.5 s": {"settling": Settling(0.05), "trim_s": 0.5},
+        "random walk": {"noise": Noise(rw_x=3e-6, rw_y=3e-6)},
+        "flicker": {"noise": Noise(flicker_x=1.5e-5, flicker_y=1.5e-5)},
+        "flicker + random walk": {"noise": Noise(flicker_x=1e-5, flicker_y=1e-5, rw_x=2e-6, rw_y=2e-6)},
+        "SF nonlinearity, 1 magnitude": {"sf": ScaleFactor(quadratic=1e-3)},
+        "SF nonlinearity, 4 magnitudes": {"sf": ScaleFactor(quadratic=1e-3), "rates_dps": four},
+    }
+
+
+def run_case(kw: dict, seeds, fs: float) -> dict:
+    from data_synth.realistic import TRUTH_PAPER, derived, products, turntable_log
+    from gyroid import fit
+    from gyroid.errors import GyroidError
+    from gyroid.log import Log
+
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    z = {q: [] for q in QUANTITIES}
+    flagged, which, refused = 0, Counter(), []
+    for seed in seeds:
+        cols = turntable_log(seed=seed, sample_rate_hz=fs, **kw)
+        try:
+            res = fit(Log.from_columns(cols, f"seed{seed}.csv"), latitude_deg=50.45)
+        except GyroidError as err:
+            refused.append(str(err))
+            continue
+        est = dict(zip(res.products._fields, res.products))
+        se = dict(zip(res.products._fields, res.product_stderr))
+        est.update(res.derived)
+        se.update(res.derived_stderr)
+        for q in QUANTITIES:
+            z[q].append((est[q] - truth[q]) / se[q])
+        bad = [c.name for c in res.adequacy if c.result == "fail"]
+        flagged += bool(bad)
+        which.update(bad)
+    n = len(z[QUANTITIES[0]])
+    stats = {q: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))} for q, v in z.items() if len(v) > 1}
+    worst_sd = max((s["sd"] for s in stats.values()), key=lambda v: abs(np.log(v)), default=None)
+    worst_mean = max((abs(s["mean"]) for s in stats.values()), default=None)
+    honest = bool(stats) and all(0.85 <= s["sd"] <= 1.2 and abs(s["mean"]) < 0.3 for s in stats.values())
+    frac = flagged / n if n else 0.0
+    verdict = ("refused" if refused and not n else "honest" if honest and frac <= 0.05
+               else "flagged" if frac >= 0.95 else "honest, flagged" if honest else "NOT OK")
+    return {"n": n, "refused": len(refused), "stats": stats, "worst_sd": worst_sd, "worst_abs_mean": worst_mean,
+            "honest": honest, "flagged_fraction": frac, "failed_checks": dict(which), "verdict": verdict}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--sample-rate-hz", type=float, default=100.0)
+    ap.add_argument("--quick", action="store_true", help="6 seeds, for the tests")
+    ap.add_argument("--case", action="append", help="run only these cases (repeatable)")
+    a = ap.parse_args(argv)
+    n = 6 if a.quick else a.seeds
+    seeds = range(a.first_seed, a.first_seed + n)
+    results = {}
+    t0 = time.perf_counter()
+    for name, kw in cases().items():
+        if a.case and name not in a.case:
+            continue
+        results[name] = run_case(kw, seeds, a.sample_rate_hz)
+        r = results[name]
+        print(f"[{time.perf_counter() - t0:7.1f} s] {name}: {r['verdict']} (worst z sd {r['worst_sd']}, flagged "
+              f"{r['flagged_fraction']:.0%}, {dict(r['failed_checks'])})", file=sys.stderr, flush=True)
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "results.json").write_text(json.dumps(results, indent=2))
+    lines = [f"# Coverage of gyroid fit on realistic logs ({n} seeds per case)", "",
+             f"Command: `python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}`; "
+             f"logs from `data_synth/realistic.py` at {a.sample_rate_hz:g} Hz, 40 angles × ±60 °/s (unless stated), "
+             "6 s plateaus, fitted with the defaults (`--latitude-deg 50.45` only).", "",
+             "z = (estimate − truth)/stderr over the products and θ_MK, θ_B. Honest: every z sd in 0.85–1.2 and "
+             "|mean z| < 0.3. Flagged: a failed adequacy check on the log.", "",
+             "| case | verdict | worst z sd | worst |mean z| | flagged | failed checks |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in results.items():
+        sd = "-" if r["worst_sd"] is None else f"{r['worst_sd']:.2f}"
+        mean = "-" if r["worst_abs_mean"] is None else f"{r['worst_abs_mean']:.2f}"
+        checks = ", ".join(f"{k} {v}/{r['n']}" for k, v in r["failed_checks"].items()) or "-"
+        lines.append(f"| {name} | {r['verdict']} | {sd} | {mean} | {r['flagged_fraction']:.0%} | {checks} |")
+    (a.out / "summary.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
