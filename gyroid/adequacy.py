@@ -23,9 +23,10 @@ logs are in docs/adequacy.md. The directions:
   y: sin 2θ): structure between the rate directions that no model term carries.
 - ``scale_factor_linearity`` (IEEE Std 1431 terms): a common quadratic Ω²/(100 °/s), cubic
   Ω³/(100 °/s)² and asymmetric |Ω| term in the sensed rate, each times the fitted scale factors
-  (−MK_x for x, +MK_y for y). With one rate magnitude these have exactly the angle pattern of the
-  d_xy products (docs/physics.md §5) and cannot be tested: the check says so (``untested``) and names
-  the plan that would separate them.
+  (−MK_x for x, +MK_y for y). With one rate magnitude the quadratic and asymmetric terms are one
+  column, a constant rate offset (what a wrong latitude or a table-rate offset also give), and the
+  cubic is absorbed by the scale factor: the check then tests the offset only, says so, and names the
+  plan that would separate them.
 
 Other checks
 ------------
@@ -176,11 +177,12 @@ def check_fit(res) -> tuple[Check, ...]:
         score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",
               "the scale factor is not linear in the rate: model it, or keep to the linear range")
     else:
-        checks.append(Check("scale_factor_linearity", "untested", None, None,
-                            f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): a quadratic or "
-                            "asymmetric scale-factor term has exactly the angle pattern of the d_xy products",
-                            "to test it (and keep it out of d_xy), log two or more rate magnitudes, e.g. "
-                            "gyroid synth turntable --rates-dps 10,-10,30,-30,60,-60,100,-100"))
+        score("scale_factor_linearity", X[:, :1],
+              f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): only a rate offset is "
+              "testable (a quadratic or asymmetric scale-factor term, a wrong latitude or a table-rate offset look "
+              "alike; a cubic one is absorbed by the scale factor)",
+              "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
+              "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
     order = np.argsort(np.repeat(pl.t_kept_s, 2), kind="stable")
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))

@@ -139,12 +139,10 @@ def test_kalman_checks_its_removable_fraction_against_the_data(tmp_path, fit_dir
     doc = json.loads((out / "kalman.json").read_text())
     assert doc["observability"]["removable_fraction_claimed"] > 0.99
     e = doc["rate_error_rms_dps"]
-    if e["filter"] >= e["uncorrected"]:
-        assert doc["observability"]["removable_fraction"] is None
-        assert doc["checks"]["removable_fraction"]["result"] == "fail"
-        assert "WARNING: the common-mode assumption is rejected" in err
-    else:  # the correction did help: then the claim stands and no warning is given
-        assert doc["observability"]["removable_fraction"] is not None
+    assert e["filter"] >= e["uncorrected"]                     # the correction made it worse, and says so
+    assert doc["observability"]["removable_fraction"] is None
+    assert doc["checks"]["removable_fraction"]["result"] == "fail"
+    assert "WARNING: the common-mode assumption is rejected" in err
 
 
 def test_robust_posterior_must_cover_the_profile(tmp_path, tt, fit_dir, capsys):

@@ -1,0 +1,112 @@
+"""Model adequacy, settling and sign conventions, on logs of the independent generator `data_synth.realistic`.
+
+Truth comes from the generator (its own implementation of seed eq. 12); the checks' false-alarm rates
+over many ideal logs are measured by studies/fit_coverage.py (docs/adequacy.md), not here.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from data_synth.realistic import TRUTH_PAPER, Noise, ScaleFactor, Settling, derived, turntable_log
+from gyroid import fit
+from gyroid.cli import main
+from gyroid.errors import InputError
+from gyroid.io import csv_text
+from gyroid.log import Log
+from gyroid.reduction import plateaus
+
+
+def log_of(seed=1, fs=50.0, **kw):
+    return Log.from_columns(turntable_log(seed=seed, sample_rate_hz=fs, **kw), f"seed{seed}.csv")
+
+
+def results(res):
+    return {c.name: c.result for c in res.adequacy}
+
+
+def test_ideal_log_passes_every_check():
+    res = fit(log_of(seed=3), latitude_deg=50.45)
+    got = results(res)
+    assert set(got) >= {"settling", "angle_harmonics", "rate_sign", "scale_factor_linearity", "time_order",
+                        "white_noise_chi2"}
+    assert "fail" not in got.values(), got
+    # one rate magnitude: the scale-factor linearity is tested only against a rate offset, and says so
+    assert any("rate magnitude" in c.detail for c in res.adequacy if c.name == "scale_factor_linearity")
+    # a wrong latitude is such a rate offset: the same log fitted at the equator fails that check
+    wrong = fit(log_of(seed=3), latitude_deg=0.0)
+    assert results(wrong)["scale_factor_linearity"] == "fail"
+
+
+@pytest.mark.parametrize("tau", [0.01, 0.05, 0.2, 1.0])
+def test_settling_is_measured_from_the_log(tau):
+    pl = plateaus(log_of(seed=2, fs=100.0, settling=Settling(tau)), "auto")
+    tr = pl.transient
+    assert tr.detected and tr.tau_s[0] == pytest.approx(tau, rel=0.02) and tr.amplitude[0] == pytest.approx(1, abs=0.03)
+    assert pl.settle_auto and pl.transient_corrected
+    if tau <= 0.2:   # short transients are dropped: at least ln(step/tolerance) time constants
+        assert 5 * tau < pl.settle_s < 20 * tau
+    # no transient: nothing dropped
+    assert plateaus(log_of(seed=2, fs=100.0), "auto").settle_s == 0.0
+
+
+def test_a_given_settle_time_that_leaves_a_transient_fails_and_names_the_time(tmp_path, capsys):
+    path = tmp_path / "tt.csv"
+    path.write_text(csv_text(turntable_log(seed=4, sample_rate_hz=100.0, settling=Settling(0.05))))
+    out = tmp_path / "fit"
+    code = main(["fit", str(path), "--out", str(out), "--latitude-deg", "50.45", "--settle-s", "0.1", "--strict",
+                 "--no-plots", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert "WARNING: adequacy check settling_time failed" in err and "the data need" in err
+    doc = json.loads((out / "fit.json").read_text())            # written and marked
+    assert "settling_time" in doc["adequacy"]["failed"] and doc["settling"]["transient_detected"]
+    # the default (auto) fits the same log with honest angles and no failed check
+    assert main(["fit", str(path), "--out", str(tmp_path / "auto"), "--latitude-deg", "50.45", "--strict",
+                 "--no-plots", "--quiet"]) == 0
+    doc = json.loads((tmp_path / "auto" / "fit.json").read_text())
+    truth = derived(TRUTH_PAPER)
+    for k in ("theta_mk_deg", "theta_b_deg"):
+        d = doc["derived"][k]
+        assert abs(d["value"] - truth[k]) < 4 * d["stderr"], (k, d, truth[k])
+
+
+def test_scale_factor_nonlinearity_is_flagged_with_several_rate_magnitudes():
+    rates = (10.0, -10.0, 30.0, -30.0, 60.0, -60.0, 100.0, -100.0)
+    plan = dict(fs=10.0, rates_dps=rates, thetas_deg=np.arange(0, 180, 18.0))
+    res = fit(log_of(seed=5, sf=ScaleFactor(quadratic=1e-3), **plan), latitude_deg=50.45)
+    assert results(res)["scale_factor_linearity"] == "fail"
+    clean = fit(log_of(seed=5, **plan), latitude_deg=50.45)
+    assert results(clean)["scale_factor_linearity"] == "pass"
+
+
+@pytest.mark.parametrize("kw,cause", [
+    ({"sign": -1}, "table-rate sign is reversed"),
+    ({"swap_channels": True}, "z_x and z_y look swapped"),
+])
+def test_sign_traps_are_refused_with_the_cause(kw, cause, tmp_path, capsys):
+    path = tmp_path / "bad.csv"
+    path.write_text(csv_text(turntable_log(seed=6, sample_rate_hz=25.0, **kw)))
+    code = main(["fit", str(path), "--out", str(tmp_path / "o"), "--latitude-deg", "50.45", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and cause in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_theta_reversed_or_in_radians_is_refused():
+    cols = turntable_log(seed=7, sample_rate_hz=25.0)
+    for change, cause in ((lambda th: -th, "measured the other way"), (np.radians, "radians")):
+        c = dict(cols, theta_deg=change(cols["theta_deg"]))
+        with pytest.raises(InputError, match=cause):
+            fit(Log.from_columns(c, "x.csv"), latitude_deg=50.45)
+
+
+def test_noise_beyond_white_is_seen_and_named():
+    """Flicker of a floor well above the plateau-mean noise: the noise model takes it up (as flicker or a
+    Gauss–Markov term: REML chooses), and the white-noise chi2 check says there is noise beyond white."""
+    res = fit(log_of(seed=8, noise=Noise(flicker_x=2e-5, flicker_y=2e-5)), latitude_deg=50.45)
+    d = res.noise["drift"]
+    for c in "xy":
+        assert max(d[f"flicker_{c}"], d[f"sigma_{c}"]) > 3e-6
+    assert results(res)["white_noise_chi2"] == "warn"
