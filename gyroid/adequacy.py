@@ -102,22 +102,12 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
     return np.stack(out, axis=1)
 
 
-def _steps(pl, predicted: np.ndarray) -> np.ndarray:
-    """Δ_i = model output of the previous plateau − of this one, (N, 2); 0 where the previous plateau is in
-    another file or ended more than its own length before this one started."""
-    d = np.zeros_like(predicted)
-    d[1:] = predicted[:-1] - predicted[1:]
-    end_prev = pl.t_kept_s[:-1] + pl.kept_s[:-1]
-    joined = (pl.file[1:] == pl.file[:-1]) & (pl.t_start_s[1:] - end_prev <= pl.kept_s[:-1] + 1e-9)
-    d[1:][~joined] = 0.0
-    return d
-
-
 def check_fit(res) -> tuple[Check, ...]:
     """Run every check on a `gyroid.fitting.FitResult` (module docstring)."""
     from .constants import DEG
     from .drift import plateau_covariance
     from .model import scale_factors
+    from .settling import steps_between
 
     pl = res.plateaus
     if pl is None or res.solution is None or res.solution.jacobian is None:
@@ -127,13 +117,14 @@ def check_fit(res) -> tuple[Check, ...]:
     r = np.linalg.solve(L, e)
     J = np.linalg.solve(L, res.solution.jacobian)
     n = len(r)
-    dof = max(n - J.shape[1], 1)
+    dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg
     rate = pl.table_rate_dps + res.earth_rate_dps
     checks = []
 
     def score(name, X, detail, advice):
         if X is None:
+            checks.append(Check(name, "untested", None, None, "the plan has nothing to test it with", ""))
             return
         lm, k = _score_test(r, J, np.linalg.solve(L, X))
         if k == 0:
@@ -155,7 +146,7 @@ def check_fit(res) -> tuple[Check, ...]:
                             f"settle_s = {pl.settle_s:g} s)",
                             f"--settle-s {pl.settle_s:g} leaves a transient in the means; the data need {need}"
                             if bad else ""))
-    steps = _steps(pl, res.predicted)
+    steps = steps_between(res.predicted, pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
     score("settling", _per_channel([steps[:, 0]], [steps[:, 1]]) if np.any(steps) else None,
           "plateau means against the step from the previous plateau",
           "a control-loop transient is left in the plateau means: drop more of each plateau (--settle-s) or log "
@@ -164,8 +155,8 @@ def check_fit(res) -> tuple[Check, ...]:
     score("angle_harmonics", _per_channel(harm, harm), "4θ and 6θ harmonics of the residuals",
           "the residuals vary with the wave angle in a way seed eq. (12) cannot: check the angle command and "
           "its calibration (theta_deg), or pickoff nonlinearity")
-    sgn = np.sign(rate)
-    score("rate_sign", _per_channel([sgn * np.cos(th)], [sgn * np.sin(th)]) if np.ptp(sgn) > 0 else None,
+    sgn = np.sign(pl.table_rate_dps)
+    score("rate_sign", _per_channel([sgn * np.cos(th)], [sgn * np.sin(th)]) if sgn.min() < 0 < sgn.max() else None,
           "residual structure between the rate directions",
           "the two rate directions disagree beyond the model: check the table-rate sign and timing, or the "
           "demodulation phase")
@@ -183,7 +174,7 @@ def check_fit(res) -> tuple[Check, ...]:
               "alike; a cubic one is absorbed by the scale factor)",
               "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
               "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
-    order = np.argsort(np.repeat(pl.t_kept_s, 2), kind="stable")
+    order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
     z = rho1 * math.sqrt(n)

@@ -201,10 +201,12 @@ def linear_products(pl: Plateaus, rate_dps: np.ndarray) -> Products:
     return _linear_chi2(pl, pl.theta_deg, rate_dps, pl.mean)[0]
 
 
-def _linear_chi2(pl: Plateaus, theta_deg, rate_dps, mean, with_se: bool = False):
+def _linear_chi2(pl: Plateaus, theta_deg, rate_dps, mean, with_se: bool = False, swapped: bool = False):
     """`linear_products` of (θ, Ω, means), its white-noise χ² (per-channel variance from the pooled S) and,
     `with_se`, the white-noise standard errors of (k_D_x, k_D_y)."""
     S = pl.pooled_covariance()
+    if swapped:
+        S = S[::-1, ::-1]
     s2, c2 = np.sin(2 * theta_deg * DEG), np.cos(2 * theta_deg * DEG)
     ax = np.stack([-2 * s2 * rate_dps, c2, s2], axis=1)
     ay = np.stack([2 * c2 * rate_dps, s2, c2], axis=1)
@@ -241,11 +243,11 @@ def check_conventions(pl: Plateaus, rate_dps: np.ndarray, source: str = "<log>")
         return                                            # `_check_identifiable` names the problem
     if chi2 / dof > 25.0:
         alternatives = {"z_x and z_y look swapped (the fit with the two columns exchanged is far better)":
-                        (pl.theta_deg, pl.mean[:, ::-1]),
+                        (pl.theta_deg, pl.mean[:, ::-1], True),
                         "theta_deg looks logged in radians (the fit with theta read as radians is far better)":
-                        (pl.theta_deg / DEG, pl.mean)}
-        for cause, (th, m) in alternatives.items():
-            _, alt = _linear_chi2(pl, th, rate_dps, m)
+                        (pl.theta_deg / DEG, pl.mean, False)}
+        for cause, (th, m, sw) in alternatives.items():
+            _, alt = _linear_chi2(pl, th, rate_dps, m, swapped=sw)
             if alt < chi2 / 25.0:
                 raise InputError(source, None, f"{cause}: chi2/dof {chi2 / dof:.3g} as logged, {alt / dof:.3g} "
                                                "so; fix the log (or its column map) and refit")

@@ -209,6 +209,21 @@ def clean_stale_stages(out) -> None:
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
+def _is_result_set(folder: Path) -> bool:
+    """True when `folder` holds an earlier gyroid result set (a JSON document with a provenance block, or a
+    chain store), the only kind of folder ``--overwrite`` may replace whole."""
+    for p in folder.iterdir():
+        if p.name == "chain.npz":
+            return True
+        if p.suffix == ".json":
+            try:
+                if '"provenance"' in p.read_text(errors="replace")[:2000]:
+                    return True
+            except OSError:
+                continue
+    return False
+
+
 def check_output(out, inputs=(), overwrite: bool = False, folder: bool = True) -> Path:
     """Refuse an output path before any work is done (`OptionError` on ``out``).
 
@@ -216,7 +231,7 @@ def check_output(out, inputs=(), overwrite: bool = False, folder: bool = True) -
     - a folder `out` that is a file, or a file `out` that is a folder;
     - an `out` that is one of the `inputs`, or (folder) holds one of them: writing it would replace an input.
     """
-    out = Path(out)
+    out = Path(os.path.abspath(out))
     clean_stale_stages(out)
     target = out.resolve()
     for i in inputs:
@@ -228,8 +243,13 @@ def check_output(out, inputs=(), overwrite: bool = False, folder: bool = True) -
     if folder:
         if out.exists() and not out.is_dir():
             raise OptionError("out", f"{out} is a file; the results need a folder")
-        if out.is_dir() and any(out.iterdir()) and not overwrite:
-            raise OptionError("out", f"{out} exists and is not empty: choose a new folder or allow overwriting (--overwrite)")
+        if out.is_dir() and any(out.iterdir()):
+            if not overwrite:
+                raise OptionError("out", f"{out} exists and is not empty: choose a new folder or allow overwriting "
+                                         "(--overwrite)")
+            if not _is_result_set(out):
+                raise OptionError("out", f"{out} holds files that are not a gyroid result set; overwriting would delete "
+                                         "them: choose a new folder")
     else:
         if out.is_dir():
             raise OptionError("out", f"{out} is a folder; give a file name")
@@ -256,7 +276,7 @@ def write_result_set(out_dir, files: dict[str, bytes | str], overwrite: bool = F
     of `out_dir` in one rename (an atomic exchange where `out_dir` exists), and the old set is removed.
     `out_dir` must not exist or must be empty unless `overwrite` (see `check_output`).
     """
-    out_dir = Path(out_dir)
+    out_dir = Path(os.path.abspath(out_dir))            # `--out .` names its staging folder beside it too
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
         raise OptionError("out", f"{out_dir} exists and is not empty: choose a new folder or allow overwriting (--overwrite)")
@@ -450,7 +470,7 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
         z = np.load(path, allow_pickle=False)
         coef = np.asarray(z["coef_samples"], np.float64)
         tm = TemperatureModel(**json.loads(str(z["temperature_model"])))
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, TypeError) as err:
         raise InputError(path, None, f"cannot read the chain store ({err})") from None
     except KeyError:
         raise InputError(path, None, "no posterior samples stored here: rerun gyroid mcmc with this version") from None
@@ -504,8 +524,12 @@ def read_posterior_coefficients(path, model, sources) -> np.ndarray:
     except (OSError, ValueError) as err:
         raise InputError(path, None, f"cannot read the chain store ({err})") from None
     if "coef_samples" not in z or "temperature_model" not in z or "sources" not in z:
-        raise InputError(path, None, "no temperature-model posterior here: sample one with a temperature model (gyroid mcmc --temperature-model)")
-    stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
+        raise InputError(path, None, "no temperature-model posterior here: sample one with a temperature model "
+                                     "(gyroid mcmc --temperature-model)")
+    try:
+        stored = TemperatureModel(**json.loads(str(z["temperature_model"])))
+    except (ValueError, TypeError) as err:
+        raise InputError(path, None, f"unreadable temperature model in the chain store ({err})") from None
     if stored != model:
         raise InputError(path, None, f"the posterior's temperature model ({stored.describe()}) is not the table's "
                          f"({model.describe()})")

@@ -33,7 +33,8 @@ import numpy as np
 
 from ._jax import jax, jnp
 from .constants import DEG
-from .params import PARAM_NAMES
+from .model import products
+from .params import PARAM_NAMES, Params
 
 
 def _decay(C, ratio, t, o):
@@ -45,8 +46,8 @@ def _decay(C, ratio, t, o):
 
 
 def _products5(p):
-    k, dx, dy, dxx, dyy, dxy = (p[i] for i in range(6))
-    return jnp.stack([k * dx * DEG, k * dy * DEG, dx * dxx, dy * dyy, dx * dxy])
+    """The five independent products of the parameters p (Params order): `gyroid.model.products`, less D_y d_xy."""
+    return jnp.stack(products(Params(*(p[i] for i in range(6))))[:5])
 
 
 def _damping(p):

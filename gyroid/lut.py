@@ -71,6 +71,9 @@ class LookupTable:
         c = self.columns
         inside = c["extrapolated"] == 0
         lo, hi = self.tested_range_c
+        if not inside.any():
+            return (f"no row of the table lies in the tested {lo:.1f} .. {hi:.1f} degC: every row is extrapolated "
+                    "(use a finer --t-step)")
         th = c["theta_b_deg"][inside]
         lines = [f"theta_B(T): {np.nanmin(th):.4f} .. {np.nanmax(th):.4f} deg over the tested {lo:.1f} .. {hi:.1f} degC "
                  f"(max 1 sigma {np.nanmax(c['theta_b_sigma_deg'][inside]):.2g} deg)"]
@@ -98,6 +101,10 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
     """
     check_grid(t_min, t_max, t_step)
     pl = res.plateaus
+    lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
+    if t_max < lo - 1e-9 or t_min > hi + 1e-9:
+        raise OptionError("t_min", f"the table grid {t_min:g} .. {t_max:g} degC misses the tested temperatures "
+                                   f"{lo:g} .. {hi:g} degC")
     table = build_table(res, pl, t_min, t_max, t_step)
     uncertainty = "delta method through the temperature model"
     if posterior_coefficients is not None:
@@ -137,7 +144,7 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
     sel, degree, *_ = parse_temperature_model(temperature_model)
     if sel == "spline":
         raise OptionError("temperature_model", "logs at rest use the two-angle method: give poly:DEGREE")
-    degree = degree or 4
+    degree = 4 if degree is None else degree
     omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
     try:
         table = two_angle_table(pl, omega_e, degree, t_min, t_max, t_step)

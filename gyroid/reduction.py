@@ -62,9 +62,8 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     """Split `log` into plateaus, drop each one's settling, and reduce to statistics.
 
     settle_s : seconds dropped at the start of every plateau, or ``"auto"``: the control-loop transient
-        is measured from the log (`gyroid.settling`) and just enough is dropped to leave less than 0.1σ
-        of it in every plateau mean; a transient longer than half the shortest plateau is subtracted
-        from the means instead. Either way the measured transient and what it leaves are recorded.
+        is measured from the log (`gyroid.settling`), just enough is dropped to leave less than 0.1/√N σ
+        of it in every plateau mean (N plateaus), and the modelled rest is subtracted from the means. Either way the measured transient and what it leaves are recorded.
     """
     from . import settling
 
@@ -124,8 +123,8 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     )
 
 
-MAX_PROFILE_SAMPLES = 10_000
-"""The transient profile uses at most this many leading samples per plateau (memory O(plateaus))."""
+MAX_PROFILE_SAMPLES = 2_000
+"""The transient profile uses at most this many leading samples per plateau (its memory is N × K × 2 floats)."""
 
 
 def _transient(z, t, starts, ends, file_index, dt):
@@ -139,7 +138,9 @@ def _transient(z, t, starts, ends, file_index, dt):
     nd = float(np.sum(np.maximum(n_all - half - 1, 0)))
     sigma = np.sqrt(dev2 / max(nd, 1.0))
     steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
-    use = np.any(steps != 0, axis=1)
+    # plateaus much shorter than the typical one (a row or two while the table accelerates) stay out of the
+    # profile, so that they do not cut it short
+    use = np.any(steps != 0, axis=1) & (n_all >= 0.5 * np.median(n_all))
     if not use.any() or np.any(sigma <= 0):
         return None, steps, sigma
     K = int(min(half[use].min(), MAX_PROFILE_SAMPLES))
@@ -147,12 +148,16 @@ def _transient(z, t, starts, ends, file_index, dt):
         return None, steps, sigma
     head = z[starts[use][:, None] + np.arange(K)[None, :]]          # (N_use, K, 2)
     measured = level
-    for _ in range(4):      # a long transient still moves the second-half levels: correct them, re-estimate
-        tr = settling.estimate(head, level[use], steps[use], sigma, dt)
+    tr = settling.estimate(head, level[use], steps[use], sigma, dt)
+    for _ in range(3):      # a long transient still moves the second-half levels: correct them, re-estimate
         if not tr.detected:
             break
         level = measured - tr.mean_shift(steps, n_all, half)
         steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
+        again = settling.estimate(head, level[use], steps[use], sigma, dt)
+        if not again.detected:    # keep the estimate that saw the transient
+            break
+        tr = again
     return tr, steps, sigma
 
 

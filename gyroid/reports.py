@@ -161,8 +161,8 @@ def settling_section(pl) -> dict:
             "needed_s": pl.settle_needed_s,
             "leftover_sigma": pl.transient_leftover_sigma, "corrected": pl.transient_corrected,
             "method": "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
-                      "every plateau mean is below 0.1 of its white stderr; subtract it when half a plateau is not "
-                      "enough"}
+                      "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus), then subtract the "
+                      "modelled rest (auto)"}
 
 
 def fit_text(doc: dict) -> str:

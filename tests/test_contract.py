@@ -117,10 +117,11 @@ def test_kalman_refuses_a_no_op_tuning(tmp_path, fit_dir, capsys):
     assert main(["noise", str(rec), "--model", str(fit_dir), "--out", str(tmp_path / "nz"), "--quiet",
                  "--no-plots"]) == 0
     nz = json.loads((tmp_path / "nz" / "noise.json").read_text())
-    if nz["channels"]["X+Y"]["rrw_dps_per_sqrt_s"] in (None, 0) and \
-            not (nz["channels"]["X+Y"]["power_law_fit"]["rrw_dps_per_sqrt_s"] or 0):
-        refused(capsys, ["kalman", str(rec), "--model", str(fit_dir), "--noise", str(tmp_path / "nz"), "--out",
-                         str(tmp_path / "k2")], "no rate random walk")
+    # a white-noise record: no rate random walk in X+Y, so a filter tuned from it would track nothing
+    assert not nz["channels"]["X+Y"]["rrw_dps_per_sqrt_s"]
+    assert not nz["channels"]["X+Y"]["power_law_fit"]["rrw_dps_per_sqrt_s"]
+    refused(capsys, ["kalman", str(rec), "--model", str(fit_dir), "--noise", str(tmp_path / "nz"), "--out",
+                     str(tmp_path / "k2")], "no rate random walk")
     refused(capsys, ["kalman", str(rec), "--model", str(fit_dir), "--q-common", "1e300", "--out",
                      str(tmp_path / "k3")], "--q-common")
 

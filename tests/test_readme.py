@@ -7,6 +7,7 @@ in-process (one JAX start-up for all of them), other lines in bash. The Python b
 runs afterwards, in a fresh interpreter, in the same folder.
 """
 
+import json
 import os
 import re
 import shlex
@@ -98,6 +99,13 @@ def test_every_shell_block_runs_in_order(walked):
                  "plan/plan.csv", "planned.csv"):
         assert (d / made).is_file(), made
     assert not list(d.glob(".*gyroid-stage*")), "staging folders left behind"
+    # every JSON document of every command carries the same provenance block
+    docs = list(d.glob("*/*.json"))
+    assert len(docs) >= 15
+    for p in docs:
+        prov = json.loads(p.read_text())["provenance"]
+        assert set(prov) == {"gyroid_version", "created_utc", "command_line", "inputs", "options"}, p
+        assert prov["command_line"].startswith("gyroid ") and all(i["sha256"] for i in prov["inputs"]), p
 
 
 def test_python_block_runs(walked, capsys):

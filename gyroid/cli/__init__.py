@@ -42,6 +42,10 @@ def main(argv=None) -> int:
     except InputError as err:
         print(str(err), file=sys.stderr)
         return 2
+    except OSError as err:          # cannot write (permissions, a full disk): one line, no traceback
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"{where}cannot write the results ({err.strerror or err})", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -18,14 +18,13 @@ class Run:
     folder needs ``--overwrite``, and no output may replace an input.
     """
 
-    def __init__(self, a, inputs=(), folder: bool = True, check: bool = True):
+    def __init__(self, a, inputs=(), folder: bool = True, overwrite: bool = False):
         from ..io import check_output
 
         self.a = a
         self.t0 = time.perf_counter()
         self.inputs: list[tuple[str, str]] = []
-        if check:
-            check_output(a.out, [p for p in inputs if p], getattr(a, "overwrite", False), folder=folder)
+        check_output(a.out, [p for p in inputs if p], overwrite or getattr(a, "overwrite", False), folder=folder)
 
     def say(self, msg: str) -> None:
         if not getattr(self.a, "quiet", False):
@@ -113,7 +112,7 @@ def _checked(a, warnings) -> int:
     return 0
 
 
-def _solver_failed(run: Run, what: str) -> int:
+def _solver_failed(what: str) -> int:
     print(f"WARNING: {what}; the results are written and marked (exit 1)", file=sys.stderr)
     return 1
 
@@ -143,7 +142,7 @@ def cmd_fit(a) -> int:
     print(fit_text(doc))
     ok = res.converged and (joint is None or joint["converged"])
     if not ok:
-        return _solver_failed(run, "the least-squares solver did not converge")
+        return _solver_failed("the least-squares solver did not converge")
     return _adequacy(a, res)
 
 
@@ -151,8 +150,9 @@ def _adequacy(a, res) -> int:
     """One console line per adequacy check; failures as WARNING lines with the advice; exit 3 under --strict."""
     for c in res.adequacy:
         print(c.line())
-    return _checked(a, [f"adequacy check {c.name} failed ({c.detail}): {c.advice}" for c in res.adequacy
-                        if c.result == "fail"])
+    from ..adequacy import failed
+
+    return _checked(a, [f"adequacy check {c.name} failed ({c.detail}): {c.advice}" for c in failed(res.adequacy)])
 
 
 def _joint(run: Run, a, res) -> dict:
@@ -191,7 +191,7 @@ def cmd_mcmc(a) -> int:
     from ..io import checkpoint_path, chain_bytes, posterior_store, read_chain, read_priors_toml, write_atomic
     from ..reports import posterior_document
 
-    run = Run(a, [*a.logs, a.priors], check=not a.resume)
+    run = Run(a, [*a.logs, a.priors], overwrite=a.resume)
     priors = {}
     if a.priors:
         run.read_document(a.priors)
@@ -287,7 +287,7 @@ def cmd_lut(a) -> int:
     if res is None:
         return 0
     if not res.converged:
-        return _solver_failed(run, "the least-squares solver did not converge")
+        return _solver_failed("the least-squares solver did not converge")
     return _adequacy(a, res)
 
 
@@ -531,7 +531,7 @@ def cmd_zero_search(a) -> int:
     run.write(files)
     print(zero_search_text(doc))
     ok = all(s["converged_fraction"] == 1.0 for s in doc["summary"].values())
-    return 0 if ok else _solver_failed(run, "some searches did not reach --tol-dps")
+    return 0 if ok else _solver_failed("some searches did not reach --tol-dps")
 
 
 # --- schedule, design ---------------------------------------------------------------------------
@@ -573,7 +573,7 @@ def cmd_schedule(a) -> int:
         print(f"WARNING: {w}", file=sys.stderr)
     run.write(files)
     if not r["success"]:
-        return _solver_failed(run, f"IPOPT did not succeed ({r['status']}): no schedule written, see {a.out}/"
+        return _solver_failed(f"IPOPT did not succeed ({r['status']}): no schedule written, see {a.out}/"
                                    + ("static.json" if a.static else "schedule.json"))
     print(text(doc))
     return 0
@@ -604,6 +604,6 @@ def cmd_design(a) -> int:
             files["design.png"] = design_figure(r["plan"], a.target)
     run.write(files)
     if not r["success"]:
-        return _solver_failed(run, f"IPOPT did not succeed ({r['status']}): no plan written, see {a.out}/design.json")
+        return _solver_failed(f"IPOPT did not succeed ({r['status']}): no plan written, see {a.out}/design.json")
     print(design_text(doc))
     return 0
