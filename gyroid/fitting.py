@@ -488,7 +488,7 @@ def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> Non
     if latitude_deg is None and earth_rate:
         raise OptionError("latitude_deg", "required: the Earth rate Ω_E sin φ is part of the measured rate "
                                           "(leaving it out moves θ₀ by many σ); give the site latitude, or "
-                                          "no Earth rate explicitly (--no-earth-rate, earth_rate=False)")
+                                          "no Earth rate explicitly (earth_rate=False; on the command line --no-earth-rate)")
     if latitude_deg is not None and not earth_rate:
         raise OptionError("latitude_deg", "a latitude and no Earth rate contradict each other")
     if latitude_deg is not None and not -90.0 <= latitude_deg <= 90.0:

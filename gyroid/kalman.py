@@ -284,7 +284,7 @@ def replay(device, log, q_common=None, q_independent=None, noise_doc=None, commo
             raise InputError(noise_source, None, f"incomplete gyroid noise.json ({err})") from None
         if q_c is None and q_i is None and qc_n == 0 and qi_n == 0:
             raise InputError(noise_source, None, "its X+Y channel shows no rate random walk (white noise only): "
-                             "a filter tuned to zero drift would do nothing; give --q-common / --q-independent")
+                             "a filter tuned to zero drift would do nothing; give the drift densities q_common / q_independent")
         q_c = qc_n if q_c is None else q_c
         q_i = qi_n if q_i is None else q_i
         tuned_by = f"{noise_source} (X+Y ARW and RRW, common fraction {common_fraction:g})"

@@ -379,7 +379,7 @@ def summarize(post: Posterior) -> Posterior:
     if n < 50 * tau_par.max():
         post.warnings.append(
             f"chain of {n} steps is shorter than 50 τ = {50 * tau_par.max():.0f} steps (max τ = {tau_par.max():.1f}): "
-            "τ and the ESS are unreliable; run longer (--steps, or --resume)")
+            "τ and the ESS are unreliable; run longer (more steps, or resume the chain)")
     q = _quantities(post, post.chain[post.burn:])
     post.samples, post.tau, post.ess = {}, {}, {}
     n_post = q[PARAM_NAMES[0]].size

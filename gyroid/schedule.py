@@ -250,7 +250,7 @@ def _scenarios(device, temperature_c, devices, source: str):
     T = np.asarray(temperature_c, np.float64)
     if not np.all(np.isfinite(T)) or T.min() < -273.15 or T.max() > 500.0:
         raise OptionError("temperature_profile", f"{source}: temperatures must lie in -273.15 .. 500 degC")
-    for d, what in [(device, "the model")] + [(d, "the --robust posterior") for d in (devices or [])[:1]]:
+    for d, what in [(device, "the model")] + [(d, "the robust posterior") for d in (devices or [])[:1]]:
         lo, hi = d.t_range_c
         if T.min() < lo - TEMPERATURE_SLACK_C or T.max() > hi + TEMPERATURE_SLACK_C:
             raise OptionError("robust" if d is not device else "temperature_profile",

@@ -53,21 +53,9 @@ class Transient(NamedTuple):
     def detected(self) -> bool:
         return any(t > 0 for t in self.tau_s)
 
-    def leftover(self, steps: np.ndarray, n: np.ndarray, drop: int, sigma: np.ndarray) -> np.ndarray:
-        """Transient left in each plateau mean after dropping `drop` samples, in units of the mean's white
-        standard error, (N, 2); `steps` (N, 2) the steps Δ_i, `n` (N,) the samples per plateau."""
-        out = np.zeros_like(steps, dtype=np.float64)
-        m = np.maximum(n - drop, 1).astype(np.float64)
-        for c in (0, 1):
-            if self.tau_s[c] <= 0:
-                continue
-            r = math.exp(-self.sample_s / self.tau_s[c])
-            tail = r**drop * (1 - r ** m) / (1 - r) if r < 1 else m
-            out[:, c] = np.abs(steps[:, c] * self.amplitude[c]) * tail / m / (sigma[c] / np.sqrt(m))
-        return out
-
     def mean_shift(self, steps: np.ndarray, n: np.ndarray, drop: int) -> np.ndarray:
-        """The transient's contribution to each plateau mean after dropping `drop` samples [output], (N, 2)."""
+        """The transient's contribution to each plateau mean after dropping `drop` samples [output], (N, 2):
+        Δ_i a Σ_{k≥drop}^{n_i−1} r^k / (n_i − drop), r = e^{−Δt/τ}; `steps` (N, 2) the Δ_i, `n` (N,) the samples."""
         out = np.zeros_like(steps, dtype=np.float64)
         m = np.maximum(n - drop, 1).astype(np.float64)
         for c in (0, 1):
@@ -76,6 +64,11 @@ class Transient(NamedTuple):
             r = math.exp(-self.sample_s / self.tau_s[c])
             out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
         return out
+
+    def leftover(self, steps: np.ndarray, n: np.ndarray, drop: int, sigma: np.ndarray) -> np.ndarray:
+        """|`mean_shift`| in units of each mean's white standard error σ/√(n_i − drop), (N, 2)."""
+        m = np.maximum(n - drop, 1).astype(np.float64)
+        return np.abs(self.mean_shift(steps, n, drop)) / (np.asarray(sigma)[None, :] / np.sqrt(m)[:, None])
 
 
 def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:

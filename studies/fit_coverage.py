@@ -105,7 +105,8 @@ def main(argv=None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "results.json").write_text(json.dumps(results, indent=2))
     lines = [f"# Coverage of gyroid fit on realistic logs ({n} seeds per case)", "",
-             f"Command: `python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}`; "
+             f"Command: `python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}"
+             + "".join(f" --case '{c}'" for c in a.case or []) + "`; "
              f"logs from `data_synth/realistic.py` at {a.sample_rate_hz:g} Hz, 40 angles × ±60 °/s (unless stated), "
              "6 s plateaus, fitted with the defaults (`--latitude-deg 50.45` only).", "",
              "z = (estimate − truth)/stderr over the products and θ_MK, θ_B. Honest: every z sd in 0.85–1.2 and "
