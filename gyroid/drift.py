@@ -71,12 +71,19 @@ def flicker_weight(floor: float) -> float:
     return floor**2 * math.log(10.0) / (2.0 * math.log(2.0) * FLICKER_TERMS_PER_DECADE)
 
 
-def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.ndarray:
+def flicker_basis(pl: Plateaus) -> np.ndarray:
+    """Σ_j of the unit-variance Gauss–Markov interval-mean covariances over `flicker_taus` (N, N): the
+    flicker term of one channel is `flicker_weight`(floor) times this matrix."""
+    return sum(drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau) for tau in flicker_taus(pl))
+
+
+def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None, basis: np.ndarray | None = None) -> np.ndarray:
     """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …].
 
     `drift` holds per channel a Gauss–Markov term (``sigma_x``, ``tau_x_s``, …) and optionally a flicker
     floor (``flicker_x``, ``flicker_y`` [output]: the Allan-deviation floor of 1/f bias noise, modelled by
-    the log-spaced Gauss–Markov mixture of `flicker_taus` and `flicker_weight`).
+    the log-spaced Gauss–Markov mixture of `flicker_taus` and `flicker_weight`). `basis`: a precomputed
+    `flicker_basis(pl)`, for repeated calls.
     """
     n = len(pl)
     C = np.zeros((2 * n, 2 * n))
@@ -91,9 +98,9 @@ def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None) -> np.nd
                 C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, s, tau)
             fl = drift.get(f"flicker_{ch}", 0.0)
             if fl > 0:
-                w = math.sqrt(flicker_weight(fl))
-                for tau_j in flicker_taus(pl):
-                    C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, w, tau_j)
+                if basis is None:
+                    basis = flicker_basis(pl)
+                C[c::2, c::2] += flicker_weight(fl) * basis
     return C
 
 
@@ -138,8 +145,10 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     def as_dict(h):
         return dict(zip(keys, np.exp(h).tolist()))
 
+    basis = flicker_basis(pl)
+
     def f(h):
-        return neg_reml(plateau_covariance(pl, S, as_dict(h)), ev, J)
+        return neg_reml(plateau_covariance(pl, S, as_dict(h), basis), ev, J)
 
     lower = np.array([b[0] for b in bounds])
     upper = np.array([b[1] for b in bounds])

@@ -90,6 +90,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sample-rate-hz", type=float, default=100.0)
     ap.add_argument("--quick", action="store_true", help="6 seeds, for the tests")
     ap.add_argument("--case", action="append", help="run only these cases (repeatable)")
+    ap.add_argument("--merge", action="store_true", help="add the cases run to OUT/results.json and its table")
     a = ap.parse_args(argv)
     n = 6 if a.quick else a.seeds
     seeds = range(a.first_seed, a.first_seed + n)
@@ -103,6 +104,8 @@ def main(argv=None) -> int:
         print(f"[{time.perf_counter() - t0:7.1f} s] {name}: {r['verdict']} (worst z sd {r['worst_sd']}, flagged "
               f"{r['flagged_fraction']:.0%}, {dict(r['failed_checks'])})", file=sys.stderr, flush=True)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.merge and (a.out / "results.json").exists():      # add these cases to an earlier run's table
+        results = {**json.loads((a.out / "results.json").read_text()), **results}
     (a.out / "results.json").write_text(json.dumps(results, indent=2))
     lines = [f"# Coverage of gyroid fit on realistic logs ({n} seeds per case)", "",
              f"Command: `python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}"
