@@ -197,7 +197,8 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
 
     scale = np.abs(x0) + 1e-12
     f = lambda u, a: resid(u * scale, a)  # noqa: E731
-    sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), jnp.ones_like(jnp.asarray(x0)),
+    # 1e-9 relative is far below the statistical precision (~1e-4); tighter, LM can stall at round-off (optimistix #195)
+    sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), jnp.ones_like(jnp.asarray(x0)),
                              max_steps=max_steps, throw=False)
     v = np.asarray(sol.value) * scale
     J = np.asarray(jax.jacfwd(resid)(jnp.asarray(v), None))

@@ -96,6 +96,7 @@ def test_unidentifiable_plan_is_an_input_error(paper_device):
         fit_turntable(plateaus(as_log(cols)), {"k": 0.6})
 
 
+@pytest.mark.slow  # a replicate loop: the second test stage (studies/fit_coverage.py covers it too)
 @pytest.mark.parametrize("drift", [0.0, 2e-5])
 def test_errors_are_honest_over_replicates(paper_device, true_products, drift):
     """z-scores of the products over replicates have unit spread, with white noise and with random-walk drift.

@@ -190,6 +190,7 @@ def test_lut_bad_options(tmp_path, thermal_csv, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # an MCMC run on a thermal log: the second test stage
 def test_lut_sigmas_from_a_posterior(tmp_path, paper_device):
     """`gyroid lut --posterior`: the posterior 1σ of θ_B(T) agree with the delta method (near-linear model)."""
     from tests.conftest import write_log

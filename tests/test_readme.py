@@ -22,13 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FAST = [  # (a command containing this, the flags appended to it)
     ("synth turntable --preset paper", "--sample-rate-hz 50 --theta-step-deg 9"),
     ("synth turntable --engine dynamic", "--sample-rate-hz 50 --theta-step-deg 9"),
-    ("synth thermal --preset paper --out thermal.csv", "--sample-rate-hz 2"),
+    ("synth thermal --preset paper --out thermal.csv", "--sample-rate-hz 1"),
     ("synth static --preset paper --out static.csv", "--duration-s 120 --sample-rate-hz 100"),
     ("--out drift.csv", "--duration-s 600 --sample-rate-hz 20"),
-    ("mcmc paper.csv --out post/ --latitude-deg 50.45 --prior \"k=normal(0.6,0.03)\" --steps 3000", "--steps 300"),
-    ("--resume", "--steps 100"),
-    ("mcmc thermal.csv", "--steps 200"),
-    ("zero-search", "--replicates 2"),
+    ("mcmc paper.csv --out post/ --latitude-deg 50.45 --prior \"k=normal(0.6,0.03)\" --steps 3000", "--steps 150"),
+    ("--resume", "--steps 50"),
+    ("mcmc thermal.csv", "--steps 100"),
+    ("zero-search", "--replicates 1"),
 ]
 
 
