@@ -32,9 +32,12 @@ Other checks
 ------------
 - ``time_order``: lag-1 autocorrelation ρ₁ of the whitened residuals in time order; |ρ₁|√n > 3.29
   (p < 0.001) fails: the noise model misses correlated noise or a slow misfit.
-- ``white_noise_chi2``: χ² of the plateau means under the white within-plateau noise alone (S/n_i),
-  per degree of freedom. Above its 0.1 % point it is a ``warn``: there is noise beyond white (bias
-  drift, flicker) or a misfit that the drift model absorbed; the checks above say which.
+- ``within_plateau_chi2``: the GLS χ² of the plateau means (model projected out) under the noise model
+  estimated from the *within-plateau* samples alone (`gyroid.drift.within_estimate`: white, flicker
+  floor, random walk), per degree of freedom, beside the drift the fit needed. The drift cannot absorb a
+  misfit here. Above its 0.1 % point it is a ``warn``, not a failure: a random walk shows only over the
+  whole run, so a log with real slow drift exceeds it too (and its errors include that drift); the
+  score tests above tell a misfit from drift.
 """
 
 from __future__ import annotations
@@ -105,7 +108,7 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
 def check_fit(res) -> tuple[Check, ...]:
     """Run every check on a `gyroid.fitting.FitResult` (module docstring)."""
     from .constants import DEG
-    from .drift import plateau_covariance
+    from .drift import neg_reml, plateau_covariance
     from .model import scale_factors
     from .settling import steps_between
 
@@ -164,7 +167,12 @@ def check_fit(res) -> tuple[Check, ...]:
     terms = [rate**2 / 100.0, rate**3 / 1e4, np.abs(rate)]
     X = np.stack([np.ravel(np.column_stack([-mk_x * t, mk_y * t])) for t in terms], axis=1)
     mags = np.unique(np.round(np.abs(pl.table_rate_dps[pl.table_rate_dps != 0]), 6))
-    if len(mags) >= 2:
+    if res.scale_factor:
+        sel = res.scale_factor_selection or {}
+        checks.append(Check("scale_factor_linearity", "pass", None, sel.get("score_test_p"),
+                            "modelled: the quadratic, cubic and asymmetric terms (IEEE Std 1431) are fitted "
+                            f"({len(mags)} rate magnitudes; p is the linear model's score test)"))
+    elif len(mags) >= 2:
         score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",
               "the scale factor is not linear in the rate: model it, or keep to the linear range")
     else:
@@ -183,14 +191,22 @@ def check_fit(res) -> tuple[Check, ...]:
                         f"lag-1 autocorrelation of the whitened residuals {rho1:+.3f}",
                         "the residuals are correlated in time beyond the noise model: slow drift or a slow misfit"
                         if p < P_FAIL else ""))
-    white = plateau_covariance(pl, pl.pooled_covariance(), None)
-    w = np.linalg.solve(np.linalg.cholesky(white), e)
-    chi2_w = float(w @ w)
+    drift = (res.noise or {}).get("drift") or {}
+    inside = drift.get("within_plateau") or {}
+    C_w = plateau_covariance(pl, pl.pooled_covariance(), inside or None)
+    _, chi2_w = neg_reml(C_w, e, res.solution.jacobian, with_quad=True)
     p = _chi2_sf(chi2_w, dof)
-    checks.append(Check("white_noise_chi2", "warn" if p < P_FAIL else "pass", chi2_w / dof, p,
-                        "reduced chi2 of the plateau means under the within-plateau white noise alone",
-                        "noise beyond white noise (bias drift, flicker) or a misfit the drift model absorbed; the "
-                        "checks above tell which" if p < P_FAIL else ""))
+
+    def fq(d, ch):
+        return f"F_{ch} = {d.get(f'flicker_{ch}', 0.0):.2g}, q_{ch} = {d.get(f'rw_{ch}', 0.0):.2g}"
+
+    shown = "; ".join(fq(inside, ch) for ch in "xy") if inside else "white noise"
+    needed = ("; the fit's noise model needed " + "; ".join(fq(drift, ch) for ch in "xy")) if drift else ""
+    checks.append(Check("within_plateau_chi2", "warn" if p < P_FAIL else "pass", chi2_w / dof, p,
+                        f"reduced chi2 of the plateau means under the noise seen within the plateaus ({shown}){needed}",
+                        "the plateau means scatter more than the noise inside the plateaus explains: slow bias drift "
+                        "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
+                        "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     return tuple(checks)
 
 

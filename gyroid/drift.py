@@ -1,18 +1,37 @@
-"""Covariance of plateau means under white noise plus Gauss–Markov bias drift, and its REML estimate.
+"""The noise model of the plateau means — white, flicker and random-walk bias noise — and its estimate.
 
-Noise model of each channel c (output units): white noise, whose pooled within-plateau covariance
-S (2×2, with the channel correlation) gives Var(plateau mean) = S/n_i, plus a stationary
-first-order Gauss–Markov drift m_c(t) with variance s_c² and correlation time τ_c,
-Cov(m_c(t), m_c(t')) = s_c² exp(−|t − t'|/τ_c), independent between channels and between files.
-Averaging m_c over the kept intervals [a_i, a_i + L_i] of plateaus i and j (a_j ≥ a_i + L_i) gives
+Noise model of each channel c (output units), the power law of the Allan variance
+σ_A²(τ) = h₀/(2τ) + 2 ln 2 · h₋₁ + (2π²/3) h₋₂ τ:
 
-    Cov_ij = s² τ² (1 − e^{−L_i/τ})(1 − e^{−L_j/τ}) e^{−(a_j − a_i − L_i)/τ} / (L_i L_j)
-    Var_i  = 2 s² τ² (L_i/τ − 1 + e^{−L_i/τ}) / L_i²
+- **white** noise: the pooled within-plateau sample covariance S (2×2, so the channel correlation is
+  kept) gives Var(plateau mean i) = S/n_i;
+- **flicker** (1/f) bias noise of Allan-deviation floor F_c = √(2 ln 2 · h₋₁): a sum of independent
+  first-order Gauss–Markov terms with log-spaced correlation times (`flicker_taus`, `flicker_weight`),
+  each averaged over the plateaus' kept intervals by `drift_covariance`;
+- **random walk** of density q_c [output/√s] (Var b(t) = q² t, so h₋₂ = q²/(4π²)), starting at the
+  first sample of each file: the fitted biases are those at the start of the file's record
+  (`random_walk_covariance`).
 
-Short τ makes it an independent plateau-level excess (≈ 2s²τ/L); long τ covers random-walk-like
-drift over the whole run, whose errors are correlated from plateau to plateau and do not average
-down. (s_c, τ_c) are estimated by restricted maximum likelihood (REML) from the plateau
-residuals, which accounts for the degrees of freedom the fitted parameters absorb.
+Channels drift independently of each other; files have independent clocks and noise.
+
+Estimator: the Haar statistics of the kept samples (`Plateaus.haar_ss`: squared differences of
+adjacent block means of 2^k samples, per plateau) measure the noise *within* plateaus, and the plateau
+means measure it *between* them. (F_x, q_x, F_y, q_y) maximise the sum of the two log-likelihoods:
+
+    −log L = REML(plateau residuals | C(F, q))  +  Σ_c Σ_{i,k} [ ss_ikc / (2 E_ikc) + n_ik/2 · log E_ikc ],
+    E_ikc = E[(block-mean difference)²] = 2 S_cc/m_k + 2 F_c² + (2/3) q_c² B_ik,  B_ik = m_k Δt_i,
+
+(white, ideal flicker and random walk; a Haar coefficient of white noise has variance 2σ²/m, of
+flicker 2σ_A² at every scale, of a random walk 2q²B/3). REML (restricted maximum likelihood)
+accounts for the degrees of freedom the fitted model absorbs. The within-plateau term alone
+(`within_estimate`) is what the adequacy check ``within_plateau_chi2`` compares the plateau means with.
+Within a plateau the flicker floor is well measured (hundreds of Haar coefficients per level); a random
+walk often is not (it shows only over the run), which is why the plateau means take part.
+
+One run holds a slow random walk only a few times over, so (F, q) are uncertain, and the plug-in GLS
+covariance at their estimate is too small exactly when they come out low. `marginal_covariance` averages
+the GLS covariance and estimate over their posterior instead, for the terms the data see
+(`uncertain_terms`); unseen terms stay at ≈ 0 so that an ideal log keeps its white-noise precision.
 """
 
 from __future__ import annotations
@@ -22,6 +41,13 @@ import math
 import numpy as np
 
 from .reduction import Plateaus
+
+NOISE_KEYS = ("flicker_x", "rw_x", "flicker_y", "rw_y")
+"""The drift parameters: flicker floor F [output] and random-walk density q [output/√s] per channel."""
+
+ESTIMATOR = ("GLS on plateau means; Cov = S/n_i (white, S the pooled within-plateau covariance) + flicker "
+             "(Allan floor F, a Gauss-Markov mixture) + random walk (q, from each file's start); (F, q) per "
+             "channel by maximum likelihood of the within-plateau Haar statistics plus the REML of the plateau means")
 
 
 def _x_minus_1_plus_exp_minus_x(x):
@@ -34,9 +60,13 @@ def _x_minus_1_plus_exp_minus_x(x):
 
 
 def drift_covariance(start_s, length_s, group, sigma, tau_s) -> np.ndarray:
-    """Covariance (N, N) of interval means of a Gauss–Markov process (formulas in the module docstring).
+    """Covariance (N, N) of the interval means of a stationary Gauss–Markov process, variance s² = sigma²,
+    Cov(m(t), m(t')) = s² e^{−|t−t'|/τ}. For intervals [a_i, a_i + L_i] and [a_j, a_j + L_j], a_j ≥ a_i + L_i:
 
-    `group` labels independent clocks (files); plateaus in different groups are uncorrelated.
+        Cov_ij = s² τ² (1 − e^{−L_i/τ})(1 − e^{−L_j/τ}) e^{−(a_j − a_i − L_i)/τ} / (L_i L_j)
+        Var_i  = 2 s² τ² (L_i/τ − 1 + e^{−L_i/τ}) / L_i²
+
+    `group` labels independent clocks (files); intervals in different groups are uncorrelated.
     """
     a, L = np.asarray(start_s, float), np.asarray(length_s, float)
     x = L / tau_s
@@ -50,14 +80,32 @@ def drift_covariance(start_s, length_s, group, sigma, tau_s) -> np.ndarray:
     return sigma**2 * np.where(np.equal.outer(group, group), cov, 0.0)
 
 
+def random_walk_covariance(start_s, length_s, group, origin_s) -> np.ndarray:
+    """Covariance (N, N) of the interval means of a unit random walk W (Var W(t) = t − t₀, W(t₀) = 0) that
+    starts at `origin_s` [s] of each interval's group. With u = a − t₀ and disjoint intervals, i first:
+
+        Cov_ij = u_i + L_i/2   (the earlier interval's mid-time),     Var_i = u_i + L_i/3.
+    """
+    a, L, g = (np.asarray(v, float) for v in (start_s, length_s, group))
+    u = a - np.asarray(origin_s, float)
+    first = a[:, None] <= a[None, :]
+    cov = np.where(first, (u + L / 2)[:, None], (u + L / 2)[None, :])
+    np.fill_diagonal(cov, u + L / 3)
+    return np.where(np.equal.outer(g, g), cov, 0.0)
+
+
 FLICKER_TERMS_PER_DECADE = 2
 
 
+def _span_s(pl: Plateaus) -> float:
+    return max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
+
+
 def flicker_taus(pl: Plateaus) -> np.ndarray:
-    """Correlation times [s] of the Gauss–Markov terms whose sum stands for flicker noise: log-spaced,
-    `FLICKER_TERMS_PER_DECADE` per decade, from a tenth of the shortest plateau to ten times the run."""
-    span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
-    lo, hi = math.log10(0.1 * pl.kept_s.min()), math.log10(10.0 * span)
+    """Correlation times [s] of the Gauss–Markov terms whose sum stands for flicker noise in the plateau
+    means: log-spaced, `FLICKER_TERMS_PER_DECADE` per decade, from a tenth of the shortest plateau to the
+    length of the run (a record cannot tell slower flicker from a constant bias)."""
+    lo, hi = math.log10(0.1 * pl.kept_s.min()), math.log10(_span_s(pl))
     return 10.0 ** np.linspace(lo, hi, max(int(round((hi - lo) * FLICKER_TERMS_PER_DECADE)) + 1, 2))
 
 
@@ -71,98 +119,316 @@ def flicker_weight(floor: float) -> float:
     return floor**2 * math.log(10.0) / (2.0 * math.log(2.0) * FLICKER_TERMS_PER_DECADE)
 
 
-def flicker_basis(pl: Plateaus) -> np.ndarray:
-    """Σ_j of the unit-variance Gauss–Markov interval-mean covariances over `flicker_taus` (N, N): the
-    flicker term of one channel is `flicker_weight`(floor) times this matrix."""
-    return sum(drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau) for tau in flicker_taus(pl))
+def file_origins(pl: Plateaus) -> np.ndarray:
+    """The start time [s] of each plateau's file (its first plateau's first row), per plateau."""
+    origin = np.empty(len(pl))
+    for f in np.unique(pl.file):
+        sel = pl.file == f
+        origin[sel] = pl.t_start_s[sel].min()
+    return origin
 
 
-def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None, basis: np.ndarray | None = None) -> np.ndarray:
-    """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …].
+class NoiseBasis:
+    """The unit covariance matrices of one log's plateau means, computed once per fit: ``flicker`` (N, N,
+    the mixture for F = 1) and ``walk`` (N, N, for q = 1), and the within-plateau Haar design
+    (``white``, ``walk_haar`` per (plateau, level), the counts and sums of squares)."""
 
-    `drift` holds per channel a Gauss–Markov term (``sigma_x``, ``tau_x_s``, …) and optionally a flicker
-    floor (``flicker_x``, ``flicker_y`` [output]: the Allan-deviation floor of 1/f bias noise, modelled by
-    the log-spaced Gauss–Markov mixture of `flicker_taus` and `flicker_weight`). `basis`: a precomputed
-    `flicker_basis(pl)`, for repeated calls.
-    """
-    n = len(pl)
-    C = np.zeros((2 * n, 2 * n))
-    idx = np.arange(n)
+    def __init__(self, pl: Plateaus, S: np.ndarray):
+        self.S = S
+        self.n = pl.n
+        self.flicker = flicker_weight(1.0) * sum(
+            drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau) for tau in flicker_taus(pl))
+        self.walk = random_walk_covariance(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl))
+        K = pl.haar_n.shape[1] if pl.haar_n is not None else 0
+        m = 2.0 ** np.arange(K)
+        dt = pl.kept_s / pl.n
+        use = (pl.haar_n > 0) & (m[None, :] >= 8) if K else np.zeros((len(pl), 0), bool)
+        self.count = np.where(use, pl.haar_n, 0).astype(float)                      # (N, K)
+        self.ss = np.where(use[..., None], pl.haar_ss, 0.0) if K else np.zeros((len(pl), 0, 2))
+        self.white_haar = np.broadcast_to(2.0 / m, self.count.shape)                # × S_cc
+        self.walk_haar = (2.0 / 3.0) * m[None, :] * dt[:, None]                     # × q²
+        self.has_within = bool(self.count.sum() > 0)
+        self.within = None          # `within_estimate`, once computed
+
+    def covariance(self, drift: dict | None) -> np.ndarray:
+        """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+        C = white_covariance(self.n, self.S)
+        if drift:
+            for c, ch in ((0, "x"), (1, "y")):
+                f, q = drift.get(f"flicker_{ch}", 0.0), drift.get(f"rw_{ch}", 0.0)
+                if f > 0:
+                    C[c::2, c::2] += f**2 * self.flicker
+                if q > 0:
+                    C[c::2, c::2] += q**2 * self.walk
+        return C
+
+    def within_nll(self, c: int, floor: float, rw: float) -> float:
+        """−log likelihood of channel c's within-plateau Haar statistics under (F, q) (module docstring)."""
+        if not self.has_within:
+            return 0.0
+        E = self.S[c, c] * self.white_haar + 2.0 * floor**2 + rw**2 * self.walk_haar
+        use = self.count > 0
+        return float(np.sum(self.ss[..., c][use] / (2.0 * E[use]) + 0.5 * self.count[use] * np.log(E[use])))
+
+
+def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """Covariance (2N, 2N) of the plateau means under white noise alone: block-diagonal S/n_i."""
+    k = len(n)
+    C = np.zeros((2 * k, 2 * k))
+    idx = np.arange(k)
     for c in (0, 1):
         for d in (0, 1):
-            C[2 * idx + c, 2 * idx + d] = S[c, d] / pl.n
-    if drift:
-        for c, ch in ((0, "x"), (1, "y")):
-            s, tau = drift[f"sigma_{ch}"], drift[f"tau_{ch}_s"]
-            if s > 0:
-                C[c::2, c::2] += drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, s, tau)
-            fl = drift.get(f"flicker_{ch}", 0.0)
-            if fl > 0:
-                if basis is None:
-                    basis = flicker_basis(pl)
-                C[c::2, c::2] += flicker_weight(fl) * basis
+            C[2 * idx + c, 2 * idx + d] = S[c, d] / n
     return C
 
 
-def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray) -> float:
-    """−log REML likelihood (up to a constant) of residuals e (2N,) with model Jacobian J (2N, p)."""
-    from scipy.linalg import solve_triangular
+def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None, basis: NoiseBasis | None = None) -> np.ndarray:
+    """Covariance (2N, 2N) of the plateau means under the noise model (module docstring), ordered
+    [x_0, y_0, x_1, y_1, …]. `drift`: ``flicker_x``, ``rw_x``, ``flicker_y``, ``rw_y`` (None: white only);
+    `basis`: a `NoiseBasis` of `pl`, for repeated calls."""
+    if not drift:
+        return white_covariance(pl.n, S)
+    if basis is None:
+        basis = NoiseBasis(pl, S)
+    return basis.covariance(drift)
+
+
+def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = False):
+    """−log REML likelihood (up to a constant) of residuals e (2N,) with model Jacobian J (2N, p).
+
+    with_quad: also return the GLS χ² of e after projecting out J, eᵀC⁻¹e − (AᵀB)ᵀ(AᵀA)⁻¹AᵀB."""
+    from scipy.linalg import cholesky, solve_triangular
 
     try:
-        L = np.linalg.cholesky(C)
+        L = cholesky(C, lower=True, check_finite=False)
     except np.linalg.LinAlgError:
-        return 1e300
+        return (1e300, math.inf) if with_quad else 1e300
     Ab = solve_triangular(L, np.column_stack([J, e]), lower=True, check_finite=False)
     A, b = Ab[:, :-1], Ab[:, -1]
     M = A.T @ A
     sign, logdet_m = np.linalg.slogdet(M)
     if sign <= 0:
-        return 1e300
+        return (1e300, math.inf) if with_quad else 1e300
     Atb = A.T @ b
-    quad = b @ b - Atb @ np.linalg.solve(M, Atb)
-    return 0.5 * (2 * np.log(np.diag(L)).sum() + logdet_m + quad)
+    quad = float(b @ b - Atb @ np.linalg.solve(M, Atb))
+    value = 0.5 * (2 * np.log(np.diag(L)).sum() + logdet_m + quad)
+    return (value, quad) if with_quad else value
 
 
-def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None) -> dict:
-    """REML estimate of the drift per channel: a Gauss–Markov term (σ, τ) and a flicker floor, from the plateau
-    residuals e (N, 2) and the Jacobian J (2N, p).
+def _bounds(pl: Plateaus, S: np.ndarray):
+    """Search box of log(F), log(q) per channel: F from 10⁻³ to 10³ times the white standard error of a
+    plateau mean, q from 10⁻³ to 10³ times that error per √(run length). A value at its lower bound means
+    that term is not seen."""
+    se = np.sqrt(np.diag(S) / pl.n.mean())
+    span = _span_s(pl)
+    out = []
+    for c in (0, 1):
+        out += [(math.log(1e-3 * se[c]), math.log(1e3 * se[c])),
+                (math.log(1e-3 * se[c] / math.sqrt(span)), math.log(1e3 * se[c] / math.sqrt(span)))]
+    return out
 
-    Search box: τ from a tenth of the shortest plateau to ten times the run; σ and the flicker floor from
-    10⁻³ to 10³ times the white-noise standard error of a plateau mean. A value at its lower bound means
-    that term is not seen.
-    """
+
+def _as_dict(h) -> dict:
+    return dict(zip(NOISE_KEYS, np.exp(h).tolist()))
+
+
+def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None) -> dict:
+    """(F, q) per channel from the within-plateau Haar statistics alone (no plateau means): the noise the
+    samples show, against which the plateau means' scatter is judged. All zero when no plateau has
+    enough samples for a Haar level of at least 8 samples."""
+    from scipy.optimize import minimize
+
+    basis = basis or NoiseBasis(pl, S)
+    if not basis.has_within:
+        return dict.fromkeys(NOISE_KEYS, 0.0)
+    bounds = _bounds(pl, S)
+    h = []
+    for c in (0, 1):
+        bx = bounds[2 * c:2 * c + 2]
+        f = lambda v: basis.within_nll(c, math.exp(v[0]), math.exp(v[1]))  # noqa: E731
+        # from the lower bounds first: a term the samples cannot see (a slow random walk) stays there
+        starts = [np.array([b[0] for b in bx]), np.array([lo + 0.5 * (hi - lo) for lo, hi in bx])]
+        with np.errstate(all="ignore"):
+            res = [minimize(f, s, method="L-BFGS-B", bounds=bx) for s in starts]
+        best = res[0] if res[0].fun <= res[1].fun + 0.01 else res[1]
+        h += list(best.x)
+    return _as_dict(np.array(h))
+
+
+def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,
+                   basis: NoiseBasis | None = None) -> dict:
+    """Maximum-likelihood (F, q) per channel from the within-plateau Haar statistics and the REML of the
+    plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring)."""
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
 
-    se = np.sqrt(np.diag(S) / pl.n.mean())
-    span = max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
-    lo_tau, hi_tau = math.log(0.1 * pl.kept_s.min()), math.log(10.0 * span)
-    amp = lambda c: (math.log(1e-3 * se[c]), math.log(1e3 * se[c]))  # noqa: E731
-    bounds = [amp(0), (lo_tau, hi_tau), amp(0), amp(1), (lo_tau, hi_tau), amp(1)]
-    ev = e.ravel()
-    keys = ("sigma_x", "tau_x_s", "flicker_x", "sigma_y", "tau_y_s", "flicker_y")
-
-    def as_dict(h):
-        return dict(zip(keys, np.exp(h).tolist()))
-
-    basis = flicker_basis(pl)
-
-    def f(h):
-        return neg_reml(plateau_covariance(pl, S, as_dict(h), basis), ev, J)
-
+    basis = basis or NoiseBasis(pl, S)
+    bounds = _bounds(pl, S)
     lower = np.array([b[0] for b in bounds])
     upper = np.array([b[1] for b in bounds])
-    if start:
-        h0 = np.log([max(start.get(k, 0.0), 1e-300) for k in keys])
-        candidates = [np.clip(h0, lower, upper)]
-    else:
-        candidates = [np.array([math.log(se[0]), t, math.log(1e-2 * se[0]), math.log(se[1]), t, math.log(1e-2 * se[1])])
-                      for t in (math.log(pl.kept_s.mean()), math.log(0.3 * span))]
-        candidates.append(np.array([lower[0], lo_tau, math.log(se[0]), lower[3], lo_tau, math.log(se[1])]))
+    ev = e.ravel()
+
+    def within(h):
+        d = np.exp(h)
+        return basis.within_nll(0, d[0], d[1]) + basis.within_nll(1, d[2], d[3])
+
+    def f(h):
+        return neg_reml(basis.covariance(_as_dict(h)), ev, J) + within(h)
+
+    if basis.within is None:
+        basis.within = within_estimate(pl, S, basis)
+    within_only = basis.within
+    h_in = np.clip(np.log([max((start or within_only).get(k, 0.0), 1e-300) for k in NOISE_KEYS]), lower, upper)
+    candidates = [h_in] if start else [
+        h_in, np.where([k.startswith("rw") for k in NOISE_KEYS], lower + 0.5 * (upper - lower), h_in),
+        lower + 0.4 * (upper - lower)]
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
     with np.errstate(all="ignore"), threadpool_limits(1, user_api="blas"):
         best = min((minimize(f, c, method="L-BFGS-B", bounds=bounds) for c in candidates), key=lambda r: r.fun)
     h = best.x
-    white = f(np.where([k.startswith(("sigma", "flicker")) for k in keys], lower, h))
-    return {**as_dict(h), "neg_reml": float(best.fun), "neg_reml_no_drift": float(white),
-            "optimizer": "scipy L-BFGS-B", "optimizer_success": bool(best.success)}
+    h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)
+    tests = {}
+    for c, ch in ((0, "x"), (1, "y")):
+        blk = slice(2 * c, 2 * c + 2)
+        off, alone, inside = h.copy(), h.copy(), h.copy()
+        off[2 * c] = lower[2 * c]
+        inside[2 * c] = min(h_within[2 * c], h[2 * c])    # the flicker the samples show, no random walk
+        inside[2 * c + 1] = lower[2 * c + 1]
+        # flicker seen: the likelihood falls without it; drift beyond the within-plateau noise: the plateau
+        # means are much less likely under the flicker the samples show (at most the joint estimate) alone
+        tests[f"flicker_seen_{ch}"] = bool(f(off) - best.fun > SEEN_LOG_LR)
+        tests[f"slow_drift_{ch}"] = bool(f(inside) - best.fun > SEEN_LOG_LR)
+        alone[2 * c + 1] = lower[2 * c + 1]
+        tests[f"rw_seen_{ch}"] = bool(f(alone) - best.fun > SEEN_LOG_LR)
+    return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
+            "neg_log_likelihood_no_drift": float(f(lower)), "optimizer": "scipy L-BFGS-B",
+            "optimizer_success": bool(best.success)}
+
+
+def uncertain_terms(drift: dict) -> list[bool]:
+    """Which of ψ = (F_x², q_x², F_y², q_y²) `marginal_covariance` averages over: a flicker floor the
+    likelihood sees, and a random walk that is seen or that the plateau means need beyond the noise seen
+    within the plateaus (a slow drift that a single run cannot pin down). Terms the data do not see stay
+    at their estimate ≈ 0, so that an ideal log keeps its white-noise precision."""
+    out = []
+    for ch in "xy":
+        out += [drift.get(f"flicker_seen_{ch}", False),
+                drift.get(f"rw_seen_{ch}", False) or drift.get(f"slow_drift_{ch}", False)]
+    return out
+
+
+SEEN_LOG_LR = 3.0
+"""A noise term is *seen* when it raises the log-likelihood by more than this (a likelihood-ratio
+statistic 2ΔlogL > 6: p ≈ 0.014 on 1 dof); see `uncertain_terms`."""
+
+
+def _channel_block(M: np.ndarray, c: int) -> np.ndarray:
+    """M (N, N) placed in channel c's rows and columns of a (2N, 2N) plateau-mean matrix."""
+    out = np.zeros((2 * len(M), 2 * len(M)))
+    out[c::2, c::2] = M
+    return out
+
+
+def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarray:
+    """Fisher information (4, 4) of ψ = (F_x², q_x², F_y², q_y²): the REML part ½ tr(P B_a P B_b), with
+    P = V⁻¹ − V⁻¹X(XᵀV⁻¹X)⁻¹XᵀV⁻¹ and B_a = ∂V/∂ψ_a, plus the within-plateau Haar part
+    Σ n/2 · ∂E/∂ψ_a ∂E/∂ψ_b / E²."""
+    V = basis.covariance(drift)
+    Vi = np.linalg.inv(V)
+    Vi = 0.5 * (Vi + Vi.T)
+    ViX = Vi @ X
+    P = Vi - ViX @ np.linalg.solve(X.T @ ViX, ViX.T)
+    PB = [P @ _channel_block(B, c) for c in (0, 1) for B in (basis.flicker, basis.walk)]
+    info = np.array([[0.5 * np.sum(a * b.T) for b in PB] for a in PB])
+    if basis.has_within:
+        use = basis.count > 0
+        for c in (0, 1):
+            f, q = drift.get(NOISE_KEYS[2 * c], 0.0), drift.get(NOISE_KEYS[2 * c + 1], 0.0)
+            E = (basis.S[c, c] * basis.white_haar + 2.0 * f**2 + q**2 * basis.walk_haar)[use]
+            g = np.stack([np.full(E.shape, 2.0), basis.walk_haar[use]])
+            info[2 * c:2 * c + 2, 2 * c:2 * c + 2] += (g[:, None, :] * g[None, :, :] * (0.5 * basis.count[use] / E**2)).sum(-1)
+    return info
+
+
+MARGINAL_DRAWS = 128
+"""Quasi-random draws of the noise parameters in `marginal_covariance`."""
+
+
+def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.ndarray,
+                        vary=(True, True, True, True)) -> tuple[np.ndarray, dict]:
+    """Covariance of the fitted parameters with the noise parameters' own uncertainty included: the
+    average over their posterior (flat prior on ψ = (F_x², q_x², F_y², q_y²) ≥ 0, likelihood as in
+    `estimate_drift`) of the GLS covariance plus the spread of the GLS estimate,
+
+        Cov = E_ψ[(XᵀV_ψ⁻¹X)⁻¹] + Cov_ψ[δ(ψ)],   δ(ψ) = (XᵀV_ψ⁻¹X)⁻¹XᵀV_ψ⁻¹e  (the linearised GLS shift),
+
+    by importance sampling: `MARGINAL_DRAWS` scrambled-Sobol draws (fixed seed) from the Gaussian of ψ̂ and
+    twice the inverse Fisher information (`noise_information`), folded onto ψ ≥ 0. A plug-in covariance at
+    ψ̂ is too small where ψ̂ is uncertain (a random walk seen over one run: z spreads of 1.3–1.5 measured),
+    and a second-order correction (Kenward–Roger) is too large where ψ sits at its bound 0 (ideal logs:
+    errors 1.9× too large); the average over the posterior is right in both. X (2N, p): the model
+    Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance and a summary (the
+    effective sample size of the draws, and ψ's posterior standard deviations)."""
+    from scipy.linalg import cho_solve, cholesky, solve_triangular
+    from scipy.stats import norm, qmc
+
+    psi_hat = np.array([drift.get(k, 0.0) ** 2 for k in NOISE_KEYS])
+    W = np.linalg.pinv(noise_information(basis, drift, X))
+    W = 0.5 * (W + W.T)
+    keep = np.asarray(vary, bool)
+    W = W * np.outer(keep, keep)
+    if not keep.any():
+        return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X)), {"draws": 0}
+    w_eval, w_vec = np.linalg.eigh(W)
+    root = w_vec * np.sqrt(np.maximum(w_eval, 0.0))                     # W = root rootᵀ
+    prop = 2.0 * W
+    prop_inv = np.linalg.pinv(prop[np.ix_(keep, keep)])
+    u = qmc.Sobol(4, scramble=True, seed=20261215).random(MARGINAL_DRAWS)
+    draws = np.abs(psi_hat + math.sqrt(2.0) * norm.ppf(np.clip(u, 1e-12, 1 - 1e-12)) @ root.T)
+    k = int(keep.sum())
+    flips = np.array(np.meshgrid(*[[1.0, -1.0]] * k)).reshape(k, -1).T   # the foldings of the Gaussian
+
+    def log_proposal(psi):
+        d = flips * psi[keep] - psi_hat[keep]
+        return float(np.log(np.sum(np.exp(-0.5 * np.einsum("fi,ij,fj->f", d, prop_inv, d))) + 1e-300))
+
+    from threadpoolctl import threadpool_limits
+
+    rows = []
+    limit = threadpool_limits(1, user_api="blas")
+    for psi in np.vstack([psi_hat, draws]):
+        d = dict(zip(NOISE_KEYS, np.sqrt(psi).tolist()))
+        try:
+            Lc = cholesky(basis.covariance(d), lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            continue
+        Ab = solve_triangular(Lc, np.column_stack([X, e]), lower=True, check_finite=False)
+        A, b = Ab[:, :-1], Ab[:, -1]
+        M = A.T @ A
+        try:
+            cM = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            continue
+        Phi = cho_solve((cM, True), np.eye(len(M)))
+        delta = Phi @ (A.T @ b)
+        nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - (A.T @ b) @ delta)
+               + basis.within_nll(0, d["flicker_x"], d["rw_x"]) + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
+        rows.append((nll, Phi, delta, psi))
+    limit.unregister() if hasattr(limit, "unregister") else limit.restore_original_limits()
+    plug_in = rows[0][1]
+    rows = rows[1:]
+    if not rows:
+        return plug_in, {"draws": 0, "effective_draws": 0.0}
+    logw = np.array([-r[0] - log_proposal(r[3]) for r in rows])
+    w = np.exp(logw - logw.max())
+    w /= w.sum()
+    deltas = np.array([r[2] for r in rows])
+    mean_delta = w @ deltas
+    dev = deltas - mean_delta
+    cov = sum(wi * r[1] for wi, r in zip(w, rows)) + (dev * w[:, None]).T @ dev
+    psis = np.array([r[3] for r in rows])
+    psi_sd = np.sqrt(np.maximum(w @ (psis - w @ psis) ** 2, 0.0))
+    summary = {"draws": len(rows), "effective_draws": float(1.0 / np.sum(w**2)),
+               "posterior_sd": dict(zip(("flicker_x^2", "rw_x^2", "flicker_y^2", "rw_y^2"), psi_sd.tolist())),
+               "inflation_vs_plug_in": float(np.max(np.diag(cov) / np.diag(plug_in)))}
+    return 0.5 * (cov + cov.T), summary

@@ -14,12 +14,15 @@ The noise model C (`gyroid.drift`) is
 - white noise: S/n_i per plateau, S the pooled within-plateau sample covariance of (z_x, z_y)
   (so the channel correlation ρ is kept). Alone, this is the sample-level maximum-likelihood
   fit, and its errors are what `--white-noise-errors` reports;
-- bias drift: a Gauss–Markov process per channel (variance s², correlation time τ) averaged
-  over each plateau's kept interval. It makes the plateau means scatter about the model more
-  than S/n_i says, and correlates neighbouring plateaus. (s, τ) are estimated by REML from the
-  scatter of the plateau means about the model; fit and noise model are iterated to a fixed point.
-With white noise s → 0 and the errors are the sample-level ones; with drift or correlated noise
-they grow to match the real scatter of the plateau means, so they stay honest.
+- bias drift per channel: flicker (1/f, Allan floor F) and a random walk (density q) from the start
+  of each file. They make the plateau means scatter about the model more than S/n_i says, and
+  correlate the plateaus. (F, q) are estimated by maximum likelihood from the within-plateau Haar
+  statistics and the REML of the plateau residuals together; fit and noise model are iterated to a
+  fixed point.
+With white noise F, q → 0 and the errors are the sample-level ones; with drift they grow to match
+the real scatter of the plateau means, so they stay honest. Where the data see drift, its parameters
+are themselves uncertain (one run shows a random walk only a few times over); the parameter
+covariance is then averaged over their posterior (`gyroid.drift.marginal_covariance`).
 
 Covariance and identifiability
 ------------------------------
@@ -47,7 +50,8 @@ from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
-from .drift import estimate_drift, plateau_covariance
+from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
+                    uncertain_terms, within_estimate)
 from .reduction import Plateaus
 from .temperature import TemperatureModel
 
@@ -112,6 +116,9 @@ class FitResult:
     inputs: tuple[tuple[str, str], ...] = ()
     selection_scores: dict = field(default_factory=dict)
     adequacy: tuple = ()
+    scale_factor: dict = field(default_factory=dict)    # fitted SCALE_FACTOR_TERMS: name → (value, stderr) [1]
+    scale_factor_cov: np.ndarray | None = None
+    scale_factor_selection: dict = field(default_factory=dict)
 
     @property
     def param_stderr(self) -> Params:
@@ -176,16 +183,37 @@ def _coef(y, scale, fixed_flat, free_index, n_basis):
     return fixed_flat.at[jnp.asarray(free_index)].set(y * scale).reshape(6, n_basis)
 
 
+def sensed_rate(rate_dps, rate_basis, sf_coef):
+    """The rate the gyro senses, Ω + Σ_j s_j φ_j(Ω) [°/s] (`SCALE_FACTOR_TERMS`); Ω itself without terms."""
+    return rate_dps + rate_basis @ sf_coef
+
+
+SCALE_FACTOR_TERMS = {
+    "quadratic": ("Omega^2/(100 deg/s)", lambda r: r**2 / 100.0),
+    "cubic": ("Omega^3/(100 deg/s)^2", lambda r: r**3 / 1e4),
+    "asymmetry": ("|Omega|/2", lambda r: np.abs(r) / 2.0),
+}
+"""Scale-factor nonlinearity and asymmetry (IEEE Std 1431): the sensed rate is Ω + s₂Ω²/(100 °/s) +
+s₃Ω³/(100 °/s)² + (a/2)|Ω| in both channels, so the scale factor is (1 ± a/2) higher for Ω ≷ 0 and
+curves with |Ω|; s₂, s₃, a are dimensionless (first order in the small coefficients)."""
+SF_SCALE = 1e-3
+"""Solver scale of the scale-factor coefficients."""
+
+
 @partial(jax.jit, static_argnames=("free_index", "max_steps"))
-def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, *, free_index, max_steps):
+def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, *, free_index, max_steps):
     """Dogleg least squares on whitened plateau residuals (plus penalty rows ``pen @ y`` for smoothing
-    splines); returns the solution, status, steps, J and residuals."""
+    splines); y holds the free coefficients, then the scale-factor terms of `rate_basis` (N, n_sf).
+    Returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
+    nf = len(free_index)
+
     def resid(y, args):
-        p = _coef(y, scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
-        return jnp.concatenate([whitened_residuals(p, theta_deg, rate_dps, mean, w), pen @ y])
+        p = _coef(y[:nf], scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
+        rate = sensed_rate(rate_dps, rate_basis, y[nf:] * SF_SCALE)
+        return jnp.concatenate([whitened_residuals(p, theta_deg, rate, mean, w), pen @ y[:nf]])
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
@@ -312,6 +340,8 @@ def fit_turntable(
     noise_cov: np.ndarray | None = None,
     inputs=(),
     check_signs: bool = True,
+    scale_factor_terms: tuple[str, ...] = (),
+    drift_start: dict | None = None,
 ) -> FitResult:
     """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
 
@@ -327,6 +357,8 @@ def fit_turntable(
         None is constant. Products and derived quantities are then reported at its T_ref.
     noise_cov : use this (2N, 2N) plateau-mean covariance instead of estimating one.
     check_signs : refuse logs whose sign conventions are not gyroid's (`check_conventions`).
+    scale_factor_terms : names of `SCALE_FACTOR_TERMS` fitted beside the model (IEEE Std 1431).
+    drift_start : a noise estimate (``noise["drift"]`` of an earlier fit of the same plateaus) to start from.
     """
     t0 = time.perf_counter()
     tm = temperature_model or TemperatureModel("poly", 0, float(np.mean(pl.temperature_c)), 1.0)
@@ -349,11 +381,20 @@ def fit_turntable(
     pen = math.sqrt(tm.smoothing) * np.kron(np.eye(len(free_params)), D2) if len(D2) else np.zeros((0, len(free_index)))
     fixed_flat = jnp.asarray(coef0.ravel())
     y = jnp.asarray(coef0.ravel()[list(free_index)] / scale)
+    sf_terms = tuple(scale_factor_terms)
+    rate_basis = np.column_stack([SCALE_FACTOR_TERMS[t][1](rate) for t in sf_terms]) if sf_terms \
+        else np.zeros((len(pl), 0))
+    y = jnp.concatenate([y, jnp.zeros(len(sf_terms))])
+    nf = len(free_index)
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
-    C = plateau_covariance(pl, S, None) if noise_cov is None else noise_cov
+    noise_basis = NoiseBasis(pl, S)
+    C = noise_basis.covariance(None) if noise_cov is None else noise_cov
     drift = None
+    if drift_start and noise_cov is None and excess_noise:
+        drift = {k: drift_start[k] for k in NOISE_KEYS}
+        C = noise_basis.covariance(drift)
     args = (jnp.asarray(scale), fixed_flat, jnp.asarray(basis), jnp.asarray(pl.theta_deg), jnp.asarray(rate),
             jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
@@ -361,7 +402,8 @@ def fit_turntable(
         L = np.linalg.cholesky(C)
         w = np.linalg.inv(L)
         ts = time.perf_counter()
-        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), free_index=free_index,
+        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis),
+                                          free_index=free_index,
                                           max_steps=max_steps)
         y.block_until_ready()
         n_data = 2 * len(pl)
@@ -374,11 +416,10 @@ def fit_turntable(
         if not excess_noise or noise_cov is not None:
             break
         e = (L @ r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
-        new = estimate_drift(pl, S, e, L @ jac_d, drift)
-        C = plateau_covariance(pl, S, new)
+        new = estimate_drift(pl, S, e, L @ jac_d, drift, noise_basis)
+        C = noise_basis.covariance(new)
         done = drift is not None and all(
-            abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2
-            for k in ("sigma_x", "tau_x_s", "flicker_x", "sigma_y", "tau_y_s", "flicker_y"))
+            abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in NOISE_KEYS)
         drift = new
         if done:
             break
@@ -388,6 +429,18 @@ def fit_turntable(
     message = "converged" if converged else optx.RESULTS[result]
     J = np.asarray(jac)
     cov_y = np.linalg.inv(J.T @ J)
+    if drift is not None:       # the noise parameters are estimates too: average over their posterior
+        X = L @ jac_d
+        cov_data, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift))
+        cov_y = cov_y - np.linalg.inv(X.T @ np.linalg.solve(C, X)) + cov_data if len(pen) else cov_data
+        drift = {**drift, "marginal": marg}
+    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(free_index) + len(sf_terms))
+    y_all, cov_all = np.asarray(y), cov_y
+    sf_coef = y_all[nf:] * SF_SCALE
+    scale_factor = {t: (float(v), float(math.sqrt(max(cov_all[nf + i, nf + i], 0.0))) * SF_SCALE)
+                    for i, (t, v) in enumerate(zip(sf_terms, sf_coef))}
+    scale_factor_cov = cov_all[nf:, nf:] * SF_SCALE**2
+    y, cov_y = jnp.asarray(y_all[:nf]), cov_all[:nf, :nf]
     cov_free = cov_y * np.outer(scale, scale)
 
     ts = time.perf_counter()
@@ -404,18 +457,15 @@ def fit_turntable(
     for k, i in enumerate(free_params):
         blk = slice(k * m, (k + 1) * m)
         se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
-    pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], args[4]))
+    pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)))
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
     r = r_d
-    white = np.linalg.solve(np.linalg.cholesky(plateau_covariance(pl, S, None)), resid.ravel())
-    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(free_index))
+    white = np.linalg.solve(np.linalg.cholesky(noise_basis.covariance(None)), resid.ravel())
     dof = int(round(2 * len(pl) - edf))
     noise = {
-        "estimator": "GLS on plateau means, Cov = S/n_i (white, S pooled within-plateau covariance) "
-                     "+ Gauss-Markov drift per channel (sigma, tau by REML)" if excess_noise else
-                     "GLS on plateau means, Cov = S/n_i (white noise only)",
+        "estimator": ESTIMATOR if excess_noise else "GLS on plateau means, Cov = S/n_i (white noise only)",
         "sigma_x": float(np.sqrt(S[0, 0])),
         "sigma_y": float(np.sqrt(S[1, 1])),
         "rho": float(S[0, 1] / np.sqrt(S[0, 0] * S[1, 1])),
@@ -437,7 +487,7 @@ def fit_turntable(
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
-        inputs=tuple(inputs),
+        inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
     )
 
 
@@ -536,7 +586,84 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     from .adequacy import check_fit
 
     res = dataclasses.replace(res, selection_scores=scores)
-    return dataclasses.replace(res, adequacy=check_fit(res))
+    checks = check_fit(res)
+    mags = rate_magnitudes(pl)
+    sf = next((c for c in checks if c.name == "scale_factor_linearity"), None)
+    choice = {"model": "linear", "rate_magnitudes_dps": mags.tolist(), "score_test_p": None if sf is None else sf.p_value,
+              "rule": f"the IEEE 1431 terms are fitted when the plan has two or more rate magnitudes and their "
+                      f"score test on the linear fit gives p < {SF_SELECT_P:g}"}
+    if len(mags) >= 2 and sf is not None and sf.p_value is not None and sf.p_value < SF_SELECT_P:
+        res, scores = fit_temperature(pl, selection, degree, fixed=dict(fix or {}), latitude_deg=latitude_deg,
+                                      max_steps=max_steps, excess_noise=not white_noise_errors, source=source,
+                                      smoothing=lam[0] if lam else None, inputs=inputs,
+                                      scale_factor_terms=tuple(SCALE_FACTOR_TERMS),
+                                      drift_start=(res.noise or {}).get("drift"))
+        choice["model"] = "IEEE 1431 polynomial"
+        res = dataclasses.replace(res, selection_scores=scores, scale_factor_selection=choice)
+        return dataclasses.replace(res, adequacy=check_fit(res))
+    res = dataclasses.replace(res, scale_factor_selection=choice)
+    return dataclasses.replace(res, adequacy=checks)
+
+
+SF_SELECT_P = 0.01
+"""p-value of the scale-factor score test below which `fit` adds the IEEE 1431 terms (plans with two or
+more rate magnitudes)."""
+
+
+def rate_magnitudes(pl: Plateaus) -> np.ndarray:
+    """The distinct non-zero table-rate magnitudes of a plan [°/s]."""
+    r = pl.table_rate_dps[pl.table_rate_dps != 0]
+    return np.unique(np.round(np.abs(r), 6))
+
+
+def ieee1431_figures(res: "FitResult") -> dict | None:
+    """IEEE Std 1431 scale-factor figures over the plan's rates, from the fitted terms (None when the model
+    is linear), with delta-method standard errors:
+
+    - nonlinearity: the largest deviation of the sensed rate Ω' from its least-squares straight line
+      through the origin over the plan's rates, in ppm of the full scale (the largest |Ω|);
+    - asymmetry: (K₊ − K₋)/K̄ in ppm, K± the least-squares slopes of Ω' against Ω over the positive and
+      the negative rates, K̄ their mean;
+    - the coefficients s₂, s₃, a themselves (`SCALE_FACTOR_TERMS`), in ppm.
+    """
+    if not res.scale_factor:
+        return None
+    terms = tuple(res.scale_factor)
+    rates = np.unique(res.plateaus.table_rate_dps + res.earth_rate_dps)
+    rates = rates[np.abs(rates) > 1e-9]
+    Phi = np.column_stack([SCALE_FACTOR_TERMS[t][1](rates) for t in terms])
+    full = float(np.max(np.abs(rates)))
+
+    def figures(c):
+        sensed = rates + Phi @ c
+        slope = (rates @ sensed) / (rates @ rates)
+        dev = sensed - slope * rates
+        k = np.argmax(np.abs(dev))
+        pos, neg = rates > 0, rates < 0
+        kp = (rates[pos] @ sensed[pos]) / (rates[pos] @ rates[pos]) if pos.any() else math.nan
+        kn = (rates[neg] @ sensed[neg]) / (rates[neg] @ rates[neg]) if neg.any() else math.nan
+        return np.array([abs(dev[k]) / full * 1e6, (kp - kn) / (0.5 * (kp + kn)) * 1e6])
+
+    c0 = np.array([res.scale_factor[t][0] for t in terms])
+    f0 = figures(c0)
+    G = np.column_stack([(figures(c0 + h) - figures(c0 - h)) / (2e-7) for h in np.eye(len(c0)) * 1e-7])
+    cov = G @ res.scale_factor_cov @ G.T
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    out = {"nonlinearity_ppm": {"value": float(f0[0]), "stderr": float(se[0])},
+           "asymmetry_ppm": {"value": float(f0[1]), "stderr": float(se[1])},
+           "full_scale_dps": full, "rates_dps": rates.tolist()}
+    for t in terms:
+        v, e = res.scale_factor[t]
+        out[f"{t}_ppm"] = {"value": v * 1e6, "stderr": e * 1e6, "term": SCALE_FACTOR_TERMS[t][0]}
+    out["definitions"] = IEEE1431_DEFINITIONS
+    return out
+
+
+IEEE1431_DEFINITIONS = (
+    "sensed rate = Omega + s2 Omega^2/(100 deg/s) + s3 Omega^3/(100 deg/s)^2 + (a/2)|Omega| in both channels; "
+    "nonlinearity: largest deviation of the sensed rate from its least-squares line through the origin over the "
+    "plan's rates, ppm of full scale; asymmetry: (K+ - K-)/mean(K+, K-), ppm, K+/- the least-squares slopes over "
+    "the positive/negative rates")
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,

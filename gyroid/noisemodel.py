@@ -4,8 +4,8 @@
 
 - white noise per sample: σ_x, σ_y and their correlation ρ (seed Fig. 5, eq. 17), at the sampling
   rate f_s [Hz];
-- bias drift per channel (optional): a Gauss–Markov process of standard deviation σ_d [output] and
-  correlation time τ [s] (`gyroid.drift`), estimated by REML from the scatter of the plateau means.
+- bias drift per channel (optional): a flicker (1/f) floor F [output, Allan deviation] and a random-walk
+  density q [output/√s] (`gyroid.drift`), estimated from the within-plateau samples and the plateau means.
 
 Design (`gyroid.design`), schedules (`gyroid.schedule`), the Kalman filter and the zero-search virtual
 gyro take this one type, so they all see the noise the fit saw.
@@ -19,16 +19,16 @@ import numpy as np
 
 
 class ChannelNoise(NamedTuple):
-    """Noise of (z_x, z_y): white σ [output] and ρ [1] per sample at f_s [Hz], plus Gauss–Markov drift."""
+    """Noise of (z_x, z_y): white σ [output] and ρ [1] per sample at f_s [Hz], plus flicker and random walk."""
 
     sigma_x: float
     sigma_y: float
     rho: float
     sample_rate_hz: float
-    drift_sigma_x: float = 0.0
-    drift_tau_x_s: float = 0.0
-    drift_sigma_y: float = 0.0
-    drift_tau_y_s: float = 0.0
+    flicker_x: float = 0.0
+    rw_x: float = 0.0
+    flicker_y: float = 0.0
+    rw_y: float = 0.0
 
     def covariance(self) -> np.ndarray:
         """Per-sample covariance Σ of (z_x, z_y) [output²]: [[σ_x², ρσ_xσ_y], [ρσ_xσ_y, σ_y²]]."""
@@ -45,12 +45,19 @@ class ChannelNoise(NamedTuple):
 
     @property
     def has_drift(self) -> bool:
-        return self.drift_sigma_x > 0 or self.drift_sigma_y > 0
+        return max(self.flicker_x, self.rw_x, self.flicker_y, self.rw_y) > 0
+
+    def allan_variance(self, tau_s, channel: str = "x"):
+        """Allan variance of one channel at averaging time τ [s]: σ²/(f_s τ) + 2 ln 2 · h₋₁ + q²τ/3, i.e.
+        white (h₀ = 2σ²/f_s), flicker (2 ln 2 · h₋₁ = F²) and random walk (h₋₂ = q²/4π²)."""
+        tau = np.asarray(tau_s, dtype=np.float64)
+        sigma, f, q = ((self.sigma_x, self.flicker_x, self.rw_x) if channel == "x"
+                       else (self.sigma_y, self.flicker_y, self.rw_y))
+        return sigma**2 / (self.sample_rate_hz * tau) + f**2 + q**2 * tau / 3.0
 
     @classmethod
     def from_fit_section(cls, noise: dict, sample_rate_hz: float) -> "ChannelNoise":
         """From the ``noise`` section of fit.json (KeyError/TypeError when it lacks σ_x, σ_y or ρ)."""
         d = noise.get("drift") or {}
         return cls(float(noise["sigma_x"]), float(noise["sigma_y"]), float(noise["rho"]), float(sample_rate_hz),
-                   float(d.get("sigma_x", 0.0)), float(d.get("tau_x_s", 0.0)),
-                   float(d.get("sigma_y", 0.0)), float(d.get("tau_y_s", 0.0)))
+                   *(float(d.get(k, 0.0)) for k in ("flicker_x", "rw_x", "flicker_y", "rw_y")))

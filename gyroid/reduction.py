@@ -23,7 +23,9 @@ class Plateaus:
 
     ``scatter`` is the within-plateau sum of squared deviations, (N, 2, 2); ``first_line`` and
     ``file`` locate each plateau in its source file; ``t_kept_s`` and ``kept_s`` are the start time
-    and length [s] of the samples kept after settling (one sample spacing per sample).
+    and length [s] of the samples kept after settling (one sample spacing per sample). ``haar_ss`` and
+    ``haar_n`` are the within-plateau Haar statistics of the kept samples (`haar_statistics`), which
+    `gyroid.drift` uses to measure the noise inside the plateaus.
     """
 
     theta_deg: np.ndarray
@@ -45,6 +47,8 @@ class Plateaus:
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
     transient_corrected: bool = False  # that leftover (modelled) was subtracted from the means (auto)
     settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
+    haar_ss: np.ndarray | None = None  # (N, K, 2) Σ of squared differences of adjacent 2^k-sample block means
+    haar_n: np.ndarray | None = None   # (N, K) how many such differences (`haar_statistics`)
 
     def __len__(self) -> int:
         return len(self.n)
@@ -108,19 +112,41 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
             m = m - shift[i]
         dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a]))
+                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar_statistics(zz)))
     if not rows:
         raise InputError(log.files[0], None,
                          f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
     cols = list(zip(*rows))
+    K = max(len(h[1]) for h in cols[11])
+    haar_ss, haar_n = np.zeros((len(rows), K, 2)), np.zeros((len(rows), K), dtype=np.int64)
+    for i, (ss, cnt) in enumerate(cols[11]):
+        haar_ss[i, :len(cnt)], haar_n[i, :len(cnt)] = ss, cnt
     return Plateaus(
         theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
-        transient_corrected=corrected, settle_needed_s=needed_s,
+        transient_corrected=corrected, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
     )
+
+
+def haar_statistics(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Haar statistics of one plateau's samples z (n, 2): for block sizes m = 2^k (k = 0, 1, …, while two
+    blocks fit), the sum over disjoint pairs of adjacent blocks of the squared difference of their means,
+    (K, 2), and the number of pairs, (K,). The plateau's constant level cancels in every difference; for
+    white noise of variance σ² each squared difference has mean 2σ²/m (its Allan variance at τ = mΔt is
+    half that). O(n) work: each level averages the previous level's blocks in pairs."""
+    level = np.asarray(z, dtype=np.float64)
+    ss, cnt = [], []
+    while len(level) >= 2:
+        pairs = len(level) // 2
+        a, b = level[0:2 * pairs:2], level[1:2 * pairs:2]
+        d = a - b
+        ss.append((d * d).sum(axis=0))
+        cnt.append(pairs)
+        level = 0.5 * (a + b)
+    return np.array(ss).reshape(-1, 2), np.array(cnt, dtype=np.int64)
 
 
 MAX_PROFILE_SAMPLES = 2_000

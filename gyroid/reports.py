@@ -114,7 +114,7 @@ def fit_document(res, provenance: dict | None = None) -> dict:
         params = dict.fromkeys(PARAM_NAMES)
     noise = dict(res.noise)
     noise["unit"] = {"sigma_x": "output", "sigma_y": "output", "rho": "1",
-                     "drift": "sigma_* in output, tau_* in s"}
+                     "drift": "flicker_* (Allan floor) in output, rw_* (random-walk density) in output/sqrt(s)"}
     return {
         "provenance": provenance or {},
         "products": {n: value(v, e, u) for n, v, e, u in zip(PRODUCT_NAMES, res.products, res.product_stderr,
@@ -144,6 +144,7 @@ def fit_document(res, provenance: dict | None = None) -> dict:
         "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
         "temperature_model": temperature_model_section(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
+        "scale_factor": scale_factor_section(res),
         "adequacy": {"checks": [c.as_dict() for c in res.adequacy],
                      "failed": [c.name for c in res.adequacy if c.result == "fail"],
                      "note": "score tests at p < 0.001 (gyroid.adequacy; docs/adequacy.md has the false-alarm rates)"},
@@ -165,11 +166,30 @@ def settling_section(pl) -> dict:
                       "modelled rest (auto)"}
 
 
+def scale_factor_section(res) -> dict:
+    """fit.json ``scale_factor``: the scale-factor model (linear, or the IEEE Std 1431 polynomial with its
+    figures in ppm), and how the data chose it."""
+    from .fitting import ieee1431_figures
+
+    sel = dict(res.scale_factor_selection or {})
+    one = len(sel.get("rate_magnitudes_dps", [])) < 2
+    return {"model": sel.get("model", "linear"), "selection": sel, "ieee1431": ieee1431_figures(res),
+            "note": ("one rate magnitude: a quadratic scale-factor term cannot be told from d_xy (both even in the "
+                     "rate, with the same angle pattern); a plan with two or more magnitudes, e.g. "
+                     "--rates-dps 10,-10,30,-30,60,-60,100,-100, separates them") if one else ""}
+
+
 def fit_text(doc: dict) -> str:
     """The console summary of a fit document: products, derived angles and parameters with errors and units."""
     out = ["products:"]
     for n, v in doc["products"].items():
         out.append(f"  {n:<10} {v['value']: .9g} ± {v['stderr']:.3g}  [{v['unit']}]")
+    sf = doc.get("scale_factor") or {}
+    if sf.get("ieee1431"):
+        f = sf["ieee1431"]
+        out.append(f"scale factor (IEEE 1431, over ±{f['full_scale_dps']:g} deg/s): nonlinearity "
+                   f"{f['nonlinearity_ppm']['value']:.4g} ± {f['nonlinearity_ppm']['stderr']:.2g} ppm, asymmetry "
+                   f"{f['asymmetry_ppm']['value']:.4g} ± {f['asymmetry_ppm']['stderr']:.2g} ppm")
     out.append("derived:")
     for n in ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "theta0_x_deg", "mk_d", "diff_bias_at_mk_dps"):
         v = doc["derived"][n]

@@ -30,7 +30,7 @@ def test_ideal_log_passes_every_check():
     res = fit(log_of(seed=3), latitude_deg=50.45)
     got = results(res)
     assert set(got) >= {"settling", "angle_harmonics", "rate_sign", "scale_factor_linearity", "time_order",
-                        "white_noise_chi2"}
+                        "within_plateau_chi2"}
     assert "fail" not in got.values(), got
     # one rate magnitude: the scale-factor linearity is tested only against a rate offset, and says so
     assert any("rate magnitude" in c.detail for c in res.adequacy if c.name == "scale_factor_linearity")
@@ -102,11 +102,29 @@ def test_theta_reversed_or_in_radians_is_refused():
             fit(Log.from_columns(c, "x.csv"), latitude_deg=50.45)
 
 
-def test_noise_beyond_white_is_seen_and_named():
-    """Flicker of a floor well above the plateau-mean noise: the noise model takes it up (as flicker or a
-    Gauss–Markov term: REML chooses), and the white-noise chi2 check says there is noise beyond white."""
-    res = fit(log_of(seed=8, noise=Noise(flicker_x=2e-5, flicker_y=2e-5)), latitude_deg=50.45)
+def test_flicker_is_measured_within_the_plateaus():
+    """A flicker floor of 2e-5 (above the 1.2e-5 white error of a plateau mean): the within-plateau Haar
+    statistics alone recover it, so the plateau means hold no drift beyond it and the check passes."""
+    res = fit(log_of(seed=8, fs=100.0, noise=Noise(flicker_x=2e-5, flicker_y=2e-5)), latitude_deg=50.45)
     d = res.noise["drift"]
     for c in "xy":
-        assert max(d[f"flicker_{c}"], d[f"sigma_{c}"]) > 3e-6
-    assert results(res)["white_noise_chi2"] == "warn"
+        assert d["within_plateau"][f"flicker_{c}"] == pytest.approx(2e-5, rel=0.25)
+        assert d[f"flicker_{c}"] == pytest.approx(2e-5, rel=0.25)
+        assert d[f"rw_{c}"] < 1e-6
+    assert results(res)["within_plateau_chi2"] == "pass"
+
+
+@pytest.mark.parametrize("q, seen_within", [(1e-5, True), (3e-6, False)])
+def test_random_walk_is_estimated_and_named(q, seen_within):
+    """A random walk of q = 1e-5/sqrt(s) shows inside 6 s plateaus (the Haar statistics at 2.6 s see it) and
+    between them: the check passes. One of 3e-6 moves the means by ~7e-5 over the run but is invisible
+    inside a plateau: the within-plateau noise cannot explain the means (a warning, not a failure). Either
+    way the joint estimate recovers q within the sampling error of one run."""
+    res = fit(log_of(seed=8, fs=100.0, noise=Noise(rw_x=q, rw_y=q)), latitude_deg=50.45)
+    d = res.noise["drift"]
+    for c in "xy":
+        assert d[f"rw_{c}"] == pytest.approx(q, rel=0.5)
+        assert d[f"slow_drift_{c}"]
+        assert (d["within_plateau"][f"rw_{c}"] > 0.3 * q) == seen_within
+    assert results(res)["within_plateau_chi2"] == ("pass" if seen_within else "warn")
+    assert "fail" not in results(res).values()

@@ -54,3 +54,45 @@ def test_closed_form_equals_simulated_covariance():
     # sampling sd of a covariance estimate: sqrt((C_ii C_jj + C_ij^2) / reps)
     sd = np.sqrt((np.outer(np.diag(want), np.diag(want)) + want**2) / reps)
     assert np.all(np.abs(emp - want) < 4.5 * sd), (emp - want) / sd
+
+
+def test_random_walk_covariance_equals_simulation():
+    """Interval means of a random walk that starts at t0 = -1 s (the file's first row), against the sample
+    covariance of simulated walks (Euler sums of white increments are exact for a Wiener process)."""
+    from gyroid.drift import random_walk_covariance
+
+    rng = np.random.default_rng(11)
+    dt, reps = 0.01, 4000
+    a, L = START[:3], LENGTH[:3]
+    t = -1.0 + dt * np.arange(1, int(21.0 / dt) + 1)
+    w = np.cumsum(np.sqrt(dt) * rng.standard_normal((reps, len(t))), axis=1)
+    means = np.stack([w[:, (t > ai) & (t <= ai + Li)].mean(axis=1) for ai, Li in zip(a, L)], axis=1)
+    emp = np.cov(means, rowvar=False)
+    want = random_walk_covariance(a, L, np.zeros(3), np.full(3, -1.0))
+    sd = np.sqrt((np.outer(np.diag(want), np.diag(want)) + want**2) / reps)
+    assert np.all(np.abs(emp - want) < 4.5 * sd), (emp - want) / sd
+    # another file: uncorrelated
+    assert random_walk_covariance(START, LENGTH, GROUP, np.zeros(4))[0, 3] == 0.0
+
+
+def test_haar_statistics_of_independent_noise_records():
+    """The within-plateau Haar statistic's expectation, E d² = 2σ²/m + 2F² + (2/3)q²B (gyroid.drift), on
+    white + flicker + random-walk records of the independent generator: per level within 5 of its
+    standard errors (squared differences of a Gaussian: sd = √2 E per coefficient)."""
+    from data_synth.realistic import Noise
+    from gyroid.reduction import haar_statistics
+    from tests.test_realistic_generator import noise_record
+
+    fs, sigma, floor, q = 100.0, 3e-4, 2e-5, 2e-5
+    x, _ = noise_record(Noise(sigma, sigma, 0.0, flicker_x=floor, rw_x=q), seed=21, fs=fs, seconds=3000.0)
+    plateau = 1000                                    # 10 s plateaus, like a turntable log's
+    ss, cnt = np.zeros(10), np.zeros(10)
+    for k in range(len(x) // plateau):
+        s_k, n_k = haar_statistics(np.column_stack([x[k * plateau:(k + 1) * plateau]] * 2))
+        ss[:len(n_k)] += s_k[:, 0]
+        cnt[:len(n_k)] += n_k
+    for lev in range(3, 9):
+        m = 2**lev
+        want = 2 * sigma**2 / m + 2 * floor**2 + (2 / 3) * q**2 * m / fs
+        got = ss[lev] / cnt[lev]
+        assert abs(got - want) < 5 * np.sqrt(2.0 / cnt[lev]) * want, (lev, got / want)
