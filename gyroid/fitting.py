@@ -119,6 +119,8 @@ class FitResult:
     scale_factor: dict = field(default_factory=dict)    # fitted SCALE_FACTOR_TERMS: name → (value, stderr) [1]
     scale_factor_cov: np.ndarray | None = None
     scale_factor_selection: dict = field(default_factory=dict)
+    type_b_sensitivity: dict = field(default_factory=dict)   # `_type_b_sensitivity`
+    type_b_inputs: dict = field(default_factory=dict)        # the Type B standard uncertainties given to `fit`
 
     @property
     def param_stderr(self) -> Params:
@@ -458,6 +460,8 @@ def fit_turntable(
         blk = slice(k * m, (k + 1) * m)
         se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
     pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)))
+    type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, sf_terms,
+                                 pl.table_rate_dps, latitude_deg, L @ jac_d, C, np.vstack([g_prod, g_der]), names)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
@@ -488,7 +492,51 @@ def fit_turntable(
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
+        type_b_sensitivity=type_b,
     )
+
+
+def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, sf_terms, table_rate_dps,
+                        latitude_deg, X, C, G, derived_names) -> dict:
+    """How the reported products and derived quantities move per unit of each Type B source (GUM): the
+    linear response of the GLS estimate, Δy = (XᵀC⁻¹X)⁻¹XᵀC⁻¹Δm, to the plateau-mean change Δm that the
+    source makes, and then G Δy (G: the delta-method gradients of the reported quantities):
+
+    - ``table_rate_per_ppm``: the table turns at (1 + 10⁻⁶)× its logged rate: Δm = ∂m/∂Ω · Ω_table · 10⁻⁶;
+    - ``latitude_per_deg``: the site is 1° off: Δm = ∂m/∂Ω · Ω_E cos φ · π/180 (zero without Earth rate);
+    - ``temperature_per_c``: every logged temperature reads 1 °C low, so the reported T_ref is really
+      T_ref + 1 °C: the slope of each quantity in T at T_ref (zero for a constant temperature model).
+    """
+    from .constants import EARTH_RATE_DPS
+
+    names = list(PRODUCT_NAMES) + list(derived_names)
+    h = 1e-3
+    p = jnp.asarray(p_plateau)
+    up = np.asarray(_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef)))
+    dn = np.asarray(_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef)))
+    dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
+    CiX = np.linalg.solve(C, X)
+    Phi = np.linalg.inv(X.T @ CiX)
+    nf = len(free_index)
+
+    def response(dm):
+        dy = -Phi @ (CiX.T @ dm.ravel())       # X is the Jacobian of the residuals, −∂m/∂y
+        return dict(zip(names, (G @ dy[:nf]).tolist()))
+
+    out = {"table_rate_per_ppm": response(dm_domega * table_rate_dps[:, None] * 1e-6)}
+    if latitude_deg is not None:
+        out["latitude_per_deg"] = response(dm_domega * EARTH_RATE_DPS * math.cos(math.radians(latitude_deg))
+                                           * math.pi / 180)
+    else:
+        out["latitude_per_deg"] = dict.fromkeys(names, 0.0)
+    if tm.n_basis > 1:
+        rows = jnp.asarray(tm.basis(np.array([tm.t_ref_c - 0.5, tm.t_ref_c + 0.5])))
+        v, _ = _grid_eval(y, *args[:2], rows, jnp.zeros((2, 1)), free_index=free_index, fn=_products_and_derived)
+        v = np.asarray(v)
+        out["temperature_per_c"] = dict(zip(names, (v[1] - v[0]).tolist()))
+    else:
+        out["temperature_per_c"] = dict.fromkeys(names, 0.0)
+    return out
 
 
 @partial(jax.jit, static_argnames=("free_index", "fn"))
@@ -547,7 +595,8 @@ def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> Non
 
 def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix: dict | None = None,
         temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
-        white_noise_errors: bool = False, inputs=()) -> FitResult:
+        white_noise_errors: bool = False, inputs=(), table_rate_accuracy_ppm: float | None = None,
+        temperature_accuracy_c: float | None = None, latitude_accuracy_deg: float | None = None) -> FitResult:
     """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
 
     data : a `gyroid.log.Log` (from `gyroid.read_log`) or its `gyroid.reduction.Plateaus`.
@@ -560,6 +609,12 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log), or ``"auto"``: the
         control-loop transient measured from the log decides (`gyroid.reduction.plateaus`).
     inputs : (file, sha256) of the logs behind `data` when it is `Plateaus` (for provenance and messages).
+    table_rate_accuracy_ppm, temperature_accuracy_c, latitude_accuracy_deg : Type B sources of the GUM
+        uncertainty budget, each the half-width ±a of a rectangular distribution (standard uncertainty
+        a/√3): the rate table's scale [ppm], the logged temperature [°C], the site latitude [°]. The data
+        cannot reveal them; fit.json's ``uncertainty_budget`` combines them with the statistical errors.
+    The IEEE Std 1431 scale-factor terms are added when the plan has two or more rate magnitudes and the
+    linear model's score test asks for them (`SF_SELECT_P`).
     Returns an immutable `FitResult`; ``.summary()`` prints it, ``.plot()`` draws seed Figs. 3–4.
     """
     from .log import Log
@@ -567,6 +622,16 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     from .temperature import parse_temperature_model
 
     check_earth_rate(latitude_deg, earth_rate)
+    type_b = {}
+    for key, v in (("table_rate_accuracy_ppm", table_rate_accuracy_ppm), ("temperature_accuracy_c", temperature_accuracy_c),
+                   ("latitude_accuracy_deg", latitude_accuracy_deg)):
+        if v is None:
+            continue
+        if not (math.isfinite(v) and v >= 0):
+            raise OptionError(key, f"must be a finite half-width >= 0, got {v}")
+        if key == "latitude_accuracy_deg" and latitude_deg is None:
+            raise OptionError(key, "needs a latitude (the Earth rate it moves)")
+        type_b[key] = float(v)
     try:
         selection, degree, *lam = parse_temperature_model(temperature_model)
     except ValueError as err:
@@ -585,7 +650,7 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
                                   smoothing=lam[0] if lam else None, inputs=inputs)
     from .adequacy import check_fit
 
-    res = dataclasses.replace(res, selection_scores=scores)
+    res = dataclasses.replace(res, selection_scores=scores, type_b_inputs=type_b)
     checks = check_fit(res)
     mags = rate_magnitudes(pl)
     sf = next((c for c in checks if c.name == "scale_factor_linearity"), None)
@@ -599,7 +664,7 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
                                       scale_factor_terms=tuple(SCALE_FACTOR_TERMS),
                                       drift_start=(res.noise or {}).get("drift"))
         choice["model"] = "IEEE 1431 polynomial"
-        res = dataclasses.replace(res, selection_scores=scores, scale_factor_selection=choice)
+        res = dataclasses.replace(res, selection_scores=scores, scale_factor_selection=choice, type_b_inputs=type_b)
         return dataclasses.replace(res, adequacy=check_fit(res))
     res = dataclasses.replace(res, scale_factor_selection=choice)
     return dataclasses.replace(res, adequacy=checks)

@@ -97,7 +97,6 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         left = tr.leftover(steps, n_all, user_drop, sigma)
         leftover = float(left.max())
         corrected = auto
-        shift = tr.mean_shift(steps, n_all, user_drop) if corrected else None
     rows = []
     dropped = 0
     for i, (a, b) in enumerate(zip(starts, ends)):
@@ -106,10 +105,10 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
             dropped += 1
             continue
         zz = z[keep:b]
+        if corrected:       # the modelled transient, out of the samples (mean and within-plateau statistics)
+            zz = zz - tr.samples(steps[i], keep - a, b - a)
         m = zz.mean(axis=0)
         d = zz - m
-        if corrected:
-            m = m - shift[i]
         dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
                      t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar_statistics(zz)))

@@ -145,6 +145,7 @@ def fit_document(res, provenance: dict | None = None) -> dict:
         "temperature_model": temperature_model_section(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
         "scale_factor": scale_factor_section(res),
+        "uncertainty_budget": uncertainty_budget(res),
         "adequacy": {"checks": [c.as_dict() for c in res.adequacy],
                      "failed": [c.name for c in res.adequacy if c.result == "fail"],
                      "note": "score tests at p < 0.001 (gyroid.adequacy; docs/adequacy.md has the false-alarm rates)"},
@@ -164,6 +165,37 @@ def settling_section(pl) -> dict:
             "method": "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
                       "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus), then subtract the "
                       "modelled rest (auto)"}
+
+
+BUDGET_SOURCES = {"table_rate": ("table_rate_accuracy_ppm", "table_rate_per_ppm", "ppm"),
+                  "latitude": ("latitude_accuracy_deg", "latitude_per_deg", "deg"),
+                  "temperature": ("temperature_accuracy_c", "temperature_per_c", "degC")}
+
+
+def uncertainty_budget(res) -> dict:
+    """fit.json ``uncertainty_budget`` in the GUM's terms, per product and derived quantity: Type A (the
+    statistical standard error), Type B per source (|sensitivity| × standard uncertainty, each source a
+    rectangular ± half-width a, u = a/√3; sensitivities from `gyroid.fitting._type_b_sensitivity`), the
+    combined standard uncertainty u_c = √(u_A² + Σ u_B²) and the expanded uncertainty U = 2 u_c (k = 2,
+    ≈ 95 % for a normal distribution)."""
+    given = res.type_b_inputs or {}
+    sens = res.type_b_sensitivity or {}
+    u = {src: given.get(opt, 0.0) / math.sqrt(3.0) for src, (opt, _, _) in BUDGET_SOURCES.items()}
+    se = {**dict(zip(PRODUCT_NAMES, res.product_stderr)), **res.derived_stderr}
+    rows = {}
+    for q, a in se.items():
+        b = {src: abs(sens.get(key, {}).get(q, 0.0)) * u[src] for src, (_, key, _) in BUDGET_SOURCES.items()}
+        uc = math.sqrt(a**2 + sum(v**2 for v in b.values()))
+        rows[q] = {"type_a": float(a), "type_b": b, "combined": uc, "expanded_k2": 2.0 * uc}
+    return {
+        "sources": {src: {"half_width": given.get(opt), "unit": unit, "standard_uncertainty": u[src],
+                          "distribution": "rectangular"} for src, (opt, _, unit) in BUDGET_SOURCES.items()},
+        "quantities": rows,
+        "sensitivities": sens,
+        "note": ("no Type B source given: combined = Type A. The data cannot reveal a table-rate scale error "
+                 "(a 0.1 % error moves k·D by 0.1 %): give the table's accuracy (--table-rate-accuracy)")
+        if not given else "coverage factor k = 2",
+    }
 
 
 def scale_factor_section(res) -> dict:

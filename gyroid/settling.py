@@ -65,6 +65,16 @@ class Transient(NamedTuple):
             out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
         return out
 
+    def samples(self, step: np.ndarray, first: int, stop: int) -> np.ndarray:
+        """The transient itself in samples `first` … `stop` − 1 after a change of step Δ (2,) [output], (n, 2):
+        Δ a r^k per channel (`mean_shift` is its mean)."""
+        k = np.arange(first, stop, dtype=np.float64)
+        out = np.zeros((len(k), 2))
+        for c in (0, 1):
+            if self.tau_s[c] > 0:
+                out[:, c] = step[c] * self.amplitude[c] * np.exp(-k * self.sample_s / self.tau_s[c])
+        return out
+
     def leftover(self, steps: np.ndarray, n: np.ndarray, drop: int, sigma: np.ndarray) -> np.ndarray:
         """|`mean_shift`| in units of each mean's white standard error σ/√(n_i − drop), (N, 2)."""
         m = np.maximum(n - drop, 1).astype(np.float64)

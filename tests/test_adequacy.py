@@ -72,12 +72,30 @@ def test_a_given_settle_time_that_leaves_a_transient_fails_and_names_the_time(tm
         assert abs(d["value"] - truth[k]) < 4 * d["stderr"], (k, d, truth[k])
 
 
-def test_scale_factor_nonlinearity_is_flagged_with_several_rate_magnitudes():
+def test_scale_factor_nonlinearity_is_modelled_with_several_rate_magnitudes():
+    """Four rate magnitudes: the linear model's score test asks for the IEEE 1431 terms, the refit recovers
+    the generator's quadratic term (its own formula: Ω + qΩ²/100) and leaves the products unbiased."""
+    from gyroid.fitting import ieee1431_figures
+
     rates = (10.0, -10.0, 30.0, -30.0, 60.0, -60.0, 100.0, -100.0)
     plan = dict(fs=10.0, rates_dps=rates, thetas_deg=np.arange(0, 180, 18.0))
     res = fit(log_of(seed=5, sf=ScaleFactor(quadratic=1e-3), **plan), latitude_deg=50.45)
-    assert results(res)["scale_factor_linearity"] == "fail"
+    assert res.scale_factor_selection["model"] == "IEEE 1431 polynomial"
+    q, se = res.scale_factor["quadratic"]
+    assert abs(q - 1e-3) < 4 * se and se < 1e-4
+    for name in ("cubic", "asymmetry"):
+        v, e = res.scale_factor[name]
+        assert abs(v) < 4 * e
+    truth = derived(TRUTH_PAPER)
+    for k in ("theta_mk_deg", "theta_b_deg"):
+        assert abs(res.derived[k] - truth[k]) < 4 * res.derived_stderr[k], k
+    # IEEE 1431 nonlinearity of Ω + 1e-3 Ω²/100 over ±100 °/s against its line through the origin: the
+    # largest deviation is at ±100 °/s, about 1e-3 × 100 = 0.1 °/s, i.e. ~1000 ppm of full scale
+    fig = ieee1431_figures(res)
+    assert fig["nonlinearity_ppm"]["value"] == pytest.approx(1000, rel=0.1)
+    assert results(res)["scale_factor_linearity"] == "pass" and "fail" not in results(res).values()
     clean = fit(log_of(seed=5, **plan), latitude_deg=50.45)
+    assert clean.scale_factor_selection["model"] == "linear" and not clean.scale_factor
     assert results(clean)["scale_factor_linearity"] == "pass"
 
 
@@ -128,3 +146,33 @@ def test_random_walk_is_estimated_and_named(q, seen_within):
         assert (d["within_plateau"][f"rw_{c}"] > 0.3 * q) == seen_within
     assert results(res)["within_plateau_chi2"] == ("pass" if seen_within else "warn")
     assert "fail" not in results(res).values()
+
+
+def test_uncertainty_budget_type_b(tmp_path):
+    """GUM budget: a table-rate scale error ε makes the fitted scale factors (1 + ε)× the true ones (the
+    closed form: z = MK·Ω with Ω = (1 + ε)·logged), so k·D moves by k·D·10⁻⁶ per ppm and the angles and
+    biases do not; a ±100 ppm rectangular accuracy is u = 100/√3 ppm; U = 2 u_c."""
+    path = tmp_path / "tt.csv"
+    path.write_text(csv_text(turntable_log(seed=6, sample_rate_hz=50.0)))
+    out = tmp_path / "fit"
+    assert main(["fit", str(path), "--out", str(out), "--latitude-deg", "50.45", "--table-rate-accuracy", "100",
+                 "--latitude-accuracy-deg", "0.5", "--no-plots", "--quiet"]) == 0
+    doc = json.loads((out / "fit.json").read_text())
+    b = doc["uncertainty_budget"]
+    sens = b["sensitivities"]["table_rate_per_ppm"]
+    for k in ("k_D_x", "k_D_y"):
+        assert sens[k] == pytest.approx(doc["products"][k]["value"] * 1e-6, rel=1e-3)
+        row = b["quantities"][k]
+        assert row["type_b"]["table_rate"] == pytest.approx(abs(sens[k]) * 100 / np.sqrt(3), rel=1e-9)
+        assert row["expanded_k2"] == pytest.approx(2 * np.sqrt(row["type_a"] ** 2 + sum(v**2 for v in row["type_b"].values())))
+    assert abs(sens["theta_mk_deg"]) < 1e-9 and abs(sens["D_x_d_xx"]) < 1e-3 * doc["products"]["D_x_d_xx"]["stderr"]
+    # 1° of latitude moves the Earth rate Ω_E sin φ by δΩ = Ω_E cos φ π/180, a rate offset: it adds
+    # ∓MK δΩ to the channels, which the d_xy biases would carry as +2k_D_x δΩ and −2k_D_y δΩ; the model's
+    # constraint D_y_d_xy = D_x_d_xy k_D_y/k_D_x forbids opposite signs, so the fit takes a small compromise
+    d_omega = 15.041067 / 3600 * np.cos(np.radians(50.45)) * np.pi / 180
+    lat = b["sensitivities"]["latitude_per_deg"]
+    assert 1e-3 < abs(lat["D_x_d_xy"]) / (2 * doc["products"]["k_D_x"]["value"] * d_omega) < 1.01
+    assert abs(lat["k_D_x"]) < 1e-6 * doc["products"]["k_D_x"]["value"]
+    assert b["quantities"]["D_x_d_xy"]["type_b"]["latitude"] == pytest.approx(abs(lat["D_x_d_xy"]) * 0.5 / np.sqrt(3))
+    assert main(["fit", str(path), "--out", str(tmp_path / "bad"), "--latitude-deg", "50.45",
+                 "--table-rate-accuracy", "-1", "--no-plots", "--quiet"]) == 2

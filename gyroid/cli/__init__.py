@@ -17,7 +17,7 @@ import sys
 
 from .parser import build_parser
 
-FLAGS = {"priors": "--prior", "n_walkers": "--walkers", "n_steps": "--steps", "fix": "--fix"}
+FLAGS = {"table_rate_accuracy_ppm": "--table-rate-accuracy", "priors": "--prior", "n_walkers": "--walkers", "n_steps": "--steps", "fix": "--fix"}
 """Library keyword → command-line flag, where the flag is not ``--`` + the keyword with dashes."""
 
 

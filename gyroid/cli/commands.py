@@ -83,8 +83,12 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
     """The least-squares fit with the chosen temperature model (fit, mcmc, lut)."""
     from ..fitting import fit
 
+    budget = {k: getattr(a, k, None) for k in ("table_rate_accuracy_ppm", "temperature_accuracy_c",
+                                               "latitude_accuracy_deg")}
+    budget["table_rate_accuracy_ppm"] = getattr(a, "table_rate_accuracy", None)
     res = fit(pl, fix=fixed, temperature_model=a.temperature_model, max_steps=max_steps,
-              white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a))
+              white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a),
+              **{k: v for k, v in budget.items() if v is not None})
     if res.selection_scores:
         tm = res.temperature_model
         what = "lambda" if tm.kind == "spline" else "degree"

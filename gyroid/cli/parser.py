@@ -240,6 +240,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="report sample-level white-noise errors instead of the plateau-scatter ones "
                           "(overconfident on real logs with drift; for comparison only)")
     fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
+    budget = fit.add_argument_group("uncertainty budget (GUM Type B; each a ± half-width, taken as rectangular)")
+    budget.add_argument("--table-rate-accuracy", metavar="PPM", type=float, default=None,
+                        help="rate-table scale accuracy [ppm]; the data cannot reveal it (k·D moves with it)")
+    budget.add_argument("--temperature-accuracy-c", metavar="C", type=float, default=None,
+                        help="accuracy of the logged temperature [°C] (moves the temperature-model results)")
+    budget.add_argument("--latitude-accuracy-deg", metavar="DEG", type=float, default=None,
+                        help="accuracy of --latitude-deg [°] (moves the Earth rate Ω_E sin φ, hence θ₀)")
     fit.add_argument("--ringdown", metavar="RD.csv", help="ring-down log (record, time_s, theta_deg, temperature_c, "
                      "x_out, y_out): makes d_xx, d_yy, d_xy absolute and, with the turntable, all six parameters")
     fit.add_argument("--whole-angle", metavar="WA.csv", help="whole-angle log (time_s, table_rate_dps, temperature_c, "
@@ -563,7 +570,9 @@ def build_parser() -> argparse.ArgumentParser:
 EXAMPLES = {
     "fit": ["gyroid synth turntable --out tt.csv --seed 1",
             "gyroid fit tt.csv --out fit/ --latitude-deg 50.45              # products and angles; parameters null",
-            "gyroid fit tt.csv --out fitk/ --latitude-deg 50.45 --fix k=0.6  # one gauge fixed: all six parameters"],
+            "gyroid fit tt.csv --out fitk/ --latitude-deg 50.45 --fix k=0.6  # one gauge fixed: all six parameters",
+            "gyroid fit tt.csv --out fitb/ --latitude-deg 50.45 --table-rate-accuracy 50 --latitude-accuracy-deg 0.01"
+            "  # + GUM budget"],
     "mcmc": ["gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 3000",
              "gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 1000 --resume"],
     "lut": ["gyroid synth thermal --out thermal.csv",
