@@ -18,7 +18,10 @@ The plan minimises the target over τ_i ≥ 0 subject to the total test time
 s the settling charged per plateau. The count of plateaus used is not smooth: the problem is solved
 with all candidates, candidates whose share falls below 0.2 % are dropped, and it is solved again with
 the settling charged on the ones kept, until the set stops changing (at most 8 rounds).
-The predicted variance assumes white noise; drift adds to it (gyroid fit's REML noise model says how much).
+The optimised criterion assumes white noise (it is additive over plateaus). The result also holds
+``predicted_with_fitted_noise``: the θ_B and θ_MK errors of the chosen plan, run in its order, under the
+nominal's full noise model (white, flicker, random walk: `gyroid.drift.plan_covariance`), which is what
+`gyroid fit` reports on that plan.
 """
 
 from __future__ import annotations
@@ -256,7 +259,9 @@ def nominal_from_device(device, sample_rate_hz: float | None = None, latitude_de
     fs = sample_rate_hz or float(device.plan.get("sample_rate_hz", 500.0))
     lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
     p_of_T = lambda T: independent_products(products(Params(**params_at(device, float(T)))))  # noqa: E731
-    return Nominal(p_of_T, ChannelNoise(sx, sy, float(device.noise.get("rho", 0.0)), fs), earth_rate_dps(lat),
+    qx, qy = (float(device.noise.get(k, 0.0)) for k in ("drift_x_per_sqrt_s", "drift_y_per_sqrt_s"))
+    return Nominal(p_of_T, ChannelNoise(sx, sy, float(device.noise.get("rho", 0.0)), fs, rw_x=qx, rw_y=qy),
+                   earth_rate_dps(lat),
                    f"preset {device.name}")
 
 
@@ -340,4 +345,31 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     r["improvement"] = improvements(r["predicted"], crit) if others else {}
     if target == "theta_b":
         r["predicted_sd_theta_b_deg"] = {k: math.sqrt(v) for k, v in r["predicted"].items()}
+    if target != "lut":
+        r["predicted_with_fitted_noise"] = fitted_noise_prediction(p, plan, noise, we, settle_s)
     return r
+
+
+def fitted_noise_prediction(p: np.ndarray, plan: dict, noise: ChannelNoise, earth_rate_dps: float,
+                            settle_s: float) -> dict:
+    """Standard errors of θ_B and θ_MK [°] that `gyroid fit` will report on `plan` run in its order, under
+    the full noise model (white, flicker and random walk of the nominal's `ChannelNoise`;
+    `gyroid.drift.plan_covariance`): GLS, Cov(p) = (JᵀC⁻¹J)⁻¹. The optimiser's criterion is the white-noise
+    one (additive over plateaus); drift correlates the plateaus, and this is what it costs."""
+    from .drift import plan_covariance
+
+    J = _jacobian_fn()
+    Jp = np.vstack([np.asarray(J(p, t, w + earth_rate_dps)) for t, w in zip(plan["theta_deg"], plan["table_rate_dps"])])
+    C = plan_covariance(noise, np.asarray(plan["dwell_s"]), settle_s)
+    cov = np.linalg.inv(Jp.T @ np.linalg.solve(C, Jp))
+    (_, _), g = angle_gradients(p)
+    var = np.einsum("kn,nm,km->k", g, cov, g)
+    white = np.linalg.inv(Jp.T @ np.linalg.solve(plan_covariance(noise._replace(flicker_x=0.0, rw_x=0.0, flicker_y=0.0,
+                                                                                   rw_y=0.0), np.asarray(plan["dwell_s"]),
+                                                                 settle_s), Jp))
+    var_w = np.einsum("kn,nm,km->k", g, white, g)
+    return {"theta_b_sd_deg": float(math.sqrt(var[0])), "theta_mk_sd_deg": float(math.sqrt(var[1])),
+            "theta_b_sd_white_only_deg": float(math.sqrt(var_w[0])),
+            "noise_model": {k: float(v) for k, v in noise._asdict().items()},
+            "note": "GLS on the plan's plateau means in the plan's order, with the fit's flicker and random walk"
+                    if noise.has_drift else "the nominal has no drift: white noise only"}

@@ -101,11 +101,11 @@ def _span_s(pl: Plateaus) -> float:
     return max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
 
 
-def flicker_taus(pl: Plateaus) -> np.ndarray:
+def flicker_taus(shortest_s: float, span_s: float) -> np.ndarray:
     """Correlation times [s] of the Gauss–Markov terms whose sum stands for flicker noise in the plateau
     means: log-spaced, `FLICKER_TERMS_PER_DECADE` per decade, from a tenth of the shortest plateau to the
     length of the run (a record cannot tell slower flicker from a constant bias)."""
-    lo, hi = math.log10(0.1 * pl.kept_s.min()), math.log10(_span_s(pl))
+    lo, hi = math.log10(0.1 * shortest_s), math.log10(max(span_s, shortest_s))
     return 10.0 ** np.linspace(lo, hi, max(int(round((hi - lo) * FLICKER_TERMS_PER_DECADE)) + 1, 2))
 
 
@@ -137,7 +137,8 @@ class NoiseBasis:
         self.S = S
         self.n = pl.n
         self.flicker = flicker_weight(1.0) * sum(
-            drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau) for tau in flicker_taus(pl))
+            drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau)
+            for tau in flicker_taus(float(pl.kept_s.min()), _span_s(pl)))
         self.walk = random_walk_covariance(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl))
         K = pl.haar_n.shape[1] if pl.haar_n is not None else 0
         m = 2.0 ** np.arange(K)
@@ -432,3 +433,27 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
                "posterior_sd": dict(zip(("flicker_x^2", "rw_x^2", "flicker_y^2", "rw_y^2"), psi_sd.tolist())),
                "inflation_vs_plug_in": float(np.max(np.diag(cov) / np.diag(plug_in)))}
     return 0.5 * (cov + cov.T), summary
+
+
+def plan_covariance(noise, dwell_s: np.ndarray, settle_s: float = 0.0) -> np.ndarray:
+    """Covariance (2N, 2N) of the plateau means of a test plan run in the order given, under a fitted noise
+    model `noise` (`gyroid.noisemodel.ChannelNoise`: white σ, ρ at f_s, flicker floors, random walks):
+    plateau i lasts `dwell_s`[i] seconds of which the first `settle_s` are dropped. What a design predicts
+    with it is what `gyroid fit` will report on that plan (one noise model, drift included)."""
+    from types import SimpleNamespace
+
+    dwell = np.asarray(dwell_s, dtype=np.float64)
+    start = np.concatenate([[0.0], np.cumsum(dwell)[:-1]])
+    kept = np.maximum(dwell - settle_s, 1.0 / noise.sample_rate_hz)
+    n = np.maximum(np.round(kept * noise.sample_rate_hz), 1.0)
+    pl = SimpleNamespace(t_kept_s=start + settle_s, file=np.zeros(len(dwell), int))
+    basis = NoiseBasis.__new__(NoiseBasis)
+    basis.S, basis.n = noise.covariance(), n
+    if noise.has_drift:
+        basis.flicker = flicker_weight(1.0) * sum(drift_covariance(pl.t_kept_s, kept, pl.file, 1.0, tau)
+                                                  for tau in flicker_taus(float(kept.min()), float(dwell.sum())))
+        basis.walk = random_walk_covariance(pl.t_kept_s, kept, pl.file, np.zeros(len(dwell)))
+    else:
+        basis.flicker = basis.walk = np.zeros((len(dwell), len(dwell)))
+    return basis.covariance({"flicker_x": noise.flicker_x, "rw_x": noise.rw_x,
+                             "flicker_y": noise.flicker_y, "rw_y": noise.rw_y})

@@ -568,7 +568,9 @@ def design_document(r: dict, provenance: dict) -> dict:
     doc = {"provenance": provenance, "target": r["target"], "criterion": r["criterion_name"], "budget_s": r["budget_s"],
            "settle_s": r["settle_s"], "nominal": r["nominal"], "noise": r["noise"], "earth_rate_dps": r["earth_rate_dps"],
            "solver": {k: r[k] for k in ("success", "status", "rounds", "wall_s")},
-           "noise_note": "the predicted variances assume the nominal's white noise only; drift adds to them"}
+           "noise_note": "'predicted' is the optimiser's white-noise criterion; 'predicted_with_fitted_noise' is the "
+                         "designed plan's error under the nominal's full noise model (flicker and random walk "
+                         "included), what gyroid fit reports on it"}
     if r["success"]:
         doc.update(predicted=r["predicted"], improvement=r["improvement"], plan=r["plan"], total_s=r["total_s"],
                    improvement_note="ratio of the predicted variance (theta_b, lut, A) or of the generalised variance "
@@ -577,6 +579,8 @@ def design_document(r: dict, provenance: dict) -> dict:
                           "table_rate_dps": "deg/s"})
         if "predicted_sd_theta_b_deg" in r:
             doc["predicted_sd_theta_b_deg"] = r["predicted_sd_theta_b_deg"]
+        if "predicted_with_fitted_noise" in r:
+            doc["predicted_with_fitted_noise"] = r["predicted_with_fitted_noise"]
     return doc
 
 
@@ -590,6 +594,11 @@ def design_text(doc: dict) -> str:
         lines.append(f"predicted sd(theta_B): designed {sd['designed']:.3g} deg, uniform 4.5 deg plan "
                      f"{sd['uniform_4.5deg']:.3g}, two-angle plan {sd['two_angle_0_45']:.3g} (variance ratios "
                      f"{imp['uniform_4.5deg']:.2f}x, {imp['two_angle_0_45']:.2f}x)")
+        fn = doc.get("predicted_with_fitted_noise")
+        if fn:
+            lines.append(f"with the fitted noise model (drift included) the designed plan gives sd(theta_B) "
+                         f"{fn['theta_b_sd_deg']:.3g} deg ({fn['theta_b_sd_deg'] / fn['theta_b_sd_white_only_deg']:.2f}x "
+                         f"the white-noise figure)")
     elif doc["target"] == "products":
         lines.append(f"improvement over the uniform plan {imp['uniform_4.5deg']:.3g}x, over the two-angle plan "
                      f"{imp['two_angle_0_45']:.3g}x")

@@ -281,7 +281,7 @@ def rehearse(device, procedures=PROCEDURES, temperature_c: float | None = None, 
     """Rehearse the θ₀ search on a virtual gyro built from a fit (`gyroid.fitted.FittedDevice`).
 
     The virtual device has the fit's products at `temperature_c` [°C] (default: the model's T_ref),
-    scaled by `mismatch`, and the fit's per-sample noise; each procedure runs `replicates` times with
+    scaled by `mismatch`, and the fit's per-sample noise and random walk (its flicker is not simulated); each procedure runs `replicates` times with
     seeds seed, seed + 1, …. A temperature outside the fitted range is refused (`OptionError`).
     """
     from .constants import earth_rate_dps
@@ -307,7 +307,8 @@ def rehearse(device, procedures=PROCEDURES, temperature_c: float | None = None, 
     runs = {p: [] for p in procedures}
     for p in procedures:
         for i in range(replicates):
-            gyro = VirtualGyro(q_dev, noise.sample_rate_hz, noise.covariance(), we, settle_tau_s, seed=seed + i)
+            gyro = VirtualGyro(q_dev, noise.sample_rate_hz, noise.covariance(), we, settle_tau_s,
+                               drift=(noise.rw_x, noise.rw_y), seed=seed + i)   # the fit's random walk
             runs[p].append(search(p, gyro, q_model, we, settle_s, average_s, tol_dps, max_measurements, h_deg, a_an))
         if progress:
             progress(f"{p}: {len(runs[p])} search(es)")

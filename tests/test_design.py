@@ -96,3 +96,28 @@ def test_design_cli_and_synth_plan(tmp_path, capsys):
     code = main(["design", "--budget-s", "0.5", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert code == 2 and "shorter than one plateau" in err and len(err.strip().splitlines()) == 1
+
+
+def test_design_predicts_the_error_the_fit_reports_under_drift(paper_device):
+    """One noise model: a nominal with a random walk (the simulator's drift, q per √s in output units). The
+    designed plan's θ_B error under that model (`predicted_with_fitted_noise`) is what the default fit
+    reports on replicates of the plan, and what their scatter shows (30 replicates: the variance ratio
+    lies in [0.42, 1.9] with 99.9 % probability); the white-noise criterion is well below it."""
+    import dataclasses
+
+    sx, _ = noise_output_units(paper_device)
+    dev = dataclasses.replace(paper_device, noise={**paper_device.noise, "drift_x_per_sqrt_s": sx / 60,
+                                                   "drift_y_per_sqrt_s": sx / 60})
+    nominal = D.nominal_from_device(dev, sample_rate_hz=FS, latitude_deg=50.45)
+    r = D.design(nominal, "theta_b", 600.0, settle_s=1.0, angles=tuple(np.arange(0.0, 90.01, 9.0)))
+    pred = r["predicted_with_fitted_noise"]
+    assert pred["theta_b_sd_deg"] > 1.5 * pred["theta_b_sd_white_only_deg"]
+    plan = list(zip(r["plan"]["theta_deg"], r["plan"]["table_rate_dps"], r["plan"]["dwell_s"]))
+    est, se = [], []
+    for seed in range(30):
+        cols = turntable_log(dev, seed=2000 + seed, plan=plan, sample_rate_hz=FS, latitude_deg=50.45)
+        res = fit_turntable(plateaus(Log.from_columns(cols), settle_s=1.0), latitude_deg=50.45)
+        est.append(res.derived["theta_b_deg"])
+        se.append(res.derived_stderr["theta_b_deg"])
+    assert 0.42 < np.var(est, ddof=1) / pred["theta_b_sd_deg"] ** 2 < 1.9
+    assert np.median(se) == pytest.approx(pred["theta_b_sd_deg"], rel=0.35)
