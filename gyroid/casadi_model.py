@@ -64,10 +64,13 @@ def leakage_dps(q, theta_deg, disturbance_dps):
 
 
 def differential_arw2(q, theta_deg, noise):
-    """Squared angle random walk of Y − X [(°/s)²/Hz = variance of a 1 s mean]: eq. 17 with σ in output units,
-    (σ_x² + σ_y² − 2ρσ_xσ_y)/((MK_x + MK_y)² f_s), for a `gyroid.noisemodel.ChannelNoise`."""
+    """Allan variance at τ = 1 s of (Y − X)/(MK_x + MK_y) [(°/s)²], for a `gyroid.noisemodel.ChannelNoise`:
+    the white part is eq. 17 with σ in output units, (σ_x² + σ_y² − 2ρσ_xσ_y)/f_s (the squared angle random
+    walk), and the fit's bias drift adds F_x² + F_y² (flicker floors) and (q_x² + q_y²)·τ/3 (random walks;
+    independent channels) [output²]; all over (MK_x + MK_y)²."""
     mk_x, mk_y = scale_factors(q, theta_deg)
-    return noise.difference_variance() / ((mk_x + mk_y) ** 2 * noise.sample_rate_hz)
+    drift = noise.flicker_x**2 + noise.flicker_y**2 + (noise.rw_x**2 + noise.rw_y**2) / 3.0
+    return (noise.difference_variance() / noise.sample_rate_hz + drift) / (mk_x + mk_y) ** 2
 
 
 def theta_b_deg(q):

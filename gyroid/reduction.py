@@ -173,13 +173,14 @@ def _transient(z, t, starts, ends, file_index, dt):
         return None, steps, sigma
     head = z[starts[use][:, None] + np.arange(K)[None, :]]          # (N_use, K, 2)
     measured = level
-    tr = settling.estimate(head, level[use], steps[use], sigma, dt)
+    m = int(np.median(n_all[use] - half[use]))
+    tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
     for _ in range(3):      # a long transient still moves the second-half levels: correct them, re-estimate
         if not tr.detected:
             break
         level = measured - tr.mean_shift(steps, n_all, half)
         steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
-        again = settling.estimate(head, level[use], steps[use], sigma, dt)
+        again = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
         if not again.detected:    # keep the estimate that saw the transient
             break
         tr = again

@@ -6,8 +6,10 @@ Error budget per instant, in (°/s)² (θ mechanical degrees; products of the fi
     f(θ, T) = w_b V_d(θ, T)²                   V_d = (B_y − B_x)/(MK_x + MK_y), the differential bias
             + w_d L(θ, T)²                     L = δ(MK_y − MK_x)/(MK_x + MK_y), leakage of a common-mode
                                                disturbance δ [°/s] (zero at θ_MK)
-            + w_n N_d(θ, T)²                   N_d² = (σ_x² + σ_y² − 2ρσ_xσ_y)/((MK_x + MK_y)² f_s), the
-                                               differential channel's ARW² (eq. 17; variance of a 1 s mean)
+            + w_n N_d(θ, T)²                   N_d² = [(σ_x² + σ_y² − 2ρσ_xσ_y)/f_s + F_x² + F_y²
+                                               + (q_x² + q_y²)/3]/(MK_x + MK_y)², the differential channel's
+                                               Allan variance at 1 s: ARW² (eq. 17) plus the fit's flicker
+                                               and random walk (the fit's one noise model)
 
 and the schedule minimises the time average over the profile's grid t_0 … t_{N−1},
 

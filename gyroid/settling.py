@@ -11,7 +11,9 @@ covers. This module estimates the transient without any model of the gyro:
   g_k = Σ_i Δ_i (z_{i,k} − level_i) / Σ_i Δ_i², with standard error √(S/ΣΔ_i²) (S: the white
   per-sample variance, pooled over the second halves);
 - a transient is *detected* when Σ_k (g_k/se_k)² over the first half of the shortest plateau exceeds
-  its χ² 0.1 % point; then g_k = a e^{−k Δt/τ} is fitted by weighted least squares (a grid in τ from
+  its χ² 0.1 % point, or when the matched filter max_τ (b_τ·g)²/(b_τ·b_τ se²), b_τ,k = e^{−kΔt/τ}, exceeds
+  its own 0.1 % point (`matched_filter_threshold`; it sees a short, small transient that the χ² over the
+  whole half-plateau dilutes, such as what a DAQ that drops the first 10τ leaves); then g_k = a e^{−k Δt/τ} is fitted by weighted least squares (a grid in τ from
   a quarter sample to that half-plateau, a linear in each);
 - the settling time is the least number of leading samples s whose removal leaves, in every
   plateau mean, a transient below `LEFTOVER_SIGMA`/√N = 0.1/√N of that mean's white-noise standard
@@ -29,6 +31,7 @@ remains.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -92,16 +95,19 @@ def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_en
 
 
 def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np.ndarray, sample_s: float,
-             p_detect: float = 1e-3) -> Transient:
+             p_detect: float = 1e-3, level_samples: int = 0) -> Transient:
     """The pooled transient (module docstring) from the first K samples of every plateau.
 
     z_head : (N, K, 2) the first K samples of each plateau; level : (N, 2) second-half means;
-    steps : (N, 2) Δ_i; sigma : (2,) white per-sample standard deviation; sample_s : Δt [s].
+    steps : (N, 2) Δ_i; sigma : (2,) white per-sample standard deviation; sample_s : Δt [s];
+    level_samples : the samples behind each level (the typical second half; 0: many).
     """
     from scipy.stats import chi2 as chi2_dist
 
     K = z_head.shape[1]
     den = np.sum(steps**2, axis=0)                                    # (2,)
+    B = _decays(K, sample_s)                                          # (n_tau, K)
+    bb = np.sum(B**2, axis=1)
     taus, amps, stats = [], [], []
     g = np.zeros((K, 2))
     se = np.full((K, 2), np.inf)
@@ -112,8 +118,10 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         g[:, c] = np.einsum("i,ik->k", steps[:, c], z_head[:, :, c] - level[:, c][:, None]) / den[c]
         se[:, c] = sigma[c] / math.sqrt(den[c])
         x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
+        mf = float(np.max((B @ g[:, c]) ** 2 / bb)) / se[0, c] ** 2          # the matched filter's best τ
         stats.append(x2)
-        if chi2_dist.sf(x2, K) >= p_detect:
+        if chi2_dist.sf(x2, K) >= p_detect and mf < matched_filter_threshold(
+                K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
             taus.append(0.0), amps.append(0.0)
             continue
         from scipy.optimize import minimize_scalar
@@ -133,6 +141,39 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         taus.append(float(math.exp(lt)))
         amps.append(cost(lt)[1])
     return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se)
+
+
+MATCHED_FILTER_P = 1e-2
+"""False-detection rate of the matched filter. Higher than the χ² test's 0.1 %: a transient just below
+detection still biases k·D (0.7σ measured on a log trimmed 10τ after each change), and a false detection
+only subtracts a fitted transient of the noise's size."""
+
+
+def _decays(K: int, sample_s: float) -> np.ndarray:
+    """e^{−kΔt/τ} (n_τ, K) on the matched filter's grid: τ from a quarter sample to K/20 samples (at least
+    4), 8 per e-fold. Longer τ are left to the χ² test: there the filter would sum hundreds of samples, and
+    slow bias noise (flicker, random walk) inside the plateaus would look like a transient to it."""
+    top = max(K / 20.0, 4.0)
+    taus = np.geomspace(sample_s / 4, top * sample_s, max(int(8 * math.log(4 * top)), 2))
+    return np.exp(-np.arange(K)[None, :] * sample_s / taus[:, None])
+
+
+@lru_cache(maxsize=64)
+def matched_filter_threshold(K: int, sample_s: float, p: float, level_samples: int) -> float:
+    """The (1 − p) point of max_τ (b_τ·g)²/(b_τ·b_τ σ²), the matched filter's statistic over the τ grid,
+    with no transient: by simulation (4000 draws, fixed seed), so that the search over τ keeps the
+    false-detection rate at p. Without a transient g_k = w_k + c: white noise of variance σ² per sample
+    plus the error c of the levels it is taken against (variance σ²/m, m = `level_samples`, the samples
+    of a second half), which a long τ picks up. A single τ and no c would give a χ²₁; the grid's look
+    elsewhere raises the point from 6.6 to about 10 (p = 0.01)."""
+    B = _decays(K, sample_s)
+    bb = np.sum(B**2, axis=1)
+    rng = np.random.default_rng(20261215)
+    stat = np.empty(4000)
+    for i in range(0, 4000, 500):
+        g = rng.standard_normal((500, K)) + rng.standard_normal((500, 1)) / math.sqrt(max(level_samples, 1))
+        stat[i:i + 500] = np.max((g @ B.T) ** 2 / bb, axis=1)
+    return float(np.quantile(stat, 1.0 - p))
 
 
 def tolerance(n_plateaus: int) -> float:

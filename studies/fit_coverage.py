@@ -42,6 +42,14 @@ def cases():
         "flicker + random walk": {"noise": Noise(flicker_x=1e-5, flicker_y=1e-5, rw_x=2e-6, rw_y=2e-6)},
         "SF nonlinearity, 1 magnitude": {"sf": ScaleFactor(quadratic=1e-3)},
         "SF nonlinearity, 4 magnitudes": {"sf": ScaleFactor(quadratic=1e-3), "rates_dps": four},
+        "settling 0.01 s": {"settling": Settling(0.01)},
+        "settling 1 s": {"settling": Settling(1.0)},
+        "settling 0.2 s, second order": {"settling": Settling(0.2, order=2)},
+        "settling 0.2 s, trimmed 2 s": {"settling": Settling(0.2), "trim_s": 2.0},
+        "SF cubic + asymmetry, 4 magnitudes": {"sf": ScaleFactor(cubic=5e-4, asymmetry=2e-4), "rates_dps": four},
+        "random walk + settling 0.1 s": {"noise": Noise(rw_x=3e-6, rw_y=3e-6), "settling": Settling(0.1)},
+        "table rate sign reversed": {"sign": -1},
+        "channels swapped": {"swap_channels": True},
     }
 
 

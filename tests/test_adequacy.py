@@ -176,3 +176,20 @@ def test_uncertainty_budget_type_b(tmp_path):
     assert b["quantities"]["D_x_d_xy"]["type_b"]["latitude"] == pytest.approx(abs(lat["D_x_d_xy"]) * 0.5 / np.sqrt(3))
     assert main(["fit", str(path), "--out", str(tmp_path / "bad"), "--latitude-deg", "50.45",
                  "--table-rate-accuracy", "-1", "--no-plots", "--quiet"]) == 2
+
+
+def test_matched_filter_sees_a_small_transient_and_rarely_a_false_one():
+    """A DAQ that drops the first 0.5 s = 10τ of every plateau leaves e^{-10} of each step: too little for the
+    χ² over the half-plateau profile, enough to bias k·D by 0.7σ over 80 plateaus. The matched filter
+    (best τ, look-elsewhere threshold by simulation) finds it; on ideal logs it fires at its nominal 1 % per
+    channel (100 logs: expected 2, at most 5 allowed)."""
+    from scipy.stats import chi2
+
+    found, chi2_alone = 0, 0
+    for seed in range(10):
+        tr = plateaus(log_of(seed=seed, fs=100.0, settling=Settling(0.05), trim_s=0.5)).transient
+        found += tr.detected
+        chi2_alone += any(chi2.sf(x, tr.dof) < 1e-3 for x in tr.chi2)
+    assert found >= 8 and chi2_alone <= 2
+    false = sum(plateaus(log_of(seed=100 + s, fs=100.0)).transient.detected for s in range(100))
+    assert false <= 5

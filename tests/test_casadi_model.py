@@ -2,6 +2,7 @@
 
 import casadi as ca
 import numpy as np
+import pytest
 
 from gyroid import casadi_model as C
 from gyroid.noisemodel import ChannelNoise
@@ -70,3 +71,25 @@ def test_polynomial_temperature_model_and_gradients_match_jax():
         # and the numpy basis the fitter uses gives the same products
         p_np = coef @ tm.basis(np.array([v[-1]]))[0]
         np.testing.assert_allclose(val.ravel(), np.asarray(model.products(Params(*p_np))), rtol=1e-12)
+
+
+def test_differential_noise_term_is_the_allan_variance_at_one_second():
+    """With the fit's drift, the schedule's noise term is the Allan variance at τ = 1 s of the differential
+    channel: checked on white + flicker + random-walk records of the independent generator (2000 s at
+    50 Hz: ~1000 one-second pairs, the Allan variance to ~5 %)."""
+    from data_synth.realistic import Noise
+    from tests.test_realistic_generator import noise_record
+
+    fs, sx, sy, rho, fl, q = 50.0, 0.02, 0.025, 0.5, 5e-3, 3e-3
+    x, y = noise_record(Noise(sx, sy, rho, flicker_x=fl, flicker_y=fl, rw_x=q, rw_y=q), seed=31, fs=fs,
+                        seconds=2000.0)
+    prod = np.array([0.01, 0.012, 0.1, 0.2, 0.05, 0.06])
+    th = 20.0
+    mk_x, mk_y = (float(v) for v in model.scale_factors(Products(*prod), th))
+    d = (y - x) / (mk_x + mk_y)
+    m = d[: len(d) // 50 * 50].reshape(-1, 50).mean(axis=1)
+    avar = 0.5 * np.mean(np.diff(m) ** 2)
+    noise = ChannelNoise(sx, sy, rho, fs, flicker_x=fl, rw_x=q, flicker_y=fl, rw_y=q)
+    want = float(C.differential_arw2(prod, th, noise))
+    assert avar == pytest.approx(want, rel=0.15)
+    assert want > 1.5 * float(C.differential_arw2(prod, th, ChannelNoise(sx, sy, rho, fs)))
