@@ -334,6 +334,12 @@ def sample_posterior(fit: FitResult, priors: dict | None = None, n_walkers: int 
         raise OptionError("priors", f"unknown parameter {unknown[0]!r}; choose from {', '.join(PARAM_NAMES)}")
     if n_walkers < 2 or n_steps < 1:
         raise OptionError("n_walkers" if n_walkers < 2 else "n_steps", "must be a positive count (walkers >= 2)")
+    if fit.scale_factor:
+        from .errors import InputError
+
+        raise InputError(fit.inputs[0][0] if fit.inputs else "<plateaus>", None,
+                         "the fit needed the IEEE 1431 scale-factor terms (a nonlinear scale factor), which the "
+                         "sampler's model does not have yet: use the least-squares fit (gyroid fit) for this log")
     post = sample(fit.plateaus, fit, prior_tree(given, fixed), n_walkers, n_steps, seed, previous, progress, checkpoint)
     return summarize(post)
 

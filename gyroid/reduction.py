@@ -86,7 +86,10 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     tr, steps, sigma = _transient(z, t, starts, ends, log.file_index, dt)
     K = tr.profile.shape[0] if tr is not None else 0
-    needed = settling.settle_samples(tr, steps, n_all, sigma, K) if tr is not None else 0
+    # the drop is sized for twice the estimated τ: a transient seen near the noise has τ uncertain by tens of
+    # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s)
+    safe = tr._replace(tau_s=tuple(SETTLE_SAFETY * v for v in tr.tau_s)) if tr is not None else None
+    needed = settling.settle_samples(safe, steps, n_all, sigma, K) if tr is not None else 0
     needed_s = None if tr is not None and tr.detected and needed >= K and \
         np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if auto:
@@ -147,6 +150,9 @@ def haar_statistics(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         level = 0.5 * (a + b)
     return np.array(ss).reshape(-1, 2), np.array(cnt, dtype=np.int64)
 
+
+SETTLE_SAFETY = 2.0
+"""`auto` drops what a transient of this many times the estimated τ would need (`plateaus`)."""
 
 MAX_PROFILE_SAMPLES = 2_000
 """The transient profile uses at most this many leading samples per plateau (its memory is N × K × 2 floats)."""

@@ -120,8 +120,8 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
         mf = float(np.max((B @ g[:, c]) ** 2 / bb)) / se[0, c] ** 2          # the matched filter's best τ
         stats.append(x2)
-        if chi2_dist.sf(x2, K) >= p_detect and mf < matched_filter_threshold(
-                K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
+        by_chi2 = chi2_dist.sf(x2, K) < p_detect
+        if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
             taus.append(0.0), amps.append(0.0)
             continue
         from scipy.optimize import minimize_scalar
@@ -133,7 +133,9 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
             a = float(b @ gc / (b @ b))
             return float(np.sum((gc - a * b) ** 2)), a
 
-        grid = np.log(np.geomspace(sample_s / 4, K * sample_s, 120))
+        # seen by the matched filter only: a short transient, fitted on the filter's own τ range
+        longest = K * sample_s if by_chi2 else max(K / 5.0, 4.0) * sample_s
+        grid = np.log(np.geomspace(sample_s / 4, longest, 120))
         j = int(np.argmin([cost(v)[0] for v in grid]))
         lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
         lt = minimize_scalar(lambda v: cost(v)[0], bounds=(lo, hi), method="bounded",

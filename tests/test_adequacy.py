@@ -45,8 +45,8 @@ def test_settling_is_measured_from_the_log(tau):
     tr = pl.transient
     assert tr.detected and tr.tau_s[0] == pytest.approx(tau, rel=0.02) and tr.amplitude[0] == pytest.approx(1, abs=0.03)
     assert pl.settle_auto and pl.transient_corrected
-    if tau <= 0.2:   # short transients are dropped: at least ln(step/tolerance) time constants
-        assert 5 * tau < pl.settle_s < 20 * tau
+    if tau <= 0.05:  # short transients are dropped: ln(step/tolerance) ≈ 14 time constants of 2τ (the safety)
+        assert 20 * tau < pl.settle_s < 40 * tau
     # no transient: nothing dropped
     assert plateaus(log_of(seed=2, fs=100.0), "auto").settle_s == 0.0
 
@@ -193,3 +193,16 @@ def test_matched_filter_sees_a_small_transient_and_rarely_a_false_one():
     assert found >= 8 and chi2_alone <= 2
     false = sum(plateaus(log_of(seed=100 + s, fs=100.0)).transient.detected for s in range(100))
     assert false <= 5
+
+
+def test_ideal_log_keeps_the_white_noise_precision():
+    """On an ideal log (white noise, no transient) the default errors stay at the Cramér–Rao bound: the
+    sample-level white-noise errors with nothing dropped (the Gaussian model's CRLB at the estimated S),
+    within 10 %, for every product and both angles."""
+    log = log_of(seed=12, fs=100.0)
+    res = fit(log, latitude_deg=50.45)
+    crlb = fit(log, latitude_deg=50.45, settle_s=0.0, white_noise_errors=True)
+    ratio = np.array(res.product_stderr) / np.array(crlb.product_stderr)
+    assert np.all(ratio <= 1.1), ratio
+    for k in ("theta_mk_deg", "theta_b_deg"):
+        assert res.derived_stderr[k] <= 1.1 * crlb.derived_stderr[k], k
