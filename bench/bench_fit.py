@@ -79,7 +79,8 @@ def main():
 
     # the constant temperature model: one basis function, no penalty rows
     args = (jnp.asarray(scale), jnp.asarray(fixed), jnp.ones((len(pl), 1)), jnp.asarray(pl.theta_deg),
-            jnp.asarray(rate), jnp.asarray(pl.mean), jnp.asarray(w), jnp.zeros((0, len(fi))))
+            jnp.asarray(rate), jnp.asarray(pl.mean), jnp.asarray(w), jnp.zeros((0, len(fi))),
+            jnp.zeros((len(pl), 0)))      # no scale-factor terms
 
     def optx_run():
         F._solve(jnp.asarray(y0), *args, free_index=fi, max_steps=200)[0].block_until_ready()
