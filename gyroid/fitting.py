@@ -717,9 +717,8 @@ def ieee1431_figures(res: "FitResult") -> dict | None:
     out = {"nonlinearity_ppm": {"value": float(f0[0]), "stderr": float(se[0])},
            "asymmetry_ppm": {"value": float(f0[1]), "stderr": float(se[1])},
            "full_scale_dps": full, "rates_dps": rates.tolist()}
-    for t in terms:
-        v, e = res.scale_factor[t]
-        out[f"{t}_ppm"] = {"value": v * 1e6, "stderr": e * 1e6, "term": SCALE_FACTOR_TERMS[t][0]}
+    out["coefficients_ppm"] = {t: {"value": res.scale_factor[t][0] * 1e6, "stderr": res.scale_factor[t][1] * 1e6,
+                                   "term": SCALE_FACTOR_TERMS[t][0]} for t in terms}
     out["definitions"] = IEEE1431_DEFINITIONS
     return out
 
