@@ -145,11 +145,22 @@ class NoiseBasis:
         dt = pl.kept_s / pl.n
         use = (pl.haar_n > 0) & (m[None, :] >= 8) if K else np.zeros((len(pl), 0), bool)
         self.count = np.where(use, pl.haar_n, 0).astype(float)                      # (N, K)
+        self._use = use
         self.ss = np.where(use[..., None], pl.haar_ss, 0.0) if K else np.zeros((len(pl), 0, 2))
         self.white_haar = np.broadcast_to(2.0 / m, self.count.shape)                # × S_cc
         self.walk_haar = (2.0 / 3.0) * m[None, :] * dt[:, None]                     # × q²
-        self.has_within = bool(self.count.sum() > 0)
+        # a transient that the fit models (longer than half a plateau) leaves, through the uncertainty of its
+        # shape, more in the long Haar blocks than the noise does (a 0.2 % error of w² at τ = 1 s: 2.5e-4 of a
+        # unit step against 5e-5 of noise at 64 samples, seen as flicker): the noise is then measured from
+        # the plateau means alone
+        self.has_within = bool(self.count.sum() > 0) and not getattr(pl, "transient_modelled", False)
         self.within = None          # `within_estimate`, once computed
+
+    def set_haar(self, haar_ss: np.ndarray) -> None:
+        """Replace the Haar sums of squares (N, K, 2) (a fit that models the transient corrects them to its own)."""
+        if self._use.size:
+            self.ss = np.where(self._use[..., None], haar_ss, 0.0)
+            self.within = None
 
     def covariance(self, drift: dict | None) -> np.ndarray:
         """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""

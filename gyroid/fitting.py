@@ -121,6 +121,7 @@ class FitResult:
     scale_factor_selection: dict = field(default_factory=dict)
     type_b_sensitivity: dict = field(default_factory=dict)   # `_type_b_sensitivity`
     type_b_inputs: dict = field(default_factory=dict)        # the Type B standard uncertainties given to `fit`
+    transient: dict = field(default_factory=dict)   # modelled transient per channel: amplitude, tau_s (+ stderr)
 
     @property
     def param_stderr(self) -> Params:
@@ -202,20 +203,138 @@ SF_SCALE = 1e-3
 """Solver scale of the scale-factor coefficients."""
 
 
-@partial(jax.jit, static_argnames=("free_index", "max_steps"))
-def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, *, free_index, max_steps):
+class TransientChain(NamedTuple):
+    """What `transient_means` needs of the plateaus: 1 where plateau i follows i − 1 without a break
+    (`gyroid.settling.joined`), (N,); the propagators P_i of the transient's shape coefficients over the
+    time from the previous set-point change to this one (`gyroid.settling.mode_propagator`), (N, 2, 2, 2)
+    (plateau, channel, 2 × 2); the mean of each shape over the kept samples
+    (`gyroid.settling.mode_window_means`), (N, 2, 2)."""
+
+    joined: jnp.ndarray
+    prop: jnp.ndarray
+    window: jnp.ndarray
+    shape: jnp.ndarray      # (α₀, β₀) per channel (2, 2): the step response's coefficients (`_transient_of`)
+
+
+def transient_chain(pl: Plateaus, modes=None) -> TransientChain:
+    """The `TransientChain` of plateaus whose means keep the transient (``pl.transient_modelled``); `modes`
+    ((τ, w², β/α) per channel) replaces the log's measured ones (for the propagation of their uncertainty)."""
+    from .settling import joined, mode_propagator, mode_window_means
+
+    tr = pl.transient
+    gap = np.diff(pl.t_start_s, prepend=pl.t_start_s[0])
+    jn = joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+    prop, window, shape = np.zeros((len(pl), 2, 2, 2)), np.zeros((len(pl), 2, 2)), np.zeros((2, 2))
+    for c in (0, 1):
+        if tr.tau_s[c] <= 0:
+            continue
+        a0, b0 = tr.coefficients(c)
+        tau, w2, ratio = modes[c] if modes is not None else (tr.tau_s[c], tr.omega2[c], b0 / a0 if a0 else 0.0)
+        prop[:, c] = mode_propagator(gap, tau, w2, tr.order[c]) * jn[:, None, None]
+        window[:, c] = mode_window_means(pl.t_kept_s - pl.t_start_s, pl.n, tr.sample_s, tau, w2, tr.order[c])
+        shape[c] = (a0, a0 * ratio) if tr.order[c] == 2 else (a0, 0.0)
+    return TransientChain(jnp.asarray(jn, dtype=jnp.float64), jnp.asarray(prop), jnp.asarray(window),
+                          jnp.asarray(shape))
+
+
+def _chain_step(v, x):
+    d, amplitudes, P = x
+    v = d[:, None] * amplitudes + jnp.einsum("ckl,cl->ck", P, v)
+    return v, v
+
+
+@jax.jit
+def transient_state(levels, amplitudes, chain: TransientChain):
+    """The shape coefficients v_i (N, 2, 2) of the transient in every plateau (`transient_means`)."""
+    steps = jnp.concatenate([jnp.zeros((1, 2)), levels[:-1] - levels[1:]]) * chain.joined[:, None]
+    amps = jnp.broadcast_to(amplitudes, (len(steps), 2, 2))
+    return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop))[1]
+
+
+@jax.jit
+def transient_means(levels, amplitudes, chain: TransientChain):
+    """The control-loop transient's part of every plateau mean, (N, 2) [output].
+
+    After each set-point change t_j the output moves from the previous level to the new one along the
+    loop's step response: z(t) = L_i + Σ_{j ≤ i} Δ_j (α, β)·u(t − t_j), Δ_j = L_{j−1} − L_j (0 across a
+    break), per channel, with u the shapes of `gyroid.settling.mode_shapes` (first order: e^{−x/τ} alone,
+    α the fraction of each step still there at t_j: 1 for a loop logged from the change, e^{−T/τ} when the
+    logger drops T s; second order: a damped oscillation or two real decays). The tail of every earlier
+    change is kept: the shape coefficients at each change are v_i = Δ_i (α, β) + P_i v_{i−1} (P_i:
+    `mode_propagator` over t_i − t_{i−1}), and plateau i's mean holds v_i · ū_i, ū_i the shapes' mean over
+    its kept samples. `levels` (N, 2): the model's steady outputs; amplitudes (2, 2): (α, β) per channel."""
+    return jnp.einsum("nck,nck->nc", chain.window, transient_state(levels, amplitudes, chain))
+
+
+def _transient_of(y_tr, shape, channels):
+    """(α, β) per channel (2, 2) from the solver's transient coordinates: one scale γ per modelled channel
+    of `channels`, (α, β) = γ (α₀, β₀) with `shape` (2, 2) the log's (α₀, β₀). The shape itself (τ, w², β/α)
+    is the log's (`gyroid.settling.refine`): the plateau means alone hardly see it (every plateau averages
+    the same window of the response, so they fix one combination of α and β; τ shows only through the tail
+    one plateau leaves in the next), while the kept samples fix it to parts in 10⁴–10³; its uncertainty
+    is propagated by `_mode_covariance`."""
+    amp = jnp.zeros((2, 2))
+    for k, c in enumerate(channels):
+        amp = amp.at[c].set(y_tr[k] * shape[c])
+    return amp
+
+
+def model_means(p, theta_deg, rate_dps, y_tr=None, chain=None, channels=()):
+    """Model plateau means (N, 2): seed eq. (12) (`_means`) plus, when `channels` are modelled, the transient
+    each plateau mean keeps (`transient_means`)."""
+    m = _means(p, theta_deg, rate_dps)
+    if channels:
+        m = m + transient_means(m, _transient_of(y_tr, chain.shape, tuple(c for c, _ in channels)), chain)
+    return m
+
+
+def _mode_covariance(pl, p, theta_deg, rate_dps, y_tr, channels, J, jac_d, w) -> np.ndarray:
+    """What the uncertainty of the transient's shape adds to Cov(y): Σ_c D_c Σ_c D_cᵀ, Σ_c = Cov(log τ, w²)
+    of channel c (`gyroid.settling.refine`), D_c the linear response of the estimate to each shape
+    parameter, δ = −(JᵀJ)⁻¹ J_dᵀ W ∂m/∂ψ (J the whitened Jacobian with any penalty rows, J_d its data rows,
+    W the whitening)."""
+    tr = pl.transient
+    gain = np.linalg.solve(J.T @ J, jac_d.T @ np.asarray(w))
+    out = np.zeros((J.shape[1],) * 2)
+    h = 1e-4
+    base = [(tr.tau_s[k], tr.omega2[k], tr.coefficients(k)[1] / tr.amplitude[k] if tr.amplitude[k] else 0.0)
+            for k in (0, 1)]
+    for c, order in channels:
+        D = []
+        for j in ((0,) if order == 1 else (0, 1, 2)):
+            moved = []
+            for sgn in (1.0, -1.0):
+                modes = list(base)
+                tau, w2, ratio = modes[c]
+                modes[c] = ((tau * math.exp(sgn * h), w2, ratio), (tau, w2 + sgn * h, ratio),
+                            (tau, w2, ratio + sgn * h))[j]
+                chain = transient_chain(pl, modes)
+                moved.append(np.asarray(model_means(p, theta_deg, rate_dps, y_tr, chain, channels)))
+            D.append(-gain @ ((moved[0] - moved[1]) / (2 * h)).ravel())
+        D = np.stack(D, axis=1)
+        sel = [0] if order == 1 else [0, 1, 2]
+        out += D @ np.asarray(tr.mode_cov[c])[np.ix_(sel, sel)] @ D.T
+    return out
+
+
+@partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
+def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
+           max_steps, channels=()):
     """Dogleg least squares on whitened plateau residuals (plus penalty rows ``pen @ y`` for smoothing
-    splines); y holds the free coefficients, then the scale-factor terms of `rate_basis` (N, n_sf).
+    splines); y holds the free coefficients, then the scale-factor terms of `rate_basis` (N, n_sf), then
+    the transient amplitude a of each channel in `channels` (`model_means`).
     Returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
     nf = len(free_index)
+    ns = nf + rate_basis.shape[1]
 
     def resid(y, args):
         p = _coef(y[:nf], scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
-        rate = sensed_rate(rate_dps, rate_basis, y[nf:] * SF_SCALE)
-        return jnp.concatenate([whitened_residuals(p, theta_deg, rate, mean, w), pen @ y[:nf]])
+        rate = sensed_rate(rate_dps, rate_basis, y[nf:ns] * SF_SCALE)
+        m = model_means(p, theta_deg, rate, y[ns:], chain, channels)
+        return jnp.concatenate([w @ (mean - m).ravel(), pen @ y[:nf]])
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
@@ -388,6 +507,13 @@ def fit_turntable(
         else np.zeros((len(pl), 0))
     y = jnp.concatenate([y, jnp.zeros(len(sf_terms))])
     nf = len(free_index)
+    ns = nf + len(sf_terms)
+    channels, chain = (), None
+    if pl.transient_modelled and pl.transient is not None:       # the means keep the transient: model it
+        tr = pl.transient
+        channels = tuple((c, tr.order[c]) for c in (0, 1) if tr.tau_s[c] > 0)
+        chain = transient_chain(pl)
+        y = jnp.concatenate([y, jnp.ones(len(channels))])
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
@@ -397,7 +523,8 @@ def fit_turntable(
     if drift_start and noise_cov is None and excess_noise:
         drift = {k: drift_start[k] for k in NOISE_KEYS}
         C = noise_basis.covariance(drift)
-    args = (jnp.asarray(scale), fixed_flat, jnp.asarray(basis), jnp.asarray(pl.theta_deg), jnp.asarray(rate),
+    scale_j = jnp.asarray(scale)
+    args = (scale_j, fixed_flat, jnp.asarray(basis), jnp.asarray(pl.theta_deg), jnp.asarray(rate),
             jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
@@ -405,8 +532,7 @@ def fit_turntable(
         w = np.linalg.inv(L)
         ts = time.perf_counter()
         y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis),
-                                          free_index=free_index,
-                                          max_steps=max_steps)
+                                          chain, free_index=free_index, max_steps=max_steps, channels=channels)
         y.block_until_ready()
         n_data = 2 * len(pl)
         jac_d, r_d = np.asarray(jac)[:n_data], np.asarray(r)[:n_data]
@@ -417,6 +543,16 @@ def fit_turntable(
             cond = _check_identifiable(np.asarray(jac), pl, source)
         if not excess_noise or noise_cov is not None:
             break
+        if channels:        # the within-plateau statistics, with this fit's transient taken out
+            from .reduction import haar_corrected, scatter_corrected
+
+            lev = _means(_coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T, args[3],
+                         sensed_rate(rate, rate_basis, y[nf:ns] * SF_SCALE))
+            v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
+                                             chain))
+            noise_basis.set_haar(haar_corrected(pl, v_i))
+            S = scatter_corrected(pl, v_i).sum(axis=0) / float((pl.n - 1).sum())
+            noise_basis.S = S
         e = (L @ r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
         new = estimate_drift(pl, S, e, L @ jac_d, drift, noise_basis)
         C = noise_basis.covariance(new)
@@ -436,12 +572,28 @@ def fit_turntable(
         cov_data, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift))
         cov_y = cov_y - np.linalg.inv(X.T @ np.linalg.solve(C, X)) + cov_data if len(pen) else cov_data
         drift = {**drift, "marginal": marg}
-    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(free_index) + len(sf_terms))
+    if channels:
+        p_fit_n = _coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T
+        cov_y = cov_y + _mode_covariance(pl, p_fit_n, args[3], sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE),
+                                         y[ns:], channels, J, jac_d, w)
+    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(y))
     y_all, cov_all = np.asarray(y), cov_y
-    sf_coef = y_all[nf:] * SF_SCALE
+    sf_coef = y_all[nf:ns] * SF_SCALE
     scale_factor = {t: (float(v), float(math.sqrt(max(cov_all[nf + i, nf + i], 0.0))) * SF_SCALE)
                     for i, (t, v) in enumerate(zip(sf_terms, sf_coef))}
-    scale_factor_cov = cov_all[nf:, nf:] * SF_SCALE**2
+    scale_factor_cov = cov_all[nf:ns, nf:ns] * SF_SCALE**2
+    transient = {}
+    for k, (c, order) in enumerate(channels):
+        tr, i = pl.transient, ns + k
+        g, g_se = float(y_all[i]), float(math.sqrt(max(cov_all[i, i], 0.0)))
+        a0, b0 = (float(v) for v in chain.shape[c])
+        transient["xy"[c]] = {
+            "order": order, "tau_s": tr.tau_s[c], "tau_s_stderr": tr.tau_s[c] * tr.tau_log_se[c],
+            "omega2_rad2_per_s2": float(tr.omega2[c]) if order == 2 else None,
+            "omega2_stderr": math.sqrt(max(tr.mode_cov[c][1][1], 0.0)) if order == 2 else None,
+            "alpha": g * a0, "alpha_stderr": g_se * abs(a0),
+            "beta_per_s": g * b0 if order == 2 else None, "beta_over_alpha": b0 / a0 if order == 2 and a0 else None,
+            "beta_over_alpha_stderr": math.sqrt(max(tr.mode_cov[c][2][2], 0.0)) if order == 2 else None}
     y, cov_y = jnp.asarray(y_all[:nf]), cov_all[:nf, :nf]
     cov_free = cov_y * np.outer(scale, scale)
 
@@ -459,8 +611,9 @@ def fit_turntable(
     for k, i in enumerate(free_params):
         blk = slice(k * m, (k + 1) * m)
         se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
-    pred = np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)))
-    type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, sf_terms,
+    at_fit = (jnp.asarray(y_all[ns:]), chain, channels)
+    pred = np.asarray(model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
+    type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
                                  pl.table_rate_dps, latitude_deg, L @ jac_d, C, np.vstack([g_prod, g_der]), names)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
@@ -492,11 +645,11 @@ def fit_turntable(
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
-        type_b_sensitivity=type_b,
+        type_b_sensitivity=type_b, transient=transient,
     )
 
 
-def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, sf_terms, table_rate_dps,
+def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, at_fit, table_rate_dps,
                         latitude_deg, X, C, G, derived_names) -> dict:
     """How the reported products and derived quantities move per unit of each Type B source (GUM): the
     linear response of the GLS estimate, Δy = (XᵀC⁻¹X)⁻¹XᵀC⁻¹Δm, to the plateau-mean change Δm that the
@@ -512,8 +665,8 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     names = list(PRODUCT_NAMES) + list(derived_names)
     h = 1e-3
     p = jnp.asarray(p_plateau)
-    up = np.asarray(_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef)))
-    dn = np.asarray(_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef)))
+    up = np.asarray(model_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef), *at_fit))
+    dn = np.asarray(model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
     dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
     CiX = np.linalg.solve(C, X)
     Phi = np.linalg.inv(X.T @ CiX)

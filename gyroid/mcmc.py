@@ -340,6 +340,12 @@ def sample_posterior(fit: FitResult, priors: dict | None = None, n_walkers: int 
         raise InputError(fit.inputs[0][0] if fit.inputs else "<plateaus>", None,
                          "the fit needed the IEEE 1431 scale-factor terms (a nonlinear scale factor), which the "
                          "sampler's model does not have yet: use the least-squares fit (gyroid fit) for this log")
+    if fit.transient:
+        from .errors import InputError
+
+        raise InputError(fit.inputs[0][0] if fit.inputs else "<plateaus>", None,
+                         "the fit modelled a control-loop transient longer than half a plateau, which the sampler's "
+                         "model does not have: use the least-squares fit (gyroid fit), or log longer plateaus")
     post = sample(fit.plateaus, fit, prior_tree(given, fixed), n_walkers, n_steps, seed, previous, progress, checkpoint)
     return summarize(post)
 

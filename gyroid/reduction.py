@@ -46,9 +46,16 @@ class Plateaus:
     settle_auto: bool = False          # settle_s chosen from the measured transient
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
     transient_corrected: bool = False  # that leftover (modelled) was subtracted from the means (auto)
+    transient_modelled: bool = False   # the means keep the transient; the fit models it (`transient_chain`)
     settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
     haar_ss: np.ndarray | None = None  # (N, K, 2) Σ of squared differences of adjacent 2^k-sample block means
     haar_n: np.ndarray | None = None   # (N, K) how many such differences (`haar_statistics`)
+    # transient_modelled: the Haar and scatter Gram matrices of (z_x, z_y, the transient shapes of x (2), of
+    # y (2)), (N, K, 6, 6) and (N, 6, 6), and the shape coefficients subtracted from the samples before
+    # `haar_ss` and `scatter`, (N, 2, 2), so that the fit can put its own transient there (`haar_corrected`)
+    haar_gram: np.ndarray | None = None
+    haar_subtracted: np.ndarray | None = None
+    scatter_gram: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.n)
@@ -94,12 +101,18 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if auto:
         settle_s = needed * dt
-    leftover, corrected = 0.0, False
+    leftover, corrected, modelled = 0.0, False, False
     if tr is not None and tr.detected:
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
         leftover = float(left.max())
-        corrected = auto
+        # longer than half a plateau can clear: the fit models the rest (its τ and amplitude fitted with the
+        # products, their uncertainty propagated); a subtraction with the profile's estimate would leave a
+        # bias of e^{-W/τ} of itself (measured 14σ at τ = 1 s on 6 s plateaus)
+        modelled = auto and needed_s is None
+        corrected = auto and not modelled
+        if modelled:
+            tr, chain_coef = settling.refine(z, t, starts, ends, needed, tr, log.file_index)
     rows = []
     dropped = 0
     for i, (a, b) in enumerate(zip(starts, ends)):
@@ -110,33 +123,56 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         zz = z[keep:b]
         if corrected:       # the modelled transient, out of the samples (mean and within-plateau statistics)
             zz = zz - tr.samples(steps[i], keep - a, b - a)
-        m = zz.mean(axis=0)
-        d = zz - m
+        elif modelled:      # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
+            lag = t[keep:b] - t[a]
+            zz = zz - np.column_stack([tr.shapes(lag, c) @ chain_coef[i, c] if tr.tau_s[c] > 0 else 0 * lag
+                                       for c in (0, 1)])
+        m = (z[keep:b] if modelled else zz).mean(axis=0)     # modelled: the mean keeps it, the fit models it
+        d = zz - zz.mean(axis=0)
         dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
+        if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
+            lag = t[keep:b] - t[a]
+            cols = np.column_stack([zz] + [tr.shapes(lag, c) if tr.tau_s[c] > 0 else np.zeros((len(lag), 2))
+                                          for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
+            haar = haar_statistics(cols, gram=True)
+            dc = cols - cols.mean(axis=0)
+            coef = (chain_coef[i], dc.T @ dc)
+        else:
+            haar = haar_statistics(zz)
+            coef = None
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar_statistics(zz)))
+                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar, coef))
     if not rows:
         raise InputError(log.files[0], None,
                          f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
     cols = list(zip(*rows))
     K = max(len(h[1]) for h in cols[11])
-    haar_ss, haar_n = np.zeros((len(rows), K, 2)), np.zeros((len(rows), K), dtype=np.int64)
+    shape = (6, 6) if modelled else (2,)
+    haar_all, haar_n = np.zeros((len(rows), K) + shape), np.zeros((len(rows), K), dtype=np.int64)
     for i, (ss, cnt) in enumerate(cols[11]):
-        haar_ss[i, :len(cnt)], haar_n[i, :len(cnt)] = ss, cnt
+        haar_all[i, :len(cnt)], haar_n[i, :len(cnt)] = ss, cnt
+    cross = {}
+    if modelled:
+        haar_ss = np.stack([haar_all[..., 0, 0], haar_all[..., 1, 1]], axis=-1)
+        cross = dict(haar_gram=haar_all, haar_subtracted=np.array([c[0] for c in cols[12]]),
+                     scatter_gram=np.array([c[1] for c in cols[12]]))
+    else:
+        haar_ss = haar_all
     return Plateaus(
         theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
-        transient_corrected=corrected, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
+        transient_corrected=corrected, transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
+        **cross,
     )
 
 
-def haar_statistics(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Haar statistics of one plateau's samples z (n, 2): for block sizes m = 2^k (k = 0, 1, …, while two
+def haar_statistics(z: np.ndarray, gram: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Haar statistics of one plateau's samples z (n, C): for block sizes m = 2^k (k = 0, 1, …, while two
     blocks fit), the sum over disjoint pairs of adjacent blocks of the squared difference of their means,
-    (K, 2), and the number of pairs, (K,). The plateau's constant level cancels in every difference; for
+    (K, C), and the number of pairs, (K,); `gram`: the sums of products of every pair of columns, (K, C, C). The plateau's constant level cancels in every difference; for
     white noise of variance σ² each squared difference has mean 2σ²/m (its Allan variance at τ = mΔt is
     half that). O(n) work: each level averages the previous level's blocks in pairs."""
     level = np.asarray(z, dtype=np.float64)
@@ -145,10 +181,11 @@ def haar_statistics(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pairs = len(level) // 2
         a, b = level[0:2 * pairs:2], level[1:2 * pairs:2]
         d = a - b
-        ss.append((d * d).sum(axis=0))
+        ss.append(d.T @ d if gram else (d * d).sum(axis=0))
         cnt.append(pairs)
         level = 0.5 * (a + b)
-    return np.array(ss).reshape(-1, 2), np.array(cnt, dtype=np.int64)
+    C = np.shape(z)[1]
+    return np.array(ss).reshape((len(cnt),) + ((C, C) if gram else (C,))), np.array(cnt, dtype=np.int64)
 
 
 SETTLE_SAFETY = 2.0
@@ -200,3 +237,27 @@ def subset(pl: Plateaus, mask: np.ndarray) -> Plateaus:
     arrays = {f.name: getattr(pl, f.name)[mask] for f in dataclasses.fields(pl)
               if isinstance(getattr(pl, f.name), np.ndarray)}
     return dataclasses.replace(pl, **arrays)
+
+
+def _remove(coef: np.ndarray, subtracted: np.ndarray) -> np.ndarray:
+    """V (N, 6, 2): z_c − δ_c·u_c as combinations of the Gram columns (z_x, z_y, u_x1, u_x2, u_y1, u_y2),
+    δ = coef − subtracted (N, 2, 2) per channel."""
+    d = np.asarray(coef) - subtracted
+    V = np.zeros((len(d), 6, 2))
+    V[:, 0, 0] = V[:, 1, 1] = 1.0
+    V[:, 2:4, 0], V[:, 4:6, 1] = -d[:, 0], -d[:, 1]
+    return V
+
+
+def scatter_corrected(pl: Plateaus, coef: np.ndarray) -> np.ndarray:
+    """`Plateaus.scatter` with the fit's transient (shape coefficients `coef`, (N, 2, 2)) in place of the one
+    the reduction subtracted, Vᵀ G V (`_remove`), (N, 2, 2)."""
+    V = _remove(coef, pl.haar_subtracted)
+    return np.einsum("nia,nij,njb->nab", V, pl.scatter_gram, V)
+
+
+def haar_corrected(pl: Plateaus, coef: np.ndarray) -> np.ndarray:
+    """`Plateaus.haar_ss` with the fit's transient in place of the subtracted one (as `scatter_corrected`),
+    (N, K, 2): the Haar sums of squares of z_c − δ_c·u_c from the Haar Gram matrices."""
+    V = _remove(coef, pl.haar_subtracted)
+    return np.maximum(np.einsum("nia,nkij,nja->nka", V, pl.haar_gram, V), 0.0)

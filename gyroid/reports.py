@@ -140,7 +140,7 @@ def fit_document(res, provenance: dict | None = None) -> dict:
             "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,
             "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,
         },
-        "settling": settling_section(pl),
+        "settling": settling_section(pl, res.transient),
         "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
         "temperature_model": temperature_model_section(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
@@ -153,18 +153,26 @@ def fit_document(res, provenance: dict | None = None) -> dict:
     }
 
 
-def settling_section(pl) -> dict:
-    """fit.json ``settling``: the transient measured from the log and what was done about it."""
+def settling_section(pl, fitted: dict | None = None) -> dict:
+    """fit.json ``settling``: the transient measured from the log and what was done about it (`fitted`: the
+    fit's modelled transient, `gyroid.fitting.FitResult.transient`)."""
     tr = pl.transient
+    modelled = bool(getattr(pl, "transient_modelled", False))
     return {"settle_s": pl.settle_s, "auto": pl.settle_auto,
             "transient_detected": bool(tr is not None and tr.detected),
             "tau_s": None if tr is None else {"x": tr.tau_s[0], "y": tr.tau_s[1]},
             "amplitude": None if tr is None else {"x": tr.amplitude[0], "y": tr.amplitude[1]},
+            "order": None if tr is None else {"x": tr.order[0], "y": tr.order[1]},
             "needed_s": pl.settle_needed_s,
             "leftover_sigma": pl.transient_leftover_sigma, "corrected": pl.transient_corrected,
-            "method": "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
-                      "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus), then subtract the "
-                      "modelled rest (auto)"}
+            "modelled": modelled, "model": fitted or None,
+            "method": ("the transient is longer than half a plateau can clear: half of each plateau is dropped and "
+                       "the rest is part of the fitted model (its shape from the kept samples by variable projection, "
+                       "its size fitted with the products, the shape's uncertainty propagated; gyroid.settling.refine, "
+                       "gyroid.fitting.transient_means)" if modelled else
+                       "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
+                       "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus), then subtract the "
+                       "modelled rest (auto)")}
 
 
 BUDGET_SOURCES = {"table_rate": ("table_rate_accuracy_ppm", "table_rate_per_ppm", "ppm"),

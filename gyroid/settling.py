@@ -51,6 +51,11 @@ class Transient(NamedTuple):
     sample_s: float
     profile: np.ndarray          # (K, 2) pooled g_k
     profile_se: np.ndarray       # (K, 2)
+    tau_log_se: tuple[float, float] = (0.0, 0.0)   # standard error of log τ from the profile fit
+    order: tuple[int, int] = (1, 1)                  # 1: e^{−t/τ}; 2: e^{−t/τ}(α cos wt + β sin(wt)/w) (`mode_shapes`)
+    omega2: tuple[float, float] = (0.0, 0.0)         # w² [rad²/s²] of an order-2 transient (< 0: two real decays)
+    amplitude2: tuple[float, float] = (0.0, 0.0)     # β of an order-2 transient
+    mode_cov: tuple = ()                             # per channel, Cov(log τ, w², β/α) (3, 3) from `refine`
 
     @property
     def detected(self) -> bool:
@@ -70,13 +75,21 @@ class Transient(NamedTuple):
 
     def samples(self, step: np.ndarray, first: int, stop: int) -> np.ndarray:
         """The transient itself in samples `first` … `stop` − 1 after a change of step Δ (2,) [output], (n, 2):
-        Δ a r^k per channel (`mean_shift` is its mean)."""
-        k = np.arange(first, stop, dtype=np.float64)
-        out = np.zeros((len(k), 2))
+        Δ a r^k per channel (`mean_shift` is its mean); Δ (α, β)·`mode_shapes` for an order-2 transient."""
+        x = np.arange(first, stop, dtype=np.float64) * self.sample_s
+        out = np.zeros((len(x), 2))
         for c in (0, 1):
             if self.tau_s[c] > 0:
-                out[:, c] = step[c] * self.amplitude[c] * np.exp(-k * self.sample_s / self.tau_s[c])
+                out[:, c] = step[c] * (self.shapes(x, c) @ self.coefficients(c))
         return out
+
+    def shapes(self, lag_s: np.ndarray, c: int) -> np.ndarray:
+        """Channel c's transient shapes at lags [s] after a change, (n, 2) (`mode_shapes`; order 1: second column 0)."""
+        return mode_shapes(lag_s, self.tau_s[c], self.omega2[c], self.order[c])
+
+    def coefficients(self, c: int) -> np.ndarray:
+        """(α, β) of channel c: the shapes' coefficients per unit step (β = 0 for order 1)."""
+        return np.array([self.amplitude[c], self.amplitude2[c] if self.order[c] == 2 else 0.0])
 
     def leftover(self, steps: np.ndarray, n: np.ndarray, drop: int, sigma: np.ndarray) -> np.ndarray:
         """|`mean_shift`| in units of each mean's white standard error σ/√(n_i − drop), (N, 2)."""
@@ -84,13 +97,20 @@ class Transient(NamedTuple):
         return np.abs(self.mean_shift(steps, n, drop)) / (np.asarray(sigma)[None, :] / np.sqrt(m)[:, None])
 
 
+def joined(file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
+    """(N,) True where plateau i follows plateau i − 1 in the same file without a gap in time (a gap longer
+    than twice the median plateau: the loop has settled, or the log misses what happened)."""
+    out = np.zeros(len(t_start), dtype=bool)
+    gap = t_start[1:] - t_end[:-1]
+    out[1:] = (file[1:] == file[:-1]) & (gap <= 2.0 * np.median(np.maximum(t_end - t_start, 0)) + 1e-9)
+    return out
+
+
 def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
     """Δ_i = level_{i−1} − level_i, (N, 2); 0 for the first plateau of a file or after a gap in time."""
     d = np.zeros_like(level)
     d[1:] = level[:-1] - level[1:]
-    gap = t_start[1:] - t_end[:-1]
-    joined = (file[1:] == file[:-1]) & (gap <= 2.0 * np.median(np.maximum(t_end - t_start, 0)) + 1e-9)
-    d[1:][~joined] = 0.0
+    d[~joined(file, t_start, t_end)] = 0.0
     return d
 
 
@@ -108,12 +128,12 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
     den = np.sum(steps**2, axis=0)                                    # (2,)
     B = _decays(K, sample_s)                                          # (n_tau, K)
     bb = np.sum(B**2, axis=1)
-    taus, amps, stats = [], [], []
+    taus, amps, stats, log_se = [], [], [], []
     g = np.zeros((K, 2))
     se = np.full((K, 2), np.inf)
     for c in (0, 1):
         if den[c] <= 0 or K < 3:
-            taus.append(0.0), amps.append(0.0), stats.append(0.0)
+            taus.append(0.0), amps.append(0.0), stats.append(0.0), log_se.append(0.0)
             continue
         g[:, c] = np.einsum("i,ik->k", steps[:, c], z_head[:, :, c] - level[:, c][:, None]) / den[c]
         se[:, c] = sigma[c] / math.sqrt(den[c])
@@ -122,7 +142,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         stats.append(x2)
         by_chi2 = chi2_dist.sf(x2, K) < p_detect
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
-            taus.append(0.0), amps.append(0.0)
+            taus.append(0.0), amps.append(0.0), log_se.append(0.0)
             continue
         from scipy.optimize import minimize_scalar
 
@@ -142,7 +162,24 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
                              options={"xatol": 1e-7}).x if hi > lo else grid[j]
         taus.append(float(math.exp(lt)))
         amps.append(cost(lt)[1])
-    return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se)
+        log_se.append(_log_tau_se(g[:, c], se[0, c], taus[-1], amps[-1], sample_s))
+    return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se, tuple(log_se))
+
+
+def _log_tau_se(g: np.ndarray, se: float, tau: float, amp: float, sample_s: float) -> float:
+    """Standard error of log τ from the weighted least-squares fit g_k ≈ a e^{−kΔt/τ} (Fisher information of
+    (a, log τ) with ∂/∂a = e^{−kΔt/τ}, ∂/∂log τ = a e^{−kΔt/τ} kΔt/τ), scaled up by the fit's reduced χ²
+    when that exceeds 1 (the profile also holds slow bias noise and any shape the exponential misses)."""
+    k = np.arange(len(g)) * sample_s / tau
+    b = np.exp(-k)
+    J = np.stack([b, amp * b * k], axis=1)
+    resid = g - amp * b
+    scale = max(1.0, float(np.sum((resid / se) ** 2)) / max(len(g) - 2, 1))
+    try:
+        cov = np.linalg.inv(J.T @ J) * se**2 * scale
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(math.sqrt(max(cov[1, 1], 0.0)))
 
 
 MATCHED_FILTER_P = 1e-2
@@ -198,3 +235,196 @@ def settle_samples(tr: Transient, steps: np.ndarray, n: np.ndarray, sigma: np.nd
         else:
             lo = mid + 1
     return lo
+
+
+def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, drop: int, tr: Transient,
+           file: np.ndarray) -> Transient:
+    """The shape of a transient that the plateau means keep (longer than half a plateau can clear), from
+    the kept samples themselves by variable projection. For trial mode parameters (τ; or τ and w² for
+    order 2, `mode_shapes`) every plateau's kept samples are fitted by z_k = L_i + Σ_m c_im u_m(t_k − t_i)
+    (t_i: its first sample) and the parameters minimise the summed residual, per channel,
+
+        RSS = Σ_i [Σ(z − z̄)² − bᵢᵀ Gᵢ⁻¹ bᵢ],   b = Σ(z − z̄)(u − ū),  G = Σ(u − ū)(u − ū)ᵀ.
+
+    This needs neither the levels nor the steps, so neither the tails of earlier changes nor the transient
+    left in the second halves enter (they bias the pooled profile of `estimate` by 0.03–0.7 % in τ,
+    measured on noise-free logs). Order 2 is kept when it lowers RSS by more than the 0.1 % point of a
+    χ² with one degree of freedom per plateau plus one (in units of σ̂² = RSS/dof). The coefficients are
+    then (α, β) = argmin Σ_i (c_i − V_i (α, β))ᵀ G_i (c_i − V_i (α, β)), V_i the chain of unit steps
+    between the fitted levels L_i (`mode_propagator`), and Cov(log τ, w²) = 2σ̂² H⁻¹ (H: the Hessian of RSS);
+    Var(β/α) from that least squares by the delta method (its correlation with (τ, w²) neglected).
+    z : (rows, 2); starts, ends: each plateau's rows; drop: samples dropped at the start of each.
+    Returns the refined `Transient` and every plateau's shape coefficients V_i (α, β), (N, 2, 2)."""
+    from scipy.optimize import minimize, minimize_scalar
+    from scipy.stats import chi2 as chi2_dist
+
+    a0, b0 = starts + drop, ends
+    use = b0 - a0 >= 4
+    n = (b0 - a0)[use]
+    plateau_coef = np.zeros((len(starts), 2, 2))
+    if not use.any():
+        return tr, plateau_coef
+    width = int(n.max())
+    idx = a0[use][:, None] + np.arange(width)[None, :]
+    valid = np.arange(width)[None, :] < n[:, None]
+    idx = np.where(valid, idx, a0[use][:, None])
+    zz = np.where(valid[..., None], z[idx], 0.0)                         # (M, W, 2)
+    zbar = zz.sum(axis=1) / n[:, None]
+    dz = np.where(valid[..., None], zz - zbar[:, None, :], 0.0)
+    szz = np.sum(dz**2, axis=1)                                           # (M, 2)
+    lag = np.where(valid, t[idx] - t[starts[use]][:, None], 0.0)         # t_k − t_i
+
+    def parts(tau, w2, order, c):
+        u = np.where(valid[..., None], mode_shapes(lag, tau, w2, order)[..., :order], 0.0)   # (M, W, m)
+        ubar = u.sum(axis=1) / n[:, None]
+        du = np.where(valid[..., None], u - ubar[:, None, :], 0.0)
+        b = np.einsum("mw,mwk->mk", dz[..., c], du)
+        G = np.einsum("mwk,mwl->mkl", du, du)
+        return b, G, ubar
+
+    def solve(G, b):
+        """G⁻¹b per plateau, G regularised by 10⁻¹² of its trace (shapes that nearly coincide)."""
+        m = G.shape[-1]
+        ridge = 1e-12 * np.trace(G, axis1=-2, axis2=-1)[:, None, None] + 1e-300
+        return np.linalg.solve(G + ridge * np.eye(m), b[..., None])[..., 0]
+
+    def rss(v, order, c):
+        tau, w2 = math.exp(v[0]), (v[1] / math.exp(2 * v[0]) if order == 2 else 0.0)
+        if not (math.isfinite(tau) and tau > 0):
+            return math.inf
+        b, G, _ = parts(tau, w2, order, c)
+        return float(np.sum(szz[:, c]) - np.sum(b * solve(G, b)))
+
+    M = len(n)
+    dof1 = float(n.sum()) - 2 * M - 1
+    out = {k: list(getattr(tr, k)) for k in ("tau_s", "amplitude", "amplitude2", "order", "omega2", "tau_log_se")}
+    mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
+    jn = joined(file[starts], t[starts], t[ends - 1])
+    for c in (0, 1):
+        if tr.tau_s[c] <= 0:
+            continue
+        lt0 = math.log(tr.tau_s[c])
+        lt1 = minimize_scalar(lambda v: rss([v, 0.0], 1, c), bounds=(lt0 - 1.5, lt0 + 1.5), method="bounded",
+                              options={"xatol": 1e-8}).x
+        r1 = rss([lt1, 0.0], 1, c)
+        # order 2 in (log τ, v = w²τ²), v > −0.95 (at −1 one decay becomes a constant, the level itself)
+        starts2 = [np.array([lt1 + dl, v]) for dl in (0.0, 0.5) for v in (-0.8, -0.3, 0.3, 1.0, 3.0)]
+        best = min(starts2, key=lambda x: rss(x, 2, c))
+        with np.errstate(all="ignore"):
+            res2 = minimize(lambda x: rss(x, 2, c) if x[1] > -0.95 else math.inf, best, method="Nelder-Mead",
+                            options={"xatol": 1e-6, "fatol": 1e-9 * max(r1, 1e-300), "maxiter": 300})
+        r2 = float(res2.fun)
+        dof2 = dof1 - M - 1
+        order = 2 if (r1 - r2) / (r2 / dof2) > chi2_dist.ppf(1 - 1e-3, M + 1) else 1
+        x = res2.x if order == 2 else np.array([lt1, 0.0])
+        sigma2 = (r2 / dof2) if order == 2 else (r1 / dof1)
+        H = _hessian(lambda v: rss(v, order, c), x, order)
+        cov = 2 * sigma2 * np.linalg.pinv(H)
+        tau = math.exp(x[0])
+        w2 = x[1] / tau**2 if order == 2 else 0.0
+        if order == 2:           # to (log τ, w²): w² = v e^{−2 log τ}
+            T = np.array([[1.0, 0.0], [-2.0 * w2, 1.0 / tau**2]])
+            cov = T @ cov @ T.T
+        b, G, ubar = parts(tau, w2, order, c)
+        ci = solve(G, b)                                                  # (M, m)
+        level = zbar[:, c] - np.sum(ci * ubar, axis=1)
+        # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
+        full_level = np.full(len(starts), np.nan)
+        full_level[use] = level
+        P = mode_propagator(np.diff(t[starts], prepend=t[starts[0]]), tau, w2, order)[:, :order, :order]
+        V = np.zeros((len(starts), order, order))
+        for i in range(1, len(starts)):
+            if jn[i] and use[i] and use[i - 1]:
+                V[i] = (full_level[i - 1] - full_level[i]) * np.eye(order) + P[i] @ V[i - 1]
+        Vu = V[use]
+        A = np.einsum("mki,mkl,mlj->ij", Vu, G, Vu)
+        rhs = np.einsum("mki,mkl,ml->i", Vu, G, ci)
+        coef = np.linalg.lstsq(A, rhs, rcond=None)[0]
+        resid = ci - np.einsum("mkl,l->mk", Vu, coef)
+        s2c = float(np.einsum("mk,mkl,ml->", resid, G, resid)) / max(M * order - order, 1)
+        cov_ab = s2c * np.linalg.pinv(A)
+        if order == 2:
+            g = np.array([-coef[1] / coef[0] ** 2, 1.0 / coef[0]])
+            var_ratio = float(g @ cov_ab @ g)
+        plateau_coef[:, c, :order] = np.einsum("nkl,l->nk", V, coef)
+        out["tau_s"][c], out["order"][c], out["omega2"][c] = tau, order, w2
+        out["amplitude"][c] = float(coef[0])
+        out["amplitude2"][c] = float(coef[1]) if order == 2 else 0.0
+        out["tau_log_se"][c] = float(math.sqrt(max(cov[0, 0], 0.0)))
+        full = np.zeros((3, 3))
+        full[:order, :order] = cov[:order, :order]
+        if order == 2:
+            full[2, 2] = var_ratio
+        mode_cov[c] = full
+    return tr._replace(**{k: tuple(v) for k, v in out.items()}, mode_cov=tuple(mode_cov)), plateau_coef
+
+
+def _hessian(f, x, order: int, h: float = 1e-3) -> np.ndarray:
+    """Central-difference Hessian of f at x over its first `order` coordinates, (2, 2) (zeros beyond)."""
+    H = np.zeros((2, 2))
+    f0 = f(x)
+    for i in range(order):
+        for j in range(i, order):
+            ei, ej = np.eye(2)[i] * h, np.eye(2)[j] * h
+            if i == j:
+                H[i, i] = (f(x + ei) - 2 * f0 + f(x - ei)) / h**2
+            else:
+                H[i, j] = H[j, i] = (f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej) + f(x - ei - ej)) / (4 * h * h)
+    if order == 1:
+        H[1, 1] = 1.0
+    return H
+
+
+def mode_shapes(lag_s, tau_s: float, omega2: float, order: int) -> np.ndarray:
+    """The shapes of a unit-step transient at lags x ≥ 0 [s], (…, 2):
+
+    - order 1 (a first-order loop): (e^{−x/τ}, 0);
+    - order 2: (e^{−x/τ} cos wx, e^{−x/τ} sin(wx)/w), w = √(w²): a damped oscillation for w² > 0, two real
+      decays e^{−x(1/τ ∓ κ)} for w² = −κ² < 0 (cosh κx, sinh(κx)/κ), x e^{−x/τ} at w² = 0. Every second-order
+      loop, with or without a zero, has a step response α C + β S in these two shapes.
+    """
+    x = np.asarray(lag_s, dtype=np.float64)
+    e = np.exp(-x / tau_s)
+    if order == 1:
+        return np.stack([e, np.zeros_like(e)], axis=-1)
+    w = np.sqrt(complex(omega2))
+    if abs(w) * max(float(np.max(x, initial=0.0)), 1e-300) < 1e-9:
+        C, S = np.ones_like(x), x
+    else:
+        C, S = np.cos(w * x).real, (np.sin(w * x) / w).real
+    return np.stack([e * C, e * S], axis=-1)
+
+
+def mode_propagator(gap_s, tau_s: float, omega2: float, order: int) -> np.ndarray:
+    """P (…, 2, 2): the shape coefficients v = (p, q) of a transient at lag x + g from those at lag x,
+    v' = P(g) v: e^{−g/τ} [[C(g), S(g)], [−w² S(g), C(g)]] (from C(x + g) = C(g)C(x) − w²S(g)S(x),
+    S(x + g) = S(g)C(x) + C(g)S(x)); order 1: e^{−g/τ} on p alone."""
+    g = np.asarray(gap_s, dtype=np.float64)
+    e = np.exp(-g / tau_s)
+    P = np.zeros(g.shape + (2, 2))
+    if order == 1:
+        P[..., 0, 0] = e
+        return P
+    sh = mode_shapes(g, tau_s, omega2, 2) / np.maximum(e, 1e-300)[..., None]      # C(g), S(g)
+    C, S = sh[..., 0], sh[..., 1]
+    P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1] = e * C, e * S, -omega2 * e * S, e * C
+    return P
+
+
+def mode_window_means(offset_s, n, sample_s: float, tau_s: float, omega2: float, order: int) -> np.ndarray:
+    """The mean of `mode_shapes` over n samples at lags o, o + Δt, …, o + (n − 1)Δt, (…, 2): geometric sums
+    of e^{λx}, λ = −1/τ ± iw (closed form, exact for uniformly sampled plateaus)."""
+    o = np.asarray(offset_s, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+
+    def mean_exp(lam):
+        r = np.exp(lam * sample_s)
+        return np.exp(lam * o) * (1 - r**n) / (n * (1 - r))
+
+    if order == 1:
+        return np.stack([mean_exp(-1.0 / tau_s).real, np.zeros_like(o)], axis=-1)
+    w = np.sqrt(complex(omega2))
+    if abs(w) < 1e-9:
+        w = 1e-9 + 0j
+    gp, gm = mean_exp(-1.0 / tau_s + 1j * w), mean_exp(-1.0 / tau_s - 1j * w)
+    return np.stack([((gp + gm) / 2).real, ((gp - gm) / (2j * w)).real], axis=-1)
