@@ -33,6 +33,9 @@ Other checks
 - ``settling_correction`` (auto settling, when a transient was subtracted): the bias the correction may
   leave in the products, max(10⁻³, e^{−W/τ}) × the subtracted leftover (in σ of a mean) × √N
   (`CORRECTION_ACCURACY`); above 1σ it fails and names the plateau length the transient needs.
+- ``settling_model`` (a transient longer than half a plateau, modelled in the fit): the variance left inside
+  the plateaus by the fitted transient against the white variance of adjacent-sample differences; a shape
+  the model lacks fails it and names the plateau length that dropping would need.
 - ``time_order``: lag-1 autocorrelation ρ₁ of the whitened residuals in time order; |ρ₁|√n > 3.29
   (p < 0.001) fails: the noise model misses correlated noise or a slow misfit.
 - ``within_plateau_chi2``: the GLS χ² of the plateau means (model projected out) under the noise model
@@ -208,6 +211,8 @@ def check_fit(res) -> tuple[Check, ...]:
               "alike; a cubic one is absorbed by the scale factor)",
               "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
               "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
+    if res.transient_coef is not None:
+        checks.append(_settling_model(pl, res.transient_coef))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
@@ -234,6 +239,33 @@ def check_fit(res) -> tuple[Check, ...]:
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     return tuple(checks)
+
+
+def _settling_model(pl, coef: np.ndarray) -> Check:
+    """``settling_model``: does the fitted transient describe the samples? Per channel, the variance left
+    inside the plateaus once each plateau's level and the fitted transient are taken out, s²_model, against
+    the white variance from adjacent-sample differences (Haar level 0), which the transient cannot reach.
+    A shape the model lacks (a third-order loop, a nonlinear or delayed response) leaves s²_model/S > 1;
+    slow noise adds well under 1 % on 6 s plateaus. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples
+    (the two estimators' standard errors added, p < 0.001 at most)."""
+    from .reduction import scatter_corrected
+
+    S = pl.pooled_covariance()
+    left = scatter_corrected(pl, coef).sum(axis=0) / float((pl.n - 1).sum())
+    n = float(pl.n.sum())
+    limit = 1.0 + 3.29 * (math.sqrt(2.0 / n) + math.sqrt(4.0 / n))
+    tr = pl.transient
+    ratios = [float(left[c, c] / S[c, c]) for c in (0, 1) if tr.tau_s[c] > 0]
+    worst = max(ratios)
+    bad = worst > limit
+    shape = "/".join(f"order {o}" for o in tr.order)
+    return Check("settling_model", "fail" if bad else "pass", worst, None,
+                 f"variance left inside the plateaus by the modelled transient ({shape}, tau = "
+                 f"{'/'.join(f'{v:.3g}' for v in tr.tau_s)} s) over the white variance; limit {limit:.4f}",
+                 "the control-loop transient has a shape the first- and second-order models lack; the plateau "
+                 f"means cannot be trusted to its precision: log plateaus of at least "
+                 f"{20 * max(tr.tau_s) + float(np.median(pl.kept_s)):.3g} s, so that dropping clears it"
+                 if bad else "")
 
 
 def failed(checks) -> list[Check]:

@@ -367,7 +367,7 @@ MARGINAL_DRAWS = 128
 
 
 def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.ndarray,
-                        vary=(True, True, True, True)) -> tuple[np.ndarray, dict]:
+                        vary=(True, True, True, True), prior=None) -> tuple[np.ndarray, dict]:
     """Covariance of the fitted parameters with the noise parameters' own uncertainty included: the
     average over their posterior (flat prior on ψ = (F_x², q_x², F_y², q_y²) ≥ 0, likelihood as in
     `estimate_drift`) of the GLS covariance plus the spread of the GLS estimate,
@@ -380,7 +380,9 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     and a second-order correction (Kenward–Roger) is too large where ψ sits at its bound 0 (ideal logs:
     errors 1.9× too large); the average over the posterior is right in both. X (2N, p): the model
     Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance and a summary (the
-    effective sample size of the draws, and ψ's posterior standard deviations)."""
+    effective sample size of the draws, and ψ's posterior standard deviations). `prior` = (P, g): information
+    P (p, p) and gradient g = J_eᵀr_e of residual rows whose weights do not depend on ψ (spline penalties,
+    the plateaus' own transient coefficients), added to every XᵀV⁻¹X and XᵀV⁻¹e."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
     from scipy.stats import norm, qmc
 
@@ -389,8 +391,9 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     W = 0.5 * (W + W.T)
     keep = np.asarray(vary, bool)
     W = W * np.outer(keep, keep)
+    P, g = prior if prior is not None else (np.zeros((X.shape[1],) * 2), np.zeros(X.shape[1]))
     if not keep.any():
-        return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X)), {"draws": 0}
+        return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X) + P), {"draws": 0}
     w_eval, w_vec = np.linalg.eigh(W)
     root = w_vec * np.sqrt(np.maximum(w_eval, 0.0))                     # W = root rootᵀ
     prop = 2.0 * W
@@ -416,14 +419,14 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
             continue
         Ab = solve_triangular(Lc, np.column_stack([X, e]), lower=True, check_finite=False)
         A, b = Ab[:, :-1], Ab[:, -1]
-        M = A.T @ A
+        M = A.T @ A + P
         try:
             cM = np.linalg.cholesky(M)
         except np.linalg.LinAlgError:
             continue
         Phi = cho_solve((cM, True), np.eye(len(M)))
-        delta = Phi @ (A.T @ b)
-        nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - (A.T @ b) @ delta)
+        delta = Phi @ (A.T @ b + g)
+        nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - (A.T @ b + g) @ delta)
                + basis.within_nll(0, d["flicker_x"], d["rw_x"]) + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
         rows.append((nll, Phi, delta, psi))
     limit.unregister() if hasattr(limit, "unregister") else limit.restore_original_limits()

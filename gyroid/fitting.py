@@ -122,6 +122,7 @@ class FitResult:
     type_b_sensitivity: dict = field(default_factory=dict)   # `_type_b_sensitivity`
     type_b_inputs: dict = field(default_factory=dict)        # the Type B standard uncertainties given to `fit`
     transient: dict = field(default_factory=dict)   # modelled transient per channel: amplitude, tau_s (+ stderr)
+    transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
 
     @property
     def param_stderr(self) -> Params:
@@ -214,11 +215,14 @@ class TransientChain(NamedTuple):
     prop: jnp.ndarray
     window: jnp.ndarray
     shape: jnp.ndarray      # (α₀, β₀) per channel (2, 2): the step response's coefficients (`_transient_of`)
+    obs: jnp.ndarray        # (N, 2, 2) each plateau's own shape coefficients ĉ_i (`gyroid.settling.shape_coefficients`)
+    obs_weight: jnp.ndarray  # (N, 2, 2, 2) their whitening Rᵀ/σ, G_i = R Rᵀ (`transient_rows`)
 
 
-def transient_chain(pl: Plateaus, modes=None) -> TransientChain:
-    """The `TransientChain` of plateaus whose means keep the transient (``pl.transient_modelled``); `modes`
-    ((τ, w², β/α) per channel) replaces the log's measured ones (for the propagation of their uncertainty)."""
+def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientChain:
+    """The `TransientChain` of plateaus whose means keep the transient (``pl.transient_modelled``); `sigma`
+    (2,): the white per-sample noise; `modes` ((τ, w², β/α) per channel) replaces the log's measured ones and
+    `shift` (2, 2) moves (log τ, w²) of the plateaus' own coefficients (the propagation of their uncertainty)."""
     from .settling import joined, mode_propagator, mode_window_means
 
     tr = pl.transient
@@ -233,8 +237,18 @@ def transient_chain(pl: Plateaus, modes=None) -> TransientChain:
         prop[:, c] = mode_propagator(gap, tau, w2, tr.order[c]) * jn[:, None, None]
         window[:, c] = mode_window_means(pl.t_kept_s - pl.t_start_s, pl.n, tr.sample_s, tau, w2, tr.order[c])
         shape[c] = (a0, a0 * ratio) if tr.order[c] == 2 else (a0, 0.0)
+    obs = pl.transient_obs + (np.einsum("ncij,cj->nci", pl.transient_obs_grad, shift) if shift is not None else 0.0)
+    weight = np.zeros((len(pl), 2, 2, 2))
+    for c in (0, 1):
+        o = tr.order[c]
+        if tr.tau_s[c] <= 0:
+            continue
+        G = pl.transient_obs_gram[:, c, :o, :o]
+        ok = np.linalg.det(G) > 0
+        R = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(o)))
+        weight[:, c, :o, :o] = np.swapaxes(R, 1, 2) * ok[:, None, None] / sigma[c]
     return TransientChain(jnp.asarray(jn, dtype=jnp.float64), jnp.asarray(prop), jnp.asarray(window),
-                          jnp.asarray(shape))
+                          jnp.asarray(shape), jnp.asarray(obs), jnp.asarray(weight))
 
 
 def _chain_step(v, x):
@@ -249,6 +263,16 @@ def transient_state(levels, amplitudes, chain: TransientChain):
     steps = jnp.concatenate([jnp.zeros((1, 2)), levels[:-1] - levels[1:]]) * chain.joined[:, None]
     amps = jnp.broadcast_to(amplitudes, (len(steps), 2, 2))
     return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop))[1]
+
+
+def transient_rows(levels, amplitudes, chain: TransientChain):
+    """The plateaus' own measurement of their transient, as whitened residual rows: Rᵢᵀ(ĉ_i − v_i)/σ per
+    channel and plateau, (N, 2, 2), v_i the model's shape coefficients (`transient_state`). ĉ_i (the shape
+    coefficients fitted to plateau i's kept samples) is independent of that plateau's mean under white
+    noise, with Cov = σ² G_i⁻¹; without these rows the means alone would have to tell the transient's size
+    from the rate term (the steps follow the table rate), and k·D would lose a factor 10 in precision."""
+    v = transient_state(levels, amplitudes, chain)
+    return jnp.einsum("nckl,ncl->nck", chain.obs_weight, chain.obs - v)
 
 
 @jax.jit
@@ -288,13 +312,13 @@ def model_means(p, theta_deg, rate_dps, y_tr=None, chain=None, channels=()):
     return m
 
 
-def _mode_covariance(pl, p, theta_deg, rate_dps, y_tr, channels, J, jac_d, w) -> np.ndarray:
-    """What the uncertainty of the transient's shape adds to Cov(y): Σ_c D_c Σ_c D_cᵀ, Σ_c = Cov(log τ, w²)
+def _mode_covariance(pl, y, solve_args, sigma, J, *, free_index, channels) -> np.ndarray:
+    """What the uncertainty of the transient's shape adds to Cov(y): Σ_c D_c Σ_c D_cᵀ, Σ_c = Cov(log τ, w², β/α)
     of channel c (`gyroid.settling.refine`), D_c the linear response of the estimate to each shape
-    parameter, δ = −(JᵀJ)⁻¹ J_dᵀ W ∂m/∂ψ (J the whitened Jacobian with any penalty rows, J_d its data rows,
-    W the whitening)."""
+    parameter, δ = −(JᵀJ)⁻¹ Jᵀ ∂r/∂ψ (r: every residual row at the optimum, the plateaus' own transient
+    coefficients moved with ψ too; J its Jacobian)."""
     tr = pl.transient
-    gain = np.linalg.solve(J.T @ J, jac_d.T @ np.asarray(w))
+    gain = np.linalg.solve(J.T @ J, J.T)
     out = np.zeros((J.shape[1],) * 2)
     h = 1e-4
     base = [(tr.tau_s[k], tr.omega2[k], tr.coefficients(k)[1] / tr.amplitude[k] if tr.amplitude[k] else 0.0)
@@ -308,33 +332,49 @@ def _mode_covariance(pl, p, theta_deg, rate_dps, y_tr, channels, J, jac_d, w) ->
                 tau, w2, ratio = modes[c]
                 modes[c] = ((tau * math.exp(sgn * h), w2, ratio), (tau, w2 + sgn * h, ratio),
                             (tau, w2, ratio + sgn * h))[j]
-                chain = transient_chain(pl, modes)
-                moved.append(np.asarray(model_means(p, theta_deg, rate_dps, y_tr, chain, channels)))
-            D.append(-gain @ ((moved[0] - moved[1]) / (2 * h)).ravel())
+                shift = np.zeros((2, 2))
+                if j < 2:
+                    shift[c, j] = sgn * h
+                chain = transient_chain(pl, sigma, modes, shift)
+                moved.append(np.asarray(_residual(y, *solve_args, chain, free_index=free_index, channels=channels)))
+            D.append(-gain @ ((moved[0] - moved[1]) / (2 * h)))
         D = np.stack(D, axis=1)
         sel = [0] if order == 1 else [0, 1, 2]
         out += D @ np.asarray(tr.mode_cov[c])[np.ix_(sel, sel)] @ D.T
     return out
 
 
+@partial(jax.jit, static_argnames=("free_index", "channels"))
+def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
+              channels=()):
+    """The whitened residual rows of the fit: W (m − z(y)) (2N), the penalty rows ``pen @ y`` of smoothing
+    splines, and, when a transient is modelled, the plateaus' own transient coefficients (`transient_rows`,
+    2N per modelled channel). y holds the free coefficients, then the scale-factor terms of `rate_basis`
+    (N, n_sf), then one transient scale per channel in `channels` (`_transient_of`)."""
+    nf = len(free_index)
+    ns = nf + rate_basis.shape[1]
+    p = _coef(y[:nf], scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
+    rate = sensed_rate(rate_dps, rate_basis, y[nf:ns] * SF_SCALE)
+    steady = _means(p, theta_deg, rate)
+    m, rows = steady, [pen @ y[:nf]]
+    if channels:
+        amps = _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels))
+        m = steady + transient_means(steady, amps, chain)
+        own = transient_rows(steady, amps, chain)
+        rows += [own[:, c].ravel() for c, _ in channels]
+    return jnp.concatenate([w @ (mean - m).ravel()] + rows)
+
+
 @partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
 def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
            max_steps, channels=()):
-    """Dogleg least squares on whitened plateau residuals (plus penalty rows ``pen @ y`` for smoothing
-    splines); y holds the free coefficients, then the scale-factor terms of `rate_basis` (N, n_sf), then
-    the transient amplitude a of each channel in `channels` (`model_means`).
-    Returns the solution, status, steps, J and residuals."""
+    """Dogleg least squares on the rows of `_residual`. Returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
-    nf = len(free_index)
-    ns = nf + rate_basis.shape[1]
-
     def resid(y, args):
-        p = _coef(y[:nf], scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
-        rate = sensed_rate(rate_dps, rate_basis, y[nf:ns] * SF_SCALE)
-        m = model_means(p, theta_deg, rate, y[ns:], chain, channels)
-        return jnp.concatenate([w @ (mean - m).ravel(), pen @ y[:nf]])
+        return _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain,
+                         free_index=free_index, channels=channels)
 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
@@ -512,7 +552,7 @@ def fit_turntable(
     if pl.transient_modelled and pl.transient is not None:       # the means keep the transient: model it
         tr = pl.transient
         channels = tuple((c, tr.order[c]) for c in (0, 1) if tr.tau_s[c] > 0)
-        chain = transient_chain(pl)
+        chain = transient_chain(pl, np.sqrt(np.diag(pl.pooled_covariance())))
         y = jnp.concatenate([y, jnp.ones(len(channels))])
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
@@ -544,15 +584,13 @@ def fit_turntable(
         if not excess_noise or noise_cov is not None:
             break
         if channels:        # the within-plateau statistics, with this fit's transient taken out
-            from .reduction import haar_corrected, scatter_corrected
+            from .reduction import haar_corrected
 
             lev = _means(_coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T, args[3],
                          sensed_rate(rate, rate_basis, y[nf:ns] * SF_SCALE))
             v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
                                              chain))
             noise_basis.set_haar(haar_corrected(pl, v_i))
-            S = scatter_corrected(pl, v_i).sum(axis=0) / float((pl.n - 1).sum())
-            noise_basis.S = S
         e = (L @ r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
         new = estimate_drift(pl, S, e, L @ jac_d, drift, noise_basis)
         C = noise_basis.covariance(new)
@@ -569,13 +607,13 @@ def fit_turntable(
     cov_y = np.linalg.inv(J.T @ J)
     if drift is not None:       # the noise parameters are estimates too: average over their posterior
         X = L @ jac_d
-        cov_data, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift))
-        cov_y = cov_y - np.linalg.inv(X.T @ np.linalg.solve(C, X)) + cov_data if len(pen) else cov_data
+        extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
+        cov_y, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift),
+                                          prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None)
         drift = {**drift, "marginal": marg}
     if channels:
-        p_fit_n = _coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T
-        cov_y = cov_y + _mode_covariance(pl, p_fit_n, args[3], sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE),
-                                         y[ns:], channels, J, jac_d, w)
+        cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
+                                         np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
     edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(y))
     y_all, cov_all = np.asarray(y), cov_y
     sf_coef = y_all[nf:ns] * SF_SCALE
@@ -612,6 +650,11 @@ def fit_turntable(
         blk = slice(k * m, (k + 1) * m)
         se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
     at_fit = (jnp.asarray(y_all[ns:]), chain, channels)
+    shape_coef = None
+    if channels:        # the fitted transient's shape coefficients in every plateau (for the settling_model check)
+        shape_coef = np.asarray(transient_state(
+            _means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
+            _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
     pred = np.asarray(model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
                                  pl.table_rate_dps, latitude_deg, L @ jac_d, C, np.vstack([g_prod, g_der]), names)
@@ -645,7 +688,7 @@ def fit_turntable(
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
-        type_b_sensitivity=type_b, transient=transient,
+        type_b_sensitivity=type_b, transient=transient, transient_coef=shape_coef,
     )
 
 

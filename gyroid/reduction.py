@@ -56,6 +56,11 @@ class Plateaus:
     haar_gram: np.ndarray | None = None
     haar_subtracted: np.ndarray | None = None
     scatter_gram: np.ndarray | None = None
+    # ... and each plateau's own measurement of its transient (`gyroid.settling.shape_coefficients`): the shape
+    # coefficients (N, 2, 2), their Gram (N, 2, 2, 2) and their derivative in (log τ, w²) (N, 2, 2, 2)
+    transient_obs: np.ndarray | None = None
+    transient_obs_gram: np.ndarray | None = None
+    transient_obs_grad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.n)
@@ -65,7 +70,12 @@ class Plateaus:
         return int(self.n.sum())
 
     def pooled_covariance(self) -> np.ndarray:
-        """Pooled within-plateau sample covariance of (z_x, z_y), Σ scatter / Σ(n − 1) [output²]."""
+        """The white per-sample covariance S of (z_x, z_y) [output²]: the pooled within-plateau sample
+        covariance, Σ scatter / Σ(n − 1); where the means keep a modelled transient (``transient_modelled``),
+        half the mean square of adjacent-sample differences (Haar level 0), which a transient decaying over
+        many samples does not reach (the uncertainty of its shape would otherwise enter S)."""
+        if self.transient_modelled and self.haar_gram is not None:
+            return self.haar_gram[:, 0, :2, :2].sum(axis=0) / (2.0 * float(self.haar_n[:, 0].sum()))
         return self.scatter.sum(axis=0) / float((self.n - 1).sum())
 
 
@@ -106,13 +116,16 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
         leftover = float(left.max())
-        # longer than half a plateau can clear: the fit models the rest (its τ and amplitude fitted with the
-        # products, their uncertainty propagated); a subtraction with the profile's estimate would leave a
-        # bias of e^{-W/τ} of itself (measured 14σ at τ = 1 s on 6 s plateaus)
+        # longer than half a plateau can clear: the fit models it over whole plateaus (shape from the samples,
+        # size fitted with the products from the means and each plateau's own transient, shape uncertainty
+        # propagated). A subtraction with the profile's estimate left a bias of e^{-W/τ} of itself (14σ at
+        # τ = 1 s on 6 s plateaus); modelling only the undropped half cost k·D a factor 10 in precision (the
+        # steps follow the table rate, so the means alone barely tell the transient's size from k·D)
         modelled = auto and needed_s is None
         corrected = auto and not modelled
         if modelled:
-            tr, chain_coef = settling.refine(z, t, starts, ends, needed, tr, log.file_index)
+            settle_s = 0.0
+            tr, chain_coef = settling.refine(z, t, starts, ends, 0, tr, log.file_index)
     rows = []
     dropped = 0
     for i, (a, b) in enumerate(zip(starts, ends)):
@@ -136,7 +149,7 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
                                           for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
             haar = haar_statistics(cols, gram=True)
             dc = cols - cols.mean(axis=0)
-            coef = (chain_coef[i], dc.T @ dc)
+            coef = (chain_coef[i], dc.T @ dc) + settling.shape_coefficients(z[keep:b], lag, tr)
         else:
             haar = haar_statistics(zz)
             coef = None
@@ -155,7 +168,9 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     if modelled:
         haar_ss = np.stack([haar_all[..., 0, 0], haar_all[..., 1, 1]], axis=-1)
         cross = dict(haar_gram=haar_all, haar_subtracted=np.array([c[0] for c in cols[12]]),
-                     scatter_gram=np.array([c[1] for c in cols[12]]))
+                     scatter_gram=np.array([c[1] for c in cols[12]]),
+                     **{k: np.array([c[j] for c in cols[12]]) for j, k in enumerate(
+                         ("transient_obs", "transient_obs_gram", "transient_obs_grad"), start=2)})
     else:
         haar_ss = haar_all
     return Plateaus(

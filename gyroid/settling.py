@@ -264,39 +264,46 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
     plateau_coef = np.zeros((len(starts), 2, 2))
     if not use.any():
         return tr, plateau_coef
-    width = int(n.max())
-    idx = a0[use][:, None] + np.arange(width)[None, :]
-    valid = np.arange(width)[None, :] < n[:, None]
-    idx = np.where(valid, idx, a0[use][:, None])
-    zz = np.where(valid[..., None], z[idx], 0.0)                         # (M, W, 2)
-    zbar = zz.sum(axis=1) / n[:, None]
-    dz = np.where(valid[..., None], zz - zbar[:, None, :], 0.0)
-    szz = np.sum(dz**2, axis=1)                                           # (M, 2)
-    lag = np.where(valid, t[idx] - t[starts[use]][:, None], 0.0)         # t_k − t_i
+    # block means of at most REFINE_BLOCKS blocks per plateau (b samples each, the last one shorter): the
+    # shapes' block means are exact in closed form (`mode_window_means`), so the estimator stays exact;
+    # it gives up only the information in the shapes' variation inside a block, O((bΔt/τ)²)
+    M = len(n)
+    b = max(1, int(math.ceil(n.max() / REFINE_BLOCKS)))
+    J = int(math.ceil(n.max() / b))
+    first = a0[use][:, None] + b * np.arange(J)[None, :]                  # (M, J) first row of each block
+    cnt = np.clip(b0[use][:, None] - first, 0, b).astype(np.float64)       # samples in each block
+    csum = np.concatenate([np.zeros((1, 2)), np.cumsum(z, axis=0)])
+    last = np.minimum(first + b, b0[use][:, None])
+    blk = np.where(cnt[..., None] > 0, (csum[np.minimum(last, len(z))] - csum[np.minimum(first, len(z))])
+                   / np.maximum(cnt, 1)[..., None], 0.0)                   # (M, J, 2)
+    zbar = np.sum(cnt[..., None] * blk, axis=1) / n[:, None]
+    dz = np.where(cnt[..., None] > 0, blk - zbar[:, None, :], 0.0)
+    szz = np.sum(cnt[..., None] * dz**2, axis=1)                           # (M, 2)
+    lag0 = np.where(cnt > 0, t[np.minimum(first, len(t) - 1)] - t[starts[use]][:, None], 0.0)
+    dt = float(tr.sample_s)
 
     def parts(tau, w2, order, c):
-        u = np.where(valid[..., None], mode_shapes(lag, tau, w2, order)[..., :order], 0.0)   # (M, W, m)
-        ubar = u.sum(axis=1) / n[:, None]
-        du = np.where(valid[..., None], u - ubar[:, None, :], 0.0)
-        b = np.einsum("mw,mwk->mk", dz[..., c], du)
-        G = np.einsum("mwk,mwl->mkl", du, du)
-        return b, G, ubar
+        u = np.where(cnt[..., None] > 0, mode_window_means(lag0, np.maximum(cnt, 1), dt, tau, w2, order)[..., :order], 0.0)
+        ubar = np.sum(cnt[..., None] * u, axis=1) / n[:, None]
+        du = np.where(cnt[..., None] > 0, u - ubar[:, None, :], 0.0)
+        bb = np.einsum("mj,mj,mjk->mk", cnt, dz[..., c], du)
+        G = np.einsum("mj,mjk,mjl->mkl", cnt, du, du)
+        return bb, G, ubar
 
-    def solve(G, b):
+    def solve(G, bb):
         """G⁻¹b per plateau, G regularised by 10⁻¹² of its trace (shapes that nearly coincide)."""
         m = G.shape[-1]
         ridge = 1e-12 * np.trace(G, axis1=-2, axis2=-1)[:, None, None] + 1e-300
-        return np.linalg.solve(G + ridge * np.eye(m), b[..., None])[..., 0]
+        return np.linalg.solve(G + ridge * np.eye(m), bb[..., None])[..., 0]
 
     def rss(v, order, c):
         tau, w2 = math.exp(v[0]), (v[1] / math.exp(2 * v[0]) if order == 2 else 0.0)
         if not (math.isfinite(tau) and tau > 0):
             return math.inf
-        b, G, _ = parts(tau, w2, order, c)
-        return float(np.sum(szz[:, c]) - np.sum(b * solve(G, b)))
+        bb, G, _ = parts(tau, w2, order, c)
+        return float(np.sum(szz[:, c]) - np.sum(bb * solve(G, bb)))
 
-    M = len(n)
-    dof1 = float(n.sum()) - 2 * M - 1
+    dof1 = float(np.sum(cnt > 0)) - 2 * M - 1
     out = {k: list(getattr(tr, k)) for k in ("tau_s", "amplitude", "amplitude2", "order", "omega2", "tau_log_se")}
     mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
     jn = joined(file[starts], t[starts], t[ends - 1])
@@ -311,8 +318,10 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
         starts2 = [np.array([lt1 + dl, v]) for dl in (0.0, 0.5) for v in (-0.8, -0.3, 0.3, 1.0, 3.0)]
         best = min(starts2, key=lambda x: rss(x, 2, c))
         with np.errstate(all="ignore"):
-            res2 = minimize(lambda x: rss(x, 2, c) if x[1] > -0.95 else math.inf, best, method="Nelder-Mead",
-                            options={"xatol": 1e-6, "fatol": 1e-9 * max(r1, 1e-300), "maxiter": 300})
+            res2 = minimize(lambda x: rss(x, 2, c) / r1, best, method="L-BFGS-B",
+                            bounds=[(lt1 - 3.0, lt1 + 3.0), (-0.95, 50.0)],
+                            options={"ftol": 1e-13, "gtol": 1e-10, "eps": 1e-7, "maxiter": 200})
+        res2.fun = res2.fun * r1
         r2 = float(res2.fun)
         dof2 = dof1 - M - 1
         order = 2 if (r1 - r2) / (r2 / dof2) > chi2_dist.ppf(1 - 1e-3, M + 1) else 1
@@ -325,8 +334,8 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
         if order == 2:           # to (log τ, w²): w² = v e^{−2 log τ}
             T = np.array([[1.0, 0.0], [-2.0 * w2, 1.0 / tau**2]])
             cov = T @ cov @ T.T
-        b, G, ubar = parts(tau, w2, order, c)
-        ci = solve(G, b)                                                  # (M, m)
+        bb, G, ubar = parts(tau, w2, order, c)
+        ci = solve(G, bb)                                                 # (M, m)
         level = zbar[:, c] - np.sum(ci * ubar, axis=1)
         # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
         full_level = np.full(len(starts), np.nan)
@@ -357,6 +366,10 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
             full[2, 2] = var_ratio
         mode_cov[c] = full
     return tr._replace(**{k: tuple(v) for k, v in out.items()}, mode_cov=tuple(mode_cov)), plateau_coef
+
+
+REFINE_BLOCKS = 64
+"""Blocks per plateau in `refine`'s search for the transient's shape."""
 
 
 def _hessian(f, x, order: int, h: float = 1e-3) -> np.ndarray:
@@ -428,3 +441,32 @@ def mode_window_means(offset_s, n, sample_s: float, tau_s: float, omega2: float,
         w = 1e-9 + 0j
     gp, gm = mean_exp(-1.0 / tau_s + 1j * w), mean_exp(-1.0 / tau_s - 1j * w)
     return np.stack([((gp + gm) / 2).real, ((gp - gm) / (2j * w)).real], axis=-1)
+
+
+def shape_coefficients(z: np.ndarray, lag_s: np.ndarray, tr: Transient, h: float = 1e-4):
+    """One plateau's own measurement of its transient: the least-squares coefficients ĉ of the shapes in
+    z_k = L + ĉ·u(t_k − t_i) per channel, (2, 2), their information Gram G = Σ(u − ū)(u − ū)ᵀ (Var ĉ = σ²G⁻¹
+    for white noise of variance σ², independent of the plateau mean), (2, 2, 2), and ∂ĉ/∂(log τ, w²) by
+    central differences, (2, 2, 2) [channel, coefficient, parameter]. Channels without a transient and the
+    second coefficient of an order-1 transient are 0."""
+    coef, gram, grad = np.zeros((2, 2)), np.zeros((2, 2, 2)), np.zeros((2, 2, 2))
+    dz = z - z.mean(axis=0)
+
+    def fit_c(c, tau, w2):
+        o = tr.order[c]
+        u = mode_shapes(lag_s, tau, w2, o)[:, :o]
+        du = u - u.mean(axis=0)
+        G = du.T @ du
+        return np.linalg.solve(G + 1e-300 * np.eye(o), du.T @ dz[:, c]), G
+
+    for c in (0, 1):
+        if tr.tau_s[c] <= 0 or len(lag_s) < 4:
+            continue
+        o = tr.order[c]
+        tau, w2 = tr.tau_s[c], tr.omega2[c]
+        coef[c, :o], gram[c, :o, :o] = fit_c(c, tau, w2)
+        for j in range(o):
+            up = fit_c(c, tau * math.exp(h), w2)[0] if j == 0 else fit_c(c, tau, w2 + h)[0]
+            dn = fit_c(c, tau * math.exp(-h), w2)[0] if j == 0 else fit_c(c, tau, w2 - h)[0]
+            grad[c, :o, j] = (up - dn) / (2 * h)
+    return coef, gram, grad

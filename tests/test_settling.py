@@ -1,0 +1,96 @@
+"""The control-loop transient: its shapes in closed form, its measurement from the samples, and fits that
+model it (transients longer than half a plateau can clear). Truth: brute-force sums, the second-order
+step response in closed form, and the independent generator of `data_synth.realistic`."""
+
+import math
+
+import numpy as np
+import pytest
+
+from data_synth.realistic import TRUTH_PAPER, Noise, Settling, derived, products, turntable_log
+from gyroid import fit
+from gyroid.log import Log
+from gyroid.reduction import plateaus
+from gyroid.settling import mode_propagator, mode_shapes, mode_window_means
+
+
+@pytest.mark.parametrize("w2", [2.0, -0.3, 0.0])
+def test_mode_closed_forms_match_brute_force_sums(w2):
+    """Window means are geometric sums; the propagator shifts a transient by g exactly (cos/cosh addition)."""
+    tau, dt, o, n, g = 0.8, 0.01, 0.5, 300, 0.7
+    x = o + np.arange(n) * dt
+    if w2 > 0:
+        w = math.sqrt(w2)
+        brute = np.stack([np.exp(-x / tau) * np.cos(w * x), np.exp(-x / tau) * np.sin(w * x) / w], axis=1)
+    elif w2 < 0:
+        k = math.sqrt(-w2)
+        brute = np.stack([np.exp(-x / tau) * np.cosh(k * x), np.exp(-x / tau) * np.sinh(k * x) / k], axis=1)
+    else:
+        brute = np.stack([np.exp(-x / tau), x * np.exp(-x / tau)], axis=1)
+    assert np.allclose(mode_shapes(x, tau, w2, 2), brute, rtol=1e-12, atol=1e-15)
+    assert np.allclose(mode_window_means(o, n, dt, tau, w2, 2), brute.mean(axis=0), rtol=1e-10)
+    v = np.array([0.3, -1.2])
+    assert np.allclose(mode_shapes(x + g, tau, w2, 2) @ v, mode_shapes(x, tau, w2, 2) @ (mode_propagator(g, tau, w2, 2) @ v),
+                       atol=1e-14)
+    assert mode_window_means(o, n, dt, tau, 0.0, 1)[0] == pytest.approx(np.exp(-x / tau).mean(), rel=1e-12)
+
+
+def test_second_order_transient_is_measured_from_the_kept_samples():
+    """A second-order loop 1/(s²/ω_n² + 2ζs/ω_n + 1) leaves 1 − h(t) = e^{−ζω_n t}(cos ω_d t + ζω_n sin(ω_d t)/ω_d)
+    of each step: τ = 1/(ζω_n), w² = ω_d², α = 1, β = ζω_n. Noise-free, the variable projection recovers them."""
+    zeta, tau = 0.7, 1.0
+    wn = 1 / (zeta * tau)
+    log = Log.from_columns(turntable_log(seed=3, sample_rate_hz=100.0, settling=Settling(tau, order=2, zeta=zeta),
+                                         noise=Noise(sigma_x=1e-8, sigma_y=1e-8)), "o2.csv")
+    pl = plateaus(log)
+    tr = pl.transient
+    assert pl.transient_modelled and tr.order == (2, 2)
+    for c in (0, 1):
+        assert tr.tau_s[c] == pytest.approx(tau, rel=1e-4)
+        assert tr.omega2[c] == pytest.approx(wn**2 * (1 - zeta**2), rel=1e-4)
+        assert tr.amplitude[c] == pytest.approx(1.0, rel=1e-3)
+        assert tr.amplitude2[c] == pytest.approx(zeta * wn, rel=1e-3)
+
+
+@pytest.mark.parametrize("kw", [{"settling": Settling(1.0, order=2)}, {"settling": Settling(1.0), "trim_s": 2.0}],
+                         ids=["second order", "first order, trimmed 2 s"])
+def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
+    """τ = 1 s against 6 s plateaus: dropping cannot clear it, subtracting the profile's estimate left k·D 14σ
+    off. Modelled in the fit over whole plateaus, every product and angle is within 3.5σ on three seeds.
+    The transient costs precision, mostly in k·D, whose pattern the steps share (measured against a fit of
+    the same plan without the transient: k·D 1.9–3.7×, the other products 1.0–1.3×, more than half of it
+    the propagated uncertainty of the shape); the bounds here are 5× and 1.5×."""
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    for seed in (21, 22, 23):
+        res = fit(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0, **kw), "s.csv"), latitude_deg=50.45)
+        assert res.plateaus.transient_modelled and set(res.transient) == {"x", "y"}
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+        se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+        z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+        assert {"k_D_x", "theta_mk_deg", "theta_b_deg"} <= set(z)
+        assert max(abs(v) for v in z.values()) < 3.5, z
+    ideal = fit(Log.from_columns(turntable_log(seed=23, sample_rate_hz=100.0), "s.csv"), latitude_deg=50.45)
+    ratio = np.array(res.product_stderr) / np.array(ideal.product_stderr)
+    assert np.all(ratio[:2] < 5.0) and np.all(ratio[2:] < 1.5), ratio
+    doc = res.to_document()
+    assert doc["settling"]["modelled"] and doc["settling"]["model"]["x"]["order"] in (1, 2)
+
+
+def test_a_transient_shape_the_model_lacks_fails_settling_model():
+    """A loop that answers each set-point change only after a dead time of 0.3 s, then as a first-order lag
+    (τ = 1 s): no first- or second-order response has that shape. Built here with numpy from the noise-free
+    staircase of the independent generator, then white noise added; the fit must fail settling_model."""
+    cols = turntable_log(seed=5, sample_rate_hz=100.0, noise=Noise(sigma_x=0.0, sigma_y=0.0))
+    rng = np.random.default_rng(5)
+    r, delay = math.exp(-0.01 / 1.0), 30
+    for key, sigma in (("z_x", 3e-4), ("z_y", 3.2e-4)):
+        u = np.concatenate([np.full(delay, cols[key][0]), cols[key][:-delay]])
+        y = np.empty_like(u)
+        y[0] = u[0]
+        for k in range(1, len(u)):
+            y[k] = r * y[k - 1] + (1 - r) * u[k - 1]
+        cols[key] = y + sigma * rng.standard_normal(len(y))
+    res = fit(Log.from_columns(cols, "delay.csv"), latitude_deg=50.45)
+    check = {c.name: c for c in res.adequacy}["settling_model"]
+    assert check.result == "fail" and "plateaus of at least" in check.advice
