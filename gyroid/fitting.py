@@ -125,6 +125,16 @@ class FitResult:
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
 
     @property
+    def steady_means(self) -> np.ndarray:
+        """The plateau means with the fitted transient taken out, (N, 2) [output]: what the steady-state
+        model (seed eq. 12) describes; the plateau means themselves when no transient is modelled."""
+        if self.transient_coef is None:
+            return self.plateaus.mean
+        return self.plateaus.mean - (self.predicted - self.steady_predicted)
+
+    steady_predicted: np.ndarray | None = None      # the model's steady outputs per plateau (N, 2)
+
+    @property
     def param_stderr(self) -> Params:
         """Standard errors of the parameters at T_ref in this gauge (0 for fixed ones)."""
         return self.param_stderr_ref
@@ -689,6 +699,7 @@ def fit_turntable(
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_sensitivity=type_b, transient=transient, transient_coef=shape_coef,
+        steady_predicted=np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
     )
 
 

@@ -172,6 +172,7 @@ def per_angle_estimates(pl: Plateaus, res: FitResult, temperature_c: float | Non
     use = labels == chosen
     rate = pl.table_rate_dps + res.earth_rate_dps
     sig = res.plateau_stderr
+    steady = res.steady_means if hasattr(res, "steady_means") and res.plateaus is pl else pl.mean
     out = {k: [] for k in ("theta_deg", "mk_x", "mk_y", "b_x", "b_y", "mk_x_err", "mk_y_err", "b_x_err", "b_y_err")}
     for th in np.unique(pl.theta_deg[use]):
         sel = use & (pl.theta_deg == th)
@@ -181,7 +182,7 @@ def per_angle_estimates(pl: Plateaus, res: FitResult, temperature_c: float | Non
         out["theta_deg"].append(th)
         for c, ch in ((0, "x"), (1, "y")):
             w = 1.0 / sig[sel, c]
-            coef, *_ = np.linalg.lstsq(A * w[:, None], pl.mean[sel, c] * w, rcond=None)
+            coef, *_ = np.linalg.lstsq(A * w[:, None], steady[sel, c] * w, rcond=None)
             cov = np.linalg.inv((A * w[:, None]).T @ (A * w[:, None]))
             sign = -1.0 if ch == "x" else 1.0
             out[f"mk_{ch}"].append(sign * coef[1])

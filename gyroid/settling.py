@@ -325,10 +325,14 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
         r2 = float(res2.fun)
         dof2 = dof1 - M - 1
         order = 2 if (r1 - r2) / (r2 / dof2) > chi2_dist.ppf(1 - 1e-3, M + 1) else 1
+        if order == 2:      # a second order the curvature does not pin down (not a minimum): keep the first
+            H = _hessian(lambda v: rss(v, 2, c), res2.x, 2)
+            order = 2 if np.all(np.linalg.eigvalsh(H) > 0) else 1
         x = res2.x if order == 2 else np.array([lt1, 0.0])
         sigma2 = (r2 / dof2) if order == 2 else (r1 / dof1)
         H = _hessian(lambda v: rss(v, order, c), x, order)
-        cov = 2 * sigma2 * np.linalg.pinv(H)
+        e_val, e_vec = np.linalg.eigh(H)
+        cov = 2 * sigma2 * (e_vec / np.maximum(e_val, 1e-300)) @ e_vec.T
         tau = math.exp(x[0])
         w2 = x[1] / tau**2 if order == 2 else 0.0
         if order == 2:           # to (log τ, w²): w² = v e^{−2 log τ}
