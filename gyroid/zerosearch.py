@@ -51,7 +51,10 @@ def _y_bias(q, theta_deg):
 class VirtualGyro:
     """A device to search on (module docstring). `products`: a `Products` (report units) at the test
     temperature; `cov`: per-sample 2×2 covariance of (z_x, z_y) [output²]; `drift`: random-walk
-    densities [output/√s]."""
+    densities [output/√s]; `flicker`: flicker (1/f) Allan floors F [output], simulated as the fit's noise
+    model has it (`gyroid.drift.flicker_taus`, `flicker_weight`: a sum of Gauss–Markov terms with
+    log-spaced correlation times from 0.1 × the averaging time to `flicker_span_s`), every term
+    advanced exactly sample by sample (x_{k+1} = r x_k + √(1 − r²) s w_k, r = e^{−Δt/τ})."""
 
     products: object
     sample_rate_hz: float
@@ -59,14 +62,38 @@ class VirtualGyro:
     earth_rate_dps: float = 0.0
     settle_tau_s: float = 0.08
     drift: tuple[float, float] = (0.0, 0.0)
+    flicker: tuple[float, float] = (0.0, 0.0)
+    flicker_span_s: float = 3600.0
     seed: int = 0
     clock_s: float = 0.0
     theta_deg: float = 0.0
     _rng: np.random.Generator = field(default=None, repr=False)
     _walk: np.ndarray = field(default_factory=lambda: np.zeros(2), repr=False)
+    _gm: np.ndarray | None = field(default=None, repr=False)     # flicker terms' states (n_terms, 2), unit variance
+    _gm_tau: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         self._rng = np.random.default_rng(self.seed)
+
+    def _flicker_mean(self, settle_s: float, n: int) -> np.ndarray:
+        """Advance the flicker terms over `settle_s` and n samples; their mean over those n samples (2,)."""
+        from .drift import flicker_taus, flicker_weight
+
+        F = np.asarray(self.flicker, np.float64)
+        dt = 1.0 / self.sample_rate_hz
+        if self._gm is None:
+            self._gm_tau = flicker_taus(max(n * dt, dt), max(self.flicker_span_s, n * dt))
+            self._gm = self._rng.standard_normal((len(self._gm_tau), 2))          # stationary start
+        tau = self._gm_tau[:, None]
+        r = np.exp(-settle_s / tau)
+        self._gm = r * self._gm + np.sqrt(-np.expm1(-2 * settle_s / tau)) * self._rng.standard_normal(self._gm.shape)
+        r = np.exp(-dt / tau)
+        total = np.zeros_like(self._gm)
+        for _ in range(n):
+            total += self._gm
+            self._gm = r * self._gm + np.sqrt(1 - r * r) * self._rng.standard_normal(self._gm.shape)
+        s = np.sqrt([flicker_weight(f) for f in F])
+        return (total / n).sum(axis=0) * s
 
     def steady(self, theta_deg: float) -> np.ndarray:
         q = self.products
@@ -85,6 +112,8 @@ class VirtualGyro:
         frac = 0.0 if tau <= 0 else math.exp(-settle_s / tau) * np.mean(np.exp(-np.arange(n) * dt / tau))
         mean = new + (old - new) * frac
         mean = mean + self._rng.multivariate_normal(np.zeros(2), self.cov / n, method="cholesky")
+        if np.any(np.asarray(self.flicker) > 0):
+            mean = mean + self._flicker_mean(settle_s, n)
         q = np.asarray(self.drift, np.float64)
         if np.any(q > 0):                    # random walk: value at the window's middle, exact enough here
             self._walk = self._walk + self._rng.standard_normal(2) * q * math.sqrt(settle_s + average_s)
@@ -308,7 +337,8 @@ def rehearse(device, procedures=PROCEDURES, temperature_c: float | None = None, 
     for p in procedures:
         for i in range(replicates):
             gyro = VirtualGyro(q_dev, noise.sample_rate_hz, noise.covariance(), we, settle_tau_s,
-                               drift=(noise.rw_x, noise.rw_y), seed=seed + i)   # the fit's random walk
+                               drift=(noise.rw_x, noise.rw_y), flicker=(noise.flicker_x, noise.flicker_y),
+                               seed=seed + i)   # the fit's random walk and flicker
             runs[p].append(search(p, gyro, q_model, we, settle_s, average_s, tol_dps, max_measurements, h_deg, a_an))
         if progress:
             progress(f"{p}: {len(runs[p])} search(es)")

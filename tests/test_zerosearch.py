@@ -58,6 +58,28 @@ def test_virtual_gyro_averages_have_covariance_over_n(paper_device):
     assert emp[0, 1] / math.sqrt(emp[0, 0] * emp[1, 1]) == pytest.approx(paper_device.noise["rho"], abs=0.04)
 
 
+def test_virtual_gyro_flicker_has_its_allan_floor(paper_device):
+    """Flicker with Allan floor F: adjacent 1 s window means differ by σ_A²(1 s) ≈ F² (the definition of the
+    floor), here with white noise negligible. The closed form of the fit's own mixture (interval-mean
+    covariances, `gyroid.drift.drift_covariance`) gives 0.926 F² at 1 s, a decade above its shortest term;
+    3 × 600 pairs give a relative s.e. of ≈ 3.3 % on that."""
+    from gyroid.drift import drift_covariance, flicker_taus, flicker_weight
+
+    q = _products(paper_device.params)
+    F = 1e-3
+    C = sum(drift_covariance(np.array([0.0, 1.0]), np.ones(2), np.zeros(2), math.sqrt(flicker_weight(F)), t)
+            for t in flicker_taus(1.0, 1e4))
+    expected = C[0, 0] - C[0, 1]
+    assert expected == pytest.approx(F**2, rel=0.1)
+    avar = []
+    for seed in (4, 5, 6):
+        g = Z.VirtualGyro(q, 100.0, np.eye(2) * 1e-16, WE, settle_tau_s=0.0, flicker=(F, F), flicker_span_s=1e4,
+                          seed=seed)
+        z = np.array([g.measure(10.0, 0.0, 1.0) for _ in range(1201)])
+        avar.append(0.5 * np.mean(np.diff(z, axis=0)[::2] ** 2, axis=0))
+    np.testing.assert_allclose(np.mean(avar, axis=0), expected, rtol=0.12)
+
+
 @pytest.mark.parametrize("procedure", Z.PROCEDURES)
 def test_procedures_reach_the_papers_bias_level(paper_device, procedure):
     q = _products(paper_device.params)
