@@ -18,10 +18,14 @@ The plan minimises the target over τ_i ≥ 0 subject to the total test time
 s the settling charged per plateau. The count of plateaus used is not smooth: the problem is solved
 with all candidates, candidates whose share falls below 0.2 % are dropped, and it is solved again with
 the settling charged on the ones kept, until the set stops changing (at most 8 rounds).
-The optimised criterion assumes white noise (it is additive over plateaus). The result also holds
-``predicted_with_fitted_noise``: the θ_B and θ_MK errors of the chosen plan, run in its order, under the
-nominal's full noise model (white, flicker, random walk: `gyroid.drift.plan_covariance`), which is what
-`gyroid fit` reports on that plan.
+With white noise the criterion is additive over plateaus. When the nominal (a fit) has drift, each
+candidate's information is τ f_s Jᵀ(Σ + τ f_s D(τ))⁻¹J instead (`drifting_information`), D(τ) the variance
+the flicker floor and the random walk add to a mean of τ seconds (`gyroid.drift.plateau_drift_variance`):
+the optimiser then knows that averaging stops paying at the drift's floor. The correlation the drift
+carries from plateau to plateau is left out of the criterion (it depends on the order, which the
+optimiser does not choose); the result holds ``predicted_with_fitted_noise``: the θ_B and θ_MK errors of
+the chosen plan, run in its order, under the nominal's full noise model (white, flicker, random walk,
+correlations included: `gyroid.drift.plan_covariance`), which is what `gyroid fit` reports on that plan.
 """
 
 from __future__ import annotations
@@ -71,16 +75,59 @@ def independent_products(q) -> np.ndarray:
 
 def plateau_information(p: np.ndarray, theta_deg, rate_dps, noise, earth_rate_dps: float) -> np.ndarray:
     """(n, 5, 5) information per second of averaging, f_s JᵀΣ⁻¹J, for candidates at (θ, Ω); `p` (n, 5) or (5,)."""
-    fs = noise.sample_rate_hz
-    Si = np.linalg.inv(noise.covariance())
+    A = plateau_jacobians(p, theta_deg, rate_dps, earth_rate_dps)
+    return noise.sample_rate_hz * np.einsum("...ai,ab,...bj->...ij", A, np.linalg.inv(noise.covariance()), A)
+
+
+def plateau_jacobians(p: np.ndarray, theta_deg, rate_dps, earth_rate_dps: float) -> np.ndarray:
+    """(n, 2, 5) ∂(z_x, z_y)/∂p for candidates at (θ, Ω) (seed eq. 12); `p` (n, 5) or (5,)."""
     J = _jacobian_fn()
     theta, rate = np.broadcast_arrays(np.asarray(theta_deg, np.float64), np.asarray(rate_dps, np.float64))
     p = np.broadcast_to(p, theta.shape + (5,))
-    out = np.empty(theta.shape + (5, 5))
+    out = np.empty(theta.shape + (2, 5))
     for i in np.ndindex(theta.shape):
-        Ji = np.asarray(J(p[i], theta[i], rate[i] + earth_rate_dps))
-        out[i] = fs * Ji.T @ Si @ Ji
+        out[i] = np.asarray(J(p[i], theta[i], rate[i] + earth_rate_dps))
     return out
+
+
+class DriftModel(NamedTuple):
+    """What the criterion needs to see the drift (`drifting_information`): the candidates' Jacobians A (n, 2, P),
+    the per-sample covariance Σ (2, 2), f_s [Hz], the flicker floors and random walks (2,) each, and the
+    flicker mixture's correlation times [s]."""
+
+    A: np.ndarray
+    cov: np.ndarray
+    fs: float
+    floor: np.ndarray
+    rw: np.ndarray
+    taus: np.ndarray
+
+    @classmethod
+    def of(cls, A, noise: ChannelNoise, budget_s: float):
+        from .drift import flicker_taus
+
+        return cls(np.asarray(A), noise.covariance(), noise.sample_rate_hz, np.array([noise.flicker_x, noise.flicker_y]),
+                   np.array([noise.rw_x, noise.rw_y]), flicker_taus(1.0, budget_s))
+
+
+def drifting_information(dm: DriftModel, tau, i: int, ca=None):
+    """Information of candidate i averaged τ seconds, the drift included: τ f_s Aᵢᵀ (Σ + τ f_s D(τ))⁻¹ Aᵢ,
+    D(τ) = diag of `gyroid.drift.plateau_drift_variance` per channel (white noise alone: τ f_s AᵀΣ⁻¹A, the
+    additive criterion). Averaging stops paying once the drift's floor dominates. `ca`: the casadi module,
+    for τ symbolic (numpy otherwise)."""
+    from .drift import plateau_drift_variance
+
+    t = tau + 1e-9
+    exp = ca.exp if ca is not None else np.exp
+    d = [plateau_drift_variance(dm.floor[c], dm.rw[c], t, dm.taus, exp=exp) for c in (0, 1)]
+    a, b, e = dm.cov[0, 0] + t * dm.fs * d[0], dm.cov[0, 1], dm.cov[1, 1] + t * dm.fs * d[1]
+    det = a * e - b * b
+    A = dm.A[i]
+    if ca is None:
+        Vi = np.array([[e, -b], [-b, a]]) / det
+        return t * dm.fs * A.T @ Vi @ A
+    Vi = ca.vertcat(ca.horzcat(e, -b), ca.horzcat(-b, a)) / det
+    return t * dm.fs * ca.mtimes([ca.DM(A.T), Vi, ca.DM(A)])
 
 
 def angle_gradients(p: np.ndarray):
@@ -99,11 +146,14 @@ def criterion(I: np.ndarray, target: str, c: np.ndarray | None = None, p: np.nda
 
 
 def optimise(M: np.ndarray, target: str, budget_s: float, settle_s: float, c=None, p=None, groups=None,
-             soak_s: float = 0.0, drop: float = 2e-3, max_rounds: int = 8, tol: float = 1e-10) -> dict:
+             soak_s: float = 0.0, drop: float = 2e-3, max_rounds: int = 8, tol: float = 1e-10,
+             drift: DriftModel | None = None) -> dict:
     """Averaging times τ_i ≥ 0 minimising the criterion of I = Σ τ_i M_i within the budget (module docstring).
 
     `M` (n, P, P): information per second per candidate; `groups` (n,) temperature index per candidate
-    (a soak of `soak_s` is charged per group used). Returns tau_s, the criterion, IPOPT status per round.
+    (a soak of `soak_s` is charged per group used); `drift`: the nominal's drift, which makes each
+    candidate's information `drifting_information` (no longer linear in τ_i). Returns tau_s, the
+    criterion, IPOPT status per round.
     """
     import casadi as ca
 
@@ -123,7 +173,10 @@ def optimise(M: np.ndarray, target: str, budget_s: float, settle_s: float, c=Non
         w = opti.variable(m)                      # share of the available time
         Mk = M[keep] * avail
         scale = np.mean([np.trace(x) for x in Mk]) / M.shape[1]
-        I = sum(w[i] * ca.DM(Mk[i] / scale) for i in range(m))
+        if drift is None:
+            I = sum(w[i] * ca.DM(Mk[i] / scale) for i in range(m))
+        else:
+            I = sum(drifting_information(drift, w[i] * avail, int(k), ca) / scale for i, k in enumerate(keep))
         if target in ("theta_b", "lut"):
             f = sum(ca.dot(ca.DM(ci), ca.solve(I, ca.DM(ci))) for ci in c) / len(c)
         elif target == "A":
@@ -150,7 +203,8 @@ def optimise(M: np.ndarray, target: str, budget_s: float, settle_s: float, c=Non
             break
         keep, charge = new_keep, True
     tau[np.setdiff1d(np.arange(n), keep)] = 0.0
-    I = np.einsum("i,ijk->jk", tau, M)
+    I = np.einsum("i,ijk->jk", tau, M) if drift is None else \
+        sum(drifting_information(drift, tau[i], int(i)) for i in np.flatnonzero(tau > 0))
     total = tau.sum() + settle_s * np.count_nonzero(tau) + soak_s * len(np.unique(groups[tau > 0]))
     return {"success": True, "status": "Solve_Succeeded", "tau_s": tau, "information": I,
             "criterion": criterion(I, target, c, p), "total_s": float(total), "rounds": rounds,
@@ -204,10 +258,19 @@ def lut_gradients(p_of_T, table_temperatures, degree: int, t_ref: float, t_scale
 
 
 def turntable_comparisons(p, noise, earth_rate_dps, budget_s: float, settle_s: float, target: str, c=None) -> dict:
-    """The criterion of the paper's uniform 4.5° plan and of the two-angle 0°/45° plan at the same total time."""
+    """The criterion of the paper's uniform 4.5° plan and of the two-angle 0°/45° plan at the same total time
+    (the drift included as in the optimisation when the nominal has some)."""
     M_of = lambda t, w: plateau_information(p, t, w, noise, earth_rate_dps)  # noqa: E731
-    return {name: criterion(plan_information(M_of, plan, settle_s), target, c, p)
-            for name, plan in (("uniform_4.5deg", uniform_plan(budget_s)), ("two_angle_0_45", two_angle_plan(budget_s)))}
+    out = {}
+    for name, plan in (("uniform_4.5deg", uniform_plan(budget_s)), ("two_angle_0_45", two_angle_plan(budget_s))):
+        if noise.has_drift:
+            th, w, dwell = (np.array([x[k] for x in plan]) for k in range(3))
+            dm = DriftModel.of(plateau_jacobians(p, th, w, earth_rate_dps), noise, budget_s)
+            I = sum(drifting_information(dm, max(d - settle_s, 0.0), i) for i, d in enumerate(dwell))
+        else:
+            I = plan_information(M_of, plan, settle_s)
+        out[name] = criterion(I, target, c, p)
+    return out
 
 
 def lut_baseline(p_of_T, temperatures, noise, earth_rate_dps, degree, t_ref, t_scale, c, budget_s, soak_s, settle_s):
@@ -218,7 +281,18 @@ def lut_baseline(p_of_T, temperatures, noise, earth_rate_dps, degree, t_ref, t_s
     if dwell <= settle_s:
         return None
     M, _, _ = lut_information(p_of_T, temperatures, thetas, rates, noise, earth_rate_dps, degree, t_ref, t_scale)
-    return criterion(np.einsum("i,ijk->jk", np.full(len(M), dwell - settle_s), M), "lut", c)
+    if not noise.has_drift:
+        return criterion(np.einsum("i,ijk->jk", np.full(len(M), dwell - settle_s), M), "lut", c)
+    dm = DriftModel.of(lut_jacobians(p_of_T, temperatures, thetas, rates, earth_rate_dps, degree, t_ref, t_scale),
+                       noise, budget_s)
+    return criterion(sum(drifting_information(dm, dwell - settle_s, i) for i in range(len(M))), "lut", c)
+
+
+def lut_jacobians(p_of_T, temperatures, theta_deg, rate_dps, earth_rate_dps, degree, t_ref, t_scale) -> np.ndarray:
+    """(n, 2, 5(d+1)) ∂(z_x, z_y)/∂a of the ``lut`` candidates, in `lut_information`'s order."""
+    return np.concatenate([np.einsum("nab,bj->naj", plateau_jacobians(p_of_T(T), theta_deg, rate_dps, earth_rate_dps),
+                                     np.kron(np.eye(5), (((T - t_ref) / t_scale) ** np.arange(degree + 1))[None, :]))
+                           for T in temperatures])
 
 
 def improvements(predicted: dict, target: str) -> dict:
@@ -312,10 +386,12 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
         M, groups, cand = lut_information(p_of_T, temperatures, TH, W, noise, we, degree, t_ref, t_scale)
         c = lut_gradients(p_of_T, table, degree, t_ref, t_scale)
         crit, p = "lut", None
+        A = lut_jacobians(p_of_T, temperatures, TH, W, we, degree, t_ref, t_scale) if noise.has_drift else None
         baseline = lut_baseline(p_of_T, temperatures, noise, we, degree, t_ref, t_scale, c, budget_s, soak_s, settle_s)
     else:
         p = p_of_T(25.0)
         M = plateau_information(p, TH, W, noise, we)
+        A = plateau_jacobians(p, TH, W, we) if noise.has_drift else None
         groups, cand = None, [(None, float(t), float(w)) for t, w in zip(TH, W)]
         crit = "theta_b" if target == "theta_b" else criterion
         c = angle_gradients(p)[1][:1] if target == "theta_b" else None
@@ -323,7 +399,8 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
         progress(f"{len(M)} candidate plateaus, {M.shape[1]} parameters, target {target}"
                  + (f" ({criterion}-optimal)" if target == "products" else ""))
     try:
-        r = optimise(M, crit, budget_s, settle_s, c=c, p=p, groups=groups, soak_s=soak_s if target == "lut" else 0.0)
+        r = optimise(M, crit, budget_s, settle_s, c=c, p=p, groups=groups, soak_s=soak_s if target == "lut" else 0.0,
+                     drift=DriftModel.of(A, noise, budget_s) if noise.has_drift else None)
     except ValueError as err:
         raise OptionError("budget_s", str(err)) from None
     r.update(target=target, criterion_name=crit, budget_s=budget_s, settle_s=settle_s, nominal=nominal.source,

@@ -119,6 +119,21 @@ def flicker_weight(floor: float) -> float:
     return floor**2 * math.log(10.0) / (2.0 * math.log(2.0) * FLICKER_TERMS_PER_DECADE)
 
 
+def plateau_drift_variance(floor, rw, length_s, taus, exp=np.exp):
+    """The variance [output²] the drift adds to one plateau's mean when it averages `length_s` seconds:
+    flicker of Allan floor F as the mixture of `flicker_taus` (terms of variance `flicker_weight`(F)),
+    Σ_j 2 s² τ_j² (L/τ_j − 1 + e^{−L/τ_j})/L² (the interval-mean variance of `drift_covariance`), and a
+    random walk q from the plateau's start, q² L/3. What the plateaus share (the slow terms' correlation
+    from one plateau to the next, the walk's offset) is left out: this is the part a design can trade
+    against averaging time. `exp` lets casadi expressions use it (L symbolic, L > 0)."""
+    s2 = flicker_weight(1.0) * floor**2
+    out = rw**2 * length_s / 3.0
+    for tau in np.asarray(taus, dtype=np.float64):
+        x = length_s / tau
+        out = out + s2 * 2.0 * (x - 1.0 + exp(-x)) / (x * x)
+    return out
+
+
 def file_origins(pl: Plateaus) -> np.ndarray:
     """The start time [s] of each plateau's file (its first plateau's first row), per plateau."""
     origin = np.empty(len(pl))

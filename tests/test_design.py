@@ -121,3 +121,22 @@ def test_design_predicts_the_error_the_fit_reports_under_drift(paper_device):
         se.append(res.derived_stderr["theta_b_deg"])
     assert 0.42 < np.var(est, ddof=1) / pred["theta_b_sd_deg"] ** 2 < 1.9
     assert np.median(se) == pytest.approx(pred["theta_b_sd_deg"], rel=0.35)
+
+
+def test_design_under_drift_beats_the_white_noise_design_under_drift(paper_device):
+    """A nominal with flicker (Allan floor 5 % of the per-sample σ): the white-noise criterion puts the budget
+    on six long plateaus, where averaging stops paying at the floor. The drift-aware criterion spreads it
+    over many; judged by the full noise model of the plan in its order (`plan_covariance`, correlations
+    included, an independent computation), its θ_B error is lower (measured: 24 % lower on this 15° grid)."""
+    sx, sy = noise_output_units(paper_device)
+    p = D.independent_products(constant_device(paper_device.params).products(25.0))
+    white = ChannelNoise(sx, sy, paper_device.noise["rho"], FS)
+    drift = white._replace(flicker_x=0.05 * sx, flicker_y=0.05 * sy)
+    sd = {}
+    for name, nz in (("white", white), ("drift", drift)):
+        r = D.design(D.Nominal(lambda T: p, nz, WE, name), "theta_b", 1200.0, settle_s=1.0,
+                     angles=tuple(np.arange(0.0, 90.01, 15.0)))
+        sd[name] = D.fitted_noise_prediction(p, r["plan"], drift, WE, 1.0)["theta_b_sd_deg"]
+        if name == "drift":
+            assert r["predicted_with_fitted_noise"]["theta_b_sd_deg"] == pytest.approx(sd["drift"])
+    assert sd["drift"] < 0.9 * sd["white"], sd
