@@ -382,7 +382,7 @@ MARGINAL_DRAWS = 128
 
 
 def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.ndarray,
-                        vary=(True, True, True, True), prior=None) -> tuple[np.ndarray, dict]:
+                        vary=(True, True, True, True), prior=None, G=None) -> tuple[np.ndarray, dict]:
     """Covariance of the fitted parameters with the noise parameters' own uncertainty included: the
     average over their posterior (flat prior on ψ = (F_x², q_x², F_y², q_y²) ≥ 0, likelihood as in
     `estimate_drift`) of the GLS covariance plus the spread of the GLS estimate,
@@ -397,7 +397,12 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance and a summary (the
     effective sample size of the draws, and ψ's posterior standard deviations). `prior` = (P, g): information
     P (p, p) and gradient g = J_eᵀr_e of residual rows whose weights do not depend on ψ (spline penalties,
-    the plateaus' own transient coefficients), added to every XᵀV⁻¹X and XᵀV⁻¹e."""
+    the plateaus' own transient coefficients), added to every XᵀV⁻¹X and XᵀV⁻¹e.
+
+    `G` (k, p): the gradients of reported quantities. For each, the summary's ``effective_dof`` is
+    ν = 2V²/Var_ψ(g Φ_ψ gᵀ), V its averaged variance: how well the data pin the variance down (a
+    Welch–Satterthwaite count from the posterior spread of the conditional variance; large where the
+    noise parameters are well measured). `t_equivalent_factor` turns it into a standard uncertainty."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
     from scipy.stats import norm, qmc
 
@@ -461,7 +466,23 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     summary = {"draws": len(rows), "effective_draws": float(1.0 / np.sum(w**2)),
                "posterior_sd": dict(zip(("flicker_x^2", "rw_x^2", "flicker_y^2", "rw_y^2"), psi_sd.tolist())),
                "inflation_vs_plug_in": float(np.max(np.diag(cov) / np.diag(plug_in)))}
+    if G is not None:
+        u = np.array([np.einsum("kp,pq,kq->k", G, r[1], G) for r in rows])      # (draws, k) conditional variances
+        V = np.einsum("kp,pq,kq->k", G, cov, G)
+        var_u = w @ (u - w @ u) ** 2
+        summary["effective_dof"] = [float(2 * v * v / vu) if vu > 0 else math.inf for v, vu in zip(V, var_u)]
     return 0.5 * (cov + cov.T), summary
+
+
+def t_equivalent_factor(dof: float) -> float:
+    """√(ν/(ν − 2)): the standard deviation of a Student t with ν degrees of freedom. An error divided by a
+    standard uncertainty that is itself estimated from ν effective degrees of freedom scatters that much
+    more than a unit normal; multiplying the uncertainty by it keeps (estimate − truth)/u at unit spread.
+    1 for ν = ∞; capped at √5 (ν ≤ 2.5)."""
+    if not math.isfinite(dof):
+        return 1.0
+    nu = max(dof, 2.5)
+    return math.sqrt(nu / (nu - 2.0))
 
 
 def plan_covariance(noise, dwell_s: np.ndarray, settle_s: float = 0.0) -> np.ndarray:

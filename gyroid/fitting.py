@@ -51,7 +51,7 @@ from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
-                    uncertain_terms, within_estimate)
+                    t_equivalent_factor, uncertain_terms, within_estimate)
 from .reduction import Plateaus
 from .temperature import TemperatureModel
 
@@ -615,11 +615,23 @@ def fit_turntable(
     message = "converged" if converged else optx.RESULTS[result]
     J = np.asarray(jac)
     cov_y = np.linalg.inv(J.T @ J)
+    ts = time.perf_counter()
+    b_ref = tm.basis(np.array([tm.t_ref_c]))
+    v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(jnp.asarray(np.asarray(y)[:nf]), *args[:2],
+                                                         jnp.asarray(b_ref), jnp.zeros((1, 1)),
+                                                         free_index=free_index, fn=_products_and_derived))
+    report_s = time.perf_counter() - ts
+    t_factor = np.ones(len(v_ref))
     if drift is not None:       # the noise parameters are estimates too: average over their posterior
         X = L @ jac_d
         extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
+        G = np.zeros((len(v_ref), len(y)))
+        G[:, :nf] = g_ref
         cov_y, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift),
-                                          prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None)
+                                          prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
+        if "effective_dof" in marg:
+            t_factor = np.array([t_equivalent_factor(v) for v in marg["effective_dof"]])
+            marg["t_equivalent_factor"] = t_factor.tolist()
         drift = {**drift, "marginal": marg}
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
@@ -645,14 +657,11 @@ def fit_turntable(
     y, cov_y = jnp.asarray(y_all[:nf]), cov_all[:nf, :nf]
     cov_free = cov_y * np.outer(scale, scale)
 
-    ts = time.perf_counter()
-    b_ref = tm.basis(np.array([tm.t_ref_c]))
-    v, g = (np.asarray(a)[0] for a in _grid_eval(y, *args[:2], jnp.asarray(b_ref), jnp.zeros((1, 1)),
-                                                 free_index=free_index, fn=_products_and_derived))
+    v, g = v_ref, g_ref
     prod, g_prod, der, g_der = v[:6], g[:6], v[6:], g[6:]
-    report_s = time.perf_counter() - ts
     names = sorted(DERIVED_UNITS)
-    cov_der = g_der @ cov_y @ g_der.T
+    # the t-equivalent standard uncertainties (`gyroid.drift.t_equivalent_factor`): 1 where the noise is well known
+    cov_der = g_der @ cov_y @ g_der.T * np.outer(t_factor[6:], t_factor[6:])
     coef = np.asarray(_coef(y, args[0], args[1], free_index, m))
     p_fit = Params(*(coef @ b_ref[0]).tolist())
     se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
@@ -687,7 +696,7 @@ def fit_turntable(
     return FitResult(
         params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
         free_names=free_names, cov_free=cov_free,
-        products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T,
+        products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T * np.outer(t_factor[:6], t_factor[:6]),
         derived={n: float(v) for n, v in zip(names, der)},
         derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
         noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,

@@ -122,7 +122,10 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         # τ = 1 s on 6 s plateaus); modelling only the undropped half cost k·D a factor 10 in precision (the
         # steps follow the table rate, so the means alone barely tell the transient's size from k·D)
         modelled = auto and needed_s is None
-        corrected = auto and not modelled
+        # what the drop leaves is below 0.1/√N σ by construction, and it is not subtracted: a subtraction
+        # with the profile's (a, τ), estimated from the same samples along the steps (the pattern of k·D),
+        # cancelled part of the noise it should leave (θ_MK's z spread 0.83 over 100 logs trimmed 10τ)
+        corrected = False
         if modelled:
             settle_s = 0.0
             tr, chain_coef = settling.refine(z, t, starts, ends, 0, tr, log.file_index)
