@@ -30,9 +30,6 @@ logs are in docs/adequacy.md. The directions:
 
 Other checks
 ------------
-- ``settling_correction`` (auto settling, when a transient was subtracted): the bias the correction may
-  leave in the products, max(10⁻³, e^{−W/τ}) × the subtracted leftover (in σ of a mean) × √N
-  (`CORRECTION_ACCURACY`); above 1σ it fails and names the plateau length the transient needs.
 - ``settling_model`` (a transient longer than half a plateau, modelled in the fit): the variance left inside
   the plateaus by the fitted transient against the white variance of adjacent-sample differences; a shape
   the model lacks fails it and names the plateau length that dropping would need.
@@ -55,15 +52,6 @@ import numpy as np
 
 P_FAIL = 1e-3
 """p-value below which a check fails (its nominal false-alarm rate)."""
-
-
-CORRECTION_ACCURACY = 1e-3
-"""Best relative accuracy of the modelled transient correction (`gyroid.settling`). The correction is
-measured against second-half levels that still hold e^{−W/τ} of the transient (W: the profile window, half
-the shortest plateau), and that fraction bounds its accuracy: in the coverage study τ = 1 s against 6 s
-plateaus (W/τ = 3, 32σ subtracted from each mean) left k·D 14σ off, e^{−3}·32·√80 = 14; τ = 0.5 s
-(W/τ = 6, 17σ) left no visible bias, bound 0.4σ. The leftover is coherent over the plateaus (it follows
-the steps), so the products' possible bias is max(10⁻³, e^{−W/τ})·L·√N σ; above 1σ the check fails."""
 
 
 class Check(NamedTuple):
@@ -157,27 +145,13 @@ def check_fit(res) -> tuple[Check, ...]:
         from .settling import tolerance
 
         bad = pl.transient_leftover_sigma >= tolerance(len(pl))
-        need = ("more than half a plateau: use --settle-s auto, which subtracts the rest" if pl.settle_needed_s is None
+        need = ("more than half a plateau: use --settle-s auto, which models the transient in the fit" if pl.settle_needed_s is None
                 else f"{pl.settle_needed_s:.3g} s")
         checks.append(Check("settling_time", "fail" if bad else "pass", pl.transient_leftover_sigma, None,
                             f"transient left in the plateau means, in their sigma (tau = {max(tr.tau_s):.3g} s, "
                             f"settle_s = {pl.settle_s:g} s)",
                             f"--settle-s {pl.settle_s:g} leaves a transient in the means; the data need {need}"
                             if bad else ""))
-    if tr is not None and tr.detected and pl.transient_corrected:
-        window = tr.dof * tr.sample_s / max(tr.tau_s)
-        accuracy = max(CORRECTION_ACCURACY, math.exp(-window))
-        possible = accuracy * pl.transient_leftover_sigma * math.sqrt(len(pl))
-        bad = possible > 1.0
-        checks.append(Check("settling_correction", "fail" if bad else "pass", possible, None,
-                            f"bias the modelled transient correction may leave in the products, in their sigma "
-                            f"({pl.transient_leftover_sigma:.3g} sigma of each mean subtracted, trusted to "
-                            f"{accuracy:.1e} of itself: the levels it is measured against hold e^-{window:.3g} of "
-                            f"the transient; tau = {max(tr.tau_s):.3g} s)",
-                            f"the control-loop transient (tau = {max(tr.tau_s):.3g} s) is too long for these "
-                            f"plateaus: half of each is dropped and the rest subtracted by a model that cannot be "
-                            f"checked to the precision the means need; log plateaus of at least "
-                            f"{20 * max(tr.tau_s) + float(np.median(pl.kept_s)):.3g} s" if bad else ""))
     steps = steps_between(res.predicted, pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
     score("settling", _per_channel([steps[:, 0]], [steps[:, 1]]) if np.any(steps) else None,
           "plateau means against the step from the previous plateau",

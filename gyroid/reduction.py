@@ -45,7 +45,6 @@ class Plateaus:
     transient: object = None           # `gyroid.settling.Transient` measured from the log
     settle_auto: bool = False          # settle_s chosen from the measured transient
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
-    transient_corrected: bool = False  # that leftover (modelled) was subtracted from the means (auto)
     transient_modelled: bool = False   # the means keep the transient; the fit models it (`transient_chain`)
     settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
     haar_ss: np.ndarray | None = None  # (N, K, 2) Σ of squared differences of adjacent 2^k-sample block means
@@ -111,7 +110,7 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if auto:
         settle_s = needed * dt
-    leftover, corrected, modelled = 0.0, False, False
+    leftover, modelled = 0.0, False
     if tr is not None and tr.detected:
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
@@ -122,10 +121,6 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         # τ = 1 s on 6 s plateaus); modelling only the undropped half cost k·D a factor 10 in precision (the
         # steps follow the table rate, so the means alone barely tell the transient's size from k·D)
         modelled = auto and needed_s is None
-        # what the drop leaves is below 0.1/√N σ by construction, and it is not subtracted: a subtraction
-        # with the profile's (a, τ), estimated from the same samples along the steps (the pattern of k·D),
-        # cancelled part of the noise it should leave (θ_MK's z spread 0.83 over 100 logs trimmed 10τ)
-        corrected = False
         if modelled:
             settle_s = 0.0
             tr, chain_coef = settling.refine(z, t, starts, ends, 0, tr, log.file_index)
@@ -137,13 +132,11 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
             dropped += 1
             continue
         zz = z[keep:b]
-        if corrected:       # the modelled transient, out of the samples (mean and within-plateau statistics)
-            zz = zz - tr.samples(steps[i], keep - a, b - a)
-        elif modelled:      # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
+        if modelled:        # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
             lag = t[keep:b] - t[a]
             zz = zz - np.column_stack([tr.shapes(lag, c) @ chain_coef[i, c] if tr.tau_s[c] > 0 else 0 * lag
                                        for c in (0, 1)])
-        m = (z[keep:b] if modelled else zz).mean(axis=0)     # modelled: the mean keeps it, the fit models it
+        m = z[keep:b].mean(axis=0)     # modelled: the mean keeps the transient, the fit models it
         d = zz - zz.mean(axis=0)
         dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
         if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
@@ -182,7 +175,7 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
-        transient_corrected=corrected, transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
+        transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         **cross,
     )
 

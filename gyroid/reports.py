@@ -164,15 +164,14 @@ def settling_section(pl, fitted: dict | None = None) -> dict:
             "amplitude": None if tr is None else {"x": tr.amplitude[0], "y": tr.amplitude[1]},
             "order": None if tr is None else {"x": tr.order[0], "y": tr.order[1]},
             "needed_s": pl.settle_needed_s,
-            "leftover_sigma": pl.transient_leftover_sigma, "corrected": pl.transient_corrected,
+            "leftover_sigma": pl.transient_leftover_sigma,
             "modelled": modelled, "model": fitted or None,
             "method": ("the transient is longer than half a plateau can clear: half of each plateau is dropped and "
                        "the rest is part of the fitted model (its shape from the kept samples by variable projection, "
                        "its size fitted with the products, the shape's uncertainty propagated; gyroid.settling.refine, "
                        "gyroid.fitting.transient_means)" if modelled else
                        "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
-                       "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus), then subtract the "
-                       "modelled rest (auto)")}
+                       "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus) (auto)")}
 
 
 BUDGET_SOURCES = {"table_rate": ("table_rate_accuracy_ppm", "table_rate_per_ppm", "ppm"),

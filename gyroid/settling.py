@@ -22,10 +22,12 @@ covers. This module estimates the transient without any model of the gyro:
   it adds up coherently in the products, where 0.1σ per plateau became a bias of 0.1√N ≈ 1σ on an
   80-plateau plan in our coverage study; 0.1/√N per plateau keeps it below 0.1σ of the products.
 
-Whatever is left after dropping s samples is then subtracted from each mean with the fitted (a, τ) and
-the data-measured Δ_i (``corrected``); when half of the shortest plateau is not enough (a long τ,
-short plateaus) that correction does the work. The adequacy check ``settling`` of the fit tests what
-remains.
+What is left after dropping s samples is not subtracted (the profile's (a, τ) come from the same
+samples along the steps, the pattern of k·D, and a subtraction cancelled part of the noise it should
+leave). When half of the shortest plateau is not enough (a long τ, short plateaus), nothing is dropped
+and the fit models the transient: its shape from the samples (`refine`, `mode_shapes`), its size with
+the products (`gyroid.fitting.transient_means`). The adequacy checks ``settling`` and ``settling_model``
+test what remains.
 """
 
 from __future__ import annotations
@@ -71,16 +73,6 @@ class Transient(NamedTuple):
                 continue
             r = math.exp(-self.sample_s / self.tau_s[c])
             out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
-        return out
-
-    def samples(self, step: np.ndarray, first: int, stop: int) -> np.ndarray:
-        """The transient itself in samples `first` … `stop` − 1 after a change of step Δ (2,) [output], (n, 2):
-        Δ a r^k per channel (`mean_shift` is its mean); Δ (α, β)·`mode_shapes` for an order-2 transient."""
-        x = np.arange(first, stop, dtype=np.float64) * self.sample_s
-        out = np.zeros((len(x), 2))
-        for c in (0, 1):
-            if self.tau_s[c] > 0:
-                out[:, c] = step[c] * (self.shapes(x, c) @ self.coefficients(c))
         return out
 
     def shapes(self, lag_s: np.ndarray, c: int) -> np.ndarray:

@@ -45,10 +45,10 @@ def test_settling_is_measured_from_the_log(tau):
     tr = pl.transient
     assert tr.detected and tr.tau_s[0] == pytest.approx(tau, rel=0.02) and tr.amplitude[0] == pytest.approx(1, abs=0.03)
     assert pl.settle_auto
-    if tau < 1.0:    # cleared by the drop, the little left subtracted
-        assert pl.transient_corrected and not pl.transient_modelled
-    else:            # longer than half a plateau clears: the fit models it, shape from the kept samples
-        assert pl.transient_modelled and not pl.transient_corrected and tr.order[0] == 1
+    if tau < 1.0:    # cleared by the drop
+        assert not pl.transient_modelled and pl.settle_s > 0
+    else:            # longer than half a plateau clears: the fit models it, shape from the samples
+        assert pl.transient_modelled and pl.settle_s == 0 and tr.order[0] == 1
     if tau <= 0.05:  # short transients are dropped: ln(step/tolerance) ≈ 14 time constants of 2τ (the safety)
         assert 20 * tau < pl.settle_s < 40 * tau
     # no transient: nothing dropped

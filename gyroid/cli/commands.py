@@ -74,7 +74,7 @@ def _load(run: Run, a):
     how = "auto" if pl.settle_auto else "given"
     run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {pl.settle_s:g} s of settling each ({how}"
             + (f"; transient tau {max(tr.tau_s):.3g} s measured" if tr is not None and tr.detected else
-               "; no transient detected") + (", its remainder subtracted" if pl.transient_corrected else "")
+               "; no transient detected")
             + (f", the rest modelled in the fit (order {'/'.join(map(str, tr.order))})" if pl.transient_modelled else "")
             + ")"
             + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
