@@ -74,9 +74,10 @@ class Check(NamedTuple):
 
 
 def _chi2_sf(x: float, k: int) -> float:
-    from scipy.stats import chi2
+    """P(χ²_k > x) (scipy.special: scipy.stats costs a cold run about 0.8 s of imports)."""
+    from scipy.special import chdtrc
 
-    return float(chi2.sf(x, k))
+    return float(chdtrc(k, x))
 
 
 def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray) -> tuple[float, int]:

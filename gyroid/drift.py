@@ -404,7 +404,6 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     Welch–Satterthwaite count from the posterior spread of the conditional variance; large where the
     noise parameters are well measured). `t_equivalent_factor` turns it into a standard uncertainty."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
-    from scipy.stats import norm, qmc
 
     psi_hat = np.array([drift.get(k, 0.0) ** 2 for k in NOISE_KEYS])
     W = np.linalg.pinv(noise_information(basis, drift, X))
@@ -418,8 +417,11 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     root = w_vec * np.sqrt(np.maximum(w_eval, 0.0))                     # W = root rootᵀ
     prop = 2.0 * W
     prop_inv = np.linalg.pinv(prop[np.ix_(keep, keep)])
+    from scipy.special import ndtri
+    from scipy.stats import qmc
+
     u = qmc.Sobol(4, scramble=True, seed=20261215).random(MARGINAL_DRAWS)
-    draws = np.abs(psi_hat + math.sqrt(2.0) * norm.ppf(np.clip(u, 1e-12, 1 - 1e-12)) @ root.T)
+    draws = np.abs(psi_hat + math.sqrt(2.0) * ndtri(np.clip(u, 1e-12, 1 - 1e-12)) @ root.T)
     k = int(keep.sum())
     flips = np.array(np.meshgrid(*[[1.0, -1.0]] * k)).reshape(k, -1).T   # the foldings of the Gaussian
 

@@ -384,11 +384,12 @@ def csv_text(columns: dict[str, np.ndarray], float_format: str = "%.10g") -> str
 
 def figure_png(fig) -> bytes:
     """Render a matplotlib figure to PNG bytes and close it."""
-    import matplotlib.pyplot as plt
+    import sys
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
+    if "matplotlib.pyplot" in sys.modules:      # figures made without pyplot are not registered there
+        sys.modules["matplotlib.pyplot"].close(fig)
     return buf.getvalue()
 
 

@@ -69,10 +69,16 @@ def _plt():
     return plt
 
 
-def _figure(nrows=1, ncols=1, **kw):
-    """plt.subplots with the constrained layout (it places suptitles and outside legends, and never warns
-    like tight_layout)."""
-    return _plt().subplots(nrows, ncols, layout="constrained", **kw)
+def _figure(nrows=1, ncols=1, figsize=None, **kw):
+    """A figure with the constrained layout (it places suptitles and outside legends, and never warns like
+    tight_layout) and its axes, as plt.subplots gives them. Built without pyplot, whose import costs a cold
+    CLI run about 0.3 s."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def _minus(s: str) -> str:
@@ -353,7 +359,9 @@ def residual_figure(pl: Plateaus, res: FitResult):
     th_u = np.unique(pl.theta_deg)
     step = float(np.min(np.diff(th_u))) if len(th_u) > 1 else 1.0
     dodge = 0.6 * step / n_T if n_T > 1 else 0.0
-    cmap = _plt().get_cmap("coolwarm")
+    import matplotlib
+
+    cmap = matplotlib.colormaps["coolwarm"]
     colour = {c: (cmap(i / (n_T - 1)) if n_T > 1 else None) for i, c in enumerate(clusters)}
     markers = ((1, "o", "Ω > 0"), (-1, "s", "Ω < 0"), (0, "^", "Ω = 0"))
     for c, ax in enumerate(axes):

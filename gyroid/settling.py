@@ -114,7 +114,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
     steps : (N, 2) Δ_i; sigma : (2,) white per-sample standard deviation; sample_s : Δt [s];
     level_samples : the samples behind each level (the typical second half; 0: many).
     """
-    from scipy.stats import chi2 as chi2_dist
+    from scipy.special import chdtrc
 
     K = z_head.shape[1]
     den = np.sum(steps**2, axis=0)                                    # (2,)
@@ -132,7 +132,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
         mf = float(np.max((B @ g[:, c]) ** 2 / bb)) / se[0, c] ** 2          # the matched filter's best τ
         stats.append(x2)
-        by_chi2 = chi2_dist.sf(x2, K) < p_detect
+        by_chi2 = chdtrc(K, x2) < p_detect
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
             taus.append(0.0), amps.append(0.0), log_se.append(0.0)
             continue
@@ -248,7 +248,7 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
     z : (rows, 2); starts, ends: each plateau's rows; drop: samples dropped at the start of each.
     Returns the refined `Transient` and every plateau's shape coefficients V_i (α, β), (N, 2, 2)."""
     from scipy.optimize import minimize, minimize_scalar
-    from scipy.stats import chi2 as chi2_dist
+    from scipy.special import chdtri
 
     a0, b0 = starts + drop, ends
     use = b0 - a0 >= 4
@@ -316,7 +316,7 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
         res2.fun = res2.fun * r1
         r2 = float(res2.fun)
         dof2 = dof1 - M - 1
-        order = 2 if (r1 - r2) / (r2 / dof2) > chi2_dist.ppf(1 - 1e-3, M + 1) else 1
+        order = 2 if (r1 - r2) / (r2 / dof2) > chdtri(M + 1, 1e-3) else 1
         if order == 2:      # a second order the curvature does not pin down (not a minimum): keep the first
             H = _hessian(lambda v: rss(v, 2, c), res2.x, 2)
             order = 2 if np.all(np.linalg.eigvalsh(H) > 0) else 1
