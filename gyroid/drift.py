@@ -402,7 +402,8 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     `G` (k, p): the gradients of reported quantities. For each, the summary's ``effective_dof`` is
     ν = 2V²/Var_ψ(g Φ_ψ gᵀ), V its averaged variance: how well the data pin the variance down (a
     Welch–Satterthwaite count from the posterior spread of the conditional variance; large where the
-    noise parameters are well measured). `t_equivalent_factor` turns it into a standard uncertainty."""
+    noise parameters are well measured; reported, not applied: scaling the errors by the t-distribution's
+    √(ν/(ν − 2)) over-corrected, random-walk z spreads 0.81 over 100 logs)."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
 
     psi_hat = np.array([drift.get(k, 0.0) ** 2 for k in NOISE_KEYS])
@@ -474,17 +475,6 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
         var_u = w @ (u - w @ u) ** 2
         summary["effective_dof"] = [float(2 * v * v / vu) if vu > 0 else math.inf for v, vu in zip(V, var_u)]
     return 0.5 * (cov + cov.T), summary
-
-
-def t_equivalent_factor(dof: float) -> float:
-    """√(ν/(ν − 2)): the standard deviation of a Student t with ν degrees of freedom. An error divided by a
-    standard uncertainty that is itself estimated from ν effective degrees of freedom scatters that much
-    more than a unit normal; multiplying the uncertainty by it keeps (estimate − truth)/u at unit spread.
-    1 for ν = ∞; capped at √5 (ν ≤ 2.5)."""
-    if not math.isfinite(dof):
-        return 1.0
-    nu = max(dof, 2.5)
-    return math.sqrt(nu / (nu - 2.0))
 
 
 def plan_covariance(noise, dwell_s: np.ndarray, settle_s: float = 0.0) -> np.ndarray:

@@ -51,7 +51,7 @@ from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
-                    t_equivalent_factor, uncertain_terms, within_estimate)
+                    uncertain_terms, within_estimate)
 from .reduction import Plateaus
 from .temperature import TemperatureModel
 
@@ -192,6 +192,7 @@ def whitened_residuals(p, theta_deg, rate_dps, mean, w):
     return w @ (mean - _means(p, theta_deg, rate_dps)).ravel()
 
 
+@partial(jax.jit, static_argnames=("free_index", "n_basis"))
 def _coef(y, scale, fixed_flat, free_index, n_basis):
     """Coefficient matrix (6, n_basis) from the free, scaled vector y (fixed rows hold [value, 0, …])."""
     return fixed_flat.at[jnp.asarray(free_index)].set(y * scale).reshape(6, n_basis)
@@ -320,6 +321,11 @@ def model_means(p, theta_deg, rate_dps, y_tr=None, chain=None, channels=()):
     if channels:
         m = m + transient_means(m, _transient_of(y_tr, chain.shape, tuple(c for c, _ in channels)), chain)
     return m
+
+
+_model_means = partial(jax.jit, static_argnames=("channels",))(model_means)
+"""`model_means` compiled once per plan shape: evaluated op by op outside a jit it compiled some forty
+one-operation programs on a cold fit (about 2 s)."""
 
 
 def _mode_covariance(pl, y, solve_args, sigma, J, *, free_index, channels) -> np.ndarray:
@@ -596,8 +602,8 @@ def fit_turntable(
         if channels:        # the within-plateau statistics, with this fit's transient taken out
             from .reduction import haar_corrected
 
-            lev = _means(_coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T, args[3],
-                         sensed_rate(rate, rate_basis, y[nf:ns] * SF_SCALE))
+            lev = _model_means(_coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T, args[3],
+                               sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE))
             v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
                                              chain))
             noise_basis.set_haar(haar_corrected(pl, v_i))
@@ -621,7 +627,6 @@ def fit_turntable(
                                                          jnp.asarray(b_ref), jnp.zeros((1, 1)),
                                                          free_index=free_index, fn=_products_and_derived))
     report_s = time.perf_counter() - ts
-    t_factor = np.ones(len(v_ref))
     if drift is not None:       # the noise parameters are estimates too: average over their posterior
         X = L @ jac_d
         extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
@@ -629,9 +634,6 @@ def fit_turntable(
         G[:, :nf] = g_ref
         cov_y, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift),
                                           prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
-        if "effective_dof" in marg:
-            t_factor = np.array([t_equivalent_factor(v) for v in marg["effective_dof"]])
-            marg["t_equivalent_factor"] = t_factor.tolist()
         drift = {**drift, "marginal": marg}
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
@@ -660,8 +662,7 @@ def fit_turntable(
     v, g = v_ref, g_ref
     prod, g_prod, der, g_der = v[:6], g[:6], v[6:], g[6:]
     names = sorted(DERIVED_UNITS)
-    # the t-equivalent standard uncertainties (`gyroid.drift.t_equivalent_factor`): 1 where the noise is well known
-    cov_der = g_der @ cov_y @ g_der.T * np.outer(t_factor[6:], t_factor[6:])
+    cov_der = g_der @ cov_y @ g_der.T
     coef = np.asarray(_coef(y, args[0], args[1], free_index, m))
     p_fit = Params(*(coef @ b_ref[0]).tolist())
     se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
@@ -672,9 +673,9 @@ def fit_turntable(
     shape_coef = None
     if channels:        # the fitted transient's shape coefficients in every plateau (for the settling_model check)
         shape_coef = np.asarray(transient_state(
-            _means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
+            _model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
             _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
-    pred = np.asarray(model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
+    pred = np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
                                  pl.table_rate_dps, latitude_deg, L @ jac_d, C, np.vstack([g_prod, g_der]), names)
     resid = pl.mean - pred
@@ -696,7 +697,7 @@ def fit_turntable(
     return FitResult(
         params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
         free_names=free_names, cov_free=cov_free,
-        products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T * np.outer(t_factor[:6], t_factor[:6]),
+        products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T,
         derived={n: float(v) for n, v in zip(names, der)},
         derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
         noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,
@@ -708,7 +709,7 @@ def fit_turntable(
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_sensitivity=type_b, transient=transient, transient_coef=shape_coef,
-        steady_predicted=np.asarray(_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
+        steady_predicted=np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
     )
 
 
@@ -728,8 +729,8 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     names = list(PRODUCT_NAMES) + list(derived_names)
     h = 1e-3
     p = jnp.asarray(p_plateau)
-    up = np.asarray(model_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef), *at_fit))
-    dn = np.asarray(model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
+    up = np.asarray(_model_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef), *at_fit))
+    dn = np.asarray(_model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
     dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
     CiX = np.linalg.solve(C, X)
     Phi = np.linalg.inv(X.T @ CiX)

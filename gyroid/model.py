@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from ._jax import jnp
+from ._jax import jax, jnp
 from .constants import DEG
 from .params import Params
 
@@ -62,12 +62,14 @@ def _s2c2(theta_deg):
     return jnp.sin(two), jnp.cos(two)
 
 
+@jax.jit     # one compiled program: op by op, numpy callers (checks, plots) compiled each operation on a cold run
 def scale_factors(q: Products, theta_deg):
     """MK_x = 2kD_y sin 2θ, MK_y = 2kD_x cos 2θ [output/(°/s)] (seed eq. 13)."""
     s2, c2 = _s2c2(theta_deg)
     return 2.0 * q.k_D_y * s2, 2.0 * q.k_D_x * c2
 
 
+@jax.jit
 def biases(q: Products, theta_deg):
     """B_x = D_x d_xx cos 2θ + D_y d_xy sin 2θ, B_y = D_y d_yy sin 2θ + D_x d_xy cos 2θ [output] (eq. 13)."""
     s2, c2 = _s2c2(theta_deg)
