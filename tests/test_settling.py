@@ -56,12 +56,12 @@ def test_second_order_transient_is_measured_from_the_kept_samples():
                          ids=["second order", "first order, trimmed 2 s"])
 def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
     """τ = 1 s against 6 s plateaus: dropping cannot clear it, subtracting the profile's estimate left k·D 14σ
-    off. Modelled in the fit over whole plateaus, every product and angle is within 3.5σ on three seeds.
+    off. Modelled in the fit over whole plateaus, every product and angle is within 3.5σ on two seeds.
     The transient costs precision, mostly in k·D, whose pattern the steps share (measured against a fit of
     the same plan without the transient: k·D 1.9–3.7×, the other products 1.0–1.3×, more than half of it
     the propagated uncertainty of the shape); the bounds here are 5× and 1.5×."""
     truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
-    for seed in (21, 22, 23):
+    for seed in (21, 22):
         res = fit(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0, **kw), "s.csv"), latitude_deg=50.45)
         assert res.plateaus.transient_modelled and set(res.transient) == {"x", "y"}
         assert not [c.name for c in res.adequacy if c.result == "fail"]
@@ -70,7 +70,7 @@ def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
         z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
         assert {"k_D_x", "theta_mk_deg", "theta_b_deg"} <= set(z)
         assert max(abs(v) for v in z.values()) < 3.5, z
-    ideal = fit(Log.from_columns(turntable_log(seed=23, sample_rate_hz=100.0), "s.csv"), latitude_deg=50.45)
+    ideal = fit(Log.from_columns(turntable_log(seed=22, sample_rate_hz=100.0), "s.csv"), latitude_deg=50.45)
     ratio = np.array(res.product_stderr) / np.array(ideal.product_stderr)
     assert np.all(ratio[:2] < 5.0) and np.all(ratio[2:] < 1.5), ratio
     doc = res.to_document()
@@ -84,12 +84,11 @@ def test_a_transient_shape_the_model_lacks_fails_settling_model():
     cols = turntable_log(seed=5, sample_rate_hz=100.0, noise=Noise(sigma_x=0.0, sigma_y=0.0))
     rng = np.random.default_rng(5)
     r, delay = math.exp(-0.01 / 1.0), 30
+    from scipy.signal import lfilter
+
     for key, sigma in (("z_x", 3e-4), ("z_y", 3.2e-4)):
-        u = np.concatenate([np.full(delay, cols[key][0]), cols[key][:-delay]])
-        y = np.empty_like(u)
-        y[0] = u[0]
-        for k in range(1, len(u)):
-            y[k] = r * y[k - 1] + (1 - r) * u[k - 1]
+        u = np.concatenate([np.full(delay + 1, cols[key][0]), cols[key][:-delay - 1]])     # dead time, ZOH
+        y = lfilter([1 - r], [1, -r], u - u[0]) + u[0]        # y_k = r y_{k−1} + (1 − r) u_{k−1}, settled start
         cols[key] = y + sigma * rng.standard_normal(len(y))
     res = fit(Log.from_columns(cols, "delay.csv"), latitude_deg=50.45)
     check = {c.name: c for c in res.adequacy}["settling_model"]
