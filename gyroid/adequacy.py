@@ -208,7 +208,8 @@ def check_fit(res) -> tuple[Check, ...]:
 
     shown = "; ".join(fq(inside, ch) for ch in "xy") if inside else "white noise"
     needed = ("; the fit's noise model needed " + "; ".join(fq(drift, ch) for ch in "xy")) if drift else ""
-    checks.append(Check("within_plateau_chi2", "warn" if p < P_FAIL else "pass", chi2_w / dof, p,
+    alone = drift.get("estimator") == "within-plateau"   # the fit's own noise model: nothing absorbs a misfit
+    checks.append(Check("within_plateau_chi2", ("fail" if alone else "warn") if p < P_FAIL else "pass", chi2_w / dof, p,
                         f"reduced chi2 of the plateau means under the noise seen within the plateaus ({shown}){needed}",
                         "the plateau means scatter more than the noise inside the plateaus explains: slow bias drift "
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "

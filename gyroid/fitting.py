@@ -51,9 +51,10 @@ from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
+                    white_covariance,
                     uncertain_terms, within_estimate)
 from .reduction import Plateaus
-from .temperature import TemperatureModel
+from .temperature import TemperatureModel, temperature_clusters
 
 
 
@@ -123,6 +124,7 @@ class FitResult:
     type_b_inputs: dict = field(default_factory=dict)        # the Type B standard uncertainties given to `fit`
     transient: dict = field(default_factory=dict)   # modelled transient per channel: amplitude, tau_s (+ stderr)
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
+    thermal_lag: dict = field(default_factory=dict)  # `gyroid.thermal`: τ_th, its stderr and the test behind it
 
     @property
     def steady_means(self) -> np.ndarray:
@@ -190,6 +192,28 @@ def _means(p, theta_deg, rate_dps):
 def whitened_residuals(p, theta_deg, rate_dps, mean, w):
     """W (m − z(p)) for parameters p ((6,) or (6, N)), plateau means m (N, 2), whitening W (2N, 2N)."""
     return w @ (mean - _means(p, theta_deg, rate_dps)).ravel()
+
+
+def whitener(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(L, W) with C = L Lᵀ and W = L⁻¹ for a plateau-mean covariance C (2N, 2N): as (N, 2, 2) blocks when C is
+    block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense."""
+    n = C.shape[0] // 2
+    i = np.arange(n)
+    blocks = C.reshape(n, 2, n, 2)[i, :, i, :]
+    if np.count_nonzero(C) <= np.count_nonzero(blocks):
+        L = np.linalg.cholesky(blocks)
+        return L, np.linalg.inv(L)
+    L = np.linalg.cholesky(C)
+    return L, np.linalg.inv(L)
+
+
+def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """M v (or Mᵀ v) for M dense (2N, 2N) or (N, 2, 2) blocks (`whitener`); v (2N,) or (2N, k)."""
+    if M.ndim == 2:
+        return (M.T if transpose else M) @ v
+    vv = np.asarray(v).reshape(M.shape[0], 2, -1)
+    out = np.einsum("nji,njk->nik" if transpose else "nij,njk->nik", M, vv)
+    return out.reshape(np.shape(v))
 
 
 @partial(jax.jit, static_argnames=("free_index", "n_basis"))
@@ -378,7 +402,8 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
         m = steady + transient_means(steady, amps, chain)
         own = transient_rows(steady, amps, chain)
         rows += [own[:, c].ravel() for c, _ in channels]
-    return jnp.concatenate([w @ (mean - m).ravel()] + rows)
+    e = mean - m
+    return jnp.concatenate([(jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel())] + rows)
 
 
 @partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
@@ -584,8 +609,7 @@ def fit_turntable(
             jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
-        L = np.linalg.cholesky(C)
-        w = np.linalg.inv(L)
+        L, w = whitener(C)
         ts = time.perf_counter()
         y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis),
                                           chain, free_index=free_index, max_steps=max_steps, channels=channels)
@@ -597,8 +621,23 @@ def fit_turntable(
         steps_total += int(steps)
         if it == 1:
             cond = _check_identifiable(np.asarray(jac), pl, source)
+            if m > 1 and excess_noise and noise_cov is None and not channels and pl.trend_t2 is not None:
+                pl = _detrend(pl, tm, _coef(y[:nf], scale_j, fixed_flat, free_index, m), args[3],
+                              sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE))
+                S = pl.pooled_covariance()
+                noise_basis = NoiseBasis(pl, S)
+                C = noise_basis.covariance(drift)
+                if drift is None and len(pl) <= REML_MAX_PLATEAUS:
+                    continue        # refit with the noise of the detrended samples before estimating the drift
         if not excess_noise or noise_cov is not None:
             break
+        if len(pl) > REML_MAX_PLATEAUS:     # each REML evaluation is O(N³): the noise seen inside the plateaus
+            if drift is not None:
+                break
+            noise_basis.within = noise_basis.within or within_estimate(pl, S, noise_basis)
+            drift = {**noise_basis.within, "within_plateau": noise_basis.within, "estimator": "within-plateau"}
+            C = noise_basis.covariance(drift)
+            continue
         if channels:        # the within-plateau statistics, with this fit's transient taken out
             from .reduction import haar_corrected
 
@@ -607,8 +646,8 @@ def fit_turntable(
             v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
                                              chain))
             noise_basis.set_haar(haar_corrected(pl, v_i))
-        e = (L @ r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
-        new = estimate_drift(pl, S, e, L @ jac_d, drift, noise_basis)
+        e = times(L, r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
+        new = estimate_drift(pl, S, e, times(L, jac_d), drift, noise_basis)
         C = noise_basis.covariance(new)
         done = drift is not None and all(
             abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in NOISE_KEYS)
@@ -627,12 +666,13 @@ def fit_turntable(
                                                          jnp.asarray(b_ref), jnp.zeros((1, 1)),
                                                          free_index=free_index, fn=_products_and_derived))
     report_s = time.perf_counter() - ts
-    if drift is not None:       # the noise parameters are estimates too: average over their posterior
-        X = L @ jac_d
+    if drift is not None and drift.get("estimator") != "within-plateau":   # the noise parameters are estimates
+        # too: average over their posterior
+        X = times(L, jac_d)
         extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
         G = np.zeros((len(v_ref), len(y)))
         G[:, :nf] = g_ref
-        cov_y, marg = marginal_covariance(noise_basis, drift, X, L @ r_d, vary=uncertain_terms(drift),
+        cov_y, marg = marginal_covariance(noise_basis, drift, X, times(L, r_d), vary=uncertain_terms(drift),
                                           prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
         drift = {**drift, "marginal": marg}
     if channels:
@@ -677,15 +717,16 @@ def fit_turntable(
             _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
     pred = np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
-                                 pl.table_rate_dps, latitude_deg, L @ jac_d, C, np.vstack([g_prod, g_der]), names)
+                                 pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]), names)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
     r = r_d
-    white = np.linalg.solve(np.linalg.cholesky(noise_basis.covariance(None)), resid.ravel())
+    white = times(whitener(white_covariance(pl.n, S))[1], resid.ravel())
     dof = int(round(2 * len(pl) - edf))
     noise = {
-        "estimator": ESTIMATOR if excess_noise else "GLS on plateau means, Cov = S/n_i (white noise only)",
+        "estimator": ("GLS on plateau means, Cov = S/n_i (white noise only)" if not excess_noise else
+                      ESTIMATOR_WITHIN if (drift or {}).get("estimator") == "within-plateau" else ESTIMATOR),
         "sigma_x": float(np.sqrt(S[0, 0])),
         "sigma_y": float(np.sqrt(S[1, 1])),
         "rho": float(S[0, 1] / np.sqrt(S[0, 0] * S[1, 1])),
@@ -706,7 +747,7 @@ def fit_turntable(
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
-        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, L @ jac_d), plateaus=pl,
+        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, times(L, jac_d)), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_sensitivity=type_b, transient=transient, transient_coef=shape_coef,
         steady_predicted=np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
@@ -714,7 +755,7 @@ def fit_turntable(
 
 
 def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, at_fit, table_rate_dps,
-                        latitude_deg, X, C, G, derived_names) -> dict:
+                        latitude_deg, X, W, G, derived_names) -> dict:
     """How the reported products and derived quantities move per unit of each Type B source (GUM): the
     linear response of the GLS estimate, Δy = (XᵀC⁻¹X)⁻¹XᵀC⁻¹Δm, to the plateau-mean change Δm that the
     source makes, and then G Δy (G: the delta-method gradients of the reported quantities):
@@ -732,7 +773,7 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     up = np.asarray(_model_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef), *at_fit))
     dn = np.asarray(_model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
     dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
-    CiX = np.linalg.solve(C, X)
+    CiX = times(W, times(W, X), transpose=True)
     Phi = np.linalg.inv(X.T @ CiX)
     nf = len(free_index)
 
@@ -813,7 +854,8 @@ def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> Non
 def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix: dict | None = None,
         temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
         white_noise_errors: bool = False, inputs=(), table_rate_accuracy_ppm: float | None = None,
-        temperature_accuracy_c: float | None = None, latitude_accuracy_deg: float | None = None) -> FitResult:
+        temperature_accuracy_c: float | None = None, latitude_accuracy_deg: float | None = None,
+        thermal_lag: float | str | None = "auto") -> FitResult:
     """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
 
     data : a `gyroid.log.Log` (from `gyroid.read_log`) or its `gyroid.reduction.Plateaus`.
@@ -830,6 +872,10 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         uncertainty budget, each the half-width ±a of a rectangular distribution (standard uncertainty
         a/√3): the rate table's scale [ppm], the logged temperature [°C], the site latitude [°]. The data
         cannot reveal them; fit.json's ``uncertainty_budget`` combines them with the statistical errors.
+    thermal_lag : τ_th [s] of the resonator's first-order lag behind the logged temperature (`gyroid.thermal`),
+        ``"auto"`` (profiled and kept when the likelihood-ratio test asks for it; temperature models only) or
+        None (no lag). With a lag the temperature laws, the products and the table are functions of the
+        resonator temperature, and the plateaus of the result carry it.
     The IEEE Std 1431 scale-factor terms are added when the plan has two or more rate magnitudes and the
     linear model's score test asks for them (`SF_SELECT_P`).
     Returns an immutable `FitResult`; ``.summary()`` prints it, ``.plot()`` draws seed Figs. 3–4.
@@ -862,9 +908,23 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     else:
         pl = data
     source = inputs[0][0] if inputs else "<plateaus>"
-    res, scores = fit_temperature(pl, selection, degree, fixed=dict(fix or {}), latitude_deg=latitude_deg,
-                                  max_steps=max_steps, excess_noise=not white_noise_errors, source=source,
-                                  smoothing=lam[0] if lam else None, inputs=inputs)
+    if thermal_lag is not None and thermal_lag != "auto" and not (isinstance(thermal_lag, (int, float)) and
+                                                                  math.isfinite(thermal_lag) and thermal_lag >= 0):
+        raise OptionError("thermal_lag", f"expected seconds >= 0, 'auto' or None, got {thermal_lag!r}")
+    kw = dict(fixed=dict(fix or {}), latitude_deg=latitude_deg, max_steps=max_steps,
+              excess_noise=not white_noise_errors, source=source, smoothing=lam[0] if lam else None, inputs=inputs)
+    lag = {}
+    if isinstance(thermal_lag, (int, float)) and thermal_lag > 0:
+        from .thermal import plateau_temperatures
+
+        pl = dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, float(thermal_lag)), lag_s=float(thermal_lag))
+        lag = {"tau_s": float(thermal_lag), "tau_s_stderr": 0.0, "selected": "given"}
+    res, scores = fit_temperature(pl, selection, degree, **kw)
+    if thermal_lag == "auto" and res.temperature_model.n_basis > 1:
+        res, scores, lag = _fit_lag(pl, res, scores, selection, degree, kw)
+        pl = res.plateaus
+    lag_cov = lag.pop("covariance_added", None)
+    res = dataclasses.replace(res, thermal_lag=lag)
     from .adequacy import check_fit
 
     res = dataclasses.replace(res, selection_scores=scores, type_b_inputs=type_b)
@@ -875,17 +935,111 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
               "rule": f"the IEEE 1431 terms are fitted when the plan has two or more rate magnitudes and their "
                       f"score test on the linear fit gives p < {SF_SELECT_P:g}"}
     if len(mags) >= 2 and sf is not None and sf.p_value is not None and sf.p_value < SF_SELECT_P:
-        res, scores = fit_temperature(pl, selection, degree, fixed=dict(fix or {}), latitude_deg=latitude_deg,
-                                      max_steps=max_steps, excess_noise=not white_noise_errors, source=source,
-                                      smoothing=lam[0] if lam else None, inputs=inputs,
-                                      scale_factor_terms=tuple(SCALE_FACTOR_TERMS),
+        res, scores = fit_temperature(pl, selection, degree, **kw, scale_factor_terms=tuple(SCALE_FACTOR_TERMS),
                                       drift_start=(res.noise or {}).get("drift"))
+        if lag_cov is not None:
+            res = _with_cov_y(res, res.solution.cov_y + lag_cov)
         choice["model"] = "IEEE 1431 polynomial"
-        res = dataclasses.replace(res, selection_scores=scores, scale_factor_selection=choice, type_b_inputs=type_b)
+        res = dataclasses.replace(res, selection_scores=scores, scale_factor_selection=choice, type_b_inputs=type_b,
+                                  thermal_lag=lag)
         return dataclasses.replace(res, adequacy=check_fit(res))
     res = dataclasses.replace(res, scale_factor_selection=choice)
     return dataclasses.replace(res, adequacy=checks)
 
+
+def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
+    """The plateaus with the temperature's trend inside each one taken out of the within-plateau statistics
+    (`gyroid.reduction.detrended`): on a ramp the outputs follow the temperature by ∂m/∂T · dT/dt, which the
+    white-noise and Haar estimates would read as noise. ∂m/∂T from the fitted model (central difference),
+    dT/dt of the (lagged) resonator temperature from the trace."""
+    from .reduction import detrended
+    from .thermal import plateau_temperatures
+
+    T, dT_dt = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    if not np.any(dT_dt):
+        return pl
+    h = 0.5
+    m_hi, m_lo = (np.asarray(_model_means(jnp.asarray(np.asarray(coef) @ tm.basis(T + d).T), theta, rate))
+                  for d in (h, -h))
+    return detrended(pl, (m_hi - m_lo) / (2 * h) * dT_dt[:, None])
+
+
+def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw) -> tuple:
+    """A thermal lag profiled over τ_th, kept when the likelihood-ratio test asks for it (`gyroid.thermal`).
+
+    1. χ²(τ_th) of the temperature model that `res0` chose, with white-noise weights, over `LAG_GRID_S` and a
+       bounded refinement; 2. the model re-chosen and refitted, full noise model, at the best τ̂; 3. with that
+       fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
+       the curvature of χ² in log τ at τ̂ (Var log τ̂ = 2/χ²''); 4. the coefficients' response to log τ enters
+       their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it.
+    Returns (fit, scores, lag document); the fit's plateaus carry the resonator temperatures.
+    """
+    from scipy.special import chdtri
+
+    from .drift import plateau_covariance
+    from .thermal import LAG_TEST_P, profile_lag, plateau_temperatures
+
+    tm0 = res0.temperature_model
+    fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
+    at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
+    white = plateau_covariance(pl, pl.pooled_covariance(), None)
+    prof = profile_lag(lambda tau: fit_turntable(at(tau), temperature_model=tm0, noise_cov=white, excess_noise=False,
+                                                 **fit_kw).chi2)
+    tau = prof["tau_s"]
+    doc0 = {"model": "first-order lag of the logged temperature, tau_th dT_r/dt = T_log - T_r",
+            "selected": "likelihood-ratio test", "test_p": LAG_TEST_P, "tau_best_s": tau,
+            "profile_chi2_white": prof["grid"], "edge": prof["edge"]}
+    if tau == 0:
+        return res0, scores0, {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
+    pl_tau = at(tau)
+    res1, scores1 = fit_temperature(pl_tau, selection, degree, **kw)
+    tm1, C = res1.temperature_model, res1.plateau_cov
+    fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
+    r0, r_hat = fixed_fit(0.0), fixed_fit(tau)
+    d = 0.1
+    r_lo, r_hi = fixed_fit(tau * math.exp(-d)), fixed_fit(tau * math.exp(d))
+    delta = r0.chi2 - r_hat.chi2
+    threshold = float(chdtri(1, LAG_TEST_P))
+    curv = (r_lo.chi2 - 2 * r_hat.chi2 + r_hi.chi2) / d**2
+    doc = {**doc0, "delta_chi2": float(delta), "threshold": threshold}
+    if delta <= threshold or not curv > 0:
+        return res0, scores0, {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
+    var_log = 2.0 / curv
+    g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
+    added = var_log * np.outer(g, g)
+    res = _with_cov_y(res1, res1.solution.cov_y + added)
+    return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": tau * math.sqrt(var_log), "kept": True,
+                          "covariance_added": added}
+
+
+def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
+    """`res` with the covariance of its free coefficients replaced, and every error at T_ref recomputed."""
+    sol = res.solution._replace(cov_y=cov_y)
+    tm = res.temperature_model
+    b_ref = tm.basis(np.array([tm.t_ref_c]))
+    _, g = (np.asarray(a)[0] for a in _grid_eval(jnp.asarray(sol.y), jnp.asarray(sol.scale), jnp.asarray(sol.fixed_flat),
+                                                jnp.asarray(b_ref), jnp.zeros((1, 1)), free_index=sol.free_index,
+                                                fn=_products_and_derived))
+    names = sorted(DERIVED_UNITS)
+    cov_der = g[6:] @ cov_y @ g[6:].T
+    cov_free = cov_y * np.outer(sol.scale, sol.scale)
+    m = tm.n_basis
+    se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
+    for k, i in enumerate(res.gauge_spec.free_index):
+        blk = slice(k * m, (k + 1) * m)
+        se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
+    return dataclasses.replace(res, solution=sol, cov_free=cov_free, cov_products=g[:6] @ cov_y @ g[:6].T,
+                               derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
+                               param_stderr_ref=Params(**se_ref))
+
+
+ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, (F, q) per channel by maximum "
+                    "likelihood of the within-plateau Haar statistics alone (more than REML_MAX_PLATEAUS plateaus)")
+
+REML_MAX_PLATEAUS = 600
+"""Above this many plateaus (a chamber log of hours) the drift is the one seen inside the plateaus
+(`gyroid.drift.within_estimate`) instead of the REML of the plateau means, whose every evaluation is O(N³);
+the adequacy check ``within_plateau_chi2`` then fails when the plateau means scatter more than that."""
 
 SF_SELECT_P = 0.01
 """p-value of the scale-factor score test below which `fit` adds the IEEE 1431 terms (plans with two or
@@ -985,7 +1139,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                              f"a temperature model of degree {degree} needs logs spanning temperatures; "
                              f"these span {np.ptp(T):.2g} °C")
         return fit_turntable(pl, temperature_model=for_temperatures(T, degree), **kwargs), {}
-    clusters = _temperature_clusters(T)
+    clusters = temperature_clusters(T)
     n_clusters = len(np.unique(clusters))
     top = min(max_degree, n_clusters - 1)
     if top < 1:
@@ -1018,8 +1172,3 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
     return fit_turntable(pl, temperature_model=for_temperatures(T, best), **kwargs), scores
 
 
-def _temperature_clusters(T: np.ndarray, gap_c: float = 2.0) -> np.ndarray:
-    order = np.argsort(T)
-    labels = np.empty(len(T), dtype=np.int64)
-    labels[order] = np.cumsum(np.r_[0, np.diff(T[order]) > gap_c])
-    return labels

@@ -353,10 +353,11 @@ def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str =
     (too few angles or rates) are skipped.
     """
     from .errors import InputError
-    from .fitting import _temperature_clusters, fit_turntable
+    from .fitting import fit_turntable
+    from .temperature import temperature_clusters
     from .reduction import subset
 
-    labels = _temperature_clusters(pl.temperature_c)
+    labels = temperature_clusters(pl.temperature_c)
     out = {k: [] for k in ("temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg")}
     for c in np.unique(labels):
         sub = subset(pl, labels == c)

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .model import biases, scale_factors
+from .temperature import temperature_clusters
 
 if TYPE_CHECKING:
     from .fitting import FitResult
@@ -136,15 +137,6 @@ def _overlap(a, b, pad_x: float = 0.0, pad_y: float = 0.0) -> bool:
     return not (a.x1 + pad_x <= b.x0 or b.x1 + pad_x <= a.x0 or a.y1 + pad_y <= b.y0 or b.y1 + pad_y <= a.y0)
 
 
-def _temperature_clusters(T: np.ndarray, gap_c: float = 2.0) -> np.ndarray:
-    """Cluster labels of plateau temperatures more than `gap_c` apart (as the fit's cross-validation)."""
-    T = np.asarray(T, dtype=np.float64)
-    order = np.argsort(T)
-    labels = np.empty(len(T), dtype=np.int64)
-    labels[order] = np.cumsum(np.r_[0, np.diff(T[order]) > gap_c])
-    return labels
-
-
 def _has_temperature_model(res) -> bool:
     tm = getattr(res, "temperature_model", None)
     return tm is not None and tm.n_basis > 1 and getattr(res, "coef", None) is not None
@@ -170,7 +162,7 @@ def per_angle_estimates(pl: Plateaus, res: FitResult, temperature_c: float | Non
     ``n_temperatures`` (clusters in `pl`) and ``tested_range_c`` (range of all plateaus) [°C].
     """
     T_all = np.asarray(pl.temperature_c, dtype=np.float64)
-    labels = _temperature_clusters(T_all)
+    labels = temperature_clusters(T_all)
     tm = getattr(res, "temperature_model", None)
     target = temperature_c if temperature_c is not None else (tm.t_ref_c if tm is not None else float(np.mean(T_all)))
     means = {c: float(T_all[labels == c].mean()) for c in np.unique(labels)}
@@ -353,7 +345,7 @@ def residual_figure(pl: Plateaus, res: FitResult):
     fig, axes = _figure(2, 1, figsize=(8.0, 6.0), sharex=True)
     sig = res.plateau_stderr
     T = np.asarray(pl.temperature_c, dtype=np.float64)
-    labels = _temperature_clusters(T)
+    labels = temperature_clusters(T)
     clusters = np.unique(labels)
     n_T = len(clusters)
     th_u = np.unique(pl.theta_deg)

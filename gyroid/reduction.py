@@ -49,6 +49,11 @@ class Plateaus:
     settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
     haar_ss: np.ndarray | None = None  # (N, K, 2) Σ of squared differences of adjacent 2^k-sample block means
     haar_n: np.ndarray | None = None   # (N, K) how many such differences (`haar_statistics`)
+    haar_sum: np.ndarray | None = None  # (N, K, 2) Σ of the signed differences (earlier block − later), so that a
+    # known linear trend inside the plateaus (the temperature's, on a ramp) can be taken out (`detrended`), with
+    trend_t2: np.ndarray | None = None  # (N,) Σ(t − t̄)² [s²] and (N, 2) Σ(t − t̄)(z − z̄) of the kept samples
+    trend_tz: np.ndarray | None = None
+    trend_removed: np.ndarray | None = None  # (N, 2) the trend [output/s] already taken out of scatter and Haar
     # transient_modelled: the Haar and scatter Gram matrices of (z_x, z_y, the transient shapes of x (2), of
     # y (2)), (N, K, 6, 6) and (N, 6, 6), and the shape coefficients subtracted from the samples before
     # `haar_ss` and `scatter`, (N, 2, 2), so that the fit can put its own transient there (`haar_corrected`)
@@ -60,6 +65,11 @@ class Plateaus:
     transient_obs: np.ndarray | None = None
     transient_obs_gram: np.ndarray | None = None
     transient_obs_grad: np.ndarray | None = None
+    # the logged temperature inside every plateau, for the thermal lag (`gyroid.thermal`): the kept samples in
+    # up to TRACE_BLOCKS consecutive blocks, each block's mean time [s] and mean temperature [°C], (N, B), NaN-padded
+    trace_t_s: np.ndarray | None = None
+    trace_temperature_c: np.ndarray | None = None
+    lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
 
     def __len__(self) -> int:
         return len(self.n)
@@ -100,7 +110,7 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     ends = np.append(starts[1:], len(t))
     n_all = ends - starts
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    tr, steps, sigma = _transient(z, t, starts, ends, log.file_index, dt)
+    tr, steps, sigma = _transient(z, t, starts, ends, log.file_index, dt, log["temperature_c"])
     K = tr.profile.shape[0] if tr is not None else 0
     # the drop is sized for twice the estimated τ: a transient seen near the noise has τ uncertain by tens of
     # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s)
@@ -149,8 +159,14 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         else:
             haar = haar_statistics(zz)
             coef = None
+        sums = haar_statistics(zz[:, :2], signed=True)[0]
+        tc = t[keep:b] - t[keep:b].mean()
+        trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
+        blocks = np.array_split(np.arange(keep, b), min(TRACE_BLOCKS, b - keep))
+        trace = np.full((2, TRACE_BLOCKS), np.nan)
+        trace[:, :len(blocks)] = [[t[j].mean() for j in blocks], [log["temperature_c"][j].mean() for j in blocks]]
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar, coef))
+                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar, coef, trace, sums, trend))
     if not rows:
         raise InputError(log.files[0], None,
                          f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
@@ -158,8 +174,9 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
     K = max(len(h[1]) for h in cols[11])
     shape = (6, 6) if modelled else (2,)
     haar_all, haar_n = np.zeros((len(rows), K) + shape), np.zeros((len(rows), K), dtype=np.int64)
-    for i, (ss, cnt) in enumerate(cols[11]):
-        haar_all[i, :len(cnt)], haar_n[i, :len(cnt)] = ss, cnt
+    haar_sum = np.zeros((len(rows), K, 2))
+    for i, ((ss, cnt), sums) in enumerate(zip(cols[11], cols[14])):
+        haar_all[i, :len(cnt)], haar_n[i, :len(cnt)], haar_sum[i, :len(cnt)] = ss, cnt, sums
     cross = {}
     if modelled:
         haar_ss = np.stack([haar_all[..., 0, 0], haar_all[..., 1, 1]], axis=-1)
@@ -176,14 +193,16 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
-        **cross,
+        haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
+        trace_t_s=np.array([c[0] for c in cols[13]]), trace_temperature_c=np.array([c[1] for c in cols[13]]), **cross,
     )
 
 
-def haar_statistics(z: np.ndarray, gram: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def haar_statistics(z: np.ndarray, gram: bool = False, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Haar statistics of one plateau's samples z (n, C): for block sizes m = 2^k (k = 0, 1, …, while two
     blocks fit), the sum over disjoint pairs of adjacent blocks of the squared difference of their means,
-    (K, C), and the number of pairs, (K,); `gram`: the sums of products of every pair of columns, (K, C, C). The plateau's constant level cancels in every difference; for
+    (K, C), and the number of pairs, (K,); `gram`: the sums of products of every pair of columns, (K, C, C);
+    `signed`: the plain sums of the differences (earlier block − later), (K, C). The plateau's constant level cancels in every difference; for
     white noise of variance σ² each squared difference has mean 2σ²/m (its Allan variance at τ = mΔt is
     half that). O(n) work: each level averages the previous level's blocks in pairs."""
     level = np.asarray(z, dtype=np.float64)
@@ -192,12 +211,16 @@ def haar_statistics(z: np.ndarray, gram: bool = False) -> tuple[np.ndarray, np.n
         pairs = len(level) // 2
         a, b = level[0:2 * pairs:2], level[1:2 * pairs:2]
         d = a - b
-        ss.append(d.T @ d if gram else (d * d).sum(axis=0))
+        ss.append(d.sum(axis=0) if signed else d.T @ d if gram else (d * d).sum(axis=0))
         cnt.append(pairs)
         level = 0.5 * (a + b)
     C = np.shape(z)[1]
-    return np.array(ss).reshape((len(cnt),) + ((C, C) if gram else (C,))), np.array(cnt, dtype=np.int64)
+    return np.array(ss).reshape((len(cnt),) + ((C, C) if gram and not signed else (C,))), np.array(cnt, dtype=np.int64)
 
+
+TRACE_BLOCKS = 8
+"""Blocks per plateau in the temperature trace (`Plateaus.trace_t_s`): O(plateaus) memory, and for a thermal lag
+of minutes a plateau's temperature is a straight line well inside eight blocks."""
 
 SETTLE_SAFETY = 2.0
 """`auto` drops what a transient of this many times the estimated τ would need (`plateaus`)."""
@@ -206,7 +229,16 @@ MAX_PROFILE_SAMPLES = 2_000
 """The transient profile uses at most this many leading samples per plateau (its memory is N × K × 2 floats)."""
 
 
-def _transient(z, t, starts, ends, file_index, dt):
+RAMP_C = 0.05
+"""A log whose temperature changes by more than this inside the median plateau [°C] is on a ramp (`_transient`)."""
+
+
+def _ramping(temperature, starts, ends) -> bool:
+    change = [abs(temperature[b - 1] - temperature[a]) for a, b in zip(starts, ends) if b - a > 1]
+    return bool(change) and float(np.median(change)) > RAMP_C
+
+
+def _transient(z, t, starts, ends, file_index, dt, temperature=None):
     """The measured transient (`gyroid.settling.estimate`), the steps Δ_i and the white σ per channel."""
     from . import settling
 
@@ -226,6 +258,14 @@ def _transient(z, t, starts, ends, file_index, dt):
     if K < 3:
         return None, steps, sigma
     head = z[starts[use][:, None] + np.arange(K)[None, :]]          # (N_use, K, 2)
+    if temperature is not None and _ramping(temperature, starts, ends):
+        # on a temperature ramp the outputs follow the temperature inside every plateau: a straight line through
+        # each plateau's second half, extended back over its head, keeps that trend out of the transient
+        for j, (a, b, h) in enumerate(zip(starts[use], ends[use], half[use])):
+            tt = t[a + h:b] - t[a + h:b].mean()
+            if len(tt) > 2 and tt @ tt > 0:
+                slope = tt @ (z[a + h:b] - z[a + h:b].mean(axis=0)) / (tt @ tt)
+                head[j] -= (t[a:a + K] - t[a + h:b].mean())[:, None] * slope[None, :]
     measured = level
     m = int(np.median(n_all[use] - half[use]))
     tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
@@ -239,6 +279,27 @@ def _transient(z, t, starts, ends, file_index, dt):
             break
         tr = again
     return tr, steps, sigma
+
+
+def detrended(pl: Plateaus, slope: np.ndarray) -> Plateaus:
+    """`pl` with a known linear trend inside every plateau, `slope` (N, 2) [output/s], taken out of the
+    within-plateau statistics (scatter, Haar), not the means: on a ramp the outputs follow the temperature.
+    With τ = t − t̄ and b the slope beyond what is already removed (``trend_removed``):
+    scatter − b·Στz − Στz·b + b b Στ²; a difference of adjacent m-sample blocks has mean μ = −b m Δt, so
+    Σ(d − μ)² = Σd² − 2μ Σd + n_pairs μ² (`haar_sum` holds Σd). Composes: a second call removes the rest."""
+    import dataclasses
+
+    prev = pl.trend_removed if pl.trend_removed is not None else np.zeros((len(pl), 2))
+    b = np.asarray(slope, dtype=np.float64) - prev
+    tz = pl.trend_tz
+    scatter = pl.scatter - b[:, :, None] * tz[:, None, :] - tz[:, :, None] * b[:, None, :] \
+        + b[:, :, None] * b[:, None, :] * pl.trend_t2[:, None, None]
+    m = 2.0 ** np.arange(pl.haar_ss.shape[1])
+    mu = -b[:, None, :] * (m[None, :, None] * (pl.kept_s / pl.n)[:, None, None])
+    cnt = pl.haar_n[..., None]
+    return dataclasses.replace(
+        pl, scatter=scatter, trend_tz=tz - b * pl.trend_t2[:, None], trend_removed=prev + b,
+        haar_ss=np.maximum(pl.haar_ss - 2 * mu * pl.haar_sum + cnt * mu**2, 0.0), haar_sum=pl.haar_sum - cnt * mu)
 
 
 def subset(pl: Plateaus, mask: np.ndarray) -> Plateaus:

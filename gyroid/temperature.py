@@ -142,3 +142,21 @@ def for_temperatures(temperature_c: np.ndarray, degree: int, kind: str = "poly",
     lo, hi = float(np.min(temperature_c)), float(np.max(temperature_c))
     ref = round(0.5 * (lo + hi), 1)
     return TemperatureModel(kind, degree, ref, max(round(0.5 * (hi - lo), 1), 1.0), lo, hi, smoothing)
+
+
+def temperature_clusters(T: np.ndarray, gap_c: float = 2.0, width_c: float = 5.0) -> np.ndarray:
+    """Labels 0, 1, … of groups of plateau temperatures [°C]: a new group starts after a gap of more than
+    `gap_c` or when the group would span more than `width_c` (so that a soak is one group and a ramp is
+    cut into `width_c` pieces). Labels increase with temperature."""
+    T = np.asarray(T, dtype=np.float64)
+    order = np.argsort(T, kind="stable")
+    labels = np.empty(len(T), dtype=np.int64)
+    label, start, prev = 0, None, None
+    for i in order:
+        if start is not None and (T[i] - prev > gap_c or T[i] - start > width_c):
+            label += 1
+            start = None
+        if start is None:
+            start = T[i]
+        labels[i], prev = label, T[i]
+    return labels

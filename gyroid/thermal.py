@@ -1,0 +1,118 @@
+"""Thermal lag: the resonator's temperature as a first-order lag of the logged temperature.
+
+A chamber sensor reads the air (or the case); the resonator follows it with a time constant τ_th [s]:
+
+    τ_th dT_r/dt = T_log(t) − T_r(t),      T_r = T_log at the first sample of every file (a soaked start).
+
+Between samples the logged temperature is taken as a straight line, for which the lag has a closed form:
+over [t_a, t_b] with slope s = (T_b − T_a)/(t_b − t_a),
+
+    T_r(t_b) = T_b − τ_th s + (T_r(t_a) − T_a + τ_th s) e^{−(t_b − t_a)/τ_th}.
+
+On a steady ramp of s °C/s the resonator trails the sensor by τ_th·s °C, so that heating and cooling legs
+disagree by 2 τ_th s in logged temperature: the hysteresis a lag makes. τ_th = 0 is no lag.
+
+With a lag, the fitted temperature laws and the table are functions of T_r, and firmware must filter its
+sensor reading the same way before the lookup (`firmware_filter`):
+
+    y_k = y_{k−1} + α (x_k − y_{k−1}),   α = 1 − e^{−Δt/τ_th},   y_0 = x_0,
+
+whose lag on a steady ramp is Δt/(e^{Δt/τ_th} − 1) ≈ τ_th − Δt/2.
+
+τ_th is estimated by profiling the fit's χ² over it (`profile_lag`, called by `gyroid.fitting.fit`) and kept
+when the likelihood-ratio test asks for it; its uncertainty enters every reported error (`lag_covariance`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def lag_response(t_s, temperature_c, tau_s: float) -> np.ndarray:
+    """T_r at the times t_s [s] of a logged temperature [°C] (one file, t increasing): the exact first-order
+    lag of the piecewise-linear input (module docstring), starting at equilibrium."""
+    t = np.asarray(t_s, dtype=np.float64)
+    u = np.asarray(temperature_c, dtype=np.float64)
+    if tau_s <= 0 or len(u) < 2:
+        return u.copy()
+    dt = np.diff(t)
+    slope = np.diff(u) / np.where(dt > 0, dt, 1.0)
+    a = np.exp(-dt / tau_s)
+    y = np.empty_like(u)
+    y[0] = u[0]
+    c = u[1:] - tau_s * slope                       # y_b = c + (y_a − u_a + τ s) a
+    off = -u[:-1] + tau_s * slope
+    for k in range(len(dt)):                        # a first-order recursion; O(samples of the trace)
+        y[k + 1] = c[k] + (y[k] + off[k]) * a[k]
+    return y
+
+
+def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
+    """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
+    temperature trace (`Plateaus.trace_t_s`), file by file in time order; `pl.temperature_c` at τ_th = 0 or
+    without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
+    blocks; zero without a trace)."""
+    if pl.trace_t_s is None:
+        T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
+        return (T, np.zeros(len(pl))) if slopes else T
+    y = np.array(pl.trace_temperature_c, dtype=np.float64)
+    if tau_s > 0:
+        for f in np.unique(pl.file):
+            idx = np.flatnonzero(pl.file == f)
+            t, T = pl.trace_t_s[idx].ravel(), pl.trace_temperature_c[idx].ravel()
+            ok = np.flatnonzero(np.isfinite(t))
+            order = ok[np.argsort(t[ok], kind="stable")]
+            flat = np.full(t.shape, np.nan)
+            flat[order] = lag_response(t[order], T[order], tau_s)
+            y[idx] = flat.reshape(len(idx), -1)
+    mean = np.nanmean(y, axis=1) if tau_s > 0 else np.asarray(pl.temperature_c, dtype=np.float64).copy()
+    if not slopes:
+        return mean
+    t = pl.trace_t_s
+    dt = t - np.nanmean(t, axis=1, keepdims=True)
+    den = np.nansum(dt**2, axis=1)
+    num = np.nansum(dt * (y - np.nanmean(y, axis=1, keepdims=True)), axis=1)
+    return mean, np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def has_time_span(pl) -> bool:
+    """Whether the log's temperature trace can show a lag: it exists and the temperature changes in time."""
+    return pl.trace_t_s is not None and len(pl) > 2 and float(np.ptp(pl.temperature_c)) > 1.0
+
+
+def firmware_filter(tau_s: float, sample_rate_hz: float) -> dict:
+    """The discrete filter firmware applies to its sensor reading before the table lookup (module docstring)."""
+    dt = 1.0 / sample_rate_hz
+    alpha = -math.expm1(-dt / tau_s) if tau_s > 0 else 1.0
+    return {"form": "y[k] = y[k-1] + alpha * (x[k] - y[k-1]), y[0] = x[0]", "tau_s": float(tau_s),
+            "sample_rate_hz": float(sample_rate_hz), "alpha": float(alpha),
+            "ramp_lag_s": float(dt / math.expm1(dt / tau_s)) if tau_s > 0 else 0.0}
+
+
+LAG_TEST_P = 1e-3
+"""Significance of the likelihood-ratio test that keeps a thermal lag (Δχ² against no lag, one parameter)."""
+
+LAG_GRID_S = (0.0,) + tuple(float(v) for v in np.geomspace(1.0, 7200.0, 18))
+"""The τ_th [s] grid over which the χ² is profiled before a bounded refinement (none, then 1 s … 2 h)."""
+
+
+def profile_lag(chi2_at, grid=LAG_GRID_S) -> dict:
+    """The τ_th [s] that minimises ``chi2_at(τ)``: the grid, then a bounded refinement in log τ between the
+    grid neighbours of the best point. Returns {"tau_s", "chi2", "grid": {τ: χ²}}; a best point on the grid's
+    edge is reported as ``edge``."""
+    from scipy.optimize import minimize_scalar
+
+    scores = {float(tau): float(chi2_at(tau)) for tau in grid}
+    taus = np.array(list(scores))
+    best = int(np.argmin(list(scores.values())))
+    edge = best == len(taus) - 1
+    if taus[best] == 0:
+        return {"tau_s": 0.0, "chi2": scores[0.0], "grid": scores, "edge": False}
+    lo = np.log(taus[best - 1]) if taus[best - 1] > 0 else np.log(taus[best]) - 1.0
+    hi = np.log(taus[min(best + 1, len(taus) - 1)])
+    r = minimize_scalar(lambda x: chi2_at(math.exp(x)), bounds=(lo, hi), method="bounded",
+                        options={"xatol": 1e-3, "maxiter": 20})
+    tau, chi2 = (math.exp(r.x), float(r.fun)) if r.fun <= scores[taus[best]] else (taus[best], scores[taus[best]])
+    return {"tau_s": float(tau), "chi2": chi2, "grid": scores, "edge": bool(edge)}
