@@ -6,7 +6,11 @@ Plans:
 - ``plateaus``: temperature plateaus (default every 10 °C from −40 to +70), at each θ in a set
   (default 0, 11.25, 22.5, 33.75, 45°) at each table rate (default ±60 °/s and at rest);
 - ``two-angle``: a temperature ramp with the table at rest, θ alternating 0 and 45°;
-- ``lut``: a temperature ramp with the table at rest, θ following a lookup table θ(T).
+- ``lut``: a temperature ramp with the table at rest, θ following a lookup table θ(T);
+- ``ramps``: heating and cooling legs between two temperatures (soaked at each end), the turntable cycling
+  through the plateau plan's θ and rates all along (`legs_log`).
+With ``lag_s`` > 0 the resonator follows the chamber (whose temperature is logged) as a first-order lag,
+τ dT_r/dt = T_ch − T_r from a soaked start, exact for the sampled, piecewise-linear chamber temperature (`lagged`).
 Independent of `gyroid.model` (see the package docstring).
 """
 
@@ -38,20 +42,61 @@ def plateau_plan(temperatures_c=tuple(range(-40, 71, 10)), thetas_deg=(0.0, 11.2
     return [(th, r, dwell_s, float(t)) for t in temperatures_c for th in thetas_deg for r in rates_dps]
 
 
+def lagged(temperature_c: np.ndarray, sample_rate_hz: float, lag_s: float) -> np.ndarray:
+    """The resonator temperature: the first-order lag τ = `lag_s` of a sampled chamber temperature, exact for a
+    straight line between samples. With a = e^{−Δ/τ} and c = τ(1 − a)/Δ,
+    y_k = a y_{k−1} + (1 − c) u_k + (c − a) u_{k−1}, y_0 = u_0."""
+    u = np.asarray(temperature_c, dtype=np.float64)
+    if lag_s <= 0 or len(u) < 2:
+        return u.copy()
+    from scipy.signal import lfilter
+
+    dt = 1.0 / sample_rate_hz
+    a = math.exp(-dt / lag_s)
+    c = lag_s * (1.0 - a) / dt
+    y, _ = lfilter([1.0 - c, c - a], [1.0, -a], u, zi=[u[0] * (1.0 - (1.0 - c))])
+    return y
+
+
 def thermal_log(device: Device, plan=None, seed: int = 0, sample_rate_hz: float = 10.0,
-                latitude_deg: float | None = None, sensor_noise_c: float = 0.01) -> dict:
+                latitude_deg: float | None = None, sensor_noise_c: float = 0.01, lag_s: float = 0.0) -> dict:
     """Columns of a thermal log with temperature plateaus (schema of `gyroid.io`)."""
     plan = plan if plan is not None else plateau_plan()
     counts = [max(int(round(d * sample_rate_hz)), 1) for _, _, d, _ in plan]
     theta = np.repeat([p[0] for p in plan], counts)
     rate = np.repeat([p[1] for p in plan], counts)
     temp = np.repeat([p[3] for p in plan], counts)
-    return _log(device, theta, rate, temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts)
+    return _log(device, theta, rate, temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts, lag_s)
+
+
+def legs_log(device: Device, t_start_c=-40.0, t_stop_c=85.0, rate_c_per_min=1.0, legs: int = 2,
+             soak_s: float = 600.0, thetas_deg=(0.0, 11.25, 22.5, 33.75, 45.0), rates_dps=(60.0, -60.0, 0.0),
+             dwell_s: float = 10.0, sample_rate_hz: float = 10.0, seed: int = 0, latitude_deg=None,
+             sensor_noise_c: float = 0.01, lag_s: float = 0.0) -> dict:
+    """Heating and cooling legs: soak `soak_s` at `t_start_c`, ramp to `t_stop_c` at `rate_c_per_min`, soak,
+    ramp back, … (`legs` ramps), the turntable cycling through every (θ, rate) for `dwell_s` each throughout."""
+    fs = float(sample_rate_hz)
+    ramp_s = abs(t_stop_c - t_start_c) / rate_c_per_min * 60.0
+    knots_t, knots_T = [0.0, soak_s], [t_start_c, t_start_c]
+    for k in range(legs):
+        end = t_stop_c if k % 2 == 0 else t_start_c
+        knots_t += [knots_t[-1] + ramp_s, knots_t[-1] + ramp_s + soak_s]
+        knots_T += [end, end]
+    n = int(round(knots_t[-1] * fs))
+    t = np.arange(n) / fs
+    temp = np.interp(t, knots_t, knots_T)
+    cycle = [(th, r) for th in thetas_deg for r in rates_dps]
+    per = max(int(round(dwell_s * fs)), 1)
+    k = (np.arange(n) // per) % len(cycle)
+    theta = np.array([c[0] for c in cycle])[k]
+    rate = np.array([c[1] for c in cycle])[k]
+    counts = np.diff(np.r_[np.flatnonzero(np.r_[True, np.diff(np.arange(n) // per) != 0]), n]).tolist()
+    return _log(device, theta, rate, temp, seed, fs, latitude_deg, sensor_noise_c, counts, lag_s)
 
 
 def ramp_log(device: Device, theta_of=None, t_start_c=-40.0, t_stop_c=85.0, rate_c_per_min=1.0,
              sample_rate_hz: float = 10.0, switch_s: float = 60.0, seed: int = 0, latitude_deg=None,
-             sensor_noise_c: float = 0.01) -> dict:
+             sensor_noise_c: float = 0.01, lag_s: float = 0.0) -> dict:
     """A linear temperature ramp with the table at rest.
 
     `theta_of(T)` gives the wave angle (rounded to 0.001°); None alternates θ = 0 and 45° every
@@ -67,15 +112,15 @@ def ramp_log(device: Device, theta_of=None, t_start_c=-40.0, t_stop_c=85.0, rate
         theta = np.round(np.asarray(theta_of(temp), dtype=np.float64), 3)
     change = np.flatnonzero(np.r_[True, theta[1:] != theta[:-1]])
     counts = np.diff(np.r_[change, n]).tolist()
-    return _log(device, theta, np.zeros(n), temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts)
+    return _log(device, theta, np.zeros(n), temp, seed, sample_rate_hz, latitude_deg, sensor_noise_c, counts, lag_s)
 
 
-def _log(device, theta, rate, temp, seed, fs, latitude_deg, sensor_noise_c, counts):
+def _log(device, theta, rate, temp, seed, fs, latitude_deg, sensor_noise_c, counts, lag_s=0.0):
     rng = np.random.default_rng(seed)
     n = len(theta)
     lat = device.site.get("latitude_deg", 0.0) if latitude_deg is None else latitude_deg
     omega_e = EARTH_RATE_DPS * math.sin(lat * DEG)
-    p = params_at(device, temp)
+    p = params_at(device, lagged(temp, fs, lag_s))
     zx, zy = steady_outputs(p, theta, rate + omega_e)
     z = np.stack([zx, zy], axis=1)
     tau = float(device.noise.get("settle_tau_s", 0.0))

@@ -188,6 +188,9 @@ def check_fit(res) -> tuple[Check, ...]:
               "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
     if res.transient_coef is not None:
         checks.append(_settling_model(pl, res.transient_coef))
+    tm = res.temperature_model
+    if tm is not None and tm.n_basis > 1:
+        _thermal_checks(score, pl, th, rate)
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
@@ -215,6 +218,44 @@ def check_fit(res) -> tuple[Check, ...]:
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     return tuple(checks)
+
+
+STRUCTURE_STEP_C = 5.0
+"""Knot spacing [°C] of the ``temperature_structure`` check's B-splines (at most `STRUCTURE_MAX_BASIS` of them)."""
+STRUCTURE_MAX_BASIS = 30
+
+
+def _thermal_checks(score, pl, th, rate) -> None:
+    """The checks of a temperature model (chamber logs):
+
+    - ``temperature_structure``: cubic B-splines in T with knots every `STRUCTURE_STEP_C` over the tested range,
+      each times the bias and rate patterns of both channels (cos 2θ, sin 2θ, Ω cos 2θ, Ω sin 2θ): structure
+      in T that the temperature model lacks (a knee, an Arrhenius law a low degree cannot follow).
+    - ``heating_cooling``: the same patterns, and their slope in T, times the sign of dT/dt (the resonator
+      temperature's, from the log's trace): heating and cooling legs that disagree (hysteresis, or a thermal
+      lag the model lacks or has wrong). Untested without both signs.
+    """
+    from .temperature import for_temperatures
+    from .thermal import plateau_temperatures
+
+    T = pl.temperature_c
+    pats = [np.cos(th), np.sin(th), rate * np.cos(th), rate * np.sin(th)]
+    k = int(min(STRUCTURE_MAX_BASIS, max(4, round(float(np.ptp(T)) / STRUCTURE_STEP_C) + 3)))
+    B = for_temperatures(T, k, "spline").basis(T)
+    cols = [B[:, j] * p for j in range(k) for p in pats]
+    score("temperature_structure", _per_channel(cols, cols),
+          f"residual structure in temperature ({k} cubic B-splines over {T.min():.1f} .. {T.max():.1f} degC, "
+          "times the bias and rate patterns)",
+          "the temperature laws have structure the temperature model lacks (a knee, a non-polynomial law): use "
+          "a spline model (--temperature-model spline:K) or a higher degree")
+    _, slope = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    sgn = np.sign(np.where(np.abs(slope) > 1e-6, slope, 0.0))
+    tau = (T - T.mean()) / max(float(np.ptp(T)), 1e-9)
+    legs = [sgn * p * f for p in pats for f in (1.0, tau)] if sgn.min() < 0 < sgn.max() else None
+    score("heating_cooling", _per_channel(legs, legs) if legs else None,
+          "residuals of the heating legs against the cooling legs (bias and scale factor, and their slope in T)",
+          "heating and cooling disagree: a thermal lag the model does not have (--thermal-lag-s auto), a second "
+          "thermal time constant, or hysteresis; soak at each temperature or ramp more slowly")
 
 
 def _settling_model(pl, coef: np.ndarray) -> Check:

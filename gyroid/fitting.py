@@ -660,6 +660,7 @@ def fit_turntable(
     message = "converged" if converged else optx.RESULTS[result]
     J = np.asarray(jac)
     cov_y = np.linalg.inv(J.T @ J)
+    cov_gls = cov_y             # the hat matrix's: the effective degrees of freedom below
     ts = time.perf_counter()
     b_ref = tm.basis(np.array([tm.t_ref_c]))
     v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(jnp.asarray(np.asarray(y)[:nf]), *args[:2],
@@ -678,7 +679,7 @@ def fit_turntable(
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
-    edf = float(np.trace(jac_d @ cov_y @ jac_d.T)) if len(pen) else float(len(y))
+    edf = float(np.trace(jac_d @ cov_gls @ jac_d.T)) if len(pen) else float(len(y))
     y_all, cov_all = np.asarray(y), cov_y
     sf_coef = y_all[nf:ns] * SF_SCALE
     scale_factor = {t: (float(v), float(math.sqrt(max(cov_all[nf + i, nf + i], 0.0))) * SF_SCALE)
@@ -717,7 +718,8 @@ def fit_turntable(
             _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
     pred = np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
-                                 pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]), names)
+                                 pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]), names,
+                                 prior=J[n_data:].T @ J[n_data:] if len(J) > n_data else None)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
@@ -755,7 +757,7 @@ def fit_turntable(
 
 
 def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, at_fit, table_rate_dps,
-                        latitude_deg, X, W, G, derived_names) -> dict:
+                        latitude_deg, X, W, G, derived_names, prior=None) -> dict:
     """How the reported products and derived quantities move per unit of each Type B source (GUM): the
     linear response of the GLS estimate, Δy = (XᵀC⁻¹X)⁻¹XᵀC⁻¹Δm, to the plateau-mean change Δm that the
     source makes, and then G Δy (G: the delta-method gradients of the reported quantities):
@@ -774,7 +776,7 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     dn = np.asarray(_model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
     dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
     CiX = times(W, times(W, X), transpose=True)
-    Phi = np.linalg.inv(X.T @ CiX)
+    Phi = np.linalg.inv(X.T @ CiX + (0.0 if prior is None else prior))   # prior: the penalty rows' information
     nf = len(free_index)
 
     def response(dm):

@@ -127,7 +127,7 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         notes.append(f"two-angle method skipped: {e}")
     return LookupTable(table, err, uncertainty, tm.describe(),
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
-                       {"two_angle": two_doc}, tuple(notes), est, two)
+                       {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {})}, tuple(notes), est, two)
 
 
 def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model: str = "poly:4",
@@ -157,6 +157,23 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
     return LookupTable(table, err, "delta method through eq. 20 (residual-scaled bias covariance)",
                        f"two-angle method (eq. 20), bias polynomials of degree {degree}",
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())), extra)
+
+
+def refusal(table: dict, max_sigma_deg: float) -> str | None:
+    """Why a table must not reach firmware, or None: the 1σ of θ_B or θ_MK above `max_sigma_deg` [°] anywhere in
+    the tested range (rows not extrapolated)."""
+    inside = table["extrapolated"] == 0
+    for col in ("theta_b_sigma_deg", "theta_mk_sigma_deg"):
+        s = np.asarray(table[col])[inside]
+        if s.size and np.all(np.isnan(s)):
+            continue
+        bad = ~(s <= max_sigma_deg)
+        if bad.any():
+            T = np.asarray(table["temperature_c"])[inside][bad]
+            return (f"{col.replace('_sigma_deg', '')} has 1 sigma up to {np.nanmax(s):.3g} deg at {T.min():g} .. "
+                    f"{T.max():g} degC, above --max-sigma-deg {max_sigma_deg:g}: log more data there (longer soaks, "
+                    f"slower ramps, more legs) or a model the data can support")
+    return None
 
 
 def _bias_at_angle(q, theta):
@@ -291,6 +308,28 @@ def _cf(v: float) -> str:
     return (t if any(c in t for c in ".e") else t + ".0") + "f"
 
 
+def _lag_lines(meta: dict, name: str, up: str) -> list[str]:
+    """The thermal-lag filter firmware applies before the lookup (`gyroid.thermal.firmware_filter`), if any."""
+    f = (meta.get("thermal_lag") or {}).get("filter")
+    if not f:
+        return [f"/* No thermal lag: look the table up with the sensor temperature itself. */", ""]
+    return [
+        f"/* Thermal lag: the table is indexed by the RESONATOR temperature, a first-order lag (tau_th =",
+        f" * {f['tau_s']:.6g} s) of the sensor reading. Filter every reading at {f['sample_rate_hz']:g} Hz before the",
+        " * lookup: y[k] = y[k-1] + ALPHA * (x[k] - y[k-1]), y[0] = x[0] (a soaked start). The state is a double:",
+        " * in float the tiny steps ALPHA * (x - y) are lost against the state's rounding. */",
+        f"#define {up}_LAG_TAU_S ({float(f['tau_s']):.9g})",
+        f"#define {up}_LAG_RATE_HZ ({float(f['sample_rate_hz']):.9g})",
+        f"#define {up}_LAG_ALPHA ({float(f['alpha']):.12g})",
+        f"static inline float {name}_filter(double *state, float t_c)",
+        "{",
+        f"    *state += {up}_LAG_ALPHA * ((double)t_c - *state);",
+        "    return (float)*state;",
+        "}",
+        "",
+    ]
+
+
 def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut") -> str:
     """C header: static const tables, grid metadata and a linear-interpolation helper (C99, ASCII)."""
     T = table["temperature_c"]
@@ -329,6 +368,7 @@ def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut"
         *(arr(c) for c in ("theta_b_deg", "theta_mk_deg", "scale_factor_per_dps") if np.all(np.isfinite(table[c]))),
         f"static const unsigned char {name}_extrapolated[{up}_N] {up}_UNUSED = {{\n    "
         + ", ".join(str(int(v)) for v in table["extrapolated"]) + "\n};\n",
+        *_lag_lines(meta, name, up),
         "/* Linear interpolation in a table of this grid; clamps outside [T_MIN, T_MAX]. */",
         f"static inline float {name}_interp(const float *table, float t_c)",
         "{",
@@ -380,7 +420,9 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
     table's raw θ = 0 bias, the reduction |V_0|/|V| and its 95 % lower bound |V_0|/(|V| + 2σ) (which
     stays meaningful when the residual is below the noise), and whether the bin lies outside the
     temperatures the table was calibrated on (``extrapolated``). A log outside the table's grid is
-    refused (`InputError`): the table says nothing there.
+    refused (`InputError`): the table says nothing there. A table with a thermal lag (metadata
+    ``thermal_lag.tau_s``) is looked up with the log's temperature filtered by that lag, file by file
+    (`gyroid.thermal.lag_response`), as firmware does; the bins are of the filtered temperature.
     """
     from .constants import earth_rate_dps
     from .errors import InputError
@@ -388,7 +430,7 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
 
     check_earth_rate(latitude_deg, earth_rate)
     if isinstance(table, LookupTable):
-        table = {**table.columns, "metadata": {"tested_range_c": table.tested_range_c}}
+        table = {**table.columns, "metadata": {"tested_range_c": table.tested_range_c, **table.extra_metadata}}
     if not 0 < bin_c < 1e4:
         raise OptionError("bin_c", f"{bin_c:g} degC is not a usable temperature bin")
     earth = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
@@ -406,6 +448,12 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
         raise InputError(*log.where(i), f"temperature {T[i]:g} degC is outside the table "
                                         f"({Tt[0]:g} .. {Tt[-1]:g} degC)")
     lo, hi = table.get("metadata", {}).get("tested_range_c", (Tt[0], Tt[-1]))
+    lag_s = float((table.get("metadata", {}).get("thermal_lag") or {}).get("tau_s") or 0.0)
+    if lag_s > 0:       # the table is indexed by the resonator temperature: filter the log's as firmware does
+        from .thermal import lag_response
+
+        T = np.concatenate([lag_response(log["time_s"][log.file_index == f], T[log.file_index == f], lag_s)
+                            for f in np.unique(log.file_index)])
     sf = np.interp(T, Tt, table["scale_factor_per_dps"])
     v = (log["z_y"] - log["z_x"]) / sf - (log["table_rate_dps"] + earth)
     edges = np.arange(np.floor(T.min() / bin_c) * bin_c, T.max() + bin_c, bin_c)

@@ -69,6 +69,7 @@ class Plateaus:
     # up to TRACE_BLOCKS consecutive blocks, each block's mean time [s] and mean temperature [°C], (N, B), NaN-padded
     trace_t_s: np.ndarray | None = None
     trace_temperature_c: np.ndarray | None = None
+    trace_n: np.ndarray | None = None  # (N, B) samples per block (the blocks' weights)
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
 
     def __len__(self) -> int:
@@ -163,8 +164,9 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         tc = t[keep:b] - t[keep:b].mean()
         trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
         blocks = np.array_split(np.arange(keep, b), min(TRACE_BLOCKS, b - keep))
-        trace = np.full((2, TRACE_BLOCKS), np.nan)
-        trace[:, :len(blocks)] = [[t[j].mean() for j in blocks], [log["temperature_c"][j].mean() for j in blocks]]
+        trace = np.full((3, TRACE_BLOCKS), np.nan)
+        trace[:, :len(blocks)] = [[t[j].mean() for j in blocks], [log["temperature_c"][j].mean() for j in blocks],
+                                  [len(j) for j in blocks]]
         rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
                      t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar, coef, trace, sums, trend))
     if not rows:
@@ -194,7 +196,8 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
-        trace_t_s=np.array([c[0] for c in cols[13]]), trace_temperature_c=np.array([c[1] for c in cols[13]]), **cross,
+        trace_t_s=np.array([c[0] for c in cols[13]]), trace_temperature_c=np.array([c[1] for c in cols[13]]),
+        trace_n=np.nan_to_num(np.array([c[2] for c in cols[13]])), **cross,
     )
 
 

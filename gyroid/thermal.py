@@ -51,8 +51,8 @@ def lag_response(t_s, temperature_c, tau_s: float) -> np.ndarray:
 
 def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
     """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
-    temperature trace (`Plateaus.trace_t_s`), file by file in time order; `pl.temperature_c` at τ_th = 0 or
-    without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
+    temperature trace (`Plateaus.trace_t_s`), file by file in time order (at τ_th = 0 the logged means, whatever
+    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
     blocks; zero without a trace)."""
     if pl.trace_t_s is None:
         T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
@@ -67,13 +67,14 @@ def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
             flat = np.full(t.shape, np.nan)
             flat[order] = lag_response(t[order], T[order], tau_s)
             y[idx] = flat.reshape(len(idx), -1)
-    mean = np.nanmean(y, axis=1) if tau_s > 0 else np.asarray(pl.temperature_c, dtype=np.float64).copy()
+    w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)        # block weights: their sample counts
+    mean = np.nansum(w * y, axis=1)
     if not slopes:
         return mean
     t = pl.trace_t_s
-    dt = t - np.nanmean(t, axis=1, keepdims=True)
-    den = np.nansum(dt**2, axis=1)
-    num = np.nansum(dt * (y - np.nanmean(y, axis=1, keepdims=True)), axis=1)
+    dt = t - np.nansum(w * t, axis=1, keepdims=True)
+    den = np.nansum(w * dt**2, axis=1)
+    num = np.nansum(w * dt * (y - mean[:, None]), axis=1)
     return mean, np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
 
 
@@ -113,6 +114,6 @@ def profile_lag(chi2_at, grid=LAG_GRID_S) -> dict:
     lo = np.log(taus[best - 1]) if taus[best - 1] > 0 else np.log(taus[best]) - 1.0
     hi = np.log(taus[min(best + 1, len(taus) - 1)])
     r = minimize_scalar(lambda x: chi2_at(math.exp(x)), bounds=(lo, hi), method="bounded",
-                        options={"xatol": 1e-3, "maxiter": 20})
+                        options={"xatol": 1e-7, "maxiter": 40})
     tau, chi2 = (math.exp(r.x), float(r.fun)) if r.fun <= scores[taus[best]] else (taus[best], scores[taus[best]])
     return {"tau_s": float(tau), "chi2": chi2, "grid": scores, "edge": bool(edge)}

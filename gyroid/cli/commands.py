@@ -89,6 +89,7 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
                                                "latitude_accuracy_deg")}
     budget["table_rate_accuracy_ppm"] = getattr(a, "table_rate_accuracy", None)
     res = fit(pl, fix=fixed, temperature_model=a.temperature_model, max_steps=max_steps,
+              thermal_lag=getattr(a, "thermal_lag_s", "auto"),
               white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a),
               **{k: v for k, v in budget.items() if v is not None})
     if res.selection_scores:
@@ -96,6 +97,13 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
         what = "lambda" if tm.kind == "spline" else "degree"
         run.say(f"temperature model by score: " + ", ".join(f"{what} {d:g}: {v:.4g}" for d, v in
                                                               res.selection_scores.items()) + f" -> {tm.describe()}")
+    lag = res.thermal_lag or {}
+    if lag.get("kept") or lag.get("selected") == "given":
+        run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"
+                + (f", delta chi2 {lag['delta_chi2']:.4g} > {lag['threshold']:.3g}" if lag.get("kept") else "")
+                + "): the temperature laws are functions of the resonator temperature")
+    elif lag:
+        run.say(f"thermal lag not needed (delta chi2 {lag.get('delta_chi2', 0.0):.3g})")
     run.say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
             f"solver steps, {res.n_iterations} noise iteration(s) (first solve incl. compile "
             f"{res.timings_s['first_solve_incl_compile']:.2f} s, report {res.timings_s['report_incl_compile']:.2f} s)")
@@ -276,25 +284,46 @@ def cmd_lut(a) -> int:
             run.say(msg)
     model = {"temperature_model": tab.model_description, "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
              "settle_s": pl.settle_s, "selection_scores": res.selection_scores if res else {}}
+    extra = dict(tab.extra_metadata)
+    lag = (res.thermal_lag or {}) if res is not None else {}
+    if lag.get("tau_s"):
+        from ..thermal import firmware_filter
+
+        rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(np.diff(log["time_s"])))
+        extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected")},
+                                "index": "the table is indexed by the resonator temperature: filter the sensor reading "
+                                         "with `filter` before the lookup",
+                                "filter": firmware_filter(lag["tau_s"], rate_hz)}
+    else:
+        extra["thermal_lag"] = {"tau_s": 0.0, "index": "the table is indexed by the logged (sensor) temperature"}
+    refused = L.refusal(tab.columns, a.max_sigma_deg)
+    if res is not None:
+        from ..adequacy import failed
+
+        extra["adequacy"] = [c.as_dict() for c in res.adequacy]
+        extra["adequacy_failed"] = [c.name for c in failed(res.adequacy)]
+    extra["refused"] = refused
     meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
-                        run.provenance(), **tab.extra_metadata)
+                        run.provenance(), **extra)
     files = {}
     if "csv" in formats:
         files["lut.csv"] = tab.columns
     if "json" in formats:
         files["lut.json"] = lut_document(tab.columns, meta)
-    if "c" in formats:
+    if "c" in formats and not refused:
         files["lut.h"] = L.c_header(tab.columns, meta, tab.interpolation_error_deg)
     files.update(_figures(a, lambda: {"lut.png": tab.plot()}))
     if res is not None:
         files["fit.json"] = fit_document(res, meta["provenance"])
     run.write(files)
     print(tab.summary())
-    if res is None:
-        return 0
-    if not res.converged:
+    if res is not None and not res.converged:
         return _solver_failed("the least-squares solver did not converge")
-    return _adequacy(a, res)
+    code = _adequacy(a, res) if res is not None else 0
+    if refused:
+        print(f"WARNING: table refused (exit 3, no lut.h): {refused}", file=sys.stderr)
+        return 3
+    return code
 
 
 def cmd_apply_lut(a) -> int:
@@ -340,7 +369,7 @@ def _write_log(run: Run, a, cols, what: str) -> int:
 
 
 def cmd_synth_thermal(a) -> int:
-    from data_synth.thermal import ramp_log, thermal_log
+    from data_synth.thermal import legs_log, ramp_log, thermal_log
 
     from ..errors import InputError, OptionError
     from ..io import read_lut
@@ -349,9 +378,13 @@ def cmd_synth_thermal(a) -> int:
     dev = _device(a)
     if not dev.thermal:
         raise InputError(a.device or a.preset, None, "the device has no [thermal] table")
-    kw = dict(seed=a.seed, sample_rate_hz=a.sample_rate_hz, latitude_deg=a.latitude_deg)
+    kw = dict(seed=a.seed, sample_rate_hz=a.sample_rate_hz, latitude_deg=a.latitude_deg, lag_s=a.lag_s)
+    if a.legs < 1:
+        raise OptionError("legs", "must be 1 or more")
     if a.plan == "plateaus":
         cols = thermal_log(dev, **kw)
+    elif a.plan == "ramps":
+        cols = legs_log(dev, a.t_start, a.t_stop, a.ramp_c_per_min, a.legs, a.soak_s, **kw)
     else:
         theta_of = None
         if a.plan == "lut":

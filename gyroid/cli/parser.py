@@ -76,6 +76,11 @@ def _settle(text: str):
     return "auto" if text.strip().lower() == "auto" else _nonneg(text)
 
 
+def _lag(text: str):
+    t = text.strip().lower()
+    return "auto" if t == "auto" else None if t in ("none", "0") else _nonneg(text)
+
+
 def _positive(text: str) -> float:
     v = _nonneg(text)
     if v == 0:
@@ -183,6 +188,9 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
                    help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
                         "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
                         "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
+    p.add_argument("--thermal-lag-s", type=_lag, default="auto", metavar="S|auto|none",
+                   help="the resonator's first-order lag behind the logged temperature [s]: auto (profiled, kept when "
+                        "a likelihood-ratio test asks for it; temperature models only), a value, or none")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
 
@@ -290,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     lut.add_argument("--t-max", type=float, default=85.0, help="last table temperature [°C]")
     lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
     lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
+    lut.add_argument("--max-sigma-deg", type=_positive, default=0.01, metavar="DEG",
+                     help="refuse the table (exit 3, no lut.h) when the 1σ of θ_B or θ_MK exceeds this anywhere in "
+                          "the tested range [°]")
+    lut.add_argument("--firmware-rate-hz", type=_positive, default=None, metavar="HZ",
+                     help="rate at which firmware filters its temperature reading when the fit found a thermal lag "
+                          "(the filter's coefficient in lut.json and lut.h); default: the log's sample rate")
     lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
     lut.add_argument("--posterior", metavar="DIR", help="take the 1σ of θ_B(T), θ_MK(T) from a `gyroid mcmc` run "
                      "on the same logs with the same --temperature-model and --fix (DIR/chain.npz)")
@@ -340,15 +354,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Thermal-chamber log of a device whose parameters follow its [thermal] laws (smooth, not "
                     "polynomial). Plans: plateaus (every 10 °C from −40 to +70, θ = 0/11.25/22.5/33.75/45° at "
                     "±60 °/s and at rest, 30 s each), two-angle (a ramp at rest, θ alternating 0/45° every 60 s), "
-                    "lut (a ramp at rest, θ following --lut).",
+                    "lut (a ramp at rest, θ following --lut), ramps (heating and cooling legs between --t-start and "
+                    "--t-stop, soaked at each end, the turntable cycling through the plateau plan's θ and rates, 10 s "
+                    "each). --lag-s makes the resonator lag the logged chamber temperature.",
     )
     _synth_options(th)
-    th.add_argument("--plan", choices=("plateaus", "two-angle", "lut"), default="plateaus")
+    th.add_argument("--plan", choices=("plateaus", "two-angle", "lut", "ramps"), default="plateaus")
     th.add_argument("--lut", metavar="lut.json", help="table for --plan lut")
     th.add_argument("--sample-rate-hz", type=_positive, default=10.0)
     th.add_argument("--t-start", type=float, default=-40.0, help="ramp start [°C]")
     th.add_argument("--t-stop", type=float, default=85.0, help="ramp end [°C]")
     th.add_argument("--ramp-c-per-min", type=_positive, default=1.0, help="ramp rate [°C/min]")
+    th.add_argument("--legs", type=int, default=2, help="--plan ramps: number of ramps (heating, cooling, …)")
+    th.add_argument("--soak-s", type=_nonneg, default=600.0, help="--plan ramps: soak at each end [s]")
+    th.add_argument("--lag-s", type=_nonneg, default=0.0,
+                    help="thermal lag τ_th of the resonator behind the logged chamber temperature [s]")
     th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     th.set_defaults(func="synth_thermal")
     st = ssub.add_parser(
@@ -584,7 +604,8 @@ EXAMPLES = {
                         "gyroid synth turntable --out fast.csv --sample-rate-hz 50 --theta-step-deg 9",
                         "gyroid synth turntable --engine dynamic --out dyn.csv"],
     "synth thermal": ["gyroid synth thermal --out thermal.csv",
-                      "gyroid synth thermal --plan two-angle --out ramp.csv --ramp-c-per-min 2"],
+                      "gyroid synth thermal --plan two-angle --out ramp.csv --ramp-c-per-min 2",
+                      "gyroid synth thermal --plan ramps --legs 2 --lag-s 600 --out legs.csv"],
     "synth static": ["gyroid synth static --out static.csv --vibration 1@100,3@300"],
     "synth ringdown": ["gyroid synth ringdown --out rd.csv --thetas 0,22.5,45,67.5"],
     "synth whole-angle": ["gyroid synth whole-angle --out wa.csv --isotropic --rate-dps 100"],
@@ -605,7 +626,7 @@ EXAMPLES = {
 
 STRICT = {
     "fit": "any adequacy check (settling, angle harmonics, rate sign, scale-factor linearity, time order)",
-    "lut": "any adequacy check of the temperature-model fit",
+    "lut": "any adequacy check of the temperature-model fit (also residual structure in T, heating against cooling)",
     "mcmc": "a chain shorter than 50 autocorrelation times",
     "apply-lut": "bins outside the table's tested temperatures",
     "kalman": "innovations inconsistent with the drift model, or a removable fraction the rate error contradicts",

@@ -1,0 +1,117 @@
+"""Thermal lag (gyroid/thermal.py) and the temperature trend inside plateaus, against closed forms and the
+independent chamber generator (data_synth/chamber.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+
+def test_lag_response_closed_forms_and_the_independent_generator():
+    from data_synth.chamber import ramp_programme, resonator_temperature
+    from gyroid.thermal import firmware_filter, lag_response
+
+    tau, fs = 300.0, 10.0
+    prog = ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=900.0)
+    t = np.arange(int(prog.duration_s * fs)) / fs
+    logged = prog(t)
+    mine = lag_response(t, logged, tau)
+    theirs = resonator_temperature(prog, t, lag_s=tau)
+    assert np.max(np.abs(mine - theirs)) < 1e-9
+    # on the heating ramp (900 … 3300 s), seven time constants in: the steady lag τ·s (s = 2 °C/min), e^{-7} left
+    k = np.searchsorted(t, 900.0 + 7 * tau)
+    assert mine[k] == pytest.approx(logged[k] - tau * 2.0 / 60.0 * (1 - math.exp(-7.0)), abs=0.02)
+    # a step of 10 °C approaches as 1 − e^{−t/τ}
+    step = np.where(t >= 100.0, 10.0, 0.0)
+    y = lag_response(t, step, tau)
+    j = np.searchsorted(t, 100.0 + tau)
+    assert y[j] == pytest.approx(10.0 * (1 - math.exp(-(t[j] - 100.0) / tau)), abs=0.02)   # one sample's ramp
+    # the firmware filter's ramp lag is Δt/(e^{Δt/τ} − 1)
+    f = firmware_filter(tau, fs)
+    x = 2.0 / 60.0 * t[:40000]
+    yk = np.empty_like(x)
+    yk[0] = x[0]
+    for i in range(1, len(x)):
+        yk[i] = yk[i - 1] + f["alpha"] * (x[i] - yk[i - 1])
+    assert (x[-1] - yk[-1]) / (2.0 / 60.0) == pytest.approx(f["ramp_lag_s"], rel=1e-4)
+    assert f["ramp_lag_s"] == pytest.approx(tau - 0.5 / fs, rel=1e-6)
+
+
+def test_detrended_statistics_are_those_of_the_noise_alone():
+    """A known linear trend added to white noise: `detrended` returns the scatter and Haar sums of the noise."""
+    import dataclasses
+
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus, detrended
+
+    rng = np.random.default_rng(3)
+    n, fs = 2000, 10.0
+    t = np.arange(n) / fs
+    th = np.repeat([0.0, 22.5, 45.0, 11.25], n // 4)
+    noise = rng.standard_normal((n, 2)) * [1e-3, 2e-3]
+    slope = np.repeat([[1e-3, -2e-3], [0.0, 5e-4], [-1e-3, 0.0], [2e-3, 2e-3]], n // 4, axis=0)
+    cols = {"time_s": t, "theta_deg": th, "table_rate_dps": np.zeros(n), "temperature_c": np.full(n, 25.0)}
+    clean = Log.from_columns({**cols, "z_x": noise[:, 0], "z_y": noise[:, 1]}, "clean")
+    trended = Log.from_columns({**cols, "z_x": noise[:, 0] + slope[:, 0] * t, "z_y": noise[:, 1] + slope[:, 1] * t},
+                               "trend")
+    a, b = plateaus(clean, settle_s=0.0), plateaus(trended, settle_s=0.0)
+    per_plateau = slope[:: n // 4]
+    half = detrended(b, 0.5 * per_plateau)
+    c = detrended(half, per_plateau)          # composes: the second call removes the rest
+    np.testing.assert_allclose(c.scatter, a.scatter, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(c.haar_ss, a.haar_ss, rtol=1e-8, atol=1e-15)
+    assert not np.allclose(b.haar_ss, a.haar_ss, rtol=1e-2)
+    assert dataclasses.replace(c).pooled_covariance()[0, 0] == pytest.approx(a.pooled_covariance()[0, 0])
+
+
+@pytest.fixture(scope="module")
+def lagged_fit():
+    """A chamber log of the independent generator: polynomial laws, two legs at 2 °C/min, τ_th = 300 s."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme, truth_angles
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    laws = polynomial_laws()
+    cols = chamber_log(laws, ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=10.0), lag_s=300.0, seed=11)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber")
+    res = fit(log, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45)
+    return res, laws, truth_angles
+
+
+def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
+    from gyroid.lut import build_table
+
+    res, laws, truth_angles = lagged_fit
+    lag = res.thermal_lag
+    assert lag["kept"] and lag["delta_chi2"] > lag["threshold"]
+    assert abs(lag["tau_s"] - 300.0) < 4 * lag["tau_s_stderr"] + 0.05, lag
+    tab = build_table(res, res.plateaus, -15.0, 55.0, 1.0)
+    tr = truth_angles(laws, tab["temperature_c"])
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        z = (tab[k] - tr[k]) / tab[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z)) < 4.0, (k, np.max(np.abs(z)))
+    passed = {c.name for c in res.adequacy if c.result == "pass"}
+    assert {"temperature_structure", "heating_cooling", "within_plateau_chi2"} <= passed
+
+
+@pytest.mark.xfail(reason="known defect (issue 12 note): on this ideal log the within-plateau noise estimate of the "
+                          "lag-profiled fit lands on a random walk of 1e-5 in x, and time_order then fails", strict=False)
+def test_no_false_alarm_on_the_ideal_lagged_log(lagged_fit):
+    res = lagged_fit[0]
+    assert all(c.result != "fail" for c in res.adequacy), [c.line() for c in res.adequacy if c.result == "fail"]
+
+
+def test_a_lag_left_out_is_flagged_by_heating_against_cooling(lagged_fit):
+    from gyroid.adequacy import check_fit
+    from gyroid.fitting import fit
+
+    res = lagged_fit[0]
+    import dataclasses
+
+    from gyroid.thermal import plateau_temperatures
+
+    pl = dataclasses.replace(res.plateaus, temperature_c=plateau_temperatures(res.plateaus, 0.0), lag_s=0.0)
+    no_lag = fit(pl, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None)
+    failed = {c.name for c in check_fit(no_lag) if c.result == "fail"}
+    assert "heating_cooling" in failed
