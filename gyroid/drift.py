@@ -282,6 +282,22 @@ def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None
     return _as_dict(np.array(h))
 
 
+def within_seen(basis: NoiseBasis, within: dict) -> dict:
+    """`within_estimate` with each term the samples do not see set to zero: a term is kept when dropping it
+    raises the within-plateau −log likelihood by more than `SEEN_LOG_LR`. Used where the plateau means do not
+    take part (more than REML_MAX_PLATEAUS): a random walk barely constrained by 10 s plateaus (0.35 nats)
+    would otherwise be extrapolated over a run of hours and dominate the covariance."""
+    out = dict(within)
+    for c, ch in ((0, "x"), (1, "y")):
+        f, q = within[f"flicker_{ch}"], within[f"rw_{ch}"]
+        best = basis.within_nll(c, f, q)
+        if basis.within_nll(c, f, 0.0) - best <= SEEN_LOG_LR:
+            out[f"rw_{ch}"] = 0.0
+        if basis.within_nll(c, 0.0, out[f"rw_{ch}"]) - basis.within_nll(c, f, out[f"rw_{ch}"]) <= SEEN_LOG_LR:
+            out[f"flicker_{ch}"] = 0.0
+    return out
+
+
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,
                    basis: NoiseBasis | None = None) -> dict:
     """Maximum-likelihood (F, q) per channel from the within-plateau Haar statistics and the REML of the

@@ -52,7 +52,7 @@ from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derive
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
                     white_covariance,
-                    uncertain_terms, within_estimate)
+                    uncertain_terms, within_estimate, within_seen)
 from .reduction import Plateaus
 from .temperature import TemperatureModel, temperature_clusters
 
@@ -635,7 +635,8 @@ def fit_turntable(
             if drift is not None:
                 break
             noise_basis.within = noise_basis.within or within_estimate(pl, S, noise_basis)
-            drift = {**noise_basis.within, "within_plateau": noise_basis.within, "estimator": "within-plateau"}
+            seen = within_seen(noise_basis, noise_basis.within)
+            drift = {**seen, "within_plateau": seen, "estimator": "within-plateau"}
             C = noise_basis.covariance(drift)
             continue
         if channels:        # the within-plateau statistics, with this fit's transient taken out

@@ -95,9 +95,9 @@ def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
     assert {"temperature_structure", "heating_cooling", "within_plateau_chi2"} <= passed
 
 
-@pytest.mark.xfail(reason="known defect (issue 12 note): on this ideal log the within-plateau noise estimate of the "
-                          "lag-profiled fit lands on a random walk of 1e-5 in x, and time_order then fails", strict=False)
 def test_no_false_alarm_on_the_ideal_lagged_log(lagged_fit):
+    """A random walk the 10 s plateaus barely constrain (0.35 nats) was once extrapolated over the 1.5 h run
+    (`gyroid.drift.within_seen` now drops unseen terms): the whitened residuals then failed time_order."""
     res = lagged_fit[0]
     assert all(c.result != "fail" for c in res.adequacy), [c.line() for c in res.adequacy if c.result == "fail"]
 
