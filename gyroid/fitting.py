@@ -125,6 +125,7 @@ class FitResult:
     transient: dict = field(default_factory=dict)   # modelled transient per channel: amplitude, tau_s (+ stderr)
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
     thermal_lag: dict = field(default_factory=dict)  # `gyroid.thermal`: τ_th, its stderr and the test behind it
+    coarser: "FitResult | None" = None   # a spline's fit with the next coarser knots (`spline_model_error`)
 
     @property
     def steady_means(self) -> np.ndarray:
@@ -811,11 +812,12 @@ def _grid_eval(y, scale, fixed_flat, rows, extra, *, free_index, fn):
     return jax.vmap(at)(rows, extra)
 
 
-def delta_on_grid(res: FitResult, temperature_c, fn, extra=None):
+def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_error: bool = True):
     """Values and delta-method standard errors of ``fn(products, extra_t) -> vector`` at each temperature.
 
     `fn` must be a module-level function (it is a static jit argument); `extra` holds one row per
-    temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)).
+    temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)); the stderr includes a
+    spline's approximation error (`spline_model_error`) unless `with_model_error` is False.
     """
     y, scale, fixed_flat, free_index, cov_y = res.solution[:5]
     T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
@@ -824,7 +826,10 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None):
     v, g = _grid_eval(jnp.asarray(y), jnp.asarray(scale), jnp.asarray(fixed_flat), jnp.asarray(rows),
                       jnp.asarray(extra), free_index=free_index, fn=fn)
     v, g = np.asarray(v), np.asarray(g)
-    return v, np.sqrt(np.clip(np.einsum("tij,jk,tik->ti", g, cov_y, g), 0.0, None))
+    var = np.clip(np.einsum("tij,jk,tik->ti", g, cov_y, g), 0.0, None)
+    if with_model_error and res.coarser is not None:
+        var = var + spline_model_error(res, v, T, fn, extra) ** 2
+    return v, np.sqrt(var)
 
 
 def _products_and_derived(q, _):
@@ -832,8 +837,28 @@ def _products_and_derived(q, _):
     return jnp.concatenate([jnp.stack(q), jnp.stack([d[k] for k in sorted(d)])])
 
 
+def spline_model_error(res: FitResult, v: np.ndarray, temperature_c, fn=None, extra=None) -> np.ndarray:
+    """The spline's own approximation error at each temperature, from its fit with the next coarser knots
+    (`FitResult.coarser`): with knot spacings h < h' and an error falling as h^p, the finer fit's error is about
+    |v − v'| / ((h'/h)^p − 1) (Richardson). A cubic spline reaches p = 4 only once h is well below the width of
+    the law's features; p = `SPLINE_ERROR_ORDER` = 2 is the conservative choice (measured on a tanh knee 3 °C
+    wide: p = 4 left |z| up to 4.4 at the knee). Zero without a coarser fit. Same shape as `v`."""
+    c = res.coarser
+    if c is None:
+        return np.zeros_like(v)
+    v_c, _ = delta_on_grid(c, temperature_c, fn or _products_and_derived, extra, with_model_error=False)
+    h = (res.temperature_model.t_hi_c - res.temperature_model.t_lo_c) / (res.temperature_model.degree - 3)
+    h_c = (c.temperature_model.t_hi_c - c.temperature_model.t_lo_c) / (c.temperature_model.degree - 3)
+    return np.abs(v - v_c) / max((h_c / h) ** SPLINE_ERROR_ORDER - 1.0, 1.0)
+
+
+SPLINE_ERROR_ORDER = 2
+"""The convergence order assumed by `spline_model_error`."""
+
+
 def on_temperature_grid(res: FitResult, temperature_c) -> dict:
-    """Products and derived quantities at each temperature, with delta-method standard errors.
+    """Products and derived quantities at each temperature, with delta-method standard errors (and, for a spline
+    chosen by ``auto``, its approximation error in quadrature: `spline_model_error`).
 
     Returns name → (values, stderr), arrays over `temperature_c` [°C].
     """
@@ -970,8 +995,9 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
 def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw) -> tuple:
     """A thermal lag profiled over τ_th, kept when the likelihood-ratio test asks for it (`gyroid.thermal`).
 
-    1. χ²(τ_th) of the temperature model that `res0` chose, with white-noise weights, over `LAG_GRID_S` and a
-       bounded refinement; 2. the model re-chosen and refitted, full noise model, at the best τ̂; 3. with that
+    1. χ²(τ_th) of the temperature model that `res0` chose (a spline of `PROFILE_MAX_BASIS` if that one is
+       larger), with white-noise weights, over `LAG_GRID_S` and a bounded refinement; 2. the model re-chosen at
+       that τ, its own best τ̂ within ±5 % (white weights), refitted there with the full noise model; 3. with that
        fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
        the curvature of χ² in log τ at τ̂ (Var log τ̂ = 2/χ²''); 4. the coefficients' response to log τ enters
        their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it.
@@ -982,12 +1008,23 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
     from .drift import plateau_covariance
     from .thermal import LAG_TEST_P, profile_lag, plateau_temperatures
 
+    from scipy.optimize import minimize_scalar
+
+    from .temperature import SPLINE_PENALTY, for_temperatures
+
     tm0 = res0.temperature_model
+    if tm0.n_basis > PROFILE_MAX_BASIS:      # the profile's model: flexible enough, cheap enough for 20 fits
+        tm0 = for_temperatures(pl.temperature_c, PROFILE_MAX_BASIS, "spline", SPLINE_PENALTY)
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
     at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
-    prof = profile_lag(lambda tau: fit_turntable(at(tau), temperature_model=tm0, noise_cov=white, excess_noise=False,
-                                                 **fit_kw).chi2)
+    def chi2_white(tau, tm):
+        try:
+            return fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False, **fit_kw).chi2
+        except InputError:      # a lag that squeezes the temperatures off some of the model's knots
+            return math.inf
+
+    prof = profile_lag(lambda tau: chi2_white(tau, tm0))
     tau = prof["tau_s"]
     doc0 = {"model": "first-order lag of the logged temperature, tau_th dT_r/dt = T_log - T_r",
             "selected": "likelihood-ratio test", "test_p": LAG_TEST_P, "tau_best_s": tau,
@@ -996,7 +1033,16 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
         return res0, scores0, {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
     pl_tau = at(tau)
     res1, scores1 = fit_temperature(pl_tau, selection, degree, **kw)
-    tm1, C = res1.temperature_model, res1.plateau_cov
+    tm1 = res1.temperature_model
+    if tm1 != tm0:          # the chosen model's own best τ, near the profile's
+        r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm1), bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05),
+                            method="bounded", options={"xatol": 1e-6, "maxiter": 30})
+        if abs(r.x - math.log(tau)) > 1e-6:
+            tau = math.exp(r.x)
+            coarser = res1.coarser
+            res1 = fit_turntable(at(tau), temperature_model=tm1, **{k: v for k, v in kw.items() if k != "smoothing"})
+            res1 = dataclasses.replace(res1, coarser=coarser)
+    C = res1.plateau_cov
     fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
     r0, r_hat = fixed_fit(0.0), fixed_fit(tau)
     d = 0.1
@@ -1038,6 +1084,9 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
 
 ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, (F, q) per channel by maximum "
                     "likelihood of the within-plateau Haar statistics alone (more than REML_MAX_PLATEAUS plateaus)")
+
+PROFILE_MAX_BASIS = 27
+"""The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
 
 REML_MAX_PLATEAUS = 600
 """Above this many plateaus (a chamber log of hours) the drift is the one seen inside the plateaus
@@ -1116,7 +1165,13 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
       with the smallest held-out χ² wins.
     - ``spline``: a cubic smoothing spline with `degree` B-splines; its penalty λ is `smoothing`, or
       chosen by generalised cross-validation, GCV = n χ² / (n − edf)², over λ = 10⁻²…10⁶ (white-noise
-      weights), then refitted with the full noise model.
+      weights), widened by three decades at a time (up to 10⁻¹²…10¹⁸) while the best λ is on an edge, then
+      refitted with the full noise model; a best λ still on an edge is reported by the caller;
+    - ``auto``: polynomials of degree 0…`max_degree` and cubic splines with knots every 40, 20, …, 1.25 °C
+      (`gyroid.temperature.spline_sizes`, penalty `SPLINE_PENALTY` only), each with the plateau covariance of
+      the most flexible one held fixed; BIC = χ² + edf·ln(2N) picks, and the winner is refitted with its own
+      noise model. The most flexible candidate winning is reported by the caller (the laws may hold
+      structure finer than its knots).
     Returns the fit and a table {degree or λ: score}.
     """
     from .temperature import for_temperatures
@@ -1130,11 +1185,22 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             white = plateau_covariance(pl, pl.pooled_covariance(), None)
             kw = {k: v for k, v in kwargs.items() if k != "excess_noise"}
             n = 2 * len(pl)
-            for lam in 10.0 ** np.arange(-2, 7):
-                r = fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", float(lam)),
-                                  noise_cov=white, excess_noise=False, **kw)
-                scores[float(lam)] = n * r.chi2 / (n - r.edf) ** 2
-            smoothing = min(scores, key=scores.get)
+            grid = list(10.0 ** np.arange(-2, 7))
+            for _ in range(4):          # a best λ on an edge of the grid widens it by three decades that way
+                for lam in grid:
+                    if float(lam) not in scores:
+                        r = fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", float(lam)),
+                                          noise_cov=white, excess_noise=False, **kw)
+                        scores[float(lam)] = n * r.chi2 / (n - r.edf) ** 2
+                smoothing = min(scores, key=scores.get)
+                lams = sorted(scores)
+                if smoothing == lams[0] and lams[0] > 1e-12:
+                    grid = [lams[0] * 10.0 ** -k for k in (1, 2, 3)]
+                elif smoothing == lams[-1] and lams[-1] < 1e18:
+                    grid = [lams[-1] * 10.0 ** k for k in (1, 2, 3)]
+                else:
+                    break
+            scores = dict(sorted(scores.items()))
         return fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", smoothing), **kwargs), scores
     if selection == "fixed":
         if degree and np.ptp(T) < 1.0:
@@ -1149,6 +1215,40 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         raise InputError(kwargs.get("source", "<log>"), None,
                          "choosing a temperature model needs plateaus at two or more temperatures")
     scores = {}
+    if selection == "auto":
+        from .temperature import SPLINE_PENALTY, spline_sizes
+
+        settings = len({(round(a, 6), round(b, 6)) for a, b in zip(pl.theta_deg, pl.table_rate_dps)})
+        cands = [("poly", d) for d in range(top + 1)] + [("spline", k) for k in spline_sizes(T, settings)
+                                                         if k > top + 1]
+        model = lambda c: (for_temperatures(T, c[1]) if c[0] == "poly"  # noqa: E731
+                           else for_temperatures(T, c[1], "spline", SPLINE_PENALTY))
+        # the noise model of the most flexible candidate the plan identifies: the least a misfit can inflate it
+        while True:
+            try:
+                ref = fit_turntable(pl, temperature_model=model(cands[-1]), **kwargs)
+                break
+            except InputError:
+                if len(cands) == 1:
+                    raise
+                cands = cands[:-1]
+        fits = {}
+        for c in cands:       # BIC = χ² + edf ln(2N), all under the reference's plateau covariance
+            try:
+                r = ref if c == cands[-1] else fit_turntable(pl, temperature_model=model(c),
+                                                             noise_cov=ref.plateau_cov, **kwargs)
+            except InputError:
+                continue
+            scores[f"{c[0]}:{c[1]}"] = r.chi2 + r.edf * math.log(2 * len(pl))
+            fits[f"{c[0]}:{c[1]}"] = (c, r)
+        best = min(scores, key=scores.get)
+        out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
+            pl, temperature_model=model(fits[best][0]), **kwargs)
+        keys = list(fits)
+        i = keys.index(best)
+        if fits[best][0][0] == "spline" and i > 0 and fits[keys[i - 1]][0][0] == "spline":
+            out = dataclasses.replace(out, coarser=fits[keys[i - 1]][1])
+        return out, scores
     if selection == "bic":
         ref = fit_turntable(pl, temperature_model=for_temperatures(T, top), **kwargs)
         for d in range(top + 1):

@@ -5,7 +5,9 @@
 ``poly:D`` — polynomial of degree D in τ = (T − T_ref)/T_scale, b_j = τ^j (coefficients are reported
 in physical units of (T − T_ref)^j as well). ``poly:auto`` picks D by BIC, ``poly:cv`` by
 leave-one-temperature-out cross-validation (see `gyroid.fitting.fit_temperature`).
-``const`` (the default) is degree 0: no temperature dependence.
+``const`` (the default) is degree 0: no temperature dependence. ``auto`` (the default of ``gyroid lut``)
+chooses by BIC among polynomials of degree 0…5 and cubic splines of ever finer knots (`spline_sizes`), so that
+a knee or an Arrhenius law is followed where the data resolve it (`gyroid.fitting.fit_temperature`).
 ``spline:K`` — a cubic B-spline with K basis functions on uniform knots over the tested range, with
 a roughness penalty λ Σ (Δ²c)² on each parameter's (scaled) coefficients: a smoothing spline.
 λ is chosen by generalised cross-validation, or fixed with ``spline:K:λ``. Outside the tested range
@@ -111,6 +113,8 @@ def parse_temperature_model(text: str) -> tuple[str, int | None] | tuple[str, in
     t = text.strip().lower()
     if t in ("const", "constant", "poly:0"):
         return "fixed", 0
+    if t == "auto":
+        return "auto", None
     kind, _, arg = t.partition(":")
     if kind == "spline":
         k_text, _, lam_text = arg.partition(":")
@@ -119,8 +123,8 @@ def parse_temperature_model(text: str) -> tuple[str, int | None] | tuple[str, in
             lam = float(lam_text) if lam_text else None
         except ValueError:
             raise ValueError(f"{text!r}: expected spline:K or spline:K:LAMBDA") from None
-        if not 4 <= k <= 40 or (lam is not None and not lam >= 0):
-            raise ValueError(f"{text!r}: K must be 4..40 and LAMBDA >= 0")
+        if not 4 <= k <= 200 or (lam is not None and not lam >= 0):
+            raise ValueError(f"{text!r}: K must be 4..200 and LAMBDA >= 0")
         return "spline", k, lam
     if kind != "poly":
         raise ValueError(f"{text!r}: expected const, poly:DEGREE, poly:auto or poly:cv")
@@ -142,6 +146,29 @@ def for_temperatures(temperature_c: np.ndarray, degree: int, kind: str = "poly",
     lo, hi = float(np.min(temperature_c)), float(np.max(temperature_c))
     ref = round(0.5 * (lo + hi), 1)
     return TemperatureModel(kind, degree, ref, max(round(0.5 * (hi - lo), 1), 1.0), lo, hi, smoothing)
+
+
+SPLINE_SPACINGS_C = (40.0, 20.0, 10.0, 5.0, 2.5, 1.25, 0.625)
+"""Knot spacings [°C] of the spline candidates of ``auto`` (`spline_sizes`)."""
+
+SPLINE_PENALTY = 1e-6
+"""The roughness penalty λ of the ``auto`` spline candidates: only enough to keep knots without data determined."""
+
+
+def spline_sizes(temperature_c, settings: int = 1) -> list[int]:
+    """The numbers K of B-splines that ``auto`` tries: the tested range over each of `SPLINE_SPACINGS_C`, plus 3,
+    at most 200; at most two more than the distinct temperatures (0.5 °C apart) the plateaus hold (knots between
+    soaks are not resolved by the data); and at most the plateaus per distinct (θ, rate) setting of the plan
+    (`settings`): every basis function needs a whole plan's worth of plateaus under it, or the six parameters
+    are not identified there."""
+    T = np.asarray(temperature_c, dtype=np.float64)
+    distinct = len(np.unique(np.round(T / 0.5)))
+    out = []
+    for h in SPLINE_SPACINGS_C:
+        k = int(min(200, distinct + 2, len(T) // max(settings, 1), max(4, round(float(np.ptp(T)) / h) + 3)))
+        if k not in out:
+            out.append(k)
+    return out
 
 
 def temperature_clusters(T: np.ndarray, gap_c: float = 2.0, width_c: float = 5.0) -> np.ndarray:

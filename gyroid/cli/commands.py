@@ -94,9 +94,15 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
               **{k: v for k, v in budget.items() if v is not None})
     if res.selection_scores:
         tm = res.temperature_model
-        what = "lambda" if tm.kind == "spline" else "degree"
-        run.say(f"temperature model by score: " + ", ".join(f"{what} {d:g}: {v:.4g}" for d, v in
-                                                              res.selection_scores.items()) + f" -> {tm.describe()}")
+        sc = res.selection_scores
+        what = "" if isinstance(next(iter(sc)), str) else "lambda " if tm.kind == "spline" else "degree "
+        run.say(f"temperature model by score: " + ", ".join(f"{what}{d:g}: {v:.4g}" if not isinstance(d, str) else
+                                                              f"{d}: {v:.4g}" for d, v in sc.items())
+                + f" -> {tm.describe()}")
+        keys, best = list(sc), min(sc, key=sc.get)
+        if len(keys) > 1 and (best == keys[-1] or (what == "lambda " and best == keys[0])):
+            print(f"WARNING: the temperature-model selection ended on an edge of its search ({best}): the laws may "
+                  "have structure the candidates cannot follow; see the temperature_structure check", file=sys.stderr)
     lag = res.thermal_lag or {}
     if lag.get("kept") or lag.get("selected") == "given":
         run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"

@@ -185,7 +185,8 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
                    help="seconds dropped at the start of each plateau, or auto: measure the control-loop transient "
                         "in the log and drop just enough to leave < 0.1 sigma of it in every plateau mean")
     p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
-                   help="every free parameter as a function of T: const, poly:DEGREE (in T - T_ref), poly:auto "
+                   help="every free parameter as a function of T: const, auto (BIC over polynomials and splines of "
+                        "ever finer knots; lut's default), poly:DEGREE (in T - T_ref), poly:auto "
                         "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
                         "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
     p.add_argument("--thermal-lag-s", type=_lag, default="auto", metavar="S|auto|none",
@@ -293,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "two-angle procedure (eq. 20) is computed on the same data for comparison.",
         epilog="outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
     )
-    _data_options(lut, temperature_default="poly:auto")
+    _data_options(lut, temperature_default="auto")
     lut.add_argument("--t-min", type=float, default=-40.0, help="first table temperature [°C]")
     lut.add_argument("--t-max", type=float, default=85.0, help="last table temperature [°C]")
     lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
