@@ -344,9 +344,16 @@ MAX_CANDIDATES = 20_000
 
 def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0, criterion: str = "A",
            rates=(60.0, -60.0, 0.0), angles=tuple(np.arange(0.0, 90.0 + 1e-9, 4.5)), temperatures=tuple(range(-40, 71, 10)),
-           degree: int = 2, soak_s: float = 1800.0, table=tuple(range(-40, 71, 5)), progress=None) -> dict:
+           degree: int = 2, soak_s: float = 1800.0, table=tuple(range(-40, 71, 5)), progress=None,
+           thermal_lag_s: float = 0.0) -> dict:
     """The optimal test plan (module docstring) for `target` ("theta_b", "products" or "lut") within
     `budget_s` seconds, compared with the uniform and two-angle plans at equal time.
+
+    thermal_lag_s : τ_th of the resonator behind the chamber sensor [s] (``lut``): the soak per temperature
+        must let the resonator settle to ε of the chamber after the largest step ΔT, soak ≥ τ_th ln(ΔT/ε), with ε
+        the temperature error that moves θ_B or θ_MK by a tenth of the plan's predicted σ (`lag_soak`). A
+        shorter `soak_s` is raised to that and the plan designed again; ``thermal_lag`` of the result says what
+        was needed, and what a two-leg ramp plan (the lag fitted instead of waited out) would take.
 
     Returns the solver's result with the plan (columns theta_deg, table_rate_dps, dwell_s[, temperature_c]),
     the predicted criteria and the improvements; ``success`` False when IPOPT failed (no plan).
@@ -418,6 +425,18 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     else:
         others = turntable_comparisons(p, noise, we, budget_s, settle_s, crit, c)
     r["plan"] = plan
+    if target == "lut" and thermal_lag_s > 0:
+        lag = lag_soak(p_of_T, temperatures, table, thermal_lag_s, math.sqrt(r["criterion"]), plan, settle_s)
+        lag["left_after_given_soak_c"] = lag["largest_step_c"] * math.exp(-soak_s / thermal_lag_s)
+        if soak_s < lag["soak_needed_s"]:
+            if progress:
+                progress(f"thermal lag {thermal_lag_s:g} s: a soak of {soak_s:g} s leaves the resonator "
+                         f"{lag['left_after_given_soak_c']:.3g} degC off; designing again with {lag['soak_needed_s']:.0f} s")
+            again = design(nominal, target, budget_s, settle_s, criterion, rates, angles, temperatures, degree,
+                           lag["soak_needed_s"], table, progress, thermal_lag_s)
+            again["thermal_lag"] = {**again.get("thermal_lag", {}), "soak_given_s": soak_s}
+            return again
+        r["thermal_lag"] = lag
     r["predicted"] = {"designed": r["criterion"], **others}
     r["improvement"] = improvements(r["predicted"], crit) if others else {}
     if target == "theta_b":
@@ -425,6 +444,38 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     if target != "lut":
         r["predicted_with_fitted_noise"] = fitted_noise_prediction(p, plan, noise, we, settle_s)
     return r
+
+
+def lag_soak(p_of_T, temperatures, table, tau_s: float, sigma_deg: float, plan: dict, settle_s: float) -> dict:
+    """What a thermal lag τ_th [s] asks of a soak plan (`design`): after the largest temperature step ΔT the
+    resonator approaches as ΔT e^{−t/τ}; it must come within ε = 0.1 σ / max |dθ/dT| (θ_B and θ_MK over the
+    table, σ the plan's predicted rms error of the angles), so soak ≥ τ ln(ΔT/ε). Also the alternative: two
+    ramps (heating, cooling) with the lag fitted (`gyroid lut --thermal-lag-s auto`), at the rate that
+    lets one pass of the plan's plateaus span 2.5 °C, soaked 3 τ at each end."""
+    T = np.asarray(table, dtype=np.float64)
+    h = 0.5
+
+    def angles(t):
+        return angle_gradients(p_of_T(float(t)))[0][:2]
+
+    slope = max(float(np.max(np.abs(angles(t + h) - angles(t - h)))) / (2 * h) for t in T)
+    eps = 0.1 * sigma_deg / max(slope, 1e-12)
+    steps = np.diff(np.sort(np.unique(temperatures)))
+    dT = float(steps.max()) if len(steps) else 0.0
+    need = tau_s * math.log(max(dT / eps, 1.0))
+    per_temp = {}
+    for t, d in zip(plan.get("temperature_c", []), plan["dwell_s"]):
+        per_temp[t] = per_temp.get(t, 0.0) + d
+    cycle = float(np.median(list(per_temp.values()))) if per_temp else float(np.sum(plan["dwell_s"]))
+    rate = 2.5 / (cycle / 60.0)
+    span = float(np.ptp(temperatures))
+    return {"tau_s": float(tau_s), "largest_step_c": dT, "epsilon_c": float(eps), "max_angle_slope_deg_per_c": slope,
+            "soak_needed_s": float(need), "left_after_given_soak_c": None,
+            "ramp_alternative": {"legs": 2, "rate_c_per_min": float(rate), "soak_each_end_s": 3.0 * tau_s,
+                                 "duration_s": 2 * span / rate * 60.0 + 2 * 3.0 * tau_s,
+                                 "lag_offset_c": tau_s * rate / 60.0,
+                                 "how": "gyroid synth thermal --plan ramps / a chamber programme of two legs, "
+                                        "the plan's plateaus cycling; gyroid lut --thermal-lag-s auto fits tau_th"}}
 
 
 def fitted_noise_prediction(p: np.ndarray, plan: dict, noise: ChannelNoise, earth_rate_dps: float,

@@ -588,6 +588,8 @@ def design_document(r: dict, provenance: dict) -> dict:
             doc["predicted_sd_theta_b_deg"] = r["predicted_sd_theta_b_deg"]
         if "predicted_with_fitted_noise" in r:
             doc["predicted_with_fitted_noise"] = r["predicted_with_fitted_noise"]
+        if "thermal_lag" in r:
+            doc["thermal_lag"] = r["thermal_lag"]
     return doc
 
 
@@ -614,4 +616,12 @@ def design_text(doc: dict) -> str:
                      f"{doc['predicted']['designed']:.3g} deg^2"
                      + (f"; {imp['thermal_plateaus_default']:.2f}x below synth thermal's default plateaus at equal time"
                         if imp else ""))
+        lag = doc.get("thermal_lag")
+        if lag:
+            ra = lag["ramp_alternative"]
+            lines.append(f"thermal lag {lag['tau_s']:g} s: each soak needs {lag['soak_needed_s']:.0f} s for the resonator to "
+                         f"come within {lag['epsilon_c']:.2g} degC of the chamber after a {lag['largest_step_c']:g} degC step"
+                         + (f" (raised from {lag['soak_given_s']:g} s)" if "soak_given_s" in lag else "")
+                         + f"; or two ramps at {ra['rate_c_per_min']:.2g} degC/min with the lag fitted "
+                           f"({ra['duration_s'] / 3600:.1f} h, the resonator {ra['lag_offset_c']:.2g} degC behind)")
     return "\n".join(lines)

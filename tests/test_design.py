@@ -140,3 +140,25 @@ def test_design_under_drift_beats_the_white_noise_design_under_drift(paper_devic
         if name == "drift":
             assert r["predicted_with_fitted_noise"]["theta_b_sd_deg"] == pytest.approx(sd["drift"])
     assert sd["drift"] < 0.9 * sd["white"], sd
+
+
+def test_lag_soak_is_the_first_order_settling_time():
+    """soak = τ ln(ΔT/ε) with ε = 0.1 σ / max|dθ/dT| (closed form of the first-order approach ΔT e^{−t/τ} = ε)."""
+    import math
+
+    import numpy as np
+
+    from data_synth import load_device
+    from gyroid.design import angle_gradients, lag_soak, nominal_from_device
+
+    nom = nominal_from_device(load_device("paper"), 10.0, 50.45)
+    temps, table = np.arange(-40.0, 71.0, 10.0), np.arange(-40.0, 71.0, 5.0)
+    plan = {"temperature_c": [0.0, 0.0, 10.0], "dwell_s": [100.0, 200.0, 300.0]}
+    r = lag_soak(nom.p_of_T, temps, table, 600.0, 1e-3, plan, 1.0)
+    slope = max(np.max(np.abs(angle_gradients(nom.p_of_T(t + 0.5))[0][:2] - angle_gradients(nom.p_of_T(t - 0.5))[0][:2]))
+                for t in table)
+    eps = 0.1 * 1e-3 / slope
+    assert r["epsilon_c"] == pytest.approx(eps, rel=1e-9)
+    assert r["soak_needed_s"] == pytest.approx(600.0 * math.log(10.0 / eps), rel=1e-9)
+    assert 10.0 * math.exp(-r["soak_needed_s"] / 600.0) == pytest.approx(eps, rel=1e-9)
+    assert r["ramp_alternative"]["lag_offset_c"] == pytest.approx(600.0 * r["ramp_alternative"]["rate_c_per_min"] / 60)

@@ -115,3 +115,36 @@ def test_a_lag_left_out_is_flagged_by_heating_against_cooling(lagged_fit):
     no_lag = fit(pl, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None)
     failed = {c.name for c in check_fit(no_lag) if c.result == "fail"}
     assert "heating_cooling" in failed
+
+
+def test_the_applied_table_leaves_only_noise_on_a_held_out_ramp(lagged_fit):
+    """A held-out ramp (table at rest, new seed) with θ following the table as firmware would: the sensor
+    reading filtered by the fitted lag, then linear interpolation. The residual differential bias per 1 °C bin
+    is noise: χ² of the bins' z below its 0.1 % point."""
+    from scipy.special import chdtri
+
+    from data_synth.chamber import chamber_log, ramp_programme
+    from gyroid.io import Log
+    from gyroid.lut import apply_table, build
+    from gyroid.thermal import lag_response
+
+    res, laws, _ = lagged_fit
+    tab = build(res, -20.0, 60.0, 1.0)
+    tau = res.thermal_lag["tau_s"]
+    T_tab, th_tab = tab.columns["temperature_c"], tab.columns["theta_b_deg"]
+    cols = chamber_log(laws, ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       theta_of=lambda t, T: np.interp(lag_response(t, T, tau), T_tab, th_tab), lag_s=300.0, seed=99)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held-out")
+    out = apply_table(log, tab, latitude_deg=50.45)
+    b = out["bins"]
+    inside = b["extrapolated"] == 0
+    z = b["residual_bias_dps"][inside] / b["residual_bias_stderr_dps"][inside]
+    assert inside.sum() > 50
+    assert float(z @ z) < chdtri(int(inside.sum()), 1e-3), (float(z @ z), int(inside.sum()))
+    # without the filter (the sensor temperature looked up directly) the lag shows: ±10 °C between the legs
+    cols = chamber_log(laws, ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       theta_of=lambda t, T: np.interp(T, T_tab, th_tab), lag_s=300.0, seed=99)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held-out, unfiltered")
+    b = apply_table(log, {**tab.columns, "metadata": {"tested_range_c": tab.tested_range_c}}, latitude_deg=50.45)["bins"]
+    z = b["residual_bias_dps"] / b["residual_bias_stderr_dps"]
+    assert float(z @ z) > chdtri(len(z), 1e-3)

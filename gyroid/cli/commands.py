@@ -638,7 +638,7 @@ def cmd_design(a) -> int:
         nominal = D.nominal_from_device(_device(a), a.sample_rate_hz, a.latitude_deg)
     r = D.design(nominal, a.target, a.budget_s, a.settle_s, criterion=a.criterion, rates=a.rates,
                  angles=a.angles_grid, temperatures=a.temperatures, degree=a.degree, soak_s=a.soak_s, table=a.table,
-                 progress=run.say)
+                 progress=run.say, thermal_lag_s=a.thermal_lag_s)
     doc = design_document(r, run.provenance())
     files = {"design.json": doc}
     if r["success"]:

@@ -576,6 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="candidate chamber temperatures [degC] (--target lut)")
     de.add_argument("--degree", type=int, default=2, help="polynomial temperature model degree (--target lut)")
     de.add_argument("--soak-s", type=_nonneg, default=1800.0, help="chamber soak charged per temperature (--target lut)")
+    de.add_argument("--thermal-lag-s", type=_nonneg, default=0.0, metavar="S",
+                    help="--target lut: the resonator's lag behind the chamber sensor [s] (from a fit.json's "
+                         "thermal_lag): the soak is raised to what the lag needs, and a two-leg ramp plan is quoted")
     de.add_argument("--table", type=_grid, default="-40:70:5", metavar="START:STOP:STEP",
                     help="temperatures where the lut target's variance is averaged [degC]")
     de.add_argument("--sample-rate-hz", type=_positive, help="sampling rate (default: the model's)")
