@@ -681,7 +681,7 @@ def fit_turntable(
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
-    edf = float(np.trace(jac_d @ cov_gls @ jac_d.T)) if len(pen) else float(len(y))
+    edf = float(np.sum((jac_d @ cov_gls) * jac_d)) if len(pen) else float(len(y))   # tr(J Σ Jᵀ), O(n p²)
     y_all, cov_all = np.asarray(y), cov_y
     sf_coef = y_all[nf:ns] * SF_SCALE
     scale_factor = {t: (float(v), float(math.sqrt(max(cov_all[nf + i, nf + i], 0.0))) * SF_SCALE)
