@@ -53,8 +53,37 @@ def params_from_products(q: dict, k: float) -> dict:
             "d_xy": q["D_x_d_xy"] / d_x}
 
 
+TARGETS = ("theta_mk_deg", "theta_b_deg", "theta0_y_deg", "mk_y_0_per_dps", "b_y_0")
+
+
+def _table(doc: dict, name: str, required: bool = False) -> dict:
+    t = doc.get(name)
+    if t is None:
+        if required:
+            raise ValueError(f"missing table [{name}]")
+        return {}
+    if not isinstance(t, dict):
+        raise ValueError(f"[{name}] must be a table, got {type(t).__name__}")
+    return t
+
+
+def _numbers(table: dict, name: str, keys=None) -> dict:
+    """The table's entries (or `keys`, all required) checked to be finite numbers (lists of them allowed)."""
+    out = {}
+    for key in keys if keys is not None else table:
+        if key not in table:
+            raise ValueError(f"[{name}] lacks {key}")
+        v = table[key]
+        vals = v if isinstance(v, list) else [v]
+        if not vals or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in vals):
+            raise ValueError(f"[{name}] {key} = {v!r}: expected a finite number" + (" or a list of them"
+                                                                                   if isinstance(v, list) else ""))
+        out[key] = v
+    return out
+
+
 def load_device(name_or_path: str) -> Device:
-    """Load a preset by name (``paper``) or a device TOML file by path."""
+    """Load a preset by name (``paper``) or a device TOML file by path; `ValueError` names the table and key."""
     path = Path(name_or_path)
     if not path.suffix:
         path = PRESET_DIR / f"{name_or_path}.toml"
@@ -62,11 +91,24 @@ def load_device(name_or_path: str) -> Device:
             known = ", ".join(sorted(p.stem for p in PRESET_DIR.glob("*.toml")))
             raise ValueError(f"unknown preset {name_or_path!r} (known: {known})")
     with open(path, "rb") as fh:
-        doc = tomllib.load(fh)
+        try:
+            doc = tomllib.load(fh)
+        except UnicodeDecodeError:
+            raise ValueError("not UTF-8 text") from None
     if "parameters" in doc:
-        params = {n: float(doc["parameters"][n]) for n in NAMES}
+        params = {n: float(v) for n, v in _numbers(_table(doc, "parameters"), "parameters", NAMES).items()}
+    elif "targets" in doc:
+        targets = _numbers(_table(doc, "targets"), "targets", TARGETS)
+        k = _numbers(_table(doc, "gauge", required=True), "gauge", ("k",))["k"]
+        try:
+            params = params_from_products(products_from_targets(targets), float(k))
+        except ZeroDivisionError:
+            raise ValueError("[targets] give a zero scale factor or a 0°/45° angle: no device has them") from None
     else:
-        params = params_from_products(products_from_targets(doc["targets"]), float(doc["gauge"]["k"]))
-    return Device(doc.get("name", path.stem), params, dict(doc.get("noise", {})), dict(doc.get("site", {})),
-                  dict(doc.get("plan", {})), doc.get("thermal"),
-                  doc.get("vibration"), doc.get("resonator"))
+        raise ValueError("missing table [targets] (with [gauge] k) or [parameters]")
+    if not all(math.isfinite(v) for v in params.values()):
+        raise ValueError("[targets] give no finite device (an angle at a multiple of 45°?)")
+    noise, site, plan = (_numbers(_table(doc, t), t) for t in ("noise", "site", "plan"))
+    name = doc.get("name", path.stem)
+    return Device(str(name), params, dict(noise), dict(site), dict(plan), _table(doc, "thermal") or None,
+                  _table(doc, "vibration") or None, _table(doc, "resonator") or None)

@@ -77,20 +77,88 @@ def constant_device(params_si, noise: dict | None = None, earth_rate_dps: float 
                         float(earth_rate_dps), sample_rate_hz, (t_ref_c, t_ref_c))
 
 
+def _key(doc: dict, dotted: str, kind: str = "number", default=KeyError):
+    """The value at a dotted key of a fit document, checked: ``number`` (finite), ``positive``, ``str``, ``dict``,
+    ``int``; `ValueError` names the key and what is wrong. `default` is returned for a missing key where given."""
+    v = doc
+    for part in dotted.split("."):
+        if not isinstance(v, dict):
+            raise ValueError(f"key {dotted!r}: {part!r} sits under something that is not an object")
+        if part not in v:
+            if default is KeyError:
+                raise ValueError(f"key {dotted!r} is missing")
+            return default
+        v = v[part]
+    ok = {"dict": isinstance(v, dict), "str": isinstance(v, str), "list": isinstance(v, list),
+          "int": isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+          "number": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v),
+          "positive": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0}[kind]
+    if not ok:
+        what = {"dict": "an object", "str": "a string", "list": "a list", "int": "a non-negative integer", "number": "a finite number",
+                "positive": "a positive number"}[kind]
+        raise ValueError(f"key {dotted!r} = {json_repr(v)}: expected {what}")
+    return v
+
+
+def json_repr(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+PRODUCT_CHECK_RTOL = 1e-6
+"""The stored products must equal those of the stored coefficients at t_ref_c to this relative tolerance (the
+document was written with 17 digits): a larger difference means an edited or mismatched fit.json."""
+
+
 def from_fit_document(doc: dict, source: str) -> FittedDevice:
-    """Build a `FittedDevice` from a parsed fit.json; KeyError/ValueError name what is missing."""
-    tm_doc = doc["temperature_model"]
-    tm = TemperatureModel(tm_doc["kind"], int(tm_doc["degree"]), float(tm_doc["t_ref_c"]), float(tm_doc["t_scale_c"]),
-                          float(tm_doc.get("t_lo_c", 0.0)), float(tm_doc.get("t_hi_c", 1.0)),
-                          float(tm_doc.get("smoothing", 0.0)))
-    coef = np.asarray(tm_doc["basis_coefficients"]["matrix"], dtype=np.float64)
+    """Build a `FittedDevice` from a parsed fit.json; `ValueError` names the key that is missing or malformed.
+
+    The schema read here: ``temperature_model`` {kind, degree, t_ref_c, t_scale_c, t_lo_c, t_hi_c, smoothing,
+    basis_coefficients.matrix (6 × n_basis, finite)}, ``products`` (the six, each with a finite ``value``, equal
+    to the coefficients' products at t_ref_c), optional ``site`` {latitude_deg, earth_rate_dps},
+    ``fit.sample_rate_hz``, ``temperature_c`` {min, max} and ``noise``.
+    """
+    from .model import PRODUCT_NAMES
+
+    if not isinstance(doc, dict):
+        raise ValueError("the document is not a JSON object")
+    kind = _key(doc, "temperature_model.kind", "str")
+    if kind not in ("poly", "spline"):
+        raise ValueError(f"key 'temperature_model.kind' = {kind!r}: expected 'poly' or 'spline'")
+    tm = TemperatureModel(kind, int(_key(doc, "temperature_model.degree", "int")),
+                          float(_key(doc, "temperature_model.t_ref_c")),
+                          float(_key(doc, "temperature_model.t_scale_c", "positive")),
+                          float(_key(doc, "temperature_model.t_lo_c", default=0.0)),
+                          float(_key(doc, "temperature_model.t_hi_c", default=1.0)),
+                          float(_key(doc, "temperature_model.smoothing", default=0.0)))
+    _key(doc, "temperature_model.basis_coefficients", "dict")
+    matrix = _key(doc, "temperature_model.basis_coefficients.matrix", "list")
+    try:
+        coef = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("key 'temperature_model.basis_coefficients.matrix': expected a matrix of numbers") from None
     if coef.shape != (6, tm.n_basis) or not np.all(np.isfinite(coef)):
-        raise ValueError(f"basis_coefficients must be a finite 6 x {tm.n_basis} matrix")
-    site = doc.get("site", {})
-    t = doc.get("temperature_c", {})
-    return FittedDevice(source, tm, coef, dict(doc.get("noise", {})), site.get("latitude_deg"),
-                        float(site.get("earth_rate_dps") or 0.0), doc.get("fit", {}).get("sample_rate_hz"),
-                        (float(t.get("min", tm.t_ref_c)), float(t.get("max", tm.t_ref_c))))
+        raise ValueError(f"key 'temperature_model.basis_coefficients.matrix': expected a finite 6 x {tm.n_basis} "
+                         f"matrix, got shape {coef.shape}")
+    _key(doc, "products", "dict")
+    stored = np.array([_key(doc, f"products.{n}.value") for n in PRODUCT_NAMES])
+    site = _key(doc, "site", "dict", default={})
+    lat = site.get("latitude_deg")
+    if lat is not None:
+        _key(doc, "site.latitude_deg")
+    sample_rate = _key(doc, "fit.sample_rate_hz", "positive", default=None)
+    t_lo = float(_key(doc, "temperature_c.min", default=tm.t_ref_c))
+    t_hi = float(_key(doc, "temperature_c.max", default=tm.t_ref_c))
+    dev = FittedDevice(source, tm, coef, dict(_key(doc, "noise", "dict", default={})), lat,
+                       float(_key(doc, "site.earth_rate_dps", default=0.0) or 0.0), sample_rate,
+                       (min(t_lo, t_hi), max(t_lo, t_hi)))
+    ours = np.array([float(v) for v in dev.products(tm.t_ref_c)])
+    bad = np.abs(ours - stored) > PRODUCT_CHECK_RTOL * np.maximum(np.abs(ours), 1e-300)
+    if bad.any():
+        n = PRODUCT_NAMES[int(np.argmax(bad))]
+        raise ValueError(f"key 'products.{n}.value' = {stored[int(np.argmax(bad))]:.6g} is not the product of the "
+                         f"stored coefficients ({ours[int(np.argmax(bad))]:.6g}): the document was edited or mixed up")
+    return dev
 
 
 def as_device(model) -> FittedDevice:

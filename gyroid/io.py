@@ -33,9 +33,31 @@ def _decode(path: Path, raw: bytes) -> str:
         raise InputError(path, line, "not UTF-8 text (is this a binary file?)") from None
 
 
+OUTPUT_COLUMNS = ("z_x", "z_y", "x_out", "y_out")
+GLITCH_FACTOR = 1e6
+"""An output sample this many times the column's spread (median absolute deviation) from its median is a
+logging glitch, not a measurement (a real excursion is never 10⁶ MADs)."""
+
+
+def _line_endings(path: Path, text: str) -> None:
+    """Refuse a lone carriage return (classic-Mac line endings, or a stray \\r): lines would run together."""
+    i = text.find("\r")
+    while i >= 0 and text[i + 1: i + 2] == "\n":
+        i = text.find("\r", i + 2)
+    if i >= 0:
+        line = text.count("\n", 0, i) + 1
+        raise InputError(path, line, "a carriage return (\\r) not followed by a newline: unsupported line ending "
+                                     "(save the file with LF or CRLF line endings)")
+
+
 def _header(path: Path, text: str, required: tuple[str, ...]) -> list[str]:
+    if text.lstrip()[:1] in ("{", "["):
+        raise InputError(path, 1, "this is a JSON document, not a CSV log (give the log the result was made from)")
     first = text.split("\n", 1)[0].rstrip("\r")
-    names = [c.strip() for c in next(csv.reader([first]))]
+    try:
+        names = [c.strip() for c in next(csv.reader([first]))]
+    except (csv.Error, StopIteration) as err:
+        raise InputError(path, 1, f"cannot read the header ({err})") from None
     if len(names) == 1:
         for delim, label in ((";", "';'"), ("\t", "a tab"), ("|", "'|'"), (" ", "spaces")):
             if delim in first.strip():
@@ -66,6 +88,7 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
         if m:
             raise InputError(path, int(m.group(1)), f"row has {m.group(2)} fields, the header has fewer") from None
         raise InputError(path, None, f"cannot parse CSV: {msg}") from None
+    df.columns = [str(c).strip() for c in df.columns]      # pandas keeps a trailing space or tab in a name
     df = df[list(required)]
     # Trailing blank lines are harmless; interior ones are reported below.
     blank = df.isna().all(axis=1).to_numpy()
@@ -79,13 +102,19 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
     for name in required:
         col = df[name]
         if col.dtype == object or str(col.dtype).startswith(("str", "string")):
-            num = pd.to_numeric(col, errors="coerce")
+            try:
+                num = pd.to_numeric(col, errors="coerce")
+            except (OverflowError, TypeError, ValueError):          # an integer of hundreds of digits
+                num = pd.Series([_as_float(v) if str(v).strip() else np.nan for v in col], index=col.index)
             bad = num.isna() & col.notna() & (col.astype(str).str.strip() != "")
             if bad.any():
                 i = int(np.argmax(bad.to_numpy()))
                 raise InputError(path, i + 2, f"column {name!r}: {str(col.iloc[i])!r} is not a number")
             col = num
-        values = col.to_numpy(dtype=np.float64, na_value=np.nan)
+        try:
+            values = col.to_numpy(dtype=np.float64, na_value=np.nan)
+        except (OverflowError, TypeError, ValueError):        # an integer of hundreds of digits
+            values = np.array([_as_float(v) for v in col], dtype=np.float64)
         nan = np.isnan(values)
         if nan.any():
             i = int(np.argmax(nan))
@@ -101,6 +130,8 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
             if out.any():
                 i = int(np.argmax(out))
                 raise InputError(path, i + 2, f"column {name!r} = {values[i]:g} is impossible ({what})")
+        if name in OUTPUT_COLUMNS and n > 1:
+            _glitches(path, name, values)
         cols[name] = values
     if "time_s" in cols:
         dt = np.diff(cols["time_s"])
@@ -110,6 +141,28 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
             how = "repeats" if dt[i - 1] == 0 else "goes backwards"
             raise InputError(path, i + 2, f"time_s {how} ({cols['time_s'][i]:g} after {cols['time_s'][i - 1]:g})")
     return cols
+
+
+def _as_float(v) -> float:
+    try:
+        return float(v)
+    except (OverflowError, TypeError, ValueError):
+        return float("inf")
+
+
+def _glitches(path: Path, name: str, values: np.ndarray) -> None:
+    """A constant output column, or one sample `GLITCH_FACTOR` spreads from the rest: `InputError` on its line."""
+    if np.all(values == values[0]):
+        raise InputError(path, 2, f"column {name!r} is constant (every value {values[0]:g}): the channel was not "
+                                  "recorded")
+    med = np.median(values)
+    mad = np.median(np.abs(values - med))
+    if mad > 0:
+        far = np.abs(values - med) > GLITCH_FACTOR * mad
+        if far.any():
+            i = int(np.argmax(far))
+            raise InputError(path, i + 2, f"column {name!r} = {values[i]:g} is {abs(values[i] - med) / mad:.2g} times "
+                                          "the column's spread from its median: a logging glitch (remove the line)")
 
 
 def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> Log:
@@ -134,6 +187,7 @@ def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tup
         text = _decode(path, raw)
         if not text.strip():
             raise InputError(path, 1, "empty file")
+        _line_endings(path, text)
         names = _header(path, text, required)
         if j == 0:
             required = tuple(required) + tuple(c for c in optional if c in names)
@@ -412,6 +466,10 @@ def _read_json(path, default_name: str | None, what: str):
         raise InputError(path, getattr(err, "lineno", None), f"not a JSON {what} ({err})") from None
 
 
+LUT_FINITE = ("temperature_c", "theta_b_deg", "theta_mk_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
+"""Columns of lut.json that firmware and `apply-lut` use, which must be finite on every row."""
+
+
 def read_lut(path) -> dict:
     """A table written by `gyroid lut` (lut.json): columns as numpy arrays, plus ``metadata``."""
     path, doc = _read_json(path, None, "lookup table")
@@ -419,16 +477,27 @@ def read_lut(path) -> dict:
     need = ("temperature_c", "theta_b_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
     if not isinstance(cols, dict) or any(k not in cols for k in need):
         raise InputError(path, None, f"not a gyroid lookup table: needs columns {', '.join(need)}")
-    try:
-        table = {k: np.asarray([np.nan if x is None else x for x in v], dtype=np.float64) for k, v in cols.items()}
-    except (TypeError, ValueError):
-        raise InputError(path, None, "columns must be lists of numbers") from None
+    table = {}
+    for k, v in cols.items():
+        try:
+            if not isinstance(v, list):
+                raise TypeError
+            table[k] = np.asarray([np.nan if x is None else x for x in v], dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            if k in need or k in LUT_FINITE:
+                raise InputError(path, None, f"column {k!r} must be a list of numbers") from None
+            continue                    # a column gyroid does not read (flags, notes)
     n = len(table["temperature_c"])
     for k, v in table.items():
         if v.ndim != 1 or len(v) != n:
             raise InputError(path, None, f"column {k!r} has {v.size} values, temperature_c has {n}")
     if n < 2 or not np.all(np.isfinite(table["temperature_c"])) or np.any(np.diff(table["temperature_c"]) <= 0):
         raise InputError(path, None, "temperature_c must increase, with two or more rows")
+    for k in LUT_FINITE:
+        if k in table and not np.all(np.isfinite(table[k])):
+            i = int(np.argmax(~np.isfinite(table[k])))
+            raise InputError(path, None, f"column {k!r} row {i}: {table[k][i]} is not a finite number (at "
+                                         f"{table['temperature_c'][i]:g} degC)")
     table["metadata"] = doc.get("metadata", {}) if isinstance(doc.get("metadata"), dict) else {}
     table["_path"] = str(path)
     return table
@@ -443,9 +512,8 @@ def read_fit(path):
         raise InputError(path, None, "not a gyroid fit.json (no 'products' section)")
     try:
         return from_fit_document(doc, str(path))
-    except (KeyError, TypeError, ValueError) as err:
-        raise InputError(path, None, f"fit.json lacks the temperature model gyroid needs ({err}); "
-                                     "refit with this version of `gyroid fit`") from None
+    except ValueError as err:
+        raise InputError(path, None, f"{err} (a fit.json written by this version of `gyroid fit` has it)") from None
 
 
 def read_noise(path) -> dict:
@@ -467,14 +535,14 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
     path = Path(path)
     if path.is_dir():
         path = path / "chain.npz"
+    z = _npz(path)
     try:
-        z = np.load(path, allow_pickle=False)
         coef = np.asarray(z["coef_samples"], np.float64)
         tm = TemperatureModel(**json.loads(str(z["temperature_model"])))
-    except (OSError, ValueError, TypeError) as err:
-        raise InputError(path, None, f"cannot read the chain store ({err})") from None
     except KeyError:
         raise InputError(path, None, "no posterior samples stored here: rerun gyroid mcmc with this version") from None
+    except (ValueError, TypeError) as err:
+        raise InputError(path, None, f"unreadable posterior samples in the chain store ({err})") from None
     if coef.ndim != 3 or coef.shape[1:] != (6, tm.n_basis) or len(coef) == 0:
         raise InputError(path, None, f"coefficient samples of shape {coef.shape} do not match the temperature model")
     if max_samples is not None and len(coef) > max_samples:
@@ -484,6 +552,24 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
 
 # ---------------------------------------------------------------------------------------------
 # Stores and configuration files of other commands: chain.npz (gyroid mcmc), priors TOML.
+
+
+def _npz(path) -> dict:
+    """Every array of an .npz store, read eagerly (a damaged member fails here, not later): `InputError` for a
+    file that is missing, not an .npz archive, truncated, or holds pickled objects."""
+    import zipfile
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(path, None, "no such file") from None
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    except (zipfile.BadZipFile, EOFError, ValueError, KeyError, zipfile.LargeZipFile, RuntimeError) as err:
+        kind = "holds Python objects, not arrays" if "pickle" in str(err) else "is not a .npz archive, or is damaged"
+        raise InputError(path, None, f"not a gyroid chain store: the file {kind}") from None
 
 
 def chain_bytes(post, fingerprint: str, **extra) -> bytes:
@@ -501,18 +587,24 @@ def read_chain(path, fingerprint: str):
     from .params import Params
     from .priors import parse_prior
 
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise InputError(path, None, f"cannot read the chain store ({err})") from None
-    if "fingerprint" not in z or "chain" not in z:
-        raise InputError(path, None, "not a gyroid chain store (no fingerprint or chain)")
+    z = _npz(path)
+    need = ("fingerprint", "chain", "names", "log_prob", "accepted", "rs_key", "rs_pos", "rs_has_gauss", "rs_cached",
+            "priors", "gauge_pinned", "kind")
+    missing = [k for k in need if k not in z]
+    if missing:
+        raise InputError(path, None, f"not a gyroid chain store (no {', '.join(missing)})")
     if str(z["fingerprint"]) != fingerprint:
         raise InputError(path, None, "cannot resume: the chain was sampled from other data, priors or settings")
-    rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
-    priors = Params(*(parse_prior(s) for s in z["priors"]))
-    return Posterior(tuple(str(n) for n in z["names"]), z["chain"], z["log_prob"], z["accepted"], rs,
-                     bool(z["gauge_pinned"]), priors, kind=str(z["kind"]))
+    try:
+        rs = ("MT19937", z["rs_key"], int(z["rs_pos"]), int(z["rs_has_gauss"]), float(z["rs_cached"]))
+        priors = Params(*(parse_prior(s) for s in z["priors"]))
+        chain, lp = np.asarray(z["chain"], np.float64), np.asarray(z["log_prob"], np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(path, None, f"damaged chain store ({err})") from None
+    names = tuple(str(n) for n in z["names"])
+    if chain.ndim != 3 or chain.shape[2] != len(names) or lp.shape != chain.shape[:2] or rs[1].shape != (624,):
+        raise InputError(path, None, f"damaged chain store: chain of shape {chain.shape} for {len(names)} parameters")
+    return Posterior(names, chain, lp, z["accepted"], rs, bool(z["gauge_pinned"]), priors, kind=str(z["kind"]))
 
 
 def read_posterior_coefficients(path, model, sources) -> np.ndarray:
@@ -520,10 +612,7 @@ def read_posterior_coefficients(path, model, sources) -> np.ndarray:
     the table's own model and source logs."""
     from .temperature import TemperatureModel
 
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise InputError(path, None, f"cannot read the chain store ({err})") from None
+    z = _npz(path)
     if "coef_samples" not in z or "temperature_model" not in z or "sources" not in z:
         raise InputError(path, None, "no temperature-model posterior here: sample one with a temperature model "
                                      "(gyroid mcmc --temperature-model)")

@@ -57,6 +57,33 @@ def regauge(p: Params, c: float) -> Params:
     return Params(*(v * c**e for v, e in zip(p, GAUGE_POWER)))
 
 
+FIX_LIMITS = Params(k=(0.0, 2.0), D_x=(1e-12, 1e12), D_y=(1e-12, 1e12), d_xx=(0.0, 1e9), d_yy=(0.0, 1e9),
+                    d_xy=(0.0, 1e9))
+"""Magnitudes a fixed parameter may take (``lo < |v| <= hi``; d_* may also be 0).
+
+k/2 is the Bryan factor of the wave (seed eq. 3: the wave precesses at −(k/2)Ω), between 0 and 1 for every
+axisymmetric resonator, so 0 < k <= 2. k, D_x and D_y multiply every scale factor, so none of them can be
+0 (a zero would also leave the gauge open). The bounds on D and d only keep the fit's numbers finite."""
+
+
+def check_fixed(name: str, value: float) -> None:
+    """Refuse a fixed value outside `FIX_LIMITS` (`OptionError` on ``fix``), naming the likely mistake."""
+    from .errors import OptionError
+
+    lo, hi = getattr(FIX_LIMITS, name)
+    v = float(value)
+    if not np.isfinite(v):
+        raise OptionError("fix", f"{name}={value}: not finite")
+    if name == "k" and not 0.0 < v <= hi:
+        raise OptionError("fix", f"k={v:g}: k/2 is the Bryan factor, so 0 < k <= 2 (k = 0 would mean no Coriolis "
+                                 "coupling, and no gauge: to fit the products only, fix nothing)")
+    if name in ("D_x", "D_y") and not lo <= abs(v) <= hi:
+        raise OptionError("fix", f"{name}={v:g}: a pickoff gain must be non-zero and |{name}| within [{lo:g}, {hi:g}] "
+                                 "output/(rad/s) (a zero fixes no gauge)")
+    if name.startswith("d_") and abs(v) > hi:
+        raise OptionError("fix", f"{name}={v:g}: |{name}| above {hi:g} 1/s is no resonator's damping")
+
+
 class Spec(NamedTuple):
     """Which parameters are fixed, and at what value.
 
@@ -71,6 +98,9 @@ class Spec(NamedTuple):
         unknown = sorted(set(fixed) - set(PARAM_NAMES))
         if unknown:
             raise ValueError(f"unknown parameter {unknown[0]!r}; choose from {', '.join(PARAM_NAMES)}")
+        for n, v in fixed.items():
+            if v is not None:
+                check_fixed(n, v)
         return cls(Params(**{n: (None if fixed.get(n) is None else float(fixed[n])) for n in PARAM_NAMES}))
 
     @property

@@ -256,7 +256,7 @@ def _scenarios(device, temperature_c, devices, source: str):
         lo, hi = d.t_range_c
         if T.min() < lo - TEMPERATURE_SLACK_C or T.max() > hi + TEMPERATURE_SLACK_C:
             raise OptionError("robust" if d is not device else "temperature_profile",
-                              f"the profile spans {T.min():g} .. {T.max():g} degC but {what} was fitted on "
+                              f"{source}: the profile spans {T.min():g} .. {T.max():g} degC but {what} was fitted on "
                               f"{lo:g} .. {hi:g} degC: it says nothing outside (fit a temperature model over the "
                               "profile's range)")
     devs = devices or [device]

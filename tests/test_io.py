@@ -108,9 +108,7 @@ def test_extra_columns_are_ignored_and_files_concatenate(tmp_path):
 
 
 def test_bad_cli_options_exit_2(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["fit", "x.csv", "--out", "o", "--fix", "q=1"])
-    assert e.value.code == 2 and "unknown parameter" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        main(["fit", "x.csv", "--out", "o", "--latitude-deg", "95"])
-    assert e.value.code == 2
+    assert main(["fit", "x.csv", "--out", "o", "--fix", "q=1"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown parameter" in err and len(err.strip().splitlines()) == 1
+    assert main(["fit", "x.csv", "--out", "o", "--latitude-deg", "95"]) == 2

@@ -138,9 +138,8 @@ def test_unpinned_gauge_reports_products_only(tmp_path, small_log):
     (["--prior", "k=uniform(2,1)"], "lo < hi"),
 ])
 def test_bad_prior_on_the_command_line(tmp_path, small_log, capsys, args, words):
-    with pytest.raises(SystemExit) as e:
-        _run(small_log, tmp_path / "o", *args)
-    assert e.value.code == 2 and words in capsys.readouterr().err
+    code = _run(small_log, tmp_path / "o", *args)
+    assert code == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

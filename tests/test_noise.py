@@ -154,9 +154,7 @@ def test_noise_cli_rejects_unusable_records(tmp_path, paper_device, capsys, edit
 
 
 def test_noise_cli_needs_scale_factors(tmp_path, static_file, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["noise", str(static_file), "--out", str(tmp_path / "o")])
-    assert e.value.code == 2
+    assert main(["noise", str(static_file), "--out", str(tmp_path / "o")]) == 2
 
 
 def test_rate_unit_channels_follow_the_sign_convention(paper_device):

@@ -28,7 +28,10 @@ def flag_of(option: str) -> str:
 def main(argv=None) -> int:
     """Run ``gyroid ARGV``; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:          # --help, --version (0) or a refused option (2, one line already printed)
+        return done.code if isinstance(done.code, int) else 2
     args._argv = ["gyroid", *(sys.argv[1:] if argv is None else argv)]
     from ..errors import InputError, OptionError
     from . import commands

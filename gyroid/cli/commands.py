@@ -10,6 +10,8 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+
 
 class Run:
     """One command run: progress on stderr, the inputs it read, and the result set it writes.
@@ -366,6 +368,19 @@ def _device(a):
         raise InputError(a.device or a.preset, None, f"cannot load device: {err}") from None
 
 
+MAX_SAMPLES = 20_000_000
+"""The most samples one synthetic log may have (about 1.5 GB of CSV): checked before anything is allocated."""
+
+
+def _check_samples(n: float, option: str, what: str = "") -> None:
+    """Refuse a synthetic log of more than `MAX_SAMPLES` samples (`OptionError` on `option`)."""
+    from ..errors import OptionError
+
+    if not n <= MAX_SAMPLES:
+        raise OptionError(option, f"{what}{n:.3g} samples to generate, more than the {MAX_SAMPLES:.0e} one log may "
+                                  "have: shorten the record or lower --sample-rate-hz")
+
+
 def _write_log(run: Run, a, cols, what: str) -> int:
     from ..io import csv_text, write_file
 
@@ -387,6 +402,10 @@ def cmd_synth_thermal(a) -> int:
     kw = dict(seed=a.seed, sample_rate_hz=a.sample_rate_hz, latitude_deg=a.latitude_deg, lag_s=a.lag_s)
     if a.legs < 1:
         raise OptionError("legs", "must be 1 or more")
+    if a.plan in ("ramps", "two-angle", "lut"):
+        legs = a.legs if a.plan == "ramps" else 1
+        span_s = abs(a.t_stop - a.t_start) / a.ramp_c_per_min * 60.0 * legs + (legs + 1) * a.soak_s
+        _check_samples(span_s * a.sample_rate_hz, "ramp_c_per_min", f"{span_s:.3g} s of ramps at {a.sample_rate_hz:g} Hz: ")
     if a.plan == "plateaus":
         cols = thermal_log(dev, **kw)
     elif a.plan == "ramps":
@@ -426,12 +445,17 @@ def cmd_synth_turntable(a) -> int:
 
         pf = read_log(a.plan, required=PLAN_COLUMNS, optional=("temperature_c",))
         rows = list(zip(pf["theta_deg"], pf["table_rate_dps"], pf["dwell_s"]))
+        rate = a.sample_rate_hz or (10.0 if "temperature_c" in pf.columns else float(plan.get("sample_rate_hz", 500)))
+        _check_samples(float(np.sum(pf["dwell_s"])) * rate, "plan", f"{a.plan}: {np.sum(pf['dwell_s']):.3g} s at "
+                       f"{rate:g} Hz: ")
         if "temperature_c" in pf.columns:
             cols = thermal_log(dev, [(*r, T) for r, T in zip(rows, pf["temperature_c"])], seed=a.seed,
                                sample_rate_hz=a.sample_rate_hz or 10.0, latitude_deg=a.latitude_deg)
             return _write_log(run, a, cols, f"{dev.name} device, plan {a.plan}, seed {a.seed}")
     else:
         rows = paper_plan(plan)
+    rate = a.sample_rate_hz or float(plan.get("sample_rate_hz", 500.0))
+    _check_samples(sum(r[2] for r in rows) * rate, "sample_rate_hz", f"{sum(r[2] for r in rows):.3g} s at {rate:g} Hz: ")
     if a.engine == "dynamic":
         cols = _dynamic_turntable(a, dev, rows)
     else:
@@ -464,6 +488,7 @@ def cmd_synth_ringdown(a) -> int:
         r = resonator_of(dev)
     except ValueError as err:
         raise InputError(a.device or a.preset, None, str(err)) from None
+    _check_samples(len(a.thetas) * a.duration_s * a.sample_rate_hz, "duration_s")
     cols = ringdown_log(dev, a.thetas, a.duration_s, a.sample_rate_hz, seed=a.seed, noise_scale=a.noise_scale)
     return _write_log(run, a, cols, f"{len(a.thetas)} free decays; tau1 {r.tau1_s:.4g} s, tau2 {r.tau2_s:.4g} s, "
                                     f"theta_tau {r.theta_tau_deg:.3f} deg")
@@ -474,6 +499,7 @@ def cmd_synth_whole_angle(a) -> int:
 
     run = Run(a, [a.device], folder=False)
     dev = _device(a)
+    _check_samples(a.duration_s * a.sample_rate_hz, "duration_s")
     cols = whole_angle_log(dev, a.rate_dps, a.duration_s, a.sample_rate_hz, a.theta_deg, a.seed, a.latitude_deg,
                            isotropic=a.isotropic)
     return _write_log(run, a, cols, f"whole-angle, {a.rate_dps:g} deg/s")
@@ -489,6 +515,7 @@ def cmd_synth_static(a) -> int:
     if a.drift:
         qx, qy = (a.drift * 2)[:2]
         dev = dataclasses.replace(dev, noise={**dev.noise, "drift_x_per_sqrt_s": qx, "drift_y_per_sqrt_s": qy})
+    _check_samples(a.duration_s * a.sample_rate_hz, "duration_s")
     cols = static_log(dev, a.theta_deg, a.duration_s, a.sample_rate_hz, a.vibration, a.seed, a.latitude_deg)
     return _write_log(run, a, cols, f"{dev.name} device, theta {cols['theta_deg'][0]:.3f} deg, seed {a.seed}")
 
@@ -606,7 +633,7 @@ def cmd_schedule(a) -> int:
         text = static_schedule_text
     else:
         r = S.schedule(dev, prof["time_s"], prof["temperature_c"], devices=devices, source=a.temperature_profile,
-                       max_slew_dps=a.max_slew_dps, theta_start_deg=a.theta_start, theta_end_deg=a.theta_end,
+                       max_slew_dps=float("inf") if a.max_slew_dps is None else a.max_slew_dps, theta_start_deg=a.theta_start, theta_end_deg=a.theta_end,
                        **settings)
         doc = schedule_document(r, run.provenance())
         files = {"schedule.json": doc}

@@ -52,47 +52,80 @@ def _fix_pair(text: str) -> tuple[str, float]:
     return name, v
 
 
-def _latitude(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not -90.0 <= v <= 90.0:
-        raise argparse.ArgumentTypeError(f"latitude {v:g}° is outside [-90, 90]")
-    return v
+class Parser(argparse.ArgumentParser):
+    """argparse with the contract's error: one line, ``gyroid CMD: argument --flag: problem``, exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"{v:g} must be >= 0")
-    return v
+def number(lo=None, hi=None, *, integer=False, open_lo=False, what=None):
+    """An argparse type: a finite number (an integer with `integer`) in [lo, hi] ((lo, hi] with `open_lo`).
+
+    Every numeric option goes through here, so NaN, ±inf and values beyond any instrument never reach the
+    library; `what` names the bound in the message (e.g. "the table's rate limit")."""
+
+    def parse(text: str):
+        try:
+            v = int(text) if integer else float(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text} is not finite")
+        if lo is not None and (v < lo or (open_lo and v == lo)):
+            raise argparse.ArgumentTypeError(f"{text} must be {'>' if open_lo else '>='} {lo:g}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {hi:g}" + (f" ({what})" if what else ""))
+        return v
+
+    parse.__name__ = "integer" if integer else "number"
+    return parse
+
+
+def numbers(lo=None, hi=None, *, count=None, nonzero=False, max_count=10_000):
+    """A comma-separated list of `number(lo, hi)`: exactly `count` of them, or 1 … `max_count`; `nonzero`
+    refuses a zero entry."""
+    one = number(lo, hi)
+
+    def parse(text: str):
+        parts = [x for x in text.split(",") if x.strip()]
+        if not parts:
+            raise argparse.ArgumentTypeError("expected a comma-separated list of numbers, got nothing")
+        if count is not None and len(parts) != count:
+            raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}")
+        if len(parts) > max_count:
+            raise argparse.ArgumentTypeError(f"more than {max_count} values")
+        out = [one(x.strip()) for x in parts]
+        if nonzero and any(v == 0 for v in out):
+            raise argparse.ArgumentTypeError(f"values must be non-zero, got {text!r}")
+        return out
+
+    parse.__name__ = "list"
+    return parse
+
+
+TEMPERATURE_C = dict(lo=-273.15, hi=1000.0, what="no chamber reaches it")
+"""The range of every temperature option [°C]: above absolute zero and below 1000 °C."""
+SEED = number(0, 2**32 - 1, integer=True)
+_latitude = number(-90.0, 90.0)
+_nonneg = number(0.0, 1e12)
+_positive = number(0.0, 1e12, open_lo=True)
+RATE_HZ = number(0, 1e6, open_lo=True)
+DURATION_S = number(0, 1e8, open_lo=True)
+ANGLE_DEG = number(-360, 360)
+RATES = numbers(-1e4, 1e4)
+"""Table rates [°/s]: no rate table turns faster than 10⁴ °/s."""
+DRIFT = numbers(0, 1e3, count=2)
+SCALE_FACTORS = numbers(-1e30, 1e30, count=2, nonzero=True)
 
 
 def _settle(text: str):
-    return "auto" if text.strip().lower() == "auto" else _nonneg(text)
+    return "auto" if text.strip().lower() == "auto" else number(0.0, 1e6)(text)
 
 
 def _lag(text: str):
     t = text.strip().lower()
-    return "auto" if t == "auto" else None if t in ("none", "0") else _nonneg(text)
-
-
-def _positive(text: str) -> float:
-    v = _nonneg(text)
-    if v == 0:
-        raise argparse.ArgumentTypeError("must be > 0")
-    return v
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        return [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+    return "auto" if t == "auto" else None if t in ("none", "0") else number(0.0, 1e6)(text)
 
 
 def _vibrations(text: str) -> tuple[tuple[float, float], ...]:
@@ -139,24 +172,27 @@ def _weights(text: str) -> dict:
     return out
 
 
+MAX_GRID = 100_000
+"""The most points a START:STOP:STEP grid option may give (checked before anything is allocated)."""
+
+
 def _grid(text: str) -> list[float]:
-    """START:STOP:STEP (inclusive) or a comma-separated list of numbers."""
-    try:
-        if ":" in text:
+    """START:STOP:STEP (inclusive) or a comma-separated list of finite numbers; at most `MAX_GRID` points."""
+    if ":" in text:
+        try:
             a, b, c = (float(v) for v in text.split(":"))
-            if c <= 0 or b < a:
-                raise ValueError
-            return [round(a + i * c, 9) for i in range(int(math.floor((b - a) / c + 1e-9)) + 1)]
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma-separated list, got {text!r}") from None
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma-separated list, got {text!r}") from None
+        if not all(map(math.isfinite, (a, b, c))) or c <= 0 or b < a:
+            raise argparse.ArgumentTypeError(f"START:STOP:STEP needs finite numbers, STOP >= START and STEP > 0, got {text!r}")
+        n = math.floor((b - a) / c + 1e-9) + 1
+        if n > MAX_GRID:
+            raise argparse.ArgumentTypeError(f"{text} gives {n:.3g} points (at most {MAX_GRID}): use a coarser STEP")
+        return [round(a + i * c, 9) for i in range(n)]
+    return numbers(-1e6, 1e6, max_count=MAX_GRID)(text)
 
 
-def _fraction(text: str) -> float:
-    v = float(text)
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
-    return v
+_fraction = number(0.0, 1.0)
 
 
 def _tmodel(text: str):
@@ -201,7 +237,7 @@ def _synth_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", metavar="FILE.toml", help="device TOML file (overrides --preset)")
     p.add_argument("--out", required=True, metavar="LOG.csv",
                    help="output CSV (written atomically; an existing file needs --overwrite)")
-    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same file")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed: the same seed gives the same file")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
 
@@ -215,7 +251,7 @@ def _prior_arg(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="gyroid",
         description="System identification for differential-mode Coriolis vibratory gyroscopes "
                     "(axisymmetric resonators: ring, hemisphere, cylinder, MEMS disk).",
@@ -248,19 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--white-noise-errors", action="store_true",
                      help="report sample-level white-noise errors instead of the plateau-scatter ones "
                           "(overconfident on real logs with drift; for comparison only)")
-    fit.add_argument("--max-steps", type=int, default=200, help="least-squares solver step limit")
+    fit.add_argument("--max-steps", type=number(1, 100_000, integer=True), default=200, help="least-squares solver step limit")
     budget = fit.add_argument_group("uncertainty budget (GUM Type B; each a ± half-width, taken as rectangular)")
-    budget.add_argument("--table-rate-accuracy", metavar="PPM", type=float, default=None,
+    budget.add_argument("--table-rate-accuracy", metavar="PPM", type=number(0, 1e5), default=None,
                         help="rate-table scale accuracy [ppm]; the data cannot reveal it (k·D moves with it)")
-    budget.add_argument("--temperature-accuracy-c", metavar="C", type=float, default=None,
+    budget.add_argument("--temperature-accuracy-c", metavar="C", type=number(0, 100), default=None,
                         help="accuracy of the logged temperature [°C] (moves the temperature-model results)")
-    budget.add_argument("--latitude-accuracy-deg", metavar="DEG", type=float, default=None,
+    budget.add_argument("--latitude-accuracy-deg", metavar="DEG", type=number(0, 90), default=None,
                         help="accuracy of --latitude-deg [°] (moves the Earth rate Ω_E sin φ, hence θ₀)")
     fit.add_argument("--ringdown", metavar="RD.csv", help="ring-down log (record, time_s, theta_deg, temperature_c, "
                      "x_out, y_out): makes d_xx, d_yy, d_xy absolute and, with the turntable, all six parameters")
     fit.add_argument("--whole-angle", metavar="WA.csv", help="whole-angle log (time_s, table_rate_dps, temperature_c, "
                      "x_out, y_out): k from the precession rate (needs --ringdown for the pickoff ratio)")
-    fit.add_argument("--resonant-frequency-hz", type=_positive, help="report Q = pi f tau (with --ringdown)")
+    fit.add_argument("--resonant-frequency-hz", type=number(0, 1e9, open_lo=True), help="report Q = pi f tau (with --ringdown)")
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures (saves ~2 s)")
     fit.set_defaults(func="fit")
 
@@ -279,9 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--prior", type=_prior_arg, action="append", default=[], metavar="NAME=DIST",
                     help="prior on a parameter, e.g. k=normal(0.6,0.03). Repeatable; overrides --priors")
     mc.add_argument("--priors", metavar="FILE.toml", help="priors from a TOML file ([priors] NAME = \"DIST\")")
-    mc.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x sampled parameters)")
-    mc.add_argument("--steps", type=int, default=3000, help="steps per walker (added to the stored chain with --resume)")
-    mc.add_argument("--seed", type=int, default=0, help="random seed (walker start and sampler)")
+    mc.add_argument("--walkers", type=number(2, 100_000, integer=True), default=32, help="ensemble size (>= 2 x sampled parameters)")
+    mc.add_argument("--steps", type=number(1, 10_000_000, integer=True), default=3000, help="steps per walker (added to the stored chain with --resume)")
+    mc.add_argument("--seed", type=SEED, default=0, help="random seed (walker start and sampler)")
     mc.add_argument("--resume", action="store_true", help="continue the chain stored in DIR/chain.npz")
     mc.add_argument("--no-plots", action="store_true", help="skip the corner and trace plots")
     mc.set_defaults(func="mcmc")
@@ -295,14 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="outputs in DIR: lut.csv, lut.json, lut.h (per --format), lut.png, fit.json\n",
     )
     _data_options(lut, temperature_default="auto")
-    lut.add_argument("--t-min", type=float, default=-40.0, help="first table temperature [°C]")
-    lut.add_argument("--t-max", type=float, default=85.0, help="last table temperature [°C]")
-    lut.add_argument("--t-step", type=_positive, default=1.0, help="table step [°C]")
+    lut.add_argument("--t-min", type=number(**TEMPERATURE_C), default=-40.0, help="first table temperature [°C]")
+    lut.add_argument("--t-max", type=number(**TEMPERATURE_C), default=85.0, help="last table temperature [°C]")
+    lut.add_argument("--t-step", type=number(0, 1000, open_lo=True), default=1.0, help="table step [°C]")
     lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
-    lut.add_argument("--max-sigma-deg", type=_positive, default=0.01, metavar="DEG",
+    lut.add_argument("--max-sigma-deg", type=number(0, 90, open_lo=True), default=0.01, metavar="DEG",
                      help="refuse the table (exit 3, no lut.h) when the 1σ of θ_B or θ_MK exceeds this anywhere in "
                           "the tested range [°]")
-    lut.add_argument("--firmware-rate-hz", type=_positive, default=None, metavar="HZ",
+    lut.add_argument("--firmware-rate-hz", type=number(0, 1e7, open_lo=True), default=None, metavar="HZ",
                      help="rate at which firmware filters its temperature reading when the fit found a thermal lag "
                           "(the filter's coefficient in lut.json and lut.h); default: the log's sample rate")
     lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
@@ -322,7 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
                     help="site latitude [°]: the Earth rate is subtracted. Required unless --no-earth-rate")
     ap.add_argument("--no-earth-rate", action="store_true", help="the log has no Earth rate in it")
-    ap.add_argument("--bin-c", type=_positive, default=1.0, help="temperature bin [°C]")
+    ap.add_argument("--bin-c", type=number(0, 1000, open_lo=True), default=1.0, help="temperature bin [°C]")
     ap.add_argument("--quiet", action="store_true")
     ap.set_defaults(func="apply_lut")
 
@@ -337,12 +373,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "Fig. 5) and the Earth rate at the preset's latitude. The same seed gives the same file.",
     )
     _synth_options(tt)
-    tt.add_argument("--sample-rate-hz", type=_positive, help="sampling rate [Hz] (preset: 500)")
-    tt.add_argument("--dwell-s", type=_positive, help="plateau length [s] (preset: 6)")
-    tt.add_argument("--theta-step-deg", type=_positive, help="wave-angle step [°] (preset: 4.5, from 0 to 180)")
-    tt.add_argument("--rates-dps", type=_floats, help="table rates per angle [°/s], comma separated (preset: 60,-60)")
+    tt.add_argument("--sample-rate-hz", type=RATE_HZ, help="sampling rate [Hz] (preset: 500)")
+    tt.add_argument("--dwell-s", type=number(0, 1e7, open_lo=True), help="plateau length [s] (preset: 6)")
+    tt.add_argument("--theta-step-deg", type=number(0, 180, open_lo=True), help="wave-angle step [°] (preset: 4.5, from 0 to 180)")
+    tt.add_argument("--rates-dps", type=RATES, help="table rates per angle [°/s], comma separated (preset: 60,-60)")
     tt.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
-    tt.add_argument("--drift", type=_floats, metavar="QX,QY",
+    tt.add_argument("--drift", type=DRIFT, metavar="QX,QY",
                     help="random-walk bias density per channel [output/√s] (preset: 0,0)")
     tt.add_argument("--engine", choices=("static", "dynamic"), default="static",
                     help="static: the steady-state equations with first-order settling; dynamic: the closed-loop "
@@ -362,13 +398,13 @@ def build_parser() -> argparse.ArgumentParser:
     _synth_options(th)
     th.add_argument("--plan", choices=("plateaus", "two-angle", "lut", "ramps"), default="plateaus")
     th.add_argument("--lut", metavar="lut.json", help="table for --plan lut")
-    th.add_argument("--sample-rate-hz", type=_positive, default=10.0)
-    th.add_argument("--t-start", type=float, default=-40.0, help="ramp start [°C]")
-    th.add_argument("--t-stop", type=float, default=85.0, help="ramp end [°C]")
-    th.add_argument("--ramp-c-per-min", type=_positive, default=1.0, help="ramp rate [°C/min]")
-    th.add_argument("--legs", type=int, default=2, help="--plan ramps: number of ramps (heating, cooling, …)")
-    th.add_argument("--soak-s", type=_nonneg, default=600.0, help="--plan ramps: soak at each end [s]")
-    th.add_argument("--lag-s", type=_nonneg, default=0.0,
+    th.add_argument("--sample-rate-hz", type=RATE_HZ, default=10.0)
+    th.add_argument("--t-start", type=number(**TEMPERATURE_C), default=-40.0, help="ramp start [°C]")
+    th.add_argument("--t-stop", type=number(**TEMPERATURE_C), default=85.0, help="ramp end [°C]")
+    th.add_argument("--ramp-c-per-min", type=number(0, 1000, open_lo=True), default=1.0, help="ramp rate [°C/min]")
+    th.add_argument("--legs", type=number(1, 1000, integer=True), default=2, help="--plan ramps: number of ramps (heating, cooling, …)")
+    th.add_argument("--soak-s", type=number(0, 1e7), default=600.0, help="--plan ramps: soak at each end [s]")
+    th.add_argument("--lag-s", type=number(0, 1e6), default=0.0,
                     help="thermal lag τ_th of the resonator behind the logged chamber temperature [s]")
     th.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     th.set_defaults(func="synth_thermal")
@@ -380,13 +416,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "vibration_hz are added when --vibration is given.",
     )
     _synth_options(st)
-    st.add_argument("--duration-s", type=_positive, default=600.0, help="record length [s]")
-    st.add_argument("--sample-rate-hz", type=_positive, default=600.0, help="sampling rate [Hz] (seed Fig. 5: 600)")
-    st.add_argument("--theta-deg", type=float, default=None, help="wave angle [°] (default: the device's θ_MK)")
+    st.add_argument("--duration-s", type=DURATION_S, default=600.0, help="record length [s]")
+    st.add_argument("--sample-rate-hz", type=RATE_HZ, default=600.0, help="sampling rate [Hz] (seed Fig. 5: 600)")
+    st.add_argument("--theta-deg", type=ANGLE_DEG, default=None, help="wave angle [°] (default: the device's θ_MK)")
     st.add_argument("--vibration", type=_vibrations, default=(), metavar="G@HZ,...",
                     help="vibration conditions, e.g. 1@100,3@100,1@300,3@300: each gets an equal share of the "
                          "record after a quiet first share")
-    st.add_argument("--drift", type=_floats, metavar="QX,QY", help="random-walk bias density [output/√s]")
+    st.add_argument("--drift", type=DRIFT, metavar="QX,QY", help="random-walk bias density [output/√s]")
     st.add_argument("--latitude-deg", type=_latitude, help="site latitude [°] (preset: 50.45)")
     st.set_defaults(func="synth_static")
 
@@ -398,11 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "x_out = P_x (in-phase amplitude of x) and P_x is the x pickoff gain (= D_y of eq. 12).",
     )
     _synth_options(rd)
-    rd.add_argument("--thetas", type=_floats, default="0,15,30,45,60,75", metavar="DEG,...",
+    rd.add_argument("--thetas", type=numbers(-360, 360, max_count=1000), default="0,15,30,45,60,75", metavar="DEG,...",
                     help="wave angles of the free decays [°]")
-    rd.add_argument("--duration-s", type=_positive, default=5.0, help="length of each record [s]")
-    rd.add_argument("--sample-rate-hz", type=_positive, default=100.0)
-    rd.add_argument("--noise-scale", type=_nonneg, default=1.0, help="multiplies the preset's channel noise")
+    rd.add_argument("--duration-s", type=DURATION_S, default=5.0, help="length of each record [s]")
+    rd.add_argument("--sample-rate-hz", type=RATE_HZ, default=100.0)
+    rd.add_argument("--noise-scale", type=number(0, 1e6), default=1.0, help="multiplies the preset's channel noise")
     rd.set_defaults(func="synth_ringdown")
     wa = ssub.add_parser(
         "whole-angle", help="a whole-angle (rate-integrating) record", formatter_class=_Formatter,
@@ -411,10 +447,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "1/2 atan2(y_out/P_y, x_out/P_x) and precesses at -(k/2) Omega.",
     )
     _synth_options(wa)
-    wa.add_argument("--rate-dps", type=float, default=100.0)
-    wa.add_argument("--duration-s", type=_positive, default=20.0)
-    wa.add_argument("--sample-rate-hz", type=_positive, default=100.0)
-    wa.add_argument("--theta-deg", type=float, default=0.0, help="initial (electrical) wave angle")
+    wa.add_argument("--rate-dps", type=number(-1e5, 1e5), default=100.0)
+    wa.add_argument("--duration-s", type=DURATION_S, default=20.0)
+    wa.add_argument("--sample-rate-hz", type=RATE_HZ, default=100.0)
+    wa.add_argument("--theta-deg", type=ANGLE_DEG, default=0.0, help="initial (electrical) wave angle")
     wa.add_argument("--isotropic", action="store_true", help="make the damping isotropic (no angle-dependent drift)")
     wa.add_argument("--latitude-deg", type=_latitude)
     wa.set_defaults(func="synth_whole_angle")
@@ -438,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     nz.add_argument("--out", required=True, metavar="DIR")
     src = nz.add_mutually_exclusive_group(required=True)
     src.add_argument("--model", metavar="fit.json", help="fit written by gyroid fit (file or its folder)")
-    src.add_argument("--scale-factors", type=_floats, metavar="MX,MY", help="MK_x, MK_y [output/(°/s)]")
+    src.add_argument("--scale-factors", type=SCALE_FACTORS, metavar="MX,MY", help="MK_x, MK_y [output/(°/s)]")
     nz.add_argument("--no-plots", action="store_true")
     nz.add_argument("--quiet", action="store_true")
     nz.set_defaults(func="noise")
@@ -462,14 +498,14 @@ def build_parser() -> argparse.ArgumentParser:
     kf.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
     kf.add_argument("--out", required=True, metavar="DIR")
     kf.add_argument("--noise", metavar="noise.json", help="gyroid noise result for the tuning")
-    kf.add_argument("--q-common", type=_nonneg, metavar="Q", help="common fractional damping drift [1/sqrt(s)]")
-    kf.add_argument("--q-independent", type=_nonneg, metavar="Q", help="independent product drift [output/sqrt(s)]")
+    kf.add_argument("--q-common", type=number(0, 1e3), metavar="Q", help="common fractional damping drift [1/sqrt(s)]")
+    kf.add_argument("--q-independent", type=number(0, 1e3), metavar="Q", help="independent product drift [output/sqrt(s)]")
     kf.add_argument("--common-fraction", type=_fraction, default=1.0,
                     help="share of the sum-channel RRW attributed to common-mode drift (with --noise)")
-    kf.add_argument("--beta-sd", type=_nonneg, default=0.0, help="prior sd of linear temperature coefficients "
+    kf.add_argument("--beta-sd", type=number(0, 1e3), default=0.0, help="prior sd of linear temperature coefficients "
                     "[output/degC] (0: not estimated)")
-    kf.add_argument("--p0-sd", type=_nonneg, default=0.0, help="prior sd of the bias products at the start [output]")
-    kf.add_argument("--block-s", type=_positive, default=1.0, help="filter step: samples are averaged in blocks [s]")
+    kf.add_argument("--p0-sd", type=number(0, 1e6), default=0.0, help="prior sd of the bias products at the start [output]")
+    kf.add_argument("--block-s", type=number(0, 1e6, open_lo=True), default=1.0, help="filter step: samples are averaged in blocks [s]")
     kf.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude for the rate error against "
                     "the table (default: the fit's)")
     kf.add_argument("--no-plots", action="store_true")
@@ -492,19 +528,19 @@ def build_parser() -> argparse.ArgumentParser:
     zs.add_argument("--model", required=True, metavar="fit.json", help="fit written by gyroid fit (file or folder)")
     zs.add_argument("--out", required=True, metavar="DIR")
     zs.add_argument("--procedure", default="all", choices=("all", "paper", "secant", "brent", "newton"))
-    zs.add_argument("--temperature-c", type=float, default=None, help="device temperature (default: the fit's reference)")
-    zs.add_argument("--average-s", type=_positive, default=10.0, help="averaging time per measurement [s]")
-    zs.add_argument("--settle-s", type=_nonneg, default=1.0, help="wait after each change of theta [s]")
-    zs.add_argument("--settle-tau-s", type=_nonneg, default=0.08, help="settling time constant of the virtual gyro [s]")
-    zs.add_argument("--tol-dps", type=_positive, default=0.002, help="stop at measured |V_y| below this [deg/s]")
-    zs.add_argument("--max-measurements", type=int, default=40)
-    zs.add_argument("--h-deg", type=_positive, default=4.5, help="second angle of the paper/secant start, bracket width")
-    zs.add_argument("--a-an", type=_positive, default=None, help="A_an of the paper's step [deg/s per rad] "
+    zs.add_argument("--temperature-c", type=number(**TEMPERATURE_C), default=None, help="device temperature (default: the fit's reference)")
+    zs.add_argument("--average-s", type=number(0, 1e6, open_lo=True), default=10.0, help="averaging time per measurement [s]")
+    zs.add_argument("--settle-s", type=number(0, 1e6), default=1.0, help="wait after each change of theta [s]")
+    zs.add_argument("--settle-tau-s", type=number(0, 1e4), default=0.08, help="settling time constant of the virtual gyro [s]")
+    zs.add_argument("--tol-dps", type=number(0, 1e3, open_lo=True), default=0.002, help="stop at measured |V_y| below this [deg/s]")
+    zs.add_argument("--max-measurements", type=number(1, 100_000, integer=True), default=40)
+    zs.add_argument("--h-deg", type=number(0, 90, open_lo=True), default=4.5, help="second angle of the paper/secant start, bracket width")
+    zs.add_argument("--a-an", type=number(0, 1e9, open_lo=True), default=None, help="A_an of the paper's step [deg/s per rad] "
                     "(default 2B/MK_y(0) from the model's harmonic bias, seed eqs. 18-19)")
     zs.add_argument("--mismatch", type=_fix_product, action="append", default=[], metavar="PRODUCT=FACTOR",
                     help="scale a product of the virtual device (repeatable; D_y_d_xy follows the constraint)")
-    zs.add_argument("--replicates", type=int, default=1, help="repeat each procedure with seeds seed..seed+N-1")
-    zs.add_argument("--seed", type=int, default=0)
+    zs.add_argument("--replicates", type=number(1, 100_000, integer=True), default=1, help="repeat each procedure with seeds seed..seed+N-1")
+    zs.add_argument("--seed", type=SEED, default=0)
     zs.add_argument("--latitude-deg", type=_latitude, default=None, help="site latitude (default: the fit's)")
     zs.add_argument("--no-plots", action="store_true")
     zs.add_argument("--quiet", action="store_true")
@@ -529,18 +565,18 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", required=True, metavar="DIR")
     sc.add_argument("--weights", type=_weights, default=None, metavar="bias=1,disturbance=1,noise=1,slew=1e-6",
                     help="weights of the budget terms (any subset; others keep their defaults)")
-    sc.add_argument("--disturbance-dps", type=_nonneg, default=0.0, help="common-mode disturbance level delta [deg/s]")
-    sc.add_argument("--max-slew-dps", type=_positive, default=float("inf"), help="slew limit |dtheta/dt| [deg/s]")
-    sc.add_argument("--theta-bounds", type=_floats, default="2,43", metavar="LO,HI",
+    sc.add_argument("--disturbance-dps", type=number(0, 1e6), default=0.0, help="common-mode disturbance level delta [deg/s]")
+    sc.add_argument("--max-slew-dps", type=number(0, 1e6, open_lo=True), default=None, help="slew limit |dtheta/dt| [deg/s]")
+    sc.add_argument("--theta-bounds", type=numbers(-360, 360, count=2), default="2,43", metavar="LO,HI",
                     help="bounds on theta [deg], between two electrodes")
-    sc.add_argument("--theta-start", type=float, default=None, help="fixed theta at the first time [deg]")
-    sc.add_argument("--theta-end", type=float, default=None, help="fixed theta at the last time [deg]")
+    sc.add_argument("--theta-start", type=ANGLE_DEG, default=None, help="fixed theta at the first time [deg]")
+    sc.add_argument("--theta-end", type=ANGLE_DEG, default=None, help="fixed theta at the last time [deg]")
     sc.add_argument("--robust", metavar="DIR", help="gyroid mcmc output: minimise the mean budget over its samples")
-    sc.add_argument("--scenarios", type=int, default=64, help="posterior samples used by --robust")
+    sc.add_argument("--scenarios", type=number(1, 100_000, integer=True), default=64, help="posterior samples used by --robust")
     sc.add_argument("--static", action="store_true", help="best single angle per temperature and over the profile")
-    sc.add_argument("--t-step", type=_positive, default=1.0, help="temperature grid step of --static [degC]")
-    sc.add_argument("--tol", type=_positive, default=1e-10, help="IPOPT tolerance")
-    sc.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration limit")
+    sc.add_argument("--t-step", type=number(0, 1000, open_lo=True), default=1.0, help="temperature grid step of --static [degC]")
+    sc.add_argument("--tol", type=number(0, 1, open_lo=True), default=1e-10, help="IPOPT tolerance")
+    sc.add_argument("--max-iter", type=number(1, 1_000_000, integer=True), default=500, help="IPOPT iteration limit")
     sc.add_argument("--no-plots", action="store_true")
     sc.add_argument("--quiet", action="store_true")
     sc.set_defaults(func="schedule")
@@ -560,7 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
                "so that the prediction can be checked by simulation (studies/design_check.py does).\n\n"
                "outputs in DIR: plan.csv, design.json, design.png\n",
     )
-    de.add_argument("--budget-s", type=_positive, required=True, help="total test time [s], settling included")
+    de.add_argument("--budget-s", type=number(0, 1e8, open_lo=True, what="three years"), required=True, help="total test time [s], settling included")
     de.add_argument("--out", required=True, metavar="DIR")
     src = de.add_mutually_exclusive_group()
     src.add_argument("--model", metavar="fit.json", help="nominal device: a fit (file or folder)")
@@ -568,20 +604,20 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--device", metavar="FILE.toml", help="nominal device: a device TOML file")
     de.add_argument("--target", choices=("theta_b", "products", "lut"), default="theta_b")
     de.add_argument("--criterion", choices=("A", "D"), default="A", help="for --target products")
-    de.add_argument("--rates", type=_floats, default="60,-60,0", metavar="R,...", help="candidate table rates [deg/s]")
+    de.add_argument("--rates", type=RATES, default="60,-60,0", metavar="R,...", help="candidate table rates [deg/s]")
     de.add_argument("--angles-grid", type=_grid, default="0:90:4.5", metavar="START:STOP:STEP",
                     help="candidate wave angles [deg] (or a comma-separated list)")
-    de.add_argument("--settle-s", type=_nonneg, default=1.0, help="settling charged per plateau (dropped by the fit)")
+    de.add_argument("--settle-s", type=number(0, 1e5), default=1.0, help="settling charged per plateau (dropped by the fit)")
     de.add_argument("--temperatures", type=_grid, default="-40:70:10", metavar="START:STOP:STEP",
                     help="candidate chamber temperatures [degC] (--target lut)")
-    de.add_argument("--degree", type=int, default=2, help="polynomial temperature model degree (--target lut)")
-    de.add_argument("--soak-s", type=_nonneg, default=1800.0, help="chamber soak charged per temperature (--target lut)")
-    de.add_argument("--thermal-lag-s", type=_nonneg, default=0.0, metavar="S",
+    de.add_argument("--degree", type=number(0, 6, integer=True), default=2, help="polynomial temperature model degree (--target lut)")
+    de.add_argument("--soak-s", type=number(0, 1e6), default=1800.0, help="chamber soak charged per temperature (--target lut)")
+    de.add_argument("--thermal-lag-s", type=number(0, 1e6), default=0.0, metavar="S",
                     help="--target lut: the resonator's lag behind the chamber sensor [s] (from a fit.json's "
                          "thermal_lag): the soak is raised to what the lag needs, and a two-leg ramp plan is quoted")
     de.add_argument("--table", type=_grid, default="-40:70:5", metavar="START:STOP:STEP",
                     help="temperatures where the lut target's variance is averaged [degC]")
-    de.add_argument("--sample-rate-hz", type=_positive, help="sampling rate (default: the model's)")
+    de.add_argument("--sample-rate-hz", type=RATE_HZ, help="sampling rate (default: the model's)")
     de.add_argument("--latitude-deg", type=_latitude, help="site latitude (default: the model's)")
     de.add_argument("--no-plots", action="store_true")
     de.add_argument("--quiet", action="store_true")
