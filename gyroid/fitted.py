@@ -77,7 +77,7 @@ def constant_device(params_si, noise: dict | None = None, earth_rate_dps: float 
                         float(earth_rate_dps), sample_rate_hz, (t_ref_c, t_ref_c))
 
 
-def _key(doc: dict, dotted: str, kind: str = "number", default=KeyError):
+def doc_value(doc: dict, dotted: str, kind: str = "number", default=KeyError):
     """The value at a dotted key of a fit document, checked: ``number`` (finite), ``positive``, ``str``, ``dict``,
     ``int``; `ValueError` names the key and what is wrong. `default` is returned for a missing key where given."""
     v = doc
@@ -89,6 +89,8 @@ def _key(doc: dict, dotted: str, kind: str = "number", default=KeyError):
                 raise ValueError(f"key {dotted!r} is missing")
             return default
         v = v[part]
+    if v is None and default is not KeyError:           # JSON null where a default exists: not given
+        return default
     ok = {"dict": isinstance(v, dict), "str": isinstance(v, str), "list": isinstance(v, list),
           "int": isinstance(v, int) and not isinstance(v, bool) and v >= 0,
           "number": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v),
@@ -122,17 +124,17 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
 
     if not isinstance(doc, dict):
         raise ValueError("the document is not a JSON object")
-    kind = _key(doc, "temperature_model.kind", "str")
+    kind = doc_value(doc, "temperature_model.kind", "str")
     if kind not in ("poly", "spline"):
         raise ValueError(f"key 'temperature_model.kind' = {kind!r}: expected 'poly' or 'spline'")
-    tm = TemperatureModel(kind, int(_key(doc, "temperature_model.degree", "int")),
-                          float(_key(doc, "temperature_model.t_ref_c")),
-                          float(_key(doc, "temperature_model.t_scale_c", "positive")),
-                          float(_key(doc, "temperature_model.t_lo_c", default=0.0)),
-                          float(_key(doc, "temperature_model.t_hi_c", default=1.0)),
-                          float(_key(doc, "temperature_model.smoothing", default=0.0)))
-    _key(doc, "temperature_model.basis_coefficients", "dict")
-    matrix = _key(doc, "temperature_model.basis_coefficients.matrix", "list")
+    tm = TemperatureModel(kind, int(doc_value(doc, "temperature_model.degree", "int")),
+                          float(doc_value(doc, "temperature_model.t_ref_c")),
+                          float(doc_value(doc, "temperature_model.t_scale_c", "positive")),
+                          float(doc_value(doc, "temperature_model.t_lo_c", default=0.0)),
+                          float(doc_value(doc, "temperature_model.t_hi_c", default=1.0)),
+                          float(doc_value(doc, "temperature_model.smoothing", default=0.0)))
+    doc_value(doc, "temperature_model.basis_coefficients", "dict")
+    matrix = doc_value(doc, "temperature_model.basis_coefficients.matrix", "list")
     try:
         coef = np.asarray(matrix, dtype=np.float64)
     except (TypeError, ValueError):
@@ -140,17 +142,17 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
     if coef.shape != (6, tm.n_basis) or not np.all(np.isfinite(coef)):
         raise ValueError(f"key 'temperature_model.basis_coefficients.matrix': expected a finite 6 x {tm.n_basis} "
                          f"matrix, got shape {coef.shape}")
-    _key(doc, "products", "dict")
-    stored = np.array([_key(doc, f"products.{n}.value") for n in PRODUCT_NAMES])
-    site = _key(doc, "site", "dict", default={})
+    doc_value(doc, "products", "dict")
+    stored = np.array([doc_value(doc, f"products.{n}.value") for n in PRODUCT_NAMES])
+    site = doc_value(doc, "site", "dict", default={})
     lat = site.get("latitude_deg")
     if lat is not None:
-        _key(doc, "site.latitude_deg")
-    sample_rate = _key(doc, "fit.sample_rate_hz", "positive", default=None)
-    t_lo = float(_key(doc, "temperature_c.min", default=tm.t_ref_c))
-    t_hi = float(_key(doc, "temperature_c.max", default=tm.t_ref_c))
-    dev = FittedDevice(source, tm, coef, dict(_key(doc, "noise", "dict", default={})), lat,
-                       float(_key(doc, "site.earth_rate_dps", default=0.0) or 0.0), sample_rate,
+        doc_value(doc, "site.latitude_deg")
+    sample_rate = doc_value(doc, "fit.sample_rate_hz", "positive", default=None)
+    t_lo = float(doc_value(doc, "temperature_c.min", default=tm.t_ref_c))
+    t_hi = float(doc_value(doc, "temperature_c.max", default=tm.t_ref_c))
+    dev = FittedDevice(source, tm, coef, dict(doc_value(doc, "noise", "dict", default={})), lat,
+                       float(doc_value(doc, "site.earth_rate_dps", default=0.0) or 0.0), sample_rate,
                        (min(t_lo, t_hi), max(t_lo, t_hi)))
     ours = np.array([float(v) for v in dev.products(tm.t_ref_c)])
     bad = np.abs(ours - stored) > PRODUCT_CHECK_RTOL * np.maximum(np.abs(ours), 1e-300)

@@ -17,7 +17,7 @@ import os
 import re
 import shutil
 import tomllib
-import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -165,6 +165,19 @@ def _glitches(path: Path, name: str, values: np.ndarray) -> None:
                                           "the column's spread from its median: a logging glitch (remove the line)")
 
 
+def parse_log(raw: bytes, path, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> dict:
+    """The validated columns (name → finite float64 array) of one CSV log's bytes; `InputError` naming `path`
+    and the line on the first problem. Columns of `optional` are included where the header has them."""
+    path = Path(path)
+    text = _decode(path, raw)
+    if not text.strip():
+        raise InputError(path, 1, "empty file")
+    _line_endings(path, text)
+    names = _header(path, text, required)
+    required = tuple(required) + tuple(c for c in optional if c in names)
+    return _parse(path, text, required)
+
+
 def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> Log:
     """Read, validate and concatenate CSV logs; raise `InputError` on the first problem found.
 
@@ -184,16 +197,9 @@ def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tup
             raise InputError(path, None, "is a directory, not a CSV file") from None
         except OSError as err:
             raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-        text = _decode(path, raw)
-        if not text.strip():
-            raise InputError(path, 1, "empty file")
-        _line_endings(path, text)
-        names = _header(path, text, required)
+        cols = parse_log(raw, path, required, optional if j == 0 else ())
         if j == 0:
-            required = tuple(required) + tuple(c for c in optional if c in names)
-        else:
-            _header(path, text, required)
-        cols = _parse(path, text, required)
+            required = tuple(cols)
         n = len(next(iter(cols.values())))
         files.append(str(path))
         hashes.append(hashlib.sha256(raw).hexdigest())
@@ -208,23 +214,40 @@ def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tup
 # Writing: everything goes to a temporary sibling first and is moved into place at the end.
 
 
+STAGE_TAG = ".gyroid-stage-"
+
+PENDING: set[Path] = set()
+"""Staging folders and temporary files this process is writing: what an interrupt must remove."""
+COMMIT = threading.Lock()
+"""Held while a staged result replaces the old one (the renames): an interrupt waits for it, so that it
+never lands between two renames."""
+
+
+def discard_pending() -> None:
+    """Remove every staging folder and temporary file of this process (the interrupt handler's cleanup)."""
+    with COMMIT:
+        for p in list(PENDING):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        PENDING.clear()
+
+
 def write_atomic(path, data: bytes | str) -> None:
     """Write one file atomically: a temporary file in the same folder, then `os.replace`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = path.parent / f".{path.name}{STAGE_TAG}{os.getpid()}.tmp"
+    PENDING.add(tmp)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "wb") as fh:
             fh.write(data.encode() if isinstance(data, str) else data)
         os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-STAGE_TAG = ".gyroid-stage-"
+        with COMMIT:
+            os.replace(tmp, path)
+            PENDING.discard(tmp)
+    finally:
+        if tmp in PENDING:
+            tmp.unlink(missing_ok=True)
+            PENDING.discard(tmp)
 
 
 def _stage_name(out: Path, what: str) -> Path:
@@ -335,6 +358,7 @@ def write_result_set(out_dir, files: dict[str, bytes | str], overwrite: bool = F
     if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
         raise OptionError("out", f"{out_dir} exists and is not empty: choose a new folder or allow overwriting (--overwrite)")
     stage = _stage_name(out_dir, "stage")
+    PENDING.add(stage)
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir()
     try:
@@ -344,19 +368,18 @@ def write_result_set(out_dir, files: dict[str, bytes | str], overwrite: bool = F
                 fh.flush()
                 os.fsync(fh.fileno())
         os.chmod(stage, 0o777 & ~_umask())
-        if not out_dir.exists():
-            os.rename(stage, out_dir)
-        elif _exchange(stage, out_dir):
-            shutil.rmtree(stage, ignore_errors=True)          # the old set, now in the staging name
-        else:
-            old = _stage_name(out_dir, "old")
-            os.rename(out_dir, old)
-            os.rename(stage, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
+        with COMMIT:
+            if not out_dir.exists():
+                os.rename(stage, out_dir)
+            elif not _exchange(stage, out_dir):               # after an exchange the old set has the staging name
+                old = _stage_name(out_dir, "old")
+                os.rename(out_dir, old)
+                os.rename(stage, out_dir)
+                os.rename(old, stage)
         return [out_dir / name for name in files]
     finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
+        shutil.rmtree(stage, ignore_errors=True)
+        PENDING.discard(stage)
 
 
 def write_file(path, data: bytes | str, overwrite: bool = False) -> Path:
@@ -518,9 +541,21 @@ def read_fit(path):
 
 def read_noise(path) -> dict:
     """A result written by `gyroid noise` (noise.json, or its folder), as a dict."""
+    from .fitted import doc_value
+
     path, doc = _read_json(path, "noise.json", "noise document")
-    if not isinstance(doc, dict) or "X+Y" not in doc.get("channels", {}) or "record" not in doc:
+    if not isinstance(doc, dict) or not isinstance(doc.get("channels"), dict) or "record" not in doc:
         raise InputError(path, None, "not a gyroid noise.json (needs channels.X+Y and record)")
+    try:
+        doc_value(doc, "record.sample_rate_hz", "positive")
+        doc_value(doc, "channels.X+Y", "dict")
+        if doc_value(doc, "channels.X+Y.arw_dps_per_sqrt_hz", "positive", default=None) is None:
+            doc_value(doc, "channels.X+Y.sigma_dps", "positive")
+        if doc_value(doc, "channels.X+Y.rrw_dps_per_sqrt_s", "number", default=None) is None:
+            if doc_value(doc, "channels.X+Y.power_law_fit", "dict", default=None) is not None:
+                doc_value(doc, "channels.X+Y.power_law_fit.rrw_dps_per_sqrt_s", "number", default=None)
+    except ValueError as err:
+        raise InputError(path, None, str(err)) from None
     return doc
 
 

@@ -25,8 +25,50 @@ def flag_of(option: str) -> str:
     return FLAGS.get(option, "--" + option.replace("_", "-"))
 
 
+INTERRUPT_EXIT = 130
+
+
+def stop_on_signals() -> None:
+    """SIGINT and SIGTERM end the process within milliseconds with exit 130, whatever the main thread is doing.
+
+    A Python ``KeyboardInterrupt`` is not enough: raised inside a JAX callback or cleanup hook it is swallowed
+    and the run goes on, and while the main thread sits in compiled code no Python handler runs at all. So
+    the C-level handler writes to a wake-up pipe, and a watcher thread (which runs while XLA holds no GIL)
+    removes this process's staging folders and temporary files (`gyroid.io.discard_pending`, after any rename
+    under way) and leaves with ``os._exit(130)``. Result sets are renamed into place whole, so an
+    interrupted run leaves the old set or the new one, never a mix. Called by the ``gyroid`` command only.
+    """
+    import os
+    import signal
+    import threading
+
+    from ..io import discard_pending
+
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: None)           # the watcher acts; no KeyboardInterrupt to be swallowed
+
+    def watch():
+        while True:
+            got = os.read(r, 1)
+            if got and got[0] in (signal.SIGINT, signal.SIGTERM):
+                break
+        try:
+            discard_pending()
+            os.write(2, b"\ninterrupted: nothing half-written is left\n")
+        finally:
+            os._exit(INTERRUPT_EXIT)
+
+    threading.Thread(target=watch, name="gyroid-signals", daemon=True).start()
+
+
 def main(argv=None) -> int:
-    """Run ``gyroid ARGV``; returns the exit status."""
+    """Run ``gyroid ARGV``; returns the exit status. Without `argv` (the command line itself), SIGINT and SIGTERM
+    stop the run at once with exit 130 (`stop_on_signals`)."""
+    if argv is None:
+        stop_on_signals()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -51,7 +93,7 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return INTERRUPT_EXIT
     except BrokenPipeError:      # `gyroid … | head`: the reader left; outputs were already written
         sys.stderr.close()
         return 0
