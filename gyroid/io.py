@@ -570,7 +570,7 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
     path = Path(path)
     if path.is_dir():
         path = path / "chain.npz"
-    z = _npz(path)
+    z = read_npz(path)
     try:
         coef = np.asarray(z["coef_samples"], np.float64)
         tm = TemperatureModel(**json.loads(str(z["temperature_model"])))
@@ -589,7 +589,7 @@ def read_posterior_devices(path, max_samples: int | None = None, seed: int = 0) 
 # Stores and configuration files of other commands: chain.npz (gyroid mcmc), priors TOML.
 
 
-def _npz(path) -> dict:
+def read_npz(path, need: tuple[str, ...] = ()) -> dict:
     """Every array of an .npz store, read eagerly (a damaged member fails here, not later): `InputError` for a
     file that is missing, not an .npz archive, truncated, or holds pickled objects."""
     import zipfile
@@ -597,7 +597,7 @@ def _npz(path) -> dict:
     path = Path(path)
     try:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+            out = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise InputError(path, None, "no such file") from None
     except OSError as err:
@@ -605,6 +605,11 @@ def _npz(path) -> dict:
     except (zipfile.BadZipFile, EOFError, ValueError, KeyError, zipfile.LargeZipFile, RuntimeError) as err:
         kind = "holds Python objects, not arrays" if "pickle" in str(err) else "is not a .npz archive, or is damaged"
         raise InputError(path, None, f"not a gyroid chain store: the file {kind}") from None
+    missing = [k for k in need if k not in out]
+    if missing:
+        raise InputError(path, None, f"not the chain store this needs (no {', '.join(missing)}): rerun gyroid mcmc "
+                                     "with this version (and a temperature model, for gyroid lut --posterior)")
+    return out
 
 
 def chain_bytes(post, fingerprint: str, **extra) -> bytes:
@@ -622,7 +627,7 @@ def read_chain(path, fingerprint: str):
     from .params import Params
     from .priors import parse_prior
 
-    z = _npz(path)
+    z = read_npz(path)
     need = ("fingerprint", "chain", "names", "log_prob", "accepted", "rs_key", "rs_pos", "rs_has_gauss", "rs_cached",
             "priors", "gauge_pinned", "kind")
     missing = [k for k in need if k not in z]
@@ -647,7 +652,7 @@ def read_posterior_coefficients(path, model, sources) -> np.ndarray:
     the table's own model and source logs."""
     from .temperature import TemperatureModel
 
-    z = _npz(path)
+    z = read_npz(path)
     if "coef_samples" not in z or "temperature_model" not in z or "sources" not in z:
         raise InputError(path, None, "no temperature-model posterior here: sample one with a temperature model "
                                      "(gyroid mcmc --temperature-model)")

@@ -107,11 +107,15 @@ def kill_once(logs, which, out, before, delay_s):
 
 
 def test_sigint_and_a_kill_on_fit(logs, tmp_path):
-    """CI's share: one SIGINT mid-run (exit 130 in < 2 s, the old set intact) and one SIGKILL near the end."""
-    out, t_run = old_set(logs, "fit", tmp_path)
+    """CI's share: one SIGINT mid-run (exit 130 in < 2 s, the old set intact) and one SIGKILL, at fixed moments
+    (the slow tests below spread them over the whole run)."""
+    from gyroid.cli import main
+
+    out = tmp_path / "fit"
+    assert main(["fit", str(logs / "tt.csv"), "--out", str(out), "--latitude-deg", "50.45", "--quiet"]) == 0
     before = snapshot(out)
-    assert interrupt_once(logs, "fit", out, before, 0.5 * t_run) is not None
-    assert kill_once(logs, "fit", out, before, 0.97 * t_run) in ("old", "new")
+    assert interrupt_once(logs, "fit", out, before, 2.5) is not None
+    assert kill_once(logs, "fit", out, before, 3.0) in ("old", "new")
 
 
 @pytest.mark.slow

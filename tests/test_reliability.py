@@ -115,10 +115,12 @@ def test_lut_grid_options(w, tmp_path, capsys, opts, needle):
             out=tmp_path / "o")
 
 
-@pytest.mark.parametrize("sf", ["nan,nan", "0,0", "1e300,1", "1", "inf,1"])
-def test_noise_scale_factors(w, tmp_path, capsys, sf):
-    refused(capsys, ["noise", str(w / "st.csv"), "--scale-factors", sf, "--out", str(tmp_path / "o")],
-            "--scale-factors", out=tmp_path / "o")
+@pytest.mark.parametrize("sf,needle", [("nan,nan", "--scale-factors"), ("0,0", "scale factors are MK_x = 0"),
+                                       ("1e300,1", "--scale-factors"), ("1", "--scale-factors"),
+                                       ("inf,1", "--scale-factors")])
+def test_noise_scale_factors(w, tmp_path, capsys, sf, needle):
+    refused(capsys, ["noise", str(w / "st.csv"), "--scale-factors", sf, "--out", str(tmp_path / "o")], needle,
+            out=tmp_path / "o")
 
 
 def test_all_zero_static_record(w, tmp_path, capsys):
@@ -371,3 +373,36 @@ def test_outputs_never_replace_inputs(w, tmp_path, capsys):
                  ["synth", "turntable", "--out", str(d / "tt.csv")]):
         refused(capsys, args, "")
     assert {p.name: p.read_bytes() for p in d.iterdir()} == snapshot
+
+
+def test_resume_says_that_it_ignores_the_seed(w, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "mc"
+    shutil.copytree(w / "mc", out)
+    args = ["mcmc", str(w / "tt.csv"), "--out", str(out), "--latitude-deg", "50.45", "--walkers", "16", "--steps", "5",
+            "--resume", "--no-plots"]
+    code, err = run(capsys, [*args, "--seed", "7"])
+    assert code == 0 and "WARNING: --seed 7 is ignored by --resume" in err, err
+    code, err = run(capsys, args)
+    assert code == 0 and "--seed" not in err, err
+
+
+def test_a_joint_fit_that_does_not_converge_exits_1(w, tmp_path, capsys, monkeypatch):
+    """The audit's joint ring-down fit printed DID NOT CONVERGE and exited 0: it must exit 1, results marked."""
+    from gyroid import joint
+
+    real = joint.fit_joint
+
+    def stuck(*args, **kw):
+        out = real(*args, **kw)
+        return {**out, "converged": False}
+
+    monkeypatch.setattr(joint, "fit_joint", stuck)
+    rd = tmp_path / "rd.csv"
+    assert main(["synth", "ringdown", "--out", str(rd), "--duration-s", "2", "--sample-rate-hz", "50", "--quiet"]) == 0
+    code, err = run(capsys, ["fit", str(w / "tt.csv"), "--ringdown", str(rd), "--out", str(tmp_path / "o"),
+                             "--latitude-deg", "50.45", "--no-plots"])
+    assert code == 1 and "WARNING" in err, err
+    doc = json.loads((tmp_path / "o" / "fit.json").read_text())
+    assert doc["joint"]["converged"] is False

@@ -221,7 +221,6 @@ def cmd_mcmc(a) -> int:
     priors.update(dict(a.prior))
     log, pl = _load(run, a)
     fixed = dict(a.fix) | {n: p.a for n, p in priors.items() if p.kind == "fixed"}
-    res = _fit(run, a, log, pl, fixed)
     out = Path(a.out)
     store = checkpoint_path(out)
     fingerprint = hashlib.sha256(repr((log.sha256, a.settle_s, a.latitude_deg, sorted(map(str, priors.items())),
@@ -232,12 +231,16 @@ def cmd_mcmc(a) -> int:
         if not src.exists():
             raise InputError(out / "chain.npz", None, "--resume: no stored chain here")
         previous = read_chain(src, fingerprint)
-        run.say(f"resuming a chain of {len(previous.chain)} steps from {src} (the stored random state is used; "
-                "--seed is ignored)")
+        run.say(f"resuming a chain of {len(previous.chain)} steps from {src} with its stored random state")
+        if a.seed is not None:
+            print(f"WARNING: --seed {a.seed} is ignored by --resume: the chain continues from its stored random "
+                  "state, so that the resumed chain equals one run without the interruption", file=sys.stderr)
+    seed = 0 if a.seed is None else a.seed
+    res = _fit(run, a, log, pl, fixed)
     shown = ", ".join(f"{n}={p}" for n, p in priors.items() if p.kind != "flat")
     run.say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: {shown or 'flat'})")
     post = mcmc.sample_posterior(res, {n: p for n, p in priors.items() if p.kind != "fixed"}, a.walkers, a.steps,
-                                 a.seed, previous, progress=not a.quiet and sys.stderr.isatty(),
+                                 seed, previous, progress=not a.quiet and sys.stderr.isatty(),
                                  checkpoint=lambda p: write_atomic(store, chain_bytes(p, fingerprint)))
     if not post.gauge_pinned:
         run.say("gauge not pinned: products and derived quantities only (internal k = 1)")
@@ -266,6 +269,10 @@ def cmd_lut(a) -> int:
     from ..reports import fit_document, lut_document, lut_metadata
 
     run = Run(a, [*a.logs, a.posterior])
+    if a.posterior:                     # a damaged store is refused before the fit, not after it
+        from ..io import read_npz
+
+        read_npz(Path(a.posterior) / "chain.npz", need=("coef_samples", "temperature_model", "sources"))
     formats = {f.strip() for f in a.format.split(",") if f.strip()}
     if not formats or formats - {"csv", "json", "c"}:
         raise OptionError("format", f"{a.format!r}: choose from csv, json, c")

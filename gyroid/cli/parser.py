@@ -115,8 +115,8 @@ DURATION_S = number(0, 1e8, open_lo=True)
 ANGLE_DEG = number(-360, 360)
 RATES = numbers(-1e4, 1e4)
 """Table rates [°/s]: no rate table turns faster than 10⁴ °/s."""
-DRIFT = numbers(0, 1e3, count=2)
-SCALE_FACTORS = numbers(-1e30, 1e30, count=2, nonzero=True)
+DRIFT = numbers(-1e3, 1e3, max_count=2)
+SCALE_FACTORS = numbers(-1e30, 1e30, count=2)
 
 
 def _settle(text: str):
@@ -317,7 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--priors", metavar="FILE.toml", help="priors from a TOML file ([priors] NAME = \"DIST\")")
     mc.add_argument("--walkers", type=number(2, 100_000, integer=True), default=32, help="ensemble size (>= 2 x sampled parameters)")
     mc.add_argument("--steps", type=number(1, 10_000_000, integer=True), default=3000, help="steps per walker (added to the stored chain with --resume)")
-    mc.add_argument("--seed", type=SEED, default=0, help="random seed (walker start and sampler)")
+    mc.add_argument("--seed", type=SEED, default=None, help="random seed of the walker start and the sampler "
+                    "(default 0); --resume continues the stored random state instead, and says so if --seed is given")
     mc.add_argument("--resume", action="store_true", help="continue the chain stored in DIR/chain.npz")
     mc.add_argument("--no-plots", action="store_true", help="skip the corner and trace plots")
     mc.set_defaults(func="mcmc")
