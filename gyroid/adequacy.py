@@ -190,7 +190,7 @@ def check_fit(res) -> tuple[Check, ...]:
         checks.append(_settling_model(pl, res.transient_coef))
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
-        _thermal_checks(score, pl, th, rate)
+        _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, np.linalg.solve(L, X)))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
@@ -225,7 +225,7 @@ STRUCTURE_STEP_C = 5.0
 STRUCTURE_MAX_BASIS = 30
 
 
-def _thermal_checks(score, pl, th, rate) -> None:
+def _thermal_checks(score, pl, th, rate, lm_of) -> None:
     """The checks of a temperature model (chamber logs):
 
     - ``temperature_structure``: cubic B-splines in T with knots every `STRUCTURE_STEP_C` over the tested range,
@@ -243,9 +243,16 @@ def _thermal_checks(score, pl, th, rate) -> None:
     k = int(min(STRUCTURE_MAX_BASIS, max(4, round(float(np.ptp(T)) / STRUCTURE_STEP_C) + 3)))
     B = for_temperatures(T, k, "spline").basis(T)
     cols = [B[:, j] * p for j in range(k) for p in pats]
+    # where the structure lies: the score of each B-spline alone, reported as the span its support covers
+    each = [lm_of(_per_channel(cols[4 * j: 4 * j + 4], cols[4 * j: 4 * j + 4])) for j in range(k)]
+    z = np.array([(lm - q) / math.sqrt(2 * q) if q else 0.0 for lm, q in each])
+    j = int(np.argmax(z))
+    w = B[:, j] > 0.05 * B[:, j].max()
+    where = (f"; most of it at {T[w].min():.0f} .. {T[w].max():.0f} degC (chi2 {each[j][0]:.3g} on {each[j][1]} dof "
+             "there)")
     score("temperature_structure", _per_channel(cols, cols),
           f"residual structure in temperature ({k} cubic B-splines over {T.min():.1f} .. {T.max():.1f} degC, "
-          "times the bias and rate patterns)",
+          f"times the bias and rate patterns){where}",
           "the temperature laws have structure the temperature model lacks (a knee, a non-polynomial law): use "
           "a spline model (--temperature-model spline:K) or a higher degree")
     _, slope = plateau_temperatures(pl, pl.lag_s, slopes=True)

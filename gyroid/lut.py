@@ -159,9 +159,21 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())), extra)
 
 
-def refusal(table: dict, max_sigma_deg: float) -> str | None:
-    """Why a table must not reach firmware, or None: the 1σ of θ_B or θ_MK above `max_sigma_deg` [°] anywhere in
-    the tested range (rows not extrapolated)."""
+REFUSING_CHECKS = ("temperature_structure", "heating_cooling")
+"""Adequacy checks whose failure refuses the table: the temperature model (or the lag) does not follow the
+data, so the table's 1σ understates its error where the structure lies. (Checks on the noise model, like
+``time_order``, mark the table but do not refuse it.)"""
+
+
+def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
+    """Why a table must not reach firmware, or None: a failed check of `REFUSING_CHECKS` (among the
+    `gyroid.adequacy.Check`s `adequacy`), or the 1σ of θ_B or θ_MK above `max_sigma_deg` [°] anywhere in the
+    tested range (rows not extrapolated)."""
+    for c in adequacy:
+        if c.name in REFUSING_CHECKS and c.result == "fail":
+            return (f"adequacy check {c.name} failed ({c.detail}): the temperature model does not follow the data, so "
+                    "the 1 sigma understates the table's error there; log more temperatures (or slower ramps) where "
+                    "the structure lies, or soak longer if heating and cooling disagree")
     inside = table["extrapolated"] == 0
     for col in ("theta_b_sigma_deg", "theta_mk_sigma_deg"):
         s = np.asarray(table[col])[inside]

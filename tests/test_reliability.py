@@ -25,7 +25,7 @@ def w(tmp_path_factory):
     assert main(["synth", "static", "--out", str(d / "st.csv"), "--duration-s", "60", "--sample-rate-hz", "100", *q]) == 0
     assert main(["synth", "thermal", "--out", str(d / "th.csv"), "--sample-rate-hz", "10", *q]) == 0
     assert main(["lut", str(d / "th.csv"), "--out", str(d / "lut"), "--latitude-deg", "50.45", "--temperature-model",
-                 "poly:2", "--thermal-lag-s", "none", *q]) == 0
+                 "poly:2", "--thermal-lag-s", "none", *q]) in (0, 3)     # refused: poly:2 misfits these laws
     assert main(["mcmc", str(d / "tt.csv"), "--out", str(d / "mc"), "--latitude-deg", "50.45", "--walkers", "16",
                  "--steps", "10", "--no-plots", *q]) == 0
     return d
@@ -406,3 +406,8 @@ def test_a_joint_fit_that_does_not_converge_exits_1(w, tmp_path, capsys, monkeyp
     assert code == 1 and "WARNING" in err, err
     doc = json.loads((tmp_path / "o" / "fit.json").read_text())
     assert doc["joint"]["converged"] is False
+
+
+def test_a_chain_too_large_for_memory_is_refused_before_the_fit(w, tmp_path, capsys):
+    refused(capsys, ["mcmc", str(w / "tt.csv"), "--out", str(tmp_path / "o"), "--latitude-deg", "50.45", "--walkers",
+                     "10000", "--steps", "10000000"], "--steps", "states", out=tmp_path / "o")

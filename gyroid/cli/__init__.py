@@ -65,10 +65,27 @@ def stop_on_signals() -> None:
 
 
 def main(argv=None) -> int:
-    """Run ``gyroid ARGV``; returns the exit status. Without `argv` (the command line itself), SIGINT and SIGTERM
-    stop the run at once with exit 130 (`stop_on_signals`)."""
-    if argv is None:
-        stop_on_signals()
+    """Run ``gyroid ARGV``; returns the exit status.
+
+    Without `argv` (the ``gyroid`` command itself), SIGINT and SIGTERM stop the run at once with exit 130
+    (`stop_on_signals`), and the process ends with ``os._exit`` once the results are written and the output
+    flushed: the interpreter's shutdown (JAX's teardown takes up to a second) resets the signal handlers, and
+    a Ctrl-C then would kill the process with no exit status of the contract."""
+    if argv is not None:
+        return _run(argv)
+    import os
+
+    stop_on_signals()
+    code = _run(None)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):           # a closed pipe (`gyroid … | head`)
+            pass
+    os._exit(code)
+
+
+def _run(argv) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

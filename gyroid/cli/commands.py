@@ -204,12 +204,16 @@ def _joint(run: Run, a, res) -> dict:
 
 # --- mcmc ---------------------------------------------------------------------------------------
 
+MAX_CHAIN_STATES = 20_000_000
+"""The most walker states (walkers × steps) one chain may hold: about 1 GiB with the log-probabilities."""
+
+
 def cmd_mcmc(a) -> int:
     import hashlib
     from pathlib import Path
 
     from .. import mcmc
-    from ..errors import InputError
+    from ..errors import InputError, OptionError
     from ..io import checkpoint_path, chain_bytes, posterior_store, read_chain, read_priors_toml, write_atomic
     from ..reports import posterior_document
 
@@ -236,6 +240,10 @@ def cmd_mcmc(a) -> int:
             print(f"WARNING: --seed {a.seed} is ignored by --resume: the chain continues from its stored random "
                   "state, so that the resumed chain equals one run without the interruption", file=sys.stderr)
     seed = 0 if a.seed is None else a.seed
+    states = a.walkers * (a.steps + (len(previous.chain) if previous is not None else 0))
+    if states > MAX_CHAIN_STATES:
+        raise OptionError("n_steps", f"{a.walkers} walkers x {a.steps} steps keep {states:.3g} states, more than "
+                                     f"{MAX_CHAIN_STATES:.0e} (a chain of gigabytes): fewer steps, or resume in parts")
     res = _fit(run, a, log, pl, fixed)
     shown = ", ".join(f"{n}={p}" for n, p in priors.items() if p.kind != "flat")
     run.say(f"sampling {a.steps} steps × {a.walkers} walkers with emcee (priors: {shown or 'flat'})")
@@ -311,7 +319,7 @@ def cmd_lut(a) -> int:
                                 "filter": firmware_filter(lag["tau_s"], rate_hz)}
     else:
         extra["thermal_lag"] = {"tau_s": 0.0, "index": "the table is indexed by the logged (sensor) temperature"}
-    refused = L.refusal(tab.columns, a.max_sigma_deg)
+    refused = L.refusal(tab.columns, a.max_sigma_deg, res.adequacy if res is not None else ())
     if res is not None:
         from ..adequacy import failed
 
