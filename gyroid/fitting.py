@@ -992,6 +992,13 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
     return detrended(pl, (m_hi - m_lo) / (2 * h) * dT_dt[:, None])
 
 
+LAG_SCREEN = 0.5
+"""A lag whose white-weight profile lowers χ² by less than this fraction of the test's threshold is not
+refined or tested further (τ = 0, ``screened``): the full noise model only adds variance, so the test under
+it is not expected to find the lag significant. This spares the refinement and the re-selection (about half
+the fits of a lut run) on logs without a lag."""
+
+
 def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw) -> tuple:
     """A thermal lag profiled over τ_th, kept when the likelihood-ratio test asks for it (`gyroid.thermal`).
 
@@ -1024,11 +1031,12 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
         except InputError:      # a lag that squeezes the temperatures off some of the model's knots
             return math.inf
 
-    prof = profile_lag(lambda tau: chi2_white(tau, tm0))
+    threshold = float(chdtri(1, LAG_TEST_P))
+    prof = profile_lag(lambda tau: chi2_white(tau, tm0), screen=LAG_SCREEN * threshold)
     tau = prof["tau_s"]
     doc0 = {"model": "first-order lag of the logged temperature, tau_th dT_r/dt = T_log - T_r",
             "selected": "likelihood-ratio test", "test_p": LAG_TEST_P, "tau_best_s": tau,
-            "profile_chi2_white": prof["grid"], "edge": prof["edge"]}
+            "profile_chi2_white": prof["grid"], "edge": prof["edge"], "screened": prof["screened"]}
     if tau == 0:
         return res0, scores0, {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
     pl_tau = at(tau)
@@ -1048,7 +1056,6 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
     d = 0.1
     r_lo, r_hi = fixed_fit(tau * math.exp(-d)), fixed_fit(tau * math.exp(d))
     delta = r0.chi2 - r_hat.chi2
-    threshold = float(chdtri(1, LAG_TEST_P))
     curv = (r_lo.chi2 - 2 * r_hat.chi2 + r_hi.chi2) / d**2
     doc = {**doc0, "delta_chi2": float(delta), "threshold": threshold}
     if delta <= threshold or not curv > 0:

@@ -61,7 +61,7 @@ def run_one(case: str, seed: int) -> dict:
     inside = tab["extrapolated"] == 0
     tr = ch.truth_angles(laws, tab["temperature_c"])
     out = {"case": case, "seed": seed, "fit_s": fit_s, "model": res.temperature_model.describe(),
-           "failed": [c.name for c in res.adequacy if c.result == "fail"], "refused": refusal(tab, 0.01)}
+           "failed": [c.name for c in res.adequacy if c.result == "fail"], "refused": refusal(tab, 0.01, res.adequacy)}
     for k in ("theta_b_deg", "theta_mk_deg"):
         e = (tab[k] - tr[k])[inside]
         s = tab[k.replace("_deg", "_sigma_deg")][inside]
@@ -74,28 +74,41 @@ def run_one(case: str, seed: int) -> dict:
     return out
 
 
+def is_refused(r: dict) -> bool:
+    """Whether `gyroid lut` refuses the seed's table: recorded, or (runs before the rule) from its failed checks."""
+    from gyroid.lut import REFUSING_CHECKS
+
+    return bool(r["refused"]) or any(c in REFUSING_CHECKS for c in r["failed"])
+
+
 def summary(rows: list[dict]) -> str:
     lines = ["# Thermal tables on independent chamber logs (issue 12)", "",
              "Generator, plan and fit as in the docstring of `studies/thermal_coverage.py`. A seed is *honest* "
              "when θ_B and θ_MK are within 3 stated σ at every tested degree; *flagged* when a check failed or "
              "the table was refused (1σ > 0.01°).", "",
-             "| case | seeds | honest | flagged | honest but flagged | silently wrong | worst \\|z\\| θ_B / θ_MK "
-             "(unflagged) | max error θ_B [°] | rows within 0.005° (median) | τ_th found (z range) | fit s (median) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "A table is *refused* (`gyroid.lut.refusal`) when a check of `gyroid.lut.REFUSING_CHECKS` failed or its "
+             "1σ exceeds 0.01°; runs recorded before that rule (their `refused` is null) are scored from their recorded "
+             "checks by the same rule. The acceptance asks every seed to be honest or refused.", "",
+             "| case | seeds | honest | refused | neither (acceptance unmet) | flagged | silently wrong | worst \\|z\\| "
+             "θ_B / θ_MK (unflagged) | max error θ_B [°] | rows within 0.005° (median) | τ_th found (z range) | "
+             "fit s (median) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for case in CASES:
         rs = [r for r in rows if r["case"] == case]
         if not rs:
             continue
         honest = [max(r["theta_b_deg"]["max_abs_z"], r["theta_mk_deg"]["max_abs_z"]) <= 3.0 for r in rs]
-        flagged = [bool(r["failed"] or r["refused"]) for r in rs]
+        refused = [is_refused(r) for r in rs]
+        flagged = [bool(r["failed"] or f) for r, f in zip(rs, refused)]
         silent = sum(1 for h, f in zip(honest, flagged) if not h and not f)
+        unmet = sum(1 for h, f in zip(honest, refused) if not h and not f)
         unfl = [r for r, f in zip(rs, flagged) if not f]
         worst = (f"{max(r['theta_b_deg']['max_abs_z'] for r in unfl):.2g} / "
                  f"{max(r['theta_mk_deg']['max_abs_z'] for r in unfl):.2g}") if unfl else "-"
         taus = [r["tau_z"] for r in rs if r["tau_z"] is not None]
         lag_txt = (f"{sum(r['lag_kept'] for r in rs)}/{len(rs)}" + (f" ({min(taus):.2g} .. {max(taus):.2g})" if taus else ""))
-        lines.append(f"| {case} | {len(rs)} | {sum(honest)} | {sum(flagged)} | "
-                     f"{sum(h and f for h, f in zip(honest, flagged))} | {silent} | {worst} | "
+        lines.append(f"| {case} | {len(rs)} | {sum(honest)} | {sum(refused)} | {unmet} | {sum(flagged)} | {silent} | "
+                     f"{worst} | "
                      f"{max(r['theta_b_deg']['max_abs_error_deg'] for r in rs):.2g} | "
                      f"{np.median([r['theta_b_deg']['within_0.005'] for r in rs]):.2f} | {lag_txt} | "
                      f"{np.median([r['fit_s'] for r in rs]):.0f} |")
