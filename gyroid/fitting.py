@@ -37,6 +37,7 @@ are reported as not identifiable. Any one fixed non-zero parameter (``k=0.3``) p
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -120,12 +121,21 @@ class FitResult:
     scale_factor: dict = field(default_factory=dict)    # fitted SCALE_FACTOR_TERMS: name → (value, stderr) [1]
     scale_factor_cov: np.ndarray | None = None
     scale_factor_selection: dict = field(default_factory=dict)
-    type_b_sensitivity: dict = field(default_factory=dict)   # `_type_b_sensitivity`
+    type_b_fn: object = field(default=None, repr=False, compare=False)   # computes `type_b_sensitivity` on demand
+    type_b_cache: dict = field(default_factory=dict, repr=False, compare=False)
     type_b_inputs: dict = field(default_factory=dict)        # the Type B standard uncertainties given to `fit`
     transient: dict = field(default_factory=dict)   # modelled transient per channel: amplitude, tau_s (+ stderr)
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
     thermal_lag: dict = field(default_factory=dict)  # `gyroid.thermal`: τ_th, its stderr and the test behind it
     coarser: "FitResult | None" = None   # a spline's fit with the next coarser knots (`spline_model_error`)
+
+    @property
+    def type_b_sensitivity(self) -> dict:
+        """Sensitivities of the products and derived quantities to the Type B inputs (`_type_b_sensitivity`),
+        computed on first use."""
+        if "value" not in self.type_b_cache:
+            self.type_b_cache["value"] = self.type_b_fn() if self.type_b_fn is not None else {}
+        return self.type_b_cache["value"]
 
     @property
     def steady_means(self) -> np.ndarray:
@@ -719,9 +729,11 @@ def fit_turntable(
             _model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
             _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
     pred = np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
-    type_b = _type_b_sensitivity(tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef, at_fit,
-                                 pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]), names,
-                                 prior=J[n_data:].T @ J[n_data:] if len(J) > n_data else None)
+    # The Type B sensitivities need derivatives with respect to the inputs (their own compilation): computed on
+    # first use, so that the many candidate fits of a model selection or a lag profile do not pay for them.
+    type_b = functools.partial(_type_b_sensitivity, tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef,
+                               at_fit, pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]),
+                               names, prior=J[n_data:].T @ J[n_data:] if len(J) > n_data else None)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
@@ -753,7 +765,7 @@ def fit_turntable(
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, times(L, jac_d)), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
-        type_b_sensitivity=type_b, transient=transient, transient_coef=shape_coef,
+        type_b_fn=type_b, transient=transient, transient_coef=shape_coef,
         steady_predicted=np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
     )
 
