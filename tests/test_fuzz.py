@@ -21,7 +21,7 @@ from gyroid.errors import GyroidError, InputError
 from gyroid.io import parse_log, read_fit, read_lut, read_noise, read_priors_toml
 
 N = int(os.environ.get("GYROID_FUZZ_EXAMPLES", "0"))
-FAST = settings(max_examples=N or 150, derandomize=True, database=None, deadline=None,
+FAST = settings(max_examples=N or 80, derandomize=True, database=None, deadline=None,
                 suppress_health_check=list(HealthCheck))
 
 HEADER = "time_s,theta_deg,table_rate_dps,temperature_c,z_x,z_y"

@@ -27,7 +27,10 @@ FAST = [  # (a command containing this, the flags appended to it)
     ("--out drift.csv", "--duration-s 600 --sample-rate-hz 20"),
     ("mcmc paper.csv --out post/ --latitude-deg 50.45 --prior \"k=normal(0.6,0.03)\" --steps 3000", "--steps 150"),
     ("--resume", "--steps 50"),
-    ("mcmc thermal.csv", "--steps 100"),
+    ("mcmc thermal.csv", "--steps 100 --thermal-lag-s none"),
+    # the thermal-lag profile (about 20 fits per command) is tested in tests/test_thermal.py; the walk skips it
+    ("lut thermal.csv", "--thermal-lag-s none"),
+    ("fit thermal.csv", "--thermal-lag-s none"),
     ("zero-search", "--replicates 1"),
 ]
 

@@ -25,7 +25,7 @@ def w(tmp_path_factory):
     assert main(["synth", "static", "--out", str(d / "st.csv"), "--duration-s", "60", "--sample-rate-hz", "100", *q]) == 0
     assert main(["synth", "thermal", "--out", str(d / "th.csv"), "--sample-rate-hz", "10", *q]) == 0
     assert main(["lut", str(d / "th.csv"), "--out", str(d / "lut"), "--latitude-deg", "50.45", "--temperature-model",
-                 "poly:2", "--thermal-lag-s", "none", *q]) in (0, 3)     # refused: poly:2 misfits these laws
+                 "poly:2", "--thermal-lag-s", "none", *q]) == 3      # refused: poly:2 misfits these laws
     assert main(["mcmc", str(d / "tt.csv"), "--out", str(d / "mc"), "--latitude-deg", "50.45", "--walkers", "16",
                  "--steps", "10", "--no-plots", *q]) == 0
     return d
@@ -411,3 +411,12 @@ def test_a_joint_fit_that_does_not_converge_exits_1(w, tmp_path, capsys, monkeyp
 def test_a_chain_too_large_for_memory_is_refused_before_the_fit(w, tmp_path, capsys):
     refused(capsys, ["mcmc", str(w / "tt.csv"), "--out", str(tmp_path / "o"), "--latitude-deg", "50.45", "--walkers",
                      "10000", "--steps", "10000000"], "--steps", "states", out=tmp_path / "o")
+
+
+def test_a_temperature_model_that_misfits_is_refused(w):
+    """poly:2 on the generator's non-polynomial laws (issue 12): temperature_structure fails, so the table is
+    refused (exit 3 in the fixture, no lut.h) with the check and the temperatures where the misfit lies."""
+    meta = json.loads((w / "lut" / "lut.json").read_text())["metadata"]
+    assert "temperature_structure" in meta["adequacy_failed"]
+    assert meta["refused"].startswith("adequacy check temperature_structure failed") and "degC" in meta["refused"]
+    assert not (w / "lut" / "lut.h").exists()
