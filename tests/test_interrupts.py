@@ -123,7 +123,14 @@ def test_sigint_and_a_kill_on_fit(logs, tmp_path):
 def test_sigint_at_five_moments(logs, tmp_path, which):
     out, t_run = old_set(logs, which, tmp_path)
     before = snapshot(out)
-    times = [interrupt_once(logs, which, out, before, f * t_run) for f in (0.15, 0.35, 0.55, 0.75, 0.9)]
+    times = []
+    for f in (0.1, 0.25, 0.4, 0.55, 0.75):
+        took = None
+        for shrink in (1.0, 0.8, 0.6):          # a run faster than the first one: the same moment, earlier
+            took = interrupt_once(logs, which, out, before, f * shrink * t_run)
+            if took is not None:
+                break
+        times.append(took)
     print(which, "run", round(t_run, 2), "s; exit 130 after", [None if t is None else round(t, 3) for t in times])
     assert sum(t is not None for t in times) == 5
 
