@@ -67,11 +67,14 @@ def _header(path: Path, text: str, required: tuple[str, ...]) -> list[str]:
         if n in seen:
             raise InputError(path, 1, f"duplicate column {n!r}")
         seen.add(n)
-    for n in required:
-        if n not in names:
-            close = difflib.get_close_matches(n, names, n=1, cutoff=0.6)
-            hint = f" (found {close[0]!r}: misnamed?)" if close else f" (columns: {', '.join(names)})"
-            raise InputError(path, 1, f"missing column {n!r}{hint}")
+    missing = [n for n in required if n not in names]
+    if missing:
+        hints = []
+        for n in missing:
+            close = difflib.get_close_matches(n, [c for c in names if c not in required], n=1, cutoff=0.6)
+            hints.append(f"{n!r}" + (f" (found {close[0]!r}: misnamed?)" if close else ""))
+        what = "missing column" if len(missing) == 1 else f"{len(missing)} missing columns:"
+        raise InputError(path, 1, f"{what} {', '.join(hints)} (columns: {', '.join(names)})")
     return names
 
 
@@ -136,6 +139,8 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
     if "time_s" in cols:
         dt = np.diff(cols["time_s"])
         bad = dt <= 0
+        if "record" in cols:            # ring-down loggers restart the clock in every record
+            bad &= np.diff(cols["record"]) == 0
         if bad.any():
             i = int(np.argmax(bad)) + 1
             how = "repeats" if dt[i - 1] == 0 else "goes backwards"

@@ -145,6 +145,10 @@ def records_from_log(rd) -> list[dict]:
     records = []
     for rec in np.unique(rd["record"]):
         sel = rd["record"] == rec
+        if np.count_nonzero(np.diff(sel.astype(np.int8)) == 1) + int(sel[0]) > 1:
+            again = int(np.flatnonzero(np.diff(sel.astype(np.int8)) == 1)[-1]) + 1
+            raise InputError(*rd.where(again), f"record {rec:g} appears again after other records: each record "
+                                               "must be one block of rows")
         if sel.sum() < 5:
             raise InputError(*rd.where(int(np.argmax(sel))), f"record {rec:g} has fewer than 5 samples")
         t = rd["time_s"][sel]

@@ -98,6 +98,7 @@ def test_design_cli_and_synth_plan(tmp_path, capsys):
     assert code == 2 and "shorter than one plateau" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow      # a 30-replicate loop (about 9 s): outside CI, with the other replicate studies
 def test_design_predicts_the_error_the_fit_reports_under_drift(paper_device):
     """One noise model: a nominal with a random walk (the simulator's drift, q per √s in output units). The
     designed plan's θ_B error under that model (`predicted_with_fitted_noise`) is what the default fit

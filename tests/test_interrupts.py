@@ -4,8 +4,8 @@
 - SIGKILL at any moment: ``--out`` holds the old set or the whole new one, never a mix, and the next run
   removes the staging folder the killed one left.
 
-The full runs (5 SIGINT moments per command; 10 kills per command, 30 in all) are marked slow; CI runs one of
-each on `gyroid fit`.
+The full runs (5 SIGINT moments per command; 10 kills per command, 30 in all) are marked slow; CI runs one
+SIGINT on `gyroid fit`.
 """
 
 import json
@@ -106,16 +106,14 @@ def kill_once(logs, which, out, before, delay_s):
     return state
 
 
-def test_sigint_and_a_kill_on_fit(logs, tmp_path):
-    """CI's share: one SIGINT mid-run (exit 130 in < 2 s, the old set intact) and one SIGKILL, at fixed moments
-    (the slow tests below spread them over the whole run)."""
+def test_sigint_stops_fit_at_once(logs, tmp_path):
+    """CI's share: one SIGINT mid-run (exit 130 in < 2 s, the old set intact, no staging folder). The slow tests
+    below spread SIGINTs over fit, lut and mcmc and add the SIGKILLs."""
     from gyroid.cli import main
 
     out = tmp_path / "fit"
     assert main(["fit", str(logs / "tt.csv"), "--out", str(out), "--latitude-deg", "50.45", "--quiet"]) == 0
-    before = snapshot(out)
-    assert interrupt_once(logs, "fit", out, before, 2.5) is not None
-    assert kill_once(logs, "fit", out, before, 3.0) in ("old", "new")
+    assert interrupt_once(logs, "fit", out, snapshot(out), 2.5) is not None
 
 
 @pytest.mark.slow

@@ -72,3 +72,38 @@ def test_linear_start_recovers_the_decay_matrix(paper_device):
     v = J._linear_start(recs)
     p = paper_device.params
     np.testing.assert_allclose(v[:4], [p["d_xx"], p["d_yy"], p["d_xy"], p["D_y"] / p["D_x"]], rtol=1e-6)
+
+
+def test_a_ringdown_log_whose_clock_restarts_in_every_record_reads_the_same(tmp_path):
+    """Ring-down loggers restart time_s at 0 in each record (issue 14): the records are the same as with one clock,
+    and a record split in two blocks is refused, naming its line."""
+    from gyroid.cli import main
+    from gyroid.errors import InputError
+    from gyroid.io import read_log
+    from gyroid.joint import records_from_log
+    from gyroid.log import RINGDOWN_COLUMNS
+
+    rd = tmp_path / "rd.csv"
+    assert main(["synth", "ringdown", "--out", str(rd), "--duration-s", "1", "--sample-rate-hz", "50", "--quiet"]) == 0
+    lines = rd.read_text().splitlines()
+    head = lines[0].split(",")
+    ir, it = head.index("record"), head.index("time_s")
+    rows = [ln.split(",") for ln in lines[1:]]
+    first = {}
+    for f in rows:
+        first.setdefault(f[ir], float(f[it]))
+        f[it] = repr(float(f[it]) - first[f[ir]])
+    restarted = tmp_path / "restarted.csv"
+    restarted.write_text("\n".join([lines[0], *(",".join(f) for f in rows)]) + "\n")
+    assert len(set(first.values())) > 1            # the original log has one clock
+    a = records_from_log(read_log(rd, required=RINGDOWN_COLUMNS))
+    b = records_from_log(read_log(restarted, required=RINGDOWN_COLUMNS))
+    assert len(a) == len(b) > 1
+    for ra, rb in zip(a, b):
+        for k in ("t", "x", "y"):
+            np.testing.assert_allclose(ra[k], rb[k], rtol=0, atol=1e-9)
+    # the first record again at the end: refused
+    again = tmp_path / "again.csv"
+    again.write_text("\n".join([lines[0], *(",".join(f) for f in rows), *(",".join(f) for f in rows[:6])]) + "\n")
+    with pytest.raises(InputError, match="appears again"):
+        records_from_log(read_log(again, required=RINGDOWN_COLUMNS))

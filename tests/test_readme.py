@@ -32,6 +32,7 @@ FAST = [  # (a command containing this, the flags appended to it)
     ("lut thermal.csv", "--thermal-lag-s none"),
     ("fit thermal.csv", "--thermal-lag-s none"),
     ("zero-search", "--replicates 1"),
+    ("synth turntable --plan plan/plan.csv", "--sample-rate-hz 50"),
 ]
 
 
