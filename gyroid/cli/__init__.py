@@ -44,6 +44,8 @@ def stop_on_signals() -> None:
 
     from ..io import discard_pending
 
+    if threading.current_thread() is not threading.main_thread():
+        return                          # signals reach the main thread only: nothing to install here
     r, w = os.pipe()
     os.set_blocking(w, False)
     signal.set_wakeup_fd(w, warn_on_full_buffer=False)
