@@ -34,7 +34,7 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
 _EXPORTS = {
-    "read_log": "io", "read_fit": "io", "read_lut": "io",
+    "read_log": "io", "open_log": "io", "read_fit": "io", "read_lut": "io",
     "Log": "log",
     "plateaus": "reduction", "Plateaus": "reduction",
     "fit": "fitting", "fit_temperature": "fitting", "fit_turntable": "fitting", "FitResult": "fitting",

@@ -148,9 +148,10 @@ class NoiseBasis:
     the mixture for F = 1) and ``walk`` (N, N, for q = 1), and the within-plateau Haar design
     (``white``, ``walk_haar`` per (plateau, level), the counts and sums of squares)."""
 
-    def __init__(self, pl: Plateaus, S: np.ndarray):
+    def __init__(self, pl: Plateaus, S: np.ndarray, inputs: np.ndarray | None = None):
         self.S = S
         self.n = pl.n
+        self.inputs = inputs        # (N, 2, 2) the measured inputs' share of each plateau mean's covariance
         self.flicker = flicker_weight(1.0) * sum(
             drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau)
             for tau in flicker_taus(float(pl.kept_s.min()), _span_s(pl)))
@@ -180,6 +181,11 @@ class NoiseBasis:
     def covariance(self, drift: dict | None) -> np.ndarray:
         """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
         C = white_covariance(self.n, self.S)
+        if self.inputs is not None:
+            idx = np.arange(len(self.n))
+            for c in (0, 1):
+                for d in (0, 1):
+                    C[2 * idx + c, 2 * idx + d] += self.inputs[:, c, d]
         if drift:
             for c, ch in ((0, "x"), (1, "y")):
                 f, q = drift.get(f"flicker_{ch}", 0.0), drift.get(f"rw_{ch}", 0.0)
@@ -196,6 +202,20 @@ class NoiseBasis:
         E = self.S[c, c] * self.white_haar + 2.0 * floor**2 + rw**2 * self.walk_haar
         use = self.count > 0
         return float(np.sum(self.ss[..., c][use] / (2.0 * E[use]) + 0.5 * self.count[use] * np.log(E[use])))
+
+
+def input_covariance(pl: Plateaus, dm_drate: np.ndarray, dm_dtheta: np.ndarray) -> np.ndarray | None:
+    """The share of each plateau mean's covariance that its measured inputs bring, (N, 2, 2): a plateau's rate
+    and angle are the means of the measured ones, known to Var = s²/n (``pl.rate_var``, ``pl.theta_var``), so
+    the model at them is off by g δ with g = ∂m/∂Ω or ∂m/∂θ (N, 2) per unit: g gᵀ Var, summed. None for
+    constant (commanded) inputs."""
+    if pl.rate_var is None and pl.theta_var is None:
+        return None
+    out = np.zeros((len(pl), 2, 2))
+    for g, v in ((dm_drate, pl.rate_var), (dm_dtheta, pl.theta_var)):
+        if v is not None:
+            out += g[:, :, None] * g[:, None, :] * v[:, None, None]
+    return out
 
 
 def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:

@@ -609,7 +609,15 @@ def fit_turntable(
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
-    noise_basis = NoiseBasis(pl, S)
+    jitter = None
+    if pl.rate_var is not None or pl.theta_var is not None:     # measured inputs: their means' uncertainty
+        from .drift import input_covariance
+
+        p_0, h = jnp.asarray(coef0 @ basis.T), 1e-3
+        d_rate, d_theta = ((np.asarray(_model_means(p_0, th + dth, r + dr)) - np.asarray(_model_means(p_0, th - dth, r - dr)))
+                           / (2 * h) for th, r, dth, dr in ((pl.theta_deg, rate, 0.0, h), (pl.theta_deg, rate, h, 0.0)))
+        jitter = input_covariance(pl, d_rate, d_theta)
+    noise_basis = NoiseBasis(pl, S, jitter)
     C = noise_basis.covariance(None) if noise_cov is None else noise_cov
     drift = None
     if drift_start and noise_cov is None and excess_noise:
@@ -636,7 +644,7 @@ def fit_turntable(
                 pl = _detrend(pl, tm, _coef(y[:nf], scale_j, fixed_flat, free_index, m), args[3],
                               sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE))
                 S = pl.pooled_covariance()
-                noise_basis = NoiseBasis(pl, S)
+                noise_basis = NoiseBasis(pl, S, jitter)
                 C = noise_basis.covariance(drift)
                 if drift is None and len(pl) <= REML_MAX_PLATEAUS:
                     continue        # refit with the noise of the detrended samples before estimating the drift
@@ -895,10 +903,11 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
         white_noise_errors: bool = False, inputs=(), table_rate_accuracy_ppm: float | None = None,
         temperature_accuracy_c: float | None = None, latitude_accuracy_deg: float | None = None,
-        thermal_lag: float | str | None = "auto") -> FitResult:
+        thermal_lag: float | str | None = "auto", segmentation=None) -> FitResult:
     """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
 
-    data : a `gyroid.log.Log` (from `gyroid.read_log`) or its `gyroid.reduction.Plateaus`.
+    data : a `gyroid.log.Log` (from `gyroid.read_log`), a streamed `gyroid.io.LogSource` (from
+        `gyroid.open_log`, for logs longer than memory) or their `gyroid.reduction.Plateaus`.
     latitude_deg : site latitude φ [°]; Ω_E sin φ (Ω_E = 15.041 °/h) is added to the table rate.
         Required unless ``earth_rate=False``: leaving it out moves θ₀ by tens of σ on a real log.
     fix : parameter name → value [SI units of `gyroid.params.Params`]; one non-zero value pins the
@@ -907,6 +916,8 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     temperature_model : ``const``, ``poly:D``, ``poly:auto`` (BIC), ``poly:cv``, ``spline:K[:λ]``.
     settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log), or ``"auto"``: the
         control-loop transient measured from the log decides (`gyroid.reduction.plateaus`).
+    segmentation : tolerances that group a measured (jittering) rate or angle into plateaus
+        (`gyroid.reduction.Segmentation`; when `data` is a log).
     inputs : (file, sha256) of the logs behind `data` when it is `Plateaus` (for provenance and messages).
     table_rate_accuracy_ppm, temperature_accuracy_c, latitude_accuracy_deg : Type B sources of the GUM
         uncertainty budget, each the half-width ±a of a rectangular distribution (standard uncertainty
@@ -943,8 +954,11 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         Spec.from_dict(fix)
     except (ValueError, TypeError) as err:
         raise OptionError("fix", str(err)) from None
-    if isinstance(data, Log):
-        inputs, pl = tuple(zip(data.files, data.sha256)), plateaus(data, settle_s=settle_s)
+    if isinstance(data, Log) or hasattr(data, "chunks"):      # in memory, or streamed (`gyroid.io.open_log`)
+        from .reduction import Segmentation
+
+        pl = plateaus(data, settle_s=settle_s, seg=segmentation or Segmentation())
+        inputs = tuple(zip(data.files, data.sha256))
     else:
         pl = data
     source = inputs[0][0] if inputs else "<plateaus>"

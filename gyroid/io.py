@@ -6,6 +6,7 @@ file and the 1-based line of the file (the header is line 1) or the key.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import ctypes
 import difflib
@@ -18,50 +19,195 @@ import re
 import shutil
 import tomllib
 import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, OptionError
-from .log import LIMITS, TURNTABLE_COLUMNS, Log
+from .log import BASES, LIMITS, SCHEMA_UNITS, TURNTABLE_COLUMNS, UNITS, Log
 
-def _decode(path: Path, raw: bytes) -> str:
+@dataclass(frozen=True)
+class LogFormat:
+    """How a data-acquisition program writes its logs: the field delimiter, the decimal mark, the text encoding,
+    and a column map, schema name → (logged name, unit or None, scale) (`read_column_map`). Headers with a unit
+    in brackets (``time [ms]``, ``temperature (K)``) are understood without a map (`gyroid.log.UNITS`)."""
+
+    delimiter: str = ","
+    decimal: str = "."
+    encoding: str = "utf-8-sig"
+    columns: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
+            raise OptionError("delimiter", f"expected one character (',', ';', a tab), got {self.delimiter!r}")
+        if self.decimal not in (".", ","):
+            raise OptionError("decimal", f"expected '.' or ',', got {self.decimal!r}")
+        if self.decimal == self.delimiter:
+            raise OptionError("decimal", f"the decimal mark {self.decimal!r} is also the delimiter (give "
+                                         "--delimiter ';' with --decimal ',')")
+        try:
+            "".encode(self.encoding)
+        except LookupError:
+            raise OptionError("encoding", f"unknown text encoding {self.encoding!r}") from None
+
+
+PLAIN = LogFormat()
+
+
+def _unit_conversion(column: str, unit: str | None, scale: float = 1.0):
+    """(factor, offset) to the schema unit of `column` for a logged `unit` (`gyroid.log.UNITS`), "iso" for ISO
+    8601 times, None when nothing is to be done; ValueError naming the known units."""
+    if unit is None or column not in UNITS:
+        return None if scale == 1.0 else (float(scale), 0.0)
+    u = unit.strip().lower().replace(" ", "")
+    if column == "time_s" and u == "iso":
+        return "iso"
+    known = UNITS[column]
+    if u not in known:
+        raise ValueError(f"unknown unit {unit!r} for {column} (known: {', '.join(known)}"
+                         + (", iso" if column == "time_s" else "") + ")")
+    f = known[u]
+    factor, offset = f if isinstance(f, tuple) else (f, 0.0)
+    return None if (factor, offset) == (1.0, 0.0) and scale == 1.0 else (factor * scale, offset)
+
+
+_BRACKETED = re.compile(r"^(.*?)\s*[\[(]\s*([^\])]*?)\s*[\])]$")
+
+
+class _Columns:
+    """A file's header resolved against the schema: header name → schema name, and each schema column's
+    conversion ((factor, offset) or "iso"); ``origin`` holds the first ISO time of the source [ns]."""
+
+    def __init__(self, path: Path, names: list[str], required: tuple[str, ...], optional: tuple[str, ...],
+                 fmt: LogFormat, origin: dict):
+        self.rename, self.convert, self.origin = {}, {}, origin
+        problems = []
+        mapped_names = set()
+        for schema, (logged, unit, scale) in fmt.columns.items():
+            if logged in names:
+                self.rename[logged] = schema
+                mapped_names.add(logged)
+                self.convert[schema] = _unit_conversion(schema, unit, scale)
+            elif schema in required:
+                problems.append(f"{schema!r} (the column map's {logged!r} is not in the header)")
+        for n in names:
+            if n in mapped_names:
+                continue
+            m = _BRACKETED.match(n)
+            if not m:
+                continue
+            base = re.sub(r"[\s\-]+", "_", m.group(1).strip().lower())
+            schema = base if base in UNITS or base in required or base in optional else BASES.get(base)
+            if schema is None or schema in self.rename.values() or schema in names:
+                continue
+            try:
+                self.convert[schema] = _unit_conversion(schema, m.group(2))
+            except ValueError as err:
+                raise InputError(path, 1, f"column {n!r}: {err}") from None
+            self.rename[n] = schema
+        _check_names(path, names, ())                     # the same name twice in the header
+        self.names = [self.rename.get(n, n) for n in names]
+        dup = sorted({n for n in self.names if self.names.count(n) > 1})
+        if dup:
+            raise InputError(path, 1, f"two columns give {dup[0]!r} (after the column map and the units in the "
+                                      "header)")
+        if problems:
+            missing = [f"missing column {c!r}" for c in required if c not in self.names and
+                       not any(p.startswith(repr(c)) for p in problems)]
+            raise InputError(path, 1, "; ".join(problems + missing) + f" (columns: {', '.join(names)})")
+        _check_names(path, self.names, required, names)
+        self.convert = {k: v for k, v in self.convert.items() if v is not None}
+
+    def values(self, path: Path, name: str, col, line0: int) -> np.ndarray:
+        """Column `name` of a chunk (a pandas Series or numpy array) in schema units."""
+        conv = self.convert.get(name)
+        if conv == "iso":
+            return self._seconds(path, name, col, line0)
+        values = col
+        if conv is not None:
+            values = values * conv[0] + conv[1]
+        return values
+
+    def _seconds(self, path: Path, name: str, col, line0: int) -> np.ndarray:
+        import pandas as pd
+
+        if isinstance(col, np.ndarray) and np.issubdtype(col.dtype, np.datetime64):
+            ns = col.astype("datetime64[ns]")
+        else:
+            ts = pd.to_datetime(pd.Series(col), format="ISO8601", utc=True, errors="coerce")
+            bad = ts.isna().to_numpy() & pd.Series(col).notna().to_numpy()
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise InputError(path, i + line0, f"column {name!r}: {str(pd.Series(col).iloc[i])!r} is not an ISO "
+                                                  "8601 time")
+            ns = ts.to_numpy(dtype="datetime64[ns]")
+        nat = np.isnat(ns) if np.issubdtype(ns.dtype, np.datetime64) else np.zeros(len(ns), dtype=bool)
+        ns = ns.astype(np.int64) if np.issubdtype(ns.dtype, np.datetime64) else ns
+        if len(ns) and not nat[0]:
+            self.origin.setdefault("ns", int(ns[0]))
+        return np.where(nat, np.nan, (ns - self.origin.get("ns", 0)).astype(np.float64) * 1e-9)
+
+
+def _decode(path: Path, raw: bytes, line0: int = 1, encoding: str = "utf-8-sig") -> str:
     try:
-        return raw.decode("utf-8-sig")
+        return raw.decode(encoding)
     except UnicodeDecodeError as err:
-        line = raw[: err.start].count(b"\n") + 1
-        raise InputError(path, line, "not UTF-8 text (is this a binary file?)") from None
+        line = line0 + raw[: err.start].count(b"\n")
+        what = "UTF-8" if encoding.lower().replace("_", "-") in ("utf-8-sig", "utf-8", "utf8") else encoding
+        raise InputError(path, line, f"not {what} text (is this a binary file? give --encoding for another "
+                                     "text encoding)") from None
+    except LookupError:
+        raise OptionError("encoding", f"unknown text encoding {encoding!r}") from None
 
 
 OUTPUT_COLUMNS = ("z_x", "z_y", "x_out", "y_out")
 GLITCH_FACTOR = 1e6
 """An output sample this many times the column's spread (median absolute deviation) from its median is a
-logging glitch, not a measurement (a real excursion is never 10⁶ MADs)."""
+logging glitch, not a measurement (a real excursion is never 10⁶ MADs). Measured over each chunk of a
+streamed log (`CHUNK_BYTES`), over the whole file otherwise."""
+
+CHUNK_BYTES = 1 << 26
+"""CSV bytes read and parsed at a time by `open_log` (64 MiB, about a million rows): with the parsed
+columns and the open plateau, the memory a streamed reduction needs whatever the log's length."""
+
+CHUNK_ROWS = 1 << 20
+"""Rows read at a time from a Parquet or Feather log by `open_log`."""
 
 
-def _line_endings(path: Path, text: str) -> None:
+def _line_endings(path: Path, text: str, line0: int = 1) -> None:
     """Refuse a lone carriage return (classic-Mac line endings, or a stray \\r): lines would run together."""
     i = text.find("\r")
     while i >= 0 and text[i + 1: i + 2] == "\n":
         i = text.find("\r", i + 2)
     if i >= 0:
-        line = text.count("\n", 0, i) + 1
+        line = line0 + text.count("\n", 0, i)
         raise InputError(path, line, "a carriage return (\\r) not followed by a newline: unsupported line ending "
                                      "(save the file with LF or CRLF line endings)")
 
 
-def _header(path: Path, text: str, required: tuple[str, ...]) -> list[str]:
+def _header(path: Path, text: str, fmt: LogFormat = PLAIN) -> list[str]:
+    """The column names on the first line of CSV text (stripped)."""
     if text.lstrip()[:1] in ("{", "["):
         raise InputError(path, 1, "this is a JSON document, not a CSV log (give the log the result was made from)")
     first = text.split("\n", 1)[0].rstrip("\r")
     try:
-        names = [c.strip() for c in next(csv.reader([first]))]
+        names = [c.strip() for c in next(csv.reader([first], delimiter=fmt.delimiter))]
     except (csv.Error, StopIteration) as err:
         raise InputError(path, 1, f"cannot read the header ({err})") from None
     if len(names) == 1:
-        for delim, label in ((";", "';'"), ("\t", "a tab"), ("|", "'|'"), (" ", "spaces")):
-            if delim in first.strip():
-                raise InputError(path, 1, f"wrong delimiter: the header is split by {label}, expected ','")
+        for delim, label in ((";", "';'"), (",", "','"), ("\t", "a tab"), ("|", "'|'"), (" ", "spaces")):
+            if delim != fmt.delimiter and delim in first.strip():
+                flag = "'\\t'" if delim == "\t" else repr(delim)
+                raise InputError(path, 1, f"wrong delimiter: the header is split by {label}, expected "
+                                          f"{fmt.delimiter!r} (give --delimiter {flag}, or save the log with "
+                                          f"{fmt.delimiter!r})")
+    return names
+
+
+def _check_names(path: Path, names: list[str], required: tuple[str, ...], header: list[str] | None = None) -> list[str]:
+    """The column names of a log, checked: no duplicates, every required one present (all missing ones named
+    in one message, with a close match where there is one, and the file's own `header` names)."""
     seen = set()
     for n in names:
         if n in seen:
@@ -74,36 +220,50 @@ def _header(path: Path, text: str, required: tuple[str, ...]) -> list[str]:
             close = difflib.get_close_matches(n, [c for c in names if c not in required], n=1, cutoff=0.6)
             hints.append(f"{n!r}" + (f" (found {close[0]!r}: misnamed?)" if close else ""))
         what = "missing column" if len(missing) == 1 else f"{len(missing)} missing columns:"
-        raise InputError(path, 1, f"{what} {', '.join(hints)} (columns: {', '.join(names)})")
+        raise InputError(path, 1, f"{what} {', '.join(hints)} (columns: {', '.join(header or names)})")
     return names
 
 
-def _parse(path: Path, text: str, required: tuple[str, ...]):
+def _parse(path: Path, text: str, columns: _Columns, required: tuple[str, ...], line0: int = 2,
+           final: bool = True, fmt: LogFormat = PLAIN) -> dict:
+    """The validated columns of CSV text (a header line, then the rows from file line `line0` on) in schema
+    names and units (`columns`); `final`: the text ends the file (trailing blank lines are then harmless;
+    elsewhere a blank line is an error)."""
     import pandas as pd
 
     try:
         df = pd.read_csv(
             io.StringIO(text), skip_blank_lines=False, skipinitialspace=True, engine="c", low_memory=False,
+            sep=fmt.delimiter, decimal=fmt.decimal, dtype={n: str for n, c in columns.rename.items()
+                                                           if columns.convert.get(c) == "iso"} or None,
         )
     except pd.errors.ParserError as err:
         msg = str(err)
         m = re.search(r"line (\d+), saw (\d+)", msg)
         if m:
-            raise InputError(path, int(m.group(1)), f"row has {m.group(2)} fields, the header has fewer") from None
+            raise InputError(path, line0 - 2 + int(m.group(1)),
+                             f"row has {m.group(2)} fields, the header has fewer") from None
         raise InputError(path, None, f"cannot parse CSV: {msg}") from None
-    df.columns = [str(c).strip() for c in df.columns]      # pandas keeps a trailing space or tab in a name
-    df = df[list(required)]
-    # Trailing blank lines are harmless; interior ones are reported below.
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame(columns=list(required))
+    df.columns = [columns.rename.get(n, n) for n in (str(c).strip() for c in df.columns)]  # pandas keeps a
+    df = df[list(required)]                                                 # trailing space or tab in a name
     blank = df.isna().all(axis=1).to_numpy()
     n = len(blank)
-    while n and blank[n - 1]:
-        n -= 1
-    df = df.iloc[:n]
+    if final:           # trailing blank lines are harmless; interior ones are reported below
+        while n and blank[n - 1]:
+            n -= 1
+        df = df.iloc[:n]
     if n == 0:
-        raise InputError(path, 2, "no data rows after the header")
+        if line0 == 2:
+            raise InputError(path, 2, "no data rows after the header")
+        return {name: np.zeros(0) for name in required}
     cols = {}
     for name in required:
         col = df[name]
+        if columns.convert.get(name) == "iso":
+            cols[name] = _checked_values(path, name, columns.values(path, name, col, line0), line0, blank)
+            continue
         if col.dtype == object or str(col.dtype).startswith(("str", "string")):
             try:
                 num = pd.to_numeric(col, errors="coerce")
@@ -112,40 +272,59 @@ def _parse(path: Path, text: str, required: tuple[str, ...]):
             bad = num.isna() & col.notna() & (col.astype(str).str.strip() != "")
             if bad.any():
                 i = int(np.argmax(bad.to_numpy()))
-                raise InputError(path, i + 2, f"column {name!r}: {str(col.iloc[i])!r} is not a number")
+                raise InputError(path, i + line0, f"column {name!r}: {str(col.iloc[i])!r} is not a number")
             col = num
         try:
             values = col.to_numpy(dtype=np.float64, na_value=np.nan)
         except (OverflowError, TypeError, ValueError):        # an integer of hundreds of digits
             values = np.array([_as_float(v) for v in col], dtype=np.float64)
-        nan = np.isnan(values)
-        if nan.any():
-            i = int(np.argmax(nan))
-            what = "empty line" if blank[i] else f"column {name!r} is empty or NaN"
-            raise InputError(path, i + 2, what)
-        inf = ~np.isfinite(values)
-        if inf.any():
-            i = int(np.argmax(inf))
-            raise InputError(path, i + 2, f"column {name!r} is not finite ({values[i]})")
-        if name in LIMITS:
-            lo, hi, what = LIMITS[name]
-            out = (values < lo) | (values > hi)
-            if out.any():
-                i = int(np.argmax(out))
-                raise InputError(path, i + 2, f"column {name!r} = {values[i]:g} is impossible ({what})")
-        if name in OUTPUT_COLUMNS and n > 1:
-            _glitches(path, name, values)
-        cols[name] = values
-    if "time_s" in cols:
-        dt = np.diff(cols["time_s"])
-        bad = dt <= 0
-        if "record" in cols:            # ring-down loggers restart the clock in every record
-            bad &= np.diff(cols["record"]) == 0
-        if bad.any():
-            i = int(np.argmax(bad)) + 1
-            how = "repeats" if dt[i - 1] == 0 else "goes backwards"
-            raise InputError(path, i + 2, f"time_s {how} ({cols['time_s'][i]:g} after {cols['time_s'][i - 1]:g})")
+        cols[name] = _checked_values(path, name, columns.values(path, name, values, line0), line0, blank)
+    _check_time(path, cols, line0)
     return cols
+
+
+def _checked_values(path: Path, name: str, values: np.ndarray, line0: int, blank=None) -> np.ndarray:
+    """`values` of column `name` (rows from file line `line0` on), checked: finite, physically possible,
+    no logging glitch (`InputError` on the first bad line)."""
+    nan = np.isnan(values)
+    if nan.any():
+        i = int(np.argmax(nan))
+        what = "empty line" if blank is not None and blank[i] else f"column {name!r} is empty or NaN"
+        raise InputError(path, i + line0, what)
+    inf = ~np.isfinite(values)
+    if inf.any():
+        i = int(np.argmax(inf))
+        raise InputError(path, i + line0, f"column {name!r} is not finite ({values[i]})")
+    if name in LIMITS:
+        lo, hi, what = LIMITS[name]
+        out = (values < lo) | (values > hi)
+        if out.any():
+            i = int(np.argmax(out))
+            raise InputError(path, i + line0, f"column {name!r} = {values[i]:g} is impossible ({what})")
+    if name in OUTPUT_COLUMNS and len(values) > 1:
+        _glitches(path, name, values, line0)
+    return values
+
+
+def _check_time(path: Path, cols: dict, line0: int, prev: dict | None = None) -> None:
+    """time_s strictly increases (within a record, where there is a ``record`` column: ring-down loggers restart
+    the clock in every record); `prev`: the last row of the file's previous chunk."""
+    if "time_s" not in cols or not len(cols["time_s"]):
+        return
+    t = cols["time_s"]
+    rec = cols.get("record")
+    if prev is not None:
+        t = np.concatenate([[prev["time_s"]], t])
+        rec = np.concatenate([[prev["record"]], rec]) if rec is not None else None
+        line0 -= 1
+    dt = np.diff(t)
+    bad = dt <= 0
+    if rec is not None:
+        bad &= np.diff(rec) == 0
+    if bad.any():
+        i = int(np.argmax(bad)) + 1
+        how = "repeats" if dt[i - 1] == 0 else "goes backwards"
+        raise InputError(path, i + line0, f"time_s {how} ({t[i]:g} after {t[i - 1]:g})")
 
 
 def _as_float(v) -> float:
@@ -155,64 +334,290 @@ def _as_float(v) -> float:
         return float("inf")
 
 
-def _glitches(path: Path, name: str, values: np.ndarray) -> None:
-    """A constant output column, or one sample `GLITCH_FACTOR` spreads from the rest: `InputError` on its line."""
-    if np.all(values == values[0]):
-        raise InputError(path, 2, f"column {name!r} is constant (every value {values[0]:g}): the channel was not "
-                                  "recorded")
+def _glitches(path: Path, name: str, values: np.ndarray, line0: int = 2) -> None:
+    """One sample `GLITCH_FACTOR` spreads from the rest: `InputError` on its line."""
     med = np.median(values)
     mad = np.median(np.abs(values - med))
     if mad > 0:
         far = np.abs(values - med) > GLITCH_FACTOR * mad
         if far.any():
             i = int(np.argmax(far))
-            raise InputError(path, i + 2, f"column {name!r} = {values[i]:g} is {abs(values[i] - med) / mad:.2g} times "
-                                          "the column's spread from its median: a logging glitch (remove the line)")
+            raise InputError(path, i + line0, f"column {name!r} = {values[i]:g} is {abs(values[i] - med) / mad:.2g} "
+                                              "times the column's spread from its median: a logging glitch (remove "
+                                              "the line)")
+
+
+class _Constant:
+    """Tracks, over a file's chunks, whether an output channel ever changes: a constant one was not recorded."""
+
+    def __init__(self):
+        self.first: dict[str, float] = {}
+        self.varies: set[str] = set()
+        self.rows = 0
+
+    def add(self, cols: dict) -> None:
+        for name, v in cols.items():
+            if name in OUTPUT_COLUMNS and len(v) and name not in self.varies:
+                f = self.first.setdefault(name, float(v[0]))
+                if np.any(v != f):
+                    self.varies.add(name)
+        self.rows += len(next(iter(cols.values()))) if cols else 0
+
+    def check(self, path: Path) -> None:
+        if self.rows > 1:
+            for name, f in self.first.items():
+                if name not in self.varies:
+                    raise InputError(path, 2, f"column {name!r} is constant (every value {f:g}): the channel was "
+                                              "not recorded")
+
+
+def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, ...], chunk_bytes: int | None,
+                fmt: LogFormat = PLAIN, origin: dict | None = None):
+    """Validated column chunks (name → float64 array, first line) of one CSV file read from the binary handle
+    `fh`, `chunk_bytes` at a time (None: all at once), cut at line ends. The first item is the tuple of column
+    names read (required, then the optional ones the header has)."""
+    size = chunk_bytes or -1
+    pending, first, line0, prev, header = fh.read(size), True, 2, None, ""
+    const = _Constant()
+    while True:
+        nxt = fh.read(size) if pending and chunk_bytes else b""
+        final = not nxt
+        data = pending
+        if not final:
+            cut = data.rfind(b"\n") + 1
+            if cut == 0:
+                pending = data + nxt        # not one whole line yet: read on
+                continue
+            data, pending = data[:cut], data[cut:] + nxt
+        enc = fmt.encoding if first or fmt.encoding.lower().replace("_", "-") != "utf-8-sig" else "utf-8"
+        text = _decode(path, data, 1 if first else line0, enc)
+        if first:
+            if not text.strip():
+                raise InputError(path, 1, "empty file")
+            _line_endings(path, text)
+            columns = _Columns(path, _header(path, text, fmt), required, optional, fmt, {} if origin is None else origin)
+            required = tuple(required) + tuple(c for c in optional if c in columns.names)
+            yield required
+            header, _, body = text.partition("\n")
+            first = False
+        else:
+            _line_endings(path, text, line0)
+            body = text
+        if body or line0 == 2:
+            cols = _parse(path, header + "\n" + body, columns, required, line0, final, fmt)
+            n = len(next(iter(cols.values())))
+            if n:
+                _check_time(path, {k: cols[k][:1] for k in cols}, line0, prev)
+                prev = {k: cols[k][-1] for k in ("time_s", "record") if k in cols}
+                const.add(cols)
+                yield cols, line0
+            line0 += body.count("\n")
+        if final:
+            break
+    const.check(path)
 
 
 def parse_log(raw: bytes, path, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> dict:
     """The validated columns (name → finite float64 array) of one CSV log's bytes; `InputError` naming `path`
     and the line on the first problem. Columns of `optional` are included where the header has them."""
-    path = Path(path)
-    text = _decode(path, raw)
-    if not text.strip():
-        raise InputError(path, 1, "empty file")
-    _line_endings(path, text)
-    names = _header(path, text, required)
-    required = tuple(required) + tuple(c for c in optional if c in names)
-    return _parse(path, text, required)
+    it = _csv_chunks(Path(path), io.BytesIO(raw), required, optional, None)
+    required = next(it)
+    parts = [c for c, _ in it]
+    return {k: np.concatenate([p[k] for p in parts]) for k in required}
 
 
-def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> Log:
-    """Read, validate and concatenate CSV logs; raise `InputError` on the first problem found.
+class LogSource:
+    """CSV, Parquet or Feather logs read chunk by chunk as they are needed, validated as they are read
+    (`open_log`); `gyroid.reduction.plateaus` reduces one without holding it. ``chunks()`` starts a fresh
+    pass over every file and yields `Log` chunks (rows of one file, ``file_index`` into ``files``,
+    ``line`` the file's lines); ``sha256`` and ``n_rows`` are known after a whole pass (``sha256``
+    hashes the files if asked before)."""
 
-    Columns in `optional` are read (and validated) where the first file has them; every further
-    file must then have them too.
-    """
+    def __init__(self, paths, required, optional=(), chunk_bytes: int | None = CHUNK_BYTES,
+                 chunk_rows: int = CHUNK_ROWS, progress=None, fmt: LogFormat = PLAIN):
+        self.fmt = fmt
+        self.paths = [Path(p) for p in paths]
+        self.files = tuple(str(p) for p in self.paths)
+        self.required, self.optional = tuple(required), tuple(optional)
+        self.chunk_bytes, self.chunk_rows, self.progress = chunk_bytes, chunk_rows, progress
+        self.columns: tuple[str, ...] | None = None       # what the first file gave, set by the first pass
+        self.n_rows: int | None = None
+        self._sha256: tuple[str, ...] | None = None
+
+    def __repr__(self) -> str:
+        return f"LogSource({list(self.files)!r})"
+
+    @property
+    def sha256(self) -> tuple[str, ...]:
+        if self._sha256 is None:
+            self._sha256 = tuple(_file_sha256(p) for p in self.paths)
+        return self._sha256
+
+    def chunks(self):
+        total = sum(_size(p) for p in self.paths)
+        done, rows, hashes, origin = 0, 0, [], {}
+        for j, path in enumerate(self.paths):
+            want, opt = (self.required, self.optional) if j == 0 else (self.columns, ())
+            fh = _open(path)
+            h = hashlib.sha256()
+            with fh:
+                reader = _Hashing(fh, h)
+                magic = fh.peek(8)[:8]
+                arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1"
+                it = _arrow_chunks(path, magic, want, opt, self.chunk_rows, self.fmt, origin) if arrow else \
+                    _csv_chunks(path, reader, want, opt, self.chunk_bytes, self.fmt, origin)
+                got = next(it)
+                if j == 0:
+                    self.columns = got
+                for cols, line0 in it:
+                    n = len(cols["time_s"]) if "time_s" in cols else len(next(iter(cols.values())))
+                    rows += n
+                    yield Log(self.files, ("-",) * len(self.files), {k: cols[k] for k in self.columns},
+                              np.full(n, j, dtype=np.int64), np.arange(line0, line0 + n, dtype=np.int64))
+                    if self.progress is not None:
+                        self.progress(done + reader.tell(), total)
+            hashes.append(_file_sha256(path) if arrow else h.hexdigest())
+            done += _size(path)
+        self.n_rows = rows
+        self._sha256 = tuple(hashes)
+
+
+class _Hashing:
+    """A binary reader that feeds what it reads to a hash (the file's SHA-256 comes with the first pass)."""
+
+    def __init__(self, fh, h):
+        self.fh, self.h, self.n = fh, h, 0
+
+    def read(self, size=-1) -> bytes:
+        b = self.fh.read(size)
+        self.h.update(b)
+        self.n += len(b)
+        return b
+
+    def tell(self) -> int:
+        return self.n
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def _open(path: Path):
+    try:
+        return open(path, "rb")
+    except IsADirectoryError:
+        raise InputError(path, None, "is a directory, not a log file") from None
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with _open(path) as fh:
+        for block in iter(lambda: fh.read(1 << 24), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _arrow_chunks(path: Path, magic: bytes, required, optional, chunk_rows: int, fmt: LogFormat = PLAIN,
+                  origin: dict | None = None):
+    """Validated column chunks of a Parquet or Feather (Arrow IPC) log, `chunk_rows` rows at a time; lines are
+    counted as in the CSV form of the log (row r of the table, from 0, is line r + 2). First item: the names."""
+    import pyarrow as pa
+
+    parquet = magic[:4] == b"PAR1"
+    try:
+        if parquet:
+            import pyarrow.parquet as pq
+
+            pf = pq.ParquetFile(path)
+            names, meta = list(pf.schema_arrow.names), pf.schema_arrow.metadata or {}
+        else:
+            import pyarrow.ipc as ipc
+
+            reader = ipc.open_file(pa.memory_map(str(path), "r"))
+            names, meta = list(reader.schema.names), reader.schema.metadata or {}
+    except (pa.ArrowException, OSError) as err:
+        raise InputError(path, None, f"cannot read this {'Parquet' if parquet else 'Feather'} file ({err})") from None
+    version = meta.get(b"gyroid.schema")
+    if version is not None and version.decode(errors="replace") != SCHEMA_VERSION:
+        raise InputError(path, None, f"written for log schema {version.decode(errors='replace')!r}; this gyroid "
+                                     f"reads schema {SCHEMA_VERSION!r} (convert the log again)")
+    names = [n.strip() for n in names]
+    columns = _Columns(path, names, tuple(required), tuple(optional), fmt, {} if origin is None else origin)
+    required = tuple(required) + tuple(c for c in optional if c in columns.names)
+    yield required
+    raw = {c: names[columns.names.index(c)] for c in required}      # schema name → the file's own name
+    if parquet:
+        batches = pf.iter_batches(batch_size=chunk_rows, columns=[raw[c] for c in required])
+    else:
+        batches = (reader.get_batch(i) for i in range(reader.num_record_batches))
+    line0, prev, const = 2, None, _Constant()
+    try:
+        for batch in batches:
+            for a in range(0, batch.num_rows, chunk_rows):
+                part = batch.slice(a, chunk_rows)
+                cols = {}
+                for name in required:
+                    col = part.column(part.schema.get_field_index(raw[name]))
+                    if columns.convert.get(name) == "iso" or pa.types.is_timestamp(col.type):
+                        columns.convert[name] = "iso"
+                        values = col.to_numpy(zero_copy_only=False)
+                        if not pa.types.is_timestamp(col.type):
+                            values = values.astype(str)
+                    elif pa.types.is_floating(col.type) or pa.types.is_integer(col.type):
+                        values = col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+                    else:
+                        raise InputError(path, line0, f"column {name!r} holds {col.type}, not numbers")
+                    cols[name] = _checked_values(path, name, columns.values(path, name, values, line0), line0)
+                _check_time(path, cols, line0, prev)
+                n = part.num_rows
+                if n:
+                    prev = {k: cols[k][-1] for k in ("time_s", "record") if k in cols}
+                    const.add(cols)
+                    yield cols, line0
+                line0 += n
+    except pa.ArrowException as err:
+        raise InputError(path, None, f"cannot read this {'Parquet' if parquet else 'Feather'} file ({err})") from None
+    if line0 == 2:
+        raise InputError(path, 2, "no data rows")
+    const.check(path)
+
+
+SCHEMA_VERSION = "1"
+"""The log schema (`gyroid.log`) version that `gyroid convert` writes into a Parquet file's metadata."""
+
+
+def open_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = (),
+             chunk_bytes: int | None = CHUNK_BYTES, progress=None, fmt: LogFormat = PLAIN) -> LogSource:
+    """The logs at `paths` (CSV, Parquet or Feather, told apart by their first bytes) as a `LogSource`, read
+    chunk by chunk when a pass asks for them. Columns in `optional` are read (and validated) where the first
+    file has them; every further file must then have them too. Nothing is read here but the files' presence."""
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     paths = [Path(p) for p in paths]
     if not paths:
         raise InputError("<command line>", None, "no log file given")
-    files, hashes, parts, idx, lines = [], [], [], [], []
-    for j, path in enumerate(paths):
-        try:
-            raw = path.read_bytes()
-        except IsADirectoryError:
-            raise InputError(path, None, "is a directory, not a CSV file") from None
-        except OSError as err:
-            raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-        cols = parse_log(raw, path, required, optional if j == 0 else ())
-        if j == 0:
-            required = tuple(cols)
-        n = len(next(iter(cols.values())))
-        files.append(str(path))
-        hashes.append(hashlib.sha256(raw).hexdigest())
-        parts.append(cols)
-        idx.append(np.full(n, j, dtype=np.int64))
-        lines.append(np.arange(2, n + 2, dtype=np.int64))
-    columns = {c: np.concatenate([p[c] for p in parts]) for c in required}
-    return Log(tuple(files), tuple(hashes), columns, np.concatenate(idx), np.concatenate(lines))
+    for p in paths:
+        _open(p).close()
+    return LogSource(paths, required, optional, chunk_bytes, progress=progress, fmt=fmt)
+
+
+def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = (),
+             fmt: LogFormat = PLAIN) -> Log:
+    """Read, validate and concatenate logs (CSV, Parquet or Feather) into memory; raise `InputError` on the
+    first problem found. Columns in `optional` are read (and validated) where the first file has them; every
+    further file must then have them too. For logs too long for memory, `open_log`."""
+    src = open_log(paths, required, optional, chunk_bytes=None, fmt=fmt)
+    parts = list(src.chunks())
+    if not parts:
+        raise InputError(src.files[0], 2, "no data rows after the header")
+    cat = lambda xs: np.concatenate(xs) if len(xs) > 1 else xs[0]
+    return Log(src.files, src.sha256, {c: cat([p.columns[c] for p in parts]) for c in src.columns},
+               cat([p.file_index for p in parts]), cat([p.line for p in parts]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,15 +641,16 @@ def discard_pending() -> None:
         PENDING.clear()
 
 
-def write_atomic(path, data: bytes | str) -> None:
-    """Write one file atomically: a temporary file in the same folder, then `os.replace`."""
+@contextlib.contextmanager
+def staged_file(path):
+    """A temporary sibling of `path` to write (registered in `PENDING`), moved onto `path` when the block ends
+    without an error, removed otherwise: a file is there whole or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}{STAGE_TAG}{os.getpid()}.tmp"
     PENDING.add(tmp)
     try:
-        with open(tmp, "wb") as fh:
-            fh.write(data.encode() if isinstance(data, str) else data)
+        yield tmp
         os.chmod(tmp, 0o666 & ~_umask())
         with COMMIT:
             os.replace(tmp, path)
@@ -253,6 +659,48 @@ def write_atomic(path, data: bytes | str) -> None:
         if tmp in PENDING:
             tmp.unlink(missing_ok=True)
             PENDING.discard(tmp)
+
+
+def write_atomic(path, data: bytes | str) -> None:
+    """Write one file atomically: a temporary file in the same folder, then `os.replace`."""
+    with staged_file(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data.encode() if isinstance(data, str) else data)
+
+
+def convert_log(src: LogSource, out) -> int:
+    """Write the log `src` (one file, validated as it is read) to `out` as a typed Parquet file (Feather for
+    a .feather / .arrow suffix) in schema names and units, float64 columns, with the schema version, the units
+    and the source file's SHA-256 in its metadata; atomically, chunk by chunk. Returns the rows written."""
+    import pyarrow as pa
+
+    out = Path(out)
+    feather = out.suffix.lower() in (".feather", ".arrow", ".ipc")
+    writer, rows = None, 0
+    with staged_file(out) as tmp:
+        try:
+            for ch in src.chunks():
+                if writer is None:
+                    meta = {b"gyroid.schema": SCHEMA_VERSION.encode(),
+                            b"gyroid.units": json.dumps({c: SCHEMA_UNITS.get(c, "") for c in src.columns}).encode(),
+                            b"gyroid.source": json.dumps({"files": list(src.files)}).encode()}
+                    schema = pa.schema([pa.field(c, pa.float64()) for c in src.columns], metadata=meta)
+                    if feather:
+                        import pyarrow.ipc as ipc
+
+                        sink = pa.OSFile(str(tmp), "wb")
+                        writer = ipc.new_file(sink, schema)
+                    else:
+                        import pyarrow.parquet as pq
+
+                        writer = pq.ParquetWriter(str(tmp), schema, compression="zstd")
+                writer.write_table(pa.table({c: ch.columns[c] for c in src.columns}, schema=schema))
+                rows += len(ch)
+        finally:
+            if writer is not None:
+                writer.close()
+                if feather:
+                    sink.close()
+    return rows
 
 
 def _stage_name(out: Path, what: str) -> Path:
@@ -678,25 +1126,13 @@ def read_priors_toml(path) -> dict:
     from .params import PARAM_NAMES
     from .priors import parse_prior
 
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as err:
-        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise InputError(path, 1, "not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as err:
-        m = re.search(r"line (\d+)", str(err))
-        raise InputError(path, int(m.group(1)) if m else None, f"malformed TOML: {err}") from None
+    doc, text = _read_toml(path)
     table = doc.get("priors", doc)
     if not isinstance(table, dict):
         raise InputError(path, None, "[priors] must be a table of NAME = \"DIST\" entries")
-    text = raw.decode("utf-8").splitlines()
     out = {}
     for name, value in table.items():
-        line = next((i + 1 for i, t in enumerate(text) if re.match(rf"\s*{re.escape(name)}\s*=", t)), None)
+        line = _toml_line(text, name)
         if name not in PARAM_NAMES:
             raise InputError(path, line, f"unknown parameter {name!r}; choose from {', '.join(PARAM_NAMES)}")
         if not isinstance(value, str):
@@ -706,3 +1142,92 @@ def read_priors_toml(path) -> dict:
         except ValueError as err:
             raise InputError(path, line, f"{name}: {err}") from None
     return out
+
+
+def _read_toml(path) -> tuple[dict, list[str]]:
+    """A TOML document and its lines; `InputError` naming the file and line on a problem."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror or err})") from None
+    try:
+        text = raw.decode("utf-8")
+        return tomllib.loads(text), text.splitlines()
+    except UnicodeDecodeError:
+        raise InputError(path, 1, "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as err:
+        m = re.search(r"line (\d+)", str(err))
+        raise InputError(path, int(m.group(1)) if m else None, f"malformed TOML: {err}") from None
+
+
+def _toml_line(text: list[str], key: str) -> int | None:
+    return next((i + 1 for i, t in enumerate(text) if re.match(rf"\s*\"?{re.escape(key)}\"?\s*=", t)), None)
+
+
+MAP_COLUMNS = TURNTABLE_COLUMNS + ("record", "x_out", "y_out", "vibration_g", "vibration_hz", "dwell_s")
+"""Schema columns a column map may name."""
+
+
+def read_column_map(path, delimiter: str | None = None, decimal: str | None = None,
+                    encoding: str | None = None) -> LogFormat:
+    """A `LogFormat` from a column-map TOML file (None: no file), the options overriding the file's keys::
+
+        delimiter = ";"          # default ",", or ";" with decimal = ","
+        decimal = ","            # default "."
+        encoding = "latin-1"     # default UTF-8
+        [columns]                # schema name = logged name, or {name, unit, scale}
+        time_s = { name = "Zeit", unit = "iso" }          # units: gyroid.log.UNITS (s, ms, min, h, iso)
+        theta_deg = { name = "Winkel", unit = "rad" }
+        table_rate_dps = { name = "Drehrate", unit = "rad/s" }
+        temperature_c = { name = "T_res", unit = "K" }
+        z_x = { name = "Kanal X", scale = 2.5e-4 }         # counts × scale
+        z_y = "Kanal Y"
+    """
+    doc, text = ({}, []) if path is None else _read_toml(path)
+    where = "<command line>" if path is None else path
+    unknown = [k for k in doc if k not in ("delimiter", "decimal", "encoding", "columns")]
+    if unknown:
+        raise InputError(where, _toml_line(text, unknown[0]), f"unknown key {unknown[0]!r} (keys: delimiter, decimal, "
+                                                              "encoding, [columns])")
+    for k in ("delimiter", "decimal", "encoding"):
+        if k in doc and not isinstance(doc[k], str):
+            raise InputError(where, _toml_line(text, k), f"{k} must be a string")
+    table = doc.get("columns", {})
+    if not isinstance(table, dict):
+        raise InputError(where, _toml_line(text, "columns"), "[columns] must be a table of SCHEMA = \"logged name\" "
+                                                            "or {name, unit, scale} entries")
+    columns = {}
+    for schema, entry in table.items():
+        line = _toml_line(text, schema)
+        if schema not in MAP_COLUMNS:
+            close = difflib.get_close_matches(schema, MAP_COLUMNS, n=1)
+            raise InputError(where, line, f"unknown schema column {schema!r}" + (f" (did you mean {close[0]!r}?)"
+                                                                                 if close else "")
+                             + f"; choose from {', '.join(MAP_COLUMNS)}")
+        if isinstance(entry, str):
+            entry = {"name": entry}
+        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or \
+                set(entry) - {"name", "unit", "scale"}:
+            raise InputError(where, line, f"{schema}: expected \"logged name\" or {{ name = \"...\", unit = \"...\", "
+                                          "scale = NUMBER }")
+        unit, scale = entry.get("unit"), entry.get("scale", 1.0)
+        if unit is not None and not isinstance(unit, str):
+            raise InputError(where, line, f"{schema}: unit must be a string")
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale != 0):
+            raise InputError(where, line, f"{schema}: scale must be a finite non-zero number, got {scale!r}")
+        try:
+            _unit_conversion(schema, unit, float(scale))
+        except ValueError as err:
+            raise InputError(where, line, f"{schema}: {err}") from None
+        columns[schema] = (entry["name"].strip(), unit, float(scale))
+    dec = decimal or doc.get("decimal", ".")
+    delim = delimiter or doc.get("delimiter", ";" if dec == "," else ",")
+    try:
+        return LogFormat(delimiter="\t" if delim in ("\\t", "tab") else delim, decimal=dec,
+                         encoding=encoding or doc.get("encoding", "utf-8-sig"), columns=columns)
+    except OptionError as err:
+        if path is None or err.option in {"delimiter": delimiter, "decimal": decimal, "encoding": encoding}.keys() \
+                and {"delimiter": delimiter, "decimal": decimal, "encoding": encoding}[err.option] is not None:
+            raise
+        raise InputError(path, _toml_line(text, err.option), err.problem) from None

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable, Iterator, NamedTuple
 
 import numpy as np
 
@@ -71,6 +72,9 @@ class Plateaus:
     trace_temperature_c: np.ndarray | None = None
     trace_n: np.ndarray | None = None  # (N, B) samples per block (the blocks' weights)
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
+    rate_var: np.ndarray | None = None   # (N,) variance of each plateau's mean measured table rate [(°/s)²], and
+    theta_var: np.ndarray | None = None  # of its mean measured wave angle [°²] (None: the inputs are constant)
+    segmentation: object = None        # the `Segmentation` that grouped the rows
 
     def __len__(self) -> int:
         return len(self.n)
@@ -89,12 +93,208 @@ class Plateaus:
         return self.scatter.sum(axis=0) / float((self.n - 1).sum())
 
 
-def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> Plateaus:
+class _Run(NamedTuple):
+    """The rows of one plateau: times [s], temperatures [°C], outputs (n, 2), its inputs as segmented (their
+    first row's), and the measured table rate [°/s] and wave angle [°] per row (None: the logged inputs are
+    constant over the plateau, e.g. commanded)."""
+    t: np.ndarray
+    temperature: np.ndarray
+    z: np.ndarray
+    theta_deg: float
+    rate_dps: float
+    file: int
+    line: int
+    rate_values: np.ndarray | None = None
+    theta_values: np.ndarray | None = None
+
+
+MEASURED = {"table_rate_dps": "table_rate_measured_dps", "theta_deg": "theta_measured_deg"}
+"""Optional log columns with the measured table rate and wave angle beside the commanded ones: the commanded
+ones segment the plateaus, the measured ones give their values (`plateaus`)."""
+
+
+class Segmentation(NamedTuple):
+    """How rows are grouped into plateaus: a new one starts where the table rate leaves the plateau's first
+    row's by more than ``rate_tolerance_dps`` or the wave angle by more than ``angle_tolerance_deg`` (0: any
+    change; for logs of the measured rate or angle, which jitter), or at a new file."""
+    rate_tolerance_dps: float = 0.0
+    angle_tolerance_deg: float = 0.0
+
+    @property
+    def exact(self) -> bool:
+        return self.rate_tolerance_dps == 0 and self.angle_tolerance_deg == 0
+
+
+def _piece(log: Log, a: int, b: int, values: tuple) -> tuple:
+    return (log["time_s"][a:b], log["temperature_c"][a:b], log["z_x"][a:b], log["z_y"][a:b],
+            *(v[a:b] if v is not None else None for v in values),
+            log["theta_deg"][a], log["table_rate_dps"][a], int(log.file_index[a]), int(log.line[a]))
+
+
+def _close(parts: list) -> _Run:
+    cat = (lambda k: parts[0][k]) if len(parts) == 1 else \
+        (lambda k: None if parts[0][k] is None else np.concatenate([p[k] for p in parts]))
+    th, rate, f, line = parts[0][6:]
+    return _Run(cat(0), cat(1), np.column_stack([cat(2), cat(3)]), float(th), float(rate), f, line, cat(4), cat(5))
+
+
+def _starts(th, rate, f, seg: Segmentation, ref) -> tuple[list[int], tuple]:
+    """The rows of a chunk where a new plateau starts under a tolerance `seg`, given the open plateau's first row
+    (θ, rate, file) `ref` (None: none open), and the last plateau's first row. Each search looks at a window
+    that grows fourfold until it finds the next start, so the work is O(rows)."""
+    n, i, out = len(th), 0, []
+    if ref is None:
+        out.append(0)
+        ref = (th[0], rate[0], f[0])
+    while i < n:
+        w, j = 1024, n
+        while True:
+            k = min(i + w, n)
+            off = (np.abs(th[i:k] - ref[0]) > seg.angle_tolerance_deg) | \
+                (np.abs(rate[i:k] - ref[1]) > seg.rate_tolerance_dps) | (f[i:k] != ref[2])
+            if off.any():
+                j = i + int(np.argmax(off))
+                break
+            if k == n:
+                break
+            i, w = k, 4 * w
+        if j == n:
+            break
+        out.append(j)
+        ref = (th[j], rate[j], f[j])
+        i = j + 1
+    return out, ref
+
+
+def runs(chunks, seg: Segmentation = Segmentation()) -> Iterator[_Run]:
+    """Every plateau of a log given as consecutive `Log` chunks (one log, or `gyroid.io.LogSource.chunks`),
+    in order, whatever the chunking: a plateau is a run of rows of one file with constant (theta_deg,
+    table_rate_dps), or constant within the tolerances of `seg`; one open at the end of a chunk goes on into
+    the next. Memory: the longest plateau. With a tolerance, or measured columns beside the commanded ones
+    (`MEASURED`), each run carries the per-row values."""
+    parts, key = [], None
+    for ch in chunks:
+        n = len(ch)
+        if n == 0:
+            continue
+        th, rate, f = ch["theta_deg"], ch["table_rate_dps"], ch.file_index
+        values = tuple(ch.columns.get(MEASURED[c], None if seg.exact else ch[c]) for c in ("table_rate_dps", "theta_deg"))
+        if seg.exact:
+            change = np.ones(n, dtype=bool)
+            change[1:] = (th[1:] != th[:-1]) | (rate[1:] != rate[:-1]) | (f[1:] != f[:-1])
+            if parts:
+                change[0] = (th[0], rate[0], f[0]) != key
+            cut = np.append(np.flatnonzero(change), n)
+            key = (th[-1], rate[-1], f[-1])
+        else:
+            starts, key = _starts(th, rate, f, seg, key if parts else None)
+            cut = np.array(starts + [n], dtype=np.int64)
+        if cut[0] > 0:
+            parts.append(_piece(ch, 0, int(cut[0]), values))
+        for a, b in zip(cut[:-1], cut[1:]):
+            if parts:
+                yield _close(parts)
+            parts = [_piece(ch, int(a), int(b), values)]
+    if parts:
+        yield _close(parts)
+
+
+def _chunks_of(log) -> Callable:
+    """A callable giving the log's chunks afresh for every pass: a `Log` is one chunk."""
+    if isinstance(log, Log):
+        return lambda: iter((log,))
+    return log.chunks
+
+
+class _Summary(NamedTuple):
+    """What the transient's measurement needs of one plateau (`_transient`): O(MAX_PROFILE_SAMPLES) numbers."""
+    n: int
+    level: np.ndarray        # (2,) mean of the second half
+    dev2: np.ndarray         # (2,) Σ squared deviations of the second half from it
+    t0: float
+    t1: float
+    temperature0: float
+    temperature1: float
+    head_z: np.ndarray       # the first min(n // 2, MAX_PROFILE_SAMPLES) samples (k, 2) and their times (k,)
+    head_t: np.ndarray
+    slope: np.ndarray        # (2,) least-squares slope of the second half [output/s] (0 if under 3 samples)
+    t_mid: float             # mean time of the second half [s]
+    spacing_s: float         # median sample spacing [s] (nan for one sample)
+    file: int
+
+
+def _summary(r: _Run) -> _Summary:
+    n = len(r.t)
+    h = n // 2
+    zh, th = r.z[h:], r.t[h:]
+    level = zh.mean(axis=0)
+    k = min(h, MAX_PROFILE_SAMPLES)
+    tt = th - th.mean()
+    slope = tt @ (zh - level) / (tt @ tt) if len(tt) > 2 and tt @ tt > 0 else np.zeros(2)
+    return _Summary(n, level, ((zh - level) ** 2).sum(axis=0), float(r.t[0]), float(r.t[-1]),
+                    float(r.temperature[0]), float(r.temperature[-1]), r.z[:k].copy(), r.t[:k].copy(),
+                    slope, float(th.mean()), float(np.median(np.diff(r.t))) if n > 1 else math.nan, r.file)
+
+
+def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=None):
+    """One plateau's statistics after dropping its first `settle_s` seconds (None: too short); `chain_coef`
+    (2, 2): its modelled transient (`settling.refine`), taken out of the within-plateau statistics."""
+    from . import settling
+
+    t, n = r.t, len(r.t)
+    tol = 1e-9 * (t[-1] - t[0]) / max(n - 1, 1)
+    keep = int(np.searchsorted(t, t[0] + settle_s - tol, side="left"))
+    if n - keep < min_samples:
+        return None
+    modelled = chain_coef is not None
+    zk, tk = r.z[keep:], t[keep:]
+    zz = zk
+    if modelled:        # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
+        lag = tk - t[0]
+        zz = zk - np.column_stack([tr.shapes(lag, c) @ chain_coef[c] if tr.tau_s[c] > 0 else 0 * lag
+                                   for c in (0, 1)])
+    m = zk.mean(axis=0)     # modelled: the mean keeps the transient, the fit models it
+    d = zz - zz.mean(axis=0)
+    nk = n - keep
+    dt_i = (tk[-1] - tk[0]) / (nk - 1)
+    if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
+        cols = np.column_stack([zz] + [tr.shapes(lag, c) if tr.tau_s[c] > 0 else np.zeros((len(lag), 2))
+                                      for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
+        haar = haar_statistics(cols, gram=True)
+        dc = cols - cols.mean(axis=0)
+        coef = (chain_coef, dc.T @ dc) + settling.shape_coefficients(zk, lag, tr)
+    else:
+        haar = haar_statistics(zz)
+        coef = None
+    sums = haar_statistics(zz[:, :2], signed=True)[0]
+    tc = tk - tk.mean()
+    trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
+    blocks = np.array_split(np.arange(nk), min(TRACE_BLOCKS, nk))
+    trace = np.full((3, TRACE_BLOCKS), np.nan)
+    trace[:, :len(blocks)] = [[tk[j].mean() for j in blocks], [r.temperature[keep:][j].mean() for j in blocks],
+                              [len(j) for j in blocks]]
+    measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
+                for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
+    return (measured[1][0], measured[0][0], r.temperature[keep:].mean(), nk, m, d.T @ d, t[0], tk[0], nk * dt_i,
+            r.file, r.line, haar, coef, trace, sums, trend, (measured[0][1], measured[1][1]))
+
+
+def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Segmentation = Segmentation()) -> Plateaus:
     """Split `log` into plateaus, drop each one's settling, and reduce to statistics.
 
+    log : a `Log`, or a source of chunks (`gyroid.io.LogSource`), read once per pass: memory is the chunk,
+        the longest plateau and O(plateaus), whatever the log's length, and the result is the same for any
+        chunking (every statistic is computed from one plateau's rows, or from per-plateau summaries).
+        Passes: one with ``settle_s`` given or no transient found, two with a droppable transient, three
+        with a modelled one.
     settle_s : seconds dropped at the start of every plateau, or ``"auto"``: the control-loop transient
         is measured from the log (`gyroid.settling`), just enough is dropped to leave less than 0.1/√N σ
-        of it in every plateau mean (N plateaus), and the modelled rest is subtracted from the means. Either way the measured transient and what it leaves are recorded.
+        of it in every plateau mean (N plateaus), and the modelled rest is subtracted from the means. Either
+        way the measured transient and what it leaves are recorded.
+    seg : how rows group into plateaus (`Segmentation`): tolerances for a logged (measured) rate or angle.
+        Where the inputs vary inside a plateau (a tolerance, or `MEASURED` columns), its rate and angle are
+        the means over its kept rows, and the variances of those means (``rate_var``, ``theta_var``: sample
+        variance / n) enter the fit's plateau covariance (`gyroid.drift.NoiseBasis`).
     """
     from . import settling
 
@@ -103,15 +303,22 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         raise OptionError("settle_s", f"expected seconds or 'auto', got {settle_s!r}")
     if not auto and not (settle_s >= 0 and math.isfinite(settle_s)):
         raise OptionError("settle_s", f"must be >= 0 seconds or 'auto', got {settle_s}")
-    t, th, rate = log["time_s"], log["theta_deg"], log["table_rate_dps"]
-    z = np.stack([log["z_x"], log["z_y"]], axis=1)
-    change = np.ones(len(t), dtype=bool)
-    change[1:] = (th[1:] != th[:-1]) | (rate[1:] != rate[:-1]) | (log.file_index[1:] != log.file_index[:-1])
-    starts = np.flatnonzero(change)
-    ends = np.append(starts[1:], len(t))
-    n_all = ends - starts
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    tr, steps, sigma = _transient(z, t, starts, ends, log.file_index, dt, log["temperature_c"])
+    chunks = _chunks_of(log)
+    files = log.files
+    first = 0.0 if auto else float(settle_s)       # the drop of the first pass's statistics
+    summaries, rows = [], []
+    if seg.rate_tolerance_dps < 0 or seg.angle_tolerance_deg < 0 or not all(map(math.isfinite, seg)):
+        raise OptionError("rate_tolerance_dps", f"tolerances must be finite and >= 0, got {tuple(seg)}")
+    for r in runs(chunks(), seg):
+        summaries.append(_summary(r))
+        rows.append(_statistics(r, first, min_samples))
+    if not summaries:
+        raise InputError(files[0], None, "no data rows")
+    S = summaries
+    n_all = np.array([s.n for s in S])
+    spacing = [s.spacing_s for s in S if s.n > 1]
+    dt = float(np.median(spacing)) if spacing else 1.0
+    tr, steps, sigma = _transient(S, dt)
     K = tr.profile.shape[0] if tr is not None else 0
     # the drop is sized for twice the estimated τ: a transient seen near the noise has τ uncertain by tens of
     # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s)
@@ -121,7 +328,7 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if auto:
         settle_s = needed * dt
-    leftover, modelled = 0.0, False
+    leftover, modelled, chain_coef = 0.0, False, None
     if tr is not None and tr.detected:
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
@@ -134,44 +341,23 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         modelled = auto and needed_s is None
         if modelled:
             settle_s = 0.0
-            tr, chain_coef = settling.refine(z, t, starts, ends, 0, tr, log.file_index)
-    rows = []
-    dropped = 0
-    for i, (a, b) in enumerate(zip(starts, ends)):
-        keep = a + int(np.searchsorted(t[a:b], t[a] + settle_s - 1e-9 * dt, side="left"))
-        if b - keep < min_samples:
-            dropped += 1
-            continue
-        zz = z[keep:b]
-        if modelled:        # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
-            lag = t[keep:b] - t[a]
-            zz = zz - np.column_stack([tr.shapes(lag, c) @ chain_coef[i, c] if tr.tau_s[c] > 0 else 0 * lag
-                                       for c in (0, 1)])
-        m = z[keep:b].mean(axis=0)     # modelled: the mean keeps the transient, the fit models it
-        d = zz - zz.mean(axis=0)
-        dt_i = (t[b - 1] - t[keep]) / (b - keep - 1)
-        if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
-            lag = t[keep:b] - t[a]
-            cols = np.column_stack([zz] + [tr.shapes(lag, c) if tr.tau_s[c] > 0 else np.zeros((len(lag), 2))
-                                          for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
-            haar = haar_statistics(cols, gram=True)
-            dc = cols - cols.mean(axis=0)
-            coef = (chain_coef[i], dc.T @ dc) + settling.shape_coefficients(z[keep:b], lag, tr)
-        else:
-            haar = haar_statistics(zz)
-            coef = None
-        sums = haar_statistics(zz[:, :2], signed=True)[0]
-        tc = t[keep:b] - t[keep:b].mean()
-        trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
-        blocks = np.array_split(np.arange(keep, b), min(TRACE_BLOCKS, b - keep))
-        trace = np.full((3, TRACE_BLOCKS), np.nan)
-        trace[:, :len(blocks)] = [[t[j].mean() for j in blocks], [log["temperature_c"][j].mean() for j in blocks],
-                                  [len(j) for j in blocks]]
-        rows.append((th[a], rate[a], log["temperature_c"][keep:b].mean(), b - keep, m, d.T @ d,
-                     t[a], t[keep], (b - keep) * dt_i, log.file_index[a], log.line[a], haar, coef, trace, sums, trend))
+            size = settling.refine_block_size(n_all)
+            blocks = [settling.refine_blocks(r.z, r.t, *size) if len(r.t) >= 4 else None for r in runs(chunks(), seg)]
+            tr, chain_coef = settling.refine(blocks, np.array([s.t0 for s in S]), np.array([s.t1 for s in S]),
+                                             np.array([s.file for s in S]), tr)
+    if modelled:
+        rows = [_statistics(r, 0.0, min_samples, tr, chain_coef[i]) for i, r in enumerate(runs(chunks(), seg))]
+    elif float(settle_s) != first:
+        rows = [_statistics(r, float(settle_s), min_samples) for r in runs(chunks(), seg)]
+    dropped = sum(r is None for r in rows)
+    rows = [r for r in rows if r is not None]
     if not rows:
-        raise InputError(log.files[0], None,
-                         f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus {min_samples} samples")
+        hint = ""
+        if np.median(n_all) <= 2:
+            hint = ("; the table rate or wave angle changes on almost every row: a measured, jittering input? Give "
+                    "tolerances (rate_tolerance_dps, angle_tolerance_deg) or log the commanded values")
+        raise InputError(files[0], None, f"no plateau is longer than the settling time {settle_s:g} s (settle_s) plus "
+                                         f"{min_samples} samples" + hint)
     cols = list(zip(*rows))
     K = max(len(h[1]) for h in cols[11])
     shape = (6, 6) if modelled else (2,)
@@ -192,12 +378,14 @@ def plateaus(log: Log, settle_s: float | str = "auto", min_samples: int = 2) -> 
         theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
-        file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=len(t), n_dropped_plateaus=dropped,
+        file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=int(n_all.sum()), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=np.array([c[0] for c in cols[13]]), trace_temperature_c=np.array([c[1] for c in cols[13]]),
         trace_n=np.nan_to_num(np.array([c[2] for c in cols[13]])), **cross,
+        **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
+           if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,
     )
 
 
@@ -236,22 +424,24 @@ RAMP_C = 0.05
 """A log whose temperature changes by more than this inside the median plateau [°C] is on a ramp (`_transient`)."""
 
 
-def _ramping(temperature, starts, ends) -> bool:
-    change = [abs(temperature[b - 1] - temperature[a]) for a, b in zip(starts, ends) if b - a > 1]
+def _ramping(S: list) -> bool:
+    change = [abs(s.temperature1 - s.temperature0) for s in S if s.n > 1]
     return bool(change) and float(np.median(change)) > RAMP_C
 
 
-def _transient(z, t, starts, ends, file_index, dt, temperature=None):
-    """The measured transient (`gyroid.settling.estimate`), the steps Δ_i and the white σ per channel."""
+def _transient(S: list, dt: float):
+    """The measured transient (`gyroid.settling.estimate`), the steps Δ_i and the white σ per channel, from
+    every plateau's `_Summary`."""
     from . import settling
 
-    n_all = ends - starts
+    n_all = np.array([s.n for s in S])
     half = n_all // 2
-    level = np.array([z[a + h:b].mean(axis=0) for a, b, h in zip(starts, ends, half)])
-    dev2 = sum(((z[a + h:b] - lv) ** 2).sum(axis=0) for a, b, h, lv in zip(starts, ends, half, level))
+    file, t0, t1 = np.array([s.file for s in S]), np.array([s.t0 for s in S]), np.array([s.t1 for s in S])
+    level = np.array([s.level for s in S])
+    dev2 = np.sum([s.dev2 for s in S], axis=0)
     nd = float(np.sum(np.maximum(n_all - half - 1, 0)))
     sigma = np.sqrt(dev2 / max(nd, 1.0))
-    steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
+    steps = settling.steps_between(level, file, t0, t1)
     # plateaus much shorter than the typical one (a row or two while the table accelerates) stay out of the
     # profile, so that they do not cut it short
     use = np.any(steps != 0, axis=1) & (n_all >= 0.5 * np.median(n_all))
@@ -260,15 +450,12 @@ def _transient(z, t, starts, ends, file_index, dt, temperature=None):
     K = int(min(half[use].min(), MAX_PROFILE_SAMPLES))
     if K < 3:
         return None, steps, sigma
-    head = z[starts[use][:, None] + np.arange(K)[None, :]]          # (N_use, K, 2)
-    if temperature is not None and _ramping(temperature, starts, ends):
+    head = np.stack([S[i].head_z[:K] for i in np.flatnonzero(use)])        # (N_use, K, 2)
+    if _ramping(S):
         # on a temperature ramp the outputs follow the temperature inside every plateau: a straight line through
         # each plateau's second half, extended back over its head, keeps that trend out of the transient
-        for j, (a, b, h) in enumerate(zip(starts[use], ends[use], half[use])):
-            tt = t[a + h:b] - t[a + h:b].mean()
-            if len(tt) > 2 and tt @ tt > 0:
-                slope = tt @ (z[a + h:b] - z[a + h:b].mean(axis=0)) / (tt @ tt)
-                head[j] -= (t[a:a + K] - t[a + h:b].mean())[:, None] * slope[None, :]
+        for j, i in enumerate(np.flatnonzero(use)):
+            head[j] -= (S[i].head_t[:K] - S[i].t_mid)[:, None] * S[i].slope[None, :]
     measured = level
     m = int(np.median(n_all[use] - half[use]))
     tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
@@ -276,7 +463,7 @@ def _transient(z, t, starts, ends, file_index, dt, temperature=None):
         if not tr.detected:
             break
         level = measured - tr.mean_shift(steps, n_all, half)
-        steps = settling.steps_between(level, file_index[starts], t[starts], t[ends - 1])
+        steps = settling.steps_between(level, file, t0, t1)
         again = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
         if not again.detected:    # keep the estimate that saw the transient
             break

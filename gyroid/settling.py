@@ -229,8 +229,31 @@ def settle_samples(tr: Transient, steps: np.ndarray, n: np.ndarray, sigma: np.nd
     return lo
 
 
-def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, drop: int, tr: Transient,
-           file: np.ndarray) -> Transient:
+def refine_blocks(z: np.ndarray, t: np.ndarray, block: int, count: int):
+    """One plateau's block statistics for `refine`: its kept samples z (n, 2) at times t (n,) in `count`
+    consecutive blocks of `block` samples (the last ones shorter or empty). Returns the samples per block
+    (count,), the block means (count, 2) and each block's first lag after the plateau's first sample [s]
+    (count,); zeros for empty blocks."""
+    n = len(z)
+    first = block * np.arange(count)
+    cnt = np.clip(n - first, 0, block).astype(np.float64)
+    csum = np.concatenate([np.zeros((1, 2)), np.cumsum(z, axis=0)])
+    last = np.minimum(first + block, n)
+    full = cnt > 0
+    blk = np.where(full[:, None], (csum[np.minimum(last, n)] - csum[np.minimum(first, n)])
+                   / np.maximum(cnt, 1)[:, None], 0.0)
+    lag0 = np.where(full, t[np.minimum(first, n - 1)] - t[0], 0.0)
+    return cnt, blk, lag0
+
+
+def refine_block_size(n: np.ndarray) -> tuple[int, int]:
+    """(samples per block, blocks per plateau) of `refine` for plateaus of n samples: at most `REFINE_BLOCKS`
+    blocks in the longest one."""
+    b = max(1, int(math.ceil(int(np.max(n)) / REFINE_BLOCKS)))
+    return b, int(math.ceil(int(np.max(n)) / b))
+
+
+def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr: Transient) -> Transient:
     """The shape of a transient that the plateau means keep (longer than half a plateau can clear), from
     the kept samples themselves by variable projection. For trial mode parameters (τ; or τ and w² for
     order 2, `mode_shapes`) every plateau's kept samples are fitted by z_k = L_i + Σ_m c_im u_m(t_k − t_i)
@@ -245,33 +268,27 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
     then (α, β) = argmin Σ_i (c_i − V_i (α, β))ᵀ G_i (c_i − V_i (α, β)), V_i the chain of unit steps
     between the fitted levels L_i (`mode_propagator`), and Cov(log τ, w²) = 2σ̂² H⁻¹ (H: the Hessian of RSS);
     Var(β/α) from that least squares by the delta method (its correlation with (τ, w²) neglected).
-    z : (rows, 2); starts, ends: each plateau's rows; drop: samples dropped at the start of each.
+    blocks : every plateau's `refine_blocks` (None for one of fewer than 4 samples), all of one
+        `refine_block_size`; t_start, t_end, file: each plateau's first and last sample time [s] and file.
     Returns the refined `Transient` and every plateau's shape coefficients V_i (α, β), (N, 2, 2)."""
     from scipy.optimize import minimize, minimize_scalar
     from scipy.special import chdtri
 
-    a0, b0 = starts + drop, ends
-    use = b0 - a0 >= 4
-    n = (b0 - a0)[use]
-    plateau_coef = np.zeros((len(starts), 2, 2))
+    use = np.array([b is not None for b in blocks], dtype=bool)
+    plateau_coef = np.zeros((len(blocks), 2, 2))
     if not use.any():
         return tr, plateau_coef
     # block means of at most REFINE_BLOCKS blocks per plateau (b samples each, the last one shorter): the
     # shapes' block means are exact in closed form (`mode_window_means`), so the estimator stays exact;
     # it gives up only the information in the shapes' variation inside a block, O((bΔt/τ)²)
+    cnt = np.stack([b[0] for b in blocks if b is not None])                # (M, J) samples in each block
+    blk = np.stack([b[1] for b in blocks if b is not None])                # (M, J, 2)
+    lag0 = np.stack([b[2] for b in blocks if b is not None])               # (M, J)
+    n = cnt.sum(axis=1)
     M = len(n)
-    b = max(1, int(math.ceil(n.max() / REFINE_BLOCKS)))
-    J = int(math.ceil(n.max() / b))
-    first = a0[use][:, None] + b * np.arange(J)[None, :]                  # (M, J) first row of each block
-    cnt = np.clip(b0[use][:, None] - first, 0, b).astype(np.float64)       # samples in each block
-    csum = np.concatenate([np.zeros((1, 2)), np.cumsum(z, axis=0)])
-    last = np.minimum(first + b, b0[use][:, None])
-    blk = np.where(cnt[..., None] > 0, (csum[np.minimum(last, len(z))] - csum[np.minimum(first, len(z))])
-                   / np.maximum(cnt, 1)[..., None], 0.0)                   # (M, J, 2)
     zbar = np.sum(cnt[..., None] * blk, axis=1) / n[:, None]
     dz = np.where(cnt[..., None] > 0, blk - zbar[:, None, :], 0.0)
     szz = np.sum(cnt[..., None] * dz**2, axis=1)                           # (M, 2)
-    lag0 = np.where(cnt > 0, t[np.minimum(first, len(t) - 1)] - t[starts[use]][:, None], 0.0)
     dt = float(tr.sample_s)
 
     def parts(tau, w2, order, c):
@@ -298,7 +315,7 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
     dof1 = float(np.sum(cnt > 0)) - 2 * M - 1
     out = {k: list(getattr(tr, k)) for k in ("tau_s", "amplitude", "amplitude2", "order", "omega2", "tau_log_se")}
     mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
-    jn = joined(file[starts], t[starts], t[ends - 1])
+    jn = joined(file, t_start, t_end)
     for c in (0, 1):
         if tr.tau_s[c] <= 0:
             continue
@@ -334,11 +351,11 @@ def refine(z: np.ndarray, t: np.ndarray, starts: np.ndarray, ends: np.ndarray, d
         ci = solve(G, bb)                                                 # (M, m)
         level = zbar[:, c] - np.sum(ci * ubar, axis=1)
         # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
-        full_level = np.full(len(starts), np.nan)
+        full_level = np.full(len(blocks), np.nan)
         full_level[use] = level
-        P = mode_propagator(np.diff(t[starts], prepend=t[starts[0]]), tau, w2, order)[:, :order, :order]
-        V = np.zeros((len(starts), order, order))
-        for i in range(1, len(starts)):
+        P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
+        V = np.zeros((len(blocks), order, order))
+        for i in range(1, len(blocks)):
             if jn[i] and use[i] and use[i - 1]:
                 V[i] = (full_level[i - 1] - full_level[i]) * np.eye(order) + P[i] @ V[i - 1]
         Vu = V[use]

@@ -58,6 +58,43 @@ class Run:
         self.say(f"wrote {', '.join(files)} to {self.a.out}")
 
 
+def _progress(run: Run, what: str):
+    """A progress line on a terminal's stderr for a long read (None elsewhere): ``reading 42 % of 1.4 GB``."""
+    if getattr(run.a, "quiet", False) or not sys.stderr.isatty():
+        return None
+    last = [0.0]
+
+    def show(done: int, total: int) -> None:
+        now = time.perf_counter()
+        if total > (64 << 20) and (now - last[0] > 0.5 or done >= total):
+            last[0] = now
+            print(f"\r{what} {100 * done / total:3.0f} % of {total / 1e9:.2f} GB", end="\n" if done >= total else "",
+                  file=sys.stderr, flush=True)
+    return show
+
+
+def _format(run: Run, a):
+    """The `gyroid.io.LogFormat` of --columns, --delimiter, --decimal, --encoding (the map recorded as an input)."""
+    from ..io import read_column_map
+
+    if a.columns:
+        run.read_document(a.columns)
+    return read_column_map(a.columns, a.delimiter, a.decimal, a.encoding)
+
+
+def cmd_convert(a) -> int:
+    from .. import log as schema
+    from ..io import convert_log, open_log
+    from .parser import KINDS
+
+    run = Run(a, [a.log], folder=False)
+    need, optional = KINDS[a.kind]
+    src = open_log(a.log, getattr(schema, need), optional, progress=_progress(run, "converting"), fmt=_format(run, a))
+    rows = convert_log(src, a.out)
+    run.say(f"wrote {rows} rows ({', '.join(src.columns)}) to {a.out}")
+    return 0
+
+
 def _earth_rate(a) -> dict:
     return {"latitude_deg": a.latitude_deg, "earth_rate": not a.no_earth_rate}
 
@@ -65,13 +102,16 @@ def _earth_rate(a) -> dict:
 def _load(run: Run, a):
     """Read the logs and reduce them to plateaus (fit, mcmc, lut)."""
     from ..fitting import check_earth_rate
-    from ..io import read_log
-    from ..reduction import plateaus
+    from ..io import open_log
+    from ..log import MEASURED_COLUMNS, TURNTABLE_COLUMNS
+    from ..reduction import Segmentation, plateaus
 
     check_earth_rate(**_earth_rate(a))
-    log = run.read(read_log(a.logs))
-    run.say(f"read {len(log)} rows from {len(log.files)} file(s)")
-    pl = plateaus(log, settle_s=a.settle_s)
+    log = open_log(a.logs, TURNTABLE_COLUMNS, MEASURED_COLUMNS, progress=_progress(run, "reading"), fmt=_format(run, a))
+    seg = Segmentation(a.rate_tolerance_dps, a.angle_tolerance_deg)
+    pl = plateaus(log, settle_s=a.settle_s, seg=seg)       # streamed: memory O(plateaus) whatever the logs' length
+    run.read(log)
+    run.say(f"read {log.n_rows} rows from {len(log.files)} file(s)")
     tr = pl.transient
     how = "auto" if pl.settle_auto else "given"
     run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {pl.settle_s:g} s of settling each ({how}"
@@ -80,6 +120,10 @@ def _load(run: Run, a):
             + (f", the rest modelled in the fit (order {'/'.join(map(str, tr.order))})" if pl.transient_modelled else "")
             + ")"
             + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
+    if pl.rate_var is not None or pl.theta_var is not None:
+        jit = [f"{what} {np.sqrt(np.median(v * pl.n)):.3g} {unit} rms" for what, v, unit in
+               (("table rate", pl.rate_var, "deg/s"), ("wave angle", pl.theta_var, "deg")) if v is not None and v.any()]
+        run.say("measured inputs: each plateau at its mean" + (f"; jitter {', '.join(jit)} (in the errors)" if jit else ""))
     return log, pl
 
 
@@ -312,7 +356,7 @@ def cmd_lut(a) -> int:
     if lag.get("tau_s"):
         from ..thermal import firmware_filter
 
-        rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(np.diff(log["time_s"])))
+        rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(pl.kept_s / pl.n))
         extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected")},
                                 "index": "the table is indexed by the resonator temperature: filter the sensor reading "
                                          "with `filter` before the lookup",

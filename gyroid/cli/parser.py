@@ -228,7 +228,27 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
     p.add_argument("--thermal-lag-s", type=_lag, default="auto", metavar="S|auto|none",
                    help="the resonator's first-order lag behind the logged temperature [s]: auto (profiled, kept when "
                         "a likelihood-ratio test asks for it; temperature models only), a value, or none")
+    p.add_argument("--rate-tolerance-dps", type=number(0, 1e4), default=0.0, metavar="DPS",
+                   help="a new plateau starts where the logged table rate leaves the plateau's first value by more "
+                        "than this (for a measured, jittering rate; default 0: any change). The plateau's rate is "
+                        "then its mean, and the jitter enters the errors")
+    p.add_argument("--angle-tolerance-deg", type=number(0, 90), default=0.0, metavar="DEG",
+                   help="the same for a measured wave angle [deg]")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    _format_options(p)
+
+
+def _format_options(p: argparse.ArgumentParser) -> None:
+    """How the logs are written, for logs from other programs (the column map and its overrides)."""
+    g = p.add_argument_group("log format (logs written by other data-acquisition programs)")
+    g.add_argument("--columns", metavar="MAP.toml", help="column map: the logger's names and units for the schema's "
+                   "columns, e.g. [columns] time_s = {name = \"Zeit\", unit = \"iso\"}, temperature_c = "
+                   "{name = \"T\", unit = \"K\"} (docs/cli.md). Headers like 'time [ms]' need no map")
+    g.add_argument("--delimiter", metavar="CHAR", default=None, help="field delimiter (default ',', or ';' with "
+                   "--decimal ,); 'tab' for tabs")
+    g.add_argument("--decimal", choices=(".", ","), default=None, help="decimal mark of the numbers (default .)")
+    g.add_argument("--encoding", metavar="NAME", default=None, help="text encoding of CSV logs (default UTF-8; e.g. "
+                   "latin-1, cp1252)")
 
 
 def _synth_options(p: argparse.ArgumentParser) -> None:
@@ -362,6 +382,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bin-c", type=number(0, 1000, open_lo=True), default=1.0, help="temperature bin [°C]")
     ap.add_argument("--quiet", action="store_true")
     ap.set_defaults(func="apply_lut")
+
+    cv = sub.add_parser(
+        "convert", help="validate a log once and write it as typed Parquet or Feather", formatter_class=_Formatter,
+        description="Read a log (CSV, Parquet or Feather; any column map), validate it as fit does, and write it "
+                    "in the schema's names and units as float64 Parquet (zstd) or, for a .feather / .arrow output, "
+                    "Feather, with the schema version, the units and the source in the file's metadata. Every "
+                    "command reads the result 10-50x faster than the CSV. Streams: memory does not grow with the "
+                    "log's length.")
+    cv.add_argument("log", metavar="LOG.csv", help="the log to convert")
+    cv.add_argument("out", metavar="LOG.parquet", help="the file to write (.parquet, or .feather / .arrow)")
+    cv.add_argument("--kind", choices=tuple(KINDS), default="turntable",
+                    help="the log's schema: turntable (also thermal), ringdown, whole-angle, static, plan")
+    cv.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    cv.add_argument("--quiet", action="store_true")
+    _format_options(cv)
+    cv.set_defaults(func="convert")
 
     synth = sub.add_parser("synth", help="generate synthetic logs", formatter_class=_Formatter,
                            description="Generate synthetic logs of a simulated device.")
@@ -628,6 +664,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+KINDS = {"turntable": ("TURNTABLE_COLUMNS", ()), "ringdown": ("RINGDOWN_COLUMNS", ()),
+         "whole-angle": ("WHOLE_ANGLE_COLUMNS", ()), "static": ("TURNTABLE_COLUMNS", ("vibration_g", "vibration_hz")),
+         "plan": ("PLAN_COLUMNS", ("temperature_c",))}
+"""`gyroid convert --kind`: the `gyroid.log` schema (required columns, optional ones) of each kind of log."""
+
 EXAMPLES = {
     "fit": ["gyroid synth turntable --out tt.csv --seed 1",
             "gyroid fit tt.csv --out fit/ --latitude-deg 50.45              # products and angles; parameters null",
@@ -640,6 +681,9 @@ EXAMPLES = {
             "gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85"],
     "apply-lut": ["gyroid synth thermal --plan lut --lut lut/lut.json --out follow.csv",
                   "gyroid apply-lut follow.csv --lut lut/lut.json --out applied/ --latitude-deg 50.45"],
+    "convert": ["gyroid convert tt.csv tt.parquet",
+                "gyroid convert daq.csv daq.parquet --columns map.toml --decimal , --encoding latin-1",
+                "gyroid convert rd.csv rd.feather --kind ringdown"],
     "synth": ["gyroid synth turntable --out tt.csv --seed 1", "gyroid synth thermal --out thermal.csv"],
     "synth turntable": ["gyroid synth turntable --out tt.csv --seed 1",
                         "gyroid synth turntable --out fast.csv --sample-rate-hz 50 --theta-step-deg 9",

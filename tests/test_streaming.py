@@ -1,0 +1,158 @@
+"""Logs at production size: the streamed reduction equals the reduction in one piece for any chunking, and
+Parquet and Feather logs (`gyroid convert`) fit exactly as their CSV does."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from data_synth import realistic as R
+from gyroid.cli import main
+from gyroid.io import csv_text, open_log, read_log
+from gyroid.reduction import Segmentation, plateaus
+
+SCHEMA = ("time_s", "theta_deg", "table_rate_dps", "temperature_c", "z_x", "z_y")
+
+
+def _log(path, **kw):
+    cols = R.turntable_log(**kw)
+    path.write_text(csv_text({c: cols[c] for c in SCHEMA}, "%.17g"))
+    return path
+
+
+def _same(a, b):
+    """Field names where two `Plateaus` differ (arrays bit for bit, scalars exactly)."""
+    out = []
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if not (x.shape == y.shape and np.array_equal(x, y, equal_nan=True)):
+                out.append(f.name)
+        elif f.name == "transient":
+            if (x is None) != (y is None) or (x is not None and x.tau_s != y.tau_s):
+                out.append(f.name)
+        elif x != y:
+            out.append(f.name)
+    return out
+
+
+CASES = {
+    # a transient that a drop clears, one that the fit must model (longer than half a plateau), none at all
+    "dropped transient": dict(seed=3, dwell_s=3.0, thetas_deg=np.arange(12) * 15.0, settling=R.Settling(0.05)),
+    "modelled transient": dict(seed=4, dwell_s=3.0, thetas_deg=np.arange(12) * 15.0, settling=R.Settling(0.8)),
+    "given settling": dict(seed=5, dwell_s=3.0, thetas_deg=np.arange(12) * 15.0),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_streamed_reduction_equals_the_reduction_in_one_piece(tmp_path, case):
+    """Chunks of 3 kB (a plateau spans many), 50 kB and the whole file give bit-identical plateau statistics,
+    transient estimate and settling choice, and the SHA-256 the in-memory reader computes."""
+    path = _log(tmp_path / "log.csv", **CASES[case])
+    settle = 0.4 if case == "given settling" else "auto"
+    whole = plateaus(read_log(path), settle_s=settle)
+    if case == "modelled transient":
+        assert whole.transient_modelled
+    elif case == "dropped transient":
+        assert whole.transient.detected and whole.settle_s > 0 and not whole.transient_modelled
+    for chunk in (3_000, 50_000):
+        src = open_log(path, chunk_bytes=chunk)
+        streamed = plateaus(src, settle_s=settle)
+        assert _same(whole, streamed) == []
+        assert src.n_rows == whole.n_rows and src.sha256 == read_log(path).sha256
+
+
+def test_several_files_with_a_gap_stream_as_they_read(tmp_path):
+    """Two files, the second starting an hour after the first ends: plateaus never span the files, and the
+    streamed statistics equal the in-memory ones."""
+    kw = dict(dwell_s=2.0, thetas_deg=np.arange(6) * 30.0, settling=R.Settling(0.05))
+    a = R.turntable_log(seed=1, **kw)
+    b = R.turntable_log(seed=2, **kw)
+    b["time_s"] = b["time_s"] + a["time_s"][-1] + 3600.0
+    pa, pb = tmp_path / "a.csv", tmp_path / "b.csv"
+    pa.write_text(csv_text({c: a[c] for c in SCHEMA}, "%.17g"))
+    pb.write_text(csv_text({c: b[c] for c in SCHEMA}, "%.17g"))
+    whole = plateaus(read_log([pa, pb]))
+    streamed = plateaus(open_log([pa, pb], chunk_bytes=4_000))
+    assert _same(whole, streamed) == []
+    assert set(whole.file) == {0, 1} and len(whole) == 24
+
+
+def test_a_chunk_boundary_inside_a_bad_row_still_names_its_line(tmp_path):
+    """Validation runs per chunk with the file's own line numbers: a NaN on line 501 and time going backwards
+    across a chunk boundary are both named at their lines."""
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    lines = path.read_text().splitlines()
+    bad = lines.copy()
+    bad[500] = ",".join(bad[500].split(",")[:4] + ["nan"] + bad[500].split(",")[5:])
+    (tmp_path / "nan.csv").write_text("\n".join(bad) + "\n")
+    with pytest.raises(Exception, match=r"nan.csv:501: column 'z_x' is empty or NaN"):
+        plateaus(open_log(tmp_path / "nan.csv", chunk_bytes=5_000))
+    back = lines.copy()
+    back[300] = "0.5," + back[300].split(",", 1)[1]
+    (tmp_path / "back.csv").write_text("\n".join(back) + "\n")
+    at = len("\n".join(back[:300])) + 1          # a chunk that ends just before line 301
+    for chunk in (None, 2_000, 7_919, at):
+        with pytest.raises(Exception, match=r"back.csv:301: time_s goes backwards"):
+            list(open_log(tmp_path / "back.csv", chunk_bytes=chunk).chunks())
+
+
+def _numbers(doc):
+    """The numbers of a fit.json without provenance and timings."""
+    return {k: doc[k] for k in ("products", "derived", "parameters", "noise", "adequacy") if k in doc}
+
+
+def test_csv_parquet_and_feather_give_identical_fits(tmp_path):
+    path = _log(tmp_path / "tt.csv", seed=7, sample_rate_hz=100.0, dwell_s=4.0)
+    assert main(["convert", str(path), str(tmp_path / "tt.parquet"), "--quiet"]) == 0
+    assert main(["convert", str(path), str(tmp_path / "tt.feather"), "--quiet"]) == 0
+    docs = []
+    for name in ("tt.csv", "tt.parquet", "tt.feather"):
+        out = tmp_path / ("fit_" + name.replace(".", "_"))
+        assert main(["fit", str(tmp_path / name), "--out", str(out), "--latitude-deg", "50.45", "--no-plots",
+                     "--quiet"]) == 0
+        docs.append(_numbers(json.loads((out / "fit.json").read_text())))
+    assert docs[0] == docs[1] == docs[2]
+
+
+def test_converted_parquet_carries_schema_and_units_and_is_checked(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = _log(tmp_path / "tt.csv", seed=7, sample_rate_hz=50.0, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    out = tmp_path / "tt.parquet"
+    assert main(["convert", str(path), str(out), "--quiet"]) == 0
+    meta = pq.read_schema(out).metadata
+    assert meta[b"gyroid.schema"] == b"1"
+    assert json.loads(meta[b"gyroid.units"])["table_rate_dps"] == "deg/s"
+    assert all(f.type == pa.float64() for f in pq.read_schema(out))
+    assert main(["convert", str(path), str(out), "--quiet"]) == 2        # never overwritten without --overwrite
+    # a file written for another schema version is refused, naming it
+    t = pq.read_table(out)
+    pq.write_table(t.replace_schema_metadata({**meta, b"gyroid.schema": b"9"}), tmp_path / "v9.parquet")
+    with pytest.raises(Exception, match="schema '9'"):
+        read_log(tmp_path / "v9.parquet")
+    # a bad value in a Parquet log is named at its line (row + 2, as in the CSV form)
+    z = t.column("z_y").to_numpy().copy()
+    z[10] = np.nan
+    pq.write_table(t.set_column(t.schema.get_field_index("z_y"), "z_y", pa.array(z)), tmp_path / "nan.parquet")
+    with pytest.raises(Exception, match=r"nan.parquet:12: column 'z_y' is empty or NaN"):
+        read_log(tmp_path / "nan.parquet")
+
+
+def test_a_jittering_measured_rate_is_refused_with_a_hint_and_fits_with_a_tolerance(tmp_path):
+    """A logged (measured) table rate with 0.01 deg/s jitter: exact segmentation finds one-row plateaus and
+    the message names the tolerance; with --rate-tolerance-dps the plateaus are found again."""
+    cols = R.turntable_log(seed=2, sample_rate_hz=100.0, dwell_s=3.0, thetas_deg=np.arange(8) * 22.5)
+    rng = np.random.default_rng(5)
+    cols["table_rate_dps"] = cols["table_rate_dps"] + rng.normal(0.0, 0.01, len(cols["time_s"]))
+    path = tmp_path / "jit.csv"
+    path.write_text(csv_text({c: cols[c] for c in SCHEMA}, "%.17g"))
+    with pytest.raises(Exception, match="rate_tolerance_dps"):
+        plateaus(read_log(path))
+    pl = plateaus(read_log(path), seg=Segmentation(rate_tolerance_dps=0.2))
+    assert len(pl) == 16
+    assert np.allclose(np.abs(pl.table_rate_dps), 60.0, atol=0.01)
+    # each plateau's rate is its measured mean: its variance is the jitter's over the kept samples
+    assert np.allclose(pl.rate_var * pl.n, 0.01**2, rtol=0.25)
