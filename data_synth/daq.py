@@ -347,6 +347,11 @@ class _NoiseBlocks:
         return self._e
 
     def rows(self, a: int, b: int) -> np.ndarray:
+        """Rows [a, b) of the log's standard normals, shape (b - a, 2) (a view when in one block)."""
+        blk = a // NOISE_BLOCK_ROWS
+        if (b - 1) // NOISE_BLOCK_ROWS == blk:
+            lo = a - blk * NOISE_BLOCK_ROWS
+            return self._block(blk)[lo:lo + b - a]
         out = np.empty((b - a, 2))
         i = a
         while i < b:
@@ -388,8 +393,12 @@ def write_long_log(path, n_rows: int, *, fmt: str = "csv", chunk_rows: int = 1_0
     ``pyarrow.parquet.ParquetWriter`` file (default compression), the six float64 columns, one
     row group per chunk, no extra metadata.
 
-    Memory: about 150 bytes per chunk row (≈ 150 MB at the default chunk_rows = 10⁶) plus the
-    interpreter and libraries, whatever n_rows.
+    Memory does not grow with n_rows. CSV: the text is formatted in batches of 250 000 rows
+    whatever chunk_rows (which only sets how often the file is appended to): ≈ 100 MB above the
+    ≈ 120 MB of Python + numpy + scipy (measured peak RSS 221 MB for 3·10⁶ and 10⁷ rows).
+    Parquet: a row group is built whole, ≈ 135 bytes per chunk row above the ≈ 180 MB of the
+    libraries with pyarrow (peak RSS 313 MB at chunk_rows = 10⁶, 282 MB at 4.5·10⁵); lower
+    chunk_rows for a tighter bound. Dictionary encoding is on only for the set-point columns.
 
     Returns facts: path, fmt, rows, plateaus (started, the last may be partial),
     complete_plateaus, samples_per_plateau, plan_plateaus (80), chunks, chunk_rows,
@@ -427,12 +436,20 @@ def write_long_log(path, n_rows: int, *, fmt: str = "csv", chunk_rows: int = 1_0
     names = list(SCHEMA)
 
     def chunk(a: int, b: int):
-        i = np.arange(a, b, dtype=np.int64)
-        k = (i // m) % n_plan
+        """Rows [a, b): time_s, set-point index (int16), z_x, z_y; built in place to bound memory."""
+        t = np.arange(a, b, dtype=np.float64)  # exact integers a, ..., b-1
+        t /= fs
+        p0, p1 = a // m, (b - 1) // m
+        counts = np.full(p1 - p0 + 1, m, dtype=np.int64)
+        counts[0] -= a - p0 * m
+        counts[-1] -= (p1 + 1) * m - b
+        k = np.repeat((np.arange(p0, p1 + 1) % n_plan).astype(np.int16), counts)
         e = blocks.rows(a, b)
-        zx = plan_zx[k] + sx * e[:, 0]
-        zy = plan_zy[k] + sy * (rho * e[:, 0] + math.sqrt(1.0 - rho * rho) * e[:, 1])
-        return i.astype(np.float64) / fs, k, zx, zy
+        zx = plan_zx[k]
+        zx += sx * e[:, 0]
+        zy = plan_zy[k]
+        zy += sy * (rho * e[:, 0] + math.sqrt(1.0 - rho * rho) * e[:, 1])
+        return t, k, zx, zy
 
     n_chunks = 0
     if fmt == "csv":
@@ -440,25 +457,29 @@ def write_long_log(path, n_rows: int, *, fmt: str = "csv", chunk_rows: int = 1_0
             f.write(",".join(names) + "\n")
             for a in range(0, n_rows, chunk_rows):
                 b = min(a + chunk_rows, n_rows)
-                t, k, zx, zy = chunk(a, b)
-                for s in range(0, b - a, _CSV_BATCH):
-                    sl = slice(s, s + _CSV_BATCH)
+                for s in range(a, b, _CSV_BATCH):  # the text is built per batch; bytes do not depend on it
+                    t, k, zx, zy = chunk(s, min(s + _CSV_BATCH, b))
                     f.write("".join(map("%.10g,%s%.10g,%.10g\n".__mod__,
-                                        zip(t[sl].tolist(), plan_mid[k[sl]].tolist(),
-                                            zx[sl].tolist(), zy[sl].tolist()))))
+                                        zip(t.tolist(), plan_mid[k].tolist(), zx.tolist(), zy.tolist()))))
+                    del t, k, zx, zy
                 n_chunks += 1
     else:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         schema = pa.schema([(c, pa.float64()) for c in names])
-        with pq.ParquetWriter(path, schema) as w:
+        # Dictionary encoding only for the few-valued set-point columns: on the noisy columns it
+        # costs memory (and file size) for nothing.
+        with pq.ParquetWriter(path, schema, use_dictionary=["theta_deg", "table_rate_dps", "temperature_c"]) as w:
             for a in range(0, n_rows, chunk_rows):
                 b = min(a + chunk_rows, n_rows)
                 t, k, zx, zy = chunk(a, b)
                 arrays = [t, plan_theta[k], plan_rate[k], np.full(b - a, temp_c), zx, zy]
-                w.write_table(pa.Table.from_arrays([pa.array(x) for x in arrays], schema=schema),
-                              row_group_size=b - a)
+                del t, zx, zy
+                table = pa.Table.from_arrays([pa.array(x) for x in arrays], schema=schema)
+                del arrays
+                w.write_table(table, row_group_size=b - a)
+                del table
                 n_chunks += 1
 
     return {

@@ -260,13 +260,13 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
         cols = np.column_stack([zz] + [tr.shapes(lag, c) if tr.tau_s[c] > 0 else np.zeros((len(lag), 2))
                                       for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
-        haar = haar_statistics(cols, gram=True)
+        haar = haar_statistics(cols, gram=True, with_sums=True)
         dc = cols - cols.mean(axis=0)
         coef = (chain_coef, dc.T @ dc) + settling.shape_coefficients(zk, lag, tr)
     else:
-        haar = haar_statistics(zz)
+        haar = haar_statistics(zz, with_sums=True)
         coef = None
-    sums = haar_statistics(zz[:, :2], signed=True)[0]
+    *haar, sums = haar
     tc = tk - tk.mean()
     trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
     blocks = np.array_split(np.arange(nk), min(TRACE_BLOCKS, nk))
@@ -389,24 +389,29 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     )
 
 
-def haar_statistics(z: np.ndarray, gram: bool = False, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def haar_statistics(z: np.ndarray, gram: bool = False, signed: bool = False, with_sums: bool = False) -> tuple:
     """Haar statistics of one plateau's samples z (n, C): for block sizes m = 2^k (k = 0, 1, …, while two
     blocks fit), the sum over disjoint pairs of adjacent blocks of the squared difference of their means,
     (K, C), and the number of pairs, (K,); `gram`: the sums of products of every pair of columns, (K, C, C);
-    `signed`: the plain sums of the differences (earlier block − later), (K, C). The plateau's constant level cancels in every difference; for
-    white noise of variance σ² each squared difference has mean 2σ²/m (its Allan variance at τ = mΔt is
-    half that). O(n) work: each level averages the previous level's blocks in pairs."""
+    `signed`: the plain sums of the differences (earlier block − later), (K, C), in place of the squares;
+    `with_sums`: those plain sums of the first two columns as a third item, from the same pass. The plateau's
+    constant level cancels in every difference; for white noise of variance σ² each squared difference has
+    mean 2σ²/m (its Allan variance at τ = mΔt is half that). O(n) work: each level averages the previous
+    level's blocks in pairs."""
     level = np.asarray(z, dtype=np.float64)
-    ss, cnt = [], []
+    ss, cnt, sums = [], [], []
     while len(level) >= 2:
         pairs = len(level) // 2
         a, b = level[0:2 * pairs:2], level[1:2 * pairs:2]
         d = a - b
-        ss.append(d.sum(axis=0) if signed else d.T @ d if gram else (d * d).sum(axis=0))
+        if with_sums:
+            sums.append(d[:, :2].sum(axis=0))
+        ss.append(d.sum(axis=0) if signed else d.T @ d if gram else np.einsum("ij,ij->j", d, d))
         cnt.append(pairs)
         level = 0.5 * (a + b)
     C = np.shape(z)[1]
-    return np.array(ss).reshape((len(cnt),) + ((C, C) if gram and not signed else (C,))), np.array(cnt, dtype=np.int64)
+    out = (np.array(ss).reshape((len(cnt),) + ((C, C) if gram and not signed else (C,))), np.array(cnt, dtype=np.int64))
+    return out + (np.array(sums).reshape(len(cnt), 2),) if with_sums else out
 
 
 TRACE_BLOCKS = 8
