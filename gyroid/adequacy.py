@@ -170,7 +170,9 @@ def check_fit(res) -> tuple[Check, ...]:
     mk_x, mk_y = (np.asarray(v) for v in scale_factors(res.products, pl.theta_deg))
     terms = [rate**2 / 100.0, rate**3 / 1e4, np.abs(rate)]
     X = np.stack([np.ravel(np.column_stack([-mk_x * t, mk_y * t])) for t in terms], axis=1)
-    mags = np.unique(np.round(np.abs(pl.table_rate_dps[pl.table_rate_dps != 0]), 6))
+    from .reduction import rate_magnitudes
+
+    mags = rate_magnitudes(pl)
     if res.scale_factor:
         sel = res.scale_factor_selection or {}
         checks.append(Check("scale_factor_linearity", "pass", None, sel.get("score_test_p"),

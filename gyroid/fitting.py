@@ -983,6 +983,8 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
 
     res = dataclasses.replace(res, selection_scores=scores, type_b_inputs=type_b)
     checks = check_fit(res)
+    from .reduction import rate_magnitudes
+
     mags = rate_magnitudes(pl)
     sf = next((c for c in checks if c.name == "scale_factor_linearity"), None)
     choice = {"model": "linear", "rate_magnitudes_dps": mags.tolist(), "score_test_p": None if sf is None else sf.p_value,
@@ -1129,12 +1131,6 @@ the adequacy check ``within_plateau_chi2`` then fails when the plateau means sca
 SF_SELECT_P = 0.01
 """p-value of the scale-factor score test below which `fit` adds the IEEE 1431 terms (plans with two or
 more rate magnitudes)."""
-
-
-def rate_magnitudes(pl: Plateaus) -> np.ndarray:
-    """The distinct non-zero table-rate magnitudes of a plan [°/s]."""
-    r = pl.table_rate_dps[pl.table_rate_dps != 0]
-    return np.unique(np.round(np.abs(r), 6))
 
 
 def ieee1431_figures(res: "FitResult") -> dict | None:

@@ -476,6 +476,22 @@ def _transient(S: list, dt: float):
     return tr, steps, sigma
 
 
+MAGNITUDE_RTOL = 1e-3
+"""Table-rate magnitudes closer than this (relative), or than twice the segmentation's rate tolerance, are one
+magnitude of the plan (`rate_magnitudes`): measured rates jitter about the commanded one."""
+
+
+def rate_magnitudes(pl: Plateaus) -> np.ndarray:
+    """The distinct non-zero table-rate magnitudes of a plan [°/s]: sorted |rates| cut where the gap to the next
+    exceeds `MAGNITUDE_RTOL` of it or twice the rate tolerance of ``pl.segmentation``, each group's mean."""
+    r = np.sort(np.abs(pl.table_rate_dps[pl.table_rate_dps != 0]))
+    if not len(r):
+        return r
+    tol = getattr(pl.segmentation, "rate_tolerance_dps", 0.0) or 0.0
+    cut = np.flatnonzero(np.diff(r) > np.maximum(MAGNITUDE_RTOL * r[1:], 2 * tol)) + 1
+    return np.array([g.mean() if g.max() > g.min() else g[0] for g in np.split(r, cut)])
+
+
 def detrended(pl: Plateaus, slope: np.ndarray) -> Plateaus:
     """`pl` with a known linear trend inside every plateau, `slope` (N, 2) [output/s], taken out of the
     within-plateau statistics (scatter, Haar), not the means: on a ramp the outputs follow the temperature.
