@@ -119,10 +119,12 @@ def check_fit(res) -> tuple[Check, ...]:
     pl = res.plateaus
     if pl is None or res.solution is None or res.solution.jacobian is None:
         return ()
+    from .fitting import times, whitener
+
     e = res.residuals.ravel()
-    L = np.linalg.cholesky(res.plateau_cov)
-    r = np.linalg.solve(L, e)
-    J = np.linalg.solve(L, res.solution.jacobian)
+    W = whitener(res.plateau_cov)[1]        # L⁻¹ with C = L Lᵀ: (N, 2, 2) blocks for white noise, O(N)
+    r = times(W, e)
+    J = times(W, res.solution.jacobian)
     n = len(r)
     dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg
@@ -133,7 +135,7 @@ def check_fit(res) -> tuple[Check, ...]:
         if X is None:
             checks.append(Check(name, "untested", None, None, "the plan has nothing to test it with", ""))
             return
-        lm, k = _score_test(r, J, np.linalg.solve(L, X))
+        lm, k = _score_test(r, J, times(W, X))
         if k == 0:
             checks.append(Check(name, "untested", None, None, "the plan cannot test it", advice))
             return
@@ -192,7 +194,7 @@ def check_fit(res) -> tuple[Check, ...]:
         checks.append(_settling_model(pl, res.transient_coef))
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
-        _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, np.linalg.solve(L, X)))
+        _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, times(W, X)))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))

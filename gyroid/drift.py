@@ -36,6 +36,7 @@ the GLS covariance and estimate over their posterior instead, for the terms the 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -152,10 +153,7 @@ class NoiseBasis:
         self.S = S
         self.n = pl.n
         self.inputs = inputs        # (N, 2, 2) the measured inputs' share of each plateau mean's covariance
-        self.flicker = flicker_weight(1.0) * sum(
-            drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau)
-            for tau in flicker_taus(float(pl.kept_s.min()), _span_s(pl)))
-        self.walk = random_walk_covariance(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl))
+        self._pl = pl
         K = pl.haar_n.shape[1] if pl.haar_n is not None else 0
         m = 2.0 ** np.arange(K)
         dt = pl.kept_s / pl.n
@@ -172,6 +170,19 @@ class NoiseBasis:
         self.has_within = bool(self.count.sum() > 0) and not getattr(pl, "transient_modelled", False)
         self.within = None          # `within_estimate`, once computed
 
+    @functools.cached_property
+    def flicker(self) -> np.ndarray:
+        """(N, N) covariance of the plateau means for F = 1 (built on first use: O(N²) memory)."""
+        pl = self._pl
+        return flicker_weight(1.0) * sum(drift_covariance(pl.t_kept_s, pl.kept_s, pl.file, 1.0, tau)
+                                         for tau in flicker_taus(float(pl.kept_s.min()), _span_s(pl)))
+
+    @functools.cached_property
+    def walk(self) -> np.ndarray:
+        """(N, N) covariance of the plateau means for q = 1 (built on first use)."""
+        pl = self._pl
+        return random_walk_covariance(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl))
+
     def set_haar(self, haar_ss: np.ndarray) -> None:
         """Replace the Haar sums of squares (N, K, 2) (a fit that models the transient corrects them to its own)."""
         if self._use.size:
@@ -181,7 +192,7 @@ class NoiseBasis:
     def covariance(self, drift: dict | None) -> np.ndarray:
         """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
         C = white_covariance(self.n, self.S)
-        if self.inputs is not None:
+        if getattr(self, "inputs", None) is not None:
             idx = np.arange(len(self.n))
             for c in (0, 1):
                 for d in (0, 1):

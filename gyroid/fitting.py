@@ -208,6 +208,9 @@ def whitened_residuals(p, theta_deg, rate_dps, mean, w):
 def whitener(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(L, W) with C = L Lᵀ and W = L⁻¹ for a plateau-mean covariance C (2N, 2N): as (N, 2, 2) blocks when C is
     block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense."""
+    if C.ndim == 3:                 # already (N, 2, 2) blocks
+        L = np.linalg.cholesky(C)
+        return L, np.linalg.inv(L)
     n = C.shape[0] // 2
     i = np.arange(n)
     blocks = C.reshape(n, 2, n, 2)[i, :, i, :]
@@ -746,7 +749,7 @@ def fit_turntable(
     n_tot = pl.n.sum()
     rms = tuple(float(np.sqrt((pl.scatter[:, c, c].sum() + (pl.n * resid[:, c] ** 2).sum()) / n_tot)) for c in (0, 1))
     r = r_d
-    white = times(whitener(white_covariance(pl.n, S))[1], resid.ravel())
+    white = times(whitener(S[None, :, :] / pl.n[:, None, None])[1], resid.ravel())
     dof = int(round(2 * len(pl) - edf))
     noise = {
         "estimator": ("GLS on plateau means, Cov = S/n_i (white noise only)" if not excess_noise else

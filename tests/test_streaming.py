@@ -156,3 +156,36 @@ def test_a_jittering_measured_rate_is_refused_with_a_hint_and_fits_with_a_tolera
     assert np.allclose(np.abs(pl.table_rate_dps), 60.0, atol=0.01)
     # each plateau's rate is its measured mean: its variance is the jitter's over the kept samples
     assert np.allclose(pl.rate_var * pl.n, 0.01**2, rtol=0.25)
+
+
+FIFTY_M = """
+import resource, sys
+from gyroid.cli import main
+code = main(["fit", sys.argv[1], "--out", sys.argv[2], "--latitude-deg", "50.45", "--quiet"])
+print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+
+
+@pytest.mark.slow
+def test_a_50_million_row_log_fits_in_1_gb_and_as_in_one_piece(tmp_path):
+    """Issue 14's acceptance: 50 M rows (2.3 GB of CSV, 1667 plateaus of 30 s at 1 kHz), written in chunks by
+    `data_synth.daq.write_long_log`; `gyroid fit` (plots included) peaks at <= 1 GB, and the numbers equal a fit
+    of the same log read whole into memory (about 12 GB) to 1e-10. Takes about 3 minutes."""
+    import subprocess
+    import sys
+
+    from data_synth.daq import write_long_log
+    from gyroid.fitting import fit
+
+    path = tmp_path / "long.csv"
+    write_long_log(path, 50_000_000, fmt="csv")
+    out = tmp_path / "fit"
+    r = subprocess.run([sys.executable, "-c", FIFTY_M, str(path), str(out)], capture_output=True, text=True)
+    code, rss = r.stdout.split()[-2:]
+    assert int(code) == 0 and float(rss) <= 1024.0, (code, rss, r.stderr[-2000:])
+    doc = json.loads((out / "fit.json").read_text())
+    whole = fit(plateaus(read_log(path)), latitude_deg=50.45)
+    for k, v in whole.products._asdict().items():
+        assert abs(doc["products"][k]["value"] - v) <= 1e-10 * abs(v), k
+    for k in ("theta_b_deg", "theta_mk_deg", "mk_d"):
+        assert abs(doc["derived"][k]["value"] - whole.derived[k]) <= 1e-10 * abs(whole.derived[k]), k
