@@ -8,7 +8,7 @@ Run:  .venv/bin/python bench/bench_read.py [--repeats 3] [--sizes 0.25,2.5,25] [
    - Parquet (`gyroid convert`): `pyarrow.parquet.read_table` alone against gyroid's read + reduce.
 2. Growth with the log's length (`data_synth.daq.write_long_log`, 1 kHz, 30 s plateaus): for each size, a
    fresh process runs read + reduce, and another the whole `gyroid fit --no-plots`; wall time and peak RSS
-   (that process's own `resource.getrusage`).
+   (that process's own VmHWM).
 Medians over the repeats are printed, with ratios (baseline rate / gyroid rate, and gyroid's share of it).
 """
 
@@ -45,12 +45,13 @@ else:
     from gyroid.cli import main
     assert main(["fit", sys.argv[2], "--out", sys.argv[3], "--latitude-deg", "50.45", "--no-plots", "--quiet",
                  "--overwrite"]) == 0
-print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]
+print(time.perf_counter() - t, int(hwm) / 1024.0)   # this process's own peak (not its parent's)
 """
 
 
 def child(what, path, out):
-    """(wall s, peak RSS MB) of one fresh process doing `what` on `path` (its own getrusage)."""
+    """(wall s, peak RSS MB) of one fresh process doing `what` on `path` (its own VmHWM)."""
     r = subprocess.run([sys.executable, "-c", CHILD, what, str(path), str(out)], capture_output=True, text=True,
                        env=dict(os.environ, GYROID_JAX_CACHE="off"), check=True)
     t, rss = r.stdout.strip().splitlines()[-1].split()

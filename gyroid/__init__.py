@@ -34,9 +34,10 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
 _EXPORTS = {
-    "read_log": "io", "open_log": "io", "read_fit": "io", "read_lut": "io",
+    "read_log": "io", "open_log": "io", "LogSource": "io", "read_column_map": "io", "LogFormat": "io",
+    "convert_log": "io", "read_fit": "io", "read_lut": "io",
     "Log": "log",
-    "plateaus": "reduction", "Plateaus": "reduction",
+    "plateaus": "reduction", "Plateaus": "reduction", "Segmentation": "reduction",
     "fit": "fitting", "fit_temperature": "fitting", "fit_turntable": "fitting", "FitResult": "fitting",
     "Params": "params", "Spec": "params",
     "Products": "model",

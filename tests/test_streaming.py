@@ -162,7 +162,8 @@ FIFTY_M = """
 import resource, sys
 from gyroid.cli import main
 code = main(["fit", sys.argv[1], "--out", sys.argv[2], "--latitude-deg", "50.45", "--quiet"])
-print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]
+print(code, int(hwm) / 1024.0)   # this process's own peak (VmHWM starts afresh at exec)
 """
 
 
