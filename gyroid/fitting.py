@@ -205,7 +205,7 @@ def whitened_residuals(p, theta_deg, rate_dps, mean, w):
     return w @ (mean - _means(p, theta_deg, rate_dps)).ravel()
 
 
-def whitener(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(L, W) with C = L Lᵀ and W = L⁻¹ for a plateau-mean covariance C (2N, 2N): as (N, 2, 2) blocks when C is
     block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense."""
     if C.ndim == 3:                 # already (N, 2, 2) blocks
@@ -214,7 +214,7 @@ def whitener(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = C.shape[0] // 2
     i = np.arange(n)
     blocks = C.reshape(n, 2, n, 2)[i, :, i, :]
-    if np.count_nonzero(C) <= np.count_nonzero(blocks):
+    if not dense and np.count_nonzero(C) <= np.count_nonzero(blocks):
         L = np.linalg.cholesky(blocks)
         return L, np.linalg.inv(L)
     L = np.linalg.cholesky(C)
@@ -420,9 +420,65 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
     return jnp.concatenate([(jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel())] + rows)
 
 
-@partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
+BASIS_WIDTHS = (1, 16, 64)
+"""Temperature-basis widths that the solver and the grid evaluation are compiled for (`_padded`): a basis of m
+functions is padded with zero columns to the next width and its extra coefficients are pinned at 0 by penalty
+rows, so that a model selection over a dozen candidates compiles two shapes instead of one per candidate
+(XLA compilation was 19 s of the 28 s of `gyroid lut` on the README's chamber log, about 1 s per shape
+whatever its size; the padded solve costs microseconds more)."""
+
+DENSE_WHITENING_MAX = 600
+"""Up to this many plateaus the whitening matrix is always dense (2N, 2N), white noise or not, so that the
+fits of one log share one compilation; above, block-diagonal covariances stay (N, 2, 2) blocks (memory)."""
+
+
+def _padded(free_index: tuple, m: int):
+    """(M, padded free_index, positions of the real coefficients among the padded free ones) for a basis of m
+    functions padded to M = the next of `BASIS_WIDTHS`; free_index holds whole rows i·m + j, j < m."""
+    M = next((w for w in BASIS_WIDTHS if w >= m), m)
+    params = sorted({i // m for i in free_index})
+    real = np.array([k * M + j for k in range(len(params)) for j in range(m)], dtype=np.int64)
+    return M, tuple(i * M + j for i in params for j in range(M)), real
+
+
+def _pad_coefficients(y, scale, fixed_flat, m: int, M: int, real: np.ndarray, n_padded: int):
+    """The free coefficients y, their scales and the flat (6·m) fixed vector in the padded layout (numpy: no
+    eager JAX operation, each of which would compile for its shape)."""
+    yp, sp = np.zeros(n_padded), np.ones(n_padded)
+    yp[real], sp[real] = np.asarray(y), np.asarray(scale)
+    fp = np.pad(np.asarray(fixed_flat).reshape(6, m), ((0, 0), (0, M - m))).ravel()
+    return yp, sp, fp
+
+
 def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
            max_steps, channels=()):
+    """`_solve_jit` on the basis padded to a `BASIS_WIDTHS` width (the padded coefficients pinned at 0 by rows of
+    their own, decoupled from the data: the solution is the unpadded one) and the penalty rows padded to a
+    square (so that polynomials and splines of one width share a compilation); returns what `_solve_jit`
+    returns, in the unpadded layout."""
+    m = basis.shape[1]
+    M, fi, real = _padded(free_index, m)        # also at M = m: the penalty is always (nfp, nfp), zero rows added
+    nf, nfp = len(free_index), len(fi)
+    yp, sp, fp = _pad_coefficients(np.asarray(y0)[:nf], scale, fixed_flat, m, M, real, nfp)
+    y0p = np.concatenate([yp, np.asarray(y0)[nf:]])
+    P = pen.shape[0]
+    pad = np.setdiff1d(np.arange(nfp), real)
+    penp = np.zeros((nfp, nfp))
+    penp[:P, real] = np.asarray(pen)
+    penp[P + np.arange(len(pad)), pad] = 1.0                      # pins: y_pad = 0, nothing else in their rows
+    basisp = np.pad(np.asarray(basis), ((0, 0), (0, M - m)))
+    yv, result, steps, jac, r = _solve_jit(y0p, sp, fp, basisp, theta_deg, rate_dps, mean, w, penp,
+                                           rate_basis, chain, free_index=fi, max_steps=max_steps, channels=channels)
+    yv, jac, r = np.asarray(yv), np.asarray(jac), np.asarray(r)
+    n_data = 2 * mean.shape[0]
+    rows = np.concatenate([np.arange(n_data + P), np.arange(n_data + nfp, r.shape[0])])
+    cols = np.concatenate([real, np.arange(nfp, yv.shape[0])])
+    return jnp.asarray(yv[cols]), result, steps, jac[rows][:, cols], r[rows]
+
+
+@partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
+def _solve_jit(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
+               max_steps, channels=()):
     """Dogleg least squares on the rows of `_residual`. Returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
@@ -631,7 +687,7 @@ def fit_turntable(
             jnp.asarray(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
-        L, w = whitener(C)
+        L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
         ts = time.perf_counter()
         y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis),
                                           chain, free_index=free_index, max_steps=max_steps, channels=channels)
@@ -824,8 +880,21 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     return out
 
 
-@partial(jax.jit, static_argnames=("free_index", "fn"))
 def _grid_eval(y, scale, fixed_flat, rows, extra, *, free_index, fn):
+    """`_grid_eval_jit` on the basis rows padded to a `BASIS_WIDTHS` width (`_solve`); the gradients of the
+    padded coefficients are dropped."""
+    k, m = rows.shape
+    M, fi, real = _padded(free_index, m)
+    K = 1 << max(0, (k - 1).bit_length())          # rows padded to a power of two (their results dropped)
+    yp, sp, fp = _pad_coefficients(y, scale, fixed_flat, m, M, real, len(fi))
+    rows_p = np.pad(np.asarray(rows, dtype=np.float64), ((0, K - k), (0, M - m)))
+    extra_p = np.pad(np.asarray(extra, dtype=np.float64), ((0, K - k), (0, 0)))
+    v, g = _grid_eval_jit(yp, sp, fp, rows_p, extra_p, free_index=fi, fn=fn)
+    return np.asarray(v)[:k], np.asarray(g)[:k][..., real]
+
+
+@partial(jax.jit, static_argnames=("free_index", "fn"))
+def _grid_eval_jit(y, scale, fixed_flat, rows, extra, *, free_index, fn):
     def at(b, e):
         def f(y):
             return fn(products(Params(*(_coef(y, scale, fixed_flat, free_index, b.shape[0]) @ b))), e)
