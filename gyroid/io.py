@@ -421,7 +421,7 @@ def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, 
             _line_endings(path, text, line0)
             body = data
         del text
-        if body or line0 == 2:
+        if body or (final and line0 == 2):      # a first block of the header alone: read on
             cols, lines = _parse(path, header + b"\n" + body, columns, required, line0, final, fmt, enc)
             n = len(next(iter(cols.values())))
             if n:

@@ -11,6 +11,7 @@ and its last result is in tests/FUZZ.md.
 import json
 import os
 import shlex
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,6 +117,40 @@ def test_csv_random_bytes(raw):
 def test_csv_token_soup_under_a_valid_header(rows, ending):
     text = ending.join([HEADER, *(",".join(r) for r in rows)]) + ending
     accepted_or_refused(text.encode())
+
+
+def chunked(raw: bytes, chunk: int, tmp: Path, name="f.csv"):
+    """The streamed reader's verdict on one text, read `chunk` bytes at a time: its columns, or the error."""
+    from gyroid.io import open_log
+
+    path = tmp / name
+    path.write_bytes(raw)
+    try:
+        parts = list(open_log(path, chunk_bytes=chunk).chunks())
+    except InputError as err:
+        msg = str(err)
+        assert msg.startswith(str(path)) and "\n" not in msg and "Traceback" not in msg, msg
+        return err
+    return {c: np.concatenate([p[c] for p in parts]) for c in parts[0].columns} if parts else None
+
+
+@FAST
+@given(st.lists(mutation, min_size=1, max_size=6), st.sampled_from([7, 33, 64, 1000]))
+def test_csv_streamed_in_chunks_reads_as_whole(tmp_path_factory, ops, chunk):
+    """Any text read in chunks of a few bytes (a chunk boundary in every line) gives the whole-file reader's
+    columns exactly, or is refused as the whole file is. Only a logging-glitch verdict may differ, as the
+    glitch test is judged per chunk."""
+    raw = mutate(GOOD, ops)
+    try:
+        whole = parse_log(raw, "f.csv")
+    except InputError as err:
+        whole = err
+    part = chunked(raw, chunk, tmp_path_factory.mktemp("chunks"))
+    if isinstance(whole, dict) and isinstance(part, dict):
+        assert set(whole) == set(part) and all(np.array_equal(whole[c], part[c]) for c in whole)
+    elif isinstance(whole, dict) or isinstance(part, dict):
+        refusal = part if isinstance(whole, dict) else whole
+        assert "logging glitch" in str(refusal), (str(refusal), chunk)
 
 
 # --- JSON documents and TOML -----------------------------------------------------------------------------------
