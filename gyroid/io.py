@@ -1305,3 +1305,152 @@ def read_column_map(path, delimiter: str | None = None, decimal: str | None = No
                 and {"delimiter": delimiter, "decimal": decimal, "encoding": encoding}[err.option] is not None:
             raise
         raise InputError(path, _toml_line(text, err.option), err.problem) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Fleet manifests (`gyroid fleet run`)
+
+_SERIAL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+def _fix_text(where, line, text: str) -> dict:
+    """``k=0.6;D_x=1.2`` → {"k": 0.6, "D_x": 1.2} (a manifest cell)."""
+    out = {}
+    for part in filter(None, (p.strip() for p in str(text).split(";"))):
+        name, sep, value = part.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise InputError(where, line, f"fix: expected NAME=VALUE;..., got {part!r}")
+    return out
+
+
+def read_manifest(path, defaults: dict | None = None) -> list:
+    """The units of a fleet manifest (CSV or TOML) as `gyroid.fleet.Unit`s, paths resolved against the manifest's
+    folder and checked to exist. CSV: one row per unit, columns ``serial, turntable`` and optionally ``thermal,
+    ringdown, static`` (several logs of a kind separated by ';'), ``latitude_deg``, ``fix`` (``k=0.6;...``),
+    ``temperature_model``. TOML: ``[defaults]`` (options for every unit), ``[[unit]]`` tables with the same
+    keys, or a ``[glob]`` table of patterns with ``{serial}`` (``turntable = "{serial}/turntable*.csv"``): a
+    unit per serial found. `defaults` (the command line's) are overridden by the manifest's."""
+    from .fleet import KINDS, Unit
+
+    path = Path(path)
+    base = path.parent
+    opts0 = dict(defaults or {})
+    entries = []                                    # (line, dict of raw values)
+    if path.suffix.lower() == ".toml":
+        doc, text = _read_toml(path)
+        unknown = [k for k in doc if k not in ("defaults", "unit", "glob")]
+        if unknown:
+            raise InputError(path, _toml_line(text, unknown[0]), f"unknown table {unknown[0]!r} (use [defaults], "
+                                                                 "[[unit]] or [glob])")
+        opts0.update(doc.get("defaults", {}))
+        for u in doc.get("unit", []):
+            entries.append((_toml_line(text, "serial"), dict(u)))
+        pattern = doc.get("glob")
+        if pattern:
+            if "turntable" not in pattern or "{serial}" not in str(pattern["turntable"]):
+                raise InputError(path, _toml_line(text, "glob"), "[glob] needs turntable = \"...{serial}...\"")
+            rx = re.compile("^" + re.escape(str(pattern["turntable"])).replace(re.escape("{serial}"), "(?P<s>[^/]+)")
+                            .replace(r"\*", "[^/]*") + "$")
+            found = {}
+            for p in sorted(glob.glob(str(pattern["turntable"]).replace("{serial}", "*"), root_dir=base)):
+                m = rx.match(p)
+                if m:
+                    found.setdefault(m.group("s"), []).append(p)
+            for serial, tts in sorted(found.items()):
+                e = {"serial": serial, "turntable": tts}
+                for kind in KINDS[1:]:
+                    if kind in pattern:
+                        e[kind] = sorted(glob.glob(str(pattern[kind]).replace("{serial}", serial), root_dir=base))
+                entries.append((None, e))
+    else:
+        with _open(path) as fh:
+            raw = fh.read()
+        text = _decode(path, raw)
+        rows = list(csv.reader(io.StringIO(text)))
+        if not rows:
+            raise InputError(path, 1, "empty manifest")
+        head = [h.strip() for h in rows[0]]
+        for need in ("serial", "turntable"):
+            if need not in head:
+                raise InputError(path, 1, f"missing column {need!r} (columns: {', '.join(head)})")
+        allowed = {"serial", *KINDS, "latitude_deg", "fix", "temperature_model"}
+        extra = [h for h in head if h not in allowed]
+        if extra:
+            raise InputError(path, 1, f"unknown column {extra[0]!r} (columns: {', '.join(sorted(allowed))})")
+        for i, r in enumerate(rows[1:], start=2):
+            if not any(c.strip() for c in r):
+                continue
+            if len(r) != len(head):
+                raise InputError(path, i, f"row has {len(r)} fields, the header {len(head)}")
+            entries.append((i, {h: c.strip() for h, c in zip(head, r) if c.strip()}))
+    if not entries:
+        raise InputError(path, None, "the manifest lists no unit")
+    units, seen = [], set()
+    for line, e in entries:
+        serial = str(e.get("serial", ""))
+        if not _SERIAL.match(serial):
+            raise InputError(path, line, f"serial {serial!r}: letters, digits, '.', '_', '-' (it names a folder)")
+        if serial in seen:
+            raise InputError(path, line, f"serial {serial!r} listed twice")
+        seen.add(serial)
+        logs = {}
+        for kind in KINDS:
+            v = e.get(kind)
+            if not v:
+                continue
+            items = v if isinstance(v, list) else [p for p in str(v).split(";") if p.strip()]
+            resolved = []
+            for p in items:
+                q = Path(p.strip())
+                q = q if q.is_absolute() else base / q
+                if not q.is_file():
+                    raise InputError(path, line, f"{serial}: {kind} log {p!r} does not exist")
+                resolved.append(str(q))
+            logs[kind] = tuple(resolved)
+        if "turntable" not in logs:
+            raise InputError(path, line, f"{serial}: no turntable log")
+        opts = dict(opts0)
+        for k in ("latitude_deg", "temperature_model"):
+            if k in e:
+                opts[k] = e[k]
+        if "fix" in e:
+            opts["fix"] = e["fix"] if isinstance(e["fix"], dict) else _fix_text(path, line, e["fix"])
+        if opts.get("latitude_deg") is not None:
+            try:
+                opts["latitude_deg"] = float(opts["latitude_deg"])
+            except (TypeError, ValueError):
+                raise InputError(path, line, f"{serial}: latitude_deg {opts['latitude_deg']!r} is not a number") from None
+            if not -90.0 <= opts["latitude_deg"] <= 90.0:
+                raise InputError(path, line, f"{serial}: latitude_deg {opts['latitude_deg']} is outside ±90°")
+        units.append(Unit(serial, logs, opts))
+    return units
+
+
+def write_table_parquet(rows: list[dict], path, metadata: dict | None = None) -> None:
+    """Rows of scalars as one Parquet table (missing entries null), written atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    table = pa.table({k: [r.get(k) for r in rows] for k in names})
+    if metadata:
+        table = table.replace_schema_metadata({k.encode(): json.dumps(v).encode() for k, v in metadata.items()})
+    with staged_file(path) as tmp:
+        pq.write_table(table, str(tmp))
+
+
+def file_sha256(path) -> str:
+    """The SHA-256 of a file's bytes (read in 16 MiB blocks)."""
+    return _file_sha256(Path(path))
+
+
+def read_unit_document(unit_dir) -> dict | None:
+    """A fleet unit's ``unit.json`` (None when it is missing or unreadable: the unit is then calibrated again)."""
+    try:
+        return json.loads((Path(unit_dir) / "unit.json").read_text())
+    except (OSError, ValueError):
+        return None

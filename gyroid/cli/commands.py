@@ -738,3 +738,110 @@ def cmd_design(a) -> int:
         return _solver_failed(f"IPOPT did not succeed ({r['status']}): no plan written, see {a.out}/design.json")
     print(design_text(doc))
     return 0
+
+
+def cmd_synth_fleet(a) -> int:
+    from data_synth.fleet import write_fleet
+
+    from ..io import check_output
+
+    check_output(a.out, [], False, folder=True)
+    _check_samples(a.units * 250_000.0, "units", "about ")
+    t0 = time.perf_counter()
+    info = write_fleet(a.out, a.units, preset=a.preset, seed=a.seed, turntable_hz=a.turntable_hz,
+                       thermal_hz=a.thermal_hz, thermal=not a.no_thermal)
+    if not a.quiet:
+        print(f"[{time.perf_counter() - t0:6.2f} s] wrote {len(info['serials'])} units and {info['manifest']} "
+              f"(truth apart in {a.out}/truth/)", file=sys.stderr)
+    return 0
+
+
+def cmd_fleet_run(a) -> int:
+    import os
+    from pathlib import Path
+
+    from .. import fleet
+    from ..errors import OptionError
+    from ..io import read_manifest
+    from ..registry import Registry
+    from .parser import _version
+
+    t0 = time.perf_counter()
+    say = (lambda m: None) if a.quiet else (lambda m: print(f"[{time.perf_counter() - t0:6.2f} s] {m}",
+                                                             file=sys.stderr, flush=True))
+    defaults = {"latitude_deg": a.latitude_deg, "fix": dict(a.fix)}
+    units = read_manifest(a.manifest, defaults)
+    out = Path(os.path.abspath(a.out))
+    if out.exists() and not out.is_dir():
+        raise OptionError("out", f"{out} is a file; the fleet needs a folder")
+    if any(Path(p).resolve() == out or out in Path(p).resolve().parents for u in units for v in u.logs.values()
+           for p in v):
+        raise OptionError("out", f"{out} holds the fleet's input logs: choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    say(f"{len(units)} unit(s) in {a.manifest}")
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if a.scheduler:
+        client = Client(a.scheduler, timeout="30s")
+        say(f"connected to {a.scheduler} ({len(client.scheduler_info()['workers'])} workers)")
+    else:
+        n = a.workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=40)
+        client = Client(cluster)
+        say(f"LocalCluster of {n} worker process(es)")
+    try:
+        if client.dashboard_link:
+            say(f"dashboard: {client.dashboard_link}")
+        with Registry(a.registry or out / "registry.sqlite") as reg:
+            summary = fleet.run_fleet(units, out, client, reg, _version(), say=say,
+                                      progress=sys.stderr.isatty() and not a.quiet)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    say(f"{summary['passed']}/{summary['units']} unit(s) passed ({summary['calibrated']} calibrated, "
+        f"{len(summary['skipped'])} skipped); table {summary['table']}")
+    for serial in summary["failed"]:
+        print(f"WARNING: unit {serial} failed (see {out}/units/{serial}/unit.json)", file=sys.stderr)
+    return 3 if summary["failed"] and a.strict else 0
+
+
+def _registry(a):
+    from ..registry import Registry
+
+    return Registry(a.registry, create=False)
+
+
+def cmd_registry_latest(a) -> int:
+    import json
+
+    with _registry(a) as reg:
+        row = reg.latest(a.serial)
+    if row is None:
+        print(f"{a.serial}: no calibration in {a.registry}", file=sys.stderr)
+        return 2
+    print(json.dumps(row, indent=1))
+    return 0
+
+
+def cmd_registry_list(a) -> int:
+    with _registry(a) as reg:
+        rows = reg.list(version=a.gyroid_version, verdict=a.verdict)
+    print("serial\tverdict\ttime_utc\tversion\tcalibration_id")
+    for r in rows:
+        print(f"{r['serial']}\t{r['verdict']}\t{r['time_utc']}\t{r['version']}\t{r['calibration_id'][:16]}")
+    return 0
+
+
+def cmd_registry_export(a) -> int:
+    from ..io import check_output
+    from ..registry import export_parquet
+
+    check_output(a.out, [a.registry], a.overwrite, folder=False)
+    with _registry(a) as reg:
+        rows = reg.list()
+    export_parquet(rows, a.out)
+    print(f"wrote {len(rows)} calibration(s) to {a.out}", file=sys.stderr)
+    return 0

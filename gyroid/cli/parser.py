@@ -383,6 +383,51 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--quiet", action="store_true")
     ap.set_defaults(func="apply_lut")
 
+    fl = sub.add_parser("fleet", help="calibrate many units on Dask", formatter_class=_Formatter,
+                        description="Fleet calibration on dask.distributed (docs/cli.md, gyroid fleet).")
+    flsub = fl.add_subparsers(dest="fleet_command", metavar="SUBCOMMAND")
+    flsub.required = True
+    fr = flsub.add_parser(
+        "run", help="calibrate every unit of a manifest", formatter_class=_Formatter,
+        description="Calibrate every unit of a manifest (CSV or TOML: serial, turntable, thermal, ringdown, static "
+                    "logs and options) with the single-unit commands, as a Dask task graph per unit (fit -> lut -> "
+                    "noise -> verdict). Results: DIR/units/SERIAL/{fit,lut,noise}/ and unit.json, DIR/fleet.parquet "
+                    "(one row per unit), and the calibration registry (DIR/registry.sqlite). A unit whose inputs, "
+                    "options and gyroid version have not changed is skipped; a failing unit is recorded and the "
+                    "others go on; tasks of a worker that dies are retried.")
+    fr.add_argument("manifest", metavar="MANIFEST", help="manifest.csv or manifest.toml")
+    fr.add_argument("--out", required=True, metavar="DIR", help="fleet folder (kept between runs: a re-run resumes)")
+    fr.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                    help="an existing Dask scheduler (start one with `dask scheduler` and `dask worker ADDRESS`); "
+                         "default: a LocalCluster of processes, one per core")
+    fr.add_argument("--workers", type=number(1, 1024, integer=True), default=None,
+                    help="LocalCluster worker processes (default: the number of cores)")
+    fr.add_argument("--registry", metavar="PATH", default=None, help="calibration registry (default DIR/registry.sqlite)")
+    fr.add_argument("--latitude-deg", type=_latitude, default=None, metavar="φ",
+                    help="site latitude for units whose manifest row gives none")
+    fr.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
+                    help="fix a parameter for units whose manifest row gives no fix (e.g. k=0.6)")
+    fr.add_argument("--quiet", action="store_true")
+    fr.add_argument("--strict", action="store_true", help="exit 3 when any unit fails (results are still written)")
+    fr.set_defaults(func="fleet_run")
+
+    rg = sub.add_parser("registry", help="read the calibration registry", formatter_class=_Formatter,
+                        description="Read the SQLite calibration registry that `gyroid fleet run` writes.")
+    rgsub = rg.add_subparsers(dest="registry_command", metavar="SUBCOMMAND")
+    rgsub.required = True
+    rl = rgsub.add_parser("latest", help="the latest calibration of a serial")
+    rl.add_argument("serial")
+    rs = rgsub.add_parser("list", help="every calibration (optionally of one version or verdict)")
+    rs.add_argument("--version", dest="gyroid_version", default=None, metavar="V", help="only this gyroid version")
+    rs.add_argument("--verdict", choices=("pass", "fail"), default=None)
+    rx = rgsub.add_parser("export", help="the registry as a Parquet table")
+    rx.add_argument("--format", choices=("parquet",), default="parquet")
+    rx.add_argument("--out", required=True, metavar="FILE.parquet")
+    rx.add_argument("--overwrite", action="store_true")
+    for r, name in ((rl, "latest"), (rs, "list"), (rx, "export")):
+        r.add_argument("--registry", required=True, metavar="PATH", help="the registry (a fleet's DIR/registry.sqlite)")
+        r.set_defaults(func="registry_" + name)
+
     cv = sub.add_parser(
         "convert", help="validate a log once and write it as typed Parquet or Feather", formatter_class=_Formatter,
         description="Read a log (CSV, Parquet or Feather; any column map), validate it as fit does, and write it "
@@ -491,6 +536,22 @@ def build_parser() -> argparse.ArgumentParser:
     wa.add_argument("--isotropic", action="store_true", help="make the damping isotropic (no angle-dependent drift)")
     wa.add_argument("--latitude-deg", type=_latitude)
     wa.set_defaults(func="synth_whole_angle")
+    sf = ssub.add_parser(
+        "fleet", help="units drawn around a population device: their logs, a manifest, the truth apart",
+        formatter_class=_Formatter,
+        description="Draw units around a preset (each SI parameter log-normal with a spread of 1-10 %, each "
+                    "temperature-law coefficient with 20 % of its size: data_synth/fleet.py) and write, per unit, "
+                    "DIR/SERIAL/turntable.csv and DIR/SERIAL/thermal.csv, then DIR/manifest.csv for `gyroid fleet "
+                    "run` and the truth in DIR/truth/units.json (never read by gyroid).")
+    sf.add_argument("--units", type=number(1, 100_000, integer=True), required=True, help="how many units")
+    sf.add_argument("--out", required=True, metavar="DIR", help="folder for the fleet (created)")
+    sf.add_argument("--preset", default="paper", help="the population device (data_synth/presets/NAME.toml)")
+    sf.add_argument("--seed", type=SEED, default=0, help="random seed: the same seed gives the same fleet")
+    sf.add_argument("--turntable-hz", type=RATE_HZ, default=None, help="turntable sample rate (default the preset's)")
+    sf.add_argument("--thermal-hz", type=RATE_HZ, default=10.0, help="thermal-chamber sample rate")
+    sf.add_argument("--no-thermal", action="store_true", help="turntable logs only")
+    sf.add_argument("--quiet", action="store_true")
+    sf.set_defaults(func="synth_fleet")
 
     nz = sub.add_parser(
         "noise", help="Allan deviation, IEEE 952 coefficients, PSD and eq. 17 of a static record",
@@ -659,7 +720,8 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--no-plots", action="store_true")
     de.add_argument("--quiet", action="store_true")
     de.set_defaults(func="design")
-    for name, p in [*sub.choices.items(), *(("synth " + k, v) for k, v in ssub.choices.items())]:
+    for name, p in [*sub.choices.items(), *(("synth " + k, v) for k, v in ssub.choices.items()),
+                    *(("fleet " + k, v) for k, v in flsub.choices.items())]:
         _finish(name, p)
     return parser
 
@@ -685,6 +747,13 @@ EXAMPLES = {
                 "gyroid convert daq.csv daq.parquet --columns map.toml --decimal , --encoding latin-1",
                 "gyroid convert rd.csv rd.feather --kind ringdown"],
     "synth": ["gyroid synth turntable --out tt.csv --seed 1", "gyroid synth thermal --out thermal.csv"],
+    "synth fleet": ["gyroid synth fleet --units 40 --out fleet/ --seed 1"],
+    "fleet": ["gyroid synth fleet --units 40 --out fleet/ && gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6"],
+    "fleet run": ["gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6",
+                  "gyroid fleet run fleet/manifest.csv --out cal/ --scheduler tcp://127.0.0.1:8786"],
+    "registry": ["gyroid registry latest SN0001 --registry cal/registry.sqlite",
+                 "gyroid registry list --verdict fail --registry cal/registry.sqlite",
+                 "gyroid registry export --out registry.parquet --registry cal/registry.sqlite"],
     "synth turntable": ["gyroid synth turntable --out tt.csv --seed 1",
                         "gyroid synth turntable --out fast.csv --sample-rate-hz 50 --theta-step-deg 9",
                         "gyroid synth turntable --engine dynamic --out dyn.csv"],
