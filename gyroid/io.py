@@ -1454,3 +1454,35 @@ def read_unit_document(unit_dir) -> dict | None:
         return json.loads((Path(unit_dir) / "unit.json").read_text())
     except (OSError, ValueError):
         return None
+
+
+def read_spec(path) -> dict:
+    """Specification limits (TOML): ``[limits]`` COLUMN = { min = ..., max = ... } on fleet-table columns
+    (`gyroid.population.judge`); errors name the file and line."""
+    doc, text = _read_toml(path)
+    limits = doc.get("limits")
+    if not isinstance(limits, dict) or not limits:
+        raise InputError(path, None, "expected a [limits] table: COLUMN = { min = ..., max = ... }")
+    out = {}
+    for col, lim in limits.items():
+        line = _toml_line(text, col)
+        if not isinstance(lim, dict) or not lim or set(lim) - {"min", "max"}:
+            raise InputError(path, line, f"{col}: expected {{ min = NUMBER, max = NUMBER }} (either or both)")
+        for k, v in lim.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise InputError(path, line, f"{col}.{k}: {v!r} is not a finite number")
+        if "min" in lim and "max" in lim and lim["min"] > lim["max"]:
+            raise InputError(path, line, f"{col}: min {lim['min']} > max {lim['max']}")
+        out[col] = {k: float(v) for k, v in lim.items()}
+    return out
+
+
+def read_table_parquet(path) -> list[dict]:
+    """A Parquet table (the fleet table) as a list of row dicts."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(str(path)).to_pylist()
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, None, f"cannot read the table ({err})") from None

@@ -828,3 +828,39 @@ def design_figure(plan: dict, target: str):
     fig.suptitle(f"Designed test plan, target {target}: {len(plan['theta_deg'])} plateaus, "
                  f"{sum(plan['dwell_s']):.0f} s in total (settling included)", fontsize=10)
     return fig
+
+
+def fleet_figures(rows: list[dict], flags: list, fans: dict) -> dict:
+    """The fleet report's figures: histograms of the key figures (outliers marked) and the θ_B(T) fan of every
+    unit's table (``fans``: serial → (T, θ_B, σ)), outliers in colour. Returns {file name: Figure}."""
+    figs = {}
+    keys = [k for k in ("theta_b_deg", "theta_mk_deg", "k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy")
+            if any(isinstance(r.get(k), (int, float)) for r in rows)]
+    if keys:
+        fig, axes = _figure(2, 3, figsize=(11, 6), squeeze=False)
+        for ax, k in zip(axes.ravel(), keys):
+            v = np.array([r[k] for r in rows if isinstance(r.get(k), (int, float))])
+            bad = np.array([r[k] for r, f in zip(rows, flags) if f and f["outlier"] and isinstance(r.get(k), (int, float))])
+            ax.hist(v, bins=max(5, min(30, len(v) // 3)), color="0.6", edgecolor="white")
+            for b in bad:
+                ax.axvline(b, color="tab:red", lw=1.2)
+            ax.set_xlabel(k)
+            ax.set_ylabel("units")
+        for ax in axes.ravel()[len(keys):]:
+            ax.set_visible(False)
+        fig.suptitle(f"{len(rows)} units; outliers (red): {sum(bool(f and f['outlier']) for f in flags)}")
+        figs["histograms.png"] = fig
+    if fans:
+        fig, ax = _figure(figsize=(7, 4.5))
+        out = {f["serial"] for f in flags if f and f["outlier"]}
+        for serial, (T, th, sd) in fans.items():
+            red = serial in out
+            ax.plot(T, th, color="tab:red" if red else "0.5", lw=1.4 if red else 0.7, alpha=1.0 if red else 0.6,
+                    label=serial if red else None)
+        ax.set_xlabel("temperature [°C]")
+        ax.set_ylabel("θ_B [°]")
+        ax.set_title(f"θ_B(T) of {len(fans)} units")
+        if out:
+            ax.legend(fontsize=7)
+        figs["theta_b_fan.png"] = fig
+    return figs

@@ -159,7 +159,8 @@ def test_the_registry_survives_concurrent_writers_and_a_killed_one(tmp_path):
 
 
 def _scheduler(tmp_path):
-    """A real `dask scheduler` on 127.0.0.1 and two `dask worker` processes (one thread each)."""
+    """A real `dask scheduler` on 127.0.0.1 and two `dask worker` processes (one thread each, no nanny: the
+    process killed is the one computing)."""
     dask = Path(sys.executable).parent / "dask"
     sched = subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                               "--scheduler-file", str(tmp_path / "sched.json")], stdout=subprocess.DEVNULL,
@@ -169,7 +170,7 @@ def _scheduler(tmp_path):
             break
         time.sleep(0.1)
     address = json.loads((tmp_path / "sched.json").read_text())["address"]
-    workers = [subprocess.Popen([str(dask), "worker", address, "--nthreads", "1", "--no-dashboard", "--nworkers", "1"],
+    workers = [subprocess.Popen([str(dask), "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
     return address, sched, workers
 
@@ -209,3 +210,36 @@ def test_forty_units_on_a_real_scheduler_with_a_worker_killed_mid_run(tmp_path):
         for where in ("cal", "local"):
             _same_numbers(_products(single / "fit.json"),
                           _products(tmp_path / where / "units" / u.serial / "fit" / "fit.json"))
+
+
+def test_the_report_names_a_displaced_unit_its_parameter_and_the_yield(tmp_path):
+    """A fleet table of 40 units drawn around the paper device (truth products, `data_synth.fleet`), one with d_xy
+    raised by 6 of its population σ: the report flags that unit alone (at most one false alarm is allowed for
+    the rest, at α = 0.5 % each), names d_xy, and the spec's yield counts the unit failing a limit."""
+    import math
+
+    from data_synth.fleet import PARAMETER_SPREAD, draw_unit
+    from data_synth.presets import DEG, load_device
+    from gyroid.io import write_table_parquet
+
+    pop = load_device("paper")
+    rng = np.random.default_rng(3)
+    rows = []
+    for i in range(40):
+        p = dict(draw_unit(pop, rng, "x").params)
+        if i == 17:
+            p["d_xy"] = pop.params["d_xy"] * math.exp(6 * PARAMETER_SPREAD["d_xy"])
+        rows.append({"serial": f"SN{i:04d}", "verdict": "pass", "reason": None, "k_D_x": p["k"] * p["D_x"] * DEG,
+                     "k_D_y": p["k"] * p["D_y"] * DEG, "D_x_d_xx": p["D_x"] * p["d_xx"], "D_y_d_yy": p["D_y"] * p["d_yy"],
+                     "D_x_d_xy": p["D_x"] * p["d_xy"], "D_y_d_xy": p["D_y"] * p["d_xy"], "theta_b_deg": 28.0 + 0.01 * i})
+    write_table_parquet(rows, tmp_path / "fleet.parquet")
+    (tmp_path / "spec.toml").write_text("[limits]\ntheta_b_deg = { max = 28.3 }\n")
+    assert main(["fleet", "report", str(tmp_path), "--spec", str(tmp_path / "spec.toml"), "--no-plots", *Q]) == 0
+    doc = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert "SN0017" in doc["outliers"] and len(doc["outliers"]) <= 2
+    u = {v["serial"]: v for v in doc["unit_verdicts"]}
+    assert u["SN0017"]["outlier_driver"] == "d_xy" and u["SN0017"]["outlier_score_sigma"] > 4
+    assert doc["yield"] == 31 / 40 and u["SN0035"]["failed_limit"].startswith("theta_b_deg = 28.35 > 28.3")
+    assert main(["fleet", "report", str(tmp_path), "--strict", "--overwrite", "--no-plots", *Q]) == 3
+    (tmp_path / "bad.toml").write_text("[limits]\nnot_a_column = { max = 1 }\n")
+    assert main(["fleet", "report", str(tmp_path), "--spec", str(tmp_path / "bad.toml"), "--overwrite", *Q]) == 2

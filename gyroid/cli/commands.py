@@ -845,3 +845,66 @@ def cmd_registry_export(a) -> int:
     export_parquet(rows, a.out)
     print(f"wrote {len(rows)} calibration(s) to {a.out}", file=sys.stderr)
     return 0
+
+
+def cmd_fleet_report(a) -> int:
+    from pathlib import Path
+
+    from ..io import read_spec, read_table_parquet, read_lut
+    from ..population import judge, outliers
+
+    d = Path(a.fleet_dir)
+    a.out = str(d / "report")
+    run = Run(a, [d / "fleet.parquet"])
+    rows = read_table_parquet(d / "fleet.parquet")
+    run.read_document(d / "fleet.parquet")
+    flags = outliers(rows)
+    limits = {}
+    if a.spec:
+        limits = read_spec(a.spec)
+        run.read_document(a.spec)
+        known = set().union(*(r.keys() for r in rows)) | {"theta_b_range_deg"}
+        unknown = [c for c in limits if c not in known]
+        if unknown:
+            from ..errors import InputError
+
+            raise InputError(a.spec, None, f"limit on {unknown[0]!r}, which the fleet table does not have (columns: "
+                                           f"{', '.join(sorted(known))})")
+    verdicts = judge(rows, limits)
+    units = []
+    for r, f, v in zip(rows, flags, verdicts):
+        units.append({"serial": r["serial"], "calibration": r.get("verdict"), "spec_pass": v["pass"],
+                      "failed_limit": v["failed_limit"], "outlier": bool(f and f["outlier"]),
+                      "outlier_driver": f["driver"] if f and f["outlier"] else None,
+                      "outlier_score_sigma": f["driver_sigma"] if f else None,
+                      "outlier_threshold": f["threshold"] if f else None})
+    passed = sum(u["spec_pass"] for u in units)
+    if not any(flags):
+        print(f"WARNING: no outlier test: it needs at least 8 calibrated units, the fleet has "
+              f"{sum(r.get('verdict') == 'pass' for r in rows)}", file=sys.stderr)
+    doc = {"provenance": run.provenance(), "units": len(units), "outlier_test": "done" if any(flags) else "not done: fewer than 8 calibrated units", "yield": passed / len(units) if units else None, "spec": limits,
+           "outliers": [u["serial"] for u in units if u["outlier"]], "unit_verdicts": units,
+           "method": "outliers: gyroid.population.outliers (alpha per unit %g)" % __import__(
+               "gyroid.population", fromlist=["OUTLIER_ALPHA"]).OUTLIER_ALPHA}
+    fans = {}
+    for r in rows:
+        lut = d / "units" / r["serial"] / "lut" / "lut.json"
+        if lut.exists():
+            t = read_lut(lut)
+            fans[r["serial"]] = (t["temperature_c"], t["theta_b_deg"], t["theta_b_sigma_deg"])
+    files = {"report.json": doc, "units.csv": {k: [u[k] if u[k] is not None else "" for u in units] for k in units[0]}}
+    if not a.no_plots:
+        from ..plots import fleet_figures
+
+        files.update(fleet_figures(rows, flags, fans))
+    run.write(files)
+    for u in units:
+        if u["outlier"]:
+            print(f"WARNING: {u['serial']} is an outlier: {u['outlier_driver']} off by {u['outlier_score_sigma']:+.1f} "
+                  f"population sigma (threshold {u['outlier_threshold']:.2f})", file=sys.stderr)
+        if not u["spec_pass"]:
+            print(f"WARNING: {u['serial']} fails the spec: {u['failed_limit']}", file=sys.stderr)
+    print(f"{len(units)} units, yield {passed}/{len(units)}" + (f" against {a.spec}" if a.spec else "")
+          + f", {len(doc['outliers'])} outlier(s)")
+    bad = doc["outliers"] or passed < len(units)
+    return 3 if bad and a.strict else 0

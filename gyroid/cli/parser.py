@@ -410,6 +410,21 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--quiet", action="store_true")
     fr.add_argument("--strict", action="store_true", help="exit 3 when any unit fails (results are still written)")
     fr.set_defaults(func="fleet_run")
+    fp = flsub.add_parser(
+        "report", help="outliers, spec verdicts, yield and plots of a calibrated fleet", formatter_class=_Formatter,
+        description="Read DIR/fleet.parquet and the units' tables; flag outliers (each unit's shift along every SI "
+                    "parameter's direction in the log products, in population sigma from the other units, "
+                    "Bonferroni over the parameters: gyroid/population.py) naming the driving parameter; judge every "
+                    "unit against --spec limits (the first failed limit named) and give the yield. Writes "
+                    "DIR/report/: report.json, units.csv, histograms.png, theta_b_fan.png.")
+    fp.add_argument("fleet_dir", metavar="DIR", help="a `gyroid fleet run` folder")
+    fp.add_argument("--spec", metavar="spec.toml", help="[limits] COLUMN = {min = ..., max = ...} on fleet-table columns "
+                    "(also theta_b_range_deg: the lut's θ_B(T) range)")
+    fp.add_argument("--no-plots", action="store_true")
+    fp.add_argument("--quiet", action="store_true")
+    fp.add_argument("--overwrite", action="store_true", help="replace an earlier report")
+    fp.add_argument("--strict", action="store_true", help="exit 3 when a unit is an outlier or fails the spec")
+    fp.set_defaults(func="fleet_report")
 
     rg = sub.add_parser("registry", help="read the calibration registry", formatter_class=_Formatter,
                         description="Read the SQLite calibration registry that `gyroid fleet run` writes.")
@@ -751,6 +766,7 @@ EXAMPLES = {
     "fleet": ["gyroid synth fleet --units 40 --out fleet/ && gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6"],
     "fleet run": ["gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6",
                   "gyroid fleet run fleet/manifest.csv --out cal/ --scheduler tcp://127.0.0.1:8786"],
+    "fleet report": ["gyroid fleet report cal/ --spec spec.toml"],
     "registry": ["gyroid registry latest SN0001 --registry cal/registry.sqlite",
                  "gyroid registry list --verdict fail --registry cal/registry.sqlite",
                  "gyroid registry export --out registry.parquet --registry cal/registry.sqlite"],
