@@ -43,14 +43,26 @@ class Registry:
         self.path = Path(path)
         if not create and not self.path.exists():
             raise InputError(self.path, None, "no registry here (a fleet run creates it: gyroid fleet run)")
-        try:
-            self.db = sqlite3.connect(str(self.path), timeout=BUSY_TIMEOUT_S, isolation_level=None)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            with self.db:
-                self.db.executescript("BEGIN;" + SCHEMA + "COMMIT;")
-        except sqlite3.DatabaseError as err:
-            raise InputError(self.path, None, f"not a gyroid registry ({err})") from None
+        import time
+
+        deadline = time.monotonic() + BUSY_TIMEOUT_S
+        while True:
+            self.db = None
+            try:
+                self.db = sqlite3.connect(str(self.path), timeout=BUSY_TIMEOUT_S, isolation_level=None)
+                # switching to WAL takes a lock that the busy handler does not wait for: retried below
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=NORMAL")
+                self.db.executescript("BEGIN IMMEDIATE;" + SCHEMA + "COMMIT;")
+                break
+            except sqlite3.OperationalError as err:
+                if self.db is not None:
+                    self.db.close()
+                if "locked" not in str(err) and "busy" not in str(err) or time.monotonic() > deadline:
+                    raise InputError(self.path, None, f"cannot open the registry ({err})") from None
+                time.sleep(0.05)
+            except sqlite3.DatabaseError as err:
+                raise InputError(self.path, None, f"not a gyroid registry ({err})") from None
 
     def __enter__(self) -> "Registry":
         return self

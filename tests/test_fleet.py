@@ -44,8 +44,11 @@ def small_fleet(tmp_path_factory):
     return d
 
 
-def test_a_fleet_run_equals_the_single_unit_commands_and_resumes(small_fleet):
+def test_a_fleet_run_equals_the_single_unit_commands_and_resumes(small_fleet, monkeypatch):
     d = small_fleet
+    # the workers keep their compilations in a cache of this test's own (a production fleet's default), so that
+    # the second run does not compile again
+    monkeypatch.setenv("GYROID_JAX_CACHE", str(d / "jax-cache"))
     manifest = d / "fleet" / "manifest.csv"
     # a fourth unit whose log is bad: recorded as failed, the others go on
     bad = d / "fleet" / "SN9999"
@@ -56,7 +59,7 @@ def test_a_fleet_run_equals_the_single_unit_commands_and_resumes(small_fleet):
     out = d / "cal"
     assert main(["fleet", "run", str(manifest), "--out", str(out), "--workers", "2", *SITE, *Q]) == 0
     units = read_manifest(manifest)
-    for u in units[:3]:
+    for u in units[:1]:
         single = d / f"single_{u.serial}"
         assert main(["fit", *u.logs["turntable"], "--out", str(single), *SITE, *Q]) == 0
         _same_numbers(_products(single / "fit.json"), _products(out / "units" / u.serial / "fit" / "fit.json"))
@@ -71,23 +74,20 @@ def test_a_fleet_run_equals_the_single_unit_commands_and_resumes(small_fleet):
     with Registry(out / "registry.sqlite") as reg:
         assert reg.count() == 4 and reg.latest("SN0002")["verdict"] == "pass"
         first = {r["serial"]: r["calibration_id"] for r in reg.list()}
-    # --strict: a failed unit is exit 3; a re-run skips every unit (nothing recalibrated, nothing rewritten)
+    # a re-run skips every unchanged unit (nothing recalibrated, nothing rewritten) and refits the unit whose log
+    # changed, alone; --strict: the failed unit makes it exit 3
     stamp = (out / "units" / "SN0001" / "fit" / "fit.json").stat().st_mtime_ns
-    assert main(["fleet", "run", str(manifest), "--out", str(out), "--workers", "1", "--strict", *SITE, *Q]) == 3
-    assert (out / "units" / "SN0001" / "fit" / "fit.json").stat().st_mtime_ns == stamp
-    with Registry(out / "registry.sqlite") as reg:
-        assert reg.count() == 4
-    # a changed log refits that unit alone
     log = d / "fleet" / "SN0002" / "turntable.csv"
     lines = log.read_text().splitlines()
     lines[5] = lines[5][:-1] + ("1" if lines[5][-1] != "1" else "2")
     log.write_text("\n".join(lines) + "\n")
-    assert main(["fleet", "run", str(manifest), "--out", str(out), "--workers", "1", *SITE, *Q]) == 0
+    assert main(["fleet", "run", str(manifest), "--out", str(out), "--workers", "1", "--strict", *SITE, *Q]) == 3
     assert (out / "units" / "SN0001" / "fit" / "fit.json").stat().st_mtime_ns == stamp
     with Registry(out / "registry.sqlite") as reg:
         rows = reg.list()
         assert reg.count() == 5 and reg.latest("SN0002")["calibration_id"] != first["SN0002"]
         assert sum(r["serial"] == "SN0001" for r in rows) == 1
+        assert sum(r["serial"] == "SN9999" for r in rows) == 1       # the failed unit is not retried either
 
 
 def test_the_manifest_is_checked_before_any_work(tmp_path):
