@@ -454,10 +454,9 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
            max_steps, channels=()):
     """`_solve_jit` on the basis padded to a `BASIS_WIDTHS` width (the padded coefficients pinned at 0 by rows of
     their own, decoupled from the data: the solution is the unpadded one), the penalty rows padded to a
-    square (so that polynomials and splines of one width share a compilation), and the plateaus padded to a
-    power of two (at least 16) with zero weights, so that logs of similar size share one too (not with a
-    modelled transient, whose rows follow the plateaus); returns what `_solve_jit` returns, in the unpadded
-    layout."""
+    square (so that polynomials and splines of one width share a compilation); returns what `_solve_jit`
+    returns, in the unpadded layout. (Padding the plateaus to powers of two as well was measured: no gain
+    over the test suite, 280 s against 284 s.)"""
     m = basis.shape[1]
     M, fi, real = _padded(free_index, m)        # also at M = m: the penalty is always (nfp, nfp), zero rows added
     nf, nfp = len(free_index), len(fi)
@@ -469,20 +468,11 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
     penp[:P, real] = np.asarray(pen)
     penp[P + np.arange(len(pad)), pad] = 1.0                      # pins: y_pad = 0, nothing else in their rows
     basisp = np.pad(np.asarray(basis), ((0, 0), (0, M - m)))
-    N = mean.shape[0]
-    Np = N if channels else max(16, 1 << (N - 1).bit_length())     # plateaus padded to a power of two: zero rows
-    if Np > N:
-        pad_n = Np - N
-        theta_deg, rate_dps = (np.pad(np.asarray(v), (0, pad_n)) for v in (theta_deg, rate_dps))
-        mean, rate_basis = (np.pad(np.asarray(v), ((0, pad_n), (0, 0))) for v in (mean, rate_basis))
-        basisp = np.pad(basisp, ((0, pad_n), (0, 0)))
-        w = np.asarray(w)
-        w = np.pad(w, ((0, pad_n), (0, 0), (0, 0))) if w.ndim == 3 else np.pad(w, ((0, 2 * pad_n), (0, 2 * pad_n)))
     yv, result, steps, jac, r = _solve_jit(y0p, sp, fp, basisp, theta_deg, rate_dps, mean, w, penp,
                                            rate_basis, chain, free_index=fi, max_steps=max_steps, channels=channels)
     yv, jac, r = np.asarray(yv), np.asarray(jac), np.asarray(r)
-    n_data, n_pad = 2 * N, 2 * Np
-    rows = np.concatenate([np.arange(n_data), np.arange(n_pad, n_pad + P), np.arange(n_pad + nfp, r.shape[0])])
+    n_data = 2 * mean.shape[0]
+    rows = np.concatenate([np.arange(n_data + P), np.arange(n_data + nfp, r.shape[0])])
     cols = np.concatenate([real, np.arange(nfp, yv.shape[0])])
     return jnp.asarray(yv[cols]), result, steps, jac[rows][:, cols], r[rows]
 
