@@ -29,7 +29,8 @@ FAST = [  # (a command containing this, the flags appended to it)
     ("--resume", "--steps 50"),
     ("mcmc thermal.csv", "--steps 100 --thermal-lag-s none"),
     # the thermal-lag profile (about 20 fits per command) is tested in tests/test_thermal.py; the walk skips it
-    ("lut thermal.csv", "--thermal-lag-s none"),
+    # and its model selection (about 20 candidate fits) is tested in tests/test_lut.py; the walk fits one model
+    ("lut thermal.csv", "--thermal-lag-s none --temperature-model poly:3"),
     ("fit thermal.csv", "--thermal-lag-s none"),
     ("zero-search", "--replicates 1"),
     ("synth turntable --plan plan/plan.csv", "--sample-rate-hz 50"),

@@ -806,7 +806,7 @@ STRICT = {
 
 def _finish(name: str, p: argparse.ArgumentParser) -> None:
     """Common options and the examples of one subcommand's parser."""
-    if any("--out" in a.option_strings for a in p._actions):
+    if any("--out" in a.option_strings for a in p._actions) and name != "fleet run":   # a fleet folder is reused
         p.add_argument("--overwrite", action="store_true",
                        help="replace an existing --out (a result folder is swapped in whole, in one rename)")
     if name in STRICT:
