@@ -195,6 +195,7 @@ def check_fit(res) -> tuple[Check, ...]:
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
         _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, times(W, X)))
+        checks.append(_temperature_coverage(pl, tm))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rt = r[order]
     rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
@@ -267,6 +268,31 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
           "residuals of the heating legs against the cooling legs (bias and scale factor, and their slope in T)",
           "heating and cooling disagree: a thermal lag the model does not have (--thermal-lag-s auto), a second "
           "thermal time constant, or hysteresis; soak at each temperature or ramp more slowly")
+
+
+SPARE_TEMPERATURES = 2
+"""``temperature_coverage`` asks for this many chamber temperatures beyond a polynomial model's coefficients."""
+
+
+def _temperature_coverage(pl, tm) -> Check:
+    """``temperature_coverage``: are there temperatures left to test a polynomial temperature model? With K
+    temperature clusters (`gyroid.temperature.temperature_clusters`) and a polynomial of n = degree + 1
+    coefficients per parameter, the fit passes through the K temperatures' means with K − n to spare; with
+    fewer than `SPARE_TEMPERATURES` spare, ``temperature_structure`` has nothing to test the model with, and the
+    table's 1σ covers the noise but not the model's error between the temperatures (measured: a quadratic
+    through 3 temperatures of the paper device's laws, 24σ off in θ_B). Fails then; deterministic, so it
+    never fires on a plan with enough temperatures. Splines (penalised) are judged by ``temperature_structure``."""
+    from .temperature import temperature_clusters
+
+    if tm.kind != "poly":
+        return Check("temperature_coverage", "untested", None, None, "a spline's penalty sets its freedom", "")
+    k = int(temperature_clusters(pl.temperature_c).max()) + 1
+    ok = k - tm.n_basis >= SPARE_TEMPERATURES
+    return Check("temperature_coverage", "pass" if ok else "fail", float(k), None,
+                 f"{k} chamber temperatures for a polynomial of {tm.n_basis} coefficients per parameter",
+                 "" if ok else f"too few temperatures to test the temperature model: the 1 sigma covers the noise, not "
+                               f"the model's error between them; log at least {tm.n_basis + SPARE_TEMPERATURES} "
+                               "temperatures, or a lower degree")
 
 
 def _settling_model(pl, coef: np.ndarray) -> Check:

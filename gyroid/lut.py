@@ -159,7 +159,7 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())), extra)
 
 
-REFUSING_CHECKS = ("temperature_structure", "heating_cooling")
+REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage")
 """Adequacy checks whose failure refuses the table: the temperature model (or the lag) does not follow the
 data, so the table's 1σ understates its error where the structure lies. (Checks on the noise model, like
 ``time_order``, mark the table but do not refuse it.)"""
@@ -171,6 +171,8 @@ def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
     tested range (rows not extrapolated)."""
     for c in adequacy:
         if c.name in REFUSING_CHECKS and c.result == "fail":
+            if c.name == "temperature_coverage":
+                return f"adequacy check {c.name} failed ({c.detail}): {c.advice}"
             return (f"adequacy check {c.name} failed ({c.detail}): the temperature model does not follow the data, so "
                     "the 1 sigma understates the table's error there; log more temperatures (or slower ramps) where "
                     "the structure lies, or soak longer if heating and cooling disagree")

@@ -231,3 +231,24 @@ def test_lut_on_a_two_angle_ramp_at_rest(tmp_path, paper_device):
     if shutil.which("gcc"):
         subprocess.run(["gcc", "-Wall", "-Werror", "-c", "-x", "c", str(out / "lut.h"), "-o", str(tmp_path / "h.o")],
                        check=True)
+
+
+def test_a_table_from_too_few_temperatures_is_refused(tmp_path):
+    """A quadratic through 3 chamber temperatures passes through their means with nothing left to test it: its
+    1σ then covers the noise but not the model's error between them (24σ off in θ_B for the paper device's
+    laws, measured). The ``temperature_coverage`` check fails and the table is refused (exit 3, no lut.h)."""
+    from data_synth import load_device
+    from data_synth.thermal import plateau_plan, thermal_log
+    from gyroid.cli import main
+    from gyroid.io import csv_text
+
+    dev = load_device("paper")
+    cols = thermal_log(dev, plan=plateau_plan((-40.0, 15.0, 70.0)), seed=3, sample_rate_hz=1.0, latitude_deg=50.45)
+    (tmp_path / "t3.csv").write_text(csv_text({c: cols[c] for c in ("time_s", "theta_deg", "table_rate_dps",
+                                                                     "temperature_c", "z_x", "z_y")}))
+    out = tmp_path / "lut"
+    assert main(["lut", str(tmp_path / "t3.csv"), "--out", str(out), "--latitude-deg", "50.45", "--fix", "k=0.6",
+                 "--temperature-model", "poly:2", "--thermal-lag-s", "none", "--quiet"]) == 3
+    assert not (out / "lut.h").exists()
+    doc = json.loads((out / "lut.json").read_text())
+    assert "temperature_coverage" in json.dumps(doc["metadata"])

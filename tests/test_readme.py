@@ -31,7 +31,7 @@ FAST = [  # (a command containing this, the flags appended to it)
     # the thermal-lag profile (about 20 fits per command) is tested in tests/test_thermal.py; the walk skips it
     # and its model selection (about 20 candidate fits) is tested in tests/test_lut.py; the walk fits one model
     ("lut thermal.csv", "--thermal-lag-s none --temperature-model poly:3"),
-    ("fit thermal.csv", "--thermal-lag-s none"),
+    ("fit thermal.csv", "--thermal-lag-s none --temperature-model poly:2"),
     ("zero-search", "--replicates 1"),
     ("synth turntable --plan plan/plan.csv", "--sample-rate-hz 50"),
 ]

@@ -770,6 +770,8 @@ def cmd_fleet_run(a) -> int:
     say = (lambda m: None) if a.quiet else (lambda m: print(f"[{time.perf_counter() - t0:6.2f} s] {m}",
                                                              file=sys.stderr, flush=True))
     defaults = {"latitude_deg": a.latitude_deg, "fix": dict(a.fix)}
+    if a.temperature_model:
+        defaults["temperature_model"] = a.temperature_model
     units = read_manifest(a.manifest, defaults)
     out = Path(os.path.abspath(a.out))
     if out.exists() and not out.is_dir():

@@ -407,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="site latitude for units whose manifest row gives none")
     fr.add_argument("--fix", type=_fix_pair, action="append", default=[], metavar="NAME=VALUE",
                     help="fix a parameter for units whose manifest row gives no fix (e.g. k=0.6)")
+    fr.add_argument("--temperature-model", type=_tmodel, default=None, metavar="MODEL",
+                    help="the lut's temperature model for units whose manifest row gives none (default: lut's auto)")
     fr.add_argument("--quiet", action="store_true")
     fr.add_argument("--strict", action="store_true", help="exit 3 when any unit fails (results are still written)")
     fr.set_defaults(func="fleet_run")
