@@ -28,6 +28,7 @@ solution. τ₁, τ₂, θ_τ follow from C, and Q = π f τ when the resonant f
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 
@@ -161,6 +162,36 @@ def whole_angle_from_log(w) -> dict:
     return {"t": w["time_s"], "x": w["x_out"], "y": w["y_out"], "rate": w["table_rate_dps"]}
 
 
+def _joint_residual(v, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa: bool):
+    """The joint fit's rows (`fit_joint`): the five products against the turntable's (whitened), every ring-down
+    record against its decay (in units of the records' rms), and k against the whole-angle value."""
+    p = v[:6]
+    parts = [L5 @ (_products5(p) - q5)]
+    C = _damping(p)
+    for i, (t, y) in enumerate(zip(ts, ys)):
+        parts.append(((_decay(C, p[2] / p[1], t, v[6 + 2 * i: 8 + 2 * i]) / rms_j) - y).ravel())
+    if with_wa:
+        parts.append(jnp.atleast_1d((p[0] - wa_k) / wa_se))
+    return jnp.concatenate(parts)
+
+
+@partial(jax.jit, static_argnames=("with_wa", "max_steps"))
+def _joint_solve(x0, scale, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa: bool, max_steps: int):
+    """Levenberg–Marquardt on `_joint_residual` in units of `scale`, compiled once per set of record shapes;
+    returns the solution, status, steps, the Jacobian and the residual there."""
+    import optimistix as optx
+
+    def f(u, _):
+        return _joint_residual(u * scale, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa)
+
+    # 1e-9 relative is far below the statistical precision (~1e-4); tighter, LM can stall at round-off (optimistix #195)
+    sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), jnp.ones_like(x0), max_steps=max_steps,
+                             throw=False)
+    v = sol.value * scale
+    res = lambda w: _joint_residual(w, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa)  # noqa: E731
+    return v, sol.result, sol.stats["num_steps"], jax.jacfwd(res)(v), res(v)
+
+
 def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_dps: float = 0.0,
               resonant_frequency_hz: float | None = None, max_steps: int = 300) -> dict:
     """Joint least squares (module docstring). `products_hat`, `cov_products`: the six products of a turntable
@@ -189,24 +220,11 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
         wa["stderr_incl_bias"] = math.hypot(wa["stderr"], wa["anisotropy_bias_rel"] * wa["k"])
         wa["stderr"] = wa["stderr_incl_bias"]
 
-    def resid(v, _):
-        p = v[:6]
-        parts = [jnp.asarray(L5) @ (_products5(p) - jnp.asarray(q6[:5]))]
-        C = _damping(p)
-        for i, (t, y) in enumerate(zip(ts, ys)):
-            parts.append(((_decay(C, p[2] / p[1], t, v[6 + 2 * i: 8 + 2 * i]) / rms_j) - y).ravel())
-        if wa is not None:
-            parts.append(jnp.atleast_1d((p[0] - wa["k"]) / wa["stderr"]))
-        return jnp.concatenate(parts)
-
-    scale = np.abs(x0) + 1e-12
-    f = lambda u, a: resid(u * scale, a)  # noqa: E731
-    # 1e-9 relative is far below the statistical precision (~1e-4); tighter, LM can stall at round-off (optimistix #195)
-    sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), jnp.ones_like(jnp.asarray(x0)),
-                             max_steps=max_steps, throw=False)
-    v = np.asarray(sol.value) * scale
-    J = np.asarray(jax.jacfwd(resid)(jnp.asarray(v), None))
-    r = np.asarray(resid(jnp.asarray(v), None))
+    wa_k, wa_se = (float(wa["k"]), float(wa["stderr"])) if wa is not None else (0.0, 0.0)
+    v, result, steps, J, r = _joint_solve(jnp.asarray(x0), jnp.asarray(np.abs(x0) + 1e-12), tuple(ts), tuple(ys), rms_j,
+                                          jnp.asarray(L5), jnp.asarray(q6[:5]), wa_k, wa_se, wa is not None, max_steps)
+    sol_ok, n_steps = bool(result == optx.RESULTS.successful), int(steps)
+    v, J, r = np.asarray(v), np.asarray(J), np.asarray(r)
     dof = max(len(r) - len(v), 1)
     cov = np.linalg.inv(J.T @ J)
     p, cp = v[:6], cov[:6, :6]
@@ -215,7 +233,7 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
     mean = 0.5 * (p[3] + p[4])
     tau1, tau2 = 2.0 / (mean + h), 2.0 / (mean - h)
     out = {
-        "converged": bool(sol.result == optx.RESULTS.successful), "solver_steps": int(sol.stats["num_steps"]),
+        "converged": sol_ok, "solver_steps": n_steps,
         "parameters": {n: {"value": float(x), "stderr": float(e)} for n, x, e in zip(PARAM_NAMES, p, se)},
         "covariance": {"names": list(PARAM_NAMES), "matrix": cp},
         "chi2": float(r @ r), "dof": int(dof), "ringdown_rms": {"x": float(rms[0]), "y": float(rms[1])},
