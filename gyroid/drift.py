@@ -206,6 +206,18 @@ class NoiseBasis:
                     C[c::2, c::2] += q**2 * self.walk
         return C
 
+    def within_nll_grad(self, c: int, floor: float, rw: float) -> tuple[float, float, float]:
+        """`within_nll` and its derivatives in log F and log q: with E = S_cc·w + 2F² + q²·v,
+        ∂/∂E = −ss/(2E²) + count/(2E), ∂E/∂log F = 4F², ∂E/∂log q = 2q²·v."""
+        if not self.has_within:
+            return 0.0, 0.0, 0.0
+        use = self.count > 0
+        E = (self.S[c, c] * self.white_haar + 2.0 * floor**2 + rw**2 * self.walk_haar)[use]
+        ss, cnt = self.ss[..., c][use], self.count[use]
+        dE = -ss / (2.0 * E**2) + 0.5 * cnt / E
+        return (float(np.sum(ss / (2.0 * E) + 0.5 * cnt * np.log(E))), float(np.sum(dE) * 4.0 * floor**2),
+                float(np.sum(dE * self.walk_haar[use]) * 2.0 * rw**2))
+
     def within_nll(self, c: int, floor: float, rw: float) -> float:
         """−log likelihood of channel c's within-plateau Haar statistics under (F, q) (module docstring)."""
         if not self.has_within:
@@ -271,6 +283,37 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = Fals
     quad = float(b @ b - Atb @ np.linalg.solve(M, Atb))
     value = 0.5 * (2 * np.log(np.diag(L)).sum() + logdet_m + quad)
     return (value, quad) if with_quad else value
+
+
+def neg_reml_grad(basis: "NoiseBasis", drift: dict, e: np.ndarray, J: np.ndarray) -> tuple[float, np.ndarray]:
+    """`neg_reml` under ``basis.covariance(drift)`` and its gradient in h = log(F_x, q_x, F_y, q_y): with
+    P = C⁻¹ − C⁻¹J(JᵀC⁻¹J)⁻¹JᵀC⁻¹, ∂/∂θ = ½[tr(P ∂C/∂θ) − eᵀP (∂C/∂θ) P e], and ∂C/∂log F_c = 2F_c² × the
+    flicker basis on channel c's entries (2q_c² × the walk basis for log q_c)."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    C = basis.covariance(drift)
+    try:
+        cf = cho_factor(C, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return 1e300, np.zeros(4)
+    Ci = cho_solve(cf, np.eye(len(C)), check_finite=False)
+    CiJ = Ci @ J
+    M = J.T @ CiJ
+    sign, logdet_m = np.linalg.slogdet(M)
+    if sign <= 0:
+        return 1e300, np.zeros(4)
+    P = Ci - CiJ @ np.linalg.solve(M, CiJ.T)
+    Pe = P @ e
+    value = 0.5 * (2 * np.log(np.diag(cf[0])).sum() + logdet_m + float(e @ Pe))
+    grad = np.zeros(4)
+    for c, ch in ((0, "x"), (1, "y")):
+        Pc, pe = P[c::2, c::2], Pe[c::2]
+        for j, (key, B) in enumerate(((f"flicker_{ch}", "flicker"), (f"rw_{ch}", "walk"))):
+            v = drift.get(key, 0.0)
+            if v > 0:
+                Bm = getattr(basis, B)
+                grad[2 * c + j] = v**2 * (float(np.sum(Pc * Bm)) - float(pe @ Bm @ pe))
+    return value, grad
 
 
 def _bounds(pl: Plateaus, S: np.ndarray):
@@ -349,6 +392,18 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     def f(h):
         return neg_reml(basis.covariance(_as_dict(h)), ev, J) + within(h)
 
+    def f_and_grad(h):
+        """f and its exact gradient (`neg_reml_grad`, `NoiseBasis.within_nll_grad`): L-BFGS-B needs no finite
+        differences (about 5 evaluations per step fewer, and a tighter optimum)."""
+        d = np.exp(h)
+        value, grad = neg_reml_grad(basis, _as_dict(h), ev, J)
+        for c in (0, 1):
+            w, g_f, g_q = basis.within_nll_grad(c, d[2 * c], d[2 * c + 1])
+            value += w
+            grad[2 * c] += g_f
+            grad[2 * c + 1] += g_q
+        return value, grad
+
     if basis.within is None:
         basis.within = within_estimate(pl, S, basis)
     within_only = basis.within
@@ -358,7 +413,8 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         lower + 0.4 * (upper - lower)]
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
     with np.errstate(all="ignore"), threadpool_limits(1, user_api="blas"):
-        best = min((minimize(f, c, method="L-BFGS-B", bounds=bounds) for c in candidates), key=lambda r: r.fun)
+        best = min((minimize(f_and_grad, c, jac=True, method="L-BFGS-B", bounds=bounds) for c in candidates),
+                   key=lambda r: r.fun)
     h = best.x
     h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)
     tests = {}
@@ -375,7 +431,7 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         alone[2 * c + 1] = lower[2 * c + 1]
         tests[f"rw_seen_{ch}"] = bool(f(alone) - best.fun > SEEN_LOG_LR)
     return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
-            "neg_log_likelihood_no_drift": float(f(lower)), "optimizer": "scipy L-BFGS-B",
+            "neg_log_likelihood_no_drift": float(f(lower)), "optimizer": "scipy L-BFGS-B, exact gradient",
             "optimizer_success": bool(best.success)}
 
 

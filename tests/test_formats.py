@@ -23,7 +23,7 @@ def _fit(tmp_path, name, *args):
     return json.loads((out / "fit.json").read_text())
 
 
-def _close(a, b, values=1e-9, errors=1e-3):
+def _close(a, b, values=1e-9, errors=1e-9):
     """Every product and derived value of two fit documents within `values` (relative) and every stderr
     within `errors`, returning the worst of each."""
     worst = [0.0, 0.0]
@@ -49,8 +49,8 @@ def test_a_daq_log_through_a_column_map_fits_as_the_schema_log(tmp_path):
         raw.decode("utf-8")
     a = _fit(tmp_path, "schema", tmp_path / "tt.csv")
     b = _fit(tmp_path, "mapped", tmp_path / "daq.csv", "--columns", tmp_path / "map.toml")
-    # the values agree to the round-off of the unit conversions; the errors to the tolerance of the REML
-    # noise optimiser (scipy L-BFGS-B), which moves ~1e-4 for a 1e-15 change in the data
+    # values and errors agree to the round-off of the unit conversions (the REML noise step converges to 1e-11
+    # with its exact gradient; with finite differences a 1e-15 change in the data moved the errors by 1e-4)
     _close(a, b)
     # the map is an input of the result
     assert any(i["path"].endswith("map.toml") for i in b["provenance"]["inputs"])
