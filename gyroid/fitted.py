@@ -79,7 +79,8 @@ def constant_device(params_si, noise: dict | None = None, earth_rate_dps: float 
 
 def doc_value(doc: dict, dotted: str, kind: str = "number", default=KeyError):
     """The value at a dotted key of a fit document, checked: ``number`` (finite), ``positive``, ``str``, ``dict``,
-    ``int``; `ValueError` names the key and what is wrong. `default` is returned for a missing key where given."""
+    ``int``, ``list`` (a list, or an array of a document built in memory, `FitResult.to_document`); `ValueError`
+    names the key and what is wrong. `default` is returned for a missing key where given."""
     v = doc
     for part in dotted.split("."):
         if not isinstance(v, dict):
@@ -91,8 +92,8 @@ def doc_value(doc: dict, dotted: str, kind: str = "number", default=KeyError):
         v = v[part]
     if v is None and default is not KeyError:           # JSON null where a default exists: not given
         return default
-    ok = {"dict": isinstance(v, dict), "str": isinstance(v, str), "list": isinstance(v, list),
-          "int": isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+    ok = {"dict": isinstance(v, dict), "str": isinstance(v, str), "list": isinstance(v, (list, tuple, np.ndarray)),
+          "int": isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0,
           "number": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v),
           "positive": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0}[kind]
     if not ok:
