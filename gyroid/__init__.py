@@ -16,7 +16,8 @@ Where things live (each module holds what its name says):
   `gyroid.temperature`, `gyroid.noisemodel`, `gyroid.resonator` (the closed-loop simulator);
 - the data: `gyroid.log` (the `Log` type and schemas), `gyroid.reduction` (log → plateau statistics);
 - the fitters: `gyroid.fitting` (least squares), `gyroid.drift` (the plateau-mean noise model),
-  `gyroid.mcmc` (emcee), `gyroid.joint` (ring-down and whole-angle), `gyroid.lut` (tables);
+  `gyroid.mcmc` (emcee), `gyroid.joint` (ring-down and whole-angle), `gyroid.lut` (tables),
+  `gyroid.population` (the fleet: outliers, the population model of the temperature curves);
 - the tools: `gyroid.noise`, `gyroid.kalman`, `gyroid.zerosearch`, `gyroid.schedule`, `gyroid.design`;
 - the surface: `gyroid.io` (every file read and write), `gyroid.reports` (every document),
   `gyroid.plots` (figures), `gyroid.cli` (the ``gyroid`` command).
@@ -44,6 +45,8 @@ _EXPORTS = {
     "ChannelNoise": "noisemodel",
     "sample": ("mcmc", "sample_posterior"), "Posterior": "mcmc",
     "build_lut": ("lut", "build"), "LookupTable": "lut", "apply_lut": ("lut", "apply_table"),
+    "temperature_estimates": "lut", "build_lut_with_population": ("lut", "build_with_population"),
+    "fit_population": "population", "read_population": "io", "population_plan": "design",
     "analyse_noise": ("noise", "analyse_record"),
     "kalman_replay": ("kalman", "replay"),
     "rehearse_zero_search": ("zerosearch", "rehearse"),

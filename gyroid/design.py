@@ -501,3 +501,73 @@ def fitted_noise_prediction(p: np.ndarray, plan: dict, noise: ChannelNoise, eart
             "noise_model": {k: float(v) for k, v in noise._asdict().items()},
             "note": "GLS on the plan's plateau means in the plan's order, with the fit's flicker and random walk"
                     if noise.has_drift else "the nominal has no drift: white noise only"}
+
+
+def population_plan(population: dict, target_sigma_deg: float, temperatures=tuple(range(-40, 71, 10)),
+                    soak_s: float = 1800.0, table=tuple(range(-40, 71, 5)), quantity: str = "theta_b_deg",
+                    max_subsets: int = 5000) -> dict:
+    """The shortest chamber plan that reaches `target_sigma_deg` on the 1σ of `quantity` everywhere on `table`,
+    for a unit calibrated with the population model as prior (`gyroid lut --population-prior`).
+
+    A plan is a set of n chamber temperatures from `temperatures`, each soaked `soak_s` and then run through the
+    fleet's plan (the θ and rate settings of the units the population was built from) for an averaging time t, so
+    that the unit's estimate at each has 1σ s = σ₁(T)/√t (σ₁: the model's ``sigma_one_second_at``). Its predicted 1σ
+    on the table is the posterior's, `gyroid.population.CurveModel.condition`, which does not depend on the data.
+    For each n the set is the best at the fleet's own averaging time (``dwell_s``) of all C(N, n) (the best of the
+    previous n plus one temperature when there are more than `max_subsets`), and t the shortest (bisection) that meets the target; the plan is the n of least
+    total time n·(soak_s + t). Below the floor the population leaves (the nugget, t → ∞), no plan exists.
+    """
+    from itertools import combinations
+
+    from .errors import OptionError
+
+    m = population["models"][quantity]
+    s1 = m.sigma_one_second
+    if not s1:
+        raise OptionError("population_prior", f"the population model of {quantity} has no sigma_one_second")
+    cand = np.unique(np.asarray(temperatures, dtype=np.float64))
+    grid = np.asarray(table, dtype=np.float64)
+    s1_c = m.sigma_one_second_at(cand)
+
+    def max_sigma(idx, t):
+        idx = list(idx)
+        return float(m.condition(cand[idx], None, s1_c[idx] / math.sqrt(t), grid)["sigma"].max())
+
+    t_lo, t_hi = 1.0, 1e7
+    t_ref = m.dwell_s or t_hi
+    floor = max_sigma(np.arange(len(cand)), 1e12)
+    if target_sigma_deg <= floor:
+        raise OptionError("target_sigma_deg", f"{target_sigma_deg:g} deg is below what the population model allows "
+                                              f"with every candidate temperature ({floor:.3g} deg, its nugget "
+                                              f"{m.nugget:.3g} deg included)")
+    rows, best_prev = [], None
+    from math import comb
+
+    for n in range(1, len(cand) + 1):
+        if comb(len(cand), n) <= max_subsets:
+            sets = [list(c) for c in combinations(range(len(cand)), n)]
+        else:
+            sets = [sorted(best_prev + [j]) for j in range(len(cand)) if j not in best_prev]
+        scores = [max_sigma(s, t_ref) for s in sets]
+        best = sets[int(np.argmin(scores))]
+        best_prev = best
+        if max_sigma(best, t_hi) > target_sigma_deg:
+            rows.append({"temperatures": int(n), "temperatures_c": cand[best].tolist(), "dwell_s": None,
+                         "total_s": None, "max_sigma_deg": max_sigma(best, t_hi)})
+            continue
+        lo, hi = math.log(t_lo), math.log(t_hi)
+        if max_sigma(best, t_lo) <= target_sigma_deg:
+            hi = lo
+        for _ in range(60):
+            if hi - lo < 1e-4:
+                break
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if max_sigma(best, math.exp(mid)) <= target_sigma_deg else (mid, hi)
+        t = math.exp(hi)
+        rows.append({"temperatures": int(n), "temperatures_c": cand[best].tolist(), "dwell_s": t,
+                     "total_s": n * (soak_s + t), "max_sigma_deg": max_sigma(best, t)})
+    feasible = [r for r in rows if r["total_s"] is not None]
+    choice = min(feasible, key=lambda r: r["total_s"])
+    return {"target": "lut", "quantity": quantity, "target_sigma_deg": float(target_sigma_deg), "soak_s": float(soak_s),
+            "plan": choice, "by_count": rows, "floor_deg": floor, "sigma_one_second": s1,
+            "population_units": m.n_units, "table_c": grid.tolist()}

@@ -1477,6 +1477,20 @@ def read_spec(path) -> dict:
     return out
 
 
+def read_population(path) -> dict:
+    """A population model written by `gyroid fleet report` (population.json), checked
+    (`gyroid.population.population_from_document`); errors name the file and the key."""
+    from .population import population_from_document
+
+    path, doc = _read_json(path, "population.json", "population model")
+    try:
+        pop = population_from_document(doc)
+    except ValueError as err:
+        raise InputError(path, None, str(err)) from None
+    pop["_path"] = str(path)
+    return pop
+
+
 def read_table_parquet(path) -> list[dict]:
     """A Parquet table (the fleet table) as a list of row dicts."""
     import pyarrow as pa

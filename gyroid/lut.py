@@ -159,7 +159,63 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())), extra)
 
 
-REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage")
+def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_max: float = 85.0,
+                          t_step: float = 1.0) -> tuple[LookupTable, list]:
+    """The table of a unit from its per-temperature estimates `est` (`temperature_estimates`, e.g. of a short
+    chamber plan) with the fleet's population model (`gyroid.population.fit_population`, population.json) as
+    prior: each column of `ESTIMATE_COLUMNS` is the population curve conditioned on the unit's estimates
+    (`gyroid.population.CurveModel.condition`), its 1σ the posterior's (prior plus data, the nugget included).
+    ``residual_bias_sigma_dps`` is |∂B_diff/∂θ|·σ(θ_B), the slope interpolated between the unit's temperatures.
+    ``extrapolated`` marks rows outside the population's tested range.
+
+    Returns the table and the adequacy checks: ``population_conflict``, whether the unit's estimates are a
+    plausible draw from the population (χ² of each quantity, Bonferroni over the quantities, refused below
+    `gyroid.population.CONFLICT_ALPHA`)."""
+    from .adequacy import Check
+    from .population import CONFLICT_ALPHA
+
+    check_grid(t_min, t_max, t_step)
+    models = population["models"]
+    T = t_min + t_step * np.arange(int(round((t_max - t_min) / t_step)) + 1)
+    Te = np.asarray(est["temperature_c"], dtype=np.float64)
+    cols, worst = {"temperature_c": T}, (None, 1.0, None)
+    for q in ESTIMATE_COLUMNS:
+        c = models[q].condition(Te, est[q], est[sigma_column(q)], T)
+        cols[q], cols[sigma_column(q)] = c["value"], c["sigma"]
+        if c["p_value"] is not None and c["p_value"] < worst[1]:
+            worst = (q, c["p_value"], c["chi2"])
+    slope = np.interp(T, Te, est["bias_slope_dps_per_deg"]) if len(Te) else np.full(len(T), np.nan)
+    cols["residual_bias_dps"] = np.zeros(len(T))
+    cols["residual_bias_sigma_dps"] = np.abs(slope) * cols["theta_b_sigma_deg"]
+    lo, hi = models["theta_b_deg"].tested_range_c
+    cols["extrapolated"] = ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int)
+    order = ["temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg",
+             "residual_bias_dps", "residual_bias_sigma_dps", "scale_factor_per_dps", "scale_factor_sigma_per_dps",
+             "raw_bias_theta0_dps", "raw_bias_theta0_sigma_dps", "extrapolated"]
+    cols = {k: cols[k] for k in order}
+    nq = len(ESTIMATE_COLUMNS)
+    q, p, chi2 = worst
+    p_all = min(1.0, p * nq)
+    check = Check("population_conflict", "fail" if p_all < CONFLICT_ALPHA else "pass", chi2, p_all,
+                  f"{len(Te)} temperature(s); least plausible: {q} (chi2 = {chi2:.3g}, p = {p:.2g} before the "
+                  f"Bonferroni factor {nq})" if q else f"{len(Te)} temperature(s)",
+                  "this unit is not like the fleet the population model was built from: calibrate it without the "
+                  "prior (a full chamber plan), and check it for a fault")
+    def curve(Tg):
+        return {k: models[k].condition(Te, est[k], est[sigma_column(k)], Tg)["value"] for k in ("theta_b_deg", "theta_mk_deg")}
+
+    err = interpolation_error(cols, curve)
+    desc = "; ".join(f"{k}: Legendre degree {models[k].degree}, nugget {models[k].nugget:.3g}" for k in ESTIMATE_COLUMNS)
+    n_units = models["theta_b_deg"].n_units
+    tab = LookupTable(cols, err, f"population prior ({n_units} units, random-effects REML) conditioned on this unit's "
+                                 f"{len(Te)} per-temperature fits", f"population model: {desc}", (lo, hi),
+                      {"population_prior": {"path": population.get("_path"), "units": n_units,
+                                            "unit_temperatures_c": Te.tolist(),
+                                            "conflict": check.as_dict()}}, (), est, None)
+    return tab, [check]
+
+
+REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage", "population_conflict")
 """Adequacy checks whose failure refuses the table: the temperature model (or the lag) does not follow the
 data, so the table's 1σ understates its error where the structure lies. (Checks on the noise model, like
 ``time_order``, mark the table but do not refuse it.)"""
@@ -171,7 +227,7 @@ def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
     tested range (rows not extrapolated)."""
     for c in adequacy:
         if c.name in REFUSING_CHECKS and c.result == "fail":
-            if c.name == "temperature_coverage":
+            if c.name in ("temperature_coverage", "population_conflict"):
                 return f"adequacy check {c.name} failed ({c.detail}): {c.advice}"
             return (f"adequacy check {c.name} failed ({c.detail}): the temperature model does not follow the data, so "
                     "the 1 sigma understates the table's error there; log more temperatures (or slower ramps) where "
@@ -400,11 +456,18 @@ def c_header(table: dict, meta: dict, interp_err: dict, name: str = "gyroid_lut"
     return "\n".join(lines).replace("°", "deg ").encode("ascii", "replace").decode()
 
 
-def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str = "<log>") -> dict:
-    """θ_B and θ_MK fitted separately at each tested temperature (constant model per cluster), with 1σ.
+ESTIMATE_COLUMNS = ("theta_b_deg", "theta_mk_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
+"""The quantities of `temperature_estimates`, each with a ``_sigma`` column: the table's firmware columns."""
 
-    Clusters are plateau temperatures more than 2 °C apart; clusters that cannot identify the model
-    (too few angles or rates) are skipped.
+
+def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str = "<log>") -> dict:
+    """θ_B, θ_MK, the scale factor at θ_B and the raw θ = 0 bias, fitted separately at each tested temperature
+    (constant model per cluster of plateau temperatures, `gyroid.temperature.temperature_clusters`), with 1σ
+    (columns ``theta_b_deg``, ``theta_b_sigma_deg``, …, `ESTIMATE_COLUMNS`). Also per cluster: ``kept_s``, the
+    averaging time of its plateaus [s], and ``bias_slope_dps_per_deg``, ∂/∂θ of the differential bias at θ_B.
+    These are what a population model is built from (`gyroid.population.fit_curve_model`).
+
+    Clusters that cannot identify the model (too few angles or rates) are skipped.
     """
     from .errors import InputError
     from .fitting import fit_turntable
@@ -412,18 +475,39 @@ def temperature_estimates(pl: Plateaus, fixed: dict, latitude_deg, source: str =
     from .reduction import subset
 
     labels = temperature_clusters(pl.temperature_c)
-    out = {k: [] for k in ("temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg")}
+    keys = ("temperature_c", "kept_s", "bias_slope_dps_per_deg",
+            *(k for c in ESTIMATE_COLUMNS for k in (c, sigma_column(c))))
+    out = {k: [] for k in keys}
     for c in np.unique(labels):
         sub = subset(pl, labels == c)
         try:
             r = fit_turntable(sub, fixed, latitude_deg=latitude_deg, excess_noise=False, source=source)
         except InputError:
             continue
-        out["temperature_c"].append(float(sub.temperature_c.mean()))
-        for k in ("theta_b_deg", "theta_mk_deg"):
-            out[k].append(r.derived[k])
-            out[k.replace("_deg", "_sigma_deg")].append(r.derived_stderr[k])
-    return {k: np.asarray(v) for k, v in out.items()}
+        T = float(sub.temperature_c.mean())
+        tb = r.derived["theta_b_deg"]
+        h = 0.5
+        (v, se) = delta_on_grid(r, [T, T, T], _bias_at_angle, np.array([tb, tb - h, tb + h])[:, None])
+        out["temperature_c"].append(T)
+        out["kept_s"].append(float(np.sum(sub.kept_s)))
+        out["bias_slope_dps_per_deg"].append(float((v[2, 0] - v[1, 0]) / (2 * h)))
+        vals = {"theta_b_deg": (tb, r.derived_stderr["theta_b_deg"]),
+                "theta_mk_deg": (r.derived["theta_mk_deg"], r.derived_stderr["theta_mk_deg"]),
+                "scale_factor_per_dps": (float(v[0, 1]), float(se[0, 1])),
+                "raw_bias_theta0_dps": (r.derived["v_y_0_dps"], r.derived_stderr["v_y_0_dps"])}
+        for k, (val, err) in vals.items():
+            out[k].append(float(val))
+            out[sigma_column(k)].append(float(err))
+    return {k: np.asarray(v, dtype=np.float64) for k, v in out.items()}
+
+
+def sigma_column(column: str) -> str:
+    """The 1σ column of a table column: ``theta_b_deg`` → ``theta_b_sigma_deg``, ``scale_factor_per_dps`` →
+    ``scale_factor_sigma_per_dps``."""
+    for unit in ("_per_dps", "_dps", "_deg"):
+        if column.endswith(unit):
+            return column[: -len(unit)] + "_sigma" + unit
+    return column + "_sigma"
 
 
 def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.0, earth_rate: bool = True) -> dict:

@@ -830,9 +830,13 @@ def design_figure(plan: dict, target: str):
     return fig
 
 
-def fleet_figures(rows: list[dict], flags: list, fans: dict) -> dict:
-    """The fleet report's figures: histograms of the key figures (outliers marked) and the θ_B(T) fan of every
-    unit's table (``fans``: serial → (T, θ_B, σ)), outliers in colour. Returns {file name: Figure}."""
+def fleet_figures(rows: list[dict], flags: list, fans: dict, population: dict | None = None,
+                  estimates: dict | None = None) -> dict:
+    """The fleet report's figures: histograms of the key figures (outliers marked), the θ_B(T) fan of every
+    unit's table (``fans``: serial → (T, θ_B, σ)), outliers in colour, with the population model's mean and the
+    ±2σ band of a new unit (`gyroid.population.CurveModel.prior`), and ``population.png``: each quantity's
+    per-temperature estimates of the units (`estimates`) about the population mean, against that band.
+    Returns {file name: Figure}."""
     figs = {}
     keys = [k for k in ("theta_b_deg", "theta_mk_deg", "k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy")
             if any(isinstance(r.get(k), (int, float)) for r in rows)]
@@ -857,10 +861,32 @@ def fleet_figures(rows: list[dict], flags: list, fans: dict) -> dict:
             red = serial in out
             ax.plot(T, th, color="tab:red" if red else "0.5", lw=1.4 if red else 0.7, alpha=1.0 if red else 0.6,
                     label=serial if red else None)
+        if population is not None:
+            m = population["models"]["theta_b_deg"]
+            T = np.linspace(*m.tested_range_c, 200)
+            mu, sd = m.prior(T)
+            ax.plot(T, mu, color="C0", lw=2.0, label="population mean")
+            ax.fill_between(T, mu - 2 * sd, mu + 2 * sd, color="C0", alpha=0.15, label="new unit, ±2σ (prior)")
         ax.set_xlabel("temperature [°C]")
         ax.set_ylabel("θ_B [°]")
         ax.set_title(f"θ_B(T) of {len(fans)} units")
-        if out:
+        if out or population is not None:
             ax.legend(fontsize=7)
         figs["theta_b_fan.png"] = fig
+    if population is not None and estimates:
+        models = population["models"]
+        fig, axes = _figure(2, 2, figsize=(11, 7), squeeze=False)
+        for ax, (q, m) in zip(axes.ravel(), models.items()):
+            T = np.linspace(*m.tested_range_c, 200)
+            mu, sd = m.prior(T)
+            ax.fill_between(T, -2 * sd, 2 * sd, color="C0", alpha=0.15, label="±2σ of a new unit (prior)")
+            for e in estimates.values():
+                Te = np.asarray(e["temperature_c"])
+                ax.plot(Te, m.branch(Te, e[q]) - m.prior(Te)[0], ".-", color="0.5", lw=0.5, ms=3, alpha=0.7)
+            ax.set_title(f"{q}: Legendre degree {m.degree}, {m.n_units} units", fontsize=9)
+            ax.set_xlabel("temperature [°C]")
+            ax.set_ylabel("unit − population mean")
+            ax.legend(fontsize=7)
+        fig.suptitle("population model: the units' per-temperature fits about the population mean")
+        figs["population.png"] = fig
     return figs

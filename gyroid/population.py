@@ -115,3 +115,366 @@ def judge(rows: list[dict], limits: dict) -> list[dict]:
                     break
         out.append({"serial": r["serial"], "pass": failed is None, "failed_limit": failed})
     return out
+
+
+# --- the population model of the temperature curves ---------------------------------------------------------
+
+CURVES = ("theta_b_deg", "theta_mk_deg", "scale_factor_per_dps", "raw_bias_theta0_dps")
+"""The per-temperature quantities the population model describes: every column of a lookup table that firmware
+or `gyroid apply-lut` reads. Each is identifiable whatever the gauge (a ratio of products, or a product)."""
+
+PERIOD = {"theta_b_deg": 90.0, "theta_mk_deg": 90.0}
+"""Quantities defined modulo a period: a unit's values are moved to the branch of the population mean."""
+
+CONFLICT_ALPHA = 1e-3
+"""p-value below which a unit's data conflict with the population prior (the ``population_conflict`` check);
+its false-alarm rate on units of the population is measured in studies/results/fleet_population_prior.md."""
+
+MAX_DEGREE = 6
+
+UNITS_PER_COEFFICIENT = 8
+"""The degree chosen by BIC is capped so that the fleet has at least this many units per coefficient: the smallest
+eigenvalues of a covariance estimated from n units in q dimensions fall short of the truth by about
+(1 − √(q/n))², and a new unit measured at fewer temperatures than coefficients takes exactly those directions
+from the prior. Measured: with 5 coefficients, a 12-unit fleet told a new unit's θ_B(T) 6σ off, and a 24-unit
+fleet refused a typical unit (χ² = 73 on 4 estimates; 13.5 against a 40-unit fleet of the same population);
+at 40 units the coverage and false-alarm rates of studies/results/fleet_population_prior.md hold."""
+
+MIN_UNITS = 2 * UNITS_PER_COEFFICIENT
+
+
+def legendre_basis(temperature_c, t_ref_c: float, t_scale_c: float, degree: int) -> np.ndarray:
+    """(N, degree + 1) Legendre polynomials P_j(τ), τ = (T − t_ref_c)/t_scale_c: orthogonal on the population's
+    tested range (τ ∈ [−1, 1]), so that the coefficients of a curve are nearly uncorrelated."""
+    tau = (np.asarray(temperature_c, dtype=np.float64) - t_ref_c) / t_scale_c
+    return np.polynomial.legendre.legvander(tau, degree)
+
+
+class CurveModel:
+    """The population of one quantity's temperature curve over units (random-effects model):
+
+        y_ik = f_i(T_ik) + e_ik,   f_i(T) = Σ_j β_ij P_j(τ) + r_i(T),   β_i ~ N(μ, Σ),
+        e_ik ~ N(0, s_ik²),   r_i(T_ik) ~ N(0, σ_r²) independent,
+
+    with y_ik the unit's per-temperature estimate and s_ik its standard error (`gyroid.lut.temperature_estimates`),
+    and σ_r ("nugget") the part of a unit's curve the polynomial does not hold. μ, Σ, σ_r are estimated by REML
+    (`fit_curve_model`); ``mean_covariance`` is the covariance of μ̂ (generalised least squares at the REML Σ).
+    """
+
+    def __init__(self, quantity, degree, t_ref_c, t_scale_c, mean, covariance, mean_covariance, nugget,
+                 n_units, tested_range_c, sigma_one_second=None, log_likelihood=None, selection=None,
+                 dwell_s=None):
+        self.quantity, self.degree = quantity, int(degree)
+        self.t_ref_c, self.t_scale_c = float(t_ref_c), float(t_scale_c)
+        self.mean = np.asarray(mean, dtype=np.float64)
+        self.covariance = np.asarray(covariance, dtype=np.float64)
+        self.mean_covariance = np.asarray(mean_covariance, dtype=np.float64)
+        self.nugget, self.n_units = float(nugget), int(n_units)
+        self.tested_range_c = (float(tested_range_c[0]), float(tested_range_c[1]))
+        self.sigma_one_second = None if sigma_one_second is None else float(sigma_one_second)
+        self.log_likelihood, self.selection = log_likelihood, selection or {}
+        self.dwell_s = None if dwell_s is None else float(dwell_s)
+        self.sigma_one_second_c, self.sigma_one_second_by_t = [], []
+
+    def sigma_one_second_at(self, temperature_c) -> np.ndarray:
+        """The 1σ of one temperature's estimate from one second of the fleet's plan, at T [°C]: the fleet's
+        median at each of its temperatures, interpolated (constant beyond); ``sigma_one_second`` without them."""
+        T = np.asarray(temperature_c, dtype=np.float64)
+        if not self.sigma_one_second_c:
+            return np.full(T.shape, self.sigma_one_second)
+        return np.interp(T, self.sigma_one_second_c, self.sigma_one_second_by_t)
+
+    def basis(self, temperature_c) -> np.ndarray:
+        return legendre_basis(temperature_c, self.t_ref_c, self.t_scale_c, self.degree)
+
+    @property
+    def prior_covariance(self) -> np.ndarray:
+        """Σ + Cov(μ̂): the coefficients of a new unit, before its data."""
+        return self.covariance + self.mean_covariance
+
+    def prior(self, temperature_c) -> tuple[np.ndarray, np.ndarray]:
+        """Population mean curve and the 1σ of a new unit about it, at T [°C]."""
+        X = self.basis(temperature_c)
+        return X @ self.mean, np.sqrt(np.einsum("ti,ij,tj->t", X, self.prior_covariance, X) + self.nugget**2)
+
+    def branch(self, temperature_c, values) -> np.ndarray:
+        """`values` moved by whole periods (`PERIOD`) to the branch of the population mean."""
+        v = np.asarray(values, dtype=np.float64)
+        p = PERIOD.get(self.quantity)
+        if p is None:
+            return v
+        m = self.basis(temperature_c) @ self.mean
+        return v + p * np.round((m - v) / p)
+
+    def condition(self, temperature_c, values, stderr, grid_c) -> dict:
+        """A new unit's curve on `grid_c` from its per-temperature estimates (`values` ± `stderr` at
+        `temperature_c`) and the population as prior (Gaussian conditioning):
+
+            P = (A⁻¹ + XᵀR⁻¹X)⁻¹,  β̂ = P(A⁻¹μ + XᵀR⁻¹y),  A = Σ + Cov(μ̂),  R = diag(s² + σ_r²),
+            f(T) = P(τ)ᵀβ̂,  σ_f(T)² = P(τ)ᵀ P P(τ) (ν + χ²)/(ν + m − 2) + σ_r²,
+
+        the last factor that of a Student-t prior with ν = n − q degrees of freedom (n units, q coefficients: Σ is
+        estimated), conditioned on m estimates: the band widens when the data sit far from the prior (χ² below)
+        and, with no data, is the t's variance ν/(ν − 2).
+
+        With ``values=None`` (a plan, before its data) only ``sigma`` is meaningful, χ² taken at its expectation m.
+        Returns ``value``, ``sigma`` on the grid, and the prior-data conflict test: χ² = dᵀC⁻¹d, d = y − Xμ,
+        C = XAXᵀ + R, m = as many degrees of freedom as there are estimates. Σ is itself estimated from n units,
+        so χ²/m is referred to F(m, n − q) (the Hotelling-type small-sample law; χ²_m/m as n → ∞): with χ²_m
+        and 40 units, a fleet's own units conflicted at 20 times the nominal rate."""
+        from scipy.special import fdtrc
+
+        T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
+        s = np.atleast_1d(np.asarray(stderr, dtype=np.float64))
+        X, G = self.basis(T), self.basis(grid_c)
+        A = self.prior_covariance
+        R = s**2 + self.nugget**2
+        nu = max(self.n_units - self.degree - 1, 1)
+        P, b, chi2, p = A, self.mean, None, None
+        if len(T):
+            Ai = np.linalg.inv(A)
+            P = np.linalg.inv(Ai + X.T @ (X / R[:, None]))
+            P = 0.5 * (P + P.T)
+        if len(T) and values is not None:
+            y = self.branch(T, values)
+            b = P @ (Ai @ self.mean + X.T @ (y / R))
+            d = y - X @ self.mean
+            C = X @ A @ X.T + np.diag(R)
+            chi2 = float(d @ np.linalg.solve(C, d))
+            p = float(fdtrc(len(T), nu, chi2 / len(T)))
+        # the Student-t conditional's variance factor; a plan (no `values`) takes χ² at its expectation m
+        scale = (nu + (len(T) if values is None else chi2 or 0.0)) / max(nu + len(T) - 2, 0.5)
+        sigma = np.sqrt(scale * np.einsum("ti,ij,tj->t", G, P, G) + self.nugget**2)
+        return {"value": G @ b, "sigma": sigma, "chi2": chi2, "dof": int(len(T)), "p_value": p,
+                "coefficients": b, "coefficient_covariance": P}
+
+    def as_dict(self) -> dict:
+        return {"quantity": self.quantity, "basis": "legendre", "degree": self.degree, "t_ref_c": self.t_ref_c,
+                "t_scale_c": self.t_scale_c, "mean": self.mean.tolist(), "covariance": self.covariance.tolist(),
+                "mean_covariance": self.mean_covariance.tolist(), "nugget": self.nugget, "n_units": self.n_units,
+                "tested_range_c": list(self.tested_range_c), "sigma_one_second": self.sigma_one_second,
+                "sigma_one_second_c": list(self.sigma_one_second_c),
+                "sigma_one_second_by_t": list(self.sigma_one_second_by_t),
+                "dwell_s": self.dwell_s, "log_likelihood": self.log_likelihood, "selection": self.selection}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CurveModel":
+        keys = ("quantity", "degree", "t_ref_c", "t_scale_c", "mean", "covariance", "mean_covariance", "nugget",
+                "n_units", "tested_range_c")
+        m = cls(*(d[k] for k in keys), d.get("sigma_one_second"), d.get("log_likelihood"), d.get("selection"),
+                d.get("dwell_s"))
+        c, v = d.get("sigma_one_second_c") or [], d.get("sigma_one_second_by_t") or []
+        if len(c) != len(v) or any(not (isinstance(x, (int, float)) and math.isfinite(x)) for x in [*c, *v]):
+            raise ValueError("sigma_one_second_c and sigma_one_second_by_t must be lists of numbers of one length")
+        m.sigma_one_second_c, m.sigma_one_second_by_t = [float(x) for x in c], [float(x) for x in v]
+        return m
+
+
+def _groups(curves, basis):
+    """Units grouped by their number of estimates, as stacked arrays (X (n, m, q), y (n, m), s² (n, m))."""
+    by = {}
+    for T, y, s in curves:
+        by.setdefault(len(T), []).append((basis(T), y, s**2))
+    return [tuple(np.stack([u[i] for u in g]) for i in range(3)) for g in by.values()]
+
+
+def _neg_log_likelihood(theta, groups, q, reml: bool):
+    """−log L (ML) or −log L_R (REML) of the random-effects model, up to a constant, at θ = (the lower triangle
+    of the Cholesky factor of Σ, its diagonal as logarithms; log σ_r²); also μ̂, Cov(μ̂), Σ and σ_r².
+
+    With R_i = diag(s_i² + σ_r²), H_i = X_iᵀR_i⁻¹X_i, β̂_i = H_i⁻¹X_iᵀR_i⁻¹y_i (the unit's own coefficients) and
+    e_i = y_i − X_iβ̂_i, the likelihood factors exactly (every unit has more estimates than coefficients):
+
+        −2 log L = Σ_i [log|R_i| + log|H_i| + log|Σ + H_i⁻¹| + e_iᵀR_i⁻¹e_i + (β̂_i − μ)ᵀ(Σ + H_i⁻¹)⁻¹(β̂_i − μ)],
+
+    which keeps the small noise (10⁻⁴ °) and the large spread between units (degrees) apart; REML adds
+    log|Σ_i (Σ + H_i⁻¹)⁻¹| and μ̂ is the generalised least-squares mean."""
+    L = np.zeros((q, q))
+    L[np.tril_indices(q)] = theta[:-1]
+    L[np.diag_indices(q)] = np.exp(np.diag(L))
+    S = L @ L.T
+    nug = float(np.exp(theta[-1]))
+    A, b, total, parts = np.zeros((q, q)), np.zeros(q), 0.0, []
+    for X, y, s2 in groups:
+        w = 1.0 / (s2 + nug)
+        H = np.einsum("nmi,nm,nmj->nij", X, w, X)
+        bh = np.linalg.solve(H, np.einsum("nmi,nm,nm->ni", X, w, y)[:, :, None])[:, :, 0]
+        e = y - np.einsum("nmi,ni->nm", X, bh)
+        C = S + np.linalg.inv(H)
+        Ci = np.linalg.inv(C)
+        total += float(-np.log(w).sum() + np.linalg.slogdet(H)[1].sum() + 2.0 * np.log(
+            np.diagonal(np.linalg.cholesky(C), axis1=1, axis2=2)).sum() + np.einsum("nm,nm,nm->", e, w, e))
+        A += Ci.sum(axis=0)
+        b += np.einsum("nij,nj->i", Ci, bh)
+        parts.append((Ci, bh))
+    Ai = np.linalg.inv(A)
+    mu = Ai @ b
+    for Ci, bh in parts:
+        d = bh - mu
+        total += float(np.einsum("ni,nij,nj->", d, Ci, d))
+    if reml:
+        total += np.linalg.slogdet(A)[1]
+    return 0.5 * total, mu, Ai, S, nug
+
+
+def _fit_degree(curves, quantity, degree, t_ref, t_scale, reml=True):
+    from scipy.optimize import minimize
+
+    q = degree + 1
+    basis = lambda T: legendre_basis(T, t_ref, t_scale, degree)        # noqa: E731
+    # whitening: the spread of the units' own least-squares coefficients makes Σ ≈ I in the optimiser's frame
+    own = [np.linalg.lstsq(basis(T) / s[:, None], y / s, rcond=None)[0] for T, y, s in curves if len(T) > q]
+    if len(own) < q + 2:
+        raise ValueError(f"{quantity}: the population model of degree {degree} needs at least {q + 2} units with "
+                         f"more than {q} temperatures each, there are {len(own)}")
+    own = np.array(own)
+    med_s2 = float(np.median(np.concatenate([s for _, _, s in curves]))) ** 2
+    S0 = np.cov(own, rowvar=False) + 1e-12 * np.eye(q) * np.trace(np.cov(own, rowvar=False))
+    G = np.linalg.cholesky(S0)
+    groups = _groups(curves, lambda T: basis(T) @ G)                    # β = G β̃
+    theta0 = np.zeros(q * (q + 1) // 2 + 1)
+    theta0[-1] = np.log(med_s2)
+
+    def fun(th):
+        try:
+            return _neg_log_likelihood(th, groups, q, reml)[0]
+        except np.linalg.LinAlgError:           # a trial step far outside: refuse it
+            return 1e30
+    r = minimize(fun, theta0, method="L-BFGS-B")
+    val, mu, cov_mu, S, nug = _neg_log_likelihood(r.x, groups, q, reml)
+    k = q + q * (q + 1) // 2 + 1
+    return {"mean": G @ mu, "covariance": G @ S @ G.T, "mean_covariance": G @ cov_mu @ G.T, "nugget": float(np.sqrt(nug)),
+            "neg_log_likelihood": float(val), "n_parameters": k, "converged": bool(r.success),
+            "message": str(r.message), "iterations": int(r.nit)}
+
+
+def fit_curve_model(curves, quantity: str, degree: int | None = None, tested_range_c=None) -> CurveModel:
+    """The population model (`CurveModel`) of one quantity from the units' per-temperature estimates.
+
+    curves : one (temperature_c, value, stderr) triple of arrays per unit.
+    degree : of the Legendre basis; None chooses it by BIC of the maximum likelihood over 1 … `MAX_DEGREE` (at most
+        the most temperatures a unit has minus two, and at most units/`UNITS_PER_COEFFICIENT` coefficients); μ, Σ
+        and σ_r are then estimated by REML at that degree. At least `MIN_UNITS` units.
+    Periodic quantities (`PERIOD`) are first moved to one branch (that of the first unit's median).
+    """
+    curves = [(np.asarray(T, float), np.asarray(y, float), np.asarray(s, float)) for T, y, s in curves]
+    curves = [c for c in curves if len(c[0]) and np.all(np.isfinite(c[1])) and np.all(c[2] > 0)]
+    if not curves:
+        raise ValueError(f"{quantity}: no unit has per-temperature estimates")
+    p = PERIOD.get(quantity)
+    if p is not None:
+        ref = float(np.median(curves[0][1]))
+        curves = [(T, y + p * np.round((ref - y) / p), s) for T, y, s in curves]
+    allT = np.concatenate([c[0] for c in curves])
+    lo, hi = (float(allT.min()), float(allT.max())) if tested_range_c is None else map(float, tested_range_c)
+    t_ref, t_scale = 0.5 * (lo + hi), max(0.5 * (hi - lo), 1.0)
+    n_obs = len(allT)
+    max_m = max(len(c[0]) for c in curves)
+    if len(curves) < MIN_UNITS:
+        raise ValueError(f"{quantity}: a population model needs at least {MIN_UNITS} units with estimates, there are "
+                         f"{len(curves)}")
+    scores = {}
+    by_units = len(curves) // UNITS_PER_COEFFICIENT - 1
+    if degree is None:
+        best = None
+        for d in range(1, min(MAX_DEGREE, max_m - 2, by_units) + 1):
+            try:
+                f = _fit_degree(curves, quantity, d, t_ref, t_scale, reml=False)
+            except (ValueError, np.linalg.LinAlgError):
+                break
+            scores[d] = 2 * f["neg_log_likelihood"] + f["n_parameters"] * math.log(n_obs)
+            if best is None or scores[d] < scores[best]:
+                best = d
+        if best is None:
+            raise ValueError(f"{quantity}: too few units or temperatures for a population model")
+        degree = best
+    f = _fit_degree(curves, quantity, degree, t_ref, t_scale, reml=True)
+    one_s = None
+    return CurveModel(quantity, degree, t_ref, t_scale, f["mean"], f["covariance"], f["mean_covariance"], f["nugget"],
+                      len(curves), (lo, hi), one_s, -f["neg_log_likelihood"],
+                      {"method": "REML", "bic_by_degree": {str(k): v for k, v in scores.items()},
+                       "max_degree_by_units": by_units,
+                       "converged": f["converged"], "message": f["message"], "iterations": f["iterations"]})
+
+
+def fit_population(estimates: dict, degree: int | None = None, quantities=CURVES) -> dict:
+    """The population model of every quantity in `quantities` from the units' per-temperature estimates.
+
+    estimates : serial → the unit's `gyroid.lut.temperature_estimates` (columns as arrays; lut.json keeps them
+        as ``metadata.temperature_estimates``). Units with fewer estimates than a model's coefficients plus one
+        are left out of that model (named in ``excluded``).
+    Returns ``{"models": {quantity: CurveModel}, "units": [serials], "excluded": {serial: reason}}``; each model's
+    ``sigma_one_second`` is the median over the units' temperatures of stderr·√(averaging time): the 1σ of one
+    temperature's estimate from one second of the fleet's plan (`gyroid.design.population_plan` scales it; per
+    fleet temperature in ``sigma_one_second_by_t``, for the noise changes with T), and ``dwell_s`` the fleet's
+    median averaging time per temperature.
+    """
+    from .lut import sigma_column
+
+    models, excluded = {}, {}
+    serials = sorted(estimates)
+    for qn in quantities:
+        sc = sigma_column(qn)
+        curves, used = [], []
+        for sn in serials:
+            e = estimates[sn]
+            if not all(k in e for k in ("temperature_c", qn, sc)):
+                excluded[sn] = f"no {qn} estimates"
+                continue
+            T, y, s = (np.asarray(e[k], dtype=np.float64) for k in ("temperature_c", qn, sc))
+            ok = np.isfinite(T) & np.isfinite(y) & np.isfinite(s) & (s > 0)
+            if ok.sum() < 3:
+                excluded[sn] = f"{int(ok.sum())} usable temperature(s)"
+                continue
+            curves.append((T[ok], y[ok], s[ok]))
+            used.append(sn)
+        m = fit_curve_model(curves, qn, degree)
+        T1, s1 = [], []
+        for sn in used:
+            if "kept_s" in estimates[sn]:
+                e = estimates[sn]
+                T1.append(np.asarray(e["temperature_c"], dtype=np.float64))
+                s1.append(np.asarray(e[sc], dtype=np.float64) * np.sqrt(np.asarray(e["kept_s"], dtype=np.float64)))
+        if s1:
+            T1, s1 = np.concatenate(T1), np.concatenate(s1)
+            m.sigma_one_second = float(np.median(s1))
+            bins = np.round(T1 / 2.0) * 2.0             # the fleet's chamber temperatures, 2 °C apart or more
+            m.sigma_one_second_c = [float(t) for t in np.unique(bins)]
+            m.sigma_one_second_by_t = [float(np.median(s1[bins == t])) for t in np.unique(bins)]
+        dwell = [float(np.median(estimates[sn]["kept_s"])) for sn in used if "kept_s" in estimates[sn]]
+        m.dwell_s = float(np.median(dwell)) if dwell else None
+        models[qn] = m
+    return {"models": models, "units": serials, "excluded": excluded}
+
+
+def population_document(pop: dict, provenance: dict | None = None) -> dict:
+    """population.json: every quantity's `CurveModel`, the units, and how the model was estimated."""
+    return {"provenance": provenance or {}, "schema": "gyroid.population/1",
+            "method": "random-effects model per quantity: Legendre coefficients of each unit's curve ~ N(mean, "
+                      "covariance), per-temperature estimates with their own stderr plus a nugget; mean, covariance "
+                      "and nugget by REML, the degree by BIC of the maximum likelihood",
+            "units": pop["units"], "excluded": pop["excluded"],
+            "models": {k: m.as_dict() for k, m in pop["models"].items()}}
+
+
+def population_from_document(doc: dict) -> dict:
+    """The models of a population.json document (`population_document`); ValueError naming the bad key."""
+    if not isinstance(doc, dict) or doc.get("schema") != "gyroid.population/1":
+        raise ValueError("not a gyroid population model (schema gyroid.population/1): write one with gyroid fleet report")
+    models = {}
+    for k, d in (doc.get("models") or {}).items():
+        try:
+            m = CurveModel.from_dict(d)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"models.{k}: {err}") from None
+        q = m.degree + 1
+        if m.mean.shape != (q,) or m.covariance.shape != (q, q) or m.mean_covariance.shape != (q, q) \
+                or not (np.all(np.isfinite(m.covariance)) and np.all(np.isfinite(m.mean))) or not m.nugget >= 0:
+            raise ValueError(f"models.{k}: mean, covariance or nugget do not match degree {m.degree}")
+        if np.linalg.eigvalsh(0.5 * (m.prior_covariance + m.prior_covariance.T)).min() <= 0:
+            raise ValueError(f"models.{k}: the covariance is not positive definite")
+        models[k] = m
+    missing = [k for k in CURVES if k not in models]
+    if missing:
+        raise ValueError(f"models: no model of {', '.join(missing)}")
+    return {"models": models, "units": doc.get("units", []), "provenance": doc.get("provenance", {})}

@@ -316,11 +316,19 @@ def cmd_lut(a) -> int:
     import numpy as np
 
     from .. import lut as L
-    from ..errors import OptionError
+    from ..errors import InputError, OptionError
     from ..io import read_posterior_coefficients
     from ..reports import fit_document, lut_document, lut_metadata
 
-    run = Run(a, [*a.logs, a.posterior])
+    run = Run(a, [*a.logs, a.posterior, a.population_prior])
+    population = None
+    if a.population_prior:              # a damaged model is refused before the work, not after it
+        from ..io import read_population
+
+        if a.posterior:
+            raise OptionError("population_prior", "give --population-prior or --posterior, not both")
+        population = read_population(a.population_prior)
+        run.read_document(population["_path"])
     if a.posterior:                     # a damaged store is refused before the fit, not after it
         from ..io import read_npz
 
@@ -332,12 +340,25 @@ def cmd_lut(a) -> int:
     log, pl = _load(run, a)
     grid = {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step}
     device = a.device or Path(log.files[0]).stem
+    if np.all(pl.table_rate_dps == 0) and population is not None:
+        raise OptionError("population_prior", "the logs hold no table rates: the population prior needs each "
+                                              "temperature's full plan (angles and rates), as the fleet's units had")
     if np.all(pl.table_rate_dps == 0):          # logs at rest: the paper's two-angle procedure is all there is
         run.say("no table rates in the logs: two-angle method (eq. 20); θ_MK and the scale factors are not "
                 "identifiable at rest")
         tab = L.build_two_angle(pl, a.latitude_deg if not a.no_earth_rate else None, a.temperature_model,
                                 a.t_min, a.t_max, a.t_step, source=log.files[0])
         res = None
+    elif population is not None:        # a short chamber plan with the fleet's population as prior
+        res = None
+        est = L.temperature_estimates(pl, dict(a.fix), None if a.no_earth_rate else a.latitude_deg, log.files[0])
+        if not len(est["temperature_c"]):
+            raise InputError(log.files[0], None, "no temperature of the log identifies the model (each needs the "
+                                                 "plan's angles and rates): nothing to condition the prior on")
+        tab, prior_checks = L.build_with_population(est, population, a.t_min, a.t_max, a.t_step)
+        n_pop = population["models"]["theta_b_deg"].n_units
+        run.say(f"population prior of {n_pop} units ({a.population_prior}) conditioned on {len(est['temperature_c'])} "
+                f"temperature(s): " + ", ".join(f"{t:.1f}" for t in est["temperature_c"]) + " degC")
     else:
         res = _fit(run, a, log, pl, dict(a.fix))
         coef = None
@@ -363,12 +384,15 @@ def cmd_lut(a) -> int:
                                 "filter": firmware_filter(lag["tau_s"], rate_hz)}
     else:
         extra["thermal_lag"] = {"tau_s": 0.0, "index": "the table is indexed by the logged (sensor) temperature"}
-    refused = L.refusal(tab.columns, a.max_sigma_deg, res.adequacy if res is not None else ())
-    if res is not None:
+    checks = res.adequacy if res is not None else prior_checks if population is not None else ()
+    refused = L.refusal(tab.columns, a.max_sigma_deg, checks)
+    if checks:
         from ..adequacy import failed
 
-        extra["adequacy"] = [c.as_dict() for c in res.adequacy]
-        extra["adequacy_failed"] = [c.name for c in failed(res.adequacy)]
+        extra["adequacy"] = [c.as_dict() for c in checks]
+        extra["adequacy_failed"] = [c.name for c in failed(checks)]
+    if tab.estimates is not None:
+        extra["temperature_estimates"] = {k: np.asarray(v).tolist() for k, v in tab.estimates.items()}
     extra["refused"] = refused
     meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
                         run.provenance(), **extra)
@@ -714,7 +738,13 @@ def cmd_design(a) -> int:
     from .. import design as D
     from ..reports import design_document, design_text
 
-    run = Run(a, [a.model, a.device])
+    run = Run(a, [a.model, a.device, a.population_prior])
+    if a.population_prior:
+        return _design_with_population(run, a)
+    if a.budget_s is None:
+        from ..errors import OptionError
+
+        raise OptionError("budget_s", "give the total test time, e.g. --budget-s 3600")
     if a.model:
         from ..io import read_fit
 
@@ -740,6 +770,37 @@ def cmd_design(a) -> int:
     return 0
 
 
+def _design_with_population(run, a) -> int:
+    """``gyroid design --target lut --population-prior``: `gyroid.design.population_plan`."""
+    from .. import design as D
+    from ..errors import OptionError
+    from ..io import read_population
+
+    if a.target != "lut":
+        raise OptionError("population_prior", "applies to --target lut")
+    pop = read_population(a.population_prior)
+    run.read_document(pop["_path"])
+    r = D.population_plan(pop, a.target_sigma_deg, a.temperatures, a.soak_s, a.table)
+    p = r["plan"]
+    doc = {"provenance": run.provenance(), **r, "population": pop["_path"],
+           "note": "each temperature: soak soak_s, then the fleet's own plan (the theta and rate settings of the units "
+                   "the population was built from) averaged for dwell_s in all; settling per plateau is extra",
+           "units": {"dwell_s": "s", "total_s": "s", "max_sigma_deg": "deg", "temperatures_c": "degC"}}
+    plan = {"temperature_c": np.asarray(p["temperatures_c"]), "dwell_s": np.full(len(p["temperatures_c"]), p["dwell_s"]),
+            "soak_s": np.full(len(p["temperatures_c"]), a.soak_s)}
+    files = {"design.json": doc, "plan.csv": plan}
+    run.write(files)
+    lines = [f"{len(p['temperatures_c'])} temperatures ({', '.join(f'{t:g}' for t in p['temperatures_c'])} degC), "
+             f"{p['dwell_s']:.0f} s of averaging each: {p['total_s'] / 3600:.2f} h of chamber time for max 1 sigma "
+             f"{p['max_sigma_deg']:.3g} deg of theta_B (target {a.target_sigma_deg:g})"]
+    for row in r["by_count"]:
+        lines.append(f"  {row['temperatures']:2d} temperatures: " + (
+            f"{row['total_s'] / 3600:7.2f} h" if row["total_s"] is not None
+            else f"cannot reach the target (best {row['max_sigma_deg']:.3g} deg)"))
+    print("\n".join(lines))
+    return 0
+
+
 def cmd_synth_fleet(a) -> int:
     from data_synth.fleet import write_fleet
 
@@ -749,7 +810,7 @@ def cmd_synth_fleet(a) -> int:
     _check_samples(a.units * 250_000.0, "units", "about ")
     t0 = time.perf_counter()
     info = write_fleet(a.out, a.units, preset=a.preset, seed=a.seed, turntable_hz=a.turntable_hz,
-                       thermal_hz=a.thermal_hz, thermal=not a.no_thermal)
+                       thermal_hz=a.thermal_hz, thermal=not a.no_thermal, temperatures_c=a.temperatures)
     if not a.quiet:
         print(f"[{time.perf_counter() - t0:6.2f} s] wrote {len(info['serials'])} units and {info['manifest']} "
               f"(truth apart in {a.out}/truth/)", file=sys.stderr)
@@ -888,17 +949,36 @@ def cmd_fleet_report(a) -> int:
            "outliers": [u["serial"] for u in units if u["outlier"]], "unit_verdicts": units,
            "method": "outliers: gyroid.population.outliers (alpha per unit %g)" % __import__(
                "gyroid.population", fromlist=["OUTLIER_ALPHA"]).OUTLIER_ALPHA}
-    fans = {}
-    for r in rows:
+    fans, estimates = {}, {}
+    for r, u in zip(rows, units):
         lut = d / "units" / r["serial"] / "lut" / "lut.json"
         if lut.exists():
             t = read_lut(lut)
             fans[r["serial"]] = (t["temperature_c"], t["theta_b_deg"], t["theta_b_sigma_deg"])
+            est = t["metadata"].get("temperature_estimates")
+            if isinstance(est, dict) and r.get("verdict") == "pass" and not u["outlier"]:
+                estimates[r["serial"]] = {k: np.asarray(v, dtype=np.float64) for k, v in est.items()}
     files = {"report.json": doc, "units.csv": {k: [u[k] if u[k] is not None else "" for u in units] for k in units[0]}}
+    population = None
+    if estimates:
+        from ..population import fit_population, population_document
+
+        try:
+            population = fit_population(estimates)
+        except ValueError as err:
+            print(f"WARNING: no population model: {err}", file=sys.stderr)
+        else:
+            files["population.json"] = population_document(population, run.provenance())
+            m = population["models"]["theta_b_deg"]
+            doc["population_model"] = {"file": "population.json", "units": len(estimates),
+                                       "theta_b_degree": m.degree, "theta_b_nugget_deg": m.nugget,
+                                       "left_out": "units that failed calibration, and outliers"}
+            run.say(f"population model of {len(estimates)} units (outliers and failed units left out): theta_B "
+                    f"Legendre degree {m.degree}, nugget {m.nugget:.3g} deg -> {d / 'report' / 'population.json'}")
     if not a.no_plots:
         from ..plots import fleet_figures
 
-        files.update(fleet_figures(rows, flags, fans))
+        files.update(fleet_figures(rows, flags, fans, population, estimates))
     run.write(files)
     for u in units:
         if u["outlier"]:

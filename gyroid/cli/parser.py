@@ -365,6 +365,11 @@ def build_parser() -> argparse.ArgumentParser:
     lut.add_argument("--device", default=None, help="device name for the metadata (default: first log's name)")
     lut.add_argument("--posterior", metavar="DIR", help="take the 1σ of θ_B(T), θ_MK(T) from a `gyroid mcmc` run "
                      "on the same logs with the same --temperature-model and --fix (DIR/chain.npz)")
+    lut.add_argument("--no-plots", action="store_true", help="skip lut.png")
+    lut.add_argument("--population-prior", metavar="FILE", help="calibrate from a short chamber plan with a fleet's "
+                     "population model as prior (population.json of `gyroid fleet report`, or its folder): each table "
+                     "column is the population curve conditioned on this log's per-temperature fits, with the "
+                     "posterior's 1σ; refused (exit 3) when the unit's data conflict with the population")
     lut.set_defaults(func="lut")
 
     ap = sub.add_parser(
@@ -417,8 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read DIR/fleet.parquet and the units' tables; flag outliers (each unit's shift along every SI "
                     "parameter's direction in the log products, in population sigma from the other units, "
                     "Bonferroni over the parameters: gyroid/population.py) naming the driving parameter; judge every "
-                    "unit against --spec limits (the first failed limit named) and give the yield. Writes "
-                    "DIR/report/: report.json, units.csv, histograms.png, theta_b_fan.png.")
+                    "unit against --spec limits (the first failed limit named) and give the yield. From the "
+                    "per-temperature fits in the units' lut.json (outliers and failed units left out), estimate the "
+                    "population model of the table's temperature curves (random-effects REML), the prior of "
+                    "`gyroid lut --population-prior` and `gyroid design --target lut --population-prior`. Writes "
+                    "DIR/report/: report.json, units.csv, population.json, histograms.png, theta_b_fan.png, "
+                    "population.png.")
     fp.add_argument("fleet_dir", metavar="DIR", help="a `gyroid fleet run` folder")
     fp.add_argument("--spec", metavar="spec.toml", help="[limits] COLUMN = {min = ..., max = ...} on fleet-table columns "
                     "(also theta_b_range_deg: the lut's θ_B(T) range)")
@@ -567,6 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--turntable-hz", type=RATE_HZ, default=None, help="turntable sample rate (default the preset's)")
     sf.add_argument("--thermal-hz", type=RATE_HZ, default=10.0, help="thermal-chamber sample rate")
     sf.add_argument("--no-thermal", action="store_true", help="turntable logs only")
+    sf.add_argument("--temperatures", type=_grid, default="-40:70:10", metavar="START:STOP:STEP",
+                    help="chamber temperatures of the thermal logs [degC] (or a comma-separated list: a short plan, "
+                         "e.g. --temperatures=-40,-10,40,70, for a unit calibrated with a population prior)")
     sf.add_argument("--quiet", action="store_true")
     sf.set_defaults(func="synth_fleet")
 
@@ -711,7 +723,8 @@ def build_parser() -> argparse.ArgumentParser:
                "so that the prediction can be checked by simulation (studies/design_check.py does).\n\n"
                "outputs in DIR: plan.csv, design.json, design.png\n",
     )
-    de.add_argument("--budget-s", type=number(0, 1e8, open_lo=True, what="three years"), required=True, help="total test time [s], settling included")
+    de.add_argument("--budget-s", type=number(0, 1e8, open_lo=True, what="three years"), default=None,
+                    help="total test time [s], settling included (required, except with --population-prior)")
     de.add_argument("--out", required=True, metavar="DIR")
     src = de.add_mutually_exclusive_group()
     src.add_argument("--model", metavar="fit.json", help="nominal device: a fit (file or folder)")
@@ -730,6 +743,11 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--thermal-lag-s", type=number(0, 1e6), default=0.0, metavar="S",
                     help="--target lut: the resonator's lag behind the chamber sensor [s] (from a fit.json's "
                          "thermal_lag): the soak is raised to what the lag needs, and a two-leg ramp plan is quoted")
+    de.add_argument("--population-prior", metavar="FILE", help="--target lut: the shortest chamber plan (fewest "
+                    "temperatures, least averaging) that reaches --target-sigma-deg on theta_B(T) over --table for a unit "
+                    "calibrated with this population model as prior (population.json of `gyroid fleet report`)")
+    de.add_argument("--target-sigma-deg", type=number(0, 90, open_lo=True), default=1e-4, metavar="DEG",
+                    help="--population-prior: the 1σ of theta_B to reach everywhere on --table [°]")
     de.add_argument("--table", type=_grid, default="-40:70:5", metavar="START:STOP:STEP",
                     help="temperatures where the lut target's variance is averaged [degC]")
     de.add_argument("--sample-rate-hz", type=RATE_HZ, help="sampling rate (default: the model's)")
@@ -757,18 +775,22 @@ EXAMPLES = {
     "mcmc": ["gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 3000",
              "gyroid mcmc tt.csv --out post/ --latitude-deg 50.45 --prior 'k=normal(0.6,0.03)' --steps 1000 --resume"],
     "lut": ["gyroid synth thermal --out thermal.csv",
-            "gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85"],
+            "gyroid lut thermal.csv --out lut/ --latitude-deg 50.45 --fix k=0.6 --t-min -40 --t-max 85",
+            "gyroid lut short.csv --population-prior fleet/report/population.json --out lut/ --latitude-deg 50.45"],
     "apply-lut": ["gyroid synth thermal --plan lut --lut lut/lut.json --out follow.csv",
                   "gyroid apply-lut follow.csv --lut lut/lut.json --out applied/ --latitude-deg 50.45"],
     "convert": ["gyroid convert tt.csv tt.parquet",
                 "gyroid convert daq.csv daq.parquet --columns map.toml --decimal , --encoding latin-1",
                 "gyroid convert rd.csv rd.feather --kind ringdown"],
     "synth": ["gyroid synth turntable --out tt.csv --seed 1", "gyroid synth thermal --out thermal.csv"],
-    "synth fleet": ["gyroid synth fleet --units 40 --out fleet/ --seed 1"],
+    "synth fleet": ["gyroid synth fleet --units 40 --out fleet/ --seed 1",
+                    "gyroid synth fleet --units 5 --out new/ --seed 2 --temperatures=-40,-10,40,70"],
     "fleet": ["gyroid synth fleet --units 40 --out fleet/ && gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6"],
     "fleet run": ["gyroid fleet run fleet/manifest.csv --out cal/ --latitude-deg 50.45 --fix k=0.6",
                   "gyroid fleet run fleet/manifest.csv --out cal/ --scheduler tcp://127.0.0.1:8786"],
-    "fleet report": ["gyroid fleet report cal/ --spec spec.toml"],
+    "fleet report": ["gyroid fleet report cal/ --spec spec.toml",
+                     "gyroid lut new/SN0001/thermal.csv --population-prior cal/report/population.json --latitude-deg 50.45 "
+                     "--out new-lut/"],
     "registry": ["gyroid registry latest SN0001 --registry cal/registry.sqlite",
                  "gyroid registry list --verdict fail --registry cal/registry.sqlite",
                  "gyroid registry export --out registry.parquet --registry cal/registry.sqlite"],
@@ -791,6 +813,8 @@ EXAMPLES = {
     "schedule": ["gyroid schedule --model fitT/ --temperature-profile T.csv --out sched/ --max-slew-dps 0.01",
                  "gyroid schedule --model fitT/ --temperature-profile T.csv --out best/ --static"],
     "design": ["gyroid design --budget-s 3600 --out plan/",
+               "gyroid design --target lut --population-prior fleet/report/population.json --target-sigma-deg 2e-4 "
+               "--out chamber/",
                "gyroid synth turntable --plan plan/plan.csv --out planned.csv"],
 }
 """One or more example command lines per subcommand, printed at the end of its --help."""
