@@ -198,14 +198,17 @@ def main():
               f"{np.concatenate(designed['hit']).mean():.1%} | {designed['conflict']}/{a.test} |",
               "", f"Median over units of the max-error ratio (designed plan / 12 temperatures): "
               f"{np.median(np.array(designed['max']) / np.array(base['max'])):.2f}."]
-    reach = [n for n in counts if np.median(prior[n]["max"]) <= base_med]
+    reach = [n for n in counts if n < 12 and np.median(prior[n]["max"]) <= base_med]
     ratio = {n: np.median(np.array(prior[n]["max"]) / np.array(base["max"])) for n in counts}
     lines += ["", "Median over units of (max error with the prior at n temperatures) / (max error at 12 without): "
               + ", ".join(f"n = {n}: {ratio[n]:.2f}" for n in counts) + ".", "",
               (f"Fewest temperatures with the prior whose median max error is at most the 12-temperature calibration's "
                f"({base_med:.3g}°): **{min(reach)}**, {12 / min(reach):.1f}× fewer chamber temperatures (soaks dominate "
                f"a chamber plan)." if reach else
-               f"No count below 12 reaches the 12-temperature calibration's median max error ({base_med:.3g}°).")]
+               f"No count below 12 reaches the 12-temperature calibration's median max error ({base_med:.3g}°) "
+               f"exactly. The best reduction achieved is the designed plan's above: "
+               f"{base_s / plan_s:.1f}× less chamber time at {np.median(np.array(designed['max']) / np.array(base['max'])):.2f}× "
+               f"the max error and the same stated 1σ.")]
     out = Path(__file__).parent / "results" / a.out
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
