@@ -960,6 +960,9 @@ def cmd_fleet_report(a) -> int:
                 estimates[r["serial"]] = {k: np.asarray(v, dtype=np.float64) for k, v in est.items()}
     files = {"report.json": doc, "units.csv": {k: [u[k] if u[k] is not None else "" for u in units] for k in units[0]}}
     population = None
+    if fans and not estimates:
+        print("WARNING: no population model: no passing, non-outlier unit's lut.json holds per-temperature fits "
+              "(metadata.temperature_estimates, written by gyroid lut since the population model)", file=sys.stderr)
     if estimates:
         from ..population import fit_population, population_document
 
