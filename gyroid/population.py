@@ -1,4 +1,11 @@
-"""The fleet as a population: robust outlier detection over units, and specification limits (pure numpy).
+"""The fleet as a population: robust outlier detection over units, specification limits, and the population
+model of the table's temperature curves that serves as the prior of a short chamber plan (pure numpy/scipy).
+
+Population model (`fit_curve_model`, `fit_population`, `CurveModel`). Per table quantity (θ_B, θ_MK, the scale
+factor at θ_B, the raw θ = 0 bias: `CURVES`), a random-effects model over units of their per-temperature fits,
+estimated by REML; a new unit's curve is the population conditioned on its own estimates (`CurveModel.condition`),
+with a Student-t band and a prior-data conflict test. Details in the class and function docstrings, measurements
+in studies/results/fleet_population_prior.md.
 
 Outliers. Each unit is a point x_i of the fleet table's key figures; by default the logarithms of five of the
 products, |k·D_x|, |k·D_y|, |D_x d_xx|, |D_y d_yy|, |D_x d_xy| (identifiable whatever the gauge, and a relative
