@@ -216,3 +216,27 @@ def test_a_fleet_calibrated_on_dask_gives_the_prior_of_a_unit_calibrated_at_four
     t = read_lut(tmp_path / "lut" / "lut.json")
     err = (t["theta_b_deg"] - _truth_theta_b(dev, t["temperature_c"]) + 45.0) % 90.0 - 45.0
     assert np.all(np.abs(err) <= 4.0 * t["theta_b_sigma_deg"]), np.max(np.abs(err) / t["theta_b_sigma_deg"])
+
+
+def test_a_damaged_population_model_is_refused_naming_the_key(population, tmp_path, capsys):
+    """Bad input: a population.json that is not one, lacks a quantity, or has a covariance that does not match its
+    degree is refused before any work (exit 2, the file and key named, nothing written)."""
+    d, pop, rng = population
+    from data_synth.fleet import draw_unit
+
+    _write_unit(tmp_path / "short.csv", draw_unit(pop, rng, "X"), (-40, 0, 30, 70), seed=9)
+    good = json.loads((d / "population.json").read_text())
+    cases = {"schema": {**good, "schema": "other"},
+             "missing": {**good, "models": {k: v for k, v in good["models"].items() if k != "theta_mk_deg"}},
+             "shape": {**good, "models": {**good["models"], "theta_b_deg": {**good["models"]["theta_b_deg"],
+                                                                            "covariance": [[1.0]]}}}}
+    expect = {"schema": "gyroid.population/1", "missing": "theta_mk_deg", "shape": "models.theta_b_deg"}
+    for name, doc in cases.items():
+        p = tmp_path / f"{name}.json"
+        p.write_text(json.dumps(doc))
+        out = tmp_path / f"out_{name}"
+        assert main(["lut", str(tmp_path / "short.csv"), "--population-prior", str(p), "--latitude-deg", "50.45",
+                     "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert str(p) in err and expect[name] in err, err
+        assert not out.exists()
