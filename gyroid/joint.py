@@ -46,6 +46,28 @@ def _decay(C, ratio, t, o):
     return jnp.einsum("i,nik,k->ni", Pm, E, o / Pm)
 
 
+def _stacked(records, scale=None):
+    """The records as padded arrays: t (R, n), y (R, n, 2) (divided by `scale` per channel), and a mask (R, n) of
+    the real samples, so that the residuals of all records are one vectorised computation (one compiled body,
+    whatever the number of records; padded rows are zero and add nothing to χ² or the Jacobian)."""
+    n = max(len(r["t"]) for r in records)
+    T = np.zeros((len(records), n))
+    Y = np.zeros((len(records), n, 2))
+    mask = np.zeros((len(records), n))
+    for i, r in enumerate(records):
+        m = len(r["t"])
+        T[i, :m], mask[i, :m] = r["t"], 1.0
+        T[i, m:] = r["t"][-1]
+        Y[i, :m] = np.stack([r["x"], r["y"]], axis=1) / (1.0 if scale is None else scale)
+    return jnp.asarray(T), jnp.asarray(Y), jnp.asarray(mask)
+
+
+def _records_residual(C, ratio, o, T, Y, mask, rms=1.0):
+    """(decay − y) of every record, padded rows zero, flattened: o (R, 2) the initial states."""
+    d = jax.vmap(lambda t, oi: _decay(C, ratio, t, oi))(T, o) / rms
+    return ((d - Y) * mask[:, :, None]).ravel()
+
+
 def _products5(p):
     """The five independent products of the parameters p (Params order): `gyroid.model.products`, less D_y d_xy."""
     return jnp.stack(products(Params(*(p[i] for i in range(6))))[:5])
@@ -80,19 +102,18 @@ def ringdown_only(records, x0=None, max_steps: int = 200):
     """Least squares of the ring-down records alone: (d_xx, d_yy, d_xy, P_x/P_y, o_r…) and per-channel RMS."""
     import optimistix as optx
 
-    ts = [jnp.asarray(r["t"]) for r in records]
-    ys = [jnp.asarray(np.stack([r["x"], r["y"]], axis=1)) for r in records]
+    T, Y, mask = _stacked(records)
     if x0 is None:
         x0 = _linear_start(records)
 
     def resid(v, _):
         C = jnp.array([[v[0], v[2]], [v[2], v[1]]])
-        out = [(_decay(C, v[3], t, v[4 + 2 * i: 6 + 2 * i]) - y).ravel() for i, (t, y) in enumerate(zip(ts, ys))]
-        return jnp.concatenate(out)
+        return _records_residual(C, v[3], v[4:].reshape(-1, 2), T, Y, mask)
 
     sol = optx.least_squares(resid, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), jnp.asarray(x0, jnp.float64),
                              max_steps=max_steps, throw=False)
-    r = np.asarray(resid(sol.value, None)).reshape(-1, 2)
+    keep = np.asarray(mask).ravel() > 0
+    r = np.asarray(resid(sol.value, None)).reshape(-1, 2)[keep]
     return np.asarray(sol.value), np.sqrt(np.mean(r**2, axis=0)), sol
 
 
@@ -162,33 +183,31 @@ def whole_angle_from_log(w) -> dict:
     return {"t": w["time_s"], "x": w["x_out"], "y": w["y_out"], "rate": w["table_rate_dps"]}
 
 
-def _joint_residual(v, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa: bool):
+def _joint_residual(v, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: bool):
     """The joint fit's rows (`fit_joint`): the five products against the turntable's (whitened), every ring-down
-    record against its decay (in units of the records' rms), and k against the whole-angle value."""
+    record against its decay (in units of the records' rms; `_stacked`), and k against the whole-angle value."""
     p = v[:6]
-    parts = [L5 @ (_products5(p) - q5)]
-    C = _damping(p)
-    for i, (t, y) in enumerate(zip(ts, ys)):
-        parts.append(((_decay(C, p[2] / p[1], t, v[6 + 2 * i: 8 + 2 * i]) / rms_j) - y).ravel())
+    parts = [L5 @ (_products5(p) - q5), _records_residual(_damping(p), p[2] / p[1], v[6:].reshape(-1, 2), T, Y, mask,
+                                                          rms_j)]
     if with_wa:
         parts.append(jnp.atleast_1d((p[0] - wa_k) / wa_se))
     return jnp.concatenate(parts)
 
 
 @partial(jax.jit, static_argnames=("with_wa", "max_steps"))
-def _joint_solve(x0, scale, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa: bool, max_steps: int):
+def _joint_solve(x0, scale, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: bool, max_steps: int):
     """Levenberg–Marquardt on `_joint_residual` in units of `scale`, compiled once per set of record shapes;
     returns the solution, status, steps, the Jacobian and the residual there."""
     import optimistix as optx
 
     def f(u, _):
-        return _joint_residual(u * scale, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa)
+        return _joint_residual(u * scale, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa)
 
     # 1e-9 relative is far below the statistical precision (~1e-4); tighter, LM can stall at round-off (optimistix #195)
     sol = optx.least_squares(f, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), jnp.ones_like(x0), max_steps=max_steps,
                              throw=False)
     v = sol.value * scale
-    res = lambda w: _joint_residual(w, ts, ys, rms_j, L5, q5, wa_k, wa_se, with_wa)  # noqa: E731
+    res = lambda w: _joint_residual(w, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa)  # noqa: E731
     return v, sol.result, sol.stats["num_steps"], jax.jacfwd(res)(v), res(v)
 
 
@@ -209,8 +228,7 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
     k = q6[0] / (D_x * DEG)
     o = rd[4:]
     x0 = np.concatenate([[k, D_x, D_y, d_xx, d_yy, d_xy], o])
-    ts = [jnp.asarray(r["t"]) for r in records]
-    ys = [jnp.asarray(np.stack([r["x"], r["y"]], axis=1) / rms) for r in records]
+    T, Y, mask = _stacked(records, rms)
     rms_j = jnp.asarray(rms)
     wa = None
     if whole_angle is not None:
@@ -221,10 +239,12 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
         wa["stderr"] = wa["stderr_incl_bias"]
 
     wa_k, wa_se = (float(wa["k"]), float(wa["stderr"])) if wa is not None else (0.0, 0.0)
-    v, result, steps, J, r = _joint_solve(jnp.asarray(x0), jnp.asarray(np.abs(x0) + 1e-12), tuple(ts), tuple(ys), rms_j,
+    v, result, steps, J, r = _joint_solve(jnp.asarray(x0), jnp.asarray(np.abs(x0) + 1e-12), T, Y, mask, rms_j,
                                           jnp.asarray(L5), jnp.asarray(q6[:5]), wa_k, wa_se, wa is not None, max_steps)
     sol_ok, n_steps = bool(result == optx.RESULTS.successful), int(steps)
     v, J, r = np.asarray(v), np.asarray(J), np.asarray(r)
+    real = np.r_[np.ones(5, bool), np.repeat(np.asarray(mask).ravel() > 0, 2), np.ones(len(r) - 5 - mask.size * 2, bool)]
+    J, r = J[real], r[real]                     # the padded rows are zero: out of the row count
     dof = max(len(r) - len(v), 1)
     cov = np.linalg.inv(J.T @ J)
     p, cp = v[:6], cov[:6, :6]
