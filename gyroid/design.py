@@ -535,10 +535,10 @@ def population_plan(population: dict, target_sigma_deg: float, temperatures=tupl
 
     t_lo, t_hi = 1.0, 1e7
     t_ref = m.dwell_s or t_hi
-    floor = max_sigma(np.arange(len(cand)), 1e12)
+    floor = max_sigma(np.arange(len(cand)), t_hi)        # every temperature, the longest averaging searched
     if target_sigma_deg <= floor:
         raise OptionError("target_sigma_deg", f"{target_sigma_deg:g} deg is below what the population model allows "
-                                              f"with every candidate temperature ({floor:.3g} deg, its nugget "
+                                              f"with every candidate temperature ({floor:.4g} deg, its nugget "
                                               f"{m.nugget:.3g} deg included)")
     rows, best_prev = [], None
     from math import comb
@@ -567,6 +567,9 @@ def population_plan(population: dict, target_sigma_deg: float, temperatures=tupl
         rows.append({"temperatures": int(n), "temperatures_c": cand[best].tolist(), "dwell_s": t,
                      "total_s": n * (soak_s + t), "max_sigma_deg": max_sigma(best, t)})
     feasible = [r for r in rows if r["total_s"] is not None]
+    if not feasible:
+        raise OptionError("target_sigma_deg", f"{target_sigma_deg:g} deg is not reached by any plan within "
+                                              f"{t_hi:g} s of averaging per temperature (best {floor:.4g} deg)")
     choice = min(feasible, key=lambda r: r["total_s"])
     return {"target": "lut", "quantity": quantity, "target_sigma_deg": float(target_sigma_deg), "soak_s": float(soak_s),
             "plan": choice, "by_count": rows, "floor_deg": floor, "sigma_one_second": s1,

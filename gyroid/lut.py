@@ -160,13 +160,14 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
 
 
 def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_max: float = 85.0,
-                          t_step: float = 1.0) -> tuple[LookupTable, list]:
+                          t_step: float = 1.0, source: str = "<log>") -> tuple[LookupTable, list]:
     """The table of a unit from its per-temperature estimates `est` (`temperature_estimates`, e.g. of a short
     chamber plan) with the fleet's population model (`gyroid.population.fit_population`, population.json) as
     prior: each column of `ESTIMATE_COLUMNS` is the population curve conditioned on the unit's estimates
     (`gyroid.population.CurveModel.condition`), its 1σ the posterior's (prior plus data, the nugget included).
     ``residual_bias_sigma_dps`` is |∂B_diff/∂θ|·σ(θ_B), the slope interpolated between the unit's temperatures.
-    ``extrapolated`` marks rows outside the population's tested range.
+    ``extrapolated`` marks rows outside the population's tested range. Estimates that are not finite (a
+    temperature whose fit failed) are left out; a grid that misses the population's range is an `OptionError`.
 
     Returns the table and the adequacy checks: ``population_conflict``, whether the unit's estimates are a
     plausible draw from the population (χ² of each quantity, Bonferroni over the quantities, refused below
@@ -176,18 +177,30 @@ def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_m
 
     check_grid(t_min, t_max, t_step)
     models = population["models"]
+    lo, hi = models["theta_b_deg"].tested_range_c
+    if t_max < lo - 1e-9 or t_min > hi + 1e-9:
+        raise OptionError("t_min", f"the table grid {t_min:g} .. {t_max:g} degC misses the population's tested "
+                                   f"temperatures {lo:g} .. {hi:g} degC")
     T = t_min + t_step * np.arange(int(round((t_max - t_min) / t_step)) + 1)
-    Te = np.asarray(est["temperature_c"], dtype=np.float64)
-    cols, worst = {"temperature_c": T}, (None, 1.0, None)
+    Te_all = np.asarray(est["temperature_c"], dtype=np.float64)
+    cols, worst, used = {"temperature_c": T}, (None, 1.0, None), {}
     for q in ESTIMATE_COLUMNS:
-        c = models[q].condition(Te, est[q], est[sigma_column(q)], T)
+        y, s = np.asarray(est[q], dtype=np.float64), np.asarray(est[sigma_column(q)], dtype=np.float64)
+        ok = np.isfinite(Te_all) & np.isfinite(y) & np.isfinite(s) & (s > 0)    # a cluster whose fit failed: out
+        if not ok.any():
+            raise InputError(source, None, f"no temperature of the log gives a finite {q} estimate: nothing to "
+                                           "condition the population prior on")
+        used[q] = (Te_all[ok], y[ok], s[ok])
+        c = models[q].condition(*used[q], T)
         cols[q], cols[sigma_column(q)] = c["value"], c["sigma"]
         if c["p_value"] is not None and c["p_value"] < worst[1]:
             worst = (q, c["p_value"], c["chi2"])
-    slope = np.interp(T, Te, est["bias_slope_dps_per_deg"]) if len(Te) else np.full(len(T), np.nan)
+    Te = used["theta_b_deg"][0]
+    sl = np.asarray(est["bias_slope_dps_per_deg"], dtype=np.float64)
+    ok = np.isfinite(Te_all) & np.isfinite(sl)
+    slope = np.interp(T, Te_all[ok], sl[ok]) if ok.any() else np.full(len(T), np.inf)
     cols["residual_bias_dps"] = np.zeros(len(T))
     cols["residual_bias_sigma_dps"] = np.abs(slope) * cols["theta_b_sigma_deg"]
-    lo, hi = models["theta_b_deg"].tested_range_c
     cols["extrapolated"] = ((T < lo - 1e-9) | (T > hi + 1e-9)).astype(int)
     order = ["temperature_c", "theta_b_deg", "theta_b_sigma_deg", "theta_mk_deg", "theta_mk_sigma_deg",
              "residual_bias_dps", "residual_bias_sigma_dps", "scale_factor_per_dps", "scale_factor_sigma_per_dps",
@@ -202,7 +215,7 @@ def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_m
                   "this unit is not like the fleet the population model was built from: calibrate it without the "
                   "prior (a full chamber plan), and check it for a fault")
     def curve(Tg):
-        return {k: models[k].condition(Te, est[k], est[sigma_column(k)], Tg)["value"] for k in ("theta_b_deg", "theta_mk_deg")}
+        return {k: models[k].condition(*used[k], Tg)["value"] for k in ("theta_b_deg", "theta_mk_deg")}
 
     err = interpolation_error(cols, curve)
     desc = "; ".join(f"{k}: Legendre degree {models[k].degree}, nugget {models[k].nugget:.3g}" for k in ESTIMATE_COLUMNS)
@@ -210,7 +223,7 @@ def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_m
     tab = LookupTable(cols, err, f"population prior ({n_units} units, random-effects REML) conditioned on this unit's "
                                  f"{len(Te)} per-temperature fits", f"population model: {desc}", (lo, hi),
                       {"population_prior": {"path": population.get("_path"), "units": n_units,
-                                            "unit_temperatures_c": Te.tolist(),
+                                            "unit_temperatures_c": Te.tolist(), "temperatures_used_c": {k: u[0].tolist() for k, u in used.items()},
                                             "conflict": check.as_dict()}}, (), est, None)
     return tab, [check]
 

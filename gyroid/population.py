@@ -200,9 +200,9 @@ class CurveModel:
         return self.covariance + self.mean_covariance
 
     def prior(self, temperature_c) -> tuple[np.ndarray, np.ndarray]:
-        """Population mean curve and the 1σ of a new unit about it, at T [°C]."""
-        X = self.basis(temperature_c)
-        return X @ self.mean, np.sqrt(np.einsum("ti,ij,tj->t", X, self.prior_covariance, X) + self.nugget**2)
+        """Population mean curve and the 1σ of a new unit about it, at T [°C] (`condition` without data)."""
+        c = self.condition([], None, [], temperature_c)
+        return c["value"], c["sigma"]
 
     def branch(self, temperature_c, values) -> np.ndarray:
         """`values` moved by whole periods (`PERIOD`) to the branch of the population mean."""
@@ -330,10 +330,13 @@ def _fit_degree(curves, quantity, degree, t_ref, t_scale, reml=True):
     q = degree + 1
     basis = lambda T: legendre_basis(T, t_ref, t_scale, degree)        # noqa: E731
     # whitening: the spread of the units' own least-squares coefficients makes Σ ≈ I in the optimiser's frame
-    own = [np.linalg.lstsq(basis(T) / s[:, None], y / s, rcond=None)[0] for T, y, s in curves if len(T) > q]
+    if min(len(T) for T, _, _ in curves) <= q:
+        raise ValueError(f"{quantity}: the population model of degree {degree} needs more than {q} temperatures "
+                         f"per unit; the fewest a unit has is {min(len(T) for T, _, _ in curves)}")
+    own = [np.linalg.lstsq(basis(T) / s[:, None], y / s, rcond=None)[0] for T, y, s in curves]
     if len(own) < q + 2:
-        raise ValueError(f"{quantity}: the population model of degree {degree} needs at least {q + 2} units with "
-                         f"more than {q} temperatures each, there are {len(own)}")
+        raise ValueError(f"{quantity}: the population model of degree {degree} needs at least {q + 2} units, "
+                         f"there are {len(own)}")
     own = np.array(own)
     med_s2 = float(np.median(np.concatenate([s for _, _, s in curves]))) ** 2
     S0 = np.cov(own, rowvar=False) + 1e-12 * np.eye(q) * np.trace(np.cov(own, rowvar=False))
@@ -376,7 +379,7 @@ def fit_curve_model(curves, quantity: str, degree: int | None = None, tested_ran
     lo, hi = (float(allT.min()), float(allT.max())) if tested_range_c is None else map(float, tested_range_c)
     t_ref, t_scale = 0.5 * (lo + hi), max(0.5 * (hi - lo), 1.0)
     n_obs = len(allT)
-    max_m = max(len(c[0]) for c in curves)
+    min_m = min(len(c[0]) for c in curves)          # every unit needs more estimates than coefficients
     if len(curves) < MIN_UNITS:
         raise ValueError(f"{quantity}: a population model needs at least {MIN_UNITS} units with estimates, there are "
                          f"{len(curves)}")
@@ -384,7 +387,7 @@ def fit_curve_model(curves, quantity: str, degree: int | None = None, tested_ran
     by_units = len(curves) // UNITS_PER_COEFFICIENT - 1
     if degree is None:
         best = None
-        for d in range(1, min(MAX_DEGREE, max_m - 2, by_units) + 1):
+        for d in range(1, min(MAX_DEGREE, min_m - 2, by_units) + 1):
             try:
                 f = _fit_degree(curves, quantity, d, t_ref, t_scale, reml=False)
             except (ValueError, np.linalg.LinAlgError):
@@ -404,59 +407,90 @@ def fit_curve_model(curves, quantity: str, degree: int | None = None, tested_ran
                        "converged": f["converged"], "message": f["message"], "iterations": f["iterations"]})
 
 
+MIN_UNIT_TEMPERATURES = 4
+"""A unit enters a quantity's model with at least this many usable per-temperature estimates, and at least half
+as many as the fleet's fullest unit: a unit with fewer estimates than coefficients has no coefficients of its
+own (its H is singular) and would cap every quantity's degree (measured: one unit cut to 3 of 12 temperatures
+took θ_MK from degree 3 to 2 and its nugget up 137×)."""
+
+
 def fit_population(estimates: dict, degree: int | None = None, quantities=CURVES) -> dict:
     """The population model of every quantity in `quantities` from the units' per-temperature estimates.
 
     estimates : serial → the unit's `gyroid.lut.temperature_estimates` (columns as arrays; lut.json keeps them
-        as ``metadata.temperature_estimates``). Units with fewer estimates than a model's coefficients plus one
-        are left out of that model (named in ``excluded``).
-    Returns ``{"models": {quantity: CurveModel}, "units": [serials], "excluded": {serial: reason}}``; each model's
-    ``sigma_one_second`` is the median over the units' temperatures of stderr·√(averaging time): the 1σ of one
-    temperature's estimate from one second of the fleet's plan (`gyroid.design.population_plan` scales it; per
+        as ``metadata.temperature_estimates``). Estimates that are not finite, or whose stderr is not positive,
+        are dropped; a unit left with fewer than `MIN_UNIT_TEMPERATURES` of them, or fewer than half the fleet's
+        fullest unit, is left out of that quantity's model (named in ``excluded``: serial → reason).
+    Returns ``{"models": {quantity: CurveModel}, "units": [serials in every model], "excluded": {...}}``; each
+    model's ``sigma_one_second`` is the median over the units' temperatures of stderr·√(averaging time): the 1σ of
+    one temperature's estimate from one second of the fleet's plan (`gyroid.design.population_plan` scales it; per
     fleet temperature in ``sigma_one_second_by_t``, for the noise changes with T), and ``dwell_s`` the fleet's
-    median averaging time per temperature.
+    median averaging time per temperature. ValueError when a quantity has too few units.
     """
     from .lut import sigma_column
 
     models, excluded = {}, {}
     serials = sorted(estimates)
+    in_all = set(serials)
     for qn in quantities:
         sc = sigma_column(qn)
-        curves, used = [], []
+        usable = {}
         for sn in serials:
             e = estimates[sn]
             if not all(k in e for k in ("temperature_c", qn, sc)):
-                excluded[sn] = f"no {qn} estimates"
+                excluded.setdefault(sn, f"no {qn} estimates")
                 continue
             T, y, s = (np.asarray(e[k], dtype=np.float64) for k in ("temperature_c", qn, sc))
+            kept = np.asarray(e["kept_s"], dtype=np.float64) if "kept_s" in e else np.full(len(T), np.nan)
             ok = np.isfinite(T) & np.isfinite(y) & np.isfinite(s) & (s > 0)
-            if ok.sum() < 3:
-                excluded[sn] = f"{int(ok.sum())} usable temperature(s)"
-                continue
-            curves.append((T[ok], y[ok], s[ok]))
-            used.append(sn)
-        m = fit_curve_model(curves, qn, degree)
-        T1, s1 = [], []
-        for sn in used:
-            if "kept_s" in estimates[sn]:
-                e = estimates[sn]
-                T1.append(np.asarray(e["temperature_c"], dtype=np.float64))
-                s1.append(np.asarray(e[sc], dtype=np.float64) * np.sqrt(np.asarray(e["kept_s"], dtype=np.float64)))
-        if s1:
-            T1, s1 = np.concatenate(T1), np.concatenate(s1)
+            usable[sn] = (T[ok], y[ok], s[ok], kept[ok])
+        most = max((len(u[0]) for u in usable.values()), default=0)
+        need = max(MIN_UNIT_TEMPERATURES, math.ceil(most / 2))
+        for sn, u in list(usable.items()):
+            if len(u[0]) < need:
+                excluded.setdefault(sn, f"{len(u[0])} usable {qn} estimate(s), fewer than {need}")
+                del usable[sn]
+        used = sorted(usable)
+        in_all &= set(used)
+        m = fit_curve_model([usable[sn][:3] for sn in used], qn, degree)
+        T1 = np.concatenate([usable[sn][0] for sn in used])
+        s1 = np.concatenate([usable[sn][2] * np.sqrt(usable[sn][3]) for sn in used])
+        good = np.isfinite(s1) & (s1 > 0)
+        if good.any():
+            T1, s1 = T1[good], s1[good]
             m.sigma_one_second = float(np.median(s1))
             bins = np.round(T1 / 2.0) * 2.0             # the fleet's chamber temperatures, 2 °C apart or more
             m.sigma_one_second_c = [float(t) for t in np.unique(bins)]
             m.sigma_one_second_by_t = [float(np.median(s1[bins == t])) for t in np.unique(bins)]
-        dwell = [float(np.median(estimates[sn]["kept_s"])) for sn in used if "kept_s" in estimates[sn]]
-        m.dwell_s = float(np.median(dwell)) if dwell else None
+            dwell = [float(np.median(usable[sn][3][np.isfinite(usable[sn][3])])) for sn in used
+                     if np.isfinite(usable[sn][3]).any()]
+            m.dwell_s = float(np.median(dwell)) if dwell else None
         models[qn] = m
-    return {"models": models, "units": serials, "excluded": excluded}
+    return {"models": models, "units": sorted(in_all), "excluded": excluded}
 
 
-def population_document(pop: dict, provenance: dict | None = None) -> dict:
-    """population.json: every quantity's `CurveModel`, the units, and how the model was estimated."""
-    return {"provenance": provenance or {}, "schema": "gyroid.population/1",
+def estimates_from_document(est) -> dict:
+    """A unit's per-temperature estimates as lut.json keeps them (column → list of numbers, null for a failed
+    cluster) as arrays; ValueError saying what is wrong."""
+    if not isinstance(est, dict) or "temperature_c" not in est:
+        raise ValueError("is not a table of columns with temperature_c")
+    out = {}
+    for k, v in est.items():
+        if not isinstance(v, list) or any(x is not None and (isinstance(x, bool) or not isinstance(x, (int, float)))
+                                          for x in v):
+            raise ValueError(f"column {k!r} is not a list of numbers")
+        out[k] = np.array([np.nan if x is None else float(x) for x in v], dtype=np.float64)
+    n = len(out["temperature_c"])
+    bad = [k for k, v in out.items() if len(v) != n]
+    if bad:
+        raise ValueError(f"column {bad[0]!r} has {len(out[bad[0]])} values, temperature_c has {n}")
+    return out
+
+
+def population_document(pop: dict, provenance: dict | None = None, settings: dict | None = None) -> dict:
+    """population.json: every quantity's `CurveModel`, the units, the fleet's calibration settings (``settings``:
+    its units' latitudes, None for no Earth rate), and how the model was estimated."""
+    return {"provenance": provenance or {}, "schema": "gyroid.population/1", "settings": settings or {},
             "method": "random-effects model per quantity: Legendre coefficients of each unit's curve ~ N(mean, "
                       "covariance), per-temperature estimates with their own stderr plus a nugget; mean, covariance "
                       "and nugget by REML, the degree by BIC of the maximum likelihood",
@@ -468,20 +502,50 @@ def population_from_document(doc: dict) -> dict:
     """The models of a population.json document (`population_document`); ValueError naming the bad key."""
     if not isinstance(doc, dict) or doc.get("schema") != "gyroid.population/1":
         raise ValueError("not a gyroid population model (schema gyroid.population/1): write one with gyroid fleet report")
+    if not isinstance(doc.get("models"), dict):
+        raise ValueError("models: expected a table of quantity -> model")
     models = {}
-    for k, d in (doc.get("models") or {}).items():
+
+    def finite(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    for k, d in doc["models"].items():
+        where = f"models.{k}"
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: expected a table")
+        if d.get("quantity") != k:
+            raise ValueError(f"{where}.quantity: {d.get('quantity')!r} is not {k!r}")
+        for key in ("degree", "n_units"):
+            if not (isinstance(d.get(key), int) and not isinstance(d.get(key), bool) and d[key] >= (0 if key == "degree" else 2)):
+                raise ValueError(f"{where}.{key}: expected a whole number, got {d.get(key)!r}")
+        for key in ("t_ref_c", "t_scale_c", "nugget"):
+            if not finite(d.get(key)) or (key == "t_scale_c" and d[key] <= 0) or (key == "nugget" and d[key] < 0):
+                raise ValueError(f"{where}.{key}: {d.get(key)!r} is not a {'positive ' if key == 't_scale_c' else ''}"
+                                 "finite number")
+        r = d.get("tested_range_c")
+        if not (isinstance(r, list) and len(r) == 2 and all(map(finite, r)) and r[0] < r[1]):
+            raise ValueError(f"{where}.tested_range_c: expected [lo, hi] with lo < hi, got {r!r}")
+        q = d["degree"] + 1
+        for key, shape in (("mean", (q,)), ("covariance", (q, q)), ("mean_covariance", (q, q))):
+            try:
+                v = np.asarray(d.get(key), dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}.{key}: expected numbers") from None
+            if v.shape != shape or not np.all(np.isfinite(v)):
+                raise ValueError(f"{where}.{key}: expected {shape} finite numbers for degree {d['degree']}")
         try:
             m = CurveModel.from_dict(d)
         except (KeyError, TypeError, ValueError) as err:
-            raise ValueError(f"models.{k}: {err}") from None
-        q = m.degree + 1
-        if m.mean.shape != (q,) or m.covariance.shape != (q, q) or m.mean_covariance.shape != (q, q) \
-                or not (np.all(np.isfinite(m.covariance)) and np.all(np.isfinite(m.mean))) or not m.nugget >= 0:
-            raise ValueError(f"models.{k}: mean, covariance or nugget do not match degree {m.degree}")
-        if np.linalg.eigvalsh(0.5 * (m.prior_covariance + m.prior_covariance.T)).min() <= 0:
-            raise ValueError(f"models.{k}: the covariance is not positive definite")
+            raise ValueError(f"{where}: {err}") from None
+        if not (m.sigma_one_second is None or (finite(m.sigma_one_second) and m.sigma_one_second > 0)):
+            raise ValueError(f"{where}.sigma_one_second: {m.sigma_one_second!r} is not a positive number")
+        A = 0.5 * (m.prior_covariance + m.prior_covariance.T)
+        if not np.allclose(m.covariance, m.covariance.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(A).min() <= 0:
+            raise ValueError(f"{where}.covariance: not symmetric positive definite")
         models[k] = m
     missing = [k for k in CURVES if k not in models]
     if missing:
         raise ValueError(f"models: no model of {', '.join(missing)}")
-    return {"models": models, "units": doc.get("units", []), "provenance": doc.get("provenance", {})}
+    settings = doc.get("settings") if isinstance(doc.get("settings"), dict) else {}
+    return {"models": models, "units": doc.get("units", []), "provenance": doc.get("provenance", {}),
+            "settings": settings}

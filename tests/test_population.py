@@ -45,13 +45,13 @@ def test_reml_recovers_a_known_population_and_a_new_unit_is_covered_at_the_nomin
     assert 1.5e-5 < m.nugget < 4.5e-5
     hits, alarms = [], 0
     Tobs = np.array([-40.0, 0.0, 30.0, 70.0])
-    for _ in range(300):
+    for _ in range(3000):
         curve, y = unit(Tobs)
         c = m.condition(Tobs, y, np.full(4, 7e-5), GRID)
         hits.append(np.abs(c["value"] - curve(GRID)) <= c["sigma"])
         alarms += c["p_value"] < 1e-3
     assert 0.62 <= np.mean(hits) <= 0.75, np.mean(hits)
-    assert alarms <= 6                                      # 1e-3 per unit nominal; 2 % allowed
+    assert alarms <= 10, alarms                  # 1e-3 nominal: 3 expected of 3000 (a 1e-2 rate would give 30)
     # a unit whose cubic coefficient is 10 population sigma off conflicts with the prior
     curve, y = unit(Tobs)
     y = y + 10 * sd[3] * legendre_basis(Tobs, 15.0, 55.0, 3)[:, 3]
@@ -80,7 +80,7 @@ def population(tmp_path_factory):
         cols = thermal_log(dev, seed=100 + i, sample_rate_hz=2.0, latitude_deg=50.45)
         est[dev.name] = temperature_estimates(plateaus(Log.from_columns(cols), settle_s=2.0), {}, 50.45)
     (d / "population.json").write_text(to_json(population_document(fit_population(est))))
-    return d, pop, rng
+    return d, pop, rng, est
 
 
 def _write_unit(path, dev, temps, seed):
@@ -105,7 +105,7 @@ def test_lut_with_the_population_prior_from_four_temperatures_and_a_unit_unlike_
     from data_synth.fleet import draw_unit
     from gyroid.io import read_lut
 
-    d, pop, rng = population
+    d, pop, rng, _ = population
     dev = draw_unit(pop, rng, "NEW")
     _write_unit(tmp_path / "short.csv", dev, (-40, 0, 30, 70), seed=7)
     args = ["--population-prior", str(d), "--latitude-deg", "50.45", "--t-min", "-40", "--t-max", "70",
@@ -131,7 +131,7 @@ def test_lut_with_the_population_prior_from_four_temperatures_and_a_unit_unlike_
 
 
 def test_design_proposes_the_shortest_plan_that_meets_its_target(population, tmp_path, capsys):
-    d, _, _ = population
+    d, _, _, _ = population
     assert main(["design", "--target", "lut", "--population-prior", str(d / "population.json"), "--target-sigma-deg",
                  "3e-4", "--out", str(tmp_path / "plan"), "--quiet"]) == 0
     doc = json.loads((tmp_path / "plan" / "design.json").read_text())
@@ -140,6 +140,22 @@ def test_design_proposes_the_shortest_plan_that_meets_its_target(population, tmp
     feasible = [r["total_s"] for r in doc["by_count"] if r["total_s"] is not None]
     assert p["total_s"] == min(feasible)
     assert (tmp_path / "plan" / "plan.csv").read_text().startswith("temperature_c,dwell_s,soak_s")
+    # the prediction against a unit logged on that plan (15 plateaus per temperature, 2 s of settling each)
+    from data_synth.fleet import draw_unit
+    from data_synth.thermal import plateau_plan, thermal_log
+    from gyroid.io import read_population
+    from gyroid.log import Log
+    from gyroid.lut import build_with_population, temperature_estimates
+    from gyroid.reduction import plateaus
+
+    _, pop_dev, rng, _ = population
+    cols = thermal_log(draw_unit(pop_dev, rng, "D"), plan=plateau_plan(tuple(p["temperatures_c"]),
+                                                                       dwell_s=p["dwell_s"] / 15 + 2.0),
+                       seed=31, sample_rate_hz=2.0, latitude_deg=50.45)
+    est = temperature_estimates(plateaus(Log.from_columns(cols), settle_s=2.0), {}, 50.45)
+    tab, _ = build_with_population(est, read_population(d), -40.0, 70.0, 5.0)
+    got = float(np.max(tab.columns["theta_b_sigma_deg"]))
+    assert abs(got / p["max_sigma_deg"] - 1) < 0.15, (got, p["max_sigma_deg"])
     # below the population's floor: refused, nothing written
     assert main(["design", "--target", "lut", "--population-prior", str(d), "--target-sigma-deg", "1e-9",
                  "--out", str(tmp_path / "none"), "--quiet"]) == 2
@@ -148,38 +164,43 @@ def test_design_proposes_the_shortest_plan_that_meets_its_target(population, tmp
 
 
 def test_the_fleet_report_builds_the_population_from_the_units_tables(population, tmp_path):
-    """`gyroid fleet report` reads each unit's lut.json (its per-temperature fits), leaves out failed units and
-    outliers, and writes report/population.json: the same model `fit_population` gives on those units."""
-    from data_synth.fleet import draw_unit
-    from data_synth.thermal import thermal_log
-    from gyroid.io import read_population, to_json, write_table_parquet
-    from gyroid.log import Log
-    from gyroid.lut import temperature_estimates
-    from gyroid.population import fit_population
-    from gyroid.reduction import plateaus
+    """`gyroid fleet report` reads each unit's lut.json (its per-temperature fits: the fixture's 40 units), leaves
+    out a failed unit and an outlier (one unit's d_xy 6 population σ high in the fleet table), and writes
+    report/population.json: the same model `fit_population` gives on the other 38 units, at BIC's degree."""
+    import math
 
-    _, pop, _ = population
-    rng = np.random.default_rng(21)
-    rows, est = [], {}
-    for i in range(18):
-        dev = draw_unit(pop, rng, f"SN{i:04d}")
-        e = temperature_estimates(plateaus(Log.from_columns(thermal_log(dev, seed=300 + i, sample_rate_hz=2.0,
-                                                                        latitude_deg=50.45)), settle_s=2.0), {}, 50.45)
+    from data_synth.fleet import PARAMETER_SPREAD, draw_unit
+    from data_synth.presets import DEG
+    from gyroid.io import read_population, to_json, write_table_parquet
+    from gyroid.population import fit_population
+
+    _, pop, _, est = population
+    rng = np.random.default_rng(11)                   # the fixture's devices, drawn again in the same order
+    rows = []
+    for i in range(40):
+        dev = draw_unit(pop, rng, f"P{i:02d}")
+        p = dict(dev.params)
+        if i == 5:
+            p["d_xy"] *= math.exp(6 * PARAMETER_SPREAD["d_xy"])
+        e = est[dev.name]
         lut = tmp_path / "units" / dev.name / "lut"
         lut.mkdir(parents=True)
         cols = {k: e[k].tolist() for k in ("temperature_c", "theta_b_deg", "theta_b_sigma_deg",
                                            "scale_factor_per_dps", "raw_bias_theta0_dps")}
         (lut / "lut.json").write_text(to_json({"provenance": {}, "columns": cols, "metadata": {
-            "temperature_estimates": {k: v.tolist() for k, v in e.items()}}}))
-        verdict = "fail" if i == 17 else "pass"                 # a failed unit is left out
-        rows.append({"serial": dev.name, "verdict": verdict, "reason": None})
-        if verdict == "pass":
-            est[dev.name] = e
+            "temperature_estimates": {k: v.tolist() for k, v in e.items()}, "model": {"latitude_deg": 50.45}}}))
+        rows.append({"serial": dev.name, "verdict": "fail" if i == 39 else "pass", "reason": None,
+                     "k_D_x": p["k"] * p["D_x"] * DEG, "k_D_y": p["k"] * p["D_y"] * DEG, "D_x_d_xx": p["D_x"] * p["d_xx"],
+                     "D_y_d_yy": p["D_y"] * p["d_yy"], "D_x_d_xy": p["D_x"] * p["d_xy"], "D_y_d_xy": p["D_y"] * p["d_xy"]})
     write_table_parquet(rows, tmp_path / "fleet.parquet")
     assert main(["fleet", "report", str(tmp_path), "--quiet"]) == 0
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert "P05" in report["outliers"]
+    left = sorted(k for k in est if k not in report["outliers"] and k != "P39")
     got = read_population(tmp_path / "report")
-    assert got["units"] == sorted(est)
-    want = fit_population(est)["models"]
+    assert got["units"] == left and got["settings"]["latitude_deg"] == [50.45]
+    want = fit_population({k: est[k] for k in left})["models"]
+    assert want["theta_b_deg"].degree >= 3                  # not the degree 1 of a small fleet
     for q, m in want.items():
         assert got["models"][q].degree == m.degree
         np.testing.assert_allclose(got["models"][q].mean, m.mean, rtol=1e-12)
@@ -221,7 +242,7 @@ def test_a_fleet_calibrated_on_dask_gives_the_prior_of_a_unit_calibrated_at_four
 def test_a_damaged_population_model_is_refused_naming_the_key(population, tmp_path, capsys):
     """Bad input: a population.json that is not one, lacks a quantity, or has a covariance that does not match its
     degree is refused before any work (exit 2, the file and key named, nothing written)."""
-    d, pop, rng = population
+    d, pop, rng, _ = population
     from data_synth.fleet import draw_unit
 
     _write_unit(tmp_path / "short.csv", draw_unit(pop, rng, "X"), (-40, 0, 30, 70), seed=9)
@@ -230,7 +251,14 @@ def test_a_damaged_population_model_is_refused_naming_the_key(population, tmp_pa
              "missing": {**good, "models": {k: v for k, v in good["models"].items() if k != "theta_mk_deg"}},
              "shape": {**good, "models": {**good["models"], "theta_b_deg": {**good["models"]["theta_b_deg"],
                                                                             "covariance": [[1.0]]}}}}
-    expect = {"schema": "gyroid.population/1", "missing": "theta_mk_deg", "shape": "models.theta_b_deg"}
+    m_b = good["models"]["theta_b_deg"]
+    cases.update({"list": {**good, "models": []},
+                  "range": {**good, "models": {**good["models"], "theta_b_deg": {**m_b, "tested_range_c": [1.0]}}},
+                  "scale": {**good, "models": {**good["models"], "theta_b_deg": {**m_b, "t_scale_c": 0}}},
+                  "quantity": {**good, "models": {**good["models"], "theta_b_deg": {**m_b, "quantity": "theta_mk_deg"}}}})
+    expect = {"schema": "gyroid.population/1", "missing": "theta_mk_deg", "shape": "models.theta_b_deg",
+              "list": "models", "range": "models.theta_b_deg.tested_range_c", "scale": "models.theta_b_deg.t_scale_c",
+              "quantity": "models.theta_b_deg.quantity"}
     for name, doc in cases.items():
         p = tmp_path / f"{name}.json"
         p.write_text(json.dumps(doc))
@@ -240,3 +268,37 @@ def test_a_damaged_population_model_is_refused_naming_the_key(population, tmp_pa
         err = capsys.readouterr().err
         assert str(p) in err and expect[name] in err, err
         assert not out.exists()
+
+
+def test_a_short_unit_is_left_out_named_and_a_failed_temperature_is_dropped(population, tmp_path):
+    """A fleet unit with 3 of its 12 temperatures is left out (named), so it neither caps the degree nor widens
+    the nugget; a new unit's temperature whose fit failed (NaN) is left out of its table, which stays finite; a
+    table grid outside the population's range is refused (exit 2)."""
+    from data_synth.fleet import draw_unit
+    from gyroid.io import read_population
+    from gyroid.lut import build_with_population, temperature_estimates
+    from gyroid.population import fit_population
+
+    d, pop, rng, est = population
+    others = fit_population({k: v for k, v in est.items() if k != "P00"})
+    cut = dict(est)
+    cut["P00"] = {k: v[:3] for k, v in est["P00"].items()}
+    short = fit_population(cut)
+    assert "P00" in short["excluded"] and "P00" not in short["units"]
+    for q, m in others["models"].items():             # the same model as the fleet without that unit
+        assert short["models"][q].degree == m.degree
+        np.testing.assert_allclose(short["models"][q].mean, m.mean, rtol=1e-12)
+        assert short["models"][q].nugget == pytest.approx(m.nugget, rel=1e-9)
+    _write_unit(tmp_path / "new.csv", draw_unit(pop, rng, "N"), (-40, 0, 30, 70), seed=12)
+    from gyroid.io import read_log
+    from gyroid.reduction import plateaus
+
+    e = temperature_estimates(plateaus(read_log(tmp_path / "new.csv"), settle_s=2.0), {}, 50.45)
+    e["theta_b_deg"][1] = np.nan
+    tab, checks = build_with_population(e, read_population(d), -40.0, 70.0, 1.0)
+    assert all(np.all(np.isfinite(v)) for v in tab.columns.values())
+    assert tab.extra_metadata["population_prior"]["temperatures_used_c"]["theta_b_deg"] == \
+        pytest.approx([-40, 30, 70], abs=0.1)
+    assert main(["lut", str(tmp_path / "new.csv"), "--population-prior", str(d), "--latitude-deg", "50.45",
+                 "--t-min", "100", "--t-max", "150", "--out", str(tmp_path / "hot"), "--quiet"]) == 2
+    assert not (tmp_path / "hot").exists()

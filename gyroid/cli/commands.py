@@ -355,7 +355,13 @@ def cmd_lut(a) -> int:
         if not len(est["temperature_c"]):
             raise InputError(log.files[0], None, "no temperature of the log identifies the model (each needs the "
                                                  "plan's angles and rates): nothing to condition the prior on")
-        tab, prior_checks = L.build_with_population(est, population, a.t_min, a.t_max, a.t_step)
+        tab, prior_checks = L.build_with_population(est, population, a.t_min, a.t_max, a.t_step, log.files[0])
+        fleet = population.get("settings") or {}
+        mine = None if a.no_earth_rate else a.latitude_deg
+        if fleet.get("latitude_deg") and mine not in fleet["latitude_deg"]:
+            print(f"WARNING: the fleet's units were calibrated with latitude {fleet['latitude_deg']} (None: no Earth "
+                  f"rate), this log with {mine}: a wrong Earth-rate setting biases every estimate, which the prior's "
+                  "intercept absorbs unseen", file=sys.stderr)
         n_pop = population["models"]["theta_b_deg"].n_units
         run.say(f"population prior of {n_pop} units ({a.population_prior}) conditioned on {len(est['temperature_c'])} "
                 f"temperature(s): " + ", ".join(f"{t:.1f}" for t in est["temperature_c"]) + " degC")
@@ -949,15 +955,23 @@ def cmd_fleet_report(a) -> int:
            "outliers": [u["serial"] for u in units if u["outlier"]], "unit_verdicts": units,
            "method": "outliers: gyroid.population.outliers (alpha per unit %g)" % __import__(
                "gyroid.population", fromlist=["OUTLIER_ALPHA"]).OUTLIER_ALPHA}
-    fans, estimates = {}, {}
+    from ..population import estimates_from_document
+
+    fans, estimates, latitudes = {}, {}, set()
     for r, u in zip(rows, units):
         lut = d / "units" / r["serial"] / "lut" / "lut.json"
         if lut.exists():
             t = read_lut(lut)
             fans[r["serial"]] = (t["temperature_c"], t["theta_b_deg"], t["theta_b_sigma_deg"])
             est = t["metadata"].get("temperature_estimates")
-            if isinstance(est, dict) and r.get("verdict") == "pass" and not u["outlier"]:
-                estimates[r["serial"]] = {k: np.asarray(v, dtype=np.float64) for k, v in est.items()}
+            if est is not None and r.get("verdict") == "pass" and not u["outlier"]:
+                try:
+                    estimates[r["serial"]] = estimates_from_document(est)
+                except ValueError as err:
+                    print(f"WARNING: {lut}: metadata.temperature_estimates {err}: unit left out of the population "
+                          "model", file=sys.stderr)
+                    continue
+                latitudes.add((t["metadata"].get("model") or {}).get("latitude_deg"))
     files = {"report.json": doc, "units.csv": {k: [u[k] if u[k] is not None else "" for u in units] for k in units[0]}}
     population = None
     if fans and not estimates:
@@ -971,9 +985,15 @@ def cmd_fleet_report(a) -> int:
         except ValueError as err:
             print(f"WARNING: no population model: {err}", file=sys.stderr)
         else:
-            files["population.json"] = population_document(population, run.provenance())
+            settings = {"latitude_deg": sorted(latitudes, key=lambda v: (v is None, v or 0.0))}
+            files["population.json"] = population_document(population, run.provenance(), settings)
+            for q, mq in population["models"].items():
+                if not mq.selection.get("converged", True):
+                    print(f"WARNING: the population model of {q}: REML did not converge ({mq.selection.get('message')})",
+                          file=sys.stderr)
             m = population["models"]["theta_b_deg"]
-            doc["population_model"] = {"file": "population.json", "units": len(estimates),
+            doc["population_model"] = {"file": "population.json", "units": len(population["units"]),
+                                       "excluded": population["excluded"],
                                        "theta_b_degree": m.degree, "theta_b_nugget_deg": m.nugget,
                                        "left_out": "units that failed calibration, and outliers"}
             run.say(f"population model of {len(estimates)} units (outliers and failed units left out): theta_B "
