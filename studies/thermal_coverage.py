@@ -115,18 +115,63 @@ def summary(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main():
+def figure(rows: list[dict]):
+    """Per case and seed: the largest |error|/1σ of θ_B and θ_MK over the tested rows (the acceptance's 3σ line),
+    refused tables hollow; and τ_th's z where a lag was fitted."""
+    from gyroid.plots import _figure
+
+    cases = [c for c in CASES if any(r["case"] == c for r in rows)]
+    fig, (ax, axt) = _figure(1, 2, figsize=(12, 4.8), width_ratios=[2, 1])
+    for i, case in enumerate(cases):
+        rs = [r for r in rows if r["case"] == case]
+        for j, (key, col) in enumerate((("theta_b_deg", "C0"), ("theta_mk_deg", "C1"))):
+            z = np.array([r[key]["max_abs_z"] for r in rs])
+            ref = np.array([is_refused(r) for r in rs])
+            x = i + (j - 0.5) * 0.25 + np.linspace(-0.06, 0.06, len(rs))
+            lab = ("θ_B" if j == 0 else "θ_MK") if i == 0 else None
+            ax.scatter(x[~ref], z[~ref], color=col, s=16, label=lab)
+            ax.scatter(x[ref], z[ref], facecolors="none", edgecolors=col, s=16,
+                       label=(lab + ", table refused") if lab else None)
+        tz = [r["tau_z"] for r in rs if r["tau_z"] is not None]
+        if tz:
+            axt.scatter(np.full(len(tz), i) + np.linspace(-0.1, 0.1, len(tz)), tz, color="C2", s=16)
+    ax.axhline(3.0, color="0.4", ls="--", lw=0.9, label="3σ")
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(cases)), [c.replace(", ", ",\n") for c in cases], fontsize=7)
+    ax.set_ylabel("max |error| / stated 1σ over the tested rows")
+    ax.legend(fontsize=7)
+    axt.axhspan(-3, 3, color="0.9", zorder=0, label="±3σ")
+    axt.set_xticks(range(len(cases)), [c.replace(", ", ",\n") for c in cases], fontsize=6)
+    axt.set_ylabel("τ_th: (estimate − truth) / stated 1σ")
+    fig.suptitle("Thermal tables on independent chamber logs (studies/thermal_coverage.py)", fontsize=10)
+    return fig
+
+
+def write_outputs(out: Path, rows: list[dict]) -> None:
+    """summary.md and coverage.png in `out`."""
+    from gyroid.io import figure_png
+
+    (out / "summary.md").write_text(summary(rows))
+    (out / "coverage.png").write_bytes(figure_png(figure(rows)))
+
+
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="studies/results/thermal_coverage")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=2000)
     ap.add_argument("--case", action="append", choices=list(CASES))
-    a = ap.parse_args()
+    ap.add_argument("--replot", action="store_true", help="only rewrite summary.md and coverage.png from runs.jsonl")
+    a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = out / "runs.jsonl"
     rows = [json.loads(x) for x in runs.read_text().splitlines()] if runs.exists() else []
     done = {(r["case"], r["seed"]) for r in rows}
+    if a.replot:
+        write_outputs(out, rows)
+        print(summary(rows))
+        return
     for case in a.case or list(CASES):
         for seed in range(a.first_seed, a.first_seed + a.seeds):
             if (case, seed) in done:
@@ -135,7 +180,7 @@ def main():
             rows.append(r)
             with runs.open("a") as f:
                 f.write(json.dumps(r) + "\n")
-            (out / "summary.md").write_text(summary(rows))
+            write_outputs(out, rows)
             print(f"{case} seed {seed}: z {r['theta_b_deg']['max_abs_z']:.3g}/{r['theta_mk_deg']['max_abs_z']:.3g} "
                   f"failed {r['failed']} refused {bool(r['refused'])} tau {r['tau_s']:.5g} ({r['fit_s']:.0f} s)",
                   flush=True)

@@ -10,6 +10,11 @@ Run:  .venv/bin/python studies/thermal_lut.py --out studies/out/thermal_lut [--q
    (a) fixed at the 20 °C θ_B, (b) following the LUT (linear interpolation, as firmware does),
    (c) following the two-angle θ_B(T); and at θ = 0 (the force-rebalance position), for the reduction.
    The differential bias is (B_y − B_x)/(MK_x + MK_y) in °/s; the Earth rate does not enter.
+
+The chamber cases of issue 12 (resonator lag, Arrhenius damping, tanh knees, heating and cooling ramps, soaks):
+``.venv/bin/python studies/thermal_lut.py --coverage [--seeds 10] [--case NAME ...]`` runs them
+(`studies/thermal_coverage.py`); their table and figure are in studies/results/thermal_coverage/ (summary.md,
+coverage.png).
 """
 
 from __future__ import annotations
@@ -31,6 +36,13 @@ def differential_bias_dps(device, T, theta_deg):
 
 
 def main():
+    import sys
+
+    if "--coverage" in sys.argv[1:]:             # issue 12's chamber cases
+        sys.path.insert(0, str(Path(__file__).parent))
+        from thermal_coverage import main as coverage
+
+        return coverage([v for v in sys.argv[1:] if v != "--coverage"])
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="studies/out/thermal_lut")
     ap.add_argument("--quick", action="store_true")
