@@ -347,27 +347,42 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         if order == 2:           # to (log τ, w²): w² = v e^{−2 log τ}
             T = np.array([[1.0, 0.0], [-2.0 * w2, 1.0 / tau**2]])
             cov = T @ cov @ T.T
-        bb, G, ubar = parts(tau, w2, order, c)
-        ci = solve(G, bb)                                                 # (M, m)
-        level = zbar[:, c] - np.sum(ci * ubar, axis=1)
-        # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
-        full_level = np.full(len(blocks), np.nan)
-        full_level[use] = level
-        P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
-        V = np.zeros((len(blocks), order, order))
-        for i in range(1, len(blocks)):
-            if jn[i] and use[i] and use[i - 1]:
-                V[i] = (full_level[i - 1] - full_level[i]) * np.eye(order) + P[i] @ V[i - 1]
-        Vu = V[use]
-        A = np.einsum("mki,mkl,mlj->ij", Vu, G, Vu)
-        rhs = np.einsum("mki,mkl,ml->i", Vu, G, ci)
-        coef = np.linalg.lstsq(A, rhs, rcond=None)[0]
-        resid = ci - np.einsum("mkl,l->mk", Vu, coef)
-        s2c = float(np.einsum("mk,mkl,ml->", resid, G, resid)) / max(M * order - order, 1)
-        cov_ab = s2c * np.linalg.pinv(A)
+        def shape_fit(tau, w2):
+            """(α, β) of the chain of unit steps between the plateaus' fitted levels, by least squares:
+            coefficients, their covariance, the chain V and the plateaus' own coefficients."""
+            bb, G, ubar = parts(tau, w2, order, c)
+            ci = solve(G, bb)                                                 # (M, m)
+            level = zbar[:, c] - np.sum(ci * ubar, axis=1)
+            # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
+            full_level = np.full(len(blocks), np.nan)
+            full_level[use] = level
+            P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
+            V = np.zeros((len(blocks), order, order))
+            for i in range(1, len(blocks)):
+                if jn[i] and use[i] and use[i - 1]:
+                    V[i] = (full_level[i - 1] - full_level[i]) * np.eye(order) + P[i] @ V[i - 1]
+            Vu = V[use]
+            A = np.einsum("mki,mkl,mlj->ij", Vu, G, Vu)
+            rhs = np.einsum("mki,mkl,ml->i", Vu, G, ci)
+            coef = np.linalg.lstsq(A, rhs, rcond=None)[0]
+            resid = ci - np.einsum("mkl,l->mk", Vu, coef)
+            s2c = float(np.einsum("mk,mkl,ml->", resid, G, resid)) / max(M * order - order, 1)
+            return coef, s2c * np.linalg.pinv(A), V
+
+        coef, cov_ab, V = shape_fit(tau, w2)
         if order == 2:
             g = np.array([-coef[1] / coef[0] ** 2, 1.0 / coef[0]])
             var_ratio = float(g @ cov_ab @ g)
+            # β/α is fitted at the estimated (τ, w²), so it moves with them: dr/d(log τ, w²) by central
+            # differences, and the joint covariance of (log τ, w², β/α) by the delta method
+            grad_r = np.zeros(2)
+            for k, hk in ((0, 1e-4), (1, 1e-4 * max(abs(w2), 1.0 / tau**2))):
+                r_pm = []
+                for sgn in (1.0, -1.0):
+                    lt_k, w2_k = math.log(tau) + (sgn * hk if k == 0 else 0.0), w2 + (sgn * hk if k == 1 else 0.0)
+                    cf = shape_fit(math.exp(lt_k), w2_k)[0]
+                    r_pm.append(cf[1] / cf[0])
+                grad_r[k] = (r_pm[0] - r_pm[1]) / (2 * hk)
         plateau_coef[:, c, :order] = np.einsum("nkl,l->nk", V, coef)
         out["tau_s"][c], out["order"][c], out["omega2"][c] = tau, order, w2
         out["amplitude"][c] = float(coef[0])
@@ -376,7 +391,9 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         full = np.zeros((3, 3))
         full[:order, :order] = cov[:order, :order]
         if order == 2:
-            full[2, 2] = var_ratio
+            cross = cov[:2, :2] @ grad_r
+            full[:2, 2] = full[2, :2] = cross
+            full[2, 2] = var_ratio + float(grad_r @ cross)
         mode_cov[c] = full
     return tr._replace(**{k: tuple(v) for k, v in out.items()}, mode_cov=tuple(mode_cov)), plateau_coef
 

@@ -56,14 +56,44 @@ def cases():
     }
 
 
-def run_case(kw: dict, seeds, fs: float) -> dict:
+def true_covariance(kw: dict, pl):
+    """The plateau means' covariance under the generator's true noise parameters (white S, flicker floors,
+    random walks), in gyroid's noise model: the yardstick for how far the seeds alone move a z spread."""
+    from data_synth.realistic import Noise
+    from gyroid.drift import NoiseBasis
+
+    nz = kw.get("noise", Noise())
+    sxy = nz.rho * nz.sigma_x * nz.sigma_y
+    S = np.array([[nz.sigma_x**2, sxy], [sxy, nz.sigma_y**2]])
+    return NoiseBasis(pl, S).covariance({"flicker_x": nz.flicker_x, "flicker_y": nz.flicker_y,
+                                         "rw_x": nz.rw_x, "rw_y": nz.rw_y})
+
+
+def _z(res, truth) -> list[float]:
+    est = dict(zip(res.products._fields, res.products))
+    se = dict(zip(res.products._fields, res.product_stderr))
+    est.update(res.derived)
+    se.update(res.derived_stderr)
+    return [(est[q] - truth[q]) / se[q] for q in QUANTITIES]
+
+
+def _stats(z: dict) -> dict:
+    return {q: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))} for q, v in z.items() if len(v) > 1}
+
+
+def run_case(kw: dict, seeds, fs: float, reference: bool = True) -> dict:
+    """Fit every seed's log with the defaults; z per quantity. With `reference`, the same plateaus are
+    fitted again under `true_covariance` (the noise model's parameters known, everything else as the
+    default fit chose): the z spread a perfect noise estimate would give on these seeds."""
     from data_synth.realistic import TRUTH_PAPER, derived, products, turntable_log
     from gyroid import fit
     from gyroid.errors import GyroidError
+    from gyroid.fitting import SCALE_FACTOR_TERMS, fit_turntable
     from gyroid.log import Log
 
     truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
     z = {q: [] for q in QUANTITIES}
+    z_ref = {q: [] for q in QUANTITIES}
     flagged, which, refused = 0, Counter(), []
     for seed in seeds:
         cols = turntable_log(seed=seed, sample_rate_hz=fs, **kw)
@@ -72,24 +102,30 @@ def run_case(kw: dict, seeds, fs: float) -> dict:
         except GyroidError as err:
             refused.append(str(err))
             continue
-        est = dict(zip(res.products._fields, res.products))
-        se = dict(zip(res.products._fields, res.product_stderr))
-        est.update(res.derived)
-        se.update(res.derived_stderr)
-        for q in QUANTITIES:
-            z[q].append((est[q] - truth[q]) / se[q])
+        for q, v in zip(QUANTITIES, _z(res, truth)):
+            z[q].append(v)
+        if reference:
+            sf = tuple(SCALE_FACTOR_TERMS) if res.scale_factor_selection.get("model") != "linear" else ()
+            ref = fit_turntable(res.plateaus, {}, latitude_deg=50.45, noise_cov=true_covariance(kw, res.plateaus),
+                                scale_factor_terms=sf, check_signs=False)
+            for q, v in zip(QUANTITIES, _z(ref, truth)):
+                z_ref[q].append(v)
         bad = [c.name for c in res.adequacy if c.result == "fail"]
         flagged += bool(bad)
         which.update(bad)
     n = len(z[QUANTITIES[0]])
-    stats = {q: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))} for q, v in z.items() if len(v) > 1}
+    stats = _stats(z)
+    ref_stats = _stats(z_ref)
     worst_sd = max((s["sd"] for s in stats.values()), key=lambda v: abs(np.log(v)), default=None)
     worst_mean = max((abs(s["mean"]) for s in stats.values()), default=None)
     honest = bool(stats) and all(0.85 <= s["sd"] <= 1.2 and abs(s["mean"]) < 0.3 for s in stats.values())
     frac = flagged / n if n else 0.0
     verdict = ("refused" if refused and not n else "honest" if honest and frac <= 0.05
                else "flagged" if frac >= 0.95 else "honest, flagged" if honest else "NOT OK")
+    worst_q = max(stats, key=lambda q: abs(np.log(stats[q]["sd"])), default=None)
+    ref_sd = ref_stats[worst_q]["sd"] if worst_q in ref_stats else None
     return {"n": n, "refused": len(refused), "stats": stats, "worst_sd": worst_sd, "worst_abs_mean": worst_mean,
+            "worst_quantity": worst_q, "reference_stats": ref_stats, "reference_sd_of_worst": ref_sd,
             "honest": honest, "flagged_fraction": frac, "failed_checks": dict(which), "verdict": verdict}
 
 
@@ -125,13 +161,18 @@ def main(argv=None) -> int:
              "6 s plateaus, fitted with the defaults (`--latitude-deg 50.45` only).", "",
              "z = (estimate − truth)/stderr over the products and θ_MK, θ_B. Honest: every z sd in 0.85–1.2 and "
              "|mean z| < 0.3. Flagged: a failed adequacy check on the log.", "",
-             "| case | verdict | worst z sd | worst |mean z| | flagged | failed checks |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "True covariance: the z sd of the same quantity when the same plateaus are fitted under the "
+             "generator's true noise parameters (`true_covariance`): what the seeds alone give. A z sd of n seeds "
+             "has a standard error of about 1/√(2n) (0.07 at 100 seeds, 0.04 at 300).", "",
+             "| case | seeds | verdict | worst z sd (quantity) | true covariance | worst |mean z| | flagged | failed checks |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, r in results.items():
         sd = "-" if r["worst_sd"] is None else f"{r['worst_sd']:.2f}"
         mean = "-" if r["worst_abs_mean"] is None else f"{r['worst_abs_mean']:.2f}"
         checks = ", ".join(f"{k} {v}/{r['n']}" for k, v in r["failed_checks"].items()) or "-"
-        lines.append(f"| {name} | {r['verdict']} | {sd} | {mean} | {r['flagged_fraction']:.0%} | {checks} |")
+        ref = "-" if r.get("reference_sd_of_worst") is None else f"{r['reference_sd_of_worst']:.2f}"
+        sd += f" ({r['worst_quantity']})" if r.get("worst_quantity") else ""
+        lines.append(f"| {name} | {r['n']} | {r['verdict']} | {sd} | {ref} | {mean} | {r['flagged_fraction']:.0%} | {checks} |")
     (a.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
