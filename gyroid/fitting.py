@@ -1161,12 +1161,55 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
     doc = {**doc0, "delta_chi2": float(delta), "threshold": threshold}
     if delta <= threshold or not curv > 0:
         return res0, scores0, {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
-    var_log = 2.0 / curv
+    var_model = 2.0 / curv
+    var_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, r_lo.residuals, r_hi.residuals, d)
+    var_log = max(var_model, var_robust)
     g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
     added = var_log * np.outer(g, g)
     res = _with_cov_y(res1, res1.solution.cov_y + added)
     return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": tau * math.sqrt(var_log), "kept": True,
+                          "tau_s_stderr_model": tau * math.sqrt(var_model),
+                          "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
                           "covariance_added": added}
+
+
+LAG_ROBUST_BLOCKS = 10
+"""Time blocks of the cluster-robust variance of log τ_th (`lag_robust_variance`)."""
+
+
+def lag_robust_variance(pl: Plateaus, C, resid, resid_lo, resid_hi, d: float) -> tuple[float, int]:
+    """Cluster-robust (sandwich) variance of log τ̂_th over `LAG_ROBUST_BLOCKS` contiguous time blocks of
+    plateaus. With r the whitened residuals (innovations in time order, C = LLᵀ, r = L⁻¹(m − ẑ)) at τ̂ and
+    a = ∂r/∂log τ along the profile (the coefficients refitted; central difference between τ̂e^{∓d}), the
+    score of block b is s_b = Σ_{j∈b} r_j a_j and
+
+        Var(log τ̂) = B/(B − 1) · Σ_b s_b² / (aᵀa)²,
+
+    against the model's 1/(aᵀa). A temperature law that misfits (an Arrhenius or a knee shape the basis only
+    approximates) puts its derivative's error into the heating/cooling difference that measures τ_th, in
+    residuals correlated along each leg, which the model-based variance takes for independent noise (τ_th z
+    up to 7 on Arrhenius logs); the robust one sees their pattern. The larger of the two is reported.
+    Returns (variance, number of blocks used)."""
+    L, _ = whitener(C, dense=False)
+    from scipy.linalg import solve_triangular
+
+    def white(v):
+        v = np.asarray(v, dtype=np.float64).ravel()
+        if L.ndim == 3:
+            return np.linalg.solve(L, v.reshape(-1, 2, 1)).ravel()
+        return solve_triangular(L, v, lower=True, check_finite=False)
+
+    r = white(resid)
+    a = (white(resid_hi) - white(resid_lo)) / (2 * d)
+    info = float(a @ a)
+    order = np.argsort(pl.t_start_s, kind="stable")
+    B = min(LAG_ROBUST_BLOCKS, len(order) // 2)
+    if B < 2 or not info > 0:
+        return 0.0, 0
+    rows = (2 * order[:, None] + np.arange(2)[None, :])          # plateau i's two rows, in time order
+    score = (r * a)[rows].sum(axis=1)                            # per plateau
+    s_b = np.array([blk.sum() for blk in np.array_split(score, B)])
+    return float(B / (B - 1) * np.sum(s_b**2) / info**2), int(B)
 
 
 def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:

@@ -148,3 +148,36 @@ def test_the_applied_table_leaves_only_noise_on_a_held_out_ramp(lagged_fit):
     b = apply_table(log, {**tab.columns, "metadata": {"tested_range_c": tab.tested_range_c}}, latitude_deg=50.45)["bins"]
     z = b["residual_bias_dps"] / b["residual_bias_stderr_dps"]
     assert float(z @ z) > chdtri(len(z), 1e-3)
+
+
+def test_the_robust_lag_variance_is_the_sandwich_of_a_linear_profile():
+    """`lag_robust_variance` on a linear profile with known score variance: whitened residuals r, profile
+    direction a (C = I, so r is the residual itself). Independent residuals: the robust variance averages
+    B/(B−1) times the model's 1/aᵀa. Residuals that share a shock within each time block (a misfit along a leg):
+    it averages the estimator's true variance Σ_b (Σ_{j∈b} a_j)² σ_u²/(aᵀa)², which the model's misses."""
+    from types import SimpleNamespace
+
+    from gyroid.fitting import LAG_ROBUST_BLOCKS, lag_robust_variance
+
+    rng = np.random.default_rng(7)
+    n = 200                                   # plateaus, two rows each
+    pl = SimpleNamespace(t_start_s=np.arange(n) * 10.0)
+    C = np.eye(2 * n)
+    a = 1.0 + 0.5 * np.sin(np.arange(2 * n) / 30.0)
+    d = 0.1
+    lo, hi = -d * a, d * a                    # residuals at τ̂e^{∓d} minus those at τ̂: a = ∂r/∂log τ
+    B = LAG_ROBUST_BLOCKS
+    blocks = np.array_split(np.arange(2 * n), B)
+    iid, shock = [], []
+    for _ in range(400):
+        r = rng.standard_normal(2 * n)
+        iid.append(lag_robust_variance(pl, C, r, r + lo, r + hi, d)[0])
+        u = np.zeros(2 * n)
+        for b in blocks:
+            u[b] = rng.standard_normal()
+        shock.append(lag_robust_variance(pl, C, r + 0.5 * u, r + 0.5 * u + lo, r + 0.5 * u + hi, d)[0])
+    info = a @ a
+    assert np.mean(iid) * info == pytest.approx(B / (B - 1), rel=0.1)
+    truth = (info + 0.25 * sum(a[b].sum() ** 2 for b in blocks)) / info**2
+    assert np.mean(shock) == pytest.approx(B / (B - 1) * truth, rel=0.15)
+    assert np.mean(shock) > 10 / info          # the model-based 1/aᵀa is ten times too small here
