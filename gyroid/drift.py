@@ -377,7 +377,8 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     """Maximum-likelihood (F, q) per channel from the within-plateau Haar statistics and the REML of the
     plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring)."""
     from scipy.optimize import minimize
-    from threadpoolctl import threadpool_limits
+
+    from ._jax import one_blas_thread
 
     basis = basis or NoiseBasis(pl, S)
     bounds = _bounds(pl, S)
@@ -412,7 +413,7 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         h_in, np.where([k.startswith("rw") for k in NOISE_KEYS], lower + 0.5 * (upper - lower), h_in),
         lower + 0.4 * (upper - lower)]
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
-    with np.errstate(all="ignore"), threadpool_limits(1, user_api="blas"):
+    with np.errstate(all="ignore"), one_blas_thread():
         best = min((minimize(f_and_grad, c, jac=True, method="L-BFGS-B", bounds=bounds) for c in candidates),
                    key=lambda r: r.fun)
     h = best.x
@@ -463,8 +464,11 @@ def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarr
     """Fisher information (4, 4) of ψ = (F_x², q_x², F_y², q_y²): the REML part ½ tr(P B_a P B_b), with
     P = V⁻¹ − V⁻¹X(XᵀV⁻¹X)⁻¹XᵀV⁻¹ and B_a = ∂V/∂ψ_a, plus the within-plateau Haar part
     Σ n/2 · ∂E/∂ψ_a ∂E/∂ψ_b / E²."""
+    from ._jax import one_blas_thread
+
     V = basis.covariance(drift)
-    Vi = np.linalg.inv(V)
+    with one_blas_thread():
+        Vi = np.linalg.inv(V)
     Vi = 0.5 * (Vi + Vi.T)
     ViX = Vi @ X
     P = Vi - ViX @ np.linalg.solve(X.T @ ViX, ViX.T)
@@ -533,10 +537,11 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
         d = flips * psi[keep] - psi_hat[keep]
         return float(np.log(np.sum(np.exp(-0.5 * np.einsum("fi,ij,fj->f", d, prop_inv, d))) + 1e-300))
 
-    from threadpoolctl import threadpool_limits
+    from ._jax import one_blas_thread
 
     rows = []
-    limit = threadpool_limits(1, user_api="blas")
+    limit = one_blas_thread()
+    limit.__enter__()
     for psi in np.vstack([psi_hat, draws]):
         d = dict(zip(NOISE_KEYS, np.sqrt(psi).tolist()))
         try:
@@ -555,7 +560,7 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
         nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - (A.T @ b + g) @ delta)
                + basis.within_nll(0, d["flicker_x"], d["rw_x"]) + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
         rows.append((nll, Phi, delta, psi))
-    limit.unregister() if hasattr(limit, "unregister") else limit.restore_original_limits()
+    limit.__exit__(None, None, None)
     plug_in = rows[0][1]
     rows = rows[1:]
     if not rows:

@@ -217,8 +217,13 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
     if not dense and np.count_nonzero(C) <= np.count_nonzero(blocks):
         L = np.linalg.cholesky(blocks)
         return L, np.linalg.inv(L)
-    L = np.linalg.cholesky(C)
-    return L, np.linalg.inv(L)
+    from scipy.linalg import solve_triangular
+
+    from ._jax import one_blas_thread
+
+    with one_blas_thread():
+        L = np.linalg.cholesky(C)
+        return L, solve_triangular(L, np.eye(len(C)), lower=True, check_finite=False)
 
 
 def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:
