@@ -3,7 +3,8 @@
 Run:  .venv/bin/python bench/bench_fit.py [--repeats 5]
 
 1. Cold CLI: `gyroid fit` on the 246k-row paper log in a fresh process with the JAX compile cache
-   off (import, CSV read, compile and plots included). Issue 2 asks for <= 15 s.
+   off (import, CSV read, compile and plots included). Issue 2 asks for <= 15 s. Then the same with the
+   persistent compile cache filled by one earlier run (issue 14 asks <= 5 s).
 2. Same residuals: the whitened plateau-mean residuals that gyroid minimises, solved warm by
    optimistix Dogleg (jitted, the solver gyroid uses) and by scipy `least_squares(method="lm")` on a numpy version of the same
    residual function, from the same start.
@@ -63,6 +64,16 @@ def main():
                         "--fix", "k=0.6", "--quiet"], check=True, env=env, stdout=subprocess.DEVNULL)
         cold.append(time.perf_counter() - t)
     cold_med = statistics.median(cold)
+    # the same fresh processes with the persistent compile cache filled by one earlier run (what a user's
+    # second `gyroid fit` on any log of the same plan size pays)
+    env_cache = dict(os.environ, GYROID_JAX_CACHE=str(tmp / "jax-cache"))
+    cached = []
+    for i in range(a.repeats + 1):
+        t = time.perf_counter()
+        subprocess.run([gyroid_exe, "fit", str(log_path), "--out", str(tmp / f"fitc{i}"), "--latitude-deg", "50.45",
+                        "--fix", "k=0.6", "--quiet"], check=True, env=env_cache, stdout=subprocess.DEVNULL)
+        cached.append(time.perf_counter() - t)
+    cached_med = statistics.median(cached[1:])
 
     log = read_log(log_path)
     pl = plateaus(log)
@@ -136,7 +147,8 @@ def main():
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"log: {len(log)} rows, {len(pl)} plateaus, {int(keep.sum())} samples after settling")
-    print(f"1. cold `gyroid fit` (compile cache off), median of {a.repeats}: {cold_med:.2f} s  (limit 15 s)")
+    print(f"1. cold `gyroid fit` (compile cache off), median of {a.repeats}: {cold_med:.2f} s  (limit 15 s); "
+          f"fresh process with the compile cache filled: {cached_med:.2f} s (issue 14 asks <= 5 s)")
     print(f"2. same plateau residuals, warm: optimistix Dogleg {t_optx * 1e3:.2f} ms, scipy least_squares(lm) "
           f"{t_scipy * 1e3:.2f} ms -> ratio scipy/optimistix = {t_scipy / t_optx:.2f}")
     print(f"3. scipy least_squares on {2 * int(keep.sum())} sample residuals: {t_samples:.3f} s; gyroid warm fit "

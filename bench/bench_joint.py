@@ -46,7 +46,7 @@ def main():
     subprocess.run([gyroid, "synth", "ringdown", "--preset", "paper", "--out", str(rd), "--quiet"], check=True)
     env = dict(os.environ, GYROID_JAX_CACHE="off")
 
-    def cold(extra, i):
+    def cold(extra, i, env=env):
         t = time.perf_counter()
         subprocess.run([gyroid, "fit", str(tt), *extra, "--latitude-deg", "50.45", "--out", str(tmp / f"fit{i}"),
                         "--quiet", "--overwrite"], check=True, env=env, stdout=subprocess.DEVNULL)
@@ -54,6 +54,9 @@ def main():
 
     cold_joint = statistics.median(cold(["--ringdown", str(rd)], i) for i in range(a.repeats))
     cold_tt = statistics.median(cold([], i) for i in range(a.repeats))
+    env_cache = dict(os.environ, GYROID_JAX_CACHE=str(tmp / "jax-cache"))     # filled by the first run
+    cold(["--ringdown", str(rd)], 0, env_cache)
+    cached_joint = statistics.median(cold(["--ringdown", str(rd)], i, env_cache) for i in range(a.repeats))
 
     import numpy as np
 
@@ -77,6 +80,8 @@ def main():
     print("| --- | --- | --- | --- |")
     print(f"| cold CLI, cache off, plots included | {cold_joint:.2f} s (issue asks ≤ 5 s) | `gyroid fit` without "
           f"--ringdown {cold_tt:.2f} s | {cold_joint / cold_tt:.2f} |")
+    print(f"| fresh process, compile cache filled by one earlier run | {cached_joint:.2f} s (issue asks ≤ 5 s) | the same "
+          f"command, cache off {cold_joint:.2f} s | {cached_joint / cold_joint:.2f} |")
     print(f"| warm, in process | `joint.fit_joint` {warm_joint:.3f} s | the turntable fit `gyroid.fit` "
           f"{warm_tt:.3f} s | {warm_joint / warm_tt:.2f} |")
 

@@ -1,6 +1,7 @@
 """Benchmark of `gyroid lut` with model selection: the padded temperature basis (one compilation for every
 candidate model, `gyroid.fitting.BASIS_WIDTHS`) against the unpadded one (a compilation per candidate),
-cold processes with the compile cache off, in the same run.
+cold processes with the compile cache off, in the same run; then the default command in fresh processes with
+the persistent compile cache filled by one earlier run.
 
 Run:  .venv/bin/python bench/bench_lut.py [--repeats 3] [--dir /tmp/gyroid-bench-lut]
 
@@ -30,10 +31,10 @@ sys.exit(main(["lut", sys.argv[2], "--out", sys.argv[3], "--latitude-deg", "50.4
 """
 
 
-def run(kind, log, out, extra):
+def run(kind, log, out, extra, cache="off"):
     t = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", CHILD, kind, str(log), str(out), *extra], capture_output=True, text=True,
-                       env=dict(os.environ, GYROID_JAX_CACHE="off"))
+                       env=dict(os.environ, GYROID_JAX_CACHE=str(cache)))
     if r.returncode not in (0, 3):
         raise SystemExit(r.stderr[-2000:])
     return time.perf_counter() - t
@@ -57,8 +58,16 @@ def main():
     print("| --- | --- | --- | --- |")
     for label, extra in (("lut, thermal lag profiled (default)", []), ("lut --thermal-lag-s none", ["--thermal-lag-s", "none"])):
         t_p = statistics.median(run("padded", log, d / "p", extra) for _ in range(a.repeats))
+        if not extra:
+            t_p_default = t_p
         t_u = statistics.median(run("unpadded", log, d / "u", extra) for _ in range(a.repeats))
         print(f"| {label} | {t_p:.2f} s | {t_u:.2f} s | {t_u / t_p:.2f} |")
+    # fresh processes with the persistent compile cache filled by one earlier run (issue 14 asks <= 5 s)
+    cache = d / "jax-cache"
+    run("padded", log, d / "c", [], cache)
+    t_c = statistics.median(run("padded", log, d / "c", [], cache) for _ in range(a.repeats))
+    print(f"lut (default), fresh process, compile cache filled: {t_c:.2f} s against {t_p_default:.2f} s with it off "
+          f"(ratio {t_p_default / t_c:.2f}; issue 14 asks <= 5 s)")
 
 
 if __name__ == "__main__":

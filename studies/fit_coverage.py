@@ -138,26 +138,35 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="6 seeds, for the tests")
     ap.add_argument("--case", action="append", help="run only these cases (repeatable)")
     ap.add_argument("--merge", action="store_true", help="add the cases run to OUT/results.json and its table")
+    ap.add_argument("--replot", action="store_true", help="only rewrite OUT/summary.md from OUT/results.json")
     a = ap.parse_args(argv)
     n = 6 if a.quick else a.seeds
     seeds = range(a.first_seed, a.first_seed + n)
     results = {}
     t0 = time.perf_counter()
+    if a.replot:
+        a.merge, a.case = True, []
     for name, kw in cases().items():
-        if a.case and name not in a.case:
+        if a.replot or a.case and name not in a.case:
             continue
         results[name] = run_case(kw, seeds, a.sample_rate_hz)
         r = results[name]
+        r["seeds"] = f"{a.first_seed}–{a.first_seed + n - 1}"
+        r["command"] = (f"python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}"
+                        + "".join(f" --case '{c}'" for c in a.case or []) + (" --merge" if a.merge else ""))
         print(f"[{time.perf_counter() - t0:7.1f} s] {name}: {r['verdict']} (worst z sd {r['worst_sd']}, flagged "
               f"{r['flagged_fraction']:.0%}, {dict(r['failed_checks'])})", file=sys.stderr, flush=True)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.merge and (a.out / "results.json").exists():      # add these cases to an earlier run's table
         results = {**json.loads((a.out / "results.json").read_text()), **results}
     (a.out / "results.json").write_text(json.dumps(results, indent=2))
-    lines = [f"# Coverage of gyroid fit on realistic logs ({n} seeds per case)", "",
-             f"Command: `python studies/fit_coverage.py --out {a.out} --seeds {n} --first-seed {a.first_seed}"
-             + "".join(f" --case '{c}'" for c in a.case or []) + "`; "
-             f"logs from `data_synth/realistic.py` at {a.sample_rate_hz:g} Hz, 40 angles × ±60 °/s (unless stated), "
+    order = list(cases())
+    results = dict(sorted(results.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
+    commands = list(dict.fromkeys(r.get("command") for r in results.values() if r.get("command")))
+    lines = ["# Coverage of gyroid fit on realistic logs", "",
+             "Commands (each row comes from one of them; `seeds` gives its count):", "",
+             *[f"- `{c}`" for c in commands], "",
+             f"Logs from `data_synth/realistic.py` at {a.sample_rate_hz:g} Hz, 40 angles × ±60 °/s (unless stated), "
              "6 s plateaus, fitted with the defaults (`--latitude-deg 50.45` only).", "",
              "z = (estimate − truth)/stderr over the products and θ_MK, θ_B. Honest: every z sd in 0.85–1.2 and "
              "|mean z| < 0.3. Flagged: a failed adequacy check on the log.", "",

@@ -93,3 +93,27 @@ def test_a_transient_shape_the_model_lacks_fails_settling_model():
     res = fit(Log.from_columns(cols, "delay.csv"), latitude_deg=50.45)
     check = {c.name: c for c in res.adequacy}["settling_model"]
     assert check.result == "fail" and "plateaus of at least" in check.advice
+
+
+def test_a_second_order_shape_covariance_matches_its_scatter_over_noise_replicates():
+    """`refine`'s Cov(log τ, w², β/α) against 20 independent logs of a ζ = 0.7, τ = 0.5 s loop: β/α is fitted at
+    the estimated (τ, w²) and moves with them, so its correlations with them are strong (about −0.9 and
+    +0.9 here). Treated as independent, they were reported as 0, and k·D_x's errors came out 1.4× too large."""
+    from data_synth.realistic import Settling, turntable_log
+    from gyroid.log import Log
+    from gyroid.reduction import plateaus
+
+    est, cov = [], []
+    for seed in range(20):
+        tr = plateaus(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0, settling=Settling(0.5, order=2)),
+                                       "s.csv"), settle_s="auto").transient
+        assert tr.order[0] == 2
+        est.append([math.log(tr.tau_s[0]), tr.omega2[0], tr.coefficients(0)[1] / tr.amplitude[0]])
+        cov.append(np.asarray(tr.mode_cov[0]))
+    est, cov = np.array(est), np.mean(cov, axis=0)
+    scatter = np.corrcoef(est.T)
+    stated = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+    for i, j in ((0, 2), (1, 2), (0, 1)):
+        assert abs(stated[i, j]) > 0.5 and stated[i, j] == pytest.approx(scatter[i, j], abs=0.15), (i, j)
+    ratio = est.var(axis=0, ddof=1) / np.diag(cov)
+    assert np.all((ratio > 0.45) & (ratio < 2.3)), ratio
