@@ -219,6 +219,7 @@ class _Summary(NamedTuple):
     head_t: np.ndarray
     slope: np.ndarray        # (2,) least-squares slope of the second half [output/s] (0 if under 3 samples)
     t_mid: float             # mean time of the second half [s]
+    sxx: float               # Σ (t − t_mid)² over the second half [s²]: the slope's variance is σ²/sxx
     spacing_s: float         # median sample spacing [s] (nan for one sample)
     file: int
 
@@ -233,7 +234,8 @@ def _summary(r: _Run) -> _Summary:
     slope = tt @ (zh - level) / (tt @ tt) if len(tt) > 2 and tt @ tt > 0 else np.zeros(2)
     return _Summary(n, level, ((zh - level) ** 2).sum(axis=0), float(r.t[0]), float(r.t[-1]),
                     float(r.temperature[0]), float(r.temperature[-1]), r.z[:k].copy(), r.t[:k].copy(),
-                    slope, float(th.mean()), float(np.median(np.diff(r.t))) if n > 1 else math.nan, r.file)
+                    slope, float(th.mean()), float(tt @ tt) if len(tt) > 2 else 0.0,
+                    float(np.median(np.diff(r.t))) if n > 1 else math.nan, r.file)
 
 
 def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=None):
@@ -456,20 +458,27 @@ def _transient(S: list, dt: float):
     if K < 3:
         return None, steps, sigma
     head = np.stack([S[i].head_z[:K] for i in np.flatnonzero(use)])        # (N_use, K, 2)
+    trend = None
     if _ramping(S):
         # on a temperature ramp the outputs follow the temperature inside every plateau: a straight line through
-        # each plateau's second half, extended back over its head, keeps that trend out of the transient
-        for j, i in enumerate(np.flatnonzero(use)):
+        # each plateau's second half, extended back over its head, keeps that trend out of the transient. The
+        # line's slope is itself estimated (variance σ²/sxx), and its error, extrapolated over the head, is
+        # noise that is linear in the lag and common to the whole head: `settling.estimate` counts it
+        idx = np.flatnonzero(use)
+        for j, i in enumerate(idx):
             head[j] -= (S[i].head_t[:K] - S[i].t_mid)[:, None] * S[i].slope[None, :]
+        lead = np.array([S[i].t_mid - S[i].head_t[0] for i in idx])          # from the head's start to t_mid
+        sxx = np.array([S[i].sxx for i in idx])
+        trend = (lead, np.where(sxx > 0, 1.0 / np.maximum(sxx, 1e-300), 0.0))
     measured = level
     m = int(np.median(n_all[use] - half[use]))
-    tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
+    tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m, trend=trend)
     for _ in range(3):      # a long transient still moves the second-half levels: correct them, re-estimate
         if not tr.detected:
             break
         level = measured - tr.mean_shift(steps, n_all, half)
         steps = settling.steps_between(level, file, t0, t1)
-        again = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m)
+        again = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m, trend=trend)
         if not again.detected:    # keep the estimate that saw the transient
             break
         tr = again

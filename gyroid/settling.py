@@ -107,12 +107,18 @@ def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_en
 
 
 def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np.ndarray, sample_s: float,
-             p_detect: float = 1e-3, level_samples: int = 0) -> Transient:
+             p_detect: float = 1e-3, level_samples: int = 0, trend=None) -> Transient:
     """The pooled transient (module docstring) from the first K samples of every plateau.
 
     z_head : (N, K, 2) the first K samples of each plateau; level : (N, 2) second-half means;
     steps : (N, 2) Δ_i; sigma : (2,) white per-sample standard deviation; sample_s : Δt [s];
     level_samples : the samples behind each level (the typical second half; 0: many).
+    trend : (c, v) when each head had a line through its plateau's second half taken out (a temperature
+        ramp): c_i the time from the head's first sample to the second half's mean time [s], v_i = 1/Σ(t − t̄)²
+        the slope's variance per σ². Its error adds to sample k of the head ε_i (k Δt − c_i), so the profile's
+        covariance is σ²/ΣΔ² (I + W Q Wᵀ), W = [kΔt, 1] and Q = Σ_i w_i [[1, −c_i], [−c_i, c_i²]],
+        w_i = Δ_i² v_i/ΣΔ²; the χ² and the matched filter are taken under it (Woodbury), else that common
+        line reads as a transient on about half of the ramp logs (a detected τ of ~15 s, amplitude 10⁻⁶).
     """
     from scipy.special import chdtrc
 
@@ -130,7 +136,20 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         g[:, c] = np.einsum("i,ik->k", steps[:, c], z_head[:, :, c] - level[:, c][:, None]) / den[c]
         se[:, c] = sigma[c] / math.sqrt(den[c])
         x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
-        mf = float(np.max((B @ g[:, c]) ** 2 / bb)) / se[0, c] ** 2          # the matched filter's best τ
+        bb_c = bb
+        if trend is not None:           # the extrapolated slopes' error (docstring): χ² and filter under it
+            lead, v = trend
+            w = steps[:, c] ** 2 * v / den[c]
+            Q = np.array([[w.sum(), -(w * lead).sum()], [-(w * lead).sum(), (w * lead**2).sum()]])
+            W = np.column_stack([np.arange(K) * sample_s, np.ones(K)])
+            e_val, e_vec = np.linalg.eigh(Q)
+            Wr = W @ (e_vec * np.sqrt(np.maximum(e_val, 0.0)))                  # W Q^½: Q is rank 1 when the
+            u = g[:, c] / se[:, c]                                               # plateaus are alike
+            Wu = Wr.T @ u
+            x2 = float(u @ u - Wu @ np.linalg.solve(np.eye(2) + Wr.T @ Wr, Wu))
+            WB = B @ W                                                           # (n_tau, 2)
+            bb_c = bb + np.einsum("ti,ij,tj->t", WB, Q, WB)
+        mf = float(np.max((B @ g[:, c]) ** 2 / bb_c)) / se[0, c] ** 2        # the matched filter's best τ
         stats.append(x2)
         by_chi2 = chdtrc(K, x2) < p_detect
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
