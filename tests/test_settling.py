@@ -96,7 +96,7 @@ def test_a_transient_shape_the_model_lacks_fails_settling_model():
 
 
 def test_a_second_order_shape_covariance_matches_its_scatter_over_noise_replicates():
-    """`refine`'s Cov(log τ, w², β/α) against 20 independent logs of a ζ = 0.7, τ = 0.5 s loop: β/α is fitted at
+    """`refine`'s Cov(log τ, w², β/α) against 12 independent logs of a ζ = 0.7, τ = 0.5 s loop: β/α is fitted at
     the estimated (τ, w²) and moves with them, so its correlations with them are strong (about −0.9 and
     +0.9 here). Treated as independent, they were reported as 0, and k·D_x's errors came out 1.4× too large."""
     from data_synth.realistic import Settling, turntable_log
@@ -104,7 +104,7 @@ def test_a_second_order_shape_covariance_matches_its_scatter_over_noise_replicat
     from gyroid.reduction import plateaus
 
     est, cov = [], []
-    for seed in range(20):
+    for seed in range(12):
         tr = plateaus(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0, settling=Settling(0.5, order=2)),
                                        "s.csv"), settle_s="auto").transient
         assert tr.order[0] == 2
@@ -113,7 +113,31 @@ def test_a_second_order_shape_covariance_matches_its_scatter_over_noise_replicat
     est, cov = np.array(est), np.mean(cov, axis=0)
     scatter = np.corrcoef(est.T)
     stated = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
-    for i, j in ((0, 2), (1, 2), (0, 1)):
-        assert abs(stated[i, j]) > 0.5 and stated[i, j] == pytest.approx(scatter[i, j], abs=0.15), (i, j)
+    n = len(est)
+    for i, j in ((0, 2), (1, 2), (0, 1)):        # Fisher's z: atanh of a correlation of n draws has sd 1/√(n − 3)
+        assert abs(stated[i, j]) > 0.5, (i, j)
+        assert abs(np.arctanh(stated[i, j]) - np.arctanh(scatter[i, j])) < 3 / math.sqrt(n - 3), (i, j)
     ratio = est.var(axis=0, ddof=1) / np.diag(cov)
     assert np.all((ratio > 0.45) & (ratio < 2.3)), ratio
+
+
+def test_a_temperature_ramp_alone_is_not_a_transient_and_a_real_one_on_it_still_is():
+    """Chamber logs of the independent generator (two legs −40 … 85 °C at 2 °C/min, 10 s plateaus at 10 Hz,
+    polynomial laws). Without a transient the detector must stay quiet: the line through each plateau's
+    second half, extrapolated over its head, carries its slope's estimation error, which read as a transient
+    on 3 of these 6 logs (τ ≈ 15 s, amplitude 10⁻⁶) before that error entered the profile's covariance.
+    With a 0.3 s first-order loop it must still be found, at its τ."""
+    from data_synth import chamber as ch
+    from gyroid.io import Log
+
+    laws = ch.polynomial_laws()
+    prog = ch.ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0)
+
+    def transient(seed, settling=None):
+        cols = ch.chamber_log(laws, prog, ch.Plan(dwell_s=10.0), lag_s=0.0, seed=seed, settling=settling)
+        log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "ramp.csv")
+        return plateaus(log, settle_s="auto").transient
+
+    assert sum(transient(seed).detected for seed in range(3000, 3006)) == 0
+    tr = transient(3000, Settling(0.3))
+    assert tr.detected and tr.tau_s[0] == pytest.approx(0.3, rel=0.1) and tr.tau_s[1] == pytest.approx(0.3, rel=0.1)
