@@ -89,8 +89,8 @@ Turntable
   plateau is cut short). Plateaus are the runs of constant (θ, rate).
 * ``theta_of(time_s, temperature_c) -> θ``: a held-out log with the table at a fixed rate
   (``fixed_rate_dps``, default 0) and θ from the caller's function of the time and the *logged*
-  (noisy) temperature, called once on the whole arrays (so it may filter), rounded to 0.001°
-  (``np.round(θ, 3)``). Plateaus are the runs of constant θ.
+  (noisy) temperature, called once on the whole arrays (so it may filter), set to a multiple of
+  ``theta_step_deg`` (default 0.001°; None: exact). Plateaus are the runs of constant θ.
 
 Noise and settling: ``noise`` is a ``realistic.Noise`` (default ``Noise()``, on: white
 σ_x = 3.0e-4, σ_y = 3.2e-4 output units **per sample at the log's rate** (10 Hz by default),
@@ -635,14 +635,15 @@ def chamber_log(
     settling: Settling | None = None,
     latitude_deg: float | None = 50.45,
     sensor_noise_c: float = 0.01,
+    theta_step_deg: float | None = 1e-3,
 ) -> dict[str, np.ndarray]:
     """A thermal-chamber log.
 
     Columns time_s, theta_deg, table_rate_dps, temperature_c (chamber sensor), z_x, z_y, then
     the truth extras true_chamber_temperature_c, true_resonator_temperature_c (and
     true_case_temperature_c with ``lag2_s`` > 0). ``plan`` (default ``Plan()``) or ``theta_of``
-    (θ from the time and the logged temperature, table at ``fixed_rate_dps``), not both. See the
-    module docstring for every convention.
+    (θ from the time and the logged temperature, table at ``fixed_rate_dps``, set to a multiple of
+    ``theta_step_deg``; None: exact), not both. See the module docstring for every convention.
     """
     if not sample_rate_hz > 0:
         raise ValueError("sample_rate_hz must be > 0")
@@ -666,7 +667,9 @@ def chamber_log(
     if theta_of is None:
         theta, rate = (Plan() if plan is None else plan).columns(n, fs)
     else:
-        theta = np.round(np.broadcast_to(np.asarray(theta_of(time_s, temp_log), dtype=float), (n,)), 3)
+        theta = np.broadcast_to(np.asarray(theta_of(time_s, temp_log), dtype=float), (n,))
+        if theta_step_deg:      # the angle as a controller sets it, to its resolution
+            theta = np.round(theta / theta_step_deg) * theta_step_deg
         rate = np.full(n, float(fixed_rate_dps))
 
     earth = earth_rate_dps(latitude_deg)

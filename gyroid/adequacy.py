@@ -94,6 +94,34 @@ def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray) -> tuple[float, int
     return float(np.sum((u.T @ r) ** 2)), int(keep.sum())
 
 
+def lag1_statistic(r: np.ndarray, J: np.ndarray) -> tuple[float, float]:
+    """The lag-1 autocorrelation ρ̂ = rᵀAr / rᵀr of whitened residuals r (n,) in time order, A the symmetric
+    lag-1 matrix (½ on the first off-diagonals), and its z under the model: r = Mu, u ~ N(0, I), M = I − QQᵀ
+    the projection off the whitened Jacobian J (n, k) (Q an orthonormal basis of its columns). The residuals
+    of a fit are correlated by the fit itself, the more so the smoother J's columns are in time (a
+    temperature model on a ramp); with F = QᵀAQ,
+
+        E ρ̂ ≈ c = tr(MA)/tr(M) = −tr F/(n − k),
+        Var ρ̂ ≈ 2 tr((M(A − cI)M)²)/(n − k)²
+              = 2[(n − 1)/2 − 2‖AQ‖² + ‖F‖² + 2c tr F + c²(n − k)]/(n − k)²,
+
+    the mean and variance of the quadratic form rᵀ(A − cI)r. z = (ρ̂ − c)/√Var ρ̂. The plain ρ̂√n (mean 0
+    assumed) sat near −0.7 on 2-leg chamber logs (k ≈ 30 of n ≈ 1 700): 2 false alarms in 100."""
+    n = len(r)
+    Q = np.linalg.qr(J)[0] if J.size else np.zeros((n, 0))
+    k = Q.shape[1]
+    AQ = np.zeros_like(Q)
+    AQ[1:] += 0.5 * Q[:-1]
+    AQ[:-1] += 0.5 * Q[1:]
+    F = Q.T @ AQ
+    m = max(n - k, 1)
+    c = -float(np.trace(F)) / m
+    var = 2.0 * ((n - 1) / 2.0 - 2.0 * float(np.sum(AQ**2)) + float(np.sum(F**2)) + 2.0 * c * float(np.trace(F))
+                 + c * c * m) / m**2
+    rho = float(np.sum(r[1:] * r[:-1]) / np.sum(r**2))
+    return rho, (rho - c) / math.sqrt(max(var, 1e-300))
+
+
 def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarray:
     """Columns in plateau-mean space (x rows get cols_x, y rows cols_y), shape (2N, len)."""
     n = len(cols_x[0]) if cols_x else len(cols_y[0])
@@ -197,9 +225,7 @@ def check_fit(res) -> tuple[Check, ...]:
         _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, times(W, X)))
         checks.append(_temperature_coverage(pl, tm))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
-    rt = r[order]
-    rho1 = float(np.sum(rt[1:] * rt[:-1]) / np.sum(rt**2))
-    z = rho1 * math.sqrt(n)
+    rho1, z = lag1_statistic(r[order], J[order])
     p = math.erfc(abs(z) / math.sqrt(2))
     checks.append(Check("time_order", "fail" if p < P_FAIL else "pass", z, p,
                         f"lag-1 autocorrelation of the whitened residuals {rho1:+.3f}",

@@ -428,6 +428,16 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     if target == "lut" and thermal_lag_s > 0:
         lag = lag_soak(p_of_T, temperatures, table, thermal_lag_s, math.sqrt(r["criterion"]), plan, settle_s)
         lag["left_after_given_soak_c"] = lag["largest_step_c"] * math.exp(-soak_s / thermal_lag_s)
+        # the plan's (θ, Ω) mix, pooled over its temperatures, cycling along the ramps
+        mix = {}
+        for t, w, d in zip(plan["theta_deg"], plan["table_rate_dps"], plan["dwell_s"]):
+            mix[(t, w)] = mix.get((t, w), 0.0) + d - settle_s
+        n_cycle = max(len(mix), 1)
+        total = sum(mix.values())
+        cyc = {"theta_deg": [k[0] for k in mix], "table_rate_dps": [k[1] for k in mix],
+               "dwell_s": [settle_s + v / total * n_cycle * 10.0 for v in mix.values()]}    # 10 s per plateau on average
+        lag["ramp_alternative"] = ramp_plans(p_of_T, cyc, float(temperatures.min()), float(temperatures.max()),
+                                             thermal_lag_s, noise, we, degree, t_ref, t_scale, c, settle_s, r["criterion"])
         if soak_s < lag["soak_needed_s"]:
             if progress:
                 progress(f"thermal lag {thermal_lag_s:g} s: a soak of {soak_s:g} s leaves the resonator "
@@ -446,12 +456,79 @@ def design(nominal: Nominal, target: str, budget_s: float, settle_s: float = 1.0
     return r
 
 
+RAMP_RATES_C_PER_MIN = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+"""The chamber ramp rates `ramp_plans` compares."""
+
+
+def ramp_information(p_of_T, plan: dict, t_lo: float, t_hi: float, rate_c_per_min: float, noise, earth_rate_dps: float,
+                     degree: int, t_ref: float, t_scale: float, settle_s: float, legs: int = 2,
+                     step_c: float = 0.5) -> np.ndarray:
+    """White-noise information (P + 1, P + 1) about the lut coefficients a (`lut_information`'s order) and the
+    thermal lag τ_th [s] of `legs` ramps between t_lo and t_hi [°C] at R = `rate_c_per_min`, alternately heating
+    and cooling, while the turntable cycles through the plan's (θ, Ω) with its dwell shares (settling dropped).
+    On a ramp the resonator lags the sensor by τ dT/dt (`gyroid.thermal`), so a plateau's outputs at sensor
+    temperature T are m(p(T − τ s R/60)), s = ±1 the leg's direction, and
+
+        ∂m/∂a = J_p K(T),   ∂m/∂τ = −s (R/60) J_p p'(T),   I = Σ_legs Σ_T (60 ΔT/R) Σ_j w_j f_s J_jᵀ Σ⁻¹ J_j,
+
+    J_p = ∂m/∂p (`plateau_jacobians`), K the basis, w_j the share of averaging time at (θ_j, Ω_j), the ramp
+    cut into steps of `step_c` °C. Heating and cooling legs see τ with opposite signs, which is what
+    separates it from the laws."""
+    th = np.asarray(plan["theta_deg"], np.float64)
+    w = np.asarray(plan["table_rate_dps"], np.float64)
+    dwell = np.asarray(plan["dwell_s"], np.float64)
+    share = np.maximum(dwell - settle_s, 0.0) / dwell.sum()
+    Si = noise.sample_rate_hz * np.linalg.inv(noise.covariance())
+    P = 5 * (degree + 1)
+    info = np.zeros((P + 1, P + 1))
+    secs = 60.0 * step_c / rate_c_per_min
+    h = 0.25
+    for T in np.arange(t_lo + 0.5 * step_c, t_hi, step_c):
+        Jp = plateau_jacobians(p_of_T(T), th, w, earth_rate_dps)                       # (n, 2, 5)
+        Ja = np.einsum("nab,bj->naj", Jp, np.kron(np.eye(5), (((T - t_ref) / t_scale) ** np.arange(degree + 1))[None, :]))
+        Jt = np.einsum("nab,b->na", Jp, (p_of_T(T + h) - p_of_T(T - h)) / (2 * h))
+        for leg in range(legs):
+            s = 1.0 if leg % 2 == 0 else -1.0
+            J = np.concatenate([Ja, (-s * rate_c_per_min / 60.0 * Jt)[..., None]], axis=2)
+            info += secs * np.einsum("n,nai,ab,nbj->ij", share, J, Si, J)
+    return info
+
+
+def ramp_plans(p_of_T, plan: dict, t_lo: float, t_hi: float, tau_s: float, noise, earth_rate_dps: float, degree: int,
+               t_ref: float, t_scale: float, c: np.ndarray, settle_s: float, target: float,
+               rates=RAMP_RATES_C_PER_MIN) -> dict:
+    """Two-leg ramp plans (`ramp_information`): the lut criterion (mean var θ_B + var θ_MK over the table rows c,
+    with τ_th fitted: the coefficients' block of I⁻¹) and the duration (a soak of 3τ at the start, so that the
+    resonator starts at the chamber's temperature, then the legs) at each rate of `rates` (``compared``), and
+    the rate that meets `target` (the soak plan's criterion): the laws' information is time per degree, so the
+    criterion is nearly ∝ R, and R ← R·target/criterion(R) converges in a few steps (clamped to 0.01–50 °C/min;
+    ``meets_soak_plan`` False when the clamp stops it)."""
+    span = float(t_hi - t_lo)
+
+    def row(R):
+        I = ramp_information(p_of_T, plan, t_lo, t_hi, R, noise, earth_rate_dps, degree, t_ref, t_scale, settle_s)
+        cov = np.linalg.pinv(I)
+        P = I.shape[0] - 1
+        return {"rate_c_per_min": float(R), "criterion_deg2": float(np.mean(np.einsum("kn,nm,km->k", c, cov[:P, :P], c))),
+                "tau_th_stderr_s": float(np.sqrt(max(cov[P, P], 0.0))),
+                "duration_s": 3.0 * tau_s + 2.0 * span / R * 60.0, "lag_offset_c": tau_s * R / 60.0}
+
+    rows = [row(R) for R in rates]
+    best = rows[int(np.argmin([abs(math.log(r["criterion_deg2"] / target)) for r in rows]))]
+    for _ in range(4):
+        R = float(np.clip(best["rate_c_per_min"] * target / best["criterion_deg2"], 0.01, 50.0))
+        best = row(R)
+    return {"legs": 2, **best, "soak_start_s": 3.0 * tau_s,
+            "meets_soak_plan": bool(best["criterion_deg2"] <= 1.01 * target), "compared": rows,
+            "how": "a chamber programme of two legs (heating, cooling) at that rate, the plan's plateaus cycling; "
+                   "gyroid synth thermal --plan ramps writes one; gyroid lut --thermal-lag-s auto fits tau_th"}
+
+
 def lag_soak(p_of_T, temperatures, table, tau_s: float, sigma_deg: float, plan: dict, settle_s: float) -> dict:
     """What a thermal lag τ_th [s] asks of a soak plan (`design`): after the largest temperature step ΔT the
     resonator approaches as ΔT e^{−t/τ}; it must come within ε = 0.1 σ / max |dθ/dT| (θ_B and θ_MK over the
-    table, σ the plan's predicted rms error of the angles), so soak ≥ τ ln(ΔT/ε). Also the alternative: two
-    ramps (heating, cooling) with the lag fitted (`gyroid lut --thermal-lag-s auto`), at the rate that
-    lets one pass of the plan's plateaus span 2.5 °C, soaked 3 τ at each end."""
+    table, σ the plan's predicted rms error of the angles), so soak ≥ τ ln(ΔT/ε). `design` adds the
+    alternative, two ramps with the lag fitted (`ramp_plans`)."""
     T = np.asarray(table, dtype=np.float64)
     h = 0.5
 
@@ -463,19 +540,8 @@ def lag_soak(p_of_T, temperatures, table, tau_s: float, sigma_deg: float, plan: 
     steps = np.diff(np.sort(np.unique(temperatures)))
     dT = float(steps.max()) if len(steps) else 0.0
     need = tau_s * math.log(max(dT / eps, 1.0))
-    per_temp = {}
-    for t, d in zip(plan.get("temperature_c", []), plan["dwell_s"]):
-        per_temp[t] = per_temp.get(t, 0.0) + d
-    cycle = float(np.median(list(per_temp.values()))) if per_temp else float(np.sum(plan["dwell_s"]))
-    rate = 2.5 / (cycle / 60.0)
-    span = float(np.ptp(temperatures))
     return {"tau_s": float(tau_s), "largest_step_c": dT, "epsilon_c": float(eps), "max_angle_slope_deg_per_c": slope,
-            "soak_needed_s": float(need), "left_after_given_soak_c": None,
-            "ramp_alternative": {"legs": 2, "rate_c_per_min": float(rate), "soak_each_end_s": 3.0 * tau_s,
-                                 "duration_s": 2 * span / rate * 60.0 + 2 * 3.0 * tau_s,
-                                 "lag_offset_c": tau_s * rate / 60.0,
-                                 "how": "gyroid synth thermal --plan ramps / a chamber programme of two legs, "
-                                        "the plan's plateaus cycling; gyroid lut --thermal-lag-s auto fits tau_th"}}
+            "soak_needed_s": float(need), "left_after_given_soak_c": None}
 
 
 def fitted_noise_prediction(p: np.ndarray, plan: dict, noise: ChannelNoise, earth_rate_dps: float,

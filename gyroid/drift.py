@@ -356,20 +356,63 @@ def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None
     return _as_dict(np.array(h))
 
 
-def within_seen(basis: NoiseBasis, within: dict) -> dict:
+def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: np.ndarray | None = None) -> dict:
     """`within_estimate` with each term the samples do not see set to zero: a term is kept when dropping it
-    raises the within-plateau −log likelihood by more than `SEEN_LOG_LR`. Used where the plateau means do not
-    take part (more than REML_MAX_PLATEAUS): a random walk barely constrained by 10 s plateaus (0.35 nats)
-    would otherwise be extrapolated over a run of hours and dominate the covariance."""
+    raises the −log likelihood by more than `SEEN_LOG_LR`. Used where the plateau means do not take part in
+    a REML (more than REML_MAX_PLATEAUS): a random walk barely constrained by 10 s plateaus (0.35 nats)
+    would otherwise be extrapolated over a run of hours and dominate the covariance.
+
+    With the plateau-mean residuals e (N, 2) of the fit, a walk the samples see must also survive the
+    differences of adjacent plateau means (`adjacent_differences`), the next time scale up, at O(N): it is
+    kept when the samples and those differences together favour it by more than `SEEN_LOG_LR`, at the
+    samples' estimate. Inside the plateaus alone the test kept a walk on 2 of 100 white-noise chamber logs
+    (the largest Haar level 3σ high by chance), which then spread a random walk of 2–4e−5/√s over a run of
+    2.4 h (time_order failed); the adjacent means refute it. (The differences do not *estimate* the walk:
+    the white-weighted fit's residuals carry the parameters' error from a strong walk, which differs
+    between adjacent plateaus of other (θ, Ω), and gave q 3–6× too large.)"""
     out = dict(within)
+    diffs = adjacent_differences(pl, e) if pl is not None and e is not None else None
     for c, ch in ((0, "x"), (1, "y")):
         f, q = within[f"flicker_{ch}"], within[f"rw_{ch}"]
-        best = basis.within_nll(c, f, q)
-        if basis.within_nll(c, f, 0.0) - best <= SEEN_LOG_LR:
-            out[f"rw_{ch}"] = 0.0
+
+        def nll(q, c=c, f=f):
+            v = basis.within_nll(c, f, q)
+            if diffs is not None:
+                d, white, walk = diffs
+                var = basis.S[c, c] * white + 2.0 * f**2 + q**2 * walk
+                v += float(np.sum(d[:, c] ** 2 / (2.0 * var) + 0.5 * np.log(var)))
+            return v
+
+        seen = basis.within_nll(c, f, 0.0) - basis.within_nll(c, f, q) > SEEN_LOG_LR
+        out[f"rw_{ch}"] = q if seen and nll(0.0) - nll(q) > SEEN_LOG_LR else 0.0
         if basis.within_nll(c, 0.0, out[f"rw_{ch}"]) - basis.within_nll(c, f, out[f"rw_{ch}"]) <= SEEN_LOG_LR:
             out[f"flicker_{ch}"] = 0.0
     return out
+
+
+def adjacent_differences(pl: Plateaus, e: np.ndarray):
+    """Differences of the plateau-mean residuals e (N, 2) over disjoint pairs of adjacent plateaus (same
+    file, consecutive in time; pairs (0, 1), (2, 3), … of each run of them, so that they are independent
+    under white noise and a random walk), with their variance per unit white S_cc and per unit q²:
+
+        d = e_{i+1} − e_i,   Var d = S_cc (1/n_i + 1/n_{i+1}) + 2F² + q² (g_i + (L_i + L_{i+1})/3),
+
+    g_i the gap between the two kept intervals, L their lengths (`random_walk_covariance`: Var m = u + L/3,
+    Cov = u_i + L_i/2), 2F² a flicker floor's (the Allan variance of adjacent means). Returns (d (M, 2),
+    white (M,), walk (M,))."""
+    o = np.lexsort((pl.t_kept_s, pl.file))
+    a, L, n, f = pl.t_kept_s[o], pl.kept_s[o], pl.n[o].astype(float), pl.file[o]
+    ee = np.asarray(e, dtype=np.float64).reshape(-1, 2)[o]
+    pairs, i = [], 0
+    while i + 1 < len(o):
+        if f[i] == f[i + 1]:
+            pairs.append(i)
+            i += 2
+        else:
+            i += 1
+    i = np.asarray(pairs, dtype=int)
+    gap = np.maximum(a[i + 1] - (a[i] + L[i]), 0.0)
+    return ee[i + 1] - ee[i], 1.0 / n[i] + 1.0 / n[i + 1], gap + (L[i] + L[i + 1]) / 3.0
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,

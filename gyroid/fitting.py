@@ -719,7 +719,7 @@ def fit_turntable(
             if drift is not None:
                 break
             noise_basis.within = noise_basis.within or within_estimate(pl, S, noise_basis)
-            seen = within_seen(noise_basis, noise_basis.within)
+            seen = within_seen(noise_basis, noise_basis.within, pl, times(L, r_d).reshape(-1, 2))
             drift = {**seen, "within_plateau": seen, "estimator": "within-plateau"}
             C = noise_basis.covariance(drift)
             continue

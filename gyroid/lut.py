@@ -528,12 +528,16 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
 
     Per sample V = (z_y − z_x)/SF(T) − Ω, with SF the table's differential scale factor and Ω the
     table rate plus the Earth rate Ω_E sin φ [°/s]. Per bin: the mean V and its standard error, the
-    table's raw θ = 0 bias, the reduction |V_0|/|V| and its 95 % lower bound |V_0|/(|V| + 2σ) (which
+    table's raw θ = 0 bias, the table's own 1σ of the residual bias (``table_sigma_dps``: what its θ_B and
+    scale-factor errors may leave, NaN for a table without that column), the reduction |V_0|/|V| and its 95 %
+    lower bound |V_0|/(|V| + 2σ) (which
     stays meaningful when the residual is below the noise), and whether the bin lies outside the
     temperatures the table was calibrated on (``extrapolated``). A log outside the table's grid is
     refused (`InputError`): the table says nothing there. A table with a thermal lag (metadata
     ``thermal_lag.tau_s``) is looked up with the log's temperature filtered by that lag, file by file
-    (`gyroid.thermal.lag_response`), as firmware does; the bins are of the filtered temperature.
+    (`gyroid.thermal.lag_response`), as firmware does; the bins are of the filtered temperature, smoothed
+    by a centred moving mean of `BIN_SMOOTHING_S` (binned by the noisy reading that also set θ, a bin
+    would select its samples' sensor noise, and with it a residual bias).
     """
     from .constants import earth_rate_dps
     from .errors import InputError
@@ -567,10 +571,19 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
                             for f in np.unique(log.file_index)])
     sf = np.interp(T, Tt, table["scale_factor_per_dps"])
     v = (log["z_y"] - log["z_x"]) / sf - (log["table_rate_dps"] + earth)
-    edges = np.arange(np.floor(T.min() / bin_c) * bin_c, T.max() + bin_c, bin_c)
+    # the bins sort the samples by a smoothed temperature: sorted by the reading itself, whose noise also moved
+    # θ (firmware looks it up), a soak's lower bin got the samples whose noise was negative, and so a residual
+    # θ_B'(T)·E[noise | bin] (4 noise floors at an 85 °C soak with 0.01 °C of sensor noise)
+    T = np.concatenate([_moving_mean(log["time_s"][log.file_index == f], T[log.file_index == f], BIN_SMOOTHING_S)
+                        for f in np.unique(log.file_index)])
+    # bins centred on multiples of bin_c (the table's rows, a chamber's set points): a soak sits inside one
+    edges = np.arange(np.floor(T.min() / bin_c + 0.5) * bin_c - 0.5 * bin_c, T.max() + bin_c, bin_c)
     idx = np.digitize(T, edges) - 1
     rows = {"temperature_c": [], "n": [], "residual_bias_dps": [], "residual_bias_stderr_dps": [],
-            "raw_bias_theta0_dps": [], "reduction": [], "reduction_lower_95": [], "extrapolated": []}
+            "table_sigma_dps": [], "raw_bias_theta0_dps": [], "reduction": [], "reduction_lower_95": [],
+            "extrapolated": []}
+    tab_sigma = table.get("residual_bias_sigma_dps")
+    tab_sigma = None if tab_sigma is None or len(tab_sigma) != len(Tt) else np.asarray(tab_sigma, np.float64)
     counts = np.bincount(idx)
     for b in np.unique(idx):
         sel = idx == b
@@ -580,13 +593,32 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
         raw = float(np.interp(tc, Tt, table["raw_bias_theta0_dps"])) - earth
         m = float(v[sel].mean())
         se = float(v[sel].std(ddof=1) / np.sqrt(sel.sum()))
-        for k, x in zip(rows, (tc, int(sel.sum()), m, se, raw, abs(raw) / max(abs(m), 1e-300),
+        ts = float(np.interp(tc, Tt, tab_sigma)) if tab_sigma is not None else float("nan")
+        for k, x in zip(rows, (tc, int(sel.sum()), m, se, ts, raw, abs(raw) / max(abs(m), 1e-300),
                                abs(raw) / (abs(m) + 2 * se), int(tc < lo - 1e-9 or tc > hi + 1e-9))):
             rows[k].append(x)
     if not rows["n"]:
         raise InputError(log.files[0], None, "too few samples per temperature bin: make the bin (bin_c) larger")
     return {"bins": {k: np.asarray(x) for k, x in rows.items()}, "tested_range_c": (float(lo), float(hi)),
             "earth_rate_dps": earth, "lut": table.get("_path"), "log": log.files[0]}
+
+
+BIN_SMOOTHING_S = 10.0
+"""Width [s] of the centred moving mean of the temperature by which `apply_table` bins the samples."""
+
+
+def _moving_mean(t_s: np.ndarray, x: np.ndarray, width_s: float) -> np.ndarray:
+    """Centred moving mean of x over about `width_s` seconds of samples (the window shrinks at the ends)."""
+    if len(x) < 3:
+        return np.asarray(x, dtype=np.float64)
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1.0
+    h = int(round(0.5 * width_s / dt)) if dt > 0 else 0
+    if h < 1:
+        return np.asarray(x, dtype=np.float64)
+    c = np.concatenate([[0.0], np.cumsum(x, dtype=np.float64)])
+    i = np.arange(len(x))
+    lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
 
 
 def angle_of(table: dict):

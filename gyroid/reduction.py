@@ -430,10 +430,22 @@ MAX_PROFILE_SAMPLES = 2_000
 RAMP_C = 0.05
 """A log whose temperature changes by more than this inside the median plateau [°C] is on a ramp (`_transient`)."""
 
+CHAMBER_SPAN_C = 2.0
+"""A log whose plateaus' temperatures span more than this [°C] is a chamber log (`_transient`): there the
+resonator can lag the sensor, so its outputs drift inside a plateau even where the sensor holds still."""
+
 
 def _ramping(S: list) -> bool:
+    """Whether the outputs may follow the temperature inside the plateaus: the logged temperature changes by
+    more than `RAMP_C` inside the median plateau (a ramp), or spans more than `CHAMBER_SPAN_C` over the log (a
+    chamber log, soaks included: during a soak the resonator still approaches the chamber, e^{−t/τ_th}; read
+    as a transient, that approach was modelled with per-plateau coefficients on a 2 700-plateau soak log,
+    τ = 22 and 251 s, and the fit did not finish in 12 min)."""
     change = [abs(s.temperature1 - s.temperature0) for s in S if s.n > 1]
-    return bool(change) and float(np.median(change)) > RAMP_C
+    if not change:
+        return False
+    means = [0.5 * (s.temperature0 + s.temperature1) for s in S if s.n > 1]
+    return float(np.median(change)) > RAMP_C or float(np.ptp(means)) > CHAMBER_SPAN_C
 
 
 def _transient(S: list, dt: float):

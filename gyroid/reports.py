@@ -346,22 +346,50 @@ def apply_document(res: dict, provenance: dict) -> dict:
     def figures(sel):
         if not sel.any():
             return None
-        return {"max_abs_residual_bias_dps": float(np.max(np.abs(b["residual_bias_dps"][sel]))),
+        v, se = b["residual_bias_dps"][sel], b["residual_bias_stderr_dps"][sel]
+        ts = b.get("table_sigma_dps")
+        ts = np.zeros_like(se) if ts is None else np.nan_to_num(np.asarray(ts, np.float64)[sel], nan=0.0)
+        z = float(np.max(np.abs(v) / np.hypot(se, ts)))
+        return {"max_abs_residual_bias_dps": float(np.max(np.abs(v))),
+                "max_abs_z_noise": float(np.max(np.abs(v) / se)),
+                "max_abs_z_noise_and_table": z, "p_max_noise_and_table": _p_of_largest(z, int(sel.sum())),
                 "min_reduction_lower_95": float(np.min(b["reduction_lower_95"][sel])),
                 "median_reduction_lower_95": float(np.median(b["reduction_lower_95"][sel])),
                 "median_reduction_point": float(np.median(b["reduction"][sel]))}
 
+    cal = figures(inside)
+    if cal is not None and cal["p_max_noise_and_table"] < APPLY_P_WARN:
+        warnings.append(f"the residual bias reaches {cal['max_abs_z_noise_and_table']:.2f} times what the log's noise and "
+                        f"the table's stated 1 sigma allow together (p = {cal['p_max_noise_and_table']:.2g} over "
+                        f"{int(inside.sum())} bins): the table, or its lag filter, does not describe this unit here")
+
     return {"provenance": provenance,
             "tested_range_c": list(res["tested_range_c"]),
             "temperature_range_c": [float(b["temperature_c"].min()), float(b["temperature_c"].max())],
-            "calibrated_bins": figures(inside), "extrapolated_bins": figures(~inside),
+            "calibrated_bins": cal, "extrapolated_bins": figures(~inside),
             "n_bins": int(len(inside)), "n_extrapolated_bins": int((~inside).sum()),
             "earth_rate_dps": res["earth_rate_dps"],
             "definitions": {"reduction_lower_95": "|V_0| / (|V| + 2 stderr): the 95 % lower bound of the bias "
                                                   "reduction against the raw theta = 0 bias V_0",
+                            "max_abs_z_noise_and_table": "max over bins of |V| / sqrt(stderr^2 + table_sigma^2), "
+                                                         "table_sigma the table's own 1 sigma of the residual bias",
+                            "p_max_noise_and_table": "the chance of a largest value at least that big over that "
+                                                     "many independent bins; below 0.001: a WARNING",
                             "reduction_point": "|V_0| / |V|: unbounded when V is below the noise"},
             "units": {"residual_bias_dps": "deg/s", "reduction": "1", "temperature_c": "degC"},
             "warnings": warnings}
+
+
+APPLY_P_WARN = 1e-3
+"""`apply_document` warns when the largest bin's residual, against the noise and the table's σ together, has a
+smaller chance than this (a nominal false-alarm rate of 0.1 % per log)."""
+
+
+def _p_of_largest(z: float, n: int) -> float:
+    """P(max of n independent |N(0, 1)| ≥ z) = 1 − (1 − 2Φ(−z))ⁿ."""
+    from scipy.special import ndtr
+
+    return float(-np.expm1(n * np.log1p(-2.0 * ndtr(-z)))) if n else 1.0
 
 
 def apply_text(doc: dict) -> str:
@@ -622,6 +650,9 @@ def design_text(doc: dict) -> str:
             lines.append(f"thermal lag {lag['tau_s']:g} s: each soak needs {lag['soak_needed_s']:.0f} s for the resonator to "
                          f"come within {lag['epsilon_c']:.2g} degC of the chamber after a {lag['largest_step_c']:g} degC step"
                          + (f" (raised from {lag['soak_given_s']:g} s)" if "soak_given_s" in lag else "")
-                         + f"; or two ramps at {ra['rate_c_per_min']:.2g} degC/min with the lag fitted "
-                           f"({ra['duration_s'] / 3600:.1f} h, the resonator {ra['lag_offset_c']:.2g} degC behind)")
+                         + f"; or, for the same predicted error, two ramps at {ra['rate_c_per_min']:.2g} degC/min with the lag fitted "
+                           f"({ra['duration_s'] / 3600:.1f} h, the resonator {ra['lag_offset_c']:.2g} degC behind, "
+                           f"predicted {ra['criterion_deg2']:.3g} deg^2, tau_th to {ra['tau_th_stderr_s']:.2g} s"
+                           + ("" if ra["meets_soak_plan"] else "; even the slowest ramp does not reach the soak plan's figure")
+                           + ")")
     return "\n".join(lines)

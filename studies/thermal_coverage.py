@@ -32,7 +32,9 @@ CASES = {
     "knee 1 deg, no lag": ("knee1", 0.0, "ramps"),
     "knee 2 deg, lag 20 min": ("knee2", 1200.0, "ramps"),
     "knee 2 deg, soaks every 10 C, lag 10 min": ("knee2", 600.0, "soaks"),
+    "poly, two-node lag 10 + 5 min": ("poly", 600.0, "ramps", 300.0),
 }
+"""case: (laws, lag τ1 [s], plan[, τ2 [s] of a second node: chamber → case (τ1) → resonator (τ2)])."""
 
 
 def laws_of(name):
@@ -48,11 +50,12 @@ def run_one(case: str, seed: int) -> dict:
     from gyroid.io import Log
     from gyroid.lut import build_table, refusal
 
-    law_name, lag, plan = CASES[case]
+    law_name, lag, plan, *node2 = CASES[case]
+    lag2 = node2[0] if node2 else 0.0
     laws = laws_of(law_name)
     prog = (ch.ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0) if plan == "ramps"
             else ch.soak_programme(list(range(-40, 81, 10)), 1800.0, ramp_c_per_min=2.0))
-    cols = ch.chamber_log(laws, prog, ch.Plan(dwell_s=10.0), lag_s=lag, seed=seed)
+    cols = ch.chamber_log(laws, prog, ch.Plan(dwell_s=10.0), lag_s=lag, lag2_s=lag2, seed=seed)
     log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"{case}-{seed}")
     t0 = time.perf_counter()
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
@@ -67,11 +70,83 @@ def run_one(case: str, seed: int) -> dict:
         s = tab[k.replace("_deg", "_sigma_deg")][inside]
         out[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_error_deg": float(np.max(np.abs(e))),
                   "within_0.005": float(np.mean(np.abs(e) < 0.005)), "max_sigma_deg": float(np.max(s))}
+    out["held_out"] = held_out(res, laws, lag, seed, lag2)
     lagd = res.thermal_lag or {}
     out["tau_s"], out["tau_stderr_s"] = lagd.get("tau_s", 0.0), lagd.get("tau_s_stderr", 0.0)
-    out["tau_z"] = ((out["tau_s"] - lag) / out["tau_stderr_s"]) if out["tau_stderr_s"] else None
+    # two nodes: a steady ramp sees τ1 + τ2, the lag a first-order fit should find
+    out["tau_z"] = ((out["tau_s"] - lag - lag2) / out["tau_stderr_s"]) if out["tau_stderr_s"] else None
     out["lag_kept"] = bool(lagd.get("kept"))
     return out
+
+
+HELD_OUT_RAMP_C_PER_MIN = 1.0
+"""The held-out log's ramp rate: half the calibration's, so that a wrong τ_th shows (it shifts the
+temperature by rate × error)."""
+
+
+def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float) -> np.ndarray:
+    """What firmware looks the table up with: the sensor reading through the discrete first-order filter
+    y_k = y_{k−1} + (1 − e^{−Δt/τ})(x_k − y_{k−1}), started at the first reading (τ = 0: the reading)."""
+    if tau_s <= 0:
+        return temp_c
+    a = 1.0 - np.exp(-np.diff(time_s, prepend=time_s[0]) / tau_s)
+    y = np.empty_like(temp_c)
+    acc = temp_c[0]
+    for k, (x, ak) in enumerate(zip(temp_c, a)):
+        acc += ak * (x - acc)
+        y[k] = acc
+    return y
+
+
+def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0) -> dict:
+    """The acceptance's held-out ramp: a fresh log of the same device (two legs −40 → 85 → −40 °C at
+    `HELD_OUT_RAMP_C_PER_MIN`, at rest, its own noise seed) recorded while θ followed the table (linear
+    interpolation in the table's θ_B column, looked up with the filtered sensor temperature when the table
+    has a lag), then `gyroid.lut.apply_table`: the residual differential bias per 1 °C bin against its
+    noise floor (the bin's standard error). Per log: the largest |bias|/floor over the tested bins, how
+    many exceed 3, the chance p of a largest value at least that big from noise alone over that many
+    bins (uniform for a right table), and the extrapolated bins (flagged by `apply_table`). θ is set exactly:
+    at a soak the bins hold thousands of samples, and a 0.001° angle step alone leaves up to 4e−4 °/s, 4 noise
+    floors (the angle resolution is firmware's own budget item: 0.79 °/s per degree of θ error here)."""
+    from scipy.special import ndtr
+
+    from data_synth import chamber as ch
+    from gyroid.io import Log
+    from gyroid.lut import apply_table
+
+    from gyroid.lut import build_table
+
+    tau = float((res.thermal_lag or {}).get("tau_s") or 0.0)
+    # the table a little wider than the log: at a soak on the table's last row, interpolation clamps the sensor
+    # noise's one side only (θ's mean off by θ_B'·E|n|/2, 2–3 noise floors at 85 °C); rows outside the tested
+    # range are marked extrapolated and their bins with them
+    tab = build_table(res, res.plateaus, -45.0, 90.0, 1.0)
+
+    def theta_of(t, temp):
+        return np.interp(firmware_temperature(t, temp, tau), tab["temperature_c"], tab["theta_b_deg"])
+
+    prog = ch.ramp_programme(-40.0, 85.0, rate_c_per_min=HELD_OUT_RAMP_C_PER_MIN, legs=2, soak_ends_s=600.0)
+    cols = ch.chamber_log(laws, prog, None, theta_of=theta_of, fixed_rate_dps=0.0, lag_s=lag_s, lag2_s=lag2_s,
+                          seed=seed + 50_000, theta_step_deg=None)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"held-out-{seed}")
+    lo, hi = float(res.plateaus.temperature_c.min()), float(res.plateaus.temperature_c.max())
+    table = {**tab, "metadata": {"tested_range_c": (lo, hi), "thermal_lag": dict(res.thermal_lag or {})}}
+    b = apply_table(log, table, latitude_deg=50.45)["bins"]
+    inside = b["extrapolated"] == 0
+    z = np.abs(b["residual_bias_dps"] / b["residual_bias_stderr_dps"])
+    zc = np.abs(b["residual_bias_dps"] / np.hypot(b["residual_bias_stderr_dps"], b["table_sigma_dps"]))[inside]
+    zi = z[inside]
+    m = float(zi.max()) if len(zi) else 0.0
+    mc = float(zc.max()) if len(zc) else 0.0
+    return {"bins": int(inside.sum()), "max_abs_z": m, "bins_over_3": int(np.sum(zi > 3.0)),
+            "p_max": float(1.0 - (1.0 - 2.0 * ndtr(-m)) ** len(zi)) if len(zi) else None,
+            "worst_bin_c": float(b["temperature_c"][inside][np.argmax(zi)]) if len(zi) else None,
+            "max_abs_z_with_table_sigma": mc, "bins_over_3_with_table_sigma": int(np.sum(zc > 3.0)),
+            "p_max_with_table_sigma": float(1.0 - (1.0 - 2.0 * ndtr(-mc)) ** len(zc)) if len(zc) else None,
+            "max_abs_bias_dps": float(np.max(np.abs(b["residual_bias_dps"][inside]))) if len(zi) else None,
+            "noise_floor_median_dps": float(np.median(b["residual_bias_stderr_dps"][inside])) if len(zi) else None,
+            "extrapolated_bins": int((~inside).sum()),
+            "extrapolated_max_abs_z": float(z[~inside].max()) if (~inside).any() else None}
 
 
 def is_refused(r: dict) -> bool:
@@ -89,10 +164,18 @@ def summary(rows: list[dict]) -> str:
              "A table is *refused* (`gyroid.lut.refusal`) when a check of `gyroid.lut.REFUSING_CHECKS` failed or its "
              "1σ exceeds 0.01°; runs recorded before that rule (their `refused` is null) are scored from their recorded "
              "checks by the same rule. The acceptance asks every seed to be honest or refused.", "",
+             "Held-out ramp (`held_out`): a fresh log of the same device at "
+             f"{HELD_OUT_RAMP_C_PER_MIN:g} °C/min, θ following the table as firmware does (lag filter included), "
+             "through `gyroid.lut.apply_table`: the residual differential bias per 1 °C bin over its noise floor "
+             "(the bin's standard error). p: the chance that noise alone gives a largest value at least as big over "
+             "that many bins (uniform on [0, 1] for a right table; about 30 % of right tables have one bin beyond 3 "
+             "floors among ~120). \"With the table's σ\": the same against the floor and the table's own stated 1σ "
+             "of the residual bias together (at the end soaks the held-out bins average 10× longer than the "
+             "calibration did there, and the table's σ equals the floor).", "",
              "| case | seeds | honest | refused | neither (acceptance unmet) | flagged | silently wrong | worst \\|z\\| "
              "θ_B / θ_MK (unflagged) | max error θ_B [°] | rows within 0.005° (median) | τ_th found (z range) | "
-             "fit s (median) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "held-out ramp: worst max \|bias\|/floor, seeds with a bin > 3 floors, median p | fit s (median) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for case in CASES:
         rs = [r for r in rows if r["case"] == case]
         if not rs:
@@ -111,8 +194,23 @@ def summary(rows: list[dict]) -> str:
                      f"{worst} | "
                      f"{max(r['theta_b_deg']['max_abs_error_deg'] for r in rs):.2g} | "
                      f"{np.median([r['theta_b_deg']['within_0.005'] for r in rs]):.2f} | {lag_txt} | "
+                     f"{held_out_text(rs)} | "
                      f"{np.median([r['fit_s'] for r in rs]):.0f} |")
     return "\n".join(lines) + "\n"
+
+
+def held_out_text(rs: list[dict]) -> str:
+    h = [r["held_out"] for r in rs if r.get("held_out")]
+    if not h:
+        return "-"
+    txt = (f"{max(x['max_abs_z'] for x in h):.2g}, {sum(x['bins_over_3'] > 0 for x in h)}/{len(h)}, "
+           f"{np.median([x['p_max'] for x in h]):.2f}")
+    hc = [x for x in h if "max_abs_z_with_table_sigma" in x]
+    if hc:
+        txt += (f"; with the table's σ: {max(x['max_abs_z_with_table_sigma'] for x in hc):.2g}, "
+                f"{sum(x['bins_over_3_with_table_sigma'] > 0 for x in hc)}/{len(hc)}, "
+                f"{np.median([x['p_max_with_table_sigma'] for x in hc]):.2f}")
+    return txt
 
 
 def figure(rows: list[dict]):

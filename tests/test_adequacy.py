@@ -210,3 +210,24 @@ def test_ideal_log_keeps_the_white_noise_precision():
     assert np.all(ratio <= 1.1), ratio
     for k in ("theta_mk_deg", "theta_b_deg"):
         assert res.derived_stderr[k] <= 1.1 * crlb.derived_stderr[k], k
+
+
+def test_the_time_order_statistic_is_standard_normal_after_a_smooth_fit():
+    """The lag-1 autocorrelation of fit residuals r = (I − QQᵀ)u, u white, is biased by the projection when
+    the model's columns are smooth in time (a temperature model on a ramp): the plain ρ̂√n sits near −0.7
+    at n = 1 700, k = 30 (a false-alarm rate of 0.5 % at the 0.1 % level), near −1 at n = 400, k = 20.
+    `lag1_statistic`'s z, standardised by the projection's exact mean and variance, is N(0, 1) over 600
+    replicates."""
+    from gyroid.adequacy import lag1_statistic
+
+    rng = np.random.default_rng(5)
+    n, k, reps = 400, 20, 600
+    t = np.linspace(-1.0, 1.0, n)
+    J = np.polynomial.legendre.legvander(t, k - 1)
+    Q = np.linalg.qr(J)[0]
+    U = rng.standard_normal((reps, n))
+    R = U - (U @ Q) @ Q.T
+    z = np.array([lag1_statistic(r, J)[1] for r in R])
+    plain = np.sum(R[:, 1:] * R[:, :-1], axis=1) / np.sum(R**2, axis=1) * np.sqrt(n)
+    assert abs(z.mean()) < 0.15 and 0.91 < z.std() < 1.09, (z.mean(), z.std())
+    assert plain.mean() < -0.7                      # what the plain statistic did

@@ -162,4 +162,32 @@ def test_lag_soak_is_the_first_order_settling_time():
     assert r["epsilon_c"] == pytest.approx(eps, rel=1e-9)
     assert r["soak_needed_s"] == pytest.approx(600.0 * math.log(10.0 / eps), rel=1e-9)
     assert 10.0 * math.exp(-r["soak_needed_s"] / 600.0) == pytest.approx(eps, rel=1e-9)
-    assert r["ramp_alternative"]["lag_offset_c"] == pytest.approx(600.0 * r["ramp_alternative"]["rate_c_per_min"] / 60)
+    assert "ramp_alternative" not in r                  # `design` adds it (`ramp_plans`)
+
+
+def test_a_ramp_plan_needs_both_legs_to_tell_the_lag_from_the_laws():
+    """`ramp_information`: on one leg the lag's column −(R/60) J_p p'(T) lies in the span of the polynomial
+    laws' columns (p' of a degree-d polynomial is one of degree d − 1), so τ_th is not identified; heating and
+    cooling give it opposite signs and identify it. The laws' information is time per degree, ∝ 1/R; the
+    lag's is (R/60)² of that, ∝ R."""
+    import numpy as np
+
+    from data_synth import load_device
+    from gyroid.design import nominal_from_device, ramp_information
+
+    nom = nominal_from_device(load_device("paper"), 10.0, 50.45)
+    plan = {"theta_deg": [0.0, 22.5, 45.0, 0.0, 22.5, 45.0], "table_rate_dps": [60.0, 60.0, 60.0, -60.0, -60.0, -60.0],
+            "dwell_s": [10.0] * 6}
+    kw = dict(noise=nom.noise, earth_rate_dps=nom.earth_rate_dps, degree=2, t_ref=15.0, t_scale=55.0, settle_s=1.0)
+    one = ramp_information(nom.p_of_T, plan, -40.0, 70.0, 1.0, legs=1, **kw)
+    two = ramp_information(nom.p_of_T, plan, -40.0, 70.0, 1.0, legs=2, **kw)
+    fast = ramp_information(nom.p_of_T, plan, -40.0, 70.0, 2.0, legs=2, **kw)
+    P = one.shape[0] - 1
+
+    def lag_given_laws(I):          # the lag's information once the laws are fitted (Schur complement)
+        return I[P, P] - I[P, :P] @ np.linalg.solve(I[:P, :P], I[:P, P])
+
+    assert lag_given_laws(one) < 1e-6 * one[P, P]
+    assert lag_given_laws(two) > 0.5 * two[P, P]
+    assert np.allclose(fast[:P, :P], 0.5 * two[:P, :P], rtol=1e-12, atol=0)
+    assert fast[P, P] == pytest.approx(2.0 * two[P, P], rel=1e-12)

@@ -96,3 +96,28 @@ def test_haar_statistics_of_independent_noise_records():
         want = 2 * sigma**2 / m + 2 * floor**2 + (2 / 3) * q**2 * m / fs
         got = ss[lev] / cnt[lev]
         assert abs(got - want) < 5 * np.sqrt(2.0 / cnt[lev]) * want, (lev, got / want)
+
+
+def test_adjacent_plateau_differences_have_the_stated_variance():
+    """`adjacent_differences`: disjoint pairs of adjacent interval means of white noise plus a random walk
+    (simulated, Euler sums exact for a Wiener process) have Var d = σ²(1/n_i + 1/n_j) + q²(g + (L_i + L_j)/3),
+    and a change of file breaks the pairing."""
+    from types import SimpleNamespace
+
+    from gyroid.drift import adjacent_differences
+
+    rng = np.random.default_rng(12)
+    dt, sigma, q, reps = 0.1, 1.0, 0.8, 4000
+    n = np.array([20, 30, 20, 25, 20, 20, 40])
+    gap = np.array([0, 5, 0, 12, 0, 3, 0])                     # samples dropped before each plateau
+    start = np.cumsum(np.r_[0, (n + gap)[:-1]]) + gap          # first kept sample of each plateau
+    total = int(start[-1] + n[-1])
+    walk = np.cumsum(q * np.sqrt(dt) * rng.standard_normal((reps, total)), axis=1)
+    z = walk + sigma * rng.standard_normal((reps, total))
+    means = np.stack([z[:, s:s + m].mean(axis=1) for s, m in zip(start, n)], axis=1)
+    pl = SimpleNamespace(t_kept_s=start * dt, kept_s=n * dt, n=n, file=np.array([0, 0, 0, 0, 1, 1, 1]))
+    d, white, walk_w = adjacent_differences(pl, np.stack([means[0], means[0]], axis=1))
+    assert len(d) == 3                                          # (0, 1), (2, 3), (4, 5): plateau 3 ends file 0
+    d_all = np.stack([adjacent_differences(pl, np.stack([m, m], axis=1))[0][:, 0] for m in means])
+    want = sigma**2 * white + q**2 * walk_w
+    assert np.all(np.abs(d_all.var(axis=0) / want - 1.0) < 5 * np.sqrt(2.0 / reps)), d_all.var(axis=0) / want

@@ -141,3 +141,25 @@ def test_a_temperature_ramp_alone_is_not_a_transient_and_a_real_one_on_it_still_
     assert sum(transient(seed).detected for seed in range(3000, 3006)) == 0
     tr = transient(3000, Settling(0.3))
     assert tr.detected and tr.tau_s[0] == pytest.approx(0.3, rel=0.1) and tr.tau_s[1] == pytest.approx(0.3, rel=0.1)
+
+
+def test_a_resonator_approaching_a_soak_is_not_a_transient():
+    """A chamber log of soaks (−40, 0, 40 °C, 30 min each, 2 °C/min between) with the resonator 10 min behind
+    the sensor: during a soak the sensor holds still while the outputs keep drifting as e^{−t/τ_th}. The
+    detector took that for a transient (τ = 22 and 251 s on a 13-soak log, modelled with coefficients for
+    each of its 2 700 plateaus); on a chamber log the line through each plateau's second half now takes it
+    out, as on a ramp. A 0.3 s loop on the same log is still found."""
+    from data_synth import chamber as ch
+    from gyroid.io import Log
+
+    laws = ch.knee_laws(2.0)
+    prog = ch.soak_programme([-40.0, 0.0, 40.0], 1800.0, ramp_c_per_min=2.0)
+
+    def transient(settling=None):
+        cols = ch.chamber_log(laws, prog, ch.Plan(dwell_s=10.0), lag_s=600.0, seed=2000, settling=settling)
+        log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "soak.csv")
+        return plateaus(log, settle_s="auto").transient
+
+    assert not transient().detected
+    tr = transient(Settling(0.3))
+    assert tr.detected and tr.tau_s[0] == pytest.approx(0.3, rel=0.1) and tr.tau_s[1] == pytest.approx(0.3, rel=0.1)
