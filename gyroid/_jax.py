@@ -23,7 +23,7 @@ if _cache.lower() != "off":
 
 import jax.numpy as jnp  # noqa: E402
 
-__all__ = ["jax", "jnp", "one_blas_thread"]
+__all__ = ["jax", "jnp", "one_blas_thread", "on_one_blas_thread"]
 
 _blas = None
 
@@ -39,3 +39,17 @@ def one_blas_thread():
 
         _blas = ThreadpoolController()
     return _blas.limit(limits=1, user_api="blas")
+
+
+def on_one_blas_thread(fn):
+    """Decorator: run `fn` inside `one_blas_thread`. On a loaded machine (the test suite's two workers, a second
+    job) a multi-threaded BLAS spin-waits for a busy core: a 164 × 164 Cholesky took 140 ms instead of 0.2 ms
+    (the REML's likelihood-ratio tests, which ran outside the limit)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with one_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapped

@@ -289,14 +289,17 @@ def neg_reml_grad(basis: "NoiseBasis", drift: dict, e: np.ndarray, J: np.ndarray
     """`neg_reml` under ``basis.covariance(drift)`` and its gradient in h = log(F_x, q_x, F_y, q_y): with
     P = C⁻¹ − C⁻¹J(JᵀC⁻¹J)⁻¹JᵀC⁻¹, ∂/∂θ = ½[tr(P ∂C/∂θ) − eᵀP (∂C/∂θ) P e], and ∂C/∂log F_c = 2F_c² × the
     flicker basis on channel c's entries (2q_c² × the walk basis for log q_c)."""
-    from scipy.linalg import cho_factor, cho_solve
+    from scipy.linalg import lapack
 
     C = basis.covariance(drift)
-    try:
-        cf = cho_factor(C, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    Lc, info = lapack.dpotrf(C, lower=1, clean=1)
+    if info != 0:
         return 1e300, np.zeros(4)
-    Ci = cho_solve(cf, np.eye(len(C)), check_finite=False)
+    Ci, info = lapack.dpotri(Lc, lower=1)       # C⁻¹ from the factor: a third of the flops of solving for I
+    if info != 0:
+        return 1e300, np.zeros(4)
+    Ci = np.tril(Ci)
+    Ci += np.tril(Ci, -1).T
     CiJ = Ci @ J
     M = J.T @ CiJ
     sign, logdet_m = np.linalg.slogdet(M)
@@ -304,7 +307,7 @@ def neg_reml_grad(basis: "NoiseBasis", drift: dict, e: np.ndarray, J: np.ndarray
         return 1e300, np.zeros(4)
     P = Ci - CiJ @ np.linalg.solve(M, CiJ.T)
     Pe = P @ e
-    value = 0.5 * (2 * np.log(np.diag(cf[0])).sum() + logdet_m + float(e @ Pe))
+    value = 0.5 * (2 * np.log(np.diag(Lc)).sum() + logdet_m + float(e @ Pe))
     grad = np.zeros(4)
     for c, ch in ((0, "x"), (1, "y")):
         Pc, pe = P[c::2, c::2], Pe[c::2]
@@ -346,11 +349,14 @@ def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None
     h = []
     for c in (0, 1):
         bx = bounds[2 * c:2 * c + 2]
-        f = lambda v: basis.within_nll(c, math.exp(v[0]), math.exp(v[1]))  # noqa: E731
+        def f(v, c=c):
+            value, g_f, g_q = basis.within_nll_grad(c, math.exp(v[0]), math.exp(v[1]))
+            return value, np.array([g_f, g_q])
+
         # from the lower bounds first: a term the samples cannot see (a slow random walk) stays there
         starts = [np.array([b[0] for b in bx]), np.array([lo + 0.5 * (hi - lo) for lo, hi in bx])]
         with np.errstate(all="ignore"):
-            res = [minimize(f, s, method="L-BFGS-B", bounds=bx) for s in starts]
+            res = [minimize(f, s, jac=True, method="L-BFGS-B", bounds=bx) for s in starts]
         best = res[0] if res[0].fun <= res[1].fun + 0.01 else res[1]
         h += list(best.x)
     return _as_dict(np.array(h))
@@ -496,13 +502,6 @@ SEEN_LOG_LR = 3.0
 statistic 2ΔlogL > 6: p ≈ 0.014 on 1 dof); see `uncertain_terms`."""
 
 
-def _channel_block(M: np.ndarray, c: int) -> np.ndarray:
-    """M (N, N) placed in channel c's rows and columns of a (2N, 2N) plateau-mean matrix."""
-    out = np.zeros((2 * len(M), 2 * len(M)))
-    out[c::2, c::2] = M
-    return out
-
-
 def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarray:
     """Fisher information (4, 4) of ψ = (F_x², q_x², F_y², q_y²): the REML part ½ tr(P B_a P B_b), with
     P = V⁻¹ − V⁻¹X(XᵀV⁻¹X)⁻¹XᵀV⁻¹ and B_a = ∂V/∂ψ_a, plus the within-plateau Haar part
@@ -515,8 +514,9 @@ def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarr
     Vi = 0.5 * (Vi + Vi.T)
     ViX = Vi @ X
     P = Vi - ViX @ np.linalg.solve(X.T @ ViX, ViX.T)
-    PB = [P @ _channel_block(B, c) for c in (0, 1) for B in (basis.flicker, basis.walk)]
-    info = np.array([[0.5 * np.sum(a * b.T) for b in PB] for a in PB])
+    # P B_a has nonzero columns only in channel c_a's, Q_a = P[:, c_a::2] B: tr(P B_a P B_b) = Σ Q_a[c_b::2] ⊙ Q_b[c_a::2]ᵀ
+    terms = [(c, P[:, c::2] @ B) for c in (0, 1) for B in (basis.flicker, basis.walk)]
+    info = np.array([[0.5 * np.sum(qa[cb::2] * qb[ca::2].T) for cb, qb in terms] for ca, qa in terms])
     if basis.has_within:
         use = basis.count > 0
         for c in (0, 1):
@@ -557,13 +557,13 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     from scipy.linalg import cho_solve, cholesky, solve_triangular
 
     psi_hat = np.array([drift.get(k, 0.0) ** 2 for k in NOISE_KEYS])
-    W = np.linalg.pinv(noise_information(basis, drift, X))
-    W = 0.5 * (W + W.T)
     keep = np.asarray(vary, bool)
-    W = W * np.outer(keep, keep)
     P, g = prior if prior is not None else (np.zeros((X.shape[1],) * 2), np.zeros(X.shape[1]))
     if not keep.any():
         return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X) + P), {"draws": 0}
+    W = np.linalg.pinv(noise_information(basis, drift, X))
+    W = 0.5 * (W + W.T)
+    W = W * np.outer(keep, keep)
     w_eval, w_vec = np.linalg.eigh(W)
     root = w_vec * np.sqrt(np.maximum(w_eval, 0.0))                     # W = root rootᵀ
     prop = 2.0 * W

@@ -46,7 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jax import jax, jnp
+from ._jax import jax, jnp, on_one_blas_thread
 from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
@@ -606,6 +606,7 @@ def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
     return cond
 
 
+@on_one_blas_thread
 def fit_turntable(
     pl: Plateaus,
     fixed: dict[str, float] | None = None,
