@@ -1052,10 +1052,20 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
 
         pl = dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, float(thermal_lag)), lag_s=float(thermal_lag))
         lag = {"tau_s": float(thermal_lag), "tau_s_stderr": 0.0, "selected": "given"}
-    res, scores = fit_temperature(pl, selection, degree, **kw)
-    if thermal_lag == "auto" and res.temperature_model.n_basis > 1:
-        res, scores, lag = _fit_lag(pl, res, scores, selection, degree, kw)
+    if thermal_lag == "auto" and (selection != "fixed" or degree):
+        # the lag first, then the noise: a lagging resonator keeps drifting inside the plateaus of a soak, which
+        # a noise model estimated at τ = 0 reads as flicker (seen at 10⁴ nats on a soak log, a dense (2N, 2N)
+        # covariance over thousands of plateaus, minutes per fit). The profile's model is chosen with white
+        # weights; the full fit at τ = 0 is made only if the lag is not kept.
+        at_zero = functools.cache(lambda: fit_temperature(pl, selection, degree, **kw))
+        quick, _ = fit_temperature(pl, selection, degree, **{**kw, "excess_noise": False})
+        if quick.temperature_model.n_basis > 1:
+            res, scores, lag = _fit_lag(pl, quick.temperature_model, at_zero, selection, degree, kw)
+        else:
+            res, scores = at_zero()
         pl = res.plateaus
+    else:
+        res, scores = fit_temperature(pl, selection, degree, **kw)
     lag_cov = lag.pop("covariance_added", None)
     res = dataclasses.replace(res, thermal_lag=lag)
     from .adequacy import check_fit
@@ -1106,10 +1116,12 @@ it is not expected to find the lag significant. This spares the refinement and t
 the fits of a lut run) on logs without a lag."""
 
 
-def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw) -> tuple:
+def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     """A thermal lag profiled over τ_th, kept when the likelihood-ratio test asks for it (`gyroid.thermal`).
+    `tm0`: the temperature model chosen at τ = 0 with white weights; `at_zero()`: the full fit at τ = 0 and its
+    selection scores, what is returned when no lag is kept.
 
-    1. χ²(τ_th) of the temperature model that `res0` chose (a spline of `PROFILE_MAX_BASIS` if that one is
+    1. χ²(τ_th) of `tm0` (a spline of `PROFILE_MAX_BASIS` if that one is
        larger), with white-noise weights, over `LAG_GRID_S` and a bounded refinement; 2. the model re-chosen at
        that τ, its own best τ̂ within ±5 % (white weights), refitted there with the full noise model; 3. with that
        fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
@@ -1126,7 +1138,6 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
 
     from .temperature import SPLINE_PENALTY, for_temperatures
 
-    tm0 = res0.temperature_model
     if tm0.n_basis > PROFILE_MAX_BASIS:      # the profile's model: flexible enough, cheap enough for 20 fits
         tm0 = for_temperatures(pl.temperature_c, PROFILE_MAX_BASIS, "spline", SPLINE_PENALTY)
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
@@ -1145,7 +1156,7 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
             "selected": "likelihood-ratio test", "test_p": LAG_TEST_P, "tau_best_s": tau,
             "profile_chi2_white": prof["grid"], "edge": prof["edge"], "screened": prof["screened"]}
     if tau == 0:
-        return res0, scores0, {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
+        return *at_zero(), {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
     pl_tau = at(tau)
     res1, scores1 = fit_temperature(pl_tau, selection, degree, **kw)
     tm1 = res1.temperature_model
@@ -1166,7 +1177,7 @@ def _fit_lag(pl: Plateaus, res0: FitResult, scores0: dict, selection, degree, kw
     curv = (r_lo.chi2 - 2 * r_hat.chi2 + r_hi.chi2) / d**2
     doc = {**doc0, "delta_chi2": float(delta), "threshold": threshold}
     if delta <= threshold or not curv > 0:
-        return res0, scores0, {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
+        return *at_zero(), {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
     var_model = 2.0 / curv
     var_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, r_lo.residuals, r_hi.residuals, d)
     var_log = max(var_model, var_robust)
