@@ -473,8 +473,13 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
     penp[:P, real] = np.asarray(pen)
     penp[P + np.arange(len(pad)), pad] = 1.0                      # pins: y_pad = 0, nothing else in their rows
     basisp = np.pad(np.asarray(basis), ((0, 0), (0, M - m)))
-    yv, result, steps, jac, r = _solve_jit(y0p, sp, fp, basisp, theta_deg, rate_dps, mean, w, penp,
-                                           rate_basis, chain, free_index=fi, max_steps=max_steps, channels=channels)
+    args = (y0p, sp, fp, basisp, theta_deg, rate_dps, mean, w, penp, rate_basis, chain)
+    normal = (2 * mean.shape[0] + nfp) * len(y0p) ** 2 > NORMAL_EQUATIONS_MIN
+    yv, result, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels, normal=normal)
+    import optimistix as optx
+
+    if normal and not bool(result == optx.RESULTS.successful):  # the normal equations square the condition number
+        yv, result, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels)
     yv, jac, r = np.asarray(yv), np.asarray(jac), np.asarray(r)
     n_data = 2 * mean.shape[0]
     rows = np.concatenate([np.arange(n_data + P), np.arange(n_data + nfp, r.shape[0])])
@@ -482,10 +487,17 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
     return jnp.asarray(yv[cols]), result, steps, jac[rows][:, cols], r[rows]
 
 
-@partial(jax.jit, static_argnames=("free_index", "max_steps", "channels"))
+NORMAL_EQUATIONS_MIN = 1e8
+"""Above this many rows × columns² a Dogleg step solves the normal equations (Cholesky of JᵀJ) instead of a
+QR of J: half the work and XLA's matrix product instead of its QR (a 5 400 × 600 spline fit of a soak log,
+9 steps: 1.1 s against 1.9 s); a solve that does not succeed so is redone with QR."""
+
+
+@partial(jax.jit, static_argnames=("free_index", "max_steps", "channels", "normal"))
 def _solve_jit(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
-               max_steps, channels=()):
-    """Dogleg least squares on the rows of `_residual`. Returns the solution, status, steps, J and residuals."""
+               max_steps, channels=(), normal=False):
+    """Dogleg least squares on the rows of `_residual` (the steps by QR of J, or by the normal equations).
+    Returns the solution, status, steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
@@ -493,7 +505,7 @@ def _solve_jit(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, 
         return _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain,
                          free_index=free_index, channels=channels)
 
-    solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.QR())
+    solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.Normal(lx.Cholesky()) if normal else lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
     jac = jax.jacfwd(resid)(sol.value, None)
     return sol.value, sol.result, sol.stats["num_steps"], jac, resid(sol.value, None)
@@ -1058,7 +1070,7 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         # covariance over thousands of plateaus, minutes per fit). The profile's model is chosen with white
         # weights; the full fit at τ = 0 is made only if the lag is not kept.
         at_zero = functools.cache(lambda: fit_temperature(pl, selection, degree, **kw))
-        quick, _ = fit_temperature(pl, selection, degree, **{**kw, "excess_noise": False})
+        quick, _ = fit_temperature(pl, selection, degree, max_basis=PROFILE_MAX_BASIS, **{**kw, "excess_noise": False})
         if quick.temperature_model.n_basis > 1:
             res, scores, lag = _fit_lag(pl, quick.temperature_model, at_zero, selection, degree, kw)
         else:
@@ -1316,7 +1328,7 @@ IEEE1431_DEFINITIONS = (
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
-                    smoothing: float | None = None, **kwargs) -> tuple[FitResult, dict]:
+                    smoothing: float | None = None, max_basis: int | None = None, **kwargs) -> tuple[FitResult, dict]:
     """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.
 
     - ``bic``: every degree 0…`max_degree` is fitted with the noise model of the highest degree held
@@ -1333,7 +1345,8 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
       (`gyroid.temperature.spline_sizes`, penalty `SPLINE_PENALTY` only), each with the plateau covariance of
       the most flexible one held fixed; BIC = χ² + edf·ln(2N) picks, and the winner is refitted with its own
       noise model. The most flexible candidate winning is reported by the caller (the laws may hold
-      structure finer than its knots).
+      structure finer than its knots). `max_basis`: splines of more B-splines are replaced by one of that many
+      (the thermal-lag profile's model, which needs no finer one).
     Returns the fit and a table {degree or λ: score}.
     """
     from .temperature import for_temperatures
@@ -1381,8 +1394,10 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         from .temperature import SPLINE_PENALTY, spline_sizes
 
         settings = len({(round(a, 6), round(b, 6)) for a, b in zip(pl.theta_deg, pl.table_rate_dps)})
-        cands = [("poly", d) for d in range(top + 1)] + [("spline", k) for k in spline_sizes(T, settings)
-                                                         if k > top + 1]
+        sizes = [k for k in spline_sizes(T, settings) if k > top + 1]
+        if max_basis is not None and any(k > max_basis for k in sizes):
+            sizes = [k for k in sizes if k < max_basis] + [max_basis]
+        cands = [("poly", d) for d in range(top + 1)] + [("spline", k) for k in sizes]
         model = lambda c: (for_temperatures(T, c[1]) if c[0] == "poly"  # noqa: E731
                            else for_temperatures(T, c[1], "spline", SPLINE_PENALTY))
         # the noise model of the most flexible candidate the plan identifies: the least a misfit can inflate it

@@ -32,6 +32,7 @@ CASES = {
     "knee 1 deg, no lag": ("knee1", 0.0, "ramps"),
     "knee 2 deg, lag 20 min": ("knee2", 1200.0, "ramps"),
     "knee 2 deg, soaks every 10 C, lag 10 min": ("knee2", 600.0, "soaks"),
+    "poly, soaks every 10 C, lag 10 min": ("poly", 600.0, "soaks"),
     "poly, two-node lag 10 + 5 min": ("poly", 600.0, "ramps", 300.0),
 }
 """case: (laws, lag τ1 [s], plan[, τ2 [s] of a second node: chamber → case (τ1) → resonator (τ2)])."""
