@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from ._jax import jnp
@@ -66,6 +68,7 @@ class LookupTable:
     notes: tuple[str, ...] = ()
     estimates: dict | None = None
     two_angle_deg: np.ndarray | None = None
+    checks: tuple = ()          # the table's own adequacy checks (`interpolation_check`)
 
     def summary(self) -> str:
         c = self.columns
@@ -111,7 +114,8 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = posterior_sigmas(
             res.temperature_model, posterior_coefficients, table["temperature_c"])
         uncertainty = f"posterior: half the 16-84 % interval of {len(posterior_coefficients)} samples"
-    err = interpolation_error(table, model_curve(res))
+    errors = interpolation_errors(table, model_curve(res))
+    err = {c: float(e.max()) for c, e in errors.items()}
     fixed = {n: v for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None}
     source = res.inputs[0][0] if res.inputs else "<log>"
     est = temperature_estimates(pl, fixed, res.latitude_deg, source)
@@ -127,7 +131,8 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         notes.append(f"two-angle method skipped: {e}")
     return LookupTable(table, err, uncertainty, tm.describe(),
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
-                       {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {})}, tuple(notes), est, two)
+                       {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {})}, tuple(notes), est, two,
+                       (interpolation_check(table, errors),))
 
 
 def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model: str = "poly:4",
@@ -228,7 +233,8 @@ def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_m
     return tab, [check]
 
 
-REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage", "population_conflict")
+REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage", "population_conflict",
+                   "interpolation")
 """Adequacy checks whose failure refuses the table: the temperature model (or the lag) does not follow the
 data, so the table's 1σ understates its error where the structure lies. (Checks on the noise model, like
 ``time_order``, mark the table but do not refuse it.)"""
@@ -240,7 +246,7 @@ def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
     tested range (rows not extrapolated)."""
     for c in adequacy:
         if c.name in REFUSING_CHECKS and c.result == "fail":
-            if c.name in ("temperature_coverage", "population_conflict"):
+            if c.name in ("temperature_coverage", "population_conflict", "interpolation"):
                 return f"adequacy check {c.name} failed ({c.detail}): {c.advice}"
             return (f"adequacy check {c.name} failed ({c.detail}): the temperature model does not follow the data, so "
                     "the 1 sigma understates the table's error there; log more temperatures (or slower ramps) where "
@@ -302,16 +308,62 @@ def posterior_sigmas(model, coef_samples: np.ndarray, T) -> tuple[np.ndarray, np
     return 0.5 * (q84[0] - q16[0]), 0.5 * (q84[1] - q16[1])
 
 
-def interpolation_error(table: dict, curve, per_interval: int = 16) -> dict:
-    """Maximum |linear interpolation of the table − the curve it tabulates| between grid points [°].
-
-    `curve(T)` returns {column: values} for the angle columns; evaluated on `per_interval` points
-    inside every interval, so the bound is computed, not estimated.
-    """
+def interpolation_errors(table: dict, curve, per_interval: int = 16) -> dict:
+    """Per grid interval, the largest |linear interpolation of the table − the curve it tabulates| [°],
+    {column: (len(T) − 1,)}. `curve(T)` returns {column: values} for the angle columns; evaluated on
+    `per_interval` points inside every interval, so the bound is computed, not estimated."""
     T = table["temperature_c"]
+    if len(T) < 2:
+        return {}
     fine = np.linspace(T[0], T[-1], (len(T) - 1) * per_interval + 1)
     ref = curve(fine)
-    return {c: float(np.max(np.abs(np.interp(fine, T, table[c]) - v))) for c, v in ref.items()}
+    out = {}
+    for c, v in ref.items():
+        e = np.abs(np.interp(fine, T, table[c]) - v)
+        out[c] = np.maximum(e[:-1].reshape(len(T) - 1, per_interval).max(axis=1), e[per_interval::per_interval])
+    return out
+
+
+def interpolation_error(table: dict, curve, per_interval: int = 16) -> dict:
+    """Maximum |linear interpolation of the table − the curve it tabulates| between grid points [°]."""
+    return {c: float(e.max()) for c, e in interpolation_errors(table, curve, per_interval).items()}
+
+
+def interpolation_check(table: dict, errors: dict):
+    """Is the table's grid fine enough for its own precision? Firmware interpolates linearly between rows: in
+    each interval of the tested range the interpolation error (`interpolation_errors`) must stay below the
+    table's 1σ at both ends, or what firmware uses is off by more than the table states (a knee of 2° in θ_B
+    over 3 °C leaves 0.02° between whole degrees, 45 noise floors of residual bias on a held-out ramp). A
+    failure names the step that would do: the error falls as the step squared. Returns a
+    `gyroid.adequacy.Check` (``interpolation``; untested for a grid of one row)."""
+    from .adequacy import Check
+
+    T = np.asarray(table["temperature_c"], dtype=np.float64)
+    inside = np.asarray(table["extrapolated"]) == 0
+    both = inside[:-1] & inside[1:]
+    worst = (0.0, None, None, None)
+    for col, e in errors.items():
+        s = np.asarray(table[col.replace("_deg", "_sigma_deg")], dtype=np.float64)
+        sig = np.minimum(s[:-1], s[1:])
+        ok = both & np.isfinite(sig) & (sig > 0)
+        if ok.any():
+            r = np.where(ok, e / np.where(ok, sig, 1.0), 0.0)
+            i = int(np.argmax(r))
+            if r[i] > worst[0]:
+                worst = (float(r[i]), col, float(T[i]), float(e[i]))
+    if worst[1] is None:
+        return Check("interpolation", "untested", None, None, "no interval of the grid lies in the tested range")
+    ratio, col, t0, err = worst
+    step = float(T[1] - T[0])
+    detail = (f"linear interpolation between rows is off by up to {err:.2g} deg in {col.replace('_deg', '')} "
+              f"({t0:g} .. {t0 + step:g} degC), {ratio:.2g} x the table's 1 sigma there")
+    if ratio <= 1.0:
+        return Check("interpolation", "pass", ratio, None, detail)
+    need = step / math.sqrt(ratio) / 1.1
+    nice = max((v for v in (1.0, 0.5, 0.25, 0.2, 0.1, 0.05, 0.025, 0.01) if v <= need), default=0.01)
+    return Check("interpolation", "fail", ratio, None, detail,
+                 f"the grid is too coarse for the table's precision: use --t-step {nice:g} (the error falls as the "
+                 f"step squared)")
 
 
 def model_curve(res: FitResult):

@@ -49,7 +49,7 @@ def run_one(case: str, seed: int) -> dict:
     from data_synth import chamber as ch
     from gyroid.fitting import fit
     from gyroid.io import Log
-    from gyroid.lut import build_table, refusal
+    from gyroid.lut import build_table, interpolation_check, interpolation_errors, model_curve, refusal
 
     law_name, lag, plan, *node2 = CASES[case]
     lag2 = node2[0] if node2 else 0.0
@@ -62,10 +62,12 @@ def run_one(case: str, seed: int) -> dict:
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
     fit_s = time.perf_counter() - t0
     tab = build_table(res, res.plateaus, -40.0, 85.0, 1.0)
+    checks = (*res.adequacy, interpolation_check(tab, interpolation_errors(tab, model_curve(res))))   # as `gyroid lut`
     inside = tab["extrapolated"] == 0
     tr = ch.truth_angles(laws, tab["temperature_c"])
     out = {"case": case, "seed": seed, "fit_s": fit_s, "model": res.temperature_model.describe(),
-           "failed": [c.name for c in res.adequacy if c.result == "fail"], "refused": refusal(tab, 0.01, res.adequacy)}
+           "failed": [c.name for c in checks if c.result == "fail"], "refused": refusal(tab, 0.01, checks),
+           "interpolation_ratio": checks[-1].statistic}
     for k in ("theta_b_deg", "theta_mk_deg"):
         e = (tab[k] - tr[k])[inside]
         s = tab[k.replace("_deg", "_sigma_deg")][inside]

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 import shutil
 import subprocess
 
@@ -252,3 +253,31 @@ def test_a_table_from_too_few_temperatures_is_refused(tmp_path):
     assert not (out / "lut.h").exists()
     doc = json.loads((out / "lut.json").read_text())
     assert "temperature_coverage" in json.dumps(doc["metadata"])
+
+
+def test_a_grid_too_coarse_for_the_tables_precision_is_refused_with_the_step_that_does():
+    """Firmware interpolates linearly between rows. For θ(T) = a T² the error in every interval peaks at its
+    middle at exactly a h²/4 (closed form). The check fails when that exceeds the table's 1σ, names a step
+    at which it does not, and the table is refused; the step it names passes."""
+    from gyroid.lut import interpolation_check, interpolation_errors, refusal
+
+    a, sigma = 1e-3, 1e-4
+
+    def table(h):
+        T = np.arange(-40.0, 85.0 + h / 2, h)
+        return {"temperature_c": T, "theta_b_deg": a * T**2, "theta_mk_deg": 0.0 * T, "extrapolated": 0 * T.astype(int),
+                "theta_b_sigma_deg": np.full(len(T), sigma), "theta_mk_sigma_deg": np.full(len(T), sigma)}
+
+    def curve(T):
+        return {"theta_b_deg": a * T**2, "theta_mk_deg": 0.0 * T}
+
+    tab = table(1.0)
+    err = interpolation_errors(tab, curve)
+    assert np.allclose(err["theta_b_deg"], a * 1.0**2 / 4, rtol=1e-12)       # 2.5e-4 deg: 2.5 sigma
+    chk = interpolation_check(tab, err)
+    assert chk.result == "fail" and chk.statistic == pytest.approx(2.5)
+    assert "interpolation" in refusal(tab, 0.01, [chk])
+    step = float(chk.advice.split("--t-step ")[1].split()[0])
+    assert step < 1.0 / math.sqrt(2.5)
+    fine = table(step)
+    assert interpolation_check(fine, interpolation_errors(fine, curve)).result == "pass"

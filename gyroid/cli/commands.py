@@ -390,7 +390,7 @@ def cmd_lut(a) -> int:
                                 "filter": firmware_filter(lag["tau_s"], rate_hz)}
     else:
         extra["thermal_lag"] = {"tau_s": 0.0, "index": "the table is indexed by the logged (sensor) temperature"}
-    checks = res.adequacy if res is not None else prior_checks if population is not None else ()
+    checks = (*(res.adequacy if res is not None else prior_checks if population is not None else ()), *tab.checks)
     refused = L.refusal(tab.columns, a.max_sigma_deg, checks)
     if checks:
         from ..adequacy import failed
@@ -417,6 +417,8 @@ def cmd_lut(a) -> int:
     if res is not None and not res.converged:
         return _solver_failed("the least-squares solver did not converge")
     code = _adequacy(a, res) if res is not None else 0
+    for c in tab.checks:
+        print(c.line())
     if refused:
         print(f"WARNING: table refused (exit 3, no lut.h): {refused}", file=sys.stderr)
         return 3
