@@ -96,11 +96,12 @@ class LookupTable:
 
 
 def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: float = 1.0,
-          posterior_coefficients: np.ndarray | None = None) -> LookupTable:
+          posterior_coefficients: np.ndarray | None = None, max_sigma_deg: float = 0.01) -> LookupTable:
     """The lookup table of a temperature-model fit: ``gyroid.build_lut(gyroid.fit(log, …))``.
 
     Grid t_min … t_max step t_step [°C]. The 1σ columns come from the delta method through the
     temperature model, or from `posterior_coefficients` (K, 6, n_basis) of a `gyroid mcmc` run.
+    `max_sigma_deg`: the largest error a row may have (`interpolation_check`, `refusal`).
     """
     check_grid(t_min, t_max, t_step)
     pl = res.plateaus
@@ -132,7 +133,7 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
     return LookupTable(table, err, uncertainty, tm.describe(),
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
                        {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {})}, tuple(notes), est, two,
-                       (interpolation_check(table, errors),))
+                       (interpolation_check(table, errors, max_sigma_deg),))
 
 
 def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model: str = "poly:4",
@@ -329,13 +330,15 @@ def interpolation_error(table: dict, curve, per_interval: int = 16) -> dict:
     return {c: float(e.max()) for c, e in interpolation_errors(table, curve, per_interval).items()}
 
 
-def interpolation_check(table: dict, errors: dict):
-    """Is the table's grid fine enough for its own precision? Firmware interpolates linearly between rows: in
-    each interval of the tested range the interpolation error (`interpolation_errors`) must stay below the
-    table's 1σ at both ends, or what firmware uses is off by more than the table states (a knee of 2° in θ_B
-    over 3 °C leaves 0.02° between whole degrees, 45 noise floors of residual bias on a held-out ramp). A
-    failure names the step that would do: the error falls as the step squared. Returns a
-    `gyroid.adequacy.Check` (``interpolation``; untested for a grid of one row)."""
+def interpolation_check(table: dict, errors: dict, max_sigma_deg: float = 0.01):
+    """Is the table's grid fine enough? Firmware interpolates linearly between rows. The check fails (and
+    refuses the table) when in some interval of the tested range that interpolation is off by more than
+    `max_sigma_deg`, the error the table may have at all (a knee of 2° in θ_B over 3 °C left 0.04° between
+    whole degrees: 61 noise floors of residual bias on a held-out ramp); it warns when the error exceeds the
+    table's own 1σ at the interval's ends (firmware is then less precise than the rows; on a 2 700-plateau
+    soak log of smooth laws about 3σ = 1e−4°, harmless: the held-out ramps stayed within their floors). Both
+    name the step that would do: the error falls as the step squared. Returns a `gyroid.adequacy.Check`
+    (``interpolation``, its statistic the largest error over the 1σ; untested for a grid of one row)."""
     from .adequacy import Check
 
     T = np.asarray(table["temperature_c"], dtype=np.float64)
@@ -354,16 +357,21 @@ def interpolation_check(table: dict, errors: dict):
     if worst[1] is None:
         return Check("interpolation", "untested", None, None, "no interval of the grid lies in the tested range")
     ratio, col, t0, err = worst
+    largest = max(float(np.max(np.where(both, e, 0.0))) for e in errors.values())
     step = float(T[1] - T[0])
     detail = (f"linear interpolation between rows is off by up to {err:.2g} deg in {col.replace('_deg', '')} "
               f"({t0:g} .. {t0 + step:g} degC), {ratio:.2g} x the table's 1 sigma there")
     if ratio <= 1.0:
         return Check("interpolation", "pass", ratio, None, detail)
-    need = step / math.sqrt(ratio) / 1.1
+    shrink = max(ratio if largest <= max_sigma_deg else largest / max_sigma_deg, 1.0)
+    need = step / math.sqrt(shrink) / 1.1
     nice = max((v for v in (1.0, 0.5, 0.25, 0.2, 0.1, 0.05, 0.025, 0.01) if v <= need), default=0.01)
-    return Check("interpolation", "fail", ratio, None, detail,
-                 f"the grid is too coarse for the table's precision: use --t-step {nice:g} (the error falls as the "
-                 f"step squared)")
+    if largest <= max_sigma_deg:
+        return Check("interpolation", "warn", ratio, None, detail,
+                     f"firmware between rows is less precise than the table's 1 sigma: --t-step {nice:g} would match it")
+    return Check("interpolation", "fail", ratio, None,
+                 detail + f"; up to {largest:.2g} deg, above --max-sigma-deg {max_sigma_deg:g}",
+                 f"the grid is too coarse for this table: use --t-step {nice:g} (the error falls as the step squared)")
 
 
 def model_curve(res: FitResult):

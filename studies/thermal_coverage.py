@@ -62,7 +62,7 @@ def run_one(case: str, seed: int) -> dict:
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
     fit_s = time.perf_counter() - t0
     tab = build_table(res, res.plateaus, -40.0, 85.0, 1.0)
-    checks = (*res.adequacy, interpolation_check(tab, interpolation_errors(tab, model_curve(res))))   # as `gyroid lut`
+    checks = (*res.adequacy, interpolation_check(tab, interpolation_errors(tab, model_curve(res)), 0.01))   # as `gyroid lut`
     inside = tab["extrapolated"] == 0
     tr = ch.truth_angles(laws, tab["temperature_c"])
     out = {"case": case, "seed": seed, "fit_s": fit_s, "model": res.temperature_model.describe(),

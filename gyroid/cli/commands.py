@@ -373,7 +373,7 @@ def cmd_lut(a) -> int:
             run.read_document(chain)
             coef = read_posterior_coefficients(chain, res.temperature_model, log.sha256)
             run.say(f"1σ from the posterior in {a.posterior} ({len(coef)} samples)")
-        tab = L.build(res, a.t_min, a.t_max, a.t_step, posterior_coefficients=coef)
+        tab = L.build(res, a.t_min, a.t_max, a.t_step, posterior_coefficients=coef, max_sigma_deg=a.max_sigma_deg)
         for msg in tab.notes:
             run.say(msg)
     model = {"temperature_model": tab.model_description, "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
@@ -418,7 +418,7 @@ def cmd_lut(a) -> int:
         return _solver_failed("the least-squares solver did not converge")
     code = _adequacy(a, res) if res is not None else 0
     for c in tab.checks:
-        print(c.line())
+        print(c.line() + (f"; {c.advice}" if c.result == "warn" else ""))
     if refused:
         print(f"WARNING: table refused (exit 3, no lut.h): {refused}", file=sys.stderr)
         return 3
