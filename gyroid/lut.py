@@ -334,11 +334,12 @@ def interpolation_check(table: dict, errors: dict, max_sigma_deg: float = 0.01):
     """Is the table's grid fine enough? Firmware interpolates linearly between rows. The check fails (and
     refuses the table) when in some interval of the tested range that interpolation is off by more than
     `max_sigma_deg`, the error the table may have at all (a knee of 2° in θ_B over 3 °C left 0.04° between
-    whole degrees: 61 noise floors of residual bias on a held-out ramp); it warns when the error exceeds the
-    table's own 1σ at the interval's ends (firmware is then less precise than the rows; on a 2 700-plateau
-    soak log of smooth laws about 3σ = 1e−4°, harmless: the held-out ramps stayed within their floors). Both
-    name the step that would do: the error falls as the step squared. Returns a `gyroid.adequacy.Check`
-    (``interpolation``, its statistic the largest error over the 1σ; untested for a grid of one row)."""
+    whole degrees: 61 noise floors of residual bias on a held-out ramp). Below that it passes and says by how
+    much the error exceeds the table's own 1σ at the interval's ends, and which step would bring it within
+    (the error falls as the step squared); the error itself is stated in lut.json and lut.h. On 100 ideal
+    chamber logs it is 2σ (about 3e−5°) at 1 °C steps, on 2 700-plateau soak logs 3σ (1e−4°): harmless, the
+    held-out ramps stayed within their floors. Returns a `gyroid.adequacy.Check` (``interpolation``, its
+    statistic the largest error over the 1σ; untested for a grid of one row)."""
     from .adequacy import Check
 
     T = np.asarray(table["temperature_c"], dtype=np.float64)
@@ -366,9 +367,9 @@ def interpolation_check(table: dict, errors: dict, max_sigma_deg: float = 0.01):
     shrink = max(ratio if largest <= max_sigma_deg else largest / max_sigma_deg, 1.0)
     need = step / math.sqrt(shrink) / 1.1
     nice = max((v for v in (1.0, 0.5, 0.25, 0.2, 0.1, 0.05, 0.025, 0.01) if v <= need), default=0.01)
-    if largest <= max_sigma_deg:
-        return Check("interpolation", "warn", ratio, None, detail,
-                     f"firmware between rows is less precise than the table's 1 sigma: --t-step {nice:g} would match it")
+    if largest <= max_sigma_deg:        # stated (lut.json, lut.h) and within what a row may be off: a note
+        return Check("interpolation", "pass", ratio, None,
+                     detail + f"; --t-step {nice:g} would bring it within the 1 sigma")
     return Check("interpolation", "fail", ratio, None,
                  detail + f"; up to {largest:.2g} deg, above --max-sigma-deg {max_sigma_deg:g}",
                  f"the grid is too coarse for this table: use --t-step {nice:g} (the error falls as the step squared)")

@@ -257,8 +257,9 @@ def test_a_table_from_too_few_temperatures_is_refused(tmp_path):
 
 def test_a_grid_too_coarse_for_the_tables_precision_is_refused_with_the_step_that_does():
     """Firmware interpolates linearly between rows. For θ(T) = a T² the error in every interval peaks at its
-    middle at exactly a h²/4 (closed form). Above the table's 1σ the check warns; above the error a row may
-    have at all (--max-sigma-deg) it fails and the table is refused. Both name a step; the step named passes."""
+    middle at exactly a h²/4 (closed form). Above the table's 1σ the check says so and passes; above the error
+    a row may have at all (--max-sigma-deg) it fails and the table is refused. Both name a step at which the
+    error is within the 1σ."""
     from gyroid.lut import interpolation_check, interpolation_errors, refusal
 
     a, sigma = 1e-3, 1e-4
@@ -275,12 +276,12 @@ def test_a_grid_too_coarse_for_the_tables_precision_is_refused_with_the_step_tha
     err = interpolation_errors(tab, curve)
     assert np.allclose(err["theta_b_deg"], a * 1.0**2 / 4, rtol=1e-12)       # 2.5e-4 deg: 2.5 sigma
     warn = interpolation_check(tab, err, max_sigma_deg=0.01)
-    assert warn.result == "warn" and warn.statistic == pytest.approx(2.5)
+    assert warn.result == "pass" and warn.statistic == pytest.approx(2.5)
     assert refusal(tab, 0.01, [warn]) is None
     chk = interpolation_check(tab, err, max_sigma_deg=1e-4)
     assert chk.result == "fail" and "interpolation" in refusal(tab, 1e-4, [chk])
     for c in (warn, chk):
-        step = float(c.advice.split("--t-step ")[1].split()[0])
+        step = float((c.advice or c.detail).split("--t-step ")[1].split()[0])
         assert step < 1.0 / math.sqrt(2.5)
         fine = table(step)
         assert interpolation_check(fine, interpolation_errors(fine, curve), 1e-4).result == "pass"

@@ -418,7 +418,7 @@ def cmd_lut(a) -> int:
         return _solver_failed("the least-squares solver did not converge")
     code = _adequacy(a, res) if res is not None else 0
     for c in tab.checks:
-        print(c.line() + (f"; {c.advice}" if c.result == "warn" else ""))
+        print(c.line())
     if refused:
         print(f"WARNING: table refused (exit 3, no lut.h): {refused}", file=sys.stderr)
         return 3
