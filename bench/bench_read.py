@@ -4,7 +4,8 @@ parsers on the same files, measured in the same run.
 Run:  .venv/bin/python bench/bench_read.py [--repeats 3] [--sizes 0.25,2.5,25] [--dir /tmp/gyroid-bench]
 
 1. Warm, in one process, on the 2.46 M-row log of the issue (41 angles × ±60 °/s × 60 s at 500 Hz):
-   - CSV: `pandas.read_csv(path)` alone (the parse limit) against gyroid's read + validate + reduce;
+   - CSV: `pandas.read_csv(path)` alone (the parse limit; pandas >= 3.1 parses a path in two threads) and
+     `pandas.read_csv(open(path, "rb"))` (one thread) against gyroid's read + validate + reduce;
    - Parquet (`gyroid convert`): `pyarrow.parquet.read_table` alone against gyroid's read + reduce.
 2. Growth with the log's length (`data_synth.daq.write_long_log`, 1 kHz, 30 s plateaus): for each size, a
    fresh process runs read + reduce, and another the whole `gyroid fit --no-plots`; wall time and peak RSS
@@ -86,6 +87,12 @@ def main():
     rows = len(pd.read_csv(csv, usecols=["time_s"]))
     plateaus(open_log(csv))                                   # warm: imports, the matched filter's threshold
     t_pd = median_time(lambda: pd.read_csv(csv), a.repeats)
+
+    def serial():
+        with open(csv, "rb") as fh:
+            pd.read_csv(fh)
+
+    t_pd1 = median_time(serial, a.repeats)
     t_csv = median_time(lambda: plateaus(open_log(csv)), a.repeats)
     t_pq = median_time(lambda: pq.read_table(parquet), a.repeats)
     t_gpq = median_time(lambda: plateaus(open_log(parquet)), a.repeats)
@@ -94,6 +101,8 @@ def main():
     print("| --- | --- | --- | --- |")
     print(f"| CSV | {t_csv:.3f} s ({rows / t_csv / 1e6:.2f} M rows/s) | pandas.read_csv {t_pd:.3f} s "
           f"({rows / t_pd / 1e6:.2f} M rows/s) | {t_pd / t_csv:.2f} |")
+    print(f"| CSV | (same) | pandas.read_csv on a file handle (one thread) {t_pd1:.3f} s "
+          f"({rows / t_pd1 / 1e6:.2f} M rows/s) | {t_pd1 / t_csv:.2f} |")
     print(f"| Parquet | {t_gpq:.3f} s ({rows / t_gpq / 1e6:.2f} M rows/s) | pyarrow read_table {t_pq:.3f} s "
           f"({rows / t_pq / 1e6:.2f} M rows/s) | {t_pq / t_gpq:.2f} |")
     print()

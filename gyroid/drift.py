@@ -427,7 +427,7 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring)."""
     from scipy.optimize import minimize
 
-    from ._jax import one_blas_thread
+    from ._threads import one_blas_thread
 
     basis = basis or NoiseBasis(pl, S)
     bounds = _bounds(pl, S)
@@ -506,7 +506,7 @@ def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarr
     """Fisher information (4, 4) of ψ = (F_x², q_x², F_y², q_y²): the REML part ½ tr(P B_a P B_b), with
     P = V⁻¹ − V⁻¹X(XᵀV⁻¹X)⁻¹XᵀV⁻¹ and B_a = ∂V/∂ψ_a, plus the within-plateau Haar part
     Σ n/2 · ∂E/∂ψ_a ∂E/∂ψ_b / E²."""
-    from ._jax import one_blas_thread
+    from ._threads import one_blas_thread
 
     V = basis.covariance(drift)
     with one_blas_thread():
@@ -580,7 +580,7 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
         d = flips * psi[keep] - psi_hat[keep]
         return float(np.log(np.sum(np.exp(-0.5 * np.einsum("fi,ij,fj->f", d, prop_inv, d))) + 1e-300))
 
-    from ._jax import one_blas_thread
+    from ._threads import one_blas_thread
 
     rows = []
     limit = one_blas_thread()

@@ -46,7 +46,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jax import jax, jnp, on_one_blas_thread
+from ._jax import jax, jnp
+from ._threads import on_one_blas_thread
 from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
@@ -219,7 +220,7 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
         return L, np.linalg.inv(L)
     from scipy.linalg import solve_triangular
 
-    from ._jax import one_blas_thread
+    from ._threads import one_blas_thread
 
     with one_blas_thread():
         L = np.linalg.cholesky(C)

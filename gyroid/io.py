@@ -14,6 +14,7 @@ import glob
 import hashlib
 import io
 import json
+import math
 import os
 import re
 import shutil
@@ -168,12 +169,19 @@ GLITCH_FACTOR = 1e6
 logging glitch, not a measurement (a real excursion is never 10⁶ MADs). Measured over each chunk of a
 streamed log (`CHUNK_BYTES`), over the whole file otherwise."""
 
-CHUNK_BYTES = 1 << 23
-"""CSV bytes read and parsed at a time by `open_log` (8 MiB, about 130 000 rows; larger chunks are no faster): with the parsed
-columns and the open plateau, the memory a streamed reduction needs whatever the log's length."""
+CHUNK_BYTES = 1 << 24
+"""CSV bytes read and parsed at a time by `open_log` (16 MiB, about 360 000 rows; `PARSE_THREADS` blocks are parsed
+at once): with the parsed columns and the open plateau, the memory a streamed reduction needs whatever the log's
+length. Measured on the 2.46 M-row log (2 cores, medians of 5, one run): read + reduce in 0.49 s with 8 MiB
+blocks, 0.44 s with 16 MiB, 0.53 s with 32 MiB."""
 
-CHUNK_ROWS = 1 << 20
-"""Rows read at a time from a Parquet or Feather log by `open_log`."""
+CHUNK_ROWS = 1 << 18
+"""Rows read at a time from a Parquet or Feather log by `open_log` (smaller batches let the reduction of one
+overlap the decoding of the next: 2.46 M rows in 0.18 s against 0.20 s in batches of 2^20)."""
+
+ROW_GROUP_ROWS = 1 << 20
+"""Rows per Parquet row group written by `convert_log` (at least; whole read chunks are grouped): 2.46 M rows in
+groups of 2^20 read and reduce in 0.17 s, in groups of 2 × 10^5 (one per CSV chunk) in 0.19 s."""
 
 
 def _line_endings(path: Path, text: str, line0: int = 1) -> None:
@@ -291,24 +299,26 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
 
 def _checked_values(path: Path, name: str, values: np.ndarray, line0: int, blank=None) -> np.ndarray:
     """`values` of column `name` (rows from file line `line0` on), checked: finite, physically possible,
-    no logging glitch (`InputError` on the first bad line)."""
-    nan = np.isnan(values)
-    if nan.any():
-        i = int(np.argmax(nan))
-        what = "empty line" if blank is not None and blank()[i] else f"column {name!r} is empty or NaN"
-        raise InputError(path, i + line0, what)
-    inf = ~np.isfinite(values)
-    if inf.any():
-        i = int(np.argmax(inf))
+    no logging glitch (`InputError` on the first bad line). A clean column costs two passes (its min and
+    max, which NaN and ±inf reach); the masks that name the bad line are built only when one is bad."""
+    if not len(values):
+        return values
+    lo_v, hi_v = float(values.min()), float(values.max())
+    if not (math.isfinite(lo_v) and math.isfinite(hi_v)):
+        nan = np.isnan(values)
+        if nan.any():
+            i = int(np.argmax(nan))
+            what = "empty line" if blank is not None and blank()[i] else f"column {name!r} is empty or NaN"
+            raise InputError(path, i + line0, what)
+        i = int(np.argmax(~np.isfinite(values)))
         raise InputError(path, i + line0, f"column {name!r} is not finite ({values[i]})")
     if name in LIMITS:
         lo, hi, what = LIMITS[name]
-        out = (values < lo) | (values > hi)
-        if out.any():
-            i = int(np.argmax(out))
+        if lo_v < lo or hi_v > hi:
+            i = int(np.argmax((values < lo) | (values > hi)))
             raise InputError(path, i + line0, f"column {name!r} = {values[i]:g} is impossible ({what})")
     if name in OUTPUT_COLUMNS and len(values) > 1:
-        _glitches(path, name, values, line0)
+        _glitches(path, name, values, line0, (lo_v, hi_v))
     return values
 
 
@@ -340,17 +350,21 @@ def _as_float(v) -> float:
         return float("inf")
 
 
-GLITCH_SUBSAMPLE = 100_000
+GLITCH_SUBSAMPLE = 20_000
 """The median and MAD of `_glitches` are taken over at most this many evenly spaced samples of a chunk (a
-threshold of 10⁶ MADs does not need them exact)."""
+threshold of 10⁶ MADs does not need them exact; the quartiles of 20 000 samples are within 1 % of the chunk's)."""
 
 
-def _glitches(path: Path, name: str, values: np.ndarray, line0: int = 2) -> None:
-    """One sample `GLITCH_FACTOR` spreads from the rest: `InputError` on its line."""
+def _glitches(path: Path, name: str, values: np.ndarray, line0: int = 2, extremes=None) -> None:
+    """One sample `GLITCH_FACTOR` spreads from the rest: `InputError` on its line; `extremes`: the column's
+    (min, max) if known (a clean column is then not scanned again)."""
     sub = values[::max(1, len(values) // GLITCH_SUBSAMPLE)]
     med = np.median(sub)
     mad = np.median(np.abs(sub - med))
     if mad > 0:
+        lo_v, hi_v = extremes if extremes is not None else (values.min(), values.max())
+        if max(hi_v - med, med - lo_v) <= GLITCH_FACTOR * mad:
+            return
         far = np.abs(values - med) > GLITCH_FACTOR * mad
         if far.any():
             i = int(np.argmax(far))
@@ -383,56 +397,127 @@ class _Constant:
                                               "not recorded")
 
 
+ASCII_COMPATIBLE = {"utf-8", "utf-8-sig", "utf8", "latin-1", "latin1", "iso-8859-1", "cp1252", "ascii",
+                    "iso-8859-15", "windows-1252"}
+"""Encodings in which pure ASCII bytes are already valid text that means what it says: a block of such
+bytes is not decoded to be checked (`_block_checked`)."""
+
+PARSE_THREADS = 2
+"""CSV blocks parsed at once (pandas' C tokenizer runs without the GIL), while the caller reduces the blocks
+parsed before them."""
+
+
+def _block_checked(path: Path, data: bytes, line0: int, enc: str) -> None:
+    """Refuse a block of CSV bytes (from file line `line0` on) that is not text in `enc`, or that has a lone
+    carriage return; pure ASCII in an ASCII-compatible encoding needs no decoding (a quarter of the cost)."""
+    if enc.lower().replace("_", "-") in ASCII_COMPATIBLE and data.isascii():
+        if b"\r" in data:
+            _line_endings(path, data.decode("ascii"), line0)
+        return
+    _line_endings(path, _decode(path, data, line0, enc), line0)
+
+
 def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, ...], chunk_bytes: int | None,
                 fmt: LogFormat = PLAIN, origin: dict | None = None):
     """Validated column chunks (name → float64 array, first line) of one CSV file read from the binary handle
     `fh`, `chunk_bytes` at a time (None: all at once), cut at line ends. The first item is the tuple of column
-    names read (required, then the optional ones the header has)."""
+    names read (required, then the optional ones the header has). Up to `PARSE_THREADS` blocks are checked and
+    parsed at once in threads; they are yielded in order, and the first error in file order is raised."""
+    import collections
+    from concurrent.futures import ThreadPoolExecutor
+
     size = chunk_bytes or -1
-    pending, first, line0, prev, header = fh.read(size), True, 2, None, ""
+    buf, carry, first, line0, prev, header, submitted = fh.read(size), b"", True, 2, None, b"", False
     const = _Constant()
-    while True:
-        nxt = fh.read(size) if pending and chunk_bytes else b""
-        final = not nxt
-        data = pending
-        if not final:
-            cut = data.rfind(b"\n") + 1
-            if cut == 0:
-                pending = data + nxt        # not one whole line yet: read on
-                continue
-            data, pending = data[:cut], data[cut:] + nxt
-        enc = fmt.encoding if first or fmt.encoding.lower().replace("_", "-") != "utf-8-sig" else "utf-8"
-        text = _decode(path, data, 1 if first else line0, enc)       # checks the encoding, names a bad line
-        if first:
-            if not text or text.isspace():
-                raise InputError(path, 1, "empty file")
-            _line_endings(path, text)
-            columns = _Columns(path, _header(path, text, fmt), required, optional, fmt, {} if origin is None else origin)
-            required = tuple(required) + tuple(c for c in optional if c in columns.names)
-            yield required
-            end = data.find(b"\n")
-            header = data[:end] if end >= 0 else data
-            if header.startswith(b"\xef\xbb\xbf") and enc.lower().replace("_", "-") == "utf-8-sig":
-                header = header[3:]
-            body = data[end + 1:] if end >= 0 else b""
-            first = False
-            enc = "utf-8" if enc.lower().replace("_", "-") == "utf-8-sig" else enc
-        else:
-            _line_endings(path, text, line0)
-            body = data
-        del text
-        if body or (final and line0 == 2):      # a first block of the header alone: read on
-            cols, lines = _parse(path, header + b"\n" + body, columns, required, line0, final, fmt, enc)
-            n = len(next(iter(cols.values())))
-            if n:
-                _check_time(path, {k: cols[k][:1] for k in cols}, line0, prev)
+    jobs: collections.deque = collections.deque()
+    pool = ThreadPoolExecutor(PARSE_THREADS, thread_name_prefix="gyroid-parse") if chunk_bytes else None
+
+    def job(pieces, start, final, enc, check):
+        blob = b"".join((header, b"\n", *pieces))     # the block's one copy
+        if check:
+            _block_checked(path, blob, start - 1, enc)   # (its first line is the header's copy)
+        return _parse(path, blob, columns, required, start, final, fmt, enc)
+
+    def done(depth):
+        # a block is parsed before the lines ahead of it are counted: its errors name lines from a provisional
+        # first line (2 for the file's first rows, 3 for later ones), moved here to the block's true place
+        nonlocal prev, line0
+        while len(jobs) > depth:
+            fut, provisional = jobs.popleft()
+            try:
+                cols, lines = fut.result()
+            except InputError as err:
+                if err.line is None:
+                    raise
+                raise InputError(err.path, err.line + line0 - provisional, err.problem) from None
+            start, line0 = line0, line0 + lines
+            if len(next(iter(cols.values()))):
+                _check_time(path, {k: cols[k][:1] for k in cols}, start, prev)
                 prev = {k: cols[k][-1] for k in ("time_s", "record") if k in cols}
                 const.add(cols)
-                yield cols, line0
-            line0 += lines
-        if final:
-            break
+                yield cols, start
+
+    try:
+        while True:
+            nxt = fh.read(size) if buf and chunk_bytes else b""
+            final = not nxt
+            if final:
+                pieces, carry = (carry, buf), b""
+            else:
+                cut = buf.rfind(b"\n") + 1
+                if cut == 0:
+                    carry, buf = carry + buf, nxt       # not one whole line yet: read on
+                    continue
+                pieces, carry = (carry, memoryview(buf)[:cut]), buf[cut:]   # no copy of the block yet
+            buf = nxt
+            enc = fmt.encoding if first or fmt.encoding.lower().replace("_", "-") != "utf-8-sig" else "utf-8"
+            if first:
+                data = b"".join(pieces)
+                text = _decode(path, data, 1, enc)       # checks the encoding, names a bad line
+                if not text or text.isspace():
+                    raise InputError(path, 1, "empty file")
+                _line_endings(path, text)
+                columns = _Columns(path, _header(path, text, fmt), required, optional, fmt,
+                                   {} if origin is None else origin)
+                del text
+                required = tuple(required) + tuple(c for c in optional if c in columns.names)
+                yield required
+                end = data.find(b"\n")
+                header = data[:end] if end >= 0 else data
+                if header.startswith(b"\xef\xbb\xbf") and enc.lower().replace("_", "-") == "utf-8-sig":
+                    header = header[3:]
+                pieces = (data[end + 1:] if end >= 0 else b"",)
+                first, check = False, False
+                enc = "utf-8" if enc.lower().replace("_", "-") == "utf-8-sig" else enc
+            else:
+                check = True
+            if any(len(p) for p in pieces) or (final and not submitted):   # a first block of the header alone:
+                args = (pieces, 3 if submitted else 2, final, enc, check)  # read on
+                jobs.append((pool.submit(job, *args) if pool is not None else _Done(job(*args)), args[1]))
+                submitted = True
+                yield from done(PARSE_THREADS)
+            if final:
+                break
+        yield from done(0)
+    finally:
+        if pool is not None:
+            for fut, _ in jobs:
+                fut.cancel()
+            pool.shutdown(wait=True)
     const.check(path)
+
+
+class _Done:
+    """A finished result in the shape of a `concurrent.futures.Future`."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+    def cancel(self):
+        return False
 
 
 def parse_log(raw: bytes, path, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = ()) -> dict:
@@ -487,6 +572,10 @@ class LogSource:
                 reader = _Hashing(fh, h)
                 magic = fh.peek(8)[:8]
                 arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1"
+                if arrow:       # pyarrow reads the file itself: hash it beside (hashlib releases the GIL)
+                    digest: list = []
+                    hasher = threading.Thread(target=lambda: digest.append(_file_sha256(path)), daemon=True)
+                    hasher.start()
                 it = _arrow_chunks(path, magic, want, opt, self.chunk_rows, self.fmt, origin) if arrow else \
                     _csv_chunks(path, reader, want, opt, self.chunk_bytes, self.fmt, origin)
                 got = next(it)
@@ -499,7 +588,9 @@ class LogSource:
                               np.full(n, j, dtype=np.int64), np.arange(line0, line0 + n, dtype=np.int64))
                     if self.progress is not None:
                         self.progress(done + reader.tell(), total)
-            hashes.append(_file_sha256(path) if arrow else reader.hexdigest())
+            if arrow:
+                hasher.join()
+            hashes.append((digest[0] if digest else _file_sha256(path)) if arrow else reader.hexdigest())
             done += _size(path)
         self.n_rows = rows
         self._sha256 = tuple(hashes)
@@ -749,7 +840,14 @@ def convert_log(src: LogSource, out) -> int:
 
     out = Path(out)
     feather = out.suffix.lower() in (".feather", ".arrow", ".ipc")
-    writer, rows = None, 0
+    writer, rows, held = None, 0, []
+
+    def flush():        # row groups of ROW_GROUP_ROWS rows: a reader then decodes a few large column chunks
+        if held:
+            table = pa.concat_tables(held) if len(held) > 1 else held[0]
+            writer.write_table(table, **({} if feather else {"row_group_size": table.num_rows}))
+            held.clear()
+
     with staged_file(out) as tmp:
         try:
             for ch in src.chunks():
@@ -767,8 +865,12 @@ def convert_log(src: LogSource, out) -> int:
                         import pyarrow.parquet as pq
 
                         writer = pq.ParquetWriter(str(tmp), schema, compression="zstd")
-                writer.write_table(pa.table({c: ch.columns[c] for c in src.columns}, schema=schema))
+                held.append(pa.table({c: ch.columns[c] for c in src.columns}, schema=schema))
                 rows += len(ch)
+                if sum(t.num_rows for t in held) >= ROW_GROUP_ROWS:
+                    flush()
+            if writer is not None:
+                flush()
         finally:
             if writer is not None:
                 writer.close()

@@ -14,6 +14,7 @@ from typing import Callable, Iterator, NamedTuple
 
 import numpy as np
 
+from ._threads import on_one_blas_thread
 from .errors import InputError, OptionError
 from .log import Log
 
@@ -135,7 +136,9 @@ def _close(parts: list) -> _Run:
     cat = (lambda k: parts[0][k]) if len(parts) == 1 else \
         (lambda k: None if parts[0][k] is None else np.concatenate([p[k] for p in parts]))
     th, rate, f, line = parts[0][6:]
-    return _Run(cat(0), cat(1), np.column_stack([cat(2), cat(3)]), float(th), float(rate), f, line, cat(4), cat(5))
+    # z is a Fortran-ordered (n, 2) view of a (2, n) array: every reduction over the samples then runs over a
+    # contiguous column (numpy sums axis 0 of a C-ordered (n, 2) array twenty times slower)
+    return _Run(cat(0), cat(1), np.stack([cat(2), cat(3)]).T, float(th), float(rate), f, line, cat(4), cat(5))
 
 
 def _starts(th, rate, f, seg: Segmentation, ref) -> tuple[list[int], tuple]:
@@ -271,16 +274,19 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     *haar, sums = haar
     tc = tk - tk.mean()
     trend = (float(tc @ tc), tc @ d)          # Σ(t − t̄)², Σ(t − t̄)(z − z̄): for `detrended`
-    blocks = np.array_split(np.arange(nk), min(TRACE_BLOCKS, nk))
+    nb = min(TRACE_BLOCKS, nk)       # consecutive blocks, the first nk % nb one sample longer (np.array_split's)
+    size = np.full(nb, nk // nb)
+    size[:nk % nb] += 1
+    first = np.concatenate([[0], np.cumsum(size)[:-1]])
     trace = np.full((3, TRACE_BLOCKS), np.nan)
-    trace[:, :len(blocks)] = [[tk[j].mean() for j in blocks], [r.temperature[keep:][j].mean() for j in blocks],
-                              [len(j) for j in blocks]]
+    trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(r.temperature[keep:], first) / size, size]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
     return (measured[1][0], measured[0][0], r.temperature[keep:].mean(), nk, m, d.T @ d, t[0], tk[0], nk * dt_i,
             r.file, r.line, haar, coef, trace, sums, trend, (measured[0][1], measured[1][1]))
 
 
+@on_one_blas_thread
 def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Segmentation = Segmentation()) -> Plateaus:
     """Split `log` into plateaus, drop each one's settling, and reduce to statistics.
 

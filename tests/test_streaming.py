@@ -98,6 +98,23 @@ def test_a_chunk_boundary_inside_a_bad_row_still_names_its_line(tmp_path):
             list(open_log(tmp_path / "back.csv", chunk_bytes=chunk).chunks())
 
 
+def test_a_bad_byte_or_line_ending_in_a_later_block_is_named_at_its_line(tmp_path):
+    """Blocks are checked and parsed in threads, ahead of the count of the lines before them: a byte that is
+    not UTF-8 on line 650 and a lone carriage return on line 700 are still named at their lines, for every
+    chunking, as the whole-file reader names them."""
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    lines = path.read_bytes().split(b"\n")
+    cases = {"latin.csv": (650, lines[649] + b"\xe9", r"latin.csv:650: not UTF-8 text"),
+             "cr.csv": (700, lines[699].replace(b",", b"\r", 1), r"cr.csv:700: a carriage return")}
+    for name, (line, row, message) in cases.items():
+        bad = lines.copy()
+        bad[line - 1] = row
+        (tmp_path / name).write_bytes(b"\n".join(bad))
+        for chunk in (None, 3_000, 5_000, 20_000):
+            with pytest.raises(Exception, match=message):
+                list(open_log(tmp_path / name, chunk_bytes=chunk).chunks())
+
+
 def _numbers(doc):
     """The numbers of a fit.json without provenance and timings."""
     return {k: doc[k] for k in ("products", "derived", "parameters", "noise", "adequacy") if k in doc}
