@@ -46,7 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jax import jax, jnp
+from ._jax import jax, jnp, on_device
 from ._threads import on_one_blas_thread
 from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
@@ -236,10 +236,14 @@ def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:
     return out.reshape(np.shape(v))
 
 
-@partial(jax.jit, static_argnames=("free_index", "n_basis"))
 def _coef(y, scale, fixed_flat, free_index, n_basis):
-    """Coefficient matrix (6, n_basis) from the free, scaled vector y (fixed rows hold [value, 0, …])."""
-    return fixed_flat.at[jnp.asarray(free_index)].set(y * scale).reshape(6, n_basis)
+    """Coefficient matrix (6, n_basis) from the free, scaled vector y (fixed rows hold [value, 0, …]); in numpy
+    when nothing is traced (a jitted version compiled once per model shape: 8 programs in one `gyroid lut`)."""
+    if any(isinstance(a, jax.core.Tracer) for a in (y, scale, fixed_flat)):
+        return jnp.asarray(fixed_flat).at[jnp.asarray(free_index)].set(y * scale).reshape(6, n_basis)
+    c = np.array(fixed_flat, dtype=np.float64)
+    c[list(free_index)] = np.asarray(y) * np.asarray(scale)
+    return c.reshape(6, n_basis)
 
 
 def sensed_rate(rate_dps, rate_basis, sf_coef):
@@ -302,8 +306,8 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
         ok = np.linalg.det(G) > 0
         R = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(o)))
         weight[:, c, :o, :o] = np.swapaxes(R, 1, 2) * ok[:, None, None] / sigma[c]
-    return TransientChain(jnp.asarray(jn, dtype=jnp.float64), jnp.asarray(prop), jnp.asarray(window),
-                          jnp.asarray(shape), jnp.asarray(obs), jnp.asarray(weight))
+    return TransientChain(on_device(np.asarray(jn, dtype=np.float64)), on_device(prop), on_device(window),
+                          on_device(shape), on_device(obs), on_device(weight))
 
 
 def _chain_step(v, x):
@@ -485,7 +489,7 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
     n_data = 2 * mean.shape[0]
     rows = np.concatenate([np.arange(n_data + P), np.arange(n_data + nfp, r.shape[0])])
     cols = np.concatenate([real, np.arange(nfp, yv.shape[0])])
-    return jnp.asarray(yv[cols]), result, steps, jac[rows][:, cols], r[rows]
+    return on_device(yv[cols]), result, steps, jac[rows][:, cols], r[rows]
 
 
 NORMAL_EQUATIONS_MIN = 1e8
@@ -671,12 +675,12 @@ def fit_turntable(
                                                        gspec.fixed_vector())])
     D2 = tm.penalty()
     pen = math.sqrt(tm.smoothing) * np.kron(np.eye(len(free_params)), D2) if len(D2) else np.zeros((0, len(free_index)))
-    fixed_flat = jnp.asarray(coef0.ravel())
-    y = jnp.asarray(coef0.ravel()[list(free_index)] / scale)
+    fixed_flat = on_device(coef0.ravel())
+    y = coef0.ravel()[list(free_index)] / scale
     sf_terms = tuple(scale_factor_terms)
     rate_basis = np.column_stack([SCALE_FACTOR_TERMS[t][1](rate) for t in sf_terms]) if sf_terms \
         else np.zeros((len(pl), 0))
-    y = jnp.concatenate([y, jnp.zeros(len(sf_terms))])
+    y = np.concatenate([y, np.zeros(len(sf_terms))])
     nf = len(free_index)
     ns = nf + len(sf_terms)
     channels, chain = (), None
@@ -684,7 +688,7 @@ def fit_turntable(
         tr = pl.transient
         channels = tuple((c, tr.order[c]) for c in (0, 1) if tr.tau_s[c] > 0)
         chain = transient_chain(pl, np.sqrt(np.diag(pl.pooled_covariance())))
-        y = jnp.concatenate([y, jnp.ones(len(channels))])
+        y = np.concatenate([y, np.ones(len(channels))])
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
@@ -692,7 +696,7 @@ def fit_turntable(
     if pl.rate_var is not None or pl.theta_var is not None:     # measured inputs: their means' uncertainty
         from .drift import input_covariance
 
-        p_0, h = jnp.asarray(coef0 @ basis.T), 1e-3
+        p_0, h = on_device(coef0 @ basis.T), 1e-3
         d_rate, d_theta = ((np.asarray(_model_means(p_0, th + dth, r + dr)) - np.asarray(_model_means(p_0, th - dth, r - dr)))
                            / (2 * h) for th, r, dth, dr in ((pl.theta_deg, rate, 0.0, h), (pl.theta_deg, rate, h, 0.0)))
         jitter = input_covariance(pl, d_rate, d_theta)
@@ -702,14 +706,14 @@ def fit_turntable(
     if drift_start and noise_cov is None and excess_noise:
         drift = {k: drift_start[k] for k in NOISE_KEYS}
         C = noise_basis.covariance(drift)
-    scale_j = jnp.asarray(scale)
-    args = (scale_j, fixed_flat, jnp.asarray(basis), jnp.asarray(pl.theta_deg), jnp.asarray(rate),
-            jnp.asarray(pl.mean))
+    scale_j = on_device(scale)
+    args = (scale_j, fixed_flat, on_device(basis), on_device(pl.theta_deg), on_device(rate),
+            on_device(pl.mean))
     steps_total, compile_s = 0, None
     for it in range(1, max_noise_iterations + 1):
         L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
         ts = time.perf_counter()
-        y, result, steps, jac, r = _solve(y, *args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis),
+        y, result, steps, jac, r = _solve(y, *args, on_device(w), on_device(pen), on_device(rate_basis),
                                           chain, free_index=free_index, max_steps=max_steps, channels=channels)
         y.block_until_ready()
         n_data = 2 * len(pl)
@@ -720,8 +724,8 @@ def fit_turntable(
         if it == 1:
             cond = _check_identifiable(np.asarray(jac), pl, source)
             if m > 1 and excess_noise and noise_cov is None and not channels and pl.trend_t2 is not None:
-                pl = _detrend(pl, tm, _coef(y[:nf], scale_j, fixed_flat, free_index, m), args[3],
-                              sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE))
+                pl = _detrend(pl, tm, _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m), args[3],
+                              sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE))
                 S = pl.pooled_covariance()
                 noise_basis = NoiseBasis(pl, S, jitter)
                 C = noise_basis.covariance(drift)
@@ -740,8 +744,8 @@ def fit_turntable(
         if channels:        # the within-plateau statistics, with this fit's transient taken out
             from .reduction import haar_corrected
 
-            lev = _model_means(_coef(y[:nf], scale_j, fixed_flat, free_index, m) @ jnp.asarray(basis).T, args[3],
-                               sensed_rate(rate, rate_basis, np.asarray(y[nf:ns]) * SF_SCALE))
+            lev = _model_means(_coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m) @ np.asarray(basis).T, args[3],
+                               sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE))
             v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
                                              chain))
             noise_basis.set_haar(haar_corrected(pl, v_i))
@@ -762,8 +766,8 @@ def fit_turntable(
     cov_gls = cov_y             # the hat matrix's: the effective degrees of freedom below
     ts = time.perf_counter()
     b_ref = tm.basis(np.array([tm.t_ref_c]))
-    v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(jnp.asarray(np.asarray(y)[:nf]), *args[:2],
-                                                         jnp.asarray(b_ref), jnp.zeros((1, 1)),
+    v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(on_device(np.asarray(y)[:nf]), *args[:2],
+                                                         on_device(b_ref), np.zeros((1, 1)),
                                                          free_index=free_index, fn=_products_and_derived))
     report_s = time.perf_counter() - ts
     if drift is not None and drift.get("estimator") != "within-plateau":   # the noise parameters are estimates
@@ -776,7 +780,7 @@ def fit_turntable(
                                           prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
         drift = {**drift, "marginal": marg}
     if channels:
-        cov_y = cov_y + _mode_covariance(pl, y, (*args, jnp.asarray(w), jnp.asarray(pen), jnp.asarray(rate_basis)),
+        cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
     edf = float(np.sum((jac_d @ cov_gls) * jac_d)) if len(pen) else float(len(y))   # tr(J Σ Jᵀ), O(n p²)
     y_all, cov_all = np.asarray(y), cov_y
@@ -796,7 +800,7 @@ def fit_turntable(
             "alpha": g * a0, "alpha_stderr": g_se * abs(a0),
             "beta_per_s": g * b0 if order == 2 else None, "beta_over_alpha": b0 / a0 if order == 2 and a0 else None,
             "beta_over_alpha_stderr": math.sqrt(max(tr.mode_cov[c][2][2], 0.0)) if order == 2 else None}
-    y, cov_y = jnp.asarray(y_all[:nf]), cov_all[:nf, :nf]
+    y, cov_y = on_device(y_all[:nf]), cov_all[:nf, :nf]
     cov_free = cov_y * np.outer(scale, scale)
 
     v, g = v_ref, g_ref
@@ -809,13 +813,13 @@ def fit_turntable(
     for k, i in enumerate(free_params):
         blk = slice(k * m, (k + 1) * m)
         se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
-    at_fit = (jnp.asarray(y_all[ns:]), chain, channels)
+    at_fit = (on_device(y_all[ns:]), chain, channels)
     shape_coef = None
     if channels:        # the fitted transient's shape coefficients in every plateau (for the settling_model check)
         shape_coef = np.asarray(transient_state(
-            _model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
+            _model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
             _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
-    pred = np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
+    pred = np.asarray(_model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     # The Type B sensitivities need derivatives with respect to the inputs (their own compilation): computed on
     # first use, so that the many candidate fits of a model selection or a lag profile do not pay for them.
     type_b = functools.partial(_type_b_sensitivity, tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef,
@@ -853,7 +857,7 @@ def fit_turntable(
         solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, times(L, jac_d)), plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_fn=type_b, transient=transient, transient_coef=shape_coef,
-        steady_predicted=np.asarray(_model_means(jnp.asarray(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
+        steady_predicted=np.asarray(_model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
     )
 
 
@@ -872,7 +876,7 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
 
     names = list(PRODUCT_NAMES) + list(derived_names)
     h = 1e-3
-    p = jnp.asarray(p_plateau)
+    p = on_device(p_plateau)
     up = np.asarray(_model_means(p, args[3], sensed_rate(rate + h, rate_basis, sf_coef), *at_fit))
     dn = np.asarray(_model_means(p, args[3], sensed_rate(rate - h, rate_basis, sf_coef), *at_fit))
     dm_domega = ((up - dn) / (2 * h))                                      # (N, 2) per °/s
@@ -891,8 +895,8 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     else:
         out["latitude_per_deg"] = dict.fromkeys(names, 0.0)
     if tm.n_basis > 1:
-        rows = jnp.asarray(tm.basis(np.array([tm.t_ref_c - 0.5, tm.t_ref_c + 0.5])))
-        v, _ = _grid_eval(y, *args[:2], rows, jnp.zeros((2, 1)), free_index=free_index, fn=_products_and_derived)
+        rows = on_device(tm.basis(np.array([tm.t_ref_c - 0.5, tm.t_ref_c + 0.5])))
+        v, _ = _grid_eval(y, *args[:2], rows, np.zeros((2, 1)), free_index=free_index, fn=_products_and_derived)
         v = np.asarray(v)
         out["temperature_per_c"] = dict(zip(names, (v[1] - v[0]).tolist()))
     else:
@@ -935,8 +939,8 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
     T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
     rows = res.temperature_model.basis(T)
     extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
-    v, g = _grid_eval(jnp.asarray(y), jnp.asarray(scale), jnp.asarray(fixed_flat), jnp.asarray(rows),
-                      jnp.asarray(extra), free_index=free_index, fn=fn)
+    v, g = _grid_eval(on_device(y), on_device(scale), on_device(fixed_flat), on_device(rows),
+                      on_device(extra), free_index=free_index, fn=fn)
     v, g = np.asarray(v), np.asarray(g)
     var = np.clip(np.einsum("tij,jk,tik->ti", g, cov_y, g), 0.0, None)
     if with_model_error and res.coarser is not None:
@@ -1117,7 +1121,7 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
     if not np.any(dT_dt):
         return pl
     h = 0.5
-    m_hi, m_lo = (np.asarray(_model_means(jnp.asarray(np.asarray(coef) @ tm.basis(T + d).T), theta, rate))
+    m_hi, m_lo = (np.asarray(_model_means(on_device(np.asarray(coef) @ tm.basis(T + d).T), theta, rate))
                   for d in (h, -h))
     return detrended(pl, (m_hi - m_lo) / (2 * h) * dT_dt[:, None])
 
@@ -1247,8 +1251,8 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
     sol = res.solution._replace(cov_y=cov_y)
     tm = res.temperature_model
     b_ref = tm.basis(np.array([tm.t_ref_c]))
-    _, g = (np.asarray(a)[0] for a in _grid_eval(jnp.asarray(sol.y), jnp.asarray(sol.scale), jnp.asarray(sol.fixed_flat),
-                                                jnp.asarray(b_ref), jnp.zeros((1, 1)), free_index=sol.free_index,
+    _, g = (np.asarray(a)[0] for a in _grid_eval(on_device(sol.y), on_device(sol.scale), on_device(sol.fixed_flat),
+                                                on_device(b_ref), np.zeros((1, 1)), free_index=sol.free_index,
                                                 fn=_products_and_derived))
     names = sorted(DERIVED_UNITS)
     cov_der = g[6:] @ cov_y @ g[6:].T

@@ -32,7 +32,7 @@ from functools import partial
 
 import numpy as np
 
-from ._jax import jax, jnp
+from ._jax import jax, jnp, on_device
 from .constants import DEG
 from .model import products
 from .params import PARAM_NAMES, Params
@@ -59,7 +59,7 @@ def _stacked(records, scale=None):
         T[i, :m], mask[i, :m] = r["t"], 1.0
         T[i, m:] = r["t"][-1]
         Y[i, :m] = np.stack([r["x"], r["y"]], axis=1) / (1.0 if scale is None else scale)
-    return jnp.asarray(T), jnp.asarray(Y), jnp.asarray(mask)
+    return on_device(T), on_device(Y), on_device(mask)
 
 
 def _records_residual(C, ratio, o, T, Y, mask, rms=1.0):
@@ -98,23 +98,32 @@ def _linear_start(records, lag: int = 5):
     return np.concatenate([[A[0, 0], A[1, 1], d_xy, ratio], *o0])
 
 
-def ringdown_only(records, x0=None, max_steps: int = 200):
-    """Least squares of the ring-down records alone: (d_xx, d_yy, d_xy, P_x/P_y, o_r…) and per-channel RMS."""
+def _ringdown_residual(v, T, Y, mask):
+    C = jnp.array([[v[0], v[2]], [v[2], v[1]]])
+    return _records_residual(C, v[3], v[4:].reshape(-1, 2), T, Y, mask)
+
+
+@partial(jax.jit, static_argnames=("max_steps",))
+def _ringdown_solve(x0, T, Y, mask, max_steps: int):
+    """Levenberg–Marquardt on `_ringdown_residual`, compiled once per set of record shapes (the persistent
+    compile cache then serves a second run); returns the solution, status and the residual there."""
     import optimistix as optx
 
+    sol = optx.least_squares(lambda v, _: _ringdown_residual(v, T, Y, mask),
+                             optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), x0, max_steps=max_steps, throw=False)
+    return sol.value, sol.result, _ringdown_residual(sol.value, T, Y, mask)
+
+
+def ringdown_only(records, x0=None, max_steps: int = 200):
+    """Least squares of the ring-down records alone: (d_xx, d_yy, d_xy, P_x/P_y, o_r…), the per-channel RMS
+    of the residuals and the solver's status (an `optimistix.RESULTS`)."""
     T, Y, mask = _stacked(records)
     if x0 is None:
         x0 = _linear_start(records)
-
-    def resid(v, _):
-        C = jnp.array([[v[0], v[2]], [v[2], v[1]]])
-        return _records_residual(C, v[3], v[4:].reshape(-1, 2), T, Y, mask)
-
-    sol = optx.least_squares(resid, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), jnp.asarray(x0, jnp.float64),
-                             max_steps=max_steps, throw=False)
+    value, result, resid = _ringdown_solve(on_device(np.asarray(x0, np.float64)), T, Y, mask, max_steps)
     keep = np.asarray(mask).ravel() > 0
-    r = np.asarray(resid(sol.value, None)).reshape(-1, 2)[keep]
-    return np.asarray(sol.value), np.sqrt(np.mean(r**2, axis=0)), sol
+    r = np.asarray(resid).reshape(-1, 2)[keep]
+    return np.asarray(value), np.sqrt(np.mean(r**2, axis=0)), result
 
 
 def whole_angle_k(wa: dict, ratio: float, earth_rate_dps: float) -> dict:
@@ -229,7 +238,7 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
     o = rd[4:]
     x0 = np.concatenate([[k, D_x, D_y, d_xx, d_yy, d_xy], o])
     T, Y, mask = _stacked(records, rms)
-    rms_j = jnp.asarray(rms)
+    rms_j = on_device(rms)
     wa = None
     if whole_angle is not None:
         wa = whole_angle_k(whole_angle, D_y / D_x, earth_rate_dps)
@@ -239,8 +248,8 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
         wa["stderr"] = wa["stderr_incl_bias"]
 
     wa_k, wa_se = (float(wa["k"]), float(wa["stderr"])) if wa is not None else (0.0, 0.0)
-    v, result, steps, J, r = _joint_solve(jnp.asarray(x0), jnp.asarray(np.abs(x0) + 1e-12), T, Y, mask, rms_j,
-                                          jnp.asarray(L5), jnp.asarray(q6[:5]), wa_k, wa_se, wa is not None, max_steps)
+    v, result, steps, J, r = _joint_solve(on_device(x0), on_device(np.abs(x0) + 1e-12), T, Y, mask, rms_j,
+                                          on_device(L5), on_device(q6[:5]), wa_k, wa_se, wa is not None, max_steps)
     sol_ok, n_steps = bool(result == optx.RESULTS.successful), int(steps)
     v, J, r = np.asarray(v), np.asarray(J), np.asarray(r)
     real = np.r_[np.ones(5, bool), np.repeat(np.asarray(mask).ravel() > 0, 2), np.ones(len(r) - 5 - mask.size * 2, bool)]

@@ -301,10 +301,10 @@ def _angles(c, rows):
 
 def posterior_sigmas(model, coef_samples: np.ndarray, T) -> tuple[np.ndarray, np.ndarray]:
     """1σ of θ_B(T) and θ_MK(T): half the 16–84 % interval of the posterior coefficient samples."""
-    from ._jax import jax
+    from ._jax import jax, on_device
 
-    rows = jnp.asarray(model.basis(np.asarray(T, dtype=np.float64)))
-    a = np.asarray(jax.jit(jax.vmap(lambda c: _angles(c, rows)))(jnp.asarray(coef_samples)))
+    rows = on_device(model.basis(np.asarray(T, dtype=np.float64)))
+    a = np.asarray(jax.jit(jax.vmap(lambda c: _angles(c, rows)))(on_device(coef_samples)))
     q16, q84 = np.percentile(a, [16, 84], axis=0)
     return 0.5 * (q84[0] - q16[0]), 0.5 * (q84[1] - q16[1])
 
