@@ -530,7 +530,7 @@ def parse_log(raw: bytes, path, required: tuple[str, ...] = TURNTABLE_COLUMNS, o
 
 
 class LogSource:
-    """CSV, Parquet or Feather logs read chunk by chunk as they are needed, validated as they are read
+    """CSV, Parquet, Feather or HDF5 logs read chunk by chunk as they are needed, validated as they are read
     (`open_log`); `gyroid.reduction.plateaus` reduces one without holding it. ``chunks()`` starts a fresh
     pass over every file and yields `Log` chunks (rows of one file, ``file_index`` into ``files``,
     ``line`` the file's lines); ``sha256`` and ``n_rows`` are known after a whole pass (``sha256``
@@ -571,12 +571,14 @@ class LogSource:
             with fh:
                 reader = _Hashing(fh, h)
                 magic = fh.peek(8)[:8]
-                arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1"
-                if arrow:       # pyarrow reads the file itself: hash it beside (hashlib releases the GIL)
+                hdf5 = magic == HDF5_MAGIC
+                arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1" or hdf5
+                if arrow:       # pyarrow (h5py) reads the file itself: hash it beside (hashlib releases the GIL)
                     digest: list = []
                     hasher = threading.Thread(target=lambda: digest.append(_file_sha256(path)), daemon=True)
                     hasher.start()
-                it = _arrow_chunks(path, magic, want, opt, self.chunk_rows, self.fmt, origin) if arrow else \
+                it = _hdf5_chunks(path, want, opt, self.chunk_rows, self.fmt, origin) if hdf5 else \
+                    _arrow_chunks(path, magic, want, opt, self.chunk_rows, self.fmt, origin) if arrow else \
                     _csv_chunks(path, reader, want, opt, self.chunk_bytes, self.fmt, origin)
                 got = next(it)
                 if j == 0:
@@ -752,13 +754,117 @@ def _arrow_chunks(path: Path, magic: bytes, required, optional, chunk_rows: int,
     const.check(path)
 
 
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+
+
+def _hdf5_table(path: Path):
+    """The columns of an HDF5 log: {logged name: dataset or (compound dataset, field)}, and the number of rows.
+    Two layouts are read: one 1-D dataset per column (at the root, or in the one group the root holds), or
+    one compound dataset (a table) whose fields are the columns; scalar datasets are metadata and skipped. A
+    dataset's ``units`` (or ``unit``) attribute counts as a unit in brackets in a CSV header (``time_s`` with
+    units ``ms``: ``time_s [ms]``); a table's ``units`` attribute holds one unit per field."""
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise InputError(path, None, f"cannot read this HDF5 file ({err})") from None
+    try:
+        return (f, *_hdf5_columns(path, f))
+    except BaseException:
+        f.close()
+        raise
+
+
+def _hdf5_columns(path: Path, f):
+    """`_hdf5_table`'s columns and row count of the open file `f`."""
+    import h5py
+
+    node = f
+    while not any(isinstance(v, h5py.Dataset) and v.ndim > 0 for v in node.values()):
+        groups = [v for v in node.values() if isinstance(v, h5py.Group)]
+        if len(groups) != 1:
+            raise InputError(path, None, "no log in this HDF5 file: expected one 1-D dataset per column, or one "
+                                         "table (a compound dataset), at the root or in its one group")
+        node = groups[0]
+    sets = {k: v for k, v in node.items() if isinstance(v, h5py.Dataset) and v.ndim > 0}   # scalars: metadata
+    tables = [v for v in sets.values() if v.dtype.names]
+
+    def unit(obj):
+        u = obj.attrs.get("units", obj.attrs.get("unit"))
+        return u.decode(errors="replace") if isinstance(u, bytes) else (str(u) if u is not None else None)
+
+    cols = {}
+    if len(tables) == 1 and len(sets) == 1:
+        t = tables[0]
+        units = t.attrs.get("units")
+        for i, name in enumerate(t.dtype.names):
+            u = None if units is None or i >= len(units) else units[i]
+            u = u.decode(errors="replace") if isinstance(u, bytes) else u
+            cols[name if not u else f"{name} [{u}]"] = (t, name)
+        rows = t.shape[0]
+    else:
+        bad = [k for k, v in sets.items() if v.ndim != 1 or v.dtype.names]
+        if bad:
+            raise InputError(path, None, f"HDF5 dataset {bad[0]!r} is not one column (shape {sets[bad[0]].shape}): a "
+                                         "log is one 1-D dataset per column, or one table")
+        lengths = {k: v.shape[0] for k, v in sets.items()}
+        if len(set(lengths.values())) > 1:
+            raise InputError(path, None, "the HDF5 columns differ in length ("
+                                         + ", ".join(f"{k}: {n}" for k, n in lengths.items()) + ")")
+        cols = {(k if not unit(v) else f"{k} [{unit(v)}]"): v for k, v in sets.items()}
+        rows = next(iter(lengths.values()))
+    return cols, rows
+
+
+def _hdf5_chunks(path: Path, required, optional, chunk_rows: int, fmt: LogFormat = PLAIN,
+                 origin: dict | None = None):
+    """Validated column chunks of an HDF5 log (`_hdf5_table`), `chunk_rows` rows at a time, lines counted as in
+    the log's CSV form (row r, from 0, is line r + 2). First item: the names."""
+    f, table, rows = _hdf5_table(path)
+    with f:
+        names = [n.strip() for n in table]
+        columns = _Columns(path, names, tuple(required), tuple(optional), fmt, {} if origin is None else origin)
+        required = tuple(required) + tuple(c for c in optional if c in columns.names)
+        yield required
+        raw = {c: list(table)[columns.names.index(c)] for c in required}
+        line0, prev, const = 2, None, _Constant()
+        for a in range(0, rows, chunk_rows):
+            b = min(a + chunk_rows, rows)
+            cols, rows_of = {}, {}      # a table's rows are read once per chunk, all fields together
+            for name in required:
+                src = table[raw[name]]
+                if isinstance(src, tuple):
+                    if id(src[0]) not in rows_of:
+                        rows_of[id(src[0])] = src[0][a:b]
+                    values = rows_of[id(src[0])][src[1]]
+                else:
+                    values = src[a:b]
+                if values.dtype.kind in "SUO" and columns.convert.get(name) == "iso":     # ISO time stamps
+                    values = values.astype(str)
+                elif values.dtype.kind not in "fiu":
+                    what = "text" if values.dtype.kind in "SUO" else str(values.dtype)
+                    raise InputError(path, line0, f"column {name!r} holds {what}, not numbers")
+                else:
+                    values = values.astype(np.float64, copy=False)
+                cols[name] = _checked_values(path, name, columns.values(path, name, values, line0), line0)
+            _check_time(path, cols, line0, prev)
+            prev = {k: cols[k][-1] for k in ("time_s", "record") if k in cols}
+            const.add(cols)
+            yield cols, line0
+            line0 += b - a
+    if rows == 0:
+        raise InputError(path, 2, "no data rows")
+    const.check(path)
+
+
 SCHEMA_VERSION = "1"
 """The log schema (`gyroid.log`) version that `gyroid convert` writes into a Parquet file's metadata."""
 
 
 def open_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = (),
              chunk_bytes: int | None = CHUNK_BYTES, progress=None, fmt: LogFormat = PLAIN) -> LogSource:
-    """The logs at `paths` (CSV, Parquet or Feather, told apart by their first bytes) as a `LogSource`, read
+    """The logs at `paths` (CSV, Parquet, Feather or HDF5, told apart by their first bytes) as a `LogSource`, read
     chunk by chunk when a pass asks for them. Columns in `optional` are read (and validated) where the first
     file has them; every further file must then have them too. Nothing is read here but the files' presence."""
     if isinstance(paths, (str, os.PathLike)):
@@ -773,7 +879,7 @@ def open_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tup
 
 def read_log(paths, required: tuple[str, ...] = TURNTABLE_COLUMNS, optional: tuple[str, ...] = (),
              fmt: LogFormat = PLAIN) -> Log:
-    """Read, validate and concatenate logs (CSV, Parquet or Feather) into memory; raise `InputError` on the
+    """Read, validate and concatenate logs (CSV, Parquet, Feather or HDF5) into memory; raise `InputError` on the
     first problem found. Columns in `optional` are read (and validated) where the first file has them; every
     further file must then have them too. For logs too long for memory, `open_log`."""
     src = open_log(paths, required, optional, chunk_bytes=None, fmt=fmt)

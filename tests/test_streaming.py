@@ -207,3 +207,49 @@ def test_a_50_million_row_log_fits_in_1_gb_and_as_in_one_piece(tmp_path):
         assert abs(doc["products"][k]["value"] - v) <= 1e-10 * abs(v), k
     for k in ("theta_b_deg", "theta_mk_deg", "mk_d"):
         assert abs(doc["derived"][k]["value"] - whole.derived[k]) <= 1e-10 * abs(whole.derived[k]), k
+
+
+def test_hdf5_logs_of_either_layout_fit_as_their_csv_and_name_a_bad_row(tmp_path):
+    """An HDF5 log, one 1-D dataset per column (in a group, time in ms by its ``units`` attribute) or one
+    compound table, gives the CSV's fit to the last digit; a NaN at row 700 is named at line 702 (rows count
+    as in the CSV form), and a file with no log in it is refused in one line."""
+    import h5py
+
+    cols = R.turntable_log(seed=7, sample_rate_hz=100.0, dwell_s=4.0)
+    csv = tmp_path / "tt.csv"
+    csv.write_text(csv_text({c: cols[c] for c in SCHEMA}, "%.17g"))
+    data = read_log(csv).columns                   # the values as the CSV reader parses them
+    with h5py.File(tmp_path / "columns.h5", "w") as f:
+        g = f.create_group("run1")
+        for c in SCHEMA:
+            ds = g.create_dataset(c, data=data[c] * (1e3 if c == "time_s" else 1.0), chunks=True)
+            if c == "time_s":
+                ds.attrs["units"] = "ms"
+    table = np.zeros(len(data["time_s"]), dtype=[(c, "f8") for c in SCHEMA])
+    for c in SCHEMA:
+        table[c] = data[c]
+    with h5py.File(tmp_path / "table.h5", "w") as f:
+        f.create_dataset("log", data=table)
+    docs = []
+    for name in ("tt.csv", "columns.h5", "table.h5"):
+        out = tmp_path / ("fit_" + name.replace(".", "_"))
+        assert main(["fit", str(tmp_path / name), "--out", str(out), "--latitude-deg", "50.45", "--no-plots",
+                     "--quiet"]) == 0
+        docs.append(_numbers(json.loads((out / "fit.json").read_text())))
+    whole, cols_h5, table_h5 = docs
+    h5 = read_log(tmp_path / "columns.h5")          # its times read in seconds, by the units attribute
+    assert np.allclose(h5["time_s"], data["time_s"], rtol=1e-14, atol=0) and h5.line[0] == 2
+    assert table_h5 == whole                       # the same float64 values
+    for k, v in whole["products"].items():         # ms -> s: one rounding of the times
+        assert abs(cols_h5["products"][k]["value"] - v["value"]) <= 1e-9 * abs(v["value"]), k
+    table["z_y"][700] = np.nan
+    with h5py.File(tmp_path / "nan.h5", "w") as f:
+        f.create_dataset("log", data=table)
+    with pytest.raises(Exception, match=r"nan.h5:702: column 'z_y' is empty or NaN"):
+        plateaus(open_log(tmp_path / "nan.h5"))
+    with h5py.File(tmp_path / "empty.h5", "w") as f:
+        f.create_group("a")
+        f.create_group("b")
+    out = tmp_path / "refused"
+    assert main(["fit", str(tmp_path / "empty.h5"), "--out", str(out), "--latitude-deg", "50.45", "--quiet"]) == 2
+    assert not out.exists()

@@ -456,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cv = sub.add_parser(
         "convert", help="validate a log once and write it as typed Parquet or Feather", formatter_class=_Formatter,
-        description="Read a log (CSV, Parquet or Feather; any column map), validate it as fit does, and write it "
+        description="Read a log (CSV, Parquet, Feather or HDF5; any column map), validate it as fit does, and write it "
                     "in the schema's names and units as float64 Parquet (zstd) or, for a .feather / .arrow output, "
                     "Feather, with the schema version, the units and the source in the file's metadata. Every "
                     "command reads the result 10-50x faster than the CSV. Streams: memory does not grow with the "
