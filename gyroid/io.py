@@ -242,14 +242,20 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
     blank lines are then harmless; elsewhere a blank line is an error)."""
     import pandas as pd
 
+    # mixed types in a column (pandas' DtypeWarning): its text is checked below. The filter names this module,
+    # so it silences only these calls. It is added, not scoped: `warnings.catch_warnings` is not thread-safe
+    # (the blocks are parsed in threads), and restoring saved filters out of order leaks them. It is added again
+    # if a caller's own catch_warnings removed it
+    quiet = re.escape(__name__)
+    if not any(f[0] == "ignore" and f[2] is pd.errors.DtypeWarning and getattr(f[3], "pattern", f[3]) == quiet
+               for f in warnings.filters):
+        warnings.filterwarnings("ignore", category=pd.errors.DtypeWarning, module=quiet)
     try:
-        with warnings.catch_warnings():     # mixed types in a column (DtypeWarning): its text is checked below
-            warnings.simplefilter("ignore", pd.errors.DtypeWarning)
-            df = pd.read_csv(    # low_memory and no skipinitialspace: 40 % faster (numbers may still have spaces)
-                io.BytesIO(raw), skip_blank_lines=False, engine="c", sep=fmt.delimiter, decimal=fmt.decimal,
-                encoding=encoding,
-                dtype={n: str for n, c in columns.rename.items() if columns.convert.get(c) == "iso"} or None,
-            )
+        df = pd.read_csv(    # low_memory and no skipinitialspace: 40 % faster (numbers may still have spaces)
+            io.BytesIO(raw), skip_blank_lines=False, engine="c", sep=fmt.delimiter, decimal=fmt.decimal,
+            encoding=encoding,
+            dtype={n: str for n, c in columns.rename.items() if columns.convert.get(c) == "iso"} or None,
+        )
     except pd.errors.ParserError as err:
         msg = str(err)
         m = re.search(r"line (\d+), saw (\d+)", msg)
@@ -493,7 +499,9 @@ def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, 
                 check = True
             if any(len(p) for p in pieces) or (final and not submitted):   # a first block of the header alone:
                 args = (pieces, 3 if submitted else 2, final, enc, check)  # read on
-                jobs.append((pool.submit(job, *args) if pool is not None else _Done(job(*args)), args[1]))
+                # ISO times count from the file's first one (`_Columns.origin`): its block is parsed first, alone
+                alone = pool is None or (not submitted and "iso" in columns.convert.values())
+                jobs.append((_Done(job(*args)) if alone else pool.submit(job, *args), args[1]))
                 submitted = True
                 yield from done(PARSE_THREADS)
             if final:

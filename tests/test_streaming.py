@@ -253,3 +253,30 @@ def test_hdf5_logs_of_either_layout_fit_as_their_csv_and_name_a_bad_row(tmp_path
     out = tmp_path / "refused"
     assert main(["fit", str(tmp_path / "empty.h5"), "--out", str(out), "--latitude-deg", "50.45", "--quiet"]) == 2
     assert not out.exists()
+
+
+def test_iso_times_count_from_the_first_row_however_the_blocks_finish(tmp_path, monkeypatch):
+    """Blocks are parsed in threads, and ISO times count from the file's first one: a first block that parses
+    slowest must still set that origin (it is parsed before the others start), so that the streamed times
+    equal the whole file's bit for bit."""
+    import time as _time
+
+    import gyroid.io as gio
+    from data_synth import daq
+    from gyroid.io import read_column_map
+
+    cols = R.turntable_log(seed=9, sample_rate_hz=50.0, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    (tmp_path / "map.toml").write_text(daq.write_daq_csv(cols, tmp_path / "daq.csv"))
+    fmt = read_column_map(tmp_path / "map.toml")
+    whole = read_log(tmp_path / "daq.csv", fmt=fmt)
+    real = gio._parse
+
+    def slow_first(path, raw, columns, required, line0=2, *args, **kwargs):
+        if line0 == 2:
+            _time.sleep(0.5)
+        return real(path, raw, columns, required, line0, *args, **kwargs)
+
+    monkeypatch.setattr(gio, "_parse", slow_first)
+    parts = list(open_log(tmp_path / "daq.csv", chunk_bytes=4_000, fmt=fmt).chunks())
+    t = np.concatenate([p["time_s"] for p in parts])
+    assert len(parts) > 3 and t[0] == 0.0 and np.array_equal(t, whole["time_s"])
