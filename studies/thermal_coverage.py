@@ -72,7 +72,9 @@ def run_one(case: str, seed: int) -> dict:
         e = (tab[k] - tr[k])[inside]
         s = tab[k.replace("_deg", "_sigma_deg")][inside]
         out[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_error_deg": float(np.max(np.abs(e))),
-                  "within_0.005": float(np.mean(np.abs(e) < 0.005)), "max_sigma_deg": float(np.max(s))}
+                  "within_0.005": float(np.mean(np.abs(e) < 0.005)), "max_sigma_deg": float(np.max(s)),
+                  "z": (e / s).tolist()}          # at every tested degree (`band_z_text`)
+    out["temperature_c"] = tab["temperature_c"][inside].tolist()
     out["held_out"] = held_out(res, laws, lag, seed, lag2)
     lagd = res.thermal_lag or {}
     out["tau_s"], out["tau_stderr_s"] = lagd.get("tau_s", 0.0), lagd.get("tau_s_stderr", 0.0)
@@ -199,7 +201,35 @@ def summary(rows: list[dict]) -> str:
                      f"{np.median([r['theta_b_deg']['within_0.005'] for r in rs]):.2f} | {lag_txt} | "
                      f"{held_out_text(rs)} | "
                      f"{np.median([r['fit_s'] for r in rs]):.0f} |")
+    bands = [band_z_text(case, [r for r in rows if r["case"] == case]) for case in CASES]
+    bands = [b for b in bands if b]
+    if bands:
+        lines += ["", "## The bands at fixed temperatures", "",
+                  "z = (table − truth)/stated σ at each tested degree, over the seeds of a case (seeds with a table "
+                  "refused left out): an honest band has a z spread of 1 at every temperature, and 0.27 % of "
+                  "(degree, seed) pairs beyond 3. The spread's own sampling error is about 1/√(2n) for n seeds.", "",
+                  "| case | seeds | quantity | z sd: median over T (min .. max) | z sd at the coldest / hottest degree | "
+                  "mean z: range over T | pairs beyond 3 (expected 0.27 %) |",
+                  "| --- | --- | --- | --- | --- | --- | --- |", *bands]
     return "\n".join(lines) + "\n"
+
+
+def band_z_text(case: str, rs: list[dict]) -> str:
+    """Table rows of the z spread at fixed temperatures for one case (runs that recorded z at every degree, on
+    one grid, their table not refused)."""
+    rs = [r for r in rs if "temperature_c" in r and not is_refused(r)]
+    if len(rs) < 10:
+        return ""
+    grid = rs[0]["temperature_c"]
+    rs = [r for r in rs if r["temperature_c"] == grid]
+    out = []
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        z = np.array([r[k]["z"] for r in rs])                     # (seeds, degrees)
+        sd, mean = z.std(axis=0, ddof=1), z.mean(axis=0)
+        out.append(f"| {case} | {len(rs)} | {k} | {np.median(sd):.2f} ({sd.min():.2f} .. {sd.max():.2f}) | "
+                   f"{sd[0]:.2f} / {sd[-1]:.2f} at {grid[0]:g} / {grid[-1]:g} °C | {mean.min():.2f} .. {mean.max():.2f} | "
+                   f"{100 * np.mean(np.abs(z) > 3):.2f} % |")
+    return "\n".join(out)
 
 
 def held_out_text(rs: list[dict]) -> str:
