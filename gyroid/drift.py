@@ -422,9 +422,11 @@ def adjacent_differences(pl: Plateaus, e: np.ndarray):
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,
-                   basis: NoiseBasis | None = None) -> dict:
+                   basis: NoiseBasis | None = None, tests: bool = True) -> dict:
     """Maximum-likelihood (F, q) per channel from the within-plateau Haar statistics and the REML of the
-    plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring)."""
+    plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring). `tests`: also the
+    likelihood-ratio tests of each term (``flicker_seen_x``, …) and the likelihood without drift; an estimate
+    that only starts the next noise iteration needs neither (eight REML evaluations fewer)."""
     from scipy.optimize import minimize
 
     from ._threads import one_blas_thread
@@ -466,6 +468,9 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         best = min((minimize(f_and_grad, c, jac=True, method="L-BFGS-B", bounds=bounds) for c in candidates),
                    key=lambda r: r.fun)
     h = best.x
+    if not tests:
+        return {**_as_dict(h), "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
+                "optimizer": "scipy L-BFGS-B, exact gradient", "optimizer_success": bool(best.success)}
     h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)
     tests = {}
     for c, ch in ((0, "x"), (1, "y")):

@@ -750,7 +750,9 @@ def fit_turntable(
                                              chain))
             noise_basis.set_haar(haar_corrected(pl, v_i))
         e = times(L, r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
-        new = estimate_drift(pl, S, e, times(L, jac_d), drift, noise_basis)
+        # the tests only for an estimate that may be the last (the first one always starts another iteration)
+        new = estimate_drift(pl, S, e, times(L, jac_d), drift, noise_basis,
+                             tests=drift is not None or it == max_noise_iterations)
         C = noise_basis.covariance(new)
         done = drift is not None and all(
             abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in NOISE_KEYS)

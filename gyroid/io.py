@@ -358,7 +358,8 @@ def _as_float(v) -> float:
 
 GLITCH_SUBSAMPLE = 20_000
 """The median and MAD of `_glitches` are taken over at most this many evenly spaced samples of a chunk (a
-threshold of 10⁶ MADs does not need them exact; the quartiles of 20 000 samples are within 1 % of the chunk's)."""
+threshold of 10⁶ MADs does not need them exact: the median of 20 000 samples has a standard error of about 1 %
+of the chunk's spread; 100 000 took 40 ms of partitioning on a 2.46 M-row log)."""
 
 
 def _glitches(path: Path, name: str, values: np.ndarray, line0: int = 2, extremes=None) -> None:
