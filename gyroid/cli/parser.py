@@ -459,7 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read a log (CSV, Parquet, Feather or HDF5; any column map), validate it as fit does, and write it "
                     "in the schema's names and units as float64 Parquet (zstd) or, for a .feather / .arrow output, "
                     "Feather, with the schema version, the units and the source in the file's metadata. Every "
-                    "command reads the result 10-50x faster than the CSV. Streams: memory does not grow with the "
+                    "command reads and reduces the result about 2.5x faster than the CSV (2.46 M rows: 0.18 s "
+                    "against 0.43 s on 2 cores), with a third of the disk. Streams: memory does not grow with the "
                     "log's length.")
     cv.add_argument("log", metavar="LOG.csv", help="the log to convert")
     cv.add_argument("out", metavar="LOG.parquet", help="the file to write (.parquet, or .feather / .arrow)")
