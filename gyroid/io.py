@@ -513,7 +513,18 @@ def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, 
             for fut, _ in jobs:
                 fut.cancel()
             pool.shutdown(wait=True)
+            _trim_heap()
     const.check(path)
+
+
+def _trim_heap() -> None:
+    """Return the heap's free pages to the system (glibc's `malloc_trim`; nothing where there is no glibc). The
+    parse threads' malloc arenas keep what pandas freed in them: on a 50 M-row log, compile cache off, `gyroid fit`
+    peaked at 1028 MB with its compilation on top, 832 MB with the trim (889 MB read by one thread in 8 MiB blocks)."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 class _Done:

@@ -188,7 +188,8 @@ print(code, int(hwm) / 1024.0)   # this process's own peak (VmHWM starts afresh 
 def test_a_50_million_row_log_fits_in_1_gb_and_as_in_one_piece(tmp_path):
     """Issue 14's acceptance: 50 M rows (2.3 GB of CSV, 1667 plateaus of 30 s at 1 kHz), written in chunks by
     `data_synth.daq.write_long_log`; `gyroid fit` (plots included) peaks at <= 1 GB, and the numbers equal a fit
-    of the same log read whole into memory (about 12 GB) to 1e-10. Takes about 3 minutes."""
+    of the same log read whole into memory (about 12 GB) to 1e-10, compile cache off (832 MB measured on
+    2026-12-17; 1028 MB before the parse threads' heap was trimmed). Takes about 2 minutes."""
     import subprocess
     import sys
 
@@ -198,7 +199,11 @@ def test_a_50_million_row_log_fits_in_1_gb_and_as_in_one_piece(tmp_path):
     path = tmp_path / "long.csv"
     write_long_log(path, 50_000_000, fmt="csv")
     out = tmp_path / "fit"
-    r = subprocess.run([sys.executable, "-c", FIFTY_M, str(path), str(out)], capture_output=True, text=True)
+    import os
+
+    # compile cache off: the peak with XLA's compilation on top of what the reading left (the worst case)
+    r = subprocess.run([sys.executable, "-c", FIFTY_M, str(path), str(out)], capture_output=True, text=True,
+                       env=dict(os.environ, GYROID_JAX_CACHE="off"))
     code, rss = r.stdout.split()[-2:]
     assert int(code) == 0 and float(rss) <= 1024.0, (code, rss, r.stderr[-2000:])
     doc = json.loads((out / "fit.json").read_text())
