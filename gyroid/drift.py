@@ -491,15 +491,18 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
 
 
 def uncertain_terms(drift: dict) -> list[bool]:
-    """Which of ψ = (F_x², q_x², F_y², q_y²) `marginal_covariance` averages over: a flicker floor the
-    likelihood sees, and a random walk that is seen or that the plateau means need beyond the noise seen
-    within the plateaus (a slow drift that a single run cannot pin down). Terms the data do not see stay
-    at their estimate ≈ 0, so that an ideal log keeps its white-noise precision."""
-    out = []
-    for ch in "xy":
-        out += [drift.get(f"flicker_seen_{ch}", False),
-                drift.get(f"rw_seen_{ch}", False) or drift.get(f"slow_drift_{ch}", False)]
-    return out
+    """Which of s = (F_x, q_x, F_y, q_y) `marginal_covariance` averages over: a flicker floor the likelihood
+    sees, and both channels' random walks when either channel shows one (seen, or needed by the plateau
+    means beyond the noise seen within the plateaus: a slow drift that one run cannot pin down). Terms the
+    data do not see stay at their estimate ≈ 0, so that an ideal log keeps its white-noise precision.
+
+    The walks go together because one channel can hide its walk: when the angles are swept in order, a
+    walk's slow part lies along the model's angle pattern and the REML sees only the rest. With a walk of
+    10⁻⁶/√s in both channels, one channel's residuals on 2 of 100 logs put its true walk at Δ log L ≈ 1.5
+    below the optimum, its estimate at 0, and its d_xy errors 4× too small (z of 6–7); averaged with the
+    other channel's, the d_xy z spread went from 1.40 to 1.13."""
+    walk = any(drift.get(f"rw_seen_{ch}", False) or drift.get(f"slow_drift_{ch}", False) for ch in "xy")
+    return [drift.get("flicker_seen_x", False), walk, drift.get("flicker_seen_y", False), walk]
 
 
 SEEN_LOG_LR = 3.0
@@ -535,100 +538,166 @@ def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarr
 MARGINAL_DRAWS = 128
 """Quasi-random draws of the noise parameters in `marginal_covariance`."""
 
+PROFILE_LOG_LR = 2.0
+"""`marginal_covariance` sizes its proposal by where each noise term's conditional −log likelihood has
+risen this much above its optimum (about 2σ)."""
+
+
+PROFILE_STEPS = 10
+"""Bisection steps for each profile bound in `marginal_covariance` (a width to 0.1 %: it only shapes the
+proposal, whose errors the importance weights correct)."""
+
+
+def _profile_upper(evaluate, s0: np.ndarray, i: int, nll_hat: float, basis: NoiseBasis) -> float:
+    """The largest s_i (others as in s0) at which −log L is within `PROFILE_LOG_LR` of nll_hat, found by
+    doubling from a scale and bisecting; s0[i] itself when no such point lies above it."""
+    def inside(v):
+        s = s0.copy()
+        s[i] = v
+        out = evaluate(s, full=False)
+        return out is not None and out - nll_hat < PROFILE_LOG_LR
+
+    lo = s0[i] if inside(s0[i]) else 0.0
+    hi = max(2.0 * s0[i], math.sqrt(basis.S[i // 2, i // 2]) * 1e-3)
+    steps = 0
+    while inside(hi) and steps < 40:     # bracket the crossing
+        lo, hi = hi, 2.0 * hi
+        steps += 1
+    if lo == 0.0 and not inside(0.0):
+        return s0[i]
+    for _ in range(PROFILE_STEPS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside(mid) else (lo, mid)
+    return lo
+
 
 def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.ndarray,
                         vary=(True, True, True, True), prior=None, G=None) -> tuple[np.ndarray, dict]:
     """Covariance of the fitted parameters with the noise parameters' own uncertainty included: the
-    average over their posterior (flat prior on ψ = (F_x², q_x², F_y², q_y²) ≥ 0, likelihood as in
-    `estimate_drift`) of the GLS covariance plus the spread of the GLS estimate,
+    average over their posterior (likelihood as in `estimate_drift`, a flat prior on the standard
+    deviations s = (F_x, q_x, F_y, q_y) ≥ 0) of the GLS covariance plus the spread of the GLS estimate,
 
-        Cov = E_ψ[(XᵀV_ψ⁻¹X)⁻¹] + Cov_ψ[δ(ψ)],   δ(ψ) = (XᵀV_ψ⁻¹X)⁻¹XᵀV_ψ⁻¹e  (the linearised GLS shift),
+        Cov = E_s[(XᵀV_s⁻¹X)⁻¹] + E_s[δ(s) δ(s)ᵀ],   δ(s) = (XᵀV_s⁻¹X)⁻¹XᵀV_s⁻¹e  (the linearised GLS shift
+        from the reported estimate, which is the one at ŝ),
 
-    by importance sampling: `MARGINAL_DRAWS` scrambled-Sobol draws (fixed seed) from the Gaussian of ψ̂ and
-    twice the inverse Fisher information (`noise_information`), folded onto ψ ≥ 0. A plug-in covariance at
-    ψ̂ is too small where ψ̂ is uncertain (a random walk seen over one run: z spreads of 1.3–1.5 measured),
-    and a second-order correction (Kenward–Roger) is too large where ψ sits at its bound 0 (ideal logs:
-    errors 1.9× too large); the average over the posterior is right in both. X (2N, p): the model
-    Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance and a summary (the
-    effective sample size of the draws, and ψ's posterior standard deviations). `prior` = (P, g): information
-    P (p, p) and gradient g = J_eᵀr_e of residual rows whose weights do not depend on ψ (spline penalties,
-    the plateaus' own transient coefficients), added to every XᵀV⁻¹X and XᵀV⁻¹e.
+    by importance sampling: `MARGINAL_DRAWS` scrambled-Sobol draws (fixed seed) over the terms in `vary`,
+    each from a Gaussian folded onto s ≥ 0, centred at ŝ and as wide as the profile of the likelihood: the
+    points where the term's conditional −log likelihood has risen by `PROFILE_LOG_LR` lie 1.6 proposal σ
+    out. A plug-in covariance at ŝ is too small where ŝ is uncertain (a random walk seen over one run: z
+    spreads of 1.3–1.5 measured), and a second-order correction (Kenward–Roger) is too large where s sits
+    at its bound 0 (ideal logs: errors 1.9× too large). The flat prior is on the standard deviations, not
+    the variances (Gelman 2006, for variance components that the data bound only from above): a flat
+    prior on the variances put so much weight on large walks that θ_B's errors came out 1.25× too large
+    (z spread 0.79 over 100 logs with a walk of 10⁻⁶/√s). The proposal is sized by the profile because the
+    likelihood is far from quadratic in the variances near 0: the Fisher information there is largest, and
+    a Gaussian proposal from it reached walks of 5·10⁻⁷/√s where the likelihood still allowed 1.5·10⁻⁶
+    (Δ log L = 1.5), so the average missed exactly the walks that make the errors of d_xy 2–3× larger.
+
+    X (2N, p): the model Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance
+    and a summary (the effective sample size of the draws, the terms averaged and their profile bounds,
+    s's posterior means and standard deviations). `prior` = (P, g): information P (p, p) and gradient
+    g = J_eᵀr_e of residual rows whose weights do not depend on s (spline penalties, the plateaus' own
+    transient coefficients), added to every XᵀV⁻¹X and XᵀV⁻¹e.
 
     `G` (k, p): the gradients of reported quantities. For each, the summary's ``effective_dof`` is
-    ν = 2V²/Var_ψ(g Φ_ψ gᵀ), V its averaged variance: how well the data pin the variance down (a
+    ν = 2V²/Var_s(g Φ_s gᵀ), V its averaged variance: how well the data pin the variance down (a
     Welch–Satterthwaite count from the posterior spread of the conditional variance; large where the
     noise parameters are well measured; reported, not applied: scaling the errors by the t-distribution's
     √(ν/(ν − 2)) over-corrected, random-walk z spreads 0.81 over 100 logs)."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
+    from scipy.special import ndtri
+    from scipy.stats import qmc
 
-    psi_hat = np.array([drift.get(k, 0.0) ** 2 for k in NOISE_KEYS])
+    from ._threads import one_blas_thread
+
+    s_hat = np.array([max(drift.get(k, 0.0), 0.0) for k in NOISE_KEYS])
     keep = np.asarray(vary, bool)
     P, g = prior if prior is not None else (np.zeros((X.shape[1],) * 2), np.zeros(X.shape[1]))
     if not keep.any():
         return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X) + P), {"draws": 0}
-    W = np.linalg.pinv(noise_information(basis, drift, X))
-    W = 0.5 * (W + W.T)
-    W = W * np.outer(keep, keep)
-    w_eval, w_vec = np.linalg.eigh(W)
-    root = w_vec * np.sqrt(np.maximum(w_eval, 0.0))                     # W = root rootᵀ
-    prop = 2.0 * W
-    prop_inv = np.linalg.pinv(prop[np.ix_(keep, keep)])
-    from scipy.special import ndtri
-    from scipy.stats import qmc
+    Xe = np.column_stack([X, e])
 
-    u = qmc.Sobol(4, scramble=True, seed=20261215).random(MARGINAL_DRAWS)
-    draws = np.abs(psi_hat + math.sqrt(2.0) * ndtri(np.clip(u, 1e-12, 1 - 1e-12)) @ root.T)
-    k = int(keep.sum())
-    flips = np.array(np.meshgrid(*[[1.0, -1.0]] * k)).reshape(k, -1).T   # the foldings of the Gaussian
-
-    def log_proposal(psi):
-        d = flips * psi[keep] - psi_hat[keep]
-        return float(np.log(np.sum(np.exp(-0.5 * np.einsum("fi,ij,fj->f", d, prop_inv, d))) + 1e-300))
-
-    from ._threads import one_blas_thread
-
-    rows = []
-    limit = one_blas_thread()
-    limit.__enter__()
-    for psi in np.vstack([psi_hat, draws]):
-        d = dict(zip(NOISE_KEYS, np.sqrt(psi).tolist()))
+    def evaluate(s, full=True):
+        """−log posterior density (up to a constant) at s, with the GLS covariance and shift when `full`."""
+        d = dict(zip(NOISE_KEYS, s.tolist()))
         try:
             Lc = cholesky(basis.covariance(d), lower=True, check_finite=False)
         except np.linalg.LinAlgError:
-            continue
-        Ab = solve_triangular(Lc, np.column_stack([X, e]), lower=True, check_finite=False)
+            return None
+        Ab = solve_triangular(Lc, Xe, lower=True, check_finite=False)
         A, b = Ab[:, :-1], Ab[:, -1]
         M = A.T @ A + P
         try:
             cM = np.linalg.cholesky(M)
         except np.linalg.LinAlgError:
-            continue
-        Phi = cho_solve((cM, True), np.eye(len(M)))
-        delta = Phi @ (A.T @ b + g)
-        nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - (A.T @ b + g) @ delta)
+            return None
+        rhs = A.T @ b + g
+        delta = cho_solve((cM, True), rhs)
+        nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - rhs @ delta)
                + basis.within_nll(0, d["flicker_x"], d["rw_x"]) + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
-        rows.append((nll, Phi, delta, psi))
-    limit.__exit__(None, None, None)
-    plug_in = rows[0][1]
-    rows = rows[1:]
+        if not full:
+            return nll
+        return nll, cho_solve((cM, True), np.eye(len(M))), delta
+
+    with one_blas_thread():
+        first = evaluate(s_hat)
+        if first is None:
+            raise np.linalg.LinAlgError("the noise model's covariance at its estimate is not positive definite")
+        nll_hat, plug_in, delta_hat = first
+        idx = np.flatnonzero(keep)
+        width, bounds = np.zeros(len(idx)), {}
+        for j, i in enumerate(idx):
+            upper = max(_profile_upper(evaluate, s_hat, i, nll_hat, basis), s_hat[i])
+            partner = i ^ 1                      # the channel's other term: flicker and walk trade off
+            if keep[partner] and s_hat[partner] > 0:
+                s_off = s_hat.copy()
+                s_off[partner] = 0.0
+                upper = max(upper, _profile_upper(evaluate, s_off, i, nll_hat, basis))
+            lower = 0.0
+            if s_hat[i] > 0:
+                s_lo = s_hat.copy()
+                s_lo[i] = 0.0
+                if (evaluate(s_lo, full=False) or math.inf) - nll_hat > PROFILE_LOG_LR:
+                    a_, b_ = 0.0, s_hat[i]
+                    for _ in range(PROFILE_STEPS):
+                        mid = 0.5 * (a_ + b_)
+                        s_lo[i] = mid
+                        a_, b_ = (a_, mid) if (evaluate(s_lo, full=False) or math.inf) - nll_hat < PROFILE_LOG_LR \
+                            else (mid, b_)
+                    lower = b_
+            width[j] = max(upper - s_hat[i], s_hat[i] - lower, 1e-300) / 1.6
+            bounds[NOISE_KEYS[i]] = [lower, upper]
+        u = qmc.Sobol(len(idx), scramble=True, seed=20261215).random(MARGINAL_DRAWS)
+        zq = ndtri(np.clip(u, 1e-12, 1 - 1e-12))
+        rows = []
+        for zrow in zq:
+            s = s_hat.copy()
+            s[idx] = np.abs(s_hat[idx] + width * zrow)
+            out = evaluate(s)
+            if out is None:
+                continue
+            t = (s[idx] - s_hat[idx]) / width
+            t2 = (s[idx] + s_hat[idx]) / width
+            log_q = float(np.sum(np.log(np.exp(-0.5 * t * t) + np.exp(-0.5 * t2 * t2)) - np.log(width)))
+            rows.append((out[0] - nll_hat + log_q, out[1], out[2] - delta_hat, s))
     if not rows:
         return plug_in, {"draws": 0, "effective_draws": 0.0}
-    logw = np.array([-r[0] - log_proposal(r[3]) for r in rows])
+    logw = -np.array([r[0] for r in rows])
     w = np.exp(logw - logw.max())
     w /= w.sum()
     deltas = np.array([r[2] for r in rows])
-    mean_delta = w @ deltas
-    dev = deltas - mean_delta
-    cov = sum(wi * r[1] for wi, r in zip(w, rows)) + (dev * w[:, None]).T @ dev
-    psis = np.array([r[3] for r in rows])
-    psi_sd = np.sqrt(np.maximum(w @ (psis - w @ psis) ** 2, 0.0))
+    cov = sum(wi * r[1] for wi, r in zip(w, rows)) + (deltas * w[:, None]).T @ deltas
+    ss = np.array([r[3] for r in rows])
+    s_mean = w @ ss
     summary = {"draws": len(rows), "effective_draws": float(1.0 / np.sum(w**2)),
-               "posterior_sd": dict(zip(("flicker_x^2", "rw_x^2", "flicker_y^2", "rw_y^2"), psi_sd.tolist())),
+               "averaged": [NOISE_KEYS[i] for i in idx], "profile_bounds": bounds,
+               "posterior_mean": dict(zip(NOISE_KEYS, s_mean.tolist())),
+               "posterior_sd": dict(zip(NOISE_KEYS, np.sqrt(np.maximum(w @ (ss - s_mean) ** 2, 0.0)).tolist())),
                "inflation_vs_plug_in": float(np.max(np.diag(cov) / np.diag(plug_in)))}
     if G is not None:
-        u = np.array([np.einsum("kp,pq,kq->k", G, r[1], G) for r in rows])      # (draws, k) conditional variances
+        uu = np.array([np.einsum("kp,pq,kq->k", G, r[1], G) for r in rows])      # (draws, k) conditional variances
         V = np.einsum("kp,pq,kq->k", G, cov, G)
-        var_u = w @ (u - w @ u) ** 2
+        var_u = w @ (uu - w @ uu) ** 2
         summary["effective_dof"] = [float(2 * v * v / vu) if vu > 0 else math.inf for v, vu in zip(V, var_u)]
     return 0.5 * (cov + cov.T), summary
 

@@ -51,6 +51,8 @@ def cases():
         "settling 0.2 s, trimmed 2 s": {"settling": Settling(0.2), "trim_s": 2.0},
         "SF cubic + asymmetry, 4 magnitudes": {"sf": ScaleFactor(cubic=5e-4, asymmetry=2e-4), "rates_dps": four},
         "random walk + settling 0.1 s": {"noise": Noise(rw_x=3e-6, rw_y=3e-6), "settling": Settling(0.1)},
+        "weak random walk (1e-6)": {"noise": Noise(rw_x=1e-6, rw_y=1e-6)},
+        "random walk in x only": {"noise": Noise(rw_x=3e-6)},
         "table rate sign reversed": {"sign": -1},
         "channels swapped": {"swap_channels": True},
     }
@@ -120,7 +122,10 @@ def run_case(kw: dict, seeds, fs: float, reference: bool = True) -> dict:
     worst_mean = max((abs(s["mean"]) for s in stats.values()), default=None)
     honest = bool(stats) and all(0.85 <= s["sd"] <= 1.2 and abs(s["mean"]) < 0.3 for s in stats.values())
     frac = flagged / n if n else 0.0
+    # errors too large somewhere, never too small: safe, but precision is lost
+    conservative = bool(stats) and not honest and all(s["sd"] <= 1.2 and abs(s["mean"]) < 0.3 for s in stats.values())
     verdict = ("refused" if refused and not n else "honest" if honest and frac <= 0.05
+               else "conservative" if conservative and frac <= 0.05
                else "flagged" if frac >= 0.95 else "honest, flagged" if honest else "NOT OK")
     worst_q = max(stats, key=lambda q: abs(np.log(stats[q]["sd"])), default=None)
     ref_sd = ref_stats[worst_q]["sd"] if worst_q in ref_stats else None
@@ -169,7 +174,8 @@ def main(argv=None) -> int:
              f"Logs from `data_synth/realistic.py` at {a.sample_rate_hz:g} Hz, 40 angles × ±60 °/s (unless stated), "
              "6 s plateaus, fitted with the defaults (`--latitude-deg 50.45` only).", "",
              "z = (estimate − truth)/stderr over the products and θ_MK, θ_B. Honest: every z sd in 0.85–1.2 and "
-             "|mean z| < 0.3. Flagged: a failed adequacy check on the log.", "",
+             "|mean z| < 0.3. Conservative: every z sd ≤ 1.2 and |mean z| < 0.3, some below 0.85 (errors "
+             "overstated, never understated). Flagged: a failed adequacy check on the log.", "",
              "True covariance: the z sd of the same quantity when the same plateaus are fitted under the "
              "generator's true noise parameters (`true_covariance`): what the seeds alone give. A z sd of n seeds "
              "has a standard error of about 1/√(2n) (0.07 at 100 seeds, 0.04 at 300).", "",
