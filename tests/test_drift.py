@@ -121,3 +121,84 @@ def test_adjacent_plateau_differences_have_the_stated_variance():
     d_all = np.stack([adjacent_differences(pl, np.stack([m, m], axis=1))[0][:, 0] for m in means])
     want = sigma**2 * white + q**2 * walk_w
     assert np.all(np.abs(d_all.var(axis=0) / want - 1.0) < 5 * np.sqrt(2.0 / reps)), d_all.var(axis=0) / want
+
+
+def _posterior_by_quadrature(basis, X, e, base, keys, grids):
+    """E_s[Φ_s] + E_s[(δ_s − δ_ŝ)(δ_s − δ_ŝ)ᵀ] under a flat prior on s over a grid (the product of `grids`
+    over `keys`), likelihood exp(−REML − within-plateau), by brute force: what `marginal_covariance`
+    estimates by importance sampling."""
+    from itertools import product
+
+    from gyroid._threads import one_blas_thread
+    from gyroid.drift import neg_reml
+
+    def parts(d):
+        V = basis.covariance(d)
+        ViX = np.linalg.solve(V, X)
+        Phi = np.linalg.inv(X.T @ ViX)
+        nll = (neg_reml(V, e, X) + basis.within_nll(0, d["flicker_x"], d["rw_x"])
+               + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
+        return nll, Phi, Phi @ (ViX.T @ e)
+
+    nlls, covs = [], []
+    with one_blas_thread():           # small matrices: BLAS threads only contend (see docs/numerics.md)
+        _, _, d_hat = parts(base)
+        for point in product(*grids):
+            nll, Phi, delta = parts({**base, **dict(zip(keys, point))})
+            nlls.append(nll)
+            covs.append(Phi + np.outer(delta - d_hat, delta - d_hat))
+    w = np.exp(-(np.array(nlls) - min(nlls)))
+    return np.einsum("k,kij->ij", w / w.sum(), np.array(covs))
+
+
+@pytest.fixture(scope="module")
+def weak_walk_problem():
+    """80 plateau means of a log with a weak random walk (1e−6/√s per channel, near what one run can
+    detect), a linear model that spans seed eq. (12) at one rate magnitude (1, cos 2θ, sin 2θ, each alone
+    and times Ω, per channel), and its OLS residuals."""
+    from data_synth.realistic import Noise, turntable_log
+    from gyroid.drift import NoiseBasis, estimate_drift
+    from gyroid.log import Log
+    from gyroid.reduction import plateaus
+
+    pl = plateaus(Log.from_columns(turntable_log(seed=1037, noise=Noise(rw_x=1e-6, rw_y=1e-6)), "w.csv"),
+                  settle_s=0.0)
+    th = np.radians(pl.theta_deg)
+    harmonics = np.column_stack([np.ones_like(th), np.cos(2 * th), np.sin(2 * th)])
+    cols = np.column_stack([harmonics, harmonics * (pl.table_rate_dps / 60.0)[:, None]])
+    X = np.zeros((2 * len(pl), 12))
+    X[0::2, :6], X[1::2, 6:] = cols, cols
+    y = pl.mean.ravel()
+    e = y - X @ np.linalg.lstsq(X, y, rcond=None)[0]
+    S = pl.pooled_covariance()
+    basis = NoiseBasis(pl, S)
+    drift = estimate_drift(pl, S, e, X, basis=basis)
+    return basis, X, e, {k: drift[k] for k in ("flicker_x", "rw_x", "flicker_y", "rw_y")}
+
+
+def test_the_noise_posterior_average_equals_quadrature(weak_walk_problem):
+    """`marginal_covariance` over one noise term (x's walk) and over two that trade off (x's flicker and
+    walk) against brute-force quadrature of the same posterior. The log is one whose x walk comes out
+    near 0 while the likelihood still allows walks several times the estimate: a Gaussian proposal from
+    the Fisher information at the estimate reached only a third of that range, and its average missed
+    the walks that make the errors 2–3× larger. The averaged variances must agree within 6 % (128 draws:
+about 4 % here; 1024 draws: 0.6 %)."""
+    from gyroid.drift import marginal_covariance, neg_reml
+
+    basis, X, e, base = weak_walk_problem
+    plug_in = np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(base), X))
+
+    def rise(q):
+        d = {**base, "rw_x": q}
+        return (neg_reml(basis.covariance(d), e, X) + basis.within_nll(0, d["flicker_x"], q)
+                - neg_reml(basis.covariance(base), e, X) - basis.within_nll(0, d["flicker_x"], base["rw_x"]))
+
+    assert base["rw_x"] < 3e-7 and rise(1e-6) < 3.0       # the hard case: estimate ≈ 0, 1e−6 allowed
+    got, summary = marginal_covariance(basis, base, X, e, vary=(False, True, False, False))
+    want = _posterior_by_quadrature(basis, X, e, base, ["rw_x"], [np.linspace(0.0, 6e-6, 601)])
+    np.testing.assert_allclose(np.diag(got), np.diag(want), rtol=0.06)
+    assert np.max(np.diag(want) / np.diag(plug_in)) > 2.0     # the average matters here
+    got2, _ = marginal_covariance(basis, base, X, e, vary=(True, True, False, False))
+    want2 = _posterior_by_quadrature(basis, X, e, base, ["flicker_x", "rw_x"],
+                                     [np.linspace(0.0, 1.5e-5, 41), np.linspace(0.0, 6e-6, 121)])
+    np.testing.assert_allclose(np.diag(got2), np.diag(want2), rtol=0.06)
