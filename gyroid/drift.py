@@ -510,31 +510,6 @@ SEEN_LOG_LR = 3.0
 statistic 2ΔlogL > 6: p ≈ 0.014 on 1 dof); see `uncertain_terms`."""
 
 
-def noise_information(basis: NoiseBasis, drift: dict, X: np.ndarray) -> np.ndarray:
-    """Fisher information (4, 4) of ψ = (F_x², q_x², F_y², q_y²): the REML part ½ tr(P B_a P B_b), with
-    P = V⁻¹ − V⁻¹X(XᵀV⁻¹X)⁻¹XᵀV⁻¹ and B_a = ∂V/∂ψ_a, plus the within-plateau Haar part
-    Σ n/2 · ∂E/∂ψ_a ∂E/∂ψ_b / E²."""
-    from ._threads import one_blas_thread
-
-    V = basis.covariance(drift)
-    with one_blas_thread():
-        Vi = np.linalg.inv(V)
-    Vi = 0.5 * (Vi + Vi.T)
-    ViX = Vi @ X
-    P = Vi - ViX @ np.linalg.solve(X.T @ ViX, ViX.T)
-    # P B_a has nonzero columns only in channel c_a's, Q_a = P[:, c_a::2] B: tr(P B_a P B_b) = Σ Q_a[c_b::2] ⊙ Q_b[c_a::2]ᵀ
-    terms = [(c, P[:, c::2] @ B) for c in (0, 1) for B in (basis.flicker, basis.walk)]
-    info = np.array([[0.5 * np.sum(qa[cb::2] * qb[ca::2].T) for cb, qb in terms] for ca, qa in terms])
-    if basis.has_within:
-        use = basis.count > 0
-        for c in (0, 1):
-            f, q = drift.get(NOISE_KEYS[2 * c], 0.0), drift.get(NOISE_KEYS[2 * c + 1], 0.0)
-            E = (basis.S[c, c] * basis.white_haar + 2.0 * f**2 + q**2 * basis.walk_haar)[use]
-            g = np.stack([np.full(E.shape, 2.0), basis.walk_haar[use]])
-            info[2 * c:2 * c + 2, 2 * c:2 * c + 2] += (g[:, None, :] * g[None, :, :] * (0.5 * basis.count[use] / E**2)).sum(-1)
-    return info
-
-
 MARGINAL_DRAWS = 128
 """Quasi-random draws of the noise parameters in `marginal_covariance`."""
 
