@@ -485,6 +485,9 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         tests[f"slow_drift_{ch}"] = bool(f(inside) - best.fun > SEEN_LOG_LR)
         alone[2 * c + 1] = lower[2 * c + 1]
         tests[f"rw_seen_{ch}"] = bool(f(alone) - best.fun > SEEN_LOG_LR)
+        other = h.copy()                   # the other channel's walk in this one: not excluded?
+        other[2 * c + 1] = max(h[2 * (1 - c) + 1], h[2 * c + 1])
+        tests[f"rw_as_other_{ch}"] = bool(f(other) - best.fun < OTHER_WALK_LOG_LR)
     return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
             "neg_log_likelihood_no_drift": float(f(lower)), "optimizer": "scipy L-BFGS-B, exact gradient",
             "optimizer_success": bool(best.success)}
@@ -492,18 +495,27 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
 
 def uncertain_terms(drift: dict) -> list[bool]:
     """Which of s = (F_x, q_x, F_y, q_y) `marginal_covariance` averages over: a flicker floor the likelihood
-    sees, and both channels' random walks when either channel shows one (seen, or needed by the plateau
-    means beyond the noise seen within the plateaus: a slow drift that one run cannot pin down). Terms the
-    data do not see stay at their estimate ≈ 0, so that an ideal log keeps its white-noise precision.
+    sees, and a channel's random walk when it shows one (seen, or needed by the plateau means beyond the
+    noise seen within the plateaus: a slow drift that one run cannot pin down), or when the other channel
+    shows one and this channel's data do not exclude a walk of the other's size (``rw_as_other_*``,
+    `OTHER_WALK_LOG_LR`). Terms the data do not see stay at their estimate ≈ 0, so that an ideal log
+    keeps its white-noise precision.
 
-    The walks go together because one channel can hide its walk: when the angles are swept in order, a
+    The second rule is there because one channel can hide its walk: when the angles are swept in order, a
     walk's slow part lies along the model's angle pattern and the REML sees only the rest. With a walk of
     10⁻⁶/√s in both channels, one channel's residuals on 2 of 100 logs put its true walk at Δ log L ≈ 1.5
-    below the optimum, its estimate at 0, and its d_xy errors 4× too small (z of 6–7); averaged with the
-    other channel's, the d_xy z spread went from 1.40 to 1.13."""
-    walk = any(drift.get(f"rw_seen_{ch}", False) or drift.get(f"slow_drift_{ch}", False) for ch in "xy")
-    return [drift.get("flicker_seen_x", False), walk, drift.get("flicker_seen_y", False), walk]
+    below the optimum, its estimate at 0, and its d_xy errors 4× too small (z of 6–7); averaged like the
+    other channel's, the d_xy z spread went from 1.40 to 1.13. Its test keeps a quiet channel beside a
+    walking one out: averaging it regardless made D_y_d_yy's errors 1.7× too large (z spread 0.60 over 300
+    logs with a walk of 3·10⁻⁶/√s in x alone; 0.93 with the test)."""
+    shows = [drift.get(f"rw_seen_{ch}", False) or drift.get(f"slow_drift_{ch}", False) for ch in "xy"]
+    walk = [shows[c] or (shows[1 - c] and drift.get(f"rw_as_other_{'xy'[c]}", True)) for c in (0, 1)]
+    return [drift.get("flicker_seen_x", False), walk[0], drift.get("flicker_seen_y", False), walk[1]]
 
+
+OTHER_WALK_LOG_LR = 6.0
+"""A channel's data exclude the other channel's walk when it lowers their log-likelihood by more than this
+(2ΔlogL > 12, p ≈ 5·10⁻⁴ on 1 dof); see `uncertain_terms`."""
 
 SEEN_LOG_LR = 3.0
 """A noise term is *seen* when it raises the log-likelihood by more than this (a likelihood-ratio
