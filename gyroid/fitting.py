@@ -638,6 +638,7 @@ def fit_turntable(
     check_signs: bool = True,
     scale_factor_terms: tuple[str, ...] = (),
     drift_start: dict | None = None,
+    start_coef: np.ndarray | None = None,
 ) -> FitResult:
     """Fit seed eq. (12) to plateau means; see the module docstring for the estimator.
 
@@ -655,6 +656,9 @@ def fit_turntable(
     check_signs : refuse logs whose sign conventions are not gyroid's (`check_conventions`).
     scale_factor_terms : names of `SCALE_FACTOR_TERMS` fitted beside the model (IEEE Std 1431).
     drift_start : a noise estimate (``noise["drift"]`` of an earlier fit of the same plateaus) to start from.
+    start_coef : the coefficients (6, n_basis) [SI] of an earlier fit with the same temperature model and
+        fixed parameters (``FitResult.coef``) to start the solver from (a profile over a nearby input: fewer
+        steps); by default the linear products' estimate.
     """
     t0 = time.perf_counter()
     tm = temperature_model or TemperatureModel("poly", 0, float(np.mean(pl.temperature_c)), 1.0)
@@ -673,6 +677,8 @@ def fit_turntable(
     scale = np.repeat(_scales(p0, free_params), m)
     coef0 = np.array([tm.constant(v) for v in np.where([v is None for v in gspec.fixed], np.asarray(p0),
                                                        gspec.fixed_vector())])
+    if start_coef is not None and np.shape(start_coef) == coef0.shape and np.all(np.isfinite(start_coef)):
+        coef0 = np.where(np.array([v is None for v in gspec.fixed])[:, None], start_coef, coef0)
     D2 = tm.penalty()
     pen = math.sqrt(tm.smoothing) * np.kron(np.eye(len(free_params)), D2) if len(D2) else np.zeros((0, len(free_index)))
     fixed_flat = on_device(coef0.ravel())
@@ -1162,11 +1168,16 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
     at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
+    last = {}                   # each model's latest solution: the next τ starts from it (a third of the steps)
+
     def chi2_white(tau, tm):
         try:
-            return fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False, **fit_kw).chi2
+            r = fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False,
+                              start_coef=last.get(tm), **fit_kw)
         except InputError:      # a lag that squeezes the temperatures off some of the model's knots
             return math.inf
+        last[tm] = r.coef
+        return r.chi2
 
     threshold = float(chdtri(1, LAG_TEST_P))
     prof = profile_lag(lambda tau: chi2_white(tau, tm0), screen=LAG_SCREEN * threshold)
