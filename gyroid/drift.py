@@ -577,8 +577,8 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     prior on the variances put so much weight on large walks that θ_B's errors came out 1.25× too large
     (z spread 0.79 over 100 logs with a walk of 10⁻⁶/√s). The proposal is sized by the profile because the
     likelihood is far from quadratic in the variances near 0: the Fisher information there is largest, and
-    a Gaussian proposal from it reached walks of 5·10⁻⁷/√s where the likelihood still allowed 1.5·10⁻⁶
-    (Δ log L = 1.5), so the average missed exactly the walks that make the errors of d_xy 2–3× larger.
+    a Gaussian proposal from it reached walks of 5·10⁻⁷/√s on a log whose likelihood had fallen by only 1.7
+    at 10⁻⁶/√s, so the average missed exactly the walks that make the errors of d_xy 2–3× larger.
 
     X (2N, p): the model Jacobian in plateau-mean space; e (2N,): the residuals. Returns the covariance
     and a summary (the effective sample size of the draws, the terms averaged and their profile bounds,
