@@ -573,7 +573,7 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     out. A plug-in covariance at ŝ is too small where ŝ is uncertain (a random walk seen over one run: z
     spreads of 1.3–1.5 measured), and a second-order correction (Kenward–Roger) is too large where s sits
     at its bound 0 (ideal logs: errors 1.9× too large). The flat prior is on the standard deviations, not
-    the variances (Gelman 2006, for variance components that the data bound only from above): a flat
+    the variances (the usual weak prior for variance components that the data bound only from above): a flat
     prior on the variances put so much weight on large walks that θ_B's errors came out 1.25× too large
     (z spread 0.79 over 100 logs with a walk of 10⁻⁶/√s). The proposal is sized by the profile because the
     likelihood is far from quadratic in the variances near 0: the Fisher information there is largest, and
