@@ -53,6 +53,7 @@ from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
 from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
+                    posterior_mean_drift,
                     white_covariance,
                     uncertain_terms, within_estimate, within_seen)
 from .reduction import Plateaus
@@ -787,6 +788,22 @@ def fit_turntable(
         cov_y, marg = marginal_covariance(noise_basis, drift, X, times(L, r_d), vary=uncertain_terms(drift),
                                           prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
         drift = {**drift, "marginal": marg}
+        if marg.get("draws"):
+            # the estimate is the GLS under the posterior-mean covariance V̄ = E[V_s] = V(E[s²]) (V is linear in
+            # s²), and its covariance under the posterior is A E[V_s] Aᵀ = (XᵀV̄⁻¹X)⁻¹ (`posterior_mean_covariance`)
+            C = noise_basis.covariance(posterior_mean_drift(drift, marg))
+            L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
+            y, result, steps, jac, r = _solve(y, *args, on_device(w), on_device(pen), on_device(rate_basis), chain,
+                                              free_index=free_index, max_steps=max_steps, channels=channels)
+            steps_total += int(steps)
+            jac_d, r_d = np.asarray(jac)[:n_data], np.asarray(r)[:n_data]
+            J = np.asarray(jac)
+            cov_y = cov_gls = np.linalg.inv(J.T @ J)
+            converged = bool(result == optx.RESULTS.successful)
+            message = "converged" if converged else optx.RESULTS[result]
+            v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(on_device(np.asarray(y)[:nf]), *args[:2],
+                                                                 on_device(b_ref), np.zeros((1, 1)),
+                                                                 free_index=free_index, fn=_products_and_derived))
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
