@@ -21,8 +21,11 @@ The noise model C (`gyroid.drift`) is
   fixed point.
 With white noise F, q → 0 and the errors are the sample-level ones; with drift they grow to match
 the real scatter of the plateau means, so they stay honest. Where the data see drift, its parameters
-are themselves uncertain (one run shows a random walk only a few times over); the parameter
-covariance is then averaged over their posterior (`gyroid.drift.marginal_covariance`).
+are themselves uncertain (one run shows a random walk only a few times over). Their posterior is then
+sampled (`gyroid.drift.marginal_covariance`), and the fit is solved once more under the posterior-mean
+plateau covariance V̄ = E[V_s] (`gyroid.drift.posterior_mean_drift`): its estimate's weights hedge over
+the noise models the data allow, and (JᵀJ)⁻¹ under V̄ is that estimate's covariance averaged over the
+posterior. ``plateau_cov`` and the adequacy checks are then under V̄.
 
 Covariance and identifiability
 ------------------------------
