@@ -691,12 +691,13 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
 
 
 def posterior_mean_drift(drift: dict, marginal: dict) -> dict:
-    """The noise parameters whose covariance is the posterior mean of the plateau-mean covariance: s_k =
-    √E[s_k²] for the terms `marginal_covariance` averaged (the covariance is linear in s²), the estimate for
-    the others. The fit's estimate is the GLS under it: its weights hedge over the noise models the data
-    allow (a walk taken for flicker, a walk one channel hides), where the GLS at the estimate's covariance
-    scattered 12 % more than under the true covariance (d_xy z spread 1.25 against 1.10, random walk with
-    0.1 s settling); and its covariance under the posterior is exactly (XᵀV̄⁻¹X)⁻¹."""
+    """The noise parameters whose covariance is the posterior mean of the plateau-mean covariance:
+    s_k = √E[s_k²] for the terms `marginal_covariance` averaged (the covariance is linear in s²), the
+    estimate for the others. The fit's estimate is the GLS under it. Its weights hedge over the noise
+    models the data allow (a walk taken for flicker, a walk one channel hides), and its covariance under
+    the posterior is exactly (XᵀV̄⁻¹X)⁻¹. The GLS at the estimate's covariance scattered 12 % more than
+    under the true covariance (d_xy z spread 1.25 against 1.10 over 300 logs with a random walk and
+    0.1 s settling); under V̄ the same logs give 1.21."""
     out = {k: drift[k] for k in NOISE_KEYS}
     for k in marginal.get("averaged", []):
         out[k] = math.sqrt(max(marginal["posterior_mean_square"][k], 0.0))
