@@ -152,7 +152,8 @@ class NoiseBasis:
     def __init__(self, pl: Plateaus, S: np.ndarray, inputs: np.ndarray | None = None):
         self.S = S
         self.n = pl.n
-        self.inputs = inputs        # (N, 2, 2) the measured inputs' share of each plateau mean's covariance
+        # (N, 2, 2) the measured inputs' share of each plateau mean's covariance (by default the plateaus' own)
+        self.inputs = inputs if inputs is not None else getattr(pl, "input_cov", None)
         self._pl = pl
         K = pl.haar_n.shape[1] if pl.haar_n is not None else 0
         m = 2.0 ** np.arange(K)
@@ -255,8 +256,8 @@ def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:
 def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None, basis: NoiseBasis | None = None) -> np.ndarray:
     """Covariance (2N, 2N) of the plateau means under the noise model (module docstring), ordered
     [x_0, y_0, x_1, y_1, …]. `drift`: ``flicker_x``, ``rw_x``, ``flicker_y``, ``rw_y`` (None: white only);
-    `basis`: a `NoiseBasis` of `pl`, for repeated calls."""
-    if not drift:
+    `basis`: a `NoiseBasis` of `pl`, for repeated calls. The measured inputs' share ``pl.input_cov`` is included."""
+    if not drift and getattr(pl, "input_cov", None) is None:
         return white_covariance(pl.n, S)
     if basis is None:
         basis = NoiseBasis(pl, S)

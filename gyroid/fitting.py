@@ -628,6 +628,17 @@ def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
 
 
 @on_one_blas_thread
+def plateau_basis(tm: TemperatureModel, pl: Plateaus) -> np.ndarray:
+    """(N, n_basis): the temperature basis averaged over each plateau's (resonator) temperature
+    (`TemperatureModel.averaged_basis`, `gyroid.thermal.plateau_temperature_variance`): on a ramp the plateau
+    mean is the law's average over the plateau, which a law that bends inside it (a knee) moves."""
+    from .thermal import plateau_temperature_variance
+
+    if tm.n_basis == 1:
+        return tm.basis(pl.temperature_c)
+    return tm.averaged_basis(pl.temperature_c, plateau_temperature_variance(pl))
+
+
 def fit_turntable(
     pl: Plateaus,
     fixed: dict[str, float] | None = None,
@@ -673,7 +684,7 @@ def fit_turntable(
     free_index = tuple(i * m + j for i in free_params for j in range(m))
     omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)
     rate = pl.table_rate_dps + omega_e
-    basis = tm.basis(pl.temperature_c)
+    basis = plateau_basis(tm, pl)
 
     if check_signs:
         check_conventions(pl, rate, source)
@@ -710,6 +721,7 @@ def fit_turntable(
         d_rate, d_theta = ((np.asarray(_model_means(p_0, th + dth, r + dr)) - np.asarray(_model_means(p_0, th - dth, r - dr)))
                            / (2 * h) for th, r, dth, dr in ((pl.theta_deg, rate, 0.0, h), (pl.theta_deg, rate, h, 0.0)))
         jitter = input_covariance(pl, d_rate, d_theta)
+    pl = dataclasses.replace(pl, input_cov=jitter)      # this fit's own (an earlier fit's plateaus carry theirs)
     noise_basis = NoiseBasis(pl, S, jitter)
     C = noise_basis.covariance(None) if noise_cov is None else noise_cov
     drift = None
@@ -733,14 +745,26 @@ def fit_turntable(
         steps_total += int(steps)
         if it == 1:
             cond = _check_identifiable(np.asarray(jac), pl, source)
+            refit = False
+            if m > 1 and noise_cov is None:
+                coef_1 = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
+                sensed_1 = sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE)
             if m > 1 and excess_noise and noise_cov is None and not channels and pl.trend_t2 is not None:
-                pl = _detrend(pl, tm, _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m), args[3],
-                              sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE))
+                pl = _detrend(pl, tm, coef_1, args[3], sensed_1)
                 S = pl.pooled_covariance()
+                # refit with the noise of the detrended samples before estimating the drift
+                refit = drift is None and len(pl) <= REML_MAX_PLATEAUS
+            eiv = temperature_input_covariance(pl, tm, coef_1, args[3], sensed_1) if m > 1 and noise_cov is None \
+                else None
+            if eiv is not None:        # the logged temperature's noise, at the first fit's slopes ∂m/∂T
+                jitter = eiv if jitter is None else jitter + eiv
+                refit = True
+            if refit or pl is not noise_basis._pl:
+                pl = dataclasses.replace(pl, input_cov=jitter)
                 noise_basis = NoiseBasis(pl, S, jitter)
                 C = noise_basis.covariance(drift)
-                if drift is None and len(pl) <= REML_MAX_PLATEAUS:
-                    continue        # refit with the noise of the detrended samples before estimating the drift
+            if refit:
+                continue
         if not excess_noise or noise_cov is not None:
             break
         if len(pl) > REML_MAX_PLATEAUS:     # each REML evaluation is O(N³): the noise seen inside the plateaus
@@ -1148,10 +1172,31 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
     T, dT_dt = plateau_temperatures(pl, pl.lag_s, slopes=True)
     if not np.any(dT_dt):
         return pl
+    return detrended(pl, _dm_dT(tm, coef, T, theta, rate) * dT_dt[:, None])
+
+
+def _dm_dT(tm: TemperatureModel, coef, T, theta, rate) -> np.ndarray:
+    """∂m/∂T (N, 2) [output/°C] of the model plateau means at temperatures T (central difference, ±0.5 °C)."""
     h = 0.5
     m_hi, m_lo = (np.asarray(_model_means(on_device(np.asarray(coef) @ tm.basis(T + d).T), theta, rate))
                   for d in (h, -h))
-    return detrended(pl, (m_hi - m_lo) / (2 * h) * dT_dt[:, None])
+    return (m_hi - m_lo) / (2 * h)
+
+
+def temperature_input_covariance(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> np.ndarray | None:
+    """The share of each plateau mean's covariance (N, 2, 2) that the noise of its logged temperature brings:
+    g gᵀ Var T̄ with g = ∂m/∂T at the fitted model and Var T̄ from `gyroid.thermal.temperature_noise_variance`
+    (errors in the variable T). Where the laws are steep (an Arrhenius cold end, a knee) a 0.01 °C sensor
+    noise moves plateau means by more than the gyro's own noise: left out, the fit reads it as flicker and
+    as heating-cooling and structure misfits (measured: reduced χ² 2.1 against 1.0 without the sensor
+    noise, on a 1° knee). None without a trace or noise in it."""
+    from .thermal import temperature_noise_variance
+
+    var = temperature_noise_variance(pl)
+    if var is None:
+        return None
+    g = _dm_dT(tm, coef, pl.temperature_c, theta, rate)
+    return g[:, :, None] * g[:, None, :] * var[:, None, None]
 
 
 LAG_SCREEN = 0.5
@@ -1183,8 +1228,9 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
 
     from .temperature import SPLINE_PENALTY, for_temperatures
 
-    if tm0.n_basis > PROFILE_MAX_BASIS:      # the profile's model: flexible enough, cheap enough for 20 fits
-        tm0 = for_temperatures(pl.temperature_c, PROFILE_MAX_BASIS, "spline", SPLINE_PENALTY)
+    if tm0.n_smooth > PROFILE_MAX_BASIS:     # the profile's model: flexible enough, cheap enough for 20 fits
+        smooth = for_temperatures(pl.temperature_c, PROFILE_MAX_BASIS, "spline", SPLINE_PENALTY)
+        tm0 = smooth.with_knee(tm0.knee_c, tm0.knee_width_c) if tm0.has_knee else smooth
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
     at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
@@ -1365,6 +1411,112 @@ IEEE1431_DEFINITIONS = (
     "the positive/negative rates")
 
 
+KNEE_WIDTHS_C = (1.0, 2.0, 4.0, 8.0)
+"""Widths w [°C] of the knees ``auto`` looks for (`knee_scan`)."""
+
+KNEE_FITS = 2
+"""Knees fitted per smooth base in ``auto``: the best-scoring widths of `knee_scan`."""
+
+
+def knee_scan(res: FitResult, input_cov: np.ndarray | None = None, widths=KNEE_WIDTHS_C) -> list[tuple[float, float, float]]:
+    """Where a knee (`gyroid.temperature.KNEE_COLUMNS`) would lower the χ² of a fit with a smooth temperature
+    model most: [(score, T_k [°C], w [°C])], the best T_k for each width, best first.
+
+    The score is the Lagrange-multiplier statistic of adding the knee's four columns to every free parameter,
+    sᵀ(GᵀG)⁻¹s with s = Gᵀr, r the residuals and G = W ∂m/∂p_i b_k(T) whitened by the white-noise blocks
+    (S/n_i and the inputs' share `input_cov`); G is not projected on the fit's own columns, which makes the
+    score a lower bound that favours narrow knees. It only ranks: the caller fits the best ones. O(N) per grid
+    point (T_k every min(w/2, 1 °C) over the tested range): a whole scan costs less than one fit."""
+    from .temperature import knee_columns
+
+    pl, tm = res.plateaus, res.temperature_model
+    T = pl.temperature_c
+    free = list(res.gauge_spec.free_index)
+    p = np.asarray(res.coef) @ tm.basis(T).T                                   # (6, N)
+    rate = pl.table_rate_dps + res.earth_rate_dps
+    D = []
+    for i in free:
+        h = 1e-6 * max(float(np.max(np.abs(p[i]))), 1e-30)
+        dp = np.zeros_like(p)
+        dp[i] = h
+        D.append((np.asarray(_model_means(on_device(p + dp), pl.theta_deg, rate))
+                  - np.asarray(_model_means(on_device(p - dp), pl.theta_deg, rate))) / (2 * h))
+    D = np.stack(D, axis=-1)                                                   # (N, 2, nf)
+    D /= np.sqrt(np.mean(D**2, axis=(0, 1)))
+    blocks = pl.pooled_covariance()[None] / pl.n[:, None, None]
+    if input_cov is not None:
+        blocks = blocks + input_cov
+    W = np.linalg.inv(np.linalg.cholesky(blocks))
+    M = np.einsum("nij,njk->nik", W, D)                                        # (N, 2, nf)
+    r = np.einsum("nij,nj->ni", W, np.asarray(res.residuals))
+    u = np.einsum("nik,ni->nk", M, r)                                          # (N, nf)
+    P = np.einsum("nik,nil->nkl", M, M).reshape(len(T), -1)                   # (N, nf²)
+    nf, nk = len(free), 4
+    lo, hi = float(T.min()), float(T.max())
+    best = []
+    for w in widths:
+        step = min(w / 2.0, 1.0)
+        top = (-math.inf, math.nan)
+        for tk in np.arange(lo + step / 2, hi, step):
+            b = knee_columns(T, tk, w, tm.t_scale_c)                             # (N, 4)
+            sv = (u.T @ b).ravel()                                              # (nf·4,)
+            bb = (b[:, :, None] * b[:, None, :]).reshape(len(T), -1)
+            H = (P.T @ bb).reshape(nf, nf, nk, nk).transpose(0, 2, 1, 3).reshape(nf * nk, nf * nk)
+            stat = float(sv @ np.linalg.lstsq(H, sv, rcond=1e-10)[0])
+            if stat > top[0]:
+                top = (stat, float(tk))
+        best.append((top[0], top[1], float(w)))
+    return sorted(best, reverse=True)
+
+
+KNEE_REFINE_STEPS = 4
+"""Newton steps of `knee_refined` at most."""
+
+
+def knee_shift(res: FitResult) -> tuple[float, float]:
+    """(δT_k [°C], δ log w) that the fitted knee columns ask for: with the step a·tanh u and its derivative
+    columns c (1 − s²) and d u (1 − s²) of each free parameter, a tanh((T − T_k − δ)/(w e^ε)) ≈ a tanh u
+    − (a δ/w)(1 − s²) − a ε u (1 − s²), so δ = −w c/a and ε = −d/a; pooled over the parameters with weights
+    (a/σ_a)²."""
+    tm = res.temperature_model
+    j0 = tm.n_smooth
+    se = np.sqrt(np.diag(res.cov_free))
+    num_t = num_w = den = 0.0
+    for k, i in enumerate(res.gauge_spec.free_index):
+        a, c, d = (res.coef[i, j0 + j] for j in (0, 2, 3))
+        sa = se[k * tm.n_basis + j0]
+        if not sa > 0:
+            continue
+        wt = 1.0 / sa**2
+        num_t += wt * (-tm.knee_width_c * c * a)
+        num_w += wt * (-d * a)
+        den += wt * a * a
+    return (num_t / den, num_w / den) if den > 0 else (0.0, 0.0)
+
+
+def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, **kwargs) -> FitResult:
+    """The fit with a knee moved to where its derivative columns put it (`knee_shift`), Newton steps until the
+    move is under 5 % of the width (`KNEE_REFINE_STEPS` at most), the width kept in [0.5, 16] °C and T_k in the
+    tested range."""
+    lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
+    r = fit_turntable(pl, temperature_model=tm, noise_cov=noise_cov, **kwargs)
+    for _ in range(KNEE_REFINE_STEPS):
+        dt, de = knee_shift(r)
+        dt = float(np.clip(dt, -tm.knee_width_c, tm.knee_width_c))
+        de = float(np.clip(de, -0.7, 0.7))
+        if abs(dt) < 0.05 * tm.knee_width_c and abs(de) < 0.05:
+            break
+        tm = tm.with_knee(float(np.clip(tm.knee_c + dt, lo, hi)), float(np.clip(tm.knee_width_c * math.exp(de), 0.5, 16.0)))
+        try:
+            r_new = fit_turntable(pl, temperature_model=tm, noise_cov=noise_cov, start_coef=None, **kwargs)
+        except InputError:
+            break
+        if r_new.chi2 > r.chi2:
+            break
+        r = r_new
+    return r
+
+
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
                     smoothing: float | None = None, max_basis: int | None = None, **kwargs) -> tuple[FitResult, dict]:
     """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.
@@ -1436,8 +1588,11 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         if max_basis is not None and any(k > max_basis for k in sizes):
             sizes = [k for k in sizes if k < max_basis] + [max_basis]
         cands = [("poly", d) for d in range(top + 1)] + [("spline", k) for k in sizes]
-        model = lambda c: (for_temperatures(T, c[1]) if c[0] == "poly"  # noqa: E731
-                           else for_temperatures(T, c[1], "spline", SPLINE_PENALTY))
+
+        def model(c):
+            if c[0] == "knee":          # ("knee", smooth base, T_k, w)
+                return model(c[1]).with_knee(c[2], c[3])
+            return for_temperatures(T, c[1]) if c[0] == "poly" else for_temperatures(T, c[1], "spline", SPLINE_PENALTY)
         # the noise model of the most flexible candidate the plan identifies: the least a misfit can inflate it
         while True:
             try:
@@ -1457,6 +1612,25 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             scores[f"{c[0]}:{c[1]}"] = r.chi2 + r.edf * math.log(2 * len(pl))
             fits[f"{c[0]}:{c[1]}"] = (c, r)
         best = min(scores, key=scores.get)
+        if fits[best][0][0] == "spline":
+            # structure that a polynomial does not follow: is it a knee? Each smooth base (the best polynomial, the
+            # best spline of at most PROFILE_MAX_BASIS functions) with a knee where `knee_scan` scores best; BIC
+            # counts T_k and w as two more parameters
+            bases = [min((k for k in fits if fits[k][0][0] == kind and (kind == "poly" or fits[k][0][1] <= PROFILE_MAX_BASIS)),
+                         key=scores.get, default=None) for kind in ("poly", "spline")]
+            for b in (b for b in bases if b is not None):
+                for _, tk, w in knee_scan(fits[b][1], ref.plateaus.input_cov)[:KNEE_FITS]:
+                    c = ("knee", fits[b][0], tk, w)
+                    try:
+                        r = knee_refined(pl, model(c), ref.plateau_cov, **kwargs)
+                    except InputError:
+                        continue
+                    tk, w = r.temperature_model.knee_c, r.temperature_model.knee_width_c
+                    c = ("knee", fits[b][0], tk, w)
+                    key = f"knee:{b}:{tk:.3g}:{w:.3g}"
+                    scores[key] = r.chi2 + (r.edf + 2) * math.log(2 * len(pl))
+                    fits[key] = (c, r)
+            best = min(scores, key=scores.get)
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)
         keys = list(fits)

@@ -95,27 +95,42 @@ class LookupTable:
         return lut_figure(self.columns, self.estimates, self.two_angle_deg)
 
 
-def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: float = 1.0,
+AUTO_STEPS_C = (1.0, 0.5, 0.25, 0.2, 0.1, 0.05)
+"""The table steps [°C] that ``t_step=None`` (the default of `build` and ``gyroid lut``) tries, coarsest first."""
+
+
+def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: float | None = None,
           posterior_coefficients: np.ndarray | None = None, max_sigma_deg: float = 0.01) -> LookupTable:
     """The lookup table of a temperature-model fit: ``gyroid.build_lut(gyroid.fit(log, …))``.
 
-    Grid t_min … t_max step t_step [°C]. The 1σ columns come from the delta method through the
-    temperature model, or from `posterior_coefficients` (K, 6, n_basis) of a `gyroid mcmc` run.
-    `max_sigma_deg`: the largest error a row may have (`interpolation_check`, `refusal`).
+    Grid t_min … t_max step t_step [°C]; by default (None) the coarsest of `AUTO_STEPS_C` at which firmware's
+    linear interpolation between rows stays within the table's own 1σ everywhere in the tested range
+    (`interpolation_check`): 1 °C on smooth laws, finer where a knee bends the angles (a 1° step in θ_B over
+    3 °C is off by 0.01° between whole degrees, 30 noise floors of residual bias on a held-out ramp). The 1σ
+    columns come from the delta method through the temperature model, or from `posterior_coefficients`
+    (K, 6, n_basis) of a `gyroid mcmc` run. `max_sigma_deg`: the largest error a row may have
+    (`interpolation_check`, `refusal`).
     """
-    check_grid(t_min, t_max, t_step)
+    check_grid(t_min, t_max, t_step or AUTO_STEPS_C[0])
     pl = res.plateaus
     lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
     if t_max < lo - 1e-9 or t_min > hi + 1e-9:
         raise OptionError("t_min", f"the table grid {t_min:g} .. {t_max:g} degC misses the tested temperatures "
                                    f"{lo:g} .. {hi:g} degC")
-    table = build_table(res, pl, t_min, t_max, t_step)
-    uncertainty = "delta method through the temperature model"
-    if posterior_coefficients is not None:
-        table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = posterior_sigmas(
-            res.temperature_model, posterior_coefficients, table["temperature_c"])
-        uncertainty = f"posterior: half the 16-84 % interval of {len(posterior_coefficients)} samples"
-    errors = interpolation_errors(table, model_curve(res))
+    curve = model_curve(res)
+    for step in ((t_step,) if t_step else AUTO_STEPS_C):
+        if step is not t_step and int(round((t_max - t_min) / step)) + 1 > MAX_TABLE_ROWS:
+            break
+        table = build_table(res, pl, t_min, t_max, step)
+        uncertainty = "delta method through the temperature model"
+        if posterior_coefficients is not None:
+            table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = posterior_sigmas(
+                res.temperature_model, posterior_coefficients, table["temperature_c"])
+            uncertainty = f"posterior: half the 16-84 % interval of {len(posterior_coefficients)} samples"
+        errors = interpolation_errors(table, curve)
+        ratio = interpolation_check(table, errors, max_sigma_deg).statistic
+        if ratio is None or ratio <= 1.0:
+            break
     err = {c: float(e.max()) for c, e in errors.items()}
     fixed = {n: v for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None}
     source = res.inputs[0][0] if res.inputs else "<log>"

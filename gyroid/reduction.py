@@ -76,6 +76,8 @@ class Plateaus:
     rate_var: np.ndarray | None = None   # (N,) variance of each plateau's mean measured table rate [(°/s)²], and
     theta_var: np.ndarray | None = None  # of its mean measured wave angle [°²] (None: the inputs are constant)
     segmentation: object = None        # the `Segmentation` that grouped the rows
+    input_cov: np.ndarray | None = None  # (N, 2, 2) the share of each mean's covariance that the noise of its
+    # measured inputs (rate, angle, temperature) brings at the fitted model's slopes; set by the fit
 
     def __len__(self) -> int:
         return len(self.n)

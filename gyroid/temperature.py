@@ -20,9 +20,19 @@ is carried by the D(T) and d(T) of that gauge, and every identifiable product is
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+
+
+KNEE_COLUMNS = 4
+"""A knee adds four functions of u = (T − T_k)/w to every free parameter: s = tanh u, (T − T_k)/T_scale · s,
+1 − s² and u (1 − s²). The first two switch the law, over a width w about T_k, between two branches that
+differ in level (the step) and in slope (the kink): either meaning of "knee". The last two are the step's
+derivatives in T_k and in log w, so that the linear fit moves and widens each parameter's step to first order
+about the grid point the selection chose (`gyroid.fitting.knee_scan`), and the table's 1σ carries the
+uncertainty of where the knee lies."""
 
 
 class TemperatureModel(NamedTuple):
@@ -36,43 +46,86 @@ class TemperatureModel(NamedTuple):
     t_lo_c: float = 0.0
     t_hi_c: float = 1.0
     smoothing: float = 0.0
+    knee_c: float = 0.0
+    knee_width_c: float = 0.0
+
+    @property
+    def has_knee(self) -> bool:
+        """Whether the basis ends with a knee (`KNEE_COLUMNS`): a change of mechanism at knee_c."""
+        return self.knee_width_c > 0
+
+    @property
+    def n_smooth(self) -> int:
+        """Basis functions of the smooth part (polynomial or spline), before the knee's step."""
+        return self.degree if self.kind == "spline" else self.degree + 1
 
     @property
     def n_basis(self) -> int:
-        return self.degree if self.kind == "spline" else self.degree + 1
+        return self.n_smooth + KNEE_COLUMNS * self.has_knee
 
     def constant(self, value: float) -> np.ndarray:
         """Coefficients of the constant function `value` (B-splines sum to one)."""
-        if self.kind == "spline":
-            return np.full(self.n_basis, value)
-        return np.r_[value, np.zeros(self.degree)]
+        c = np.full(self.n_smooth, value) if self.kind == "spline" else np.r_[value, np.zeros(self.degree)]
+        return np.r_[c, np.zeros(KNEE_COLUMNS * self.has_knee)]
 
     def penalty(self) -> np.ndarray:
-        """Second-difference matrix D₂ (rows × n_basis) of the roughness penalty; no rows for polynomials."""
+        """Second-difference matrix D₂ (rows × n_basis) of the roughness penalty on a spline's coefficients;
+        no rows for polynomials; the knee's step is not penalised."""
         if self.kind != "spline":
             return np.zeros((0, self.n_basis))
-        return np.diff(np.eye(self.n_basis), n=2, axis=0)
+        D2 = np.diff(np.eye(self.n_smooth), n=2, axis=0)
+        return np.hstack([D2, np.zeros((len(D2), KNEE_COLUMNS * self.has_knee))])
 
     def basis(self, temperature_c):
         """(N, n_basis) numpy matrix of b_j(T); callers pass it to the jitted code as data."""
         T = np.asarray(temperature_c, dtype=np.float64)
         if self.kind == "spline":
-            return _bspline_basis(T, self.t_lo_c, self.t_hi_c, self.degree)
-        tau = (T - self.t_ref_c) / self.t_scale_c
-        return np.stack([tau**j for j in range(self.n_basis)], axis=-1)
+            B = _bspline_basis(T, self.t_lo_c, self.t_hi_c, self.degree)
+        else:
+            tau = (T - self.t_ref_c) / self.t_scale_c
+            B = np.stack([tau**j for j in range(self.n_smooth)], axis=-1)
+        if self.has_knee:
+            B = np.concatenate([B, knee_columns(T, self.knee_c, self.knee_width_c, self.t_scale_c)], axis=-1)
+        return B
+
+    def averaged_basis(self, temperature_c, variance_c2) -> np.ndarray:
+        """(N, n_basis): each basis function averaged over a plateau whose temperature has mean T and variance
+        `variance_c2` [°C²] inside it, so that c·b̄ is the plateau's mean of p(T(t)), not p at its mean T. The
+        average is the three-point Gauss–Legendre rule over a uniform spread T ± √(3 Var) (a steady ramp): exact
+        for quintics, and for a knee w wide off by O(Var²/w⁴)."""
+        T = np.asarray(temperature_c, dtype=np.float64)
+        v = np.asarray(variance_c2, dtype=np.float64)
+        if not np.any(v > 0):
+            return self.basis(T)
+        a = np.sqrt(3.0 * np.maximum(v, 0.0)) * math.sqrt(0.6)
+        return (8.0 * self.basis(T) + 5.0 * (self.basis(T - a) + self.basis(T + a))) / 18.0
 
     def physical(self, coef: np.ndarray) -> np.ndarray:
-        """Coefficients per (T − T_ref)^j [unit/°C^j] from those per τ^j (last axis j)."""
-        return coef / self.t_scale_c ** np.arange(self.n_basis)
+        """Coefficients per (T − T_ref)^j [unit/°C^j] from those per τ^j (last axis j); the knee's
+        (`KNEE_COLUMNS`) as they are."""
+        return coef / np.r_[self.t_scale_c ** np.arange(self.n_smooth), np.ones(KNEE_COLUMNS * self.has_knee)]
 
     def describe(self) -> str:
+        knee = (f", plus a knee tanh((T - {self.knee_c:.3g} °C)/{self.knee_width_c:.3g} °C)" if self.has_knee else "")
         if self.kind == "spline":
             return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C, "
-                    f"penalty lambda = {self.smoothing:.3g}, linear beyond")
+                    f"penalty lambda = {self.smoothing:.3g}, linear beyond" + knee)
         if self.degree == 0:
-            return "constant in temperature"
+            return "constant in temperature" + knee
         return (f"polynomial of degree {self.degree} in (T - {self.t_ref_c:g} °C), "
-                f"fitted in tau = (T - {self.t_ref_c:g})/{self.t_scale_c:g}")
+                f"fitted in tau = (T - {self.t_ref_c:g})/{self.t_scale_c:g}" + knee)
+
+    def with_knee(self, knee_c: float, width_c: float) -> "TemperatureModel":
+        """The same smooth part with the step tanh((T − knee_c)/width_c) added to every free parameter."""
+        return self._replace(knee_c=float(knee_c), knee_width_c=float(width_c))
+
+
+def knee_columns(temperature_c, knee_c: float, width_c: float, t_scale_c: float) -> np.ndarray:
+    """(…, `KNEE_COLUMNS`) the knee's functions s, (T − T_k)/T_scale · s, 1 − s², u (1 − s²), u = (T − T_k)/w."""
+    T = np.asarray(temperature_c, dtype=np.float64)
+    u = (T - knee_c) / width_c
+    s = np.tanh(u)
+    return np.stack([s, (T - knee_c) / t_scale_c * s, 1.0 - s * s, u * (1.0 - s * s)], axis=-1)
 
 
 def _bspline_basis(T: np.ndarray, lo: float, hi: float, k: int) -> np.ndarray:

@@ -49,14 +49,8 @@ def lag_response(t_s, temperature_c, tau_s: float) -> np.ndarray:
     return y
 
 
-def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
-    """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
-    temperature trace (`Plateaus.trace_t_s`), file by file in time order (at τ_th = 0 the logged means, whatever
-    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
-    blocks; zero without a trace)."""
-    if pl.trace_t_s is None:
-        T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
-        return (T, np.zeros(len(pl))) if slopes else T
+def _resonator_trace(pl, tau_s: float):
+    """The trace's block temperatures (N, B) [°C] under a lag τ_th = `tau_s` [s] and their weights (N, B)."""
     y = np.array(pl.trace_temperature_c, dtype=np.float64)
     if tau_s > 0:
         for f in np.unique(pl.file):
@@ -67,7 +61,18 @@ def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
             flat = np.full(t.shape, np.nan)
             flat[order] = lag_response(t[order], T[order], tau_s)
             y[idx] = flat.reshape(len(idx), -1)
-    w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)        # block weights: their sample counts
+    return y, pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)        # block weights: their sample counts
+
+
+def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
+    """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
+    temperature trace (`Plateaus.trace_t_s`), file by file in time order (at τ_th = 0 the logged means, whatever
+    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
+    blocks; zero without a trace)."""
+    if pl.trace_t_s is None:
+        T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
+        return (T, np.zeros(len(pl))) if slopes else T
+    y, w = _resonator_trace(pl, tau_s)
     mean = np.nansum(w * y, axis=1)
     if not slopes:
         return mean
@@ -75,7 +80,115 @@ def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
     dt = t - np.nansum(w * t, axis=1, keepdims=True)
     den = np.nansum(w * dt**2, axis=1)
     num = np.nansum(w * dt * (y - mean[:, None]), axis=1)
-    return mean, np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    own = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    return mean, _smoothed_slopes(pl, mean, own, y, w)
+
+
+SLOPE_WINDOWS = ((-6, 6), (-3, 3), ((-6, 0), (0, 6)), ((-3, 0), (0, 3)))
+"""Neighbouring plateaus (first, last, relative to the plateau) of the local quadratics in time that give a
+plateau's temperature rate (`_smoothed_slopes`), in the order tried; a pair is two one-sided windows (straight
+lines), of which the better fitting is taken."""
+
+
+def _smoothed_slopes(pl, mean, own, y, w) -> np.ndarray:
+    """dT/dt [°C/s] inside each plateau from a quadratic in time through the mean temperatures of it and its
+    neighbours in the same file (`SLOPE_WINDOWS`; ±6 plateaus: 2 min on 10 s plateaus; a quadratic's slope at
+    the centre is as precise as a line's and follows a lag's curve). One plateau's own trace
+    gives its rate to ±σ_T √12 /(√f_s L^{3/2}) (3.6e-4 °C/s for a 0.01 °C sensor at 10 Hz on 10 s), and the
+    outputs' trend inside it, ∂m/∂T · dT/dt, is taken out of the within-plateau noise statistics
+    (`gyroid.fitting._detrend`): where ∂m/∂T is 0.2 °/s per °C (an Arrhenius cold end) that error reads as flicker
+    or a random walk. The temperature is smooth over minutes except at a programme's corners (a ramp meeting a
+    soak): a window whose quadratic misses its means (χ² beyond the 0.1 % point under the sensor noise,
+    `temperature_noise_variance`) is narrowed, then made one-sided (the corner outside it), and only the plateau
+    that holds the corner keeps its own slope."""
+    var = temperature_noise_variance(pl)
+    if var is None:
+        return own
+    from scipy.stats import chi2 as _chi2
+
+    tc = np.nansum(w * pl.trace_t_s, axis=1)
+    out = own.copy()
+    for f in np.unique(pl.file):
+        idx = np.flatnonzero(pl.file == f)
+        idx = idx[np.argsort(tc[idx], kind="stable")]
+        n = len(idx)
+        done = np.zeros(n, bool)
+
+        def fit(lo, hi):
+            """(slope, χ²/dof, good) of the quadratic (a straight line when one-sided: its end slope is four
+            times noisier) over plateaus pos+lo … pos+hi."""
+            off = np.arange(lo, hi + 1)
+            pos = np.arange(n)[:, None] + off[None, :]
+            valid = (pos >= 0) & (pos < n)
+            j = idx[np.clip(pos, 0, n - 1)]
+            x = np.where(valid, tc[j] - tc[idx][:, None], 0.0)
+            v = np.where(valid, mean[j] - mean[idx][:, None], 0.0)
+            wt = np.where(valid, 1.0 / var[j], 0.0)
+            X = np.stack([np.ones_like(x), x, x * x][: 3 if lo < 0 < hi else 2], axis=-1)
+            A = np.einsum("nm,nmi,nmj->nij", wt, X, X)
+            b = np.einsum("nm,nmi,nm->ni", wt, X, v)
+            dof = valid.sum(axis=1) - X.shape[-1]
+            ok = (dof > 0) & (np.abs(np.linalg.det(A)) > 0)
+            coef = np.zeros((n, X.shape[-1]))
+            coef[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+            q = np.sum(wt * (v - np.einsum("nmi,ni->nm", X, coef)) ** 2, axis=1)
+            return coef[:, 1], q / np.maximum(dof, 1), ok & (q < _chi2.isf(1e-3, np.maximum(dof, 1)))
+
+        for win in SLOPE_WINDOWS:
+            if isinstance(win[0], int):
+                slope, _, good = fit(*win)
+            else:
+                (s1, q1, g1), (s2, q2, g2) = fit(*win[0]), fit(*win[1])
+                first = g1 & (~g2 | (q1 <= q2))
+                slope, good = np.where(first, s1, s2), g1 | g2
+            take = good & ~done
+            out[idx[take]] = slope[take]
+            done |= take
+    return out
+
+
+def plateau_temperature_variance(pl) -> np.ndarray:
+    """The variance [°C²] of the resonator temperature inside each plateau (under the plateaus' own lag
+    `pl.lag_s`), over the trace's blocks: (dT/dt · L)²/12 on a ramp of a plateau L long. Zeros without a trace.
+    A law that curves inside a plateau moves its mean by ½ p''(T) Var T (`TemperatureModel.averaged_basis`)."""
+    if pl.trace_t_s is None:
+        return np.zeros(len(pl))
+    y, w = _resonator_trace(pl, pl.lag_s)
+    mean = np.nansum(w * y, axis=1, keepdims=True)
+    return np.nansum(w * (y - mean) ** 2, axis=1)
+
+
+def temperature_noise_variance(pl) -> np.ndarray | None:
+    """The variance [°C²] of each plateau's mean (resonator) temperature that the sensor's noise brings, or None
+    without a temperature trace or noise in it. The noise level ν = n_b Var(block mean) is pooled over the
+    plateaus from the trace's block means about a straight line in time per plateau (median of Σ n_b r_b²/(B − 2),
+    over the median of χ²_k/k, k = B − 2: robust to the plateaus where the temperature bends, a ramp's corner); a
+    plateau of n samples then has Var T̄ = ν/n, and under a lag τ_th the resonator averages the sensor over about
+    2τ_th: Var = ν/n · min(1, L/(2τ_th)), L the plateau's kept seconds (the filtered error is then correlated
+    across plateaus over τ_th, which this per-plateau variance leaves out; it is ν Δt/(2τ_th), 10⁻⁸ °C² for a
+    0.01 °C sensor at 10 Hz and τ_th = 10 min). The model at T̄ is then off by (∂m/∂T) δT̄
+    (`gyroid.fitting.temperature_input_covariance`): errors in the variable T."""
+    if pl.trace_t_s is None or len(pl) < 3:
+        return None
+    t, y, nb = pl.trace_t_s, pl.trace_temperature_c, pl.trace_n
+    ok = (nb > 0) & np.isfinite(t) & np.isfinite(y)
+    w = np.where(ok, nb, 0.0)
+    B = ok.sum(axis=1)
+    use = B >= 4
+    if not use.any():
+        return None
+    sw = w.sum(axis=1, keepdims=True)
+    t0 = np.where(ok, t, 0.0) - (w * np.where(ok, t, 0.0)).sum(axis=1, keepdims=True) / sw
+    y0 = np.where(ok, y, 0.0) - (w * np.where(ok, y, 0.0)).sum(axis=1, keepdims=True) / sw
+    den = (w * t0**2).sum(axis=1, keepdims=True)
+    slope = np.where(den > 0, (w * t0 * y0).sum(axis=1, keepdims=True) / np.where(den > 0, den, 1.0), 0.0)
+    s2 = (w * (y0 - slope * t0) ** 2).sum(axis=1)[use] / (B[use] - 2)
+    k = float(np.median(B[use] - 2))
+    nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
+    if not nu > 0:
+        return None
+    spread = 1.0 if pl.lag_s <= 0 else np.minimum(1.0, pl.kept_s / (2.0 * pl.lag_s))
+    return nu / pl.n * spread
 
 
 def has_time_span(pl) -> bool:

@@ -49,7 +49,7 @@ def run_one(case: str, seed: int) -> dict:
     from data_synth import chamber as ch
     from gyroid.fitting import fit
     from gyroid.io import Log
-    from gyroid.lut import build_table, interpolation_check, interpolation_errors, model_curve, refusal
+    from gyroid.lut import build, refusal
 
     law_name, lag, plan, *node2 = CASES[case]
     lag2 = node2[0] if node2 else 0.0
@@ -61,13 +61,15 @@ def run_one(case: str, seed: int) -> dict:
     t0 = time.perf_counter()
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
     fit_s = time.perf_counter() - t0
-    tab = build_table(res, res.plateaus, -40.0, 85.0, 1.0)
-    checks = (*res.adequacy, interpolation_check(tab, interpolation_errors(tab, model_curve(res)), 0.01))   # as `gyroid lut`
+    lut = build(res, -40.0, 85.0)          # as `gyroid lut`: the step its default chooses, and its checks
+    tab = lut.columns
+    step = float(tab["temperature_c"][1] - tab["temperature_c"][0])
+    checks = (*res.adequacy, *lut.checks)
     inside = tab["extrapolated"] == 0
     tr = ch.truth_angles(laws, tab["temperature_c"])
     out = {"case": case, "seed": seed, "fit_s": fit_s, "model": res.temperature_model.describe(),
            "failed": [c.name for c in checks if c.result == "fail"], "refused": refusal(tab, 0.01, checks),
-           "interpolation_ratio": checks[-1].statistic}
+           "interpolation_ratio": checks[-1].statistic, "t_step_c": step}
     for k in ("theta_b_deg", "theta_mk_deg"):
         e = (tab[k] - tr[k])[inside]
         s = tab[k.replace("_deg", "_sigma_deg")][inside]
@@ -75,7 +77,7 @@ def run_one(case: str, seed: int) -> dict:
                   "within_0.005": float(np.mean(np.abs(e) < 0.005)), "max_sigma_deg": float(np.max(s)),
                   "z": (e / s).tolist()}          # at every tested degree (`band_z_text`)
     out["temperature_c"] = tab["temperature_c"][inside].tolist()
-    out["held_out"] = held_out(res, laws, lag, seed, lag2)
+    out["held_out"] = held_out(res, laws, lag, seed, lag2, step)
     lagd = res.thermal_lag or {}
     out["tau_s"], out["tau_stderr_s"] = lagd.get("tau_s", 0.0), lagd.get("tau_s_stderr", 0.0)
     # two nodes: a steady ramp sees τ1 + τ2, the lag a first-order fit should find
@@ -103,7 +105,7 @@ def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float) -
     return y
 
 
-def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0) -> dict:
+def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: float = 1.0) -> dict:
     """The acceptance's held-out ramp: a fresh log of the same device (two legs −40 → 85 → −40 °C at
     `HELD_OUT_RAMP_C_PER_MIN`, at rest, its own noise seed) recorded while θ followed the table (linear
     interpolation in the table's θ_B column, looked up with the filtered sensor temperature when the table
@@ -125,7 +127,7 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0) -> dict:
     # the table a little wider than the log: at a soak on the table's last row, interpolation clamps the sensor
     # noise's one side only (θ's mean off by θ_B'·E|n|/2, 2–3 noise floors at 85 °C); rows outside the tested
     # range are marked extrapolated and their bins with them
-    tab = build_table(res, res.plateaus, -45.0, 90.0, 1.0)
+    tab = build_table(res, res.plateaus, -45.0, 90.0, t_step_c)
 
     def theta_of(t, temp):
         return np.interp(firmware_temperature(t, temp, tau), tab["temperature_c"], tab["theta_b_deg"])

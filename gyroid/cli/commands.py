@@ -336,9 +336,8 @@ def cmd_lut(a) -> int:
     formats = {f.strip() for f in a.format.split(",") if f.strip()}
     if not formats or formats - {"csv", "json", "c"}:
         raise OptionError("format", f"{a.format!r}: choose from csv, json, c")
-    L.check_grid(a.t_min, a.t_max, a.t_step)
+    L.check_grid(a.t_min, a.t_max, a.t_step or L.AUTO_STEPS_C[0])
     log, pl = _load(run, a)
-    grid = {"t_min_c": a.t_min, "t_max_c": a.t_max, "t_step_c": a.t_step}
     device = a.device or Path(log.files[0]).stem
     if np.all(pl.table_rate_dps == 0) and population is not None:
         raise OptionError("population_prior", "the logs hold no table rates: the population prior needs each "
@@ -347,7 +346,7 @@ def cmd_lut(a) -> int:
         run.say("no table rates in the logs: two-angle method (eq. 20); θ_MK and the scale factors are not "
                 "identifiable at rest")
         tab = L.build_two_angle(pl, a.latitude_deg if not a.no_earth_rate else None, a.temperature_model,
-                                a.t_min, a.t_max, a.t_step, source=log.files[0])
+                                a.t_min, a.t_max, a.t_step or L.AUTO_STEPS_C[0], source=log.files[0])
         res = None
     elif population is not None:        # a short chamber plan with the fleet's population as prior
         res = None
@@ -355,7 +354,8 @@ def cmd_lut(a) -> int:
         if not len(est["temperature_c"]):
             raise InputError(log.files[0], None, "no temperature of the log identifies the model (each needs the "
                                                  "plan's angles and rates): nothing to condition the prior on")
-        tab, prior_checks = L.build_with_population(est, population, a.t_min, a.t_max, a.t_step, log.files[0])
+        tab, prior_checks = L.build_with_population(est, population, a.t_min, a.t_max, a.t_step or L.AUTO_STEPS_C[0],
+                                                    log.files[0])
         fleet = population.get("settings") or {}
         mine = None if a.no_earth_rate else a.latitude_deg
         if fleet.get("latitude_deg") and mine not in fleet["latitude_deg"]:
@@ -400,6 +400,10 @@ def cmd_lut(a) -> int:
     if tab.estimates is not None:
         extra["temperature_estimates"] = {k: np.asarray(v).tolist() for k, v in tab.estimates.items()}
     extra["refused"] = refused
+    T_rows = np.asarray(tab.columns["temperature_c"])
+    grid = {"t_min_c": a.t_min, "t_max_c": a.t_max,
+            "t_step_c": float(T_rows[1] - T_rows[0]) if len(T_rows) > 1 else (a.t_step or L.AUTO_STEPS_C[0]),
+            "t_step_chosen": "given (--t-step)" if a.t_step else "auto: the coarsest step interpolating within the 1 sigma"}
     meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
                         run.provenance(), **extra)
     files = {}

@@ -354,7 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
     _data_options(lut, temperature_default="auto")
     lut.add_argument("--t-min", type=number(**TEMPERATURE_C), default=-40.0, help="first table temperature [°C]")
     lut.add_argument("--t-max", type=number(**TEMPERATURE_C), default=85.0, help="last table temperature [°C]")
-    lut.add_argument("--t-step", type=number(0, 1000, open_lo=True), default=1.0, help="table step [°C]")
+    lut.add_argument("--t-step", type=number(0, 1000, open_lo=True), default=None,
+                     help="table step [°C]; default: the coarsest of 1, 0.5, 0.25, 0.2, 0.1, 0.05 at which linear "
+                          "interpolation between rows stays within the table's 1σ (finer only where a knee bends "
+                          "the angles)")
     lut.add_argument("--format", default="csv,json,c", help="comma-separated subset of csv, json, c")
     lut.add_argument("--max-sigma-deg", type=number(0, 90, open_lo=True), default=0.01, metavar="DEG",
                      help="refuse the table (exit 3, no lut.h) when the 1σ of θ_B or θ_MK exceeds this anywhere in "
