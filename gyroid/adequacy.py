@@ -313,11 +313,13 @@ def _temperature_coverage(pl, tm) -> Check:
     if tm.kind != "poly":
         return Check("temperature_coverage", "untested", None, None, "a spline's penalty sets its freedom", "")
     k = int(temperature_clusters(pl.temperature_c).max()) + 1
-    ok = k - tm.n_basis >= SPARE_TEMPERATURES
+    n = tm.n_smooth     # a knee's columns are local: its fit is judged by ``temperature_structure`` and its 1σ
+    ok = k - n >= SPARE_TEMPERATURES
+    what = f"a polynomial of {n} coefficients" + (" (and a knee, judged by temperature_structure)" if tm.has_knee else "")
     return Check("temperature_coverage", "pass" if ok else "fail", float(k), None,
-                 f"{k} chamber temperatures for a polynomial of {tm.n_basis} coefficients per parameter",
+                 f"{k} chamber temperatures for {what} per parameter",
                  "" if ok else f"too few temperatures to test the temperature model: the 1 sigma covers the noise, not "
-                               f"the model's error between them; log at least {tm.n_basis + SPARE_TEMPERATURES} "
+                               f"the model's error between them; log at least {n + SPARE_TEMPERATURES} "
                                "temperatures, or a lower degree")
 
 

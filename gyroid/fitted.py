@@ -133,7 +133,11 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
                           float(doc_value(doc, "temperature_model.t_scale_c", "positive")),
                           float(doc_value(doc, "temperature_model.t_lo_c", default=0.0)),
                           float(doc_value(doc, "temperature_model.t_hi_c", default=1.0)),
-                          float(doc_value(doc, "temperature_model.smoothing", default=0.0)))
+                          float(doc_value(doc, "temperature_model.smoothing", default=0.0)),
+                          float(doc_value(doc, "temperature_model.knee_c", default=0.0)),
+                          float(doc_value(doc, "temperature_model.knee_width_c", default=0.0)))
+    if tm.knee_width_c < 0:
+        raise ValueError(f"key 'temperature_model.knee_width_c' = {tm.knee_width_c}: expected >= 0 (0: no knee)")
     doc_value(doc, "temperature_model.basis_coefficients", "dict")
     matrix = doc_value(doc, "temperature_model.basis_coefficients.matrix", "list")
     try:

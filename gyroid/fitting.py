@@ -434,7 +434,7 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
     return jnp.concatenate([(jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel())] + rows)
 
 
-BASIS_WIDTHS = (1, 16, 64)
+BASIS_WIDTHS = (1, 16, 32, 64)
 """Temperature-basis widths that the solver and the grid evaluation are compiled for (`_padded`): a basis of m
 functions is padded with zero columns to the next width and its extra coefficients are pinned at 0 by penalty
 rows, so that a model selection over a dozen candidates compiles two shapes instead of one per candidate
@@ -1414,7 +1414,7 @@ IEEE1431_DEFINITIONS = (
 KNEE_WIDTHS_C = (1.0, 2.0, 4.0, 8.0)
 """Widths w [°C] of the knees ``auto`` looks for (`knee_scan`)."""
 
-KNEE_FITS = 2
+KNEE_FITS = 1
 """Knees fitted per smooth base in ``auto``: the best-scoring widths of `knee_scan`."""
 
 
@@ -1469,6 +1469,11 @@ def knee_scan(res: FitResult, input_cov: np.ndarray | None = None, widths=KNEE_W
     return sorted(best, reverse=True)
 
 
+KNEE_MAX_REDUCED_CHI2 = 100.0
+"""``auto`` looks for a knee only when its best smooth candidate's reduced χ² is below this: a knee is a
+refinement of a model that nearly fits, not the cure of a misfit of orders of magnitude (a thermal lag left
+out gave 10⁶)."""
+
 KNEE_REFINE_STEPS = 4
 """Newton steps of `knee_refined` at most."""
 
@@ -1494,27 +1499,36 @@ def knee_shift(res: FitResult) -> tuple[float, float]:
     return (num_t / den, num_w / den) if den > 0 else (0.0, 0.0)
 
 
-def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, **kwargs) -> FitResult:
-    """The fit with a knee moved to where its derivative columns put it (`knee_shift`), Newton steps until the
-    move is under 5 % of the width (`KNEE_REFINE_STEPS` at most), the width kept in [0.5, 16] °C and T_k in the
-    tested range."""
+def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, **kwargs) -> FitResult:
+    """The fit with a knee moved to where its derivative columns put it (`knee_shift`), Newton steps (halved
+    while they raise χ²) until the move is under 5 % of the width (`KNEE_REFINE_STEPS` at most), the width kept in [0.5, 16] °C and T_k in the
+    tested range. The steps are taken under `white_cov` (white noise: cheap) when given, and the fit at the
+    last knee is made under `noise_cov`."""
     lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
-    r = fit_turntable(pl, temperature_model=tm, noise_cov=noise_cov, **kwargs)
+    step_cov = noise_cov if white_cov is None else white_cov
+    r = fit_turntable(pl, temperature_model=tm, noise_cov=step_cov, **kwargs)
     for _ in range(KNEE_REFINE_STEPS):
+        tm = r.temperature_model
         dt, de = knee_shift(r)
         dt = float(np.clip(dt, -tm.knee_width_c, tm.knee_width_c))
         de = float(np.clip(de, -0.7, 0.7))
         if abs(dt) < 0.05 * tm.knee_width_c and abs(de) < 0.05:
             break
-        tm = tm.with_knee(float(np.clip(tm.knee_c + dt, lo, hi)), float(np.clip(tm.knee_width_c * math.exp(de), 0.5, 16.0)))
-        try:
-            r_new = fit_turntable(pl, temperature_model=tm, noise_cov=noise_cov, start_coef=None, **kwargs)
-        except InputError:
-            break
-        if r_new.chi2 > r.chi2:
+        for damp in (1.0, 0.5, 0.25):       # a step that raises χ² is halved
+            new = tm.with_knee(float(np.clip(tm.knee_c + damp * dt, lo, hi)),
+                               float(np.clip(tm.knee_width_c * math.exp(damp * de), 0.5, 16.0)))
+            try:
+                r_new = fit_turntable(pl, temperature_model=new, noise_cov=step_cov, start_coef=r.coef, **kwargs)
+            except InputError:
+                continue
+            if r_new.chi2 <= r.chi2:
+                break
+        else:
             break
         r = r_new
-    return r
+    if step_cov is noise_cov:
+        return r
+    return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
@@ -1612,17 +1626,21 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             scores[f"{c[0]}:{c[1]}"] = r.chi2 + r.edf * math.log(2 * len(pl))
             fits[f"{c[0]}:{c[1]}"] = (c, r)
         best = min(scores, key=scores.get)
-        if fits[best][0][0] == "spline":
+        r_best = fits[best][1]
+        if fits[best][0][0] == "spline" and max_basis is None and r_best.chi2 < KNEE_MAX_REDUCED_CHI2 * r_best.dof:
             # structure that a polynomial does not follow: is it a knee? Each smooth base (the best polynomial, the
             # best spline of at most PROFILE_MAX_BASIS functions) with a knee where `knee_scan` scores best; BIC
-            # counts T_k and w as two more parameters
+            # counts T_k and w as two more parameters. Not for the lag profile's model (`max_basis`), nor where
+            # the best fit is far off (a lag not yet modelled: knees there patch the misfit, in fits of
+            # hundreds of steps)
             bases = [min((k for k in fits if fits[k][0][0] == kind and (kind == "poly" or fits[k][0][1] <= PROFILE_MAX_BASIS)),
                          key=scores.get, default=None) for kind in ("poly", "spline")]
+            white = plateau_covariance(ref.plateaus, ref.plateaus.pooled_covariance(), None)     # with the inputs'
             for b in (b for b in bases if b is not None):
                 for _, tk, w in knee_scan(fits[b][1], ref.plateaus.input_cov)[:KNEE_FITS]:
                     c = ("knee", fits[b][0], tk, w)
                     try:
-                        r = knee_refined(pl, model(c), ref.plateau_cov, **kwargs)
+                        r = knee_refined(pl, model(c), ref.plateau_cov, white, **kwargs)
                     except InputError:
                         continue
                     tk, w = r.temperature_model.knee_c, r.temperature_model.knee_width_c

@@ -77,6 +77,7 @@ def temperature_model_section(res) -> dict:
     tm = res.temperature_model
     doc = {"kind": tm.kind, "degree": tm.degree, "t_ref_c": tm.t_ref_c, "t_scale_c": tm.t_scale_c,
            "t_lo_c": tm.t_lo_c, "t_hi_c": tm.t_hi_c, "smoothing": tm.smoothing,
+           "knee_c": tm.knee_c, "knee_width_c": tm.knee_width_c,
            "description": tm.describe(),
            "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T",
            # What `gyroid.fitted` reads back: SI parameters p_i(T) = sum_j c_ij b_j(T) in the model's own
@@ -94,8 +95,10 @@ def temperature_model_section(res) -> dict:
                                        "unit": f"{PARAM_UNITS[i]} (B-spline coefficients)"}
                                    for i, n in enumerate(PARAM_NAMES)}
         else:
+            knee = (", then per knee function (s, (T - knee_c)/t_scale_c s, 1 - s^2, u (1 - s^2); s = tanh u, "
+                    "u = (T - knee_c)/knee_width_c)" if tm.has_knee else "")
             doc["coefficients"] = {n: {"value": tm.physical(res.coef[i]), "stderr": tm.physical(se[i]),
-                                       "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}"}
+                                       "unit": f"{PARAM_UNITS[i]} per degC^j, j = 0..{tm.degree}{knee}"}
                                    for i, n in enumerate(PARAM_NAMES)}
         doc["edf"] = res.edf
         doc["coefficient_covariance"] = {"names": list(res.free_names), "matrix": res.cov_free,

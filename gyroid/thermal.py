@@ -185,7 +185,7 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     s2 = (w * (y0 - slope * t0) ** 2).sum(axis=1)[use] / (B[use] - 2)
     k = float(np.median(B[use] - 2))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
-    if not nu > 0:
+    if not nu > 1e-18:          # below 1e-9 °C: round-off of a noise-free trace
         return None
     spread = 1.0 if pl.lag_s <= 0 else np.minimum(1.0, pl.kept_s / (2.0 * pl.lag_s))
     return nu / pl.n * spread

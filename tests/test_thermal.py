@@ -181,3 +181,85 @@ def test_the_robust_lag_variance_is_the_sandwich_of_a_linear_profile():
     truth = (info + 0.25 * sum(a[b].sum() ** 2 for b in blocks)) / info**2
     assert np.mean(shock) == pytest.approx(B / (B - 1) * truth, rel=0.15)
     assert np.mean(shock) > 10 / info          # the model-based 1/aᵀa is ten times too small here
+
+
+def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them():
+    """`temperature_noise_variance` against the generator's sensor noise (Var T̄ = σ²/n; under a lag τ the
+    resonator averages ~2τ of it: σ²/n · L/(2τ)), and the smoothed rates against the programme's slope, corners
+    included (a plateau's own 10 s gives ±3.6e-4 °C/s)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+    from gyroid.thermal import plateau_temperatures, temperature_noise_variance
+
+    prog = ramp_programme(-20.0, 20.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0)
+    sigma = 0.02
+    cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=5, sensor_noise_c=sigma)
+    pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "sensor"))
+    var = temperature_noise_variance(pl)
+    assert np.median(var * pl.n) == pytest.approx(sigma**2, rel=0.1)
+    import dataclasses
+
+    lagged = dataclasses.replace(pl, lag_s=300.0)
+    np.testing.assert_allclose(temperature_noise_variance(lagged), var * pl.kept_s / 600.0, rtol=1e-12)
+    T, rate = plateau_temperatures(pl, 0.0, slopes=True)
+    w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)
+    tc = np.nansum(w * pl.trace_t_s, axis=1)
+    true = (prog(tc + 1.0) - prog(tc - 1.0)) / 2.0
+    err = np.abs(rate - true)
+    assert np.median(err) < 2e-5 and np.quantile(err, 0.99) < 1.5e-4     # own slopes: median 2.4e-4
+    clean = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=5, sensor_noise_c=0.0)
+    pl0 = plateaus(Log.from_columns({k: v for k, v in clean.items() if not k.startswith("true")}, "clean"))
+    assert temperature_noise_variance(pl0) is None
+
+
+@pytest.fixture(scope="module")
+def knee_fit():
+    """A chamber log of the independent generator with a tanh knee 3 °C wide at 0 °C (1° in θ_B) on Arrhenius
+    and polynomial laws, two legs −20 → 25 → −20 °C at 2 °C/min, the sensor noisy to 0.01 °C, no lag."""
+    from data_synth.chamber import Plan, chamber_log, knee_laws, ramp_programme
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    laws = knee_laws(1.0)
+    cols = chamber_log(laws, ramp_programme(-20.0, 25.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0),
+                       Plan(dwell_s=10.0), seed=21)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "knee")
+    return fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None), laws
+
+
+def test_a_knee_is_found_and_its_table_is_honest(knee_fit):
+    """The default selection finds the knee (where and how wide), every check passes (the sensor's noise times
+    the steep slope is in the plateau covariance: without it the reduced χ² was 2.1 and four checks failed),
+    and the table is within 3σ of the truth at every row; its step is refined until interpolation stays
+    within the 1σ (1 °C rows were off by 0.01° at the knee: 30 floors of residual bias on a held-out ramp)."""
+    from data_synth.chamber import truth_angles
+    from gyroid import lut as L
+
+    res, laws = knee_fit
+    tm = res.temperature_model
+    assert tm.has_knee and abs(tm.knee_c) < 1.0 and 2.0 < tm.knee_width_c < 4.5, tm.describe()
+    assert [c.name for c in res.adequacy if c.result == "fail"] == []
+    assert 0.8 < res.chi2 / res.dof < 1.2
+    tab = L.build(res, -20.0, 25.0)
+    assert [c.result for c in tab.checks] == ["pass"]
+    T = tab.columns["temperature_c"]
+    assert T[1] - T[0] < 1.0
+    truth = truth_angles(laws, T)
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        z = (tab.columns[k] - truth[k]) / tab.columns[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+    assert np.max(np.abs(tab.columns["theta_b_deg"] - truth["theta_b_deg"])) < 0.005
+
+
+def test_no_knee_is_chosen_for_smooth_laws():
+    """The knee's search costs 22 parameters in BIC: smooth laws keep their polynomial."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    cols = chamber_log(polynomial_laws(), ramp_programme(-15.0, 15.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0),
+                       Plan(dwell_s=10.0), seed=22)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "smooth")
+    res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None)
+    assert not res.temperature_model.has_knee and res.temperature_model.kind == "poly"
