@@ -7,7 +7,8 @@ in physical units of (T − T_ref)^j as well). ``poly:auto`` picks D by BIC, ``p
 leave-one-temperature-out cross-validation (see `gyroid.fitting.fit_temperature`).
 ``const`` (the default) is degree 0: no temperature dependence. ``auto`` (the default of ``gyroid lut``)
 chooses by BIC among polynomials of degree 0…5 and cubic splines of ever finer knots (`spline_sizes`), so that
-a knee or an Arrhenius law is followed where the data resolve it (`gyroid.fitting.fit_temperature`).
+an Arrhenius law is followed where the data resolve it, and, when a spline wins, among the best smooth bases
+with a knee (`KNEE_COLUMNS`, at the T_k and width `gyroid.fitting.knee_scan` and `knee_refined` find).
 ``spline:K`` — a cubic B-spline with K basis functions on uniform knots over the tested range, with
 a roughness penalty λ Σ (Δ²c)² on each parameter's (scaled) coefficients: a smoothing spline.
 λ is chosen by generalised cross-validation, or fixed with ``spline:K:λ``. Outside the tested range

@@ -222,7 +222,7 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
                         "in the log and drop just enough to leave < 0.1 sigma of it in every plateau mean")
     p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
                    help="every free parameter as a function of T: const, auto (BIC over polynomials and splines of "
-                        "ever finer knots; lut's default), poly:DEGREE (in T - T_ref), poly:auto "
+                        "ever finer knots, and a knee where a spline wins; lut's default), poly:DEGREE (in T - T_ref), poly:auto "
                         "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
                         "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
     p.add_argument("--thermal-lag-s", type=_lag, default="auto", metavar="S|auto|none",
