@@ -118,19 +118,23 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         raise OptionError("t_min", f"the table grid {t_min:g} .. {t_max:g} degC misses the tested temperatures "
                                    f"{lo:g} .. {hi:g} degC")
     curve = model_curve(res)
-    for step in ((t_step,) if t_step else AUTO_STEPS_C):
-        if step is not t_step and int(round((t_max - t_min) / step)) + 1 > MAX_TABLE_ROWS:
-            break
+    steps = [t_step] if t_step else [v for v in AUTO_STEPS_C
+                                     if v == AUTO_STEPS_C[0] or int(round((t_max - t_min) / v)) + 1 <= MAX_TABLE_ROWS]
+    while steps:
+        step = steps.pop(0)
         table = build_table(res, pl, t_min, t_max, step)
         uncertainty = "delta method through the temperature model"
         if posterior_coefficients is not None:
             table["theta_b_sigma_deg"], table["theta_mk_sigma_deg"] = posterior_sigmas(
                 res.temperature_model, posterior_coefficients, table["temperature_c"])
             uncertainty = f"posterior: half the 16-84 % interval of {len(posterior_coefficients)} samples"
-        errors = interpolation_errors(table, curve)
+        errors = interpolation_errors(table, curve, per_interval=16 if step >= 0.5 else 4)
         ratio = interpolation_check(table, errors, max_sigma_deg).statistic
         if ratio is None or ratio <= 1.0:
             break
+        # the error falls as the step squared: go straight to the coarsest step that should do, then one by one
+        need = step / math.sqrt(ratio) / 1.1
+        steps = [v for v in steps if v <= need] or steps[-1:]
     err = {c: float(e.max()) for c, e in errors.items()}
     fixed = {n: v for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None}
     source = res.inputs[0][0] if res.inputs else "<log>"
