@@ -1199,6 +1199,12 @@ def temperature_input_covariance(pl: Plateaus, tm: TemperatureModel, coef, theta
     return g[:, :, None] * g[:, None, :] * var[:, None, None]
 
 
+WARM_START_LOG_TAU = 0.05
+"""A lag profile's fit starts from the solution at the last τ only within this distance in log τ; farther, from
+the linear products. A solution from a τ that shifts the plateau temperatures by degrees is a far worse start
+than the linear products (χ² 1e13 against the optimum's 1e6: Dogleg ran out of its 200 steps on 23 of the 67
+fits of a 660-plateau ramp, and took 25 s)."""
+
 LAG_SCREEN = 0.5
 """A lag whose white-weight profile lowers χ² by less than this fraction of the test's threshold is not
 refined or tested further (τ = 0, ``screened``): the full noise model only adds variance, so the test under
@@ -1234,15 +1240,19 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
     at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
-    last = {}                   # each model's latest solution: the next τ starts from it (a third of the steps)
+    last = {}                   # each model's latest (τ, solution): a τ near it starts from it
 
     def chi2_white(tau, tm):
+        tau_last, coef = last.get(tm, (None, None))
+        near = tau_last is not None and abs(math.log((tau + 1.0) / (tau_last + 1.0))) < WARM_START_LOG_TAU
         try:
             r = fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False,
-                              start_coef=last.get(tm), **fit_kw)
+                              start_coef=coef if near else None, **fit_kw)
+            if near and not r.converged:        # the warm start was a worse one: from the linear products
+                r = fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False, **fit_kw)
         except InputError:      # a lag that squeezes the temperatures off some of the model's knots
             return math.inf
-        last[tm] = r.coef
+        last[tm] = (tau, r.coef)
         return r.chi2
 
     threshold = float(chdtri(1, LAG_TEST_P))
