@@ -15,9 +15,11 @@ disagree by 2 τ_th s in logged temperature: the hysteresis a lag makes. τ_th =
 With a lag, the fitted temperature laws and the table are functions of T_r, and firmware must filter its
 sensor reading the same way before the lookup (`firmware_filter`):
 
-    y_k = y_{k−1} + α (x_k − y_{k−1}),   α = 1 − e^{−Δt/τ_th},   y_0 = x_0,
+    y_k = mean(x_0 … x_k)  for k < N,      y_k = y_{k−1} + α (x_k − y_{k−1}),   α = 1 − e^{−Δt/τ_th},
 
-whose lag on a steady ramp is Δt/(e^{Δt/τ_th} − 1) ≈ τ_th − Δt/2.
+whose lag on a steady ramp is Δt/(e^{Δt/τ_th} − 1) ≈ τ_th − Δt/2. The start (N readings, `FILTER_START_S`)
+assumes a soaked start, T_r = T_log at power-on: one reading's own noise would stay in y for about τ_th.
+`lag_response` starts the same way.
 
 τ_th is estimated by profiling the fit's χ² over it (`profile_lag`, called by `gyroid.fitting.fit`) and kept
 when the likelihood-ratio test asks for it; its uncertainty enters every reported error (`lag_covariance`).
@@ -30,9 +32,25 @@ import math
 import numpy as np
 
 
-def lag_response(t_s, temperature_c, tau_s: float) -> np.ndarray:
+FILTER_START_S = 10.0
+"""The lag filter's start [s]: over the readings of its first 10 s it is their running mean (a soaked start),
+then the recursion. Started at one reading, that reading's noise stays in the filtered temperature for about
+τ_th: 0.016 °C for 20 min on a held-out log with 0.01 °C of sensor noise, where at −40 °C θ_B' = 0.009°/°C and
+the differential bias moves by 13 °/s per degree of θ: 11 noise floors of residual bias. Averaging 100
+readings leaves σ/10."""
+
+
+def start_readings(t_s, start_s: float = FILTER_START_S) -> int:
+    """How many of the first readings (times t_s [s]) the filter's start averages: those within `start_s` of the
+    first, at least one."""
+    t = np.asarray(t_s, dtype=np.float64)
+    return max(1, int(np.searchsorted(t, t[0] + start_s, side="left"))) if len(t) else 0
+
+
+def lag_response(t_s, temperature_c, tau_s: float, start_s: float = FILTER_START_S) -> np.ndarray:
     """T_r at the times t_s [s] of a logged temperature [°C] (one file, t increasing): the exact first-order
-    lag of the piecewise-linear input (module docstring), starting at equilibrium."""
+    lag of the piecewise-linear input (module docstring), from a soaked start: over the readings of the first
+    `start_s` their running mean (`FILTER_START_S`)."""
     t = np.asarray(t_s, dtype=np.float64)
     u = np.asarray(temperature_c, dtype=np.float64)
     if tau_s <= 0 or len(u) < 2:
@@ -41,10 +59,11 @@ def lag_response(t_s, temperature_c, tau_s: float) -> np.ndarray:
     slope = np.diff(u) / np.where(dt > 0, dt, 1.0)
     a = np.exp(-dt / tau_s)
     y = np.empty_like(u)
-    y[0] = u[0]
+    n0 = start_readings(t, start_s)
+    y[:n0] = np.cumsum(u[:n0]) / np.arange(1, n0 + 1)
     c = u[1:] - tau_s * slope                       # y_b = c + (y_a − u_a + τ s) a
     off = -u[:-1] + tau_s * slope
-    for k in range(len(dt)):                        # a first-order recursion; O(samples of the trace)
+    for k in range(n0 - 1, len(dt)):                # a first-order recursion; O(samples of the trace)
         y[k + 1] = c[k] + (y[k] + off[k]) * a[k]
     return y
 
@@ -200,8 +219,10 @@ def firmware_filter(tau_s: float, sample_rate_hz: float) -> dict:
     """The discrete filter firmware applies to its sensor reading before the table lookup (module docstring)."""
     dt = 1.0 / sample_rate_hz
     alpha = -math.expm1(-dt / tau_s) if tau_s > 0 else 1.0
-    return {"form": "y[k] = y[k-1] + alpha * (x[k] - y[k-1]), y[0] = x[0]", "tau_s": float(tau_s),
-            "sample_rate_hz": float(sample_rate_hz), "alpha": float(alpha),
+    n0 = max(1, int(math.ceil(FILTER_START_S * sample_rate_hz - 1e-9)))
+    return {"form": "y[k] = mean(x[0..k]) for k < start_readings, then y[k] = y[k-1] + alpha * (x[k] - y[k-1])",
+            "tau_s": float(tau_s), "sample_rate_hz": float(sample_rate_hz), "alpha": float(alpha),
+            "start_readings": n0,
             "ramp_lag_s": float(dt / math.expm1(dt / tau_s)) if tau_s > 0 else 0.0}
 
 

@@ -91,16 +91,17 @@ HELD_OUT_RAMP_C_PER_MIN = 1.0
 temperature by rate × error)."""
 
 
-def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float) -> np.ndarray:
-    """What firmware looks the table up with: the sensor reading through the discrete first-order filter
-    y_k = y_{k−1} + (1 − e^{−Δt/τ})(x_k − y_{k−1}), started at the first reading (τ = 0: the reading)."""
+def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float, start_s: float = 10.0) -> np.ndarray:
+    """What firmware looks the table up with (lut.h's recipe): the sensor reading through the discrete
+    first-order filter y_k = y_{k−1} + (1 − e^{−Δt/τ})(x_k − y_{k−1}), started as the running mean of the
+    readings of the first `start_s` seconds (τ = 0: the reading)."""
     if tau_s <= 0:
         return temp_c
     a = 1.0 - np.exp(-np.diff(time_s, prepend=time_s[0]) / tau_s)
     y = np.empty_like(temp_c)
-    acc = temp_c[0]
+    acc, n0 = 0.0, int(np.sum(time_s < time_s[0] + start_s))
     for k, (x, ak) in enumerate(zip(temp_c, a)):
-        acc += ak * (x - acc)
+        acc += (x - acc) / (k + 1) if k < n0 else ak * (x - acc)
         y[k] = acc
     return y
 

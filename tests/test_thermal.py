@@ -2,6 +2,8 @@
 independent chamber generator (data_synth/chamber.py)."""
 
 import math
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -35,6 +37,42 @@ def test_lag_response_closed_forms_and_the_independent_generator():
         yk[i] = yk[i - 1] + f["alpha"] * (x[i] - yk[i - 1])
     assert (x[-1] - yk[-1]) / (2.0 / 60.0) == pytest.approx(f["ramp_lag_s"], rel=1e-4)
     assert f["ramp_lag_s"] == pytest.approx(tau - 0.5 / fs, rel=1e-6)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_the_c_filter_starts_from_the_mean_of_its_first_readings_and_lags_a_ramp_by_its_ramp_lag(tmp_path):
+    """lut.h's filter, compiled: over the first 10 s of readings it is their running mean (one reading's 0.01 °C
+    of noise would stay in the filtered temperature for τ_th), then the recursion whose lag on a steady ramp is
+    Δt/(e^{Δt/τ} − 1); and `lag_response` starts the same way."""
+    from gyroid.lut import _lag_lines
+    from gyroid.thermal import firmware_filter, lag_response
+
+    tau, fs = 1200.0, 10.0
+    f = firmware_filter(tau, fs)
+    assert f["start_readings"] == 100
+    rng = np.random.default_rng(5)
+    t = np.arange(60000) / fs
+    clean = -40.0 + np.where(t > 600.0, (t - 600.0) / 60.0, 0.0)       # a 600 s soak, then 1 °C/min
+    x = clean + 0.01 * rng.standard_normal(t.size)
+    data = tmp_path / "x.txt"
+    np.savetxt(data, x, fmt="%.9g")
+    prog = tmp_path / "f.c"
+    prog.write_text("#include <stdio.h>\n" + "\n".join(_lag_lines({"thermal_lag": {"filter": f}}, "g", "G"))
+                    + '\nint main(void){ double s = 0.0; unsigned n = 0u; float v;\n'
+                    '  while (scanf("%f", &v) == 1) { printf("%.9g\\n", g_filter(&s, &n, v)); }\n  return 0;\n}\n')
+    subprocess.run(["gcc", "-Wall", "-Werror", "-std=c99", str(prog), "-o", str(tmp_path / "f")], check=True)
+    with data.open() as fh:
+        y = np.array(subprocess.run([str(tmp_path / "f")], stdin=fh, capture_output=True, text=True,
+                                    check=True).stdout.split(), float)
+    xf = x.astype(np.float32).astype(np.float64)
+    np.testing.assert_allclose(y[:100], np.cumsum(xf[:100]) / np.arange(1, 101), atol=2e-6)
+    assert abs(y[599] + 40.0) < 3 * 0.01 / 10.0          # σ/√100 at the end of the soak, not one reading's 0.01
+    # 4.5 τ into the ramp: r·L·(1 − e^{−s/τ}), L the ramp lag (the noise filtered to σ·√(α/2), 6e-5 °C)
+    s_ramp = t[-1] - 600.0
+    assert clean[-1] - y[-1] == pytest.approx(f["ramp_lag_s"] / 60.0 * -math.expm1(-s_ramp / tau), abs=1e-3)
+    r = lag_response(t, x, tau)
+    np.testing.assert_allclose(r[:100], np.cumsum(x[:100]) / np.arange(1, 101), rtol=0, atol=1e-12)
+    assert np.max(np.abs(r[100:] - y[100:])) < 2e-3      # exact against discrete: Δt/2 of ramp, and float32
 
 
 def test_detrended_statistics_are_those_of_the_noise_alone():
