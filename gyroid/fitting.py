@@ -1665,6 +1665,16 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         i = keys.index(best)
         if fits[best][0][0] == "spline" and i > 0 and fits[keys[i - 1]][0][0] == "spline":
             out = dataclasses.replace(out, coarser=fits[keys[i - 1]][1])
+        elif fits[best][0][0] == "knee" and fits[best][0][1][0] == "spline":
+            # a knee on a spline: the spline's approximation error from the same knee on the next coarser spline
+            _, base, tk, w = fits[best][0]
+            below = [c for c in cands if c[0] == "spline" and c[1] < base[1]]
+            if below:
+                try:
+                    out = dataclasses.replace(out, coarser=fit_turntable(
+                        pl, temperature_model=model(("knee", max(below), tk, w)), noise_cov=ref.plateau_cov, **kwargs))
+                except InputError:
+                    pass
         return out, scores
     if selection == "bic":
         ref = fit_turntable(pl, temperature_model=for_temperatures(T, top), **kwargs)
