@@ -361,6 +361,16 @@ def apply_document(res: dict, provenance: dict) -> dict:
                 "median_reduction_point": float(np.median(b["reduction"][sel]))}
 
     cal = figures(inside)
+    ts = b.get("table_sigma_dps")
+    limited = inside & (np.nan_to_num(np.asarray(ts, np.float64), nan=0.0) > CALIBRATION_LIMITED
+                        * b["residual_bias_stderr_dps"]) if ts is not None else np.zeros_like(inside)
+    if limited.any():
+        t = b["temperature_c"][limited]
+        ratio = float(np.max(np.asarray(ts, np.float64)[limited] / b["residual_bias_stderr_dps"][limited]))
+        warnings.append(f"{int(limited.sum())} bin(s) at {t.min():.1f} .. {t.max():.1f} degC: the table's own 1 sigma of the "
+                        f"residual bias is up to {ratio:.2g} times this log's noise floor there, so the residual is "
+                        "limited by the calibration, not the noise (more chamber time near these temperatures "
+                        "narrows it)")
     if cal is not None and cal["p_max_noise_and_table"] < APPLY_P_WARN:
         warnings.append(f"the residual bias reaches {cal['max_abs_z_noise_and_table']:.2f} times what the log's noise and "
                         f"the table's stated 1 sigma allow together (p = {cal['p_max_noise_and_table']:.2g} over "
@@ -370,6 +380,7 @@ def apply_document(res: dict, provenance: dict) -> dict:
             "tested_range_c": list(res["tested_range_c"]),
             "temperature_range_c": [float(b["temperature_c"].min()), float(b["temperature_c"].max())],
             "calibrated_bins": cal, "extrapolated_bins": figures(~inside),
+            "calibration_limited_bins": int(limited.sum()),
             "n_bins": int(len(inside)), "n_extrapolated_bins": int((~inside).sum()),
             "earth_rate_dps": res["earth_rate_dps"],
             "definitions": {"reduction_lower_95": "|V_0| / (|V| + 2 stderr): the 95 % lower bound of the bias "
@@ -382,6 +393,12 @@ def apply_document(res: dict, provenance: dict) -> dict:
             "units": {"residual_bias_dps": "deg/s", "reduction": "1", "temperature_c": "degC"},
             "warnings": warnings}
 
+
+CALIBRATION_LIMITED = 2.0
+"""`apply_document` warns about the calibrated bins where the table's own 1σ of the residual bias exceeds this
+many times the log's noise floor: there a residual beyond 3 floors is the table's stated uncertainty, not a
+fault (a 2° knee between soaks 10 °C apart: 1σ of θ_B up to 0.005°, residuals up to 6.6 floors, 2.8 with the
+table's σ)."""
 
 APPLY_P_WARN = 1e-3
 """`apply_document` warns when the largest bin's residual, against the noise and the table's σ together, has a

@@ -124,6 +124,8 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
 
     from gyroid.lut import build_table
 
+    from gyroid.reports import CALIBRATION_LIMITED
+
     tau = float((res.thermal_lag or {}).get("tau_s") or 0.0)
     # the table a little wider than the log: at a soak on the table's last row, interpolation clamps the sensor
     # noise's one side only (θ's mean off by θ_B'·E|n|/2, 2–3 noise floors at 85 °C); rows outside the tested
@@ -154,6 +156,14 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
             "max_abs_bias_dps": float(np.max(np.abs(b["residual_bias_dps"][inside]))) if len(zi) else None,
             "noise_floor_median_dps": float(np.median(b["residual_bias_stderr_dps"][inside])) if len(zi) else None,
             "extrapolated_bins": int((~inside).sum()),
+            # per bin, for rules decided after the run: temperature, |bias|/floor, table σ/floor, extrapolated
+            "bin_temperature_c": b["temperature_c"].tolist(), "bin_z": z.tolist(),
+            "bin_table_over_floor": (b["table_sigma_dps"] / b["residual_bias_stderr_dps"]).tolist(),
+            "bin_extrapolated": b["extrapolated"].tolist(),
+            "calibration_limited_bins": int(np.sum((b["table_sigma_dps"] > CALIBRATION_LIMITED
+                                                    * b["residual_bias_stderr_dps"])[inside])),
+            "calibration_limited_over_3": int(np.sum(((b["table_sigma_dps"] > CALIBRATION_LIMITED
+                                                      * b["residual_bias_stderr_dps"]) & (z > 3.0))[inside])),
             "extrapolated_max_abs_z": float(z[~inside].max()) if (~inside).any() else None}
 
 

@@ -169,6 +169,7 @@ def test_apply_lut_reduces_the_bias_over_temperature(tmp_path, lut_dir, paper_de
                  "--latitude-deg", "50.45", "--quiet"]) == 0
     s = json.loads((out / "apply.json").read_text())
     assert s["calibrated_bins"]["median_reduction_lower_95"] > 3000
+    assert s["calibration_limited_bins"] == 0      # the table's 1σ is not what limits the residual here
     # the bins above the tested 70 degC are flagged as extrapolated, apart from the headline
     assert s["n_extrapolated_bins"] > 0 and s["extrapolated_bins"] is not None
     assert s["temperature_range_c"][0] < -38 and s["temperature_range_c"][1] > 83
@@ -285,3 +286,26 @@ def test_a_grid_too_coarse_for_the_tables_precision_is_refused_with_the_step_tha
         assert step < 1.0 / math.sqrt(2.5)
         fine = table(step)
         assert interpolation_check(fine, interpolation_errors(fine, curve), 1e-4).result == "pass"
+
+
+def test_bins_where_the_tables_own_sigma_dominates_are_flagged():
+    """apply.json names the bins where the table's 1σ exceeds twice the log's noise floor: a residual beyond 3
+    floors there is within the table's stated uncertainty (a WARNING, not a verdict of fault)."""
+    from gyroid.reports import apply_document
+
+    T = np.arange(-40.0, 86.0)
+    se = np.full(T.size, 1e-4)
+    ts = np.where(np.abs(T) < 4, 5e-4, 5e-5)
+    rng = np.random.default_rng(3)
+    bias = rng.standard_normal(T.size) * np.hypot(se, ts)
+    bins = {"temperature_c": T, "n": np.full(T.size, 600), "residual_bias_dps": bias, "residual_bias_stderr_dps": se,
+            "table_sigma_dps": ts, "raw_bias_theta0_dps": np.full(T.size, 1.0), "reduction": 1.0 / np.abs(bias),
+            "reduction_lower_95": 1.0 / (np.abs(bias) + 2 * se), "extrapolated": np.zeros(T.size, int)}
+    doc = apply_document({"bins": bins, "tested_range_c": (-40.0, 85.0), "earth_rate_dps": 0.0}, {})
+    assert doc["calibration_limited_bins"] == 7
+    assert any("-3.0 .. 3.0 degC" in w and "calibration" in w for w in doc["warnings"]), doc["warnings"]
+    assert doc["calibrated_bins"]["p_max_noise_and_table"] > 1e-3    # within the noise and the table's σ together
+    # the same residuals against a table that claims 5e-5 everywhere: not calibration-limited but wrong there
+    doc = apply_document({"bins": {**bins, "table_sigma_dps": np.full(T.size, 5e-5)}, "tested_range_c": (-40.0, 85.0),
+                          "earth_rate_dps": 0.0}, {})
+    assert doc["calibration_limited_bins"] == 0 and len(doc["warnings"]) == 1 and "does not describe" in doc["warnings"][0]
