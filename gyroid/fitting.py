@@ -1541,6 +1541,16 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
     return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)
 
 
+def selection_edge(scores: dict, both_ends: bool = False):
+    """The winner of a model selection's `scores` (candidate → score, the smaller the better, in the order
+    tried) when it is the last smooth candidate, the most flexible (or, `both_ends`, the first: λ grids), else
+    None. Knees (keys ``knee:…``, tried after the smooth candidates) are not part of that grid: a spline of the
+    finest knots winning over them still ends the search on its edge."""
+    keys = [k for k in scores if not str(k).startswith("knee:")]
+    best = min(scores, key=scores.get)
+    return best if len(keys) > 1 and (best == keys[-1] or (both_ends and best == keys[0])) else None
+
+
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
                     smoothing: float | None = None, max_basis: int | None = None, **kwargs) -> tuple[FitResult, dict]:
     """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.

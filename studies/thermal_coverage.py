@@ -256,6 +256,16 @@ def held_out_text(rs: list[dict]) -> str:
         txt += (f"; with the table's σ: {max(x['max_abs_z_with_table_sigma'] for x in hc):.2g}, "
                 f"{sum(x['bins_over_3_with_table_sigma'] > 0 for x in hc)}/{len(hc)}, "
                 f"{np.median([x['p_max_with_table_sigma'] for x in hc]):.2f}")
+    hb = [x for x in h if "bin_z" in x]
+    if hb:          # the acceptance's count: a bin beyond 3 floors that apply-lut flagged neither way
+        from gyroid.reports import CALIBRATION_LIMITED
+
+        def unflagged(x):
+            z, r, e = (np.asarray(x[k], float) for k in ("bin_z", "bin_table_over_floor", "bin_extrapolated"))
+            return int(np.sum((z > 3.0) & (e == 0) & ~(r > CALIBRATION_LIMITED)))
+
+        txt += (f"; calibration-limited (flagged) bins in {sum(x['calibration_limited_bins'] > 0 for x in hb)}/{len(hb)}, "
+                f"seeds with an unflagged bin > 3 floors: {sum(unflagged(x) > 0 for x in hb)}/{len(hb)}")
     return txt
 
 

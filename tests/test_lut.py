@@ -309,3 +309,14 @@ def test_bins_where_the_tables_own_sigma_dominates_are_flagged():
     doc = apply_document({"bins": {**bins, "table_sigma_dps": np.full(T.size, 5e-5)}, "tested_range_c": (-40.0, 85.0),
                           "earth_rate_dps": 0.0}, {})
     assert doc["calibration_limited_bins"] == 0 and len(doc["warnings"]) == 1 and "does not describe" in doc["warnings"][0]
+
+
+def test_a_selection_won_by_its_most_flexible_candidate_is_on_the_edge_even_after_knees():
+    from gyroid.fitting import selection_edge
+
+    sc = {"poly:0": 9.0, "poly:3": 5.0, "spline:48": 3.0, "spline:99": 1.0, "knee:poly:3:0:3": 2.0}
+    assert selection_edge(sc) == "spline:99"            # the knees tried after it do not hide the edge
+    assert selection_edge({**sc, "knee:poly:3:0:3": 0.5}) is None
+    assert selection_edge({**sc, "spline:99": 4.0}) is None
+    assert selection_edge({0.01: 1.0, 0.1: 2.0, 1.0: 3.0}, both_ends=True) == 0.01
+    assert selection_edge({0.01: 1.0, 0.1: 2.0, 1.0: 3.0}) is None

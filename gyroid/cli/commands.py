@@ -129,7 +129,7 @@ def _load(run: Run, a):
 
 def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = False):
     """The least-squares fit with the chosen temperature model (fit, mcmc, lut)."""
-    from ..fitting import fit
+    from ..fitting import fit, selection_edge
 
     budget = {k: getattr(a, k, None) for k in ("table_rate_accuracy_ppm", "temperature_accuracy_c",
                                                "latitude_accuracy_deg")}
@@ -145,8 +145,8 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
         run.say(f"temperature model by score: " + ", ".join(f"{what}{d:g}: {v:.4g}" if not isinstance(d, str) else
                                                               f"{d}: {v:.4g}" for d, v in sc.items())
                 + f" -> {tm.describe()}")
-        keys, best = list(sc), min(sc, key=sc.get)
-        if len(keys) > 1 and (best == keys[-1] or (what == "lambda " and best == keys[0])):
+        best = selection_edge(sc, both_ends=what == "lambda ")
+        if best is not None:
             print(f"WARNING: the temperature-model selection ended on an edge of its search ({best}): the laws may "
                   "have structure the candidates cannot follow; see the temperature_structure check", file=sys.stderr)
     lag = res.thermal_lag or {}
