@@ -17,7 +17,7 @@ from .errors import InputError
 from .model import Products, products
 from .noisemodel import ChannelNoise
 from .params import Params
-from .temperature import TemperatureModel
+from .temperature import SPLINE_KINDS, TemperatureModel
 
 
 @dataclass(frozen=True)
@@ -126,8 +126,8 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
     if not isinstance(doc, dict):
         raise ValueError("the document is not a JSON object")
     kind = doc_value(doc, "temperature_model.kind", "str")
-    if kind not in ("poly", "spline"):
-        raise ValueError(f"key 'temperature_model.kind' = {kind!r}: expected 'poly' or 'spline'")
+    if kind not in ("poly", *SPLINE_KINDS):
+        raise ValueError(f"key 'temperature_model.kind' = {kind!r}: expected 'poly', 'spline' or 'invspline'")
     tm = TemperatureModel(kind, int(doc_value(doc, "temperature_model.degree", "int")),
                           float(doc_value(doc, "temperature_model.t_ref_c")),
                           float(doc_value(doc, "temperature_model.t_scale_c", "positive")),

@@ -1543,12 +1543,21 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
 
 def selection_edge(scores: dict, both_ends: bool = False):
     """The winner of a model selection's `scores` (candidate → score, the smaller the better, in the order
-    tried) when it is the last smooth candidate, the most flexible (or, `both_ends`, the first: λ grids), else
-    None. Knees (keys ``knee:…``, tried after the smooth candidates) are not part of that grid: a spline of the
-    finest knots winning over them still ends the search on its edge."""
+    tried) when it is the most flexible of its family (or, `both_ends`, the first: λ grids), else None. The
+    families of ``auto`` are the keys' prefixes (``poly:``, ``invspline:``, ``spline:``): the polynomials go on
+    into the splines, so only the finest spline of either kind is an edge. Knees (keys ``knee:…``, tried after
+    the smooth candidates) are not part of that grid: a spline of the finest knots winning over them still ends
+    the search on its edge."""
+    from .temperature import SPLINE_KINDS
+
     keys = [k for k in scores if not str(k).startswith("knee:")]
     best = min(scores, key=scores.get)
-    return best if len(keys) > 1 and (best == keys[-1] or (both_ends and best == keys[0])) else None
+    if len(keys) < 2:
+        return None
+    family = str(best).partition(":")[0]
+    if isinstance(best, str) and family in SPLINE_KINDS:
+        return best if best == [k for k in keys if str(k).partition(":")[0] == family][-1] else None
+    return best if best == keys[-1] or (both_ends and best == keys[0]) else None
 
 
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
@@ -1573,10 +1582,10 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
       (the thermal-lag profile's model, which needs no finer one).
     Returns the fit and a table {degree or λ: score}.
     """
-    from .temperature import for_temperatures
+    from .temperature import SPLINE_KINDS, for_temperatures
 
     T = pl.temperature_c
-    if selection == "spline":
+    if selection in SPLINE_KINDS:
         if np.ptp(T) < 1.0:
             raise InputError(kwargs.get("source", "<log>"), None, "a spline temperature model needs logs spanning temperatures")
         scores = {}
@@ -1588,7 +1597,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             for _ in range(4):          # a best λ on an edge of the grid widens it by three decades that way
                 for lam in grid:
                     if float(lam) not in scores:
-                        r = fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", float(lam)),
+                        r = fit_turntable(pl, temperature_model=for_temperatures(T, degree, selection, float(lam)),
                                           noise_cov=white, excess_noise=False, **kw)
                         scores[float(lam)] = n * r.chi2 / (n - r.edf) ** 2
                 smoothing = min(scores, key=scores.get)
@@ -1600,7 +1609,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                 else:
                     break
             scores = dict(sorted(scores.items()))
-        return fit_turntable(pl, temperature_model=for_temperatures(T, degree, "spline", smoothing), **kwargs), scores
+        return fit_turntable(pl, temperature_model=for_temperatures(T, degree, selection, smoothing), **kwargs), scores
     if selection == "fixed":
         if degree and np.ptp(T) < 1.0:
             raise InputError(kwargs.get("source", "<log>"), None,
@@ -1621,12 +1630,13 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         sizes = [k for k in spline_sizes(T, settings) if k > top + 1]
         if max_basis is not None and any(k > max_basis for k in sizes):
             sizes = [k for k in sizes if k < max_basis] + [max_basis]
-        cands = [("poly", d) for d in range(top + 1)] + [("spline", k) for k in sizes]
+        # the splines in 1/T_K before those in T, so that the reference below is the finest spline in T
+        cands = [("poly", d) for d in range(top + 1)] + [(kind, k) for kind in SPLINE_KINDS[::-1] for k in sizes]
 
         def model(c):
             if c[0] == "knee":          # ("knee", smooth base, T_k, w)
                 return model(c[1]).with_knee(c[2], c[3])
-            return for_temperatures(T, c[1]) if c[0] == "poly" else for_temperatures(T, c[1], "spline", SPLINE_PENALTY)
+            return for_temperatures(T, c[1]) if c[0] == "poly" else for_temperatures(T, c[1], c[0], SPLINE_PENALTY)
         # the noise model of the most flexible candidate the plan identifies: the least a misfit can inflate it
         while True:
             try:
@@ -1647,14 +1657,16 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             fits[f"{c[0]}:{c[1]}"] = (c, r)
         best = min(scores, key=scores.get)
         r_best = fits[best][1]
-        if fits[best][0][0] == "spline" and max_basis is None and r_best.chi2 < KNEE_MAX_REDUCED_CHI2 * r_best.dof:
+        if fits[best][0][0] in SPLINE_KINDS and max_basis is None and r_best.chi2 < KNEE_MAX_REDUCED_CHI2 * r_best.dof:
             # structure that a polynomial does not follow: is it a knee? Each smooth base (the best polynomial, the
-            # best spline of at most PROFILE_MAX_BASIS functions) with a knee where `knee_scan` scores best; BIC
+            # best spline of each family of at most PROFILE_MAX_BASIS functions: a knee on the best spline of either
+            # family alone, an invspline's, landed 4 °C off a 1° knee at 0 °C, refused) with a knee where
+            # `knee_scan` scores best; BIC
             # counts T_k and w as two more parameters. Not for the lag profile's model (`max_basis`), nor where
             # the best fit is far off (a lag not yet modelled: knees there patch the misfit, in fits of
             # hundreds of steps)
-            bases = [min((k for k in fits if fits[k][0][0] == kind and (kind == "poly" or fits[k][0][1] <= PROFILE_MAX_BASIS)),
-                         key=scores.get, default=None) for kind in ("poly", "spline")]
+            bases = [min((k for k in fits if fits[k][0][0] in kinds and (kinds == ("poly",) or fits[k][0][1] <= PROFILE_MAX_BASIS)),
+                         key=scores.get, default=None) for kinds in (("poly",), ("spline",), ("invspline",))]
             white = plateau_covariance(ref.plateaus, ref.plateaus.pooled_covariance(), None)     # with the inputs'
             for b in (b for b in bases if b is not None):
                 for _, tk, w in knee_scan(fits[b][1], ref.plateaus.input_cov)[:KNEE_FITS]:
@@ -1673,12 +1685,12 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             pl, temperature_model=model(fits[best][0]), **kwargs)
         keys = list(fits)
         i = keys.index(best)
-        if fits[best][0][0] == "spline" and i > 0 and fits[keys[i - 1]][0][0] == "spline":
+        if fits[best][0][0] in SPLINE_KINDS and i > 0 and fits[keys[i - 1]][0][0] == fits[best][0][0]:
             out = dataclasses.replace(out, coarser=fits[keys[i - 1]][1])
-        elif fits[best][0][0] == "knee" and fits[best][0][1][0] == "spline":
+        elif fits[best][0][0] == "knee" and fits[best][0][1][0] in SPLINE_KINDS:
             # a knee on a spline: the spline's approximation error from the same knee on the next coarser spline
             _, base, tk, w = fits[best][0]
-            below = [c for c in cands if c[0] == "spline" and c[1] < base[1]]
+            below = [c for c in cands if c[0] == base[0] and c[1] < base[1]]
             if below:
                 try:
                     out = dataclasses.replace(out, coarser=fit_turntable(

@@ -140,7 +140,7 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
     source = res.inputs[0][0] if res.inputs else "<log>"
     est = temperature_estimates(pl, fixed, res.latitude_deg, source)
     tm = res.temperature_model
-    deg2 = 4 if tm.kind == "spline" else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
+    deg2 = 4 if tm.is_spline else min(2 * max(tm.degree, 1), 8)  # each bias is a product of two parameters
     inside = table["extrapolated"] == 0
     notes, two, two_doc = [], None, None
     try:
@@ -163,11 +163,11 @@ def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model:
     θ_MK and the scale factors are not identifiable at rest: those columns are NaN.
     """
     from .constants import earth_rate_dps
-    from .temperature import parse_temperature_model
+    from .temperature import SPLINE_KINDS, parse_temperature_model
 
     check_grid(t_min, t_max, t_step)
     sel, degree, *_ = parse_temperature_model(temperature_model)
-    if sel == "spline":
+    if sel in SPLINE_KINDS:
         raise OptionError("temperature_model", "logs at rest use the two-angle method: give poly:DEGREE")
     degree = 4 if degree is None else degree
     omega_e = 0.0 if latitude_deg is None else earth_rate_dps(latitude_deg)

@@ -90,7 +90,7 @@ def temperature_model_section(res) -> dict:
         for n, v in zip(res.free_names, np.sqrt(np.diag(res.cov_free))):
             name, _, j = n.partition("[")
             se[PARAM_NAMES.index(name), int(j[:-1])] = v
-        if tm.kind == "spline":
+        if tm.is_spline:
             doc["coefficients"] = {n: {"value": res.coef[i], "stderr": se[i],
                                        "unit": f"{PARAM_UNITS[i]} (B-spline coefficients)"}
                                    for i, n in enumerate(PARAM_NAMES)}

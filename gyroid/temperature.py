@@ -13,6 +13,10 @@ with a knee (`KNEE_COLUMNS`, at the T_k and width `gyroid.fitting.knee_scan` and
 a roughness penalty λ Σ (Δ²c)² on each parameter's (scaled) coefficients: a smoothing spline.
 λ is chosen by generalised cross-validation, or fixed with ``spline:K:λ``. Outside the tested range
 the spline continues as a straight line (its end slope).
+``invspline:K[:λ]`` — the same spline in x = −1000 K / T_K (T_K = T + 273.15 K) instead of T: knots uniform in
+inverse absolute temperature, closer together at the cold end. An Arrhenius factor exp(E_a/k_B · (1/T_K −
+1/T0_K)) is exp(−(E_a/1000 k_B) x), as smooth in x everywhere, while in T its curvature grows towards the cold
+end (E_a = 0.15 eV: 7× larger at −40 °C than at 85 °C); ``auto`` tries both spline families.
 
 Fixed parameters (``--fix k=0.6``) are constant over temperature. Because the gauge symmetry acts
 at each temperature separately, fixing k to a constant is a gauge choice at every T: a real k(T)
@@ -36,9 +40,14 @@ about the grid point the selection chose (`gyroid.fitting.knee_scan`), and the t
 uncertainty of where the knee lies."""
 
 
+SPLINE_KINDS = ("spline", "invspline")
+"""The spline families: in T, and in x = −1000 K / T_K (`TemperatureModel.spline_axis`)."""
+
+
 class TemperatureModel(NamedTuple):
     """A linear basis in T [°C]. ``poly``: ``degree`` 0 is the constant model; ``spline``: ``degree``
-    is the number K of cubic B-spline functions on [t_lo_c, t_hi_c], ``smoothing`` the penalty λ."""
+    is the number K of cubic B-spline functions on [t_lo_c, t_hi_c], ``smoothing`` the penalty λ;
+    ``invspline``: the same with knots uniform in x = −1000 K / T_K over the same range."""
 
     kind: str = "poly"
     degree: int = 0
@@ -56,9 +65,20 @@ class TemperatureModel(NamedTuple):
         return self.knee_width_c > 0
 
     @property
+    def is_spline(self) -> bool:
+        """A spline of either family (`SPLINE_KINDS`): penalised, judged by ``temperature_structure``."""
+        return self.kind in SPLINE_KINDS
+
+    def spline_axis(self, temperature_c):
+        """The variable a spline is uniform in: T [°C] for ``spline``, x = −1000 K / (T + 273.15 K) for
+        ``invspline`` (increasing with T)."""
+        T = np.asarray(temperature_c, dtype=np.float64)
+        return -1000.0 / (T + 273.15) if self.kind == "invspline" else T
+
+    @property
     def n_smooth(self) -> int:
         """Basis functions of the smooth part (polynomial or spline), before the knee's step."""
-        return self.degree if self.kind == "spline" else self.degree + 1
+        return self.degree if self.is_spline else self.degree + 1
 
     @property
     def n_basis(self) -> int:
@@ -66,13 +86,13 @@ class TemperatureModel(NamedTuple):
 
     def constant(self, value: float) -> np.ndarray:
         """Coefficients of the constant function `value` (B-splines sum to one)."""
-        c = np.full(self.n_smooth, value) if self.kind == "spline" else np.r_[value, np.zeros(self.degree)]
+        c = np.full(self.n_smooth, value) if self.is_spline else np.r_[value, np.zeros(self.degree)]
         return np.r_[c, np.zeros(KNEE_COLUMNS * self.has_knee)]
 
     def penalty(self) -> np.ndarray:
         """Second-difference matrix D₂ (rows × n_basis) of the roughness penalty on a spline's coefficients;
         no rows for polynomials; the knee's step is not penalised."""
-        if self.kind != "spline":
+        if not self.is_spline:
             return np.zeros((0, self.n_basis))
         D2 = np.diff(np.eye(self.n_smooth), n=2, axis=0)
         return np.hstack([D2, np.zeros((len(D2), KNEE_COLUMNS * self.has_knee))])
@@ -80,8 +100,9 @@ class TemperatureModel(NamedTuple):
     def basis(self, temperature_c):
         """(N, n_basis) numpy matrix of b_j(T); callers pass it to the jitted code as data."""
         T = np.asarray(temperature_c, dtype=np.float64)
-        if self.kind == "spline":
-            B = _bspline_basis(T, self.t_lo_c, self.t_hi_c, self.degree)
+        if self.is_spline:
+            x = self.spline_axis
+            B = _bspline_basis(x(T), float(x(self.t_lo_c)), float(x(self.t_hi_c)), self.degree)
         else:
             tau = (T - self.t_ref_c) / self.t_scale_c
             B = np.stack([tau**j for j in range(self.n_smooth)], axis=-1)
@@ -108,8 +129,9 @@ class TemperatureModel(NamedTuple):
 
     def describe(self) -> str:
         knee = (f", plus a knee tanh((T - {self.knee_c:.3g} °C)/{self.knee_width_c:.3g} °C)" if self.has_knee else "")
-        if self.kind == "spline":
-            return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C, "
+        if self.is_spline:
+            axis = ", knots uniform in 1/T_K" if self.kind == "invspline" else ""
+            return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C{axis}, "
                     f"penalty lambda = {self.smoothing:.3g}, linear beyond" + knee)
         if self.degree == 0:
             return "constant in temperature" + knee
@@ -163,25 +185,26 @@ def _bspline_basis(T: np.ndarray, lo: float, hi: float, k: int) -> np.ndarray:
 
 
 def parse_temperature_model(text: str) -> tuple[str, int | None] | tuple[str, int, float | None]:
-    """``const``, ``poly:2``, ``poly:auto``, ``poly:cv``, ``spline:8``, ``spline:8:10`` → (selection, degree[, λ])."""
+    """``const``, ``poly:2``, ``poly:auto``, ``poly:cv``, ``spline:8``, ``spline:8:10``, ``invspline:8[:λ]`` →
+    (selection, degree[, λ])."""
     t = text.strip().lower()
     if t in ("const", "constant", "poly:0"):
         return "fixed", 0
     if t == "auto":
         return "auto", None
     kind, _, arg = t.partition(":")
-    if kind == "spline":
+    if kind in SPLINE_KINDS:
         k_text, _, lam_text = arg.partition(":")
         try:
             k = int(k_text)
             lam = float(lam_text) if lam_text else None
         except ValueError:
-            raise ValueError(f"{text!r}: expected spline:K or spline:K:LAMBDA") from None
+            raise ValueError(f"{text!r}: expected {kind}:K or {kind}:K:LAMBDA") from None
         if not 4 <= k <= 200 or (lam is not None and not lam >= 0):
             raise ValueError(f"{text!r}: K must be 4..200 and LAMBDA >= 0")
-        return "spline", k, lam
+        return kind, k, lam
     if kind != "poly":
-        raise ValueError(f"{text!r}: expected const, poly:DEGREE, poly:auto or poly:cv")
+        raise ValueError(f"{text!r}: expected const, auto, poly:DEGREE, poly:auto, poly:cv, spline:K or invspline:K")
     if arg in ("auto", "bic"):
         return "bic", None
     if arg == "cv":

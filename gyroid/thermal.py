@@ -186,7 +186,15 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     2τ_th: Var = ν/n · min(1, L/(2τ_th)), L the plateau's kept seconds (the filtered error is then correlated
     across plateaus over τ_th, which this per-plateau variance leaves out; it is ν Δt/(2τ_th), 10⁻⁸ °C² for a
     0.01 °C sensor at 10 Hz and τ_th = 10 min). The model at T̄ is then off by (∂m/∂T) δT̄
-    (`gyroid.fitting.temperature_input_covariance`): errors in the variable T."""
+    (`gyroid.fitting.temperature_input_covariance`): errors in the variable T.
+
+    Under a lag the filter's start adds its own error (`lag_response`: the mean of the n₀ readings of the first
+    `FILTER_START_S`, variance ν/n₀), which decays as e^{−t/τ_th} while the steady part builds up as
+    1 − e^{−2t/τ_th}, t from the file's first reading: Var = ν/n · min(1, L/(2τ_th)) (1 − e^{−2t_c/τ_th}) +
+    ν/n₀ · ē², ē = τ_th/L (e^{−t_a/τ_th} − e^{−t_b/τ_th}) the decay's mean over the plateau [t_a, t_b], t_c its
+    centre. At the start the error is 2τ_th/10 s times the steady one (60× for τ_th = 5 min): left out, the
+    first plateaus of a log starting at −40 °C, where ∂m/∂T is 0.2 °/s per °C (an Arrhenius law), scattered 6.7×
+    their variance, and ``within_plateau_chi2`` failed."""
     if pl.trace_t_s is None or len(pl) < 3:
         return None
     t, y, nb = pl.trace_t_s, pl.trace_temperature_c, pl.trace_n
@@ -206,8 +214,24 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
     if not nu > 1e-18:          # below 1e-9 °C: round-off of a noise-free trace
         return None
-    spread = 1.0 if pl.lag_s <= 0 else np.minimum(1.0, pl.kept_s / (2.0 * pl.lag_s))
-    return nu / pl.n * spread
+    if pl.lag_s <= 0:
+        return nu / pl.n
+    tau = float(pl.lag_s)
+    var = nu / pl.n * np.minimum(1.0, pl.kept_s / (2.0 * tau))
+    for f in np.unique(pl.file):
+        sel = pl.file == f
+        tf, nf = t[sel][ok[sel]], nb[sel][ok[sel]]
+        if not len(tf):
+            continue
+        t0 = float(tf.min())
+        first = tf < t0 + FILTER_START_S
+        n0 = float(nf[first].sum()) if first.any() else float(nf[np.argmin(tf)])
+        a_, L = pl.t_kept_s[sel] - t0, pl.kept_s[sel]
+        mean_decay = np.where(L > 0, tau / np.maximum(L, 1e-300) * (np.exp(-np.maximum(a_, 0.0) / tau)
+                                                                  - np.exp(-np.maximum(a_ + L, 0.0) / tau)),
+                              np.exp(-np.maximum(a_, 0.0) / tau))
+        var[sel] = var[sel] * -np.expm1(-2.0 * np.maximum(a_ + 0.5 * L, 0.0) / tau) + nu / max(n0, 1.0) * mean_decay**2
+    return var
 
 
 def has_time_span(pl) -> bool:

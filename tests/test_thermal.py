@@ -238,8 +238,24 @@ def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them(
     assert np.median(var * pl.n) == pytest.approx(sigma**2, rel=0.1)
     import dataclasses
 
+    # under a lag, against the filter itself: the variance of the lagged plateau temperatures over replicates of
+    # the sensor noise in the trace's block means (N(0, σ²/n_b) each), the filter's start (the mean of its first
+    # 10 s, 60× the steady variance at τ = 300 s) included
     lagged = dataclasses.replace(pl, lag_s=300.0)
-    np.testing.assert_allclose(temperature_noise_variance(lagged), var * pl.kept_s / 600.0, rtol=1e-12)
+    model = temperature_noise_variance(lagged)
+    clean_trace = np.array(pl.trace_temperature_c)
+    base = plateau_temperatures(lagged, 300.0)
+    rng = np.random.default_rng(11)
+    draws = []
+    for _ in range(300):
+        noisy = clean_trace + rng.standard_normal(clean_trace.shape) * sigma / np.sqrt(np.maximum(pl.trace_n, 1))
+        draws.append(plateau_temperatures(dataclasses.replace(lagged, trace_temperature_c=noisy), 300.0) - base)
+    empirical = np.var(draws, axis=0)
+    order = np.argsort(pl.t_kept_s)
+    start, steady = order[:3], order[60:]
+    assert np.median(empirical[start]) > 10 * np.median(empirical[steady])       # the start term matters
+    assert np.median(empirical[start] / model[start]) == pytest.approx(1.0, rel=0.25)
+    assert np.median(empirical[steady] / model[steady]) == pytest.approx(1.0, rel=0.15)
     T, rate = plateau_temperatures(pl, 0.0, slopes=True)
     w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)
     tc = np.nansum(w * pl.trace_t_s, axis=1)
@@ -301,3 +317,32 @@ def test_no_knee_is_chosen_for_smooth_laws():
     log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "smooth")
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None)
     assert not res.temperature_model.has_knee and res.temperature_model.kind == "poly"
+
+
+@pytest.mark.parametrize("lag_s", [0.0, pytest.param(300.0, marks=pytest.mark.slow)])
+def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(lag_s):
+    """Arrhenius damping (0.15 eV: the biases 5× larger at −40 °C than at 25 °C) logged from −40 °C, without
+    and (slow: 2 min) with a 5 min lag: ``auto`` takes a spline with knots uniform in 1/T_K (a T-spline fine enough for the cold end spends its
+    knots everywhere), every check passes (the lag filter's start error, 60× its steady variance, is in the
+    plateau covariance: without it ``within_plateau_chi2`` failed at p = 4e−4 on such a log), and the table is
+    within 3.5σ and 0.005° of the truth at every row."""
+    from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme, truth_angles
+    from gyroid import lut as L
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    laws = arrhenius_laws(0.15, poly=True)
+    cols = chamber_log(laws, ramp_programme(-40.0, 10.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=10.0), lag_s=lag_s, seed=23)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius")
+    res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None)
+    assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
+    assert [c.name for c in res.adequacy if c.result == "fail"] == []
+    tab = L.build(res, -40.0, 10.0)
+    truth = truth_angles(laws, tab.columns["temperature_c"])
+    inside = tab.columns["extrapolated"] == 0
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        err = (tab.columns[k] - truth[k])[inside]
+        z = err / tab.columns[k.replace("_deg", "_sigma_deg")][inside]
+        assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+        assert np.max(np.abs(err)) < 0.005

@@ -141,7 +141,7 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
     if res.selection_scores:
         tm = res.temperature_model
         sc = res.selection_scores
-        what = "" if isinstance(next(iter(sc)), str) else "lambda " if tm.kind == "spline" else "degree "
+        what = "" if isinstance(next(iter(sc)), str) else "lambda " if tm.is_spline else "degree "
         run.say(f"temperature model by score: " + ", ".join(f"{what}{d:g}: {v:.4g}" if not isinstance(d, str) else
                                                               f"{d}: {v:.4g}" for d, v in sc.items())
                 + f" -> {tm.describe()}")

@@ -222,9 +222,10 @@ def _data_options(p: argparse.ArgumentParser, temperature_default="const") -> No
                         "in the log and drop just enough to leave < 0.1 sigma of it in every plateau mean")
     p.add_argument("--temperature-model", type=_tmodel, default=temperature_default, metavar="MODEL",
                    help="every free parameter as a function of T: const, auto (BIC over polynomials and splines of "
-                        "ever finer knots, and a knee where a spline wins; lut's default), poly:DEGREE (in T - T_ref), poly:auto "
-                        "(degree by BIC), poly:cv (leave-one-temperature-out cross-validation), spline:K (cubic "
-                        "smoothing spline with K B-splines, penalty by GCV) or spline:K:LAMBDA")
+                        "ever finer knots, in T and in 1/T, and a knee where a spline wins; lut's default), poly:DEGREE "
+                        "(in T - T_ref), poly:auto (degree by BIC), poly:cv (leave-one-temperature-out cross-validation), "
+                        "spline:K (cubic smoothing spline with K B-splines, penalty by GCV), spline:K:LAMBDA, or "
+                        "invspline:K[:LAMBDA] (the same with knots uniform in 1/T_K: an Arrhenius law's variable)")
     p.add_argument("--thermal-lag-s", type=_lag, default="auto", metavar="S|auto|none",
                    help="the resonator's first-order lag behind the logged temperature [s]: auto (profiled, kept when "
                         "a likelihood-ratio test asks for it; temperature models only), a value, or none")
