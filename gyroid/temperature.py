@@ -130,9 +130,10 @@ class TemperatureModel(NamedTuple):
     def describe(self) -> str:
         knee = (f", plus a knee tanh((T - {self.knee_c:.3g} °C)/{self.knee_width_c:.3g} °C)" if self.has_knee else "")
         if self.is_spline:
-            axis = ", knots uniform in 1/T_K" if self.kind == "invspline" else ""
-            return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C{axis}, "
-                    f"penalty lambda = {self.smoothing:.3g}, linear beyond" + knee)
+            inv = self.kind == "invspline"
+            return (f"cubic smoothing spline, {self.degree} B-splines on {self.t_lo_c:g}..{self.t_hi_c:g} °C"
+                    f"{', knots uniform in 1/T_K' if inv else ''}, penalty lambda = {self.smoothing:.3g}, "
+                    f"linear{' in 1/T_K' if inv else ''} beyond" + knee)
         if self.degree == 0:
             return "constant in temperature" + knee
         return (f"polynomial of degree {self.degree} in (T - {self.t_ref_c:g} °C), "

@@ -319,24 +319,52 @@ def test_no_knee_is_chosen_for_smooth_laws():
     assert not res.temperature_model.has_knee and res.temperature_model.kind == "poly"
 
 
-@pytest.mark.parametrize("lag_s", [0.0, pytest.param(300.0, marks=pytest.mark.slow)])
-def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(lag_s):
-    """Arrhenius damping (0.15 eV: the biases 5× larger at −40 °C than at 25 °C) logged from −40 °C, without
-    and (slow: 2 min) with a 5 min lag: ``auto`` takes a spline with knots uniform in 1/T_K (a T-spline fine enough for the cold end spends its
-    knots everywhere), every check passes (the lag filter's start error, 60× its steady variance, is in the
-    plateau covariance: without it ``within_plateau_chi2`` failed at p = 4e−4 on such a log), and the table is
-    within 3.5σ and 0.005° of the truth at every row."""
+def test_a_spline_in_inverse_temperature_follows_an_arrhenius_factor_with_fewer_functions():
+    """``invspline:K``: B-splines in x = −1000 K / T_K are a partition of unity and continue linearly in x beyond
+    the range, and least squares with them follows exp(E_a/k_B (1/T_K − 1/T0_K)) (0.15 eV, −40 … 85 °C) more than
+    ten times more closely than the same number of B-splines in T (closed form: the factor itself)."""
+    from gyroid.fitted import from_fit_document
+    from gyroid.temperature import for_temperatures, parse_temperature_model
+
+    T = np.linspace(-40.0, 85.0, 600)
+    arrhenius = np.exp(0.15 / 8.617333e-5 * (1.0 / (T + 273.15) - 1.0 / 298.15))
+    err = {}
+    for kind in ("spline", "invspline"):
+        B = for_temperatures(T, 9, kind).basis(T)
+        np.testing.assert_allclose(B.sum(axis=1), 1.0, atol=1e-12)
+        err[kind] = np.abs(B @ np.linalg.lstsq(B, arrhenius, rcond=None)[0] - arrhenius).max()
+    assert err["invspline"] * 10 < err["spline"] and err["invspline"] < 2e-4, err
+    tm = for_temperatures(T, 9, "invspline")
+    x = -1000.0 / (np.array([-70.0, -60.0, -50.0]) + 273.15)
+    b = tm.basis(np.array([-70.0, -60.0, -50.0]))
+    np.testing.assert_allclose((b[2] - b[1]) / (x[2] - x[1]), (b[1] - b[0]) / (x[1] - x[0]), rtol=1e-6, atol=1e-9)
+    assert parse_temperature_model("invspline:12") == ("invspline", 12, None)
+    with pytest.raises(ValueError, match="invspline:K"):
+        parse_temperature_model("invspline:x")
+    with pytest.raises(ValueError, match="'poly', 'spline' or 'invspline'"):
+        from_fit_document({"temperature_model": {"kind": "cubic"}}, "fit.json")
+
+
+@pytest.mark.parametrize("lag_s, rate_c_per_min", [(0.0, 4.0), pytest.param(300.0, 2.0, marks=pytest.mark.slow)])
+def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(lag_s, rate_c_per_min):
+    """Arrhenius damping (0.15 eV: the biases 5× larger at −40 °C than at 25 °C) logged on two legs −40 → 10 →
+    −40 °C: every check passes and the table is within 3.5σ and 0.005° of the truth at every row. At 4 °C/min
+    without a lag (10 s), and (slow: 2 min) at 2 °C/min with a 5 min lag, where ``auto`` takes a spline with knots
+    uniform in 1/T_K (ΔBIC 93 against the best spline in T, which spends its knots everywhere; at 4 °C/min the
+    margin is 10, too close to assert) and the lag filter's start error, 60× its steady variance, is in the
+    plateau covariance (without it ``within_plateau_chi2`` failed at p = 4e−4 on such a log)."""
     from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme, truth_angles
     from gyroid import lut as L
     from gyroid.fitting import fit
     from gyroid.io import Log
 
     laws = arrhenius_laws(0.15, poly=True)
-    cols = chamber_log(laws, ramp_programme(-40.0, 10.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+    cols = chamber_log(laws, ramp_programme(-40.0, 10.0, rate_c_per_min=rate_c_per_min, legs=2, soak_ends_s=600.0),
                        Plan(dwell_s=10.0), lag_s=lag_s, seed=23)
     log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius")
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None)
-    assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
+    if lag_s:
+        assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
     assert [c.name for c in res.adequacy if c.result == "fail"] == []
     tab = L.build(res, -40.0, 10.0)
     truth = truth_angles(laws, tab.columns["temperature_c"])
