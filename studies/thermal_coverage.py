@@ -113,7 +113,9 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
     has a lag), then `gyroid.lut.apply_table`: the residual differential bias per 1 °C bin against its
     noise floor (the bin's standard error). Per log: the largest |bias|/floor over the tested bins, how
     many exceed 3, the chance p of a largest value at least that big from noise alone over that many
-    bins (uniform for a right table), and the extrapolated bins (flagged by `apply_table`). θ is set exactly:
+    bins (uniform for a right table), and the extrapolated bins (flagged by `apply_table`); and the same for the
+    log recorded again with the same noise while θ follows the true θ_B(T) through the true lag (``truth_…``):
+    the metric's own noise (with the true table, 2 of 10 polynomial-case logs had a bin beyond 3.3 floors). θ is set exactly:
     at a soak the bins hold thousands of samples, and a 0.001° angle step alone leaves up to 4e−4 °/s, 4 noise
     floors (the angle resolution is firmware's own budget item: 0.79 °/s per degree of θ error here)."""
     from scipy.special import ndtr
@@ -132,16 +134,26 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
     # range are marked extrapolated and their bins with them
     tab = build_table(res, res.plateaus, -45.0, 90.0, t_step_c)
 
-    def theta_of(t, temp):
-        return np.interp(firmware_temperature(t, temp, tau), tab["temperature_c"], tab["theta_b_deg"])
-
-    prog = ch.ramp_programme(-40.0, 85.0, rate_c_per_min=HELD_OUT_RAMP_C_PER_MIN, legs=2, soak_ends_s=600.0)
-    cols = ch.chamber_log(laws, prog, None, theta_of=theta_of, fixed_rate_dps=0.0, lag_s=lag_s, lag2_s=lag2_s,
-                          seed=seed + 50_000, theta_step_deg=None)
-    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"held-out-{seed}")
     lo, hi = float(res.plateaus.temperature_c.min()), float(res.plateaus.temperature_c.max())
-    table = {**tab, "metadata": {"tested_range_c": (lo, hi), "thermal_lag": dict(res.thermal_lag or {})}}
-    b = apply_table(log, table, latitude_deg=50.45)["bins"]
+    prog = ch.ramp_programme(-40.0, 85.0, rate_c_per_min=HELD_OUT_RAMP_C_PER_MIN, legs=2, soak_ends_s=600.0)
+
+    def bins(theta_b_deg, tau_s):
+        """apply-lut's bins on the held-out log recorded with θ following `theta_b_deg` on the table's grid,
+        looked up with the sensor reading filtered by `tau_s` (the same noise seed for every table)."""
+        def theta_of(t, temp):
+            return np.interp(firmware_temperature(t, temp, tau_s), tab["temperature_c"], theta_b_deg)
+
+        cols = ch.chamber_log(laws, prog, None, theta_of=theta_of, fixed_rate_dps=0.0, lag_s=lag_s, lag2_s=lag2_s,
+                              seed=seed + 50_000, theta_step_deg=None)
+        log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"held-out-{seed}")
+        table = {**tab, "theta_b_deg": theta_b_deg,
+                 "metadata": {"tested_range_c": (lo, hi), "thermal_lag": {**dict(res.thermal_lag or {}), "tau_s": tau_s}}}
+        return apply_table(log, table, latitude_deg=50.45)["bins"]
+
+    b = bins(tab["theta_b_deg"], tau)
+    # the same log's noise with the true θ_B(T) and τ_th: what the metric gives for a perfect table
+    bt = bins(ch.truth_angles(laws, tab["temperature_c"])["theta_b_deg"], lag_s + lag2_s)
+    zt = np.abs(bt["residual_bias_dps"] / bt["residual_bias_stderr_dps"])[bt["extrapolated"] == 0]
     inside = b["extrapolated"] == 0
     z = np.abs(b["residual_bias_dps"] / b["residual_bias_stderr_dps"])
     zc = np.abs(b["residual_bias_dps"] / np.hypot(b["residual_bias_stderr_dps"], b["table_sigma_dps"]))[inside]
@@ -164,7 +176,9 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
                                                     * b["residual_bias_stderr_dps"])[inside])),
             "calibration_limited_over_3": int(np.sum(((b["table_sigma_dps"] > CALIBRATION_LIMITED
                                                       * b["residual_bias_stderr_dps"]) & (z > 3.0))[inside])),
-            "extrapolated_max_abs_z": float(z[~inside].max()) if (~inside).any() else None}
+            "extrapolated_max_abs_z": float(z[~inside].max()) if (~inside).any() else None,
+            "truth_max_abs_z": float(zt.max()) if len(zt) else None, "truth_bins_over_3": int(np.sum(zt > 3.0)),
+            "truth_p_max": float(1.0 - (1.0 - 2.0 * ndtr(-zt.max())) ** len(zt)) if len(zt) else None}
 
 
 def is_refused(r: dict) -> bool:
@@ -189,7 +203,9 @@ def summary(rows: list[dict]) -> str:
              "that many bins (uniform on [0, 1] for a right table; about 30 % of right tables have one bin beyond 3 "
              "floors among ~120). \"With the table's σ\": the same against the floor and the table's own stated 1σ "
              "of the residual bias together (at the end soaks the held-out bins average 10× longer than the "
-             "calibration did there, and the table's σ equals the floor).", "",
+             "calibration did there, and the table's σ equals the floor). \"The same logs with the true table\": "
+             "each held-out log recorded again with the same noise while θ follows the true θ_B(T) through the true "
+             "lag: what the metric gives for a perfect table (its bins beyond 3 floors are the noise's).", "",
              "| case | seeds | honest | refused | neither (acceptance unmet) | flagged | silently wrong | worst \\|z\\| "
              "θ_B / θ_MK (unflagged) | max error θ_B [°] | rows within 0.005° (median) | τ_th found (z range) | "
              "held-out ramp: worst max \|bias\|/floor, seeds with a bin > 3 floors, median p | fit s (median) |",
@@ -256,6 +272,10 @@ def held_out_text(rs: list[dict]) -> str:
         txt += (f"; with the table's σ: {max(x['max_abs_z_with_table_sigma'] for x in hc):.2g}, "
                 f"{sum(x['bins_over_3_with_table_sigma'] > 0 for x in hc)}/{len(hc)}, "
                 f"{np.median([x['p_max_with_table_sigma'] for x in hc]):.2f}")
+    ht = [x for x in h if x.get("truth_max_abs_z") is not None]
+    if ht:
+        txt += (f"; the same logs with the true table: {max(x['truth_max_abs_z'] for x in ht):.2g}, "
+                f"{sum(x['truth_bins_over_3'] > 0 for x in ht)}/{len(ht)}, {np.median([x['truth_p_max'] for x in ht]):.2f}")
     hb = [x for x in h if "bin_z" in x]
     if hb:          # the acceptance's count: a bin beyond 3 floors that apply-lut flagged neither way
         from gyroid.reports import CALIBRATION_LIMITED
