@@ -1574,10 +1574,11 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
       chosen by generalised cross-validation, GCV = n χ² / (n − edf)², over λ = 10⁻²…10⁶ (white-noise
       weights), widened by three decades at a time (up to 10⁻¹²…10¹⁸) while the best λ is on an edge, then
       refitted with the full noise model; a best λ still on an edge is reported by the caller;
-    - ``auto``: polynomials of degree 0…`max_degree` and cubic splines with knots every 40, 20, …, 1.25 °C
-      (`gyroid.temperature.spline_sizes`, penalty `SPLINE_PENALTY` only), each with the plateau covariance of
-      the most flexible one held fixed; BIC = χ² + edf·ln(2N) picks, and the winner is refitted with its own
-      noise model. The most flexible candidate winning is reported by the caller (the laws may hold
+    - ``auto``: polynomials of degree 0…`max_degree` and cubic splines with knots every 40, 20, …, 0.625 °C
+      (`gyroid.temperature.spline_sizes`, penalty `SPLINE_PENALTY` only), uniform in T and in 1/T_K (these from
+      the coarsest up to the first one that scores worse than the family's best so far), each with the plateau
+      covariance of the most flexible spline in T held fixed; BIC = χ² + edf·ln(2N) picks, and the winner is
+      refitted with its own noise model. The most flexible candidate winning is reported by the caller (the laws may hold
       structure finer than its knots). `max_basis`: splines of more B-splines are replaced by one of that many
       (the thermal-lag profile's model, which needs no finer one).
     Returns the fit and a table {degree or λ: score}.
@@ -1647,7 +1648,10 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                     raise
                 cands = cands[:-1]
         fits = {}
+        inverse = []          # the scores of the splines in 1/T_K so far
         for c in cands:       # BIC = χ² + edf ln(2N), all under the reference's plateau covariance
+            if c[0] == "invspline" and len(inverse) >= 2 and inverse[-1] > min(inverse):
+                continue      # past the family's best: the finer ones are skipped (half the family's fits)
             try:
                 r = ref if c == cands[-1] else fit_turntable(pl, temperature_model=model(c),
                                                              noise_cov=ref.plateau_cov, **kwargs)
@@ -1655,6 +1659,8 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                 continue
             scores[f"{c[0]}:{c[1]}"] = r.chi2 + r.edf * math.log(2 * len(pl))
             fits[f"{c[0]}:{c[1]}"] = (c, r)
+            if c[0] == "invspline":
+                inverse.append(scores[f"{c[0]}:{c[1]}"])
         best = min(scores, key=scores.get)
         r_best = fits[best][1]
         if fits[best][0][0] in SPLINE_KINDS and max_basis is None and r_best.chi2 < KNEE_MAX_REDUCED_CHI2 * r_best.dof:
