@@ -1674,18 +1674,32 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             bases = [min((k for k in fits if fits[k][0][0] in kinds and (kinds == ("poly",) or fits[k][0][1] <= PROFILE_MAX_BASIS)),
                          key=scores.get, default=None) for kinds in (("poly",), ("spline",), ("invspline",))]
             white = plateau_covariance(ref.plateaus, ref.plateaus.pooled_covariance(), None)     # with the inputs'
-            for b in (b for b in bases if b is not None):
+            bases = [b for b in bases if b is not None]
+            found = {}
+
+            def knee(b, tk, w):
+                try:
+                    r = knee_refined(pl, model(("knee", fits[b][0], tk, w)), ref.plateau_cov, white, **kwargs)
+                except InputError:
+                    return
+                tk, w = r.temperature_model.knee_c, r.temperature_model.knee_width_c
+                key = f"knee:{b}:{tk:.3g}:{w:.3g}"
+                scores[key] = r.chi2 + (r.edf + 2) * math.log(2 * len(pl))
+                fits[key] = (("knee", fits[b][0], tk, w), r)
+                found.setdefault(b, []).append((tk, w))
+
+            for b in bases:
                 for _, tk, w in knee_scan(fits[b][1], ref.plateaus.input_cov)[:KNEE_FITS]:
-                    c = ("knee", fits[b][0], tk, w)
-                    try:
-                        r = knee_refined(pl, model(c), ref.plateau_cov, white, **kwargs)
-                    except InputError:
-                        continue
-                    tk, w = r.temperature_model.knee_c, r.temperature_model.knee_width_c
-                    c = ("knee", fits[b][0], tk, w)
-                    key = f"knee:{b}:{tk:.3g}:{w:.3g}"
-                    scores[key] = r.chi2 + (r.edf + 2) * math.log(2 * len(pl))
-                    fits[key] = (c, r)
+                    knee(b, tk, w)
+            # the best knee's place tried on the other spline bases too: a base's own scan can land beside the
+            # knee (an invspline's 4 °C off a 1° knee at 0 °C, whose Arrhenius part it follows better than the
+            # spline in T whose own knee was right)
+            knees = [k for k in scores if k.startswith("knee:")]
+            if knees:
+                _, _, tk, w = fits[min(knees, key=scores.get)][0]
+                for b in bases:
+                    if fits[b][0][0] in SPLINE_KINDS and all(abs(t - tk) > 0.5 * w for t, _ in found.get(b, [])):
+                        knee(b, tk, w)
             best = min(scores, key=scores.get)
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)
