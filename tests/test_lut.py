@@ -320,3 +320,9 @@ def test_a_selection_won_by_its_most_flexible_candidate_is_on_the_edge_even_afte
     assert selection_edge({**sc, "spline:99": 4.0}) is None
     assert selection_edge({0.01: 1.0, 0.1: 2.0, 1.0: 3.0}, both_ends=True) == 0.01
     assert selection_edge({0.01: 1.0, 0.1: 2.0, 1.0: 3.0}) is None
+    # two spline families (``auto``: in 1/T_K, then in T): the finest of either winning is an edge, a polynomial not
+    two = {"poly:3": 5.0, "invspline:9": 4.0, "invspline:16": 0.5, "spline:9": 4.5, "spline:16": 3.0}
+    assert selection_edge(two) == "invspline:16"
+    assert selection_edge({**two, "invspline:9": 0.2}) is None            # invspline:9 wins: not its family's finest
+    assert selection_edge({**two, "spline:16": 0.1}) == "spline:16"
+    assert selection_edge({**two, "poly:3": 0.0}) is None
