@@ -1276,12 +1276,17 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
             res1 = dataclasses.replace(res1, coarser=coarser)
     C = res1.plateau_cov
     fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
-    r0, r_hat = fixed_fit(0.0), fixed_fit(tau)
+    r_hat = fixed_fit(tau)
+    try:
+        delta, source = fixed_fit(0.0).chi2 - r_hat.chi2, "the chosen model, its plateau covariance held fixed"
+    except InputError:
+        # the model chosen at τ̂ is not identified at τ = 0 (a spline whose knots only the lagged temperatures
+        # reach, between the soaks of a soak plan): the test is the profile's, of the τ = 0 model
+        delta, source = chi2_white(0.0, tm0) - chi2_white(tau, tm0), "the profile's model, white weights"
     d = 0.1
     r_lo, r_hi = fixed_fit(tau * math.exp(-d)), fixed_fit(tau * math.exp(d))
-    delta = r0.chi2 - r_hat.chi2
     curv = (r_lo.chi2 - 2 * r_hat.chi2 + r_hi.chi2) / d**2
-    doc = {**doc0, "delta_chi2": float(delta), "threshold": threshold}
+    doc = {**doc0, "delta_chi2": float(delta), "delta_chi2_of": source, "threshold": threshold}
     if delta <= threshold or not curv > 0:
         return *at_zero(), {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
     var_model = 2.0 / curv
