@@ -1295,11 +1295,20 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
     added = var_log * np.outer(g, g)
     res = _with_cov_y(res1, res1.solution.cov_y + added)
+    if tm1.is_spline or tm1.has_knee:
+        doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
     return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": tau * math.sqrt(var_log), "kept": True,
                           "tau_s_stderr_model": tau * math.sqrt(var_model),
                           "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
                           "covariance_added": added}
 
+
+LAG_SPLINE_STDERR_NOTE = ("a lower bound: the noise's and the misfit's share over time blocks, not the spline's "
+                          "approximation error, which moves tau_th too (over 10 chamber logs of Arrhenius and knee laws "
+                          "tau_th's z spread was 2.6-3.0; the table's bands, which carry it through the coefficients, "
+                          "stayed within 3 sigma); docs/thermal.md")
+"""Why τ_th's stated error is not the whole error when the temperature model is a spline (`_fit_lag`): fit.json's
+and lut.json's ``thermal_lag.tau_s_stderr_scope``, and a ``WARNING:`` line of `gyroid fit` and `gyroid lut`."""
 
 LAG_ROBUST_BLOCKS = 10
 """Time blocks of the cluster-robust variance of log τ_th (`lag_robust_variance`)."""

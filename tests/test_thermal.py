@@ -124,6 +124,8 @@ def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
     lag = res.thermal_lag
     assert lag["kept"] and lag["delta_chi2"] > lag["threshold"]
     assert abs(lag["tau_s"] - 300.0) < 4 * lag["tau_s_stderr"] + 0.05, lag
+    # a polynomial model: τ_th's error is whole (z spread 1.0–1.4 in the study); on splines it is marked a lower bound
+    assert res.temperature_model.kind == "poly" and "tau_s_stderr_scope" not in lag
     tab = build_table(res, res.plateaus, -15.0, 55.0, 1.0)
     tr = truth_angles(laws, tab["temperature_c"])
     for k in ("theta_b_deg", "theta_mk_deg"):
@@ -365,6 +367,7 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None)
     if lag_s:
         assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
+        assert "lower bound" in res.thermal_lag["tau_s_stderr_scope"]        # a spline's τ_th error is not whole
     assert [c.name for c in res.adequacy if c.result == "fail"] == []
     tab = L.build(res, -40.0, 10.0)
     truth = truth_angles(laws, tab.columns["temperature_c"])

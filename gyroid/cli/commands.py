@@ -154,6 +154,8 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
         run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"
                 + (f", delta chi2 {lag['delta_chi2']:.4g} > {lag['threshold']:.3g}" if lag.get("kept") else "")
                 + "): the temperature laws are functions of the resonator temperature")
+        if lag.get("tau_s_stderr_scope"):
+            print(f"WARNING: the thermal lag's 1 sigma is {lag['tau_s_stderr_scope']}", file=sys.stderr)
     elif lag:
         run.say(f"thermal lag not needed (delta chi2 {lag.get('delta_chi2', 0.0):.3g})")
     run.say(f"fit {'converged' if res.converged else 'DID NOT CONVERGE: ' + res.message} in {res.solver_steps} "
@@ -384,7 +386,8 @@ def cmd_lut(a) -> int:
         from ..thermal import firmware_filter
 
         rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(pl.kept_s / pl.n))
-        extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected")},
+        extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected") if k in lag},
+                                **({"tau_s_stderr_scope": lag["tau_s_stderr_scope"]} if "tau_s_stderr_scope" in lag else {}),
                                 "index": "the table is indexed by the resonator temperature: filter the sensor reading "
                                          "with `filter` before the lookup",
                                 "filter": firmware_filter(lag["tau_s"], rate_hz)}
