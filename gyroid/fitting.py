@@ -994,7 +994,13 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
     v, g = _grid_eval(on_device(y), on_device(scale), on_device(fixed_flat), on_device(rows),
                       on_device(extra), free_index=free_index, fn=fn)
     v, g = np.asarray(v), np.asarray(g)
-    var = np.clip(np.einsum("tij,jk,tik->ti", g, cov_y, g), 0.0, None)
+    # gᵀ Σ g per temperature and output, as a BLAS product in blocks of temperatures: the three-operand einsum ran
+    # as a naive loop, 17× slower (minutes for a knee table's interpolation check: 10⁴ points × 600 coefficients)
+    var = np.empty(g.shape[:2])
+    for s in range(0, len(g), 1024):
+        gs = g[s:s + 1024]
+        var[s:s + 1024] = np.einsum("tij,tij->ti", gs @ cov_y, gs)
+    var = np.clip(var, 0.0, None)
     if with_model_error and res.coarser is not None:
         var = var + spline_model_error(res, v, T, fn, extra) ** 2
     return v, np.sqrt(var)
