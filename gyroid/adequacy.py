@@ -35,6 +35,8 @@ Other checks
   the model lacks fails it and names the plateau length that dropping would need.
 - ``time_order``: lag-1 autocorrelation ρ₁ of the whitened residuals in time order; |ρ₁|√n > 3.29
   (p < 0.001) fails: the noise model misses correlated noise or a slow misfit.
+- ``selection_edge`` (temperature-model selections): fails when the selection ended on its most flexible candidate
+  or a GCV λ on an edge of its grid (`_selection_edge`); a printed line alone had left a 3.66σ table unmarked.
 - ``within_plateau_chi2``: the GLS χ² of the plateau means (model projected out) under the noise model
   estimated from the *within-plateau* samples alone (`gyroid.drift.within_estimate`: white, flicker
   floor, random walk), per degree of freedom, beside the drift the fit needed. The drift cannot absorb a
@@ -248,7 +250,27 @@ def check_fit(res) -> tuple[Check, ...]:
                         "the plateau means scatter more than the noise inside the plateaus explains: slow bias drift "
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
+    if res.selection_scores:
+        checks.append(_selection_edge(res.selection_scores))
     return tuple(checks)
+
+
+def _selection_edge(scores: dict) -> Check:
+    """``selection_edge``: the temperature-model selection ended on its most flexible candidate (or a GCV λ on an
+    edge of its widened grid, `gyroid.fitting.selection_edge`): the laws may hold structure finer than any
+    candidate follows, and the bands may understate the error there (a 2° knee on soaks, `invspline:180`, the
+    finest: θ_MK 3.66σ off with every other check passing). Deterministic: a polynomial winner never fails it."""
+    from .fitting import selection_edge
+
+    lam = not isinstance(next(iter(scores)), str)
+    edge = selection_edge(scores, both_ends=lam)
+    if edge is None:
+        return Check("selection_edge", "pass", None, None, f"the temperature-model selection ended inside its "
+                     f"{len(scores)} candidates")
+    return Check("selection_edge", "fail", None, None,
+                 f"the temperature-model selection ended on {'an edge of its lambda grid' if lam else 'its most flexible candidate'}"
+                 f" ({edge})", "the laws may have structure finer than the candidates follow, and the 1 sigma may "
+                 "understate the error there: log more temperatures (or slower ramps), or give --temperature-model")
 
 
 STRUCTURE_STEP_C = 5.0

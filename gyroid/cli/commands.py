@@ -129,7 +129,7 @@ def _load(run: Run, a):
 
 def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = False):
     """The least-squares fit with the chosen temperature model (fit, mcmc, lut)."""
-    from ..fitting import fit, selection_edge
+    from ..fitting import fit
 
     budget = {k: getattr(a, k, None) for k in ("table_rate_accuracy_ppm", "temperature_accuracy_c",
                                                "latitude_accuracy_deg")}
@@ -145,10 +145,6 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
         run.say(f"temperature model by score: " + ", ".join(f"{what}{d:g}: {v:.4g}" if not isinstance(d, str) else
                                                               f"{d}: {v:.4g}" for d, v in sc.items())
                 + f" -> {tm.describe()}")
-        best = selection_edge(sc, both_ends=what == "lambda ")
-        if best is not None:
-            print(f"WARNING: the temperature-model selection ended on an edge of its search ({best}): the laws may "
-                  "have structure the candidates cannot follow; see the temperature_structure check", file=sys.stderr)
     lag = res.thermal_lag or {}
     if lag.get("kept") or lag.get("selected") == "given":
         run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"
