@@ -834,6 +834,13 @@ def fit_turntable(
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
+    if m > 1 and noise_cov is None and pl.lag_s > 0:
+        coef_now = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
+        extra_T = temperature_error_sandwich(pl, tm, coef_now, args[3],
+                                             sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE),
+                                             times(w, jac_d, transpose=True), cov_gls)
+        if extra_T is not None:
+            cov_y = cov_y + extra_T
     edf = float(np.sum((jac_d @ cov_gls) * jac_d)) if len(pen) else float(len(y))   # tr(J Σ Jᵀ), O(n p²)
     y_all, cov_all = np.asarray(y), cov_y
     sf_coef = y_all[nf:ns] * SF_SCALE
@@ -1021,9 +1028,17 @@ def spline_model_error(res: FitResult, v: np.ndarray, temperature_c, fn=None, ex
     if c is None:
         return np.zeros_like(v)
     v_c, _ = delta_on_grid(c, temperature_c, fn or _products_and_derived, extra, with_model_error=False)
-    h = (res.temperature_model.t_hi_c - res.temperature_model.t_lo_c) / (res.temperature_model.degree - 3)
-    h_c = (c.temperature_model.t_hi_c - c.temperature_model.t_lo_c) / (c.temperature_model.degree - 3)
-    return np.abs(v - v_c) / max((h_c / h) ** SPLINE_ERROR_ORDER - 1.0, 1.0)
+    return np.abs(v - v_c) / richardson_divisor(res.temperature_model, c.temperature_model)
+
+
+def richardson_divisor(tm: TemperatureModel, tm_coarser: TemperatureModel) -> float:
+    """(h'/h)^p − 1, at least 1: what the difference between a spline's fit and its fit with the next coarser
+    knots (spacings h < h', uniform on the same range in T or in 1/T) is divided by to estimate the finer
+    one's approximation error, for an error falling as h^p, p = `SPLINE_ERROR_ORDER` (`spline_model_error`,
+    and τ_th's share in `_fit_lag`)."""
+    h = (tm.t_hi_c - tm.t_lo_c) / (tm.degree - 3)
+    h_c = (tm_coarser.t_hi_c - tm_coarser.t_lo_c) / (tm_coarser.degree - 3)
+    return max((h_c / h) ** SPLINE_ERROR_ORDER - 1.0, 1.0)
 
 
 SPLINE_ERROR_ORDER = 2
@@ -1205,6 +1220,28 @@ def temperature_input_covariance(pl: Plateaus, tm: TemperatureModel, coef, theta
     return g[:, :, None] * g[:, None, :] * var[:, None, None]
 
 
+def temperature_error_sandwich(pl: Plateaus, tm: TemperatureModel, coef, theta, rate, Cinv_J: np.ndarray,
+                               cov: np.ndarray) -> np.ndarray | None:
+    """What the lag filter's error of the plateau temperatures, correlated across plateaus over τ_th, adds to
+    the covariance of a GLS estimate whose weights hold only its per-plateau share
+    (`temperature_input_covariance`): with ΔC = G K Gᵀ, K the cross-plateau covariance of the temperature errors
+    (`gyroid.thermal.temperature_error_cross_times`) and G the (2N, N) slopes ∂m/∂T,
+
+        Cov ŷ = Σ + Σ (C⁻¹J)ᵀ ΔC (C⁻¹J) Σ,       Σ = (Jᵀ C⁻¹ J)⁻¹ = `cov`, `Cinv_J` = C⁻¹ J (2N, p)
+
+    (a sandwich; the weights stay block-diagonal, O(N) for thousands of plateaus). None without a lag or sensor
+    noise."""
+    from .thermal import temperature_error_cross_times
+
+    g = _dm_dT(tm, coef, pl.temperature_c, theta, rate)                      # (N, 2)
+    H = np.einsum("nc,ncp->np", g, Cinv_J.reshape(len(pl), 2, -1))          # Gᵀ C⁻¹ J
+    KH = temperature_error_cross_times(pl, H)
+    if KH is None:
+        return None
+    M = H.T @ KH
+    return cov @ (0.5 * (M + M.T)) @ cov
+
+
 WARM_START_LOG_TAU = 0.05
 """A lag profile's fit starts from the solution at the last τ only within this distance in log τ; farther, from
 the linear products. A solution from a τ that shifts the plateau temperatures by degrees is a far worse start
@@ -1297,24 +1334,36 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         return *at_zero(), {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
     var_model = 2.0 / curv
     var_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, r_lo.residuals, r_hi.residuals, d)
-    var_log = max(var_model, var_robust)
+    var_sensor = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
+    var_log = max(var_model + var_sensor, var_robust)
     g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
     added = var_log * np.outer(g, g)
     res = _with_cov_y(res1, res1.solution.cov_y + added)
-    if tm1.is_spline or tm1.has_knee:
+    approx = {}
+    if res1.coarser is not None:
+        # the spline's approximation error moves τ̂ too: τ̂ of the next coarser knots, and Richardson's divisor,
+        # as `spline_model_error` does for the table
+        tm_c = res1.coarser.temperature_model
+        r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm_c), method="bounded",
+                            bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05), options={"xatol": 1e-7, "maxiter": 40})
+        approx = {"tau_coarser_s": float(math.exp(r.x)), "tau_coarser_model": tm_c.describe(),
+                  "tau_s_stderr_approximation": tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c)}
+    elif tm1.is_spline or tm1.has_knee:
         doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
-    return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": tau * math.sqrt(var_log), "kept": True,
-                          "tau_s_stderr_model": tau * math.sqrt(var_model),
+    se_approx = approx.get("tau_s_stderr_approximation", 0.0)
+    return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": math.hypot(tau * math.sqrt(var_log), se_approx),
+                          "kept": True, "tau_s_stderr_model": tau * math.sqrt(var_model),
                           "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
+                          "tau_s_stderr_sensor": tau * math.sqrt(var_sensor), **approx,
                           "covariance_added": added}
 
 
-LAG_SPLINE_STDERR_NOTE = ("a lower bound: the noise's and the misfit's share over time blocks, not the spline's "
-                          "approximation error, which moves tau_th too (over 10 chamber logs of Arrhenius and knee laws "
-                          "tau_th's z spread was 2.6-3.0; the table's bands, which carry it through the coefficients, "
-                          "stayed within 3 sigma); docs/thermal.md")
-"""Why τ_th's stated error is not the whole error when the temperature model is a spline (`_fit_lag`): fit.json's
-and lut.json's ``thermal_lag.tau_s_stderr_scope``, and a ``WARNING:`` line of `gyroid fit` and `gyroid lut`."""
+LAG_SPLINE_STDERR_NOTE = ("a lower bound: without the spline's approximation error, which moves tau_th too and is "
+                          "estimated from a fit with coarser knots, which a spline given by --temperature-model lacks; "
+                          "docs/thermal.md")
+"""Why τ_th's stated error is not the whole error when the temperature model is a spline without a coarser fit
+(one given, not chosen by ``auto``; `_fit_lag`): fit.json's and lut.json's ``thermal_lag.tau_s_stderr_scope``,
+and a ``WARNING:`` line of `gyroid fit` and `gyroid lut`."""
 
 LAG_ROBUST_BLOCKS = 10
 """Time blocks of the cluster-robust variance of log τ_th (`lag_robust_variance`)."""
@@ -1353,6 +1402,32 @@ def lag_robust_variance(pl: Plateaus, C, resid, resid_lo, resid_hi, d: float) ->
     score = (r * a)[rows].sum(axis=1)                            # per plateau
     s_b = np.array([blk.sum() for blk in np.array_split(score, B)])
     return float(B / (B - 1) * np.sum(s_b**2) / info**2), int(B)
+
+
+def lag_temperature_error_variance(res: FitResult, C, resid_lo, resid_hi, d: float) -> float:
+    """The share of Var(log τ̂_th) that the lag filter's error of the plateau temperatures brings through its
+    correlation across plateaus (`gyroid.thermal.temperature_error_cross_times`, K), which the plateau
+    covariance C holds only on its diagonal: with a = ∂r/∂log τ the whitened residuals' response along the
+    profile (central difference between τ̂e^{∓d}) and G the slopes ∂m/∂T of `res` (the fit at τ̂),
+
+        ΔVar(log τ̂) = hᵀ K h / (aᵀ a)²,     h = Gᵀ C⁻¹ a_raw,  a = L⁻¹ a_raw,  C = L Lᵀ.
+
+    Arrhenius logs with a 5 min lag: without it τ̂'s errors were 3–5× the stated σ (and 1× without sensor noise).
+    Zero without a lag, a trace or sensor noise."""
+    from .thermal import temperature_error_cross_times
+
+    pl = res.plateaus
+    _, W = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
+    a_raw = (np.asarray(resid_hi, dtype=np.float64) - np.asarray(resid_lo, dtype=np.float64)).ravel() / (2 * d)
+    a = times(W, a_raw)
+    info = float(a @ a)
+    if not info > 0:
+        return 0.0
+    g = _dm_dT(res.temperature_model, res.coef, pl.temperature_c, on_device(pl.theta_deg),
+               on_device(pl.table_rate_dps + res.earth_rate_dps))
+    h = np.einsum("nc,nc->n", g, times(W, a, transpose=True).reshape(-1, 2))
+    Kh = temperature_error_cross_times(pl, h)
+    return 0.0 if Kh is None else max(float(h @ Kh), 0.0) / info**2
 
 
 def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:

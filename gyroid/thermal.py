@@ -184,7 +184,7 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     over the median of χ²_k/k, k = B − 2: robust to the plateaus where the temperature bends, a ramp's corner); a
     plateau of n samples then has Var T̄ = ν/n, and under a lag τ_th the resonator averages the sensor over about
     2τ_th: Var = ν/n · min(1, L/(2τ_th)), L the plateau's kept seconds (the filtered error is then correlated
-    across plateaus over τ_th, which this per-plateau variance leaves out; it is ν Δt/(2τ_th), 10⁻⁸ °C² for a
+    across plateaus over τ_th: `temperature_error_cross_times`; its variance is ν Δt/(2τ_th), 10⁻⁸ °C² for a
     0.01 °C sensor at 10 Hz and τ_th = 10 min). The model at T̄ is then off by (∂m/∂T) δT̄
     (`gyroid.fitting.temperature_input_covariance`): errors in the variable T.
 
@@ -195,6 +195,21 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     centre. At the start the error is 2τ_th/10 s times the steady one (60× for τ_th = 5 min): left out, the
     first plateaus of a log starting at −40 °C, where ∂m/∂T is 0.2 °/s per °C (an Arrhenius law), scattered 6.7×
     their variance, and ``within_plateau_chi2`` failed."""
+    nu = sensor_noise_level(pl)
+    if nu is None:
+        return None
+    if pl.lag_s <= 0:
+        return nu / pl.n
+    tau = float(pl.lag_s)
+    var = nu / pl.n * np.minimum(1.0, pl.kept_s / (2.0 * tau))
+    for sel, a_, L, n0, mean_decay in _filter_start(pl, tau):
+        var[sel] = var[sel] * -np.expm1(-2.0 * np.maximum(a_ + 0.5 * L, 0.0) / tau) + nu / max(n0, 1.0) * mean_decay**2
+    return var
+
+
+def sensor_noise_level(pl) -> float | None:
+    """ν [°C²]: the temperature sensor's noise variance per sample, pooled over the plateaus
+    (`temperature_noise_variance`); None without a trace, or for a noise-free one."""
     if pl.trace_t_s is None or len(pl) < 3:
         return None
     t, y, nb = pl.trace_t_s, pl.trace_temperature_c, pl.trace_n
@@ -212,12 +227,14 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
     s2 = (w * (y0 - slope * t0) ** 2).sum(axis=1)[use] / (B[use] - 2)
     k = float(np.median(B[use] - 2))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
-    if not nu > 1e-18:          # below 1e-9 °C: round-off of a noise-free trace
-        return None
-    if pl.lag_s <= 0:
-        return nu / pl.n
-    tau = float(pl.lag_s)
-    var = nu / pl.n * np.minimum(1.0, pl.kept_s / (2.0 * tau))
+    return nu if nu > 1e-18 else None          # below 1e-9 °C: round-off of a noise-free trace
+
+
+def _filter_start(pl, tau: float):
+    """Per file: (its plateaus' mask, their kept start from the file's first reading [s], kept lengths [s], n₀
+    the readings the filter's start averages, ē the mean of e^{−t/τ_th} over each plateau)."""
+    t, nb = pl.trace_t_s, pl.trace_n
+    ok = (nb > 0) & np.isfinite(t)
     for f in np.unique(pl.file):
         sel = pl.file == f
         tf, nf = t[sel][ok[sel]], nb[sel][ok[sel]]
@@ -230,8 +247,53 @@ def temperature_noise_variance(pl) -> np.ndarray | None:
         mean_decay = np.where(L > 0, tau / np.maximum(L, 1e-300) * (np.exp(-np.maximum(a_, 0.0) / tau)
                                                                   - np.exp(-np.maximum(a_ + L, 0.0) / tau)),
                               np.exp(-np.maximum(a_, 0.0) / tau))
-        var[sel] = var[sel] * -np.expm1(-2.0 * np.maximum(a_ + 0.5 * L, 0.0) / tau) + nu / max(n0, 1.0) * mean_decay**2
-    return var
+        yield sel, a_, L, n0, mean_decay
+
+
+def temperature_error_cross_times(pl, u: np.ndarray) -> np.ndarray | None:
+    """K u for u (N,) or (N, k), K the covariance [°C²] between *different* plateaus' mean resonator temperature
+    errors that the sensor's noise brings through the lag filter (zero diagonal; None without a lag, a trace or
+    noise in it). The filter's error is an Ornstein–Uhlenbeck process of variance V = ν Δt/(2τ_th) (ν and Δt the
+    sensor's noise variance and sample spacing) and correlation e^{−|s|/τ_th}, started with the start's error of
+    variance V₀ = ν/n₀ (`temperature_noise_variance`). For plateaus i before j in one file, kept over
+    [a, a + L]:
+
+        K_ij = V c_i c_j e^{−(a_j − a_i − L_i)/τ_th} + (V₀ − V) ē_i ē_j,     c = τ_th (1 − e^{−L/τ_th}) / L,
+
+    ē the mean of e^{−t/τ_th} over the plateau. Over τ_th the error is common to every plateau: its share of
+    τ_th's error and of the table's is what it brings to many plateaus at once, which a per-plateau variance
+    misses (a 5 min lag's τ̂ on Arrhenius logs: errors 3–5× the stated σ, none without sensor noise). Semi-
+    separable: two recursions, O(N k)."""
+    nu = sensor_noise_level(pl)
+    if nu is None or pl.lag_s <= 0:
+        return None
+    tau = float(pl.lag_s)
+    u = np.asarray(u, dtype=np.float64)
+    out = np.zeros_like(u)
+    for sel, a_, L, n0, ebar in _filter_start(pl, tau):
+        idx = np.flatnonzero(sel)
+        order = np.argsort(a_, kind="stable")
+        idx, a, L, ebar = idx[order], a_[order], L[order], ebar[order]
+        if len(idx) < 2:
+            continue
+        dt = float(np.median(L / np.maximum(pl.n[idx], 1)))
+        V, V0 = nu * dt / (2.0 * tau), nu / max(n0, 1.0)
+        c = np.where(L > 0, -np.expm1(-L / tau) * tau / np.maximum(L, 1e-300), 1.0)
+        b = a + L
+        uu = u[idx]
+        res = np.zeros_like(uu)
+        acc = np.zeros_like(uu[0])
+        for j in range(1, len(idx)):                # Σ_{i<j} c_i e^{−(a_j − b_i)/τ} u_i
+            acc = acc * math.exp(-(a[j] - a[j - 1]) / tau) + c[j - 1] * math.exp(-(a[j] - b[j - 1]) / tau) * uu[j - 1]
+            res[j] += acc
+        acc = np.zeros_like(uu[0])
+        for j in range(len(idx) - 2, -1, -1):       # Σ_{i>j} c_i e^{−(a_i − b_j)/τ} u_i
+            acc = acc * math.exp(-(b[j + 1] - b[j]) / tau) + c[j + 1] * math.exp(-(a[j + 1] - b[j]) / tau) * uu[j + 1]
+            res[j] += acc
+        eb = ebar.reshape((-1,) + (1,) * (uu.ndim - 1))
+        res = V * c.reshape(eb.shape) * res + (V0 - V) * eb * (np.sum(eb * uu, axis=0) - eb * uu)
+        out[idx] = res
+    return out
 
 
 def has_time_span(pl) -> bool:

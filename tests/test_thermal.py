@@ -258,6 +258,23 @@ def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them(
     assert np.median(empirical[start]) > 10 * np.median(empirical[steady])       # the start term matters
     assert np.median(empirical[start] / model[start]) == pytest.approx(1.0, rel=0.25)
     assert np.median(empirical[steady] / model[steady]) == pytest.approx(1.0, rel=0.15)
+    # across plateaus: the filtered error is common to the plateaus within τ_th of each other, the start's to the
+    # first ones (`temperature_error_cross_times`); the variance of sums of the plateau temperatures against
+    # uᵀ(diag + K)u, where the diagonal alone is about 50× short for the plain sum
+    from gyroid.thermal import temperature_error_cross_times
+
+    D = np.asarray(draws)
+    rank = np.argsort(order)
+    for u in (np.ones(len(pl)), (rank < 60).astype(float), np.cos(rank / 7.0) * (rank >= 60)):
+        full = u @ (model * u) + u @ temperature_error_cross_times(lagged, u)
+        assert np.var(D @ u) == pytest.approx(full, rel=0.25)
+    assert np.var(D @ np.ones(len(pl))) > 20 * np.sum(model)
+    cov = np.cov(D.T)
+    K = temperature_error_cross_times(lagged, np.eye(len(pl)))
+    for lag in (1, 5, 20):          # plateau pairs 10, 50 and 200 s apart, after the start
+        i, j = order[100:200], order[100 + lag:200 + lag]
+        assert np.mean(cov[i, j]) == pytest.approx(np.mean(K[i, j]), rel=0.2)
+    assert temperature_error_cross_times(pl, np.ones(len(pl))) is None         # no lag: independent plateaus
     T, rate = plateau_temperatures(pl, 0.0, slopes=True)
     w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)
     tc = np.nansum(w * pl.trace_t_s, axis=1)
