@@ -1347,7 +1347,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm_c), method="bounded",
                             bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05), options={"xatol": 1e-7, "maxiter": 40})
         approx = {"tau_coarser_s": float(math.exp(r.x)), "tau_coarser_model": tm_c.describe(),
-                  "tau_s_stderr_approximation": tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c)}
+                  "tau_s_stderr_approximation": float(tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c))}
     elif tm1.is_spline or tm1.has_knee:
         doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
     se_approx = approx.get("tau_s_stderr_approximation", 0.0)
@@ -1798,20 +1798,21 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             best = min(scores, key=scores.get)
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)
-        keys = list(fits)
-        i = keys.index(best)
-        if fits[best][0][0] in SPLINE_KINDS and i > 0 and fits[keys[i - 1]][0][0] == fits[best][0][0]:
-            out = dataclasses.replace(out, coarser=fits[keys[i - 1]][1])
-        elif fits[best][0][0] == "knee" and fits[best][0][1][0] in SPLINE_KINDS:
-            # a knee on a spline: the spline's approximation error from the same knee on the next coarser spline
-            _, base, tk, w = fits[best][0]
-            below = [c for c in cands if c[0] == base[0] and c[1] < base[1]]
-            if below:
-                try:
-                    out = dataclasses.replace(out, coarser=fit_turntable(
-                        pl, temperature_model=model(("knee", max(below), tk, w)), noise_cov=ref.plateau_cov, **kwargs))
-                except InputError:
-                    pass
+        # the spline's approximation error (`spline_model_error`, τ_th's share in `_fit_lag`) from its fit with the
+        # next coarser knots of `spline_sizes`: a candidate's, or (below the smallest candidate, which has more
+        # functions than the polynomials have terms) a fit of its own; with the chosen knee, if any
+        c = fits[best][0]
+        base, knee_of = (c[1], c[2:]) if c[0] == "knee" else (c, None)
+        below = [k for k in spline_sizes(T, settings) if 4 <= k < base[1]] if base[0] in SPLINE_KINDS else []
+        if below:
+            cc = (base[0], max(below))
+            try:
+                coarser = (fits[f"{cc[0]}:{cc[1]}"][1] if knee_of is None and f"{cc[0]}:{cc[1]}" in fits else
+                           fit_turntable(pl, temperature_model=model(cc if knee_of is None else ("knee", cc, *knee_of)),
+                                         noise_cov=ref.plateau_cov, **kwargs))
+                out = dataclasses.replace(out, coarser=coarser)
+            except InputError:
+                pass
         return out, scores
     if selection == "bic":
         ref = fit_turntable(pl, temperature_model=for_temperatures(T, top), **kwargs)

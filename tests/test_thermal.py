@@ -123,8 +123,10 @@ def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
     res, laws, truth_angles = lagged_fit
     lag = res.thermal_lag
     assert lag["kept"] and lag["delta_chi2"] > lag["threshold"]
-    assert abs(lag["tau_s"] - 300.0) < 4 * lag["tau_s_stderr"] + 0.05, lag
-    # a polynomial model: τ_th's error is whole (z spread 1.0–1.4 in the study); on splines it is marked a lower bound
+    assert abs(lag["tau_s"] - 300.0) < 3 * lag["tau_s_stderr"], lag
+    # the sensor's noise, filtered and shared by the plateaus within τ_th, is part of τ_th's error
+    assert 0 < lag["tau_s_stderr_sensor"] <= lag["tau_s_stderr"]
+    # a polynomial model: τ_th's error is whole; on a spline given without coarser knots it is marked a lower bound
     assert res.temperature_model.kind == "poly" and "tau_s_stderr_scope" not in lag
     tab = build_table(res, res.plateaus, -15.0, 55.0, 1.0)
     tr = truth_angles(laws, tab["temperature_c"])
@@ -133,6 +135,21 @@ def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
         assert np.max(np.abs(z)) < 4.0, (k, np.max(np.abs(z)))
     passed = {c.name for c in res.adequacy if c.result == "pass"}
     assert {"temperature_structure", "heating_cooling", "within_plateau_chi2"} <= passed
+
+
+def test_a_given_spline_marks_the_lags_1_sigma_a_lower_bound():
+    """With a spline given by ``--temperature-model spline:K`` there is no fit with coarser knots to estimate the
+    spline's share of τ_th's error from: fit.json says its 1σ is a lower bound (and the CLI prints a WARNING)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=10.0), lag_s=300.0, seed=11)
+    res = fit(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber"),
+              temperature_model="spline:12", fix={"k": 0.6}, latitude_deg=50.45)
+    assert res.thermal_lag["kept"] and "lower bound" in res.thermal_lag["tau_s_stderr_scope"]
+    assert "tau_s_stderr_approximation" not in res.thermal_lag
 
 
 def test_no_false_alarm_on_the_ideal_lagged_log(lagged_fit):
@@ -371,7 +388,8 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
     without a lag (10 s), and (slow: 2 min) at 2 °C/min with a 5 min lag, where ``auto`` takes a spline with knots
     uniform in 1/T_K (ΔBIC 93 against the best spline in T, which spends its knots everywhere; at 4 °C/min the
     margin is 10, too close to assert) and the lag filter's start error, 60× its steady variance, is in the
-    plateau covariance (without it ``within_plateau_chi2`` failed at p = 4e−4 on such a log)."""
+    plateau covariance (without it ``within_plateau_chi2`` failed at p = 4e−4 on such a log); τ_th is within 3
+    of its stated σ."""
     from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme, truth_angles
     from gyroid import lut as L
     from gyroid.fitting import fit
@@ -384,7 +402,9 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None)
     if lag_s:
         assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
-        assert "lower bound" in res.thermal_lag["tau_s_stderr_scope"]        # a spline's τ_th error is not whole
+        lag = res.thermal_lag           # its 1σ holds the sensor's correlated share and the spline's approximation
+        assert "tau_s_stderr_scope" not in lag and lag["tau_s_stderr_approximation"] > 0, lag
+        assert abs(lag["tau_s"] - lag_s) < 3 * lag["tau_s_stderr"], lag
     assert [c.name for c in res.adequacy if c.result == "fail"] == []
     tab = L.build(res, -40.0, 10.0)
     truth = truth_angles(laws, tab.columns["temperature_c"])
