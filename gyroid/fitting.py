@@ -39,6 +39,7 @@ are reported as not identifiable. Any one fixed non-zero parameter (``k=0.3``) p
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import functools
 import math
@@ -61,6 +62,17 @@ from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_
                     uncertain_terms, within_estimate, within_seen)
 from .reduction import Plateaus
 from .temperature import TemperatureModel, temperature_clusters
+
+_PROGRESS = contextvars.ContextVar("gyroid_fit_progress", default=None)
+"""The ``progress`` callback of the `fit` under way (None: silent); `_say` calls it."""
+
+
+def _say(msg: str) -> None:
+    """Report a step of a long fit (a candidate temperature model, a point of the lag profile) to `fit`'s
+    ``progress`` callback, if any."""
+    cb = _PROGRESS.get()
+    if cb is not None:
+        cb(msg)
 
 
 
@@ -1072,7 +1084,7 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
         white_noise_errors: bool = False, inputs=(), table_rate_accuracy_ppm: float | None = None,
         temperature_accuracy_c: float | None = None, latitude_accuracy_deg: float | None = None,
-        thermal_lag: float | str | None = "auto", segmentation=None) -> FitResult:
+        thermal_lag: float | str | None = "auto", segmentation=None, progress=None) -> FitResult:
     """Fit seed eq. (12) to a turntable (or thermal-chamber) log: ``gyroid.fit(log, latitude_deg=50.45)``.
 
     data : a `gyroid.log.Log` (from `gyroid.read_log`), a streamed `gyroid.io.LogSource` (from
@@ -1082,7 +1094,9 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
     fix : parameter name → value [SI units of `gyroid.params.Params`]; one non-zero value pins the
         gauge (D, k, d) → (cD, k/c, d/c), so that the six parameters are reported; without one only the
         products and the derived angles are (docs/physics.md §5).
-    temperature_model : ``const``, ``poly:D``, ``poly:auto`` (BIC), ``poly:cv``, ``spline:K[:λ]``.
+    temperature_model : ``const``, ``poly:D``, ``poly:auto`` (BIC), ``poly:cv``, ``spline:K[:λ]`` (knots uniform
+        in T), ``invspline:K[:λ]`` (uniform in 1/T_K), or ``auto`` (BIC over polynomials, both spline families
+        and a knee; docs/thermal.md).
     settle_s : seconds dropped at the start of every plateau [s] (when `data` is a log), or ``"auto"``: the
         control-loop transient measured from the log decides (`gyroid.reduction.plateaus`).
     segmentation : tolerances that group a measured (jittering) rate or angle into plateaus
@@ -1098,8 +1112,22 @@ def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix
         resonator temperature, and the plateaus of the result carry it.
     The IEEE Std 1431 scale-factor terms are added when the plan has two or more rate magnitudes and the
     linear model's score test asks for them (`SF_SELECT_P`).
+    progress : a callable given one line (str) per step of a long fit: each candidate of the temperature
+        model's selection, each point of the lag profile (``gyroid lut`` shows them on a terminal).
     Returns an immutable `FitResult`; ``.summary()`` prints it, ``.plot()`` draws seed Figs. 3–4.
     """
+    token = _PROGRESS.set(progress)
+    try:
+        return _fit(data, latitude_deg, earth_rate, fix, temperature_model, settle_s, max_steps, white_noise_errors,
+                    inputs, table_rate_accuracy_ppm, temperature_accuracy_c, latitude_accuracy_deg, thermal_lag,
+                    segmentation)
+    finally:
+        _PROGRESS.reset(token)
+
+
+def _fit(data, latitude_deg, earth_rate, fix, temperature_model, settle_s, max_steps, white_noise_errors, inputs,
+         table_rate_accuracy_ppm, temperature_accuracy_c, latitude_accuracy_deg, thermal_lag, segmentation):
+    """`fit`'s body (its arguments in order)."""
     from .log import Log
     from .reduction import plateaus
     from .temperature import parse_temperature_model
@@ -1286,6 +1314,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     last = {}                   # each model's latest (τ, solution): a τ near it starts from it
 
     def chi2_white(tau, tm):
+        _say(f"thermal lag: tau_th = {tau:.5g} s")
         tau_last, coef = last.get(tm, (None, None))
         near = tau_last is not None and abs(math.log((tau + 1.0) / (tau_last + 1.0))) < WARM_START_LOG_TAU
         try:
@@ -1747,6 +1776,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         for c in cands:       # BIC = χ² + edf ln(2N), all under the reference's plateau covariance
             if c[0] == "invspline" and len(inverse) >= 2 and inverse[-1] > min(inverse):
                 continue      # past the family's best: the finer ones are skipped (half the family's fits)
+            _say(f"temperature model: {c[0]}:{c[1]} ({cands.index(c) + 1} of {len(cands)} candidates)")
             try:
                 r = ref if c == cands[-1] else fit_turntable(pl, temperature_model=model(c),
                                                              noise_cov=ref.plateau_cov, **kwargs)
@@ -1773,6 +1803,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             found = {}
 
             def knee(b, tk, w):
+                _say(f"temperature model: a knee at {tk:.3g} °C, {w:.3g} °C wide, on {b}")
                 try:
                     r = knee_refined(pl, model(("knee", fits[b][0], tk, w)), ref.plateau_cov, white, **kwargs)
                 except InputError:

@@ -146,10 +146,14 @@ def test_a_given_spline_marks_the_lags_1_sigma_a_lower_bound():
 
     cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
                        Plan(dwell_s=10.0), lag_s=300.0, seed=11)
+    steps = []
     res = fit(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber"),
-              temperature_model="spline:12", fix={"k": 0.6}, latitude_deg=50.45)
+              temperature_model="spline:12", fix={"k": 0.6}, latitude_deg=50.45, progress=steps.append)
     assert res.thermal_lag["kept"] and "lower bound" in res.thermal_lag["tau_s_stderr_scope"]
     assert "tau_s_stderr_approximation" not in res.thermal_lag
+    # the lag profile's steps reach a progress callback: the grid's points, then the refinement near 300 s
+    taus = [float(m.split("=")[1].split()[0]) for m in steps if m.startswith("thermal lag: tau_th")]
+    assert len(taus) >= 10 and 0.0 in taus and min(abs(t - 300.0) for t in taus) < 5.0, steps
 
 
 def test_no_false_alarm_on_the_ideal_lagged_log(lagged_fit):
@@ -399,7 +403,12 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
     cols = chamber_log(laws, ramp_programme(-40.0, 10.0, rate_c_per_min=rate_c_per_min, legs=2, soak_ends_s=600.0),
                        Plan(dwell_s=10.0), lag_s=lag_s, seed=23)
     log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius")
-    res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None)
+    steps = []
+    res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag="auto" if lag_s else None,
+              progress=steps.append)
+    # every candidate scored is reported to the progress callback as it is tried
+    tried = {m.split(": ")[1].split(" (")[0] for m in steps if m.startswith("temperature model: ") and "knee" not in m}
+    assert set(res.selection_scores) - tried <= {k for k in res.selection_scores if k.startswith("knee")}, steps
     if lag_s:
         assert res.temperature_model.kind == "invspline", res.temperature_model.describe()
         lag = res.thermal_lag           # its 1σ holds the sensor's correlated share and the spline's approximation

@@ -73,6 +73,17 @@ def _progress(run: Run, what: str):
     return show
 
 
+def _steps(run: Run):
+    """A long fit's steps on one overwritten line of a terminal's stderr (None elsewhere):
+    ``[  12.31 s] temperature model: spline:24 (9 of 14 candidates)``."""
+    if getattr(run.a, "quiet", False) or not sys.stderr.isatty():
+        return None
+
+    def show(msg: str) -> None:
+        print(f"\r\033[K[{time.perf_counter() - run.t0:6.2f} s] {msg}", end="", file=sys.stderr, flush=True)
+    return show
+
+
 def _format(run: Run, a):
     """The `gyroid.io.LogFormat` of --columns, --delimiter, --decimal, --encoding (the map recorded as an input)."""
     from ..io import read_column_map
@@ -134,10 +145,15 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
     budget = {k: getattr(a, k, None) for k in ("table_rate_accuracy_ppm", "temperature_accuracy_c",
                                                "latitude_accuracy_deg")}
     budget["table_rate_accuracy_ppm"] = getattr(a, "table_rate_accuracy", None)
-    res = fit(pl, fix=fixed, temperature_model=a.temperature_model, max_steps=max_steps,
-              thermal_lag=getattr(a, "thermal_lag_s", "auto"),
-              white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a),
-              **{k: v for k, v in budget.items() if v is not None})
+    steps = _steps(run)
+    try:
+        res = fit(pl, fix=fixed, temperature_model=a.temperature_model, max_steps=max_steps,
+                  thermal_lag=getattr(a, "thermal_lag_s", "auto"), progress=steps,
+                  white_noise_errors=white, inputs=tuple(zip(log.files, log.sha256)), **_earth_rate(a),
+                  **{k: v for k, v in budget.items() if v is not None})
+    finally:
+        if steps is not None:
+            print("\r\033[K", end="", file=sys.stderr, flush=True)
     if res.selection_scores:
         tm = res.temperature_model
         sc = res.selection_scores
