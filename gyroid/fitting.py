@@ -1834,7 +1834,8 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
         # functions than the polynomials have terms) a fit of its own; with the chosen knee, if any
         c = fits[best][0]
         base, knee_of = (c[1], c[2:]) if c[0] == "knee" else (c, None)
-        below = [k for k in spline_sizes(T, settings) if 4 <= k < base[1]] if base[0] in SPLINE_KINDS else []
+        below = ([k for k in spline_sizes(T, settings) if 4 <= k < base[1]]
+                 if base[0] in SPLINE_KINDS and max_basis is None else [])     # (not for the lag profile's model)
         if below:
             cc = (base[0], max(below))
             try:
