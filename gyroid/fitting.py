@@ -1373,11 +1373,15 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         # the spline's approximation error moves τ̂ too: τ̂ of the next coarser knots, and Richardson's divisor,
         # as `spline_model_error` does for the table
         tm_c = res1.coarser.temperature_model
-        r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm_c), method="bounded",
-                            bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05), options={"xatol": 1e-7, "maxiter": 40})
-        approx = {"tau_coarser_s": float(math.exp(r.x)), "tau_coarser_model": tm_c.describe(),
-                  "tau_s_stderr_approximation": float(tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c))}
-    elif tm1.is_spline or tm1.has_knee:
+        for half in (0.05, 0.5):        # ±5 % in τ, widened once when its τ̂ ends on a bound
+            r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm_c), method="bounded",
+                                bounds=(math.log(tau) - half, math.log(tau) + half), options={"xatol": 1e-7, "maxiter": 40})
+            if abs(r.x - math.log(tau)) < 0.98 * half:
+                break
+        if math.isfinite(r.fun) and abs(r.x - math.log(tau)) < 0.98 * half:
+            approx = {"tau_coarser_s": float(math.exp(r.x)), "tau_coarser_model": tm_c.describe(),
+                      "tau_s_stderr_approximation": float(tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c))}
+    if not approx and (tm1.is_spline or tm1.has_knee):
         doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
     se_approx = approx.get("tau_s_stderr_approximation", 0.0)
     return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": math.hypot(tau * math.sqrt(var_log), se_approx),
@@ -1387,12 +1391,14 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
                           "covariance_added": added}
 
 
-LAG_SPLINE_STDERR_NOTE = ("a lower bound: without the spline's approximation error, which moves tau_th too and is "
-                          "estimated from a fit with coarser knots, which a spline given by --temperature-model lacks; "
+LAG_SPLINE_STDERR_NOTE = ("a lower bound: without the temperature model's approximation error, which moves tau_th too "
+                          "and is estimated from a fit with coarser knots, which this model has none of (a spline "
+                          "given by --temperature-model, a knee on a polynomial) or whose tau_th left +-50 %; "
                           "docs/thermal.md")
-"""Why τ_th's stated error is not the whole error when the temperature model is a spline without a coarser fit
-(one given, not chosen by ``auto``; `_fit_lag`): fit.json's and lut.json's ``thermal_lag.tau_s_stderr_scope``,
-and a ``WARNING:`` line of `gyroid fit` and `gyroid lut`."""
+"""Why τ_th's stated error is not the whole error when the temperature model is a spline or a knee without a
+usable coarser fit (a spline given, not chosen by ``auto``; a knee on a polynomial; a coarser τ̂ beyond ±50 %:
+`_fit_lag`): fit.json's and lut.json's ``thermal_lag.tau_s_stderr_scope``, and a ``WARNING:`` line of
+`gyroid fit` and `gyroid lut`."""
 
 LAG_ROBUST_BLOCKS = 10
 """Time blocks of the cluster-robust variance of log τ_th (`lag_robust_variance`)."""

@@ -79,8 +79,13 @@ def _steps(run: Run):
     if getattr(run.a, "quiet", False) or not sys.stderr.isatty():
         return None
 
+    import shutil
+
+    width = shutil.get_terminal_size().columns - 1      # one row, or the next line's clearing leaves the rest
+
     def show(msg: str) -> None:
-        print(f"\r\033[K[{time.perf_counter() - run.t0:6.2f} s] {msg}", end="", file=sys.stderr, flush=True)
+        print(f"\r\033[K{f'[{time.perf_counter() - run.t0:6.2f} s] {msg}'[:width]}", end="", file=sys.stderr,
+              flush=True)
     return show
 
 
