@@ -1,6 +1,7 @@
 """Thermal lag (gyroid/thermal.py) and the temperature trend inside plateaus, against closed forms and the
 independent chamber generator (data_synth/chamber.py)."""
 
+import dataclasses
 import math
 import shutil
 import subprocess
@@ -295,6 +296,14 @@ def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them(
         i, j = order[100:200], order[100 + lag:200 + lag]
         assert np.mean(cov[i, j]) == pytest.approx(np.mean(K[i, j]), rel=0.2)
     assert temperature_error_cross_times(pl, np.ones(len(pl))) is None         # no lag: independent plateaus
+    # two files are two runs of the filter: no error is shared between them, and the second starts anew
+    two = dataclasses.replace(lagged, file=(rank >= len(pl) // 2).astype(lagged.file.dtype))
+    K2 = temperature_error_cross_times(two, np.eye(len(pl)))
+    f0, f1 = np.flatnonzero(two.file == 0), np.flatnonzero(two.file == 1)
+    assert np.all(K2[np.ix_(f0, f1)] == 0) and np.all(K2[np.ix_(f1, f0)] == 0)
+    np.testing.assert_allclose(K2[np.ix_(f0, f0)], K[np.ix_(f0, f0)], rtol=1e-12)
+    first1 = f1[np.argsort(rank[f1])[:2]]                        # the second file's first two plateaus
+    assert K2[first1[0], first1[1]] > 10 * K[first1[0], first1[1]]   # its filter's start error, ν/n₀ again
     T, rate = plateau_temperatures(pl, 0.0, slopes=True)
     w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)
     tc = np.nansum(w * pl.trace_t_s, axis=1)
