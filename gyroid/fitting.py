@@ -1344,7 +1344,14 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         if abs(r.x - math.log(tau)) > 1e-6:
             tau = math.exp(r.x)
             coarser = res1.coarser
-            res1 = fit_turntable(at(tau), temperature_model=tm1, **{k: v for k, v in kw.items() if k != "smoothing"})
+            kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
+            res1 = fit_turntable(at(tau), temperature_model=tm1, **kw_tau)
+            if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
+                try:
+                    coarser = fit_turntable(at(tau), temperature_model=coarser.temperature_model,
+                                            noise_cov=res1.plateau_cov, **kw_tau)
+                except InputError:
+                    pass
             res1 = dataclasses.replace(res1, coarser=coarser)
     C = res1.plateau_cov
     fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
