@@ -1290,7 +1290,8 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
 
     1. χ²(τ_th) of `tm0` (a spline of `PROFILE_MAX_BASIS` if that one is
        larger), with white-noise weights, over `LAG_GRID_S` and a bounded refinement; 2. the model re-chosen at
-       that τ, its own best τ̂ within ±5 % (white weights), refitted there with the full noise model; 3. with that
+       that τ, its own best τ̂ within ±5 % (white weights), the model chosen again there when that move is significant
+       (`LAG_RESELECT_CHI2`, at most `LAG_RESELECTIONS` times), refitted there with the full noise model; 3. with that
        fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
        the curvature of χ² in log τ at τ̂ (Var log τ̂ = 2/χ²''); 4. the coefficients' response to log τ enters
        their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it.
@@ -1338,21 +1339,37 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     pl_tau = at(tau)
     res1, scores1 = fit_temperature(pl_tau, selection, degree, **kw)
     tm1 = res1.temperature_model
-    if tm1 != tm0:          # the chosen model's own best τ, near the profile's
+    reselect = LAG_RESELECTIONS
+    while tm1 != tm0:          # the chosen model's own best τ, near the profile's
         r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm1), bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05),
                             method="bounded", options={"xatol": 1e-6, "maxiter": 30})
-        if abs(r.x - math.log(tau)) > 1e-6:
-            tau = math.exp(r.x)
-            coarser = res1.coarser
-            kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
-            res1 = fit_turntable(at(tau), temperature_model=tm1, **kw_tau)
-            if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
-                try:
-                    coarser = fit_turntable(at(tau), temperature_model=coarser.temperature_model,
-                                            noise_cov=res1.plateau_cov, **kw_tau)
-                except InputError:
-                    pass
-            res1 = dataclasses.replace(res1, coarser=coarser)
+        if abs(r.x - math.log(tau)) <= 1e-6:
+            break
+        # the move's worth in the white fit's own units (its reduced χ²): a significant one re-chooses the model
+        # there, as the profile's model (no knee, at most PROFILE_MAX_BASIS functions) can put τ̂ where a knee
+        # does not fit at all (`LAG_RESELECT_CHI2`)
+        gain = (chi2_white(tau, tm1) - r.fun) / max(r.fun / max(res1.dof, 1), 1e-300)
+        tau = math.exp(r.x)
+        if reselect and gain > LAG_RESELECT_CHI2:
+            reselect -= 1
+            _say(f"thermal lag: the temperature model chosen again at tau_th {tau:.5g} s")
+            res_n, scores_n = fit_temperature(at(tau), selection, degree, **kw)
+            changed = res_n.temperature_model != tm1
+            res1, scores1, tm1 = res_n, scores_n, res_n.temperature_model
+            if changed:
+                continue        # that model's own τ̂
+            break
+        coarser = res1.coarser
+        kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
+        res1 = fit_turntable(at(tau), temperature_model=tm1, **kw_tau)
+        if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
+            try:
+                coarser = fit_turntable(at(tau), temperature_model=coarser.temperature_model,
+                                        noise_cov=res1.plateau_cov, **kw_tau)
+            except InputError:
+                pass
+        res1 = dataclasses.replace(res1, coarser=coarser)
+        break
     C = res1.plateau_cov
     fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
     r_hat = fixed_fit(tau)
@@ -1396,6 +1413,17 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
                           "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
                           "tau_s_stderr_sensor": tau * math.sqrt(var_sensor), **approx,
                           "covariance_added": added}
+
+
+LAG_RESELECT_CHI2 = 9.0
+"""`_fit_lag` chooses the temperature model again at the chosen model's own τ̂ when moving there from the
+profile's τ̂ lowers the white-weighted χ² by more than this many times its reduced χ² (a 3σ move). On a 2° knee
+(0 °C, 3 °C wide) with soaks every 10 °C and a 10 min lag, the profile's spline without a knee put τ̂ at 593 s
+(truth 600 s, stated 1σ 0.26 s); at 593 s a knee fits to χ² 17 000–19 000, at 600 s to 724–734 (white weights,
+2 700 plateaus), so the selection made at 593 s took its finest spline."""
+
+LAG_RESELECTIONS = 2
+"""Times `_fit_lag` chooses the temperature model again at most (`LAG_RESELECT_CHI2`)."""
 
 
 LAG_SPLINE_STDERR_NOTE = ("a lower bound: without the temperature model's approximation error, which moves tau_th too "
@@ -1621,58 +1649,84 @@ KNEE_MAX_REDUCED_CHI2 = 100.0
 refinement of a model that nearly fits, not the cure of a misfit of orders of magnitude (a thermal lag left
 out gave 10⁶)."""
 
-KNEE_REFINE_STEPS = 4
-"""Newton steps of `knee_refined` at most."""
+KNEE_SEARCH_FITS = 24
+"""Fits `knee_refined` makes at most to place a knee."""
 
+KNEE_SEARCH_TOLERANCE = 0.1
+"""`knee_refined` stops when its steps are below this: T_k to this fraction of the width, log w to this."""
 
-def knee_shift(res: FitResult) -> tuple[float, float]:
-    """(δT_k [°C], δ log w) that the fitted knee columns ask for: with the step a·tanh u and its derivative
-    columns c (1 − s²) and d u (1 − s²) of each free parameter, a tanh((T − T_k − δ)/(w e^ε)) ≈ a tanh u
-    − (a δ/w)(1 − s²) − a ε u (1 − s²), so δ = −w c/a and ε = −d/a; pooled over the parameters with weights
-    (a/σ_a)²."""
-    tm = res.temperature_model
-    j0 = tm.n_smooth
-    se = np.sqrt(np.diag(res.cov_free))
-    num_t = num_w = den = 0.0
-    for k, i in enumerate(res.gauge_spec.free_index):
-        a, c, d = (res.coef[i, j0 + j] for j in (0, 2, 3))
-        sa = se[k * tm.n_basis + j0]
-        if not sa > 0:
-            continue
-        wt = 1.0 / sa**2
-        num_t += wt * (-tm.knee_width_c * c * a)
-        num_w += wt * (-d * a)
-        den += wt * a * a
-    return (num_t / den, num_w / den) if den > 0 else (0.0, 0.0)
+KNEE_SEARCH_CHI2 = 0.1
+"""`knee_refined` also stops, once its steps were halved, when a round lowers χ² by less than this (times the
+reduced χ² when that exceeds 1)."""
 
 
 def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, **kwargs) -> FitResult:
-    """The fit with a knee moved to where its derivative columns put it (`knee_shift`), Newton steps (halved
-    while they raise χ²) until the move is under 5 % of the width (`KNEE_REFINE_STEPS` at most), the width kept in [0.5, 16] °C and T_k in the
-    tested range. The steps are taken under `white_cov` (white noise: cheap) when given, and the fit at the
-    last knee is made under `noise_cov`."""
+    """The fit with the knee's place T_k and width w where χ² is least: a compass search on (T_k, log w) from
+    the grid point `knee_scan` chose, steps of w/2 and log √2 along each coordinate, a parabola's vertex
+    through the three χ² of a coordinate tried too, both steps halved when no move lowers χ² (until
+    `KNEE_SEARCH_TOLERANCE`, or a round gains less than `KNEE_SEARCH_CHI2`; `KNEE_SEARCH_FITS` fits at most), w kept in [0.5, 16] °C and T_k in the
+    tested range. The fits are made under `white_cov` (white noise: cheap) when given, and the fit at the
+    last knee under `noise_cov`.
+
+    Why not Newton steps from the derivative columns' coefficients (δT_k = −w c/a): the bump 1 − s² of
+    width w is nearly a combination of B-splines a few °C apart, so the spline takes part of it and c is
+    not the step's shift. On a 2° knee (w = 3 °C at 0 °C) with soaks every 10 °C those steps went from
+    0.5 °C to 1.5–1.7 °C, 3.2–3.3 °C wide, or stayed at 0.5 °C, 2 °C wide: χ² 850–930 against 713 at the
+    truth (white weights, 2 700 plateaus), which BIC then lost to the finest spline."""
     lo, hi = float(pl.temperature_c.min()), float(pl.temperature_c.max())
     step_cov = noise_cov if white_cov is None else white_cov
-    r = fit_turntable(pl, temperature_model=tm, noise_cov=step_cov, **kwargs)
-    for _ in range(KNEE_REFINE_STEPS):
-        tm = r.temperature_model
-        dt, de = knee_shift(r)
-        dt = float(np.clip(dt, -tm.knee_width_c, tm.knee_width_c))
-        de = float(np.clip(de, -0.7, 0.7))
-        if abs(dt) < 0.05 * tm.knee_width_c and abs(de) < 0.05:
-            break
-        for damp in (1.0, 0.5, 0.25):       # a step that raises χ² is halved
-            new = tm.with_knee(float(np.clip(tm.knee_c + damp * dt, lo, hi)),
-                               float(np.clip(tm.knee_width_c * math.exp(damp * de), 0.5, 16.0)))
+    w0 = tm.knee_width_c
+    lw_lo, lw_hi = math.log(0.5), math.log(16.0)
+    fits: dict = {}
+    best = {"x": None, "r": None}
+
+    def chi2_at(x) -> float:
+        x = (float(np.clip(x[0], lo, hi)), float(np.clip(x[1], lw_lo, lw_hi)))
+        key = (round(x[0], 9), round(x[1], 9))
+        if key not in fits:
+            if len(fits) >= KNEE_SEARCH_FITS:
+                return math.inf
+            r0 = best["r"]
             try:
-                r_new = fit_turntable(pl, temperature_model=new, noise_cov=step_cov, start_coef=r.coef, **kwargs)
+                r = fit_turntable(pl, temperature_model=tm.with_knee(x[0], math.exp(x[1])), noise_cov=step_cov,
+                                  start_coef=None if r0 is None else r0.coef, **kwargs)
             except InputError:
-                continue
-            if r_new.chi2 <= r.chi2:
-                break
-        else:
-            break
-        r = r_new
+                r = None
+            fits[key] = r
+            if r is not None and (r0 is None or r.chi2 < r0.chi2):
+                best["x"], best["r"] = x, r
+        r = fits[key]
+        return math.inf if r is None else r.chi2
+
+    x = [tm.knee_c, math.log(w0)]
+    if not math.isfinite(chi2_at(x)):
+        raise InputError(kwargs.get("source", "<log>"), None, "the log cannot identify a knee there")
+    h = [0.5 * w0, 0.5 * math.log(2.0)]
+    halved = False
+    while len(fits) < KNEE_SEARCH_FITS and (h[0] > KNEE_SEARCH_TOLERANCE * math.exp(x[1])
+                                            or h[1] > KNEE_SEARCH_TOLERANCE):
+        f_round = best["r"].chi2
+        for i in (0, 1):
+            centre, f0 = list(best["x"]), best["r"].chi2
+            f = {}
+            for sgn in (-1.0, 1.0):
+                xt = list(centre)
+                xt[i] += sgn * h[i]
+                f[sgn] = chi2_at(xt)
+            curv = f[-1.0] + f[1.0] - 2.0 * f0
+            if math.isfinite(curv) and curv > 0:
+                t = 0.5 * (f[-1.0] - f[1.0]) / curv          # the parabola's vertex, in steps from the centre
+                if 0.05 < abs(t) <= 2.0:
+                    xt = list(centre)
+                    xt[i] += t * h[i]
+                    chi2_at(xt)
+        x = list(best["x"])
+        gain = f_round - best["r"].chi2
+        if halved and gain < KNEE_SEARCH_CHI2 * max(1.0, best["r"].chi2 / max(best["r"].dof, 1)):
+            break                       # a finer place changes χ² by less than BIC could notice
+        if gain <= 0.0:
+            h, halved = [0.5 * h[0], 0.5 * h[1]], True
+    r = best["r"]
     if step_cov is noise_cov:
         return r
     return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)

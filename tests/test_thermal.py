@@ -354,6 +354,23 @@ def test_a_knee_is_found_and_its_table_is_honest(knee_fit):
     assert np.max(np.abs(tab.columns["theta_b_deg"] - truth["theta_b_deg"])) < 0.005
 
 
+def test_knee_refinement_reaches_the_true_knee_from_a_grid_point_beside_it(knee_fit):
+    """`knee_refined` from 1.5 °C beside the generator's knee (0 °C) and 1.5× too narrow, on the chosen smooth
+    base, ends within 0.4 °C and 15 % of its width (w = 3 °C), at a χ² no worse than at the truth itself."""
+    from gyroid.drift import plateau_covariance
+    from gyroid.fitting import fit_turntable, knee_refined
+
+    res, _ = knee_fit
+    pl, tm = res.plateaus, res.temperature_model
+    white = plateau_covariance(pl, pl.pooled_covariance(), None)
+    kw = dict(fixed={"k": 0.6}, latitude_deg=50.45, excess_noise=False)
+    r = knee_refined(pl, tm.with_knee(1.5, 2.0), white, white, **kw)
+    got = r.temperature_model
+    assert abs(got.knee_c) < 0.4 and abs(got.knee_width_c / 3.0 - 1.0) < 0.15, got.describe()
+    at_truth = fit_turntable(pl, temperature_model=tm.with_knee(0.0, 3.0), noise_cov=white, **kw)
+    assert r.chi2 <= at_truth.chi2 + 1.0
+
+
 def test_no_knee_is_chosen_for_smooth_laws():
     """The knee's search costs 22 parameters in BIC: smooth laws keep their polynomial."""
     from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
