@@ -1294,7 +1294,8 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
        (`LAG_RESELECT_CHI2`, at most `LAG_RESELECTIONS` times), refitted there with the full noise model; 3. with that
        fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
        the curvature of χ² in log τ at τ̂ (Var log τ̂ = 2/χ²''); 4. the coefficients' response to log τ enters
-       their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it.
+       their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it
+       (Var log τ̂ with the spline's approximation share, as in fit.json's ``tau_s_stderr``).
     Returns (fit, scores, lag document); the fit's plateaus carry the resonator temperatures.
     """
     from scipy.special import chdtri
@@ -1387,11 +1388,8 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         return *at_zero(), {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
     var_model = 2.0 / curv
     var_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, r_lo.residuals, r_hi.residuals, d)
-    var_sensor = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
+    var_sensor, cov_t_tau = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
     var_log = max(var_model + var_sensor, var_robust)
-    g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
-    added = var_log * np.outer(g, g)
-    res = _with_cov_y(res1, res1.solution.cov_y + added)
     approx = {}
     if res1.coarser is not None:
         # the spline's approximation error moves τ̂ too: τ̂ of the next coarser knots, and Richardson's divisor,
@@ -1408,6 +1406,14 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     if not approx and (tm1.is_spline or tm1.has_knee):
         doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
     se_approx = approx.get("tau_s_stderr_approximation", 0.0)
+    # every coefficient's response to log τ, with τ̂'s whole variance (the approximation share too)
+    g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
+    added = (var_log + (se_approx / tau) ** 2) * np.outer(g, g)
+    if cov_t_tau is not None:            # the sensor's error moves the coefficients and τ̂ together
+        c = lag_cross_covariance(lambda p: fit_turntable(p, temperature_model=tm1, noise_cov=C, excess_noise=False,
+                                                         start_coef=r_hat.coef, **fit_kw), at(tau), r_hat, cov_t_tau)
+        added = added + np.outer(c, g) + np.outer(g, c)
+    res = _with_cov_y(res1, res1.solution.cov_y + added)
     return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": math.hypot(tau * math.sqrt(var_log), se_approx),
                           "kept": True, "tau_s_stderr_model": tau * math.sqrt(var_model),
                           "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
@@ -1474,16 +1480,17 @@ def lag_robust_variance(pl: Plateaus, C, resid, resid_lo, resid_hi, d: float) ->
     return float(B / (B - 1) * np.sum(s_b**2) / info**2), int(B)
 
 
-def lag_temperature_error_variance(res: FitResult, C, resid_lo, resid_hi, d: float) -> float:
-    """The share of Var(log τ̂_th) that the lag filter's error of the plateau temperatures brings through its
+def lag_temperature_error_variance(res: FitResult, C, resid_lo, resid_hi, d: float) -> tuple[float, np.ndarray | None]:
+    """The share of Var(log τ̂_th) that the lag filter's error e_T of the plateau temperatures brings through its
     correlation across plateaus (`gyroid.thermal.temperature_error_cross_times`, K), which the plateau
-    covariance C holds only on its diagonal: with a = ∂r/∂log τ the whitened residuals' response along the
-    profile (central difference between τ̂e^{∓d}) and G the slopes ∂m/∂T of `res` (the fit at τ̂),
+    covariance C holds only on its diagonal, and the covariance of e_T with log τ̂ (N,): with a = ∂r/∂log τ the
+    whitened residuals' (data − model) response along the profile (central difference between τ̂e^{∓d}) and G
+    the slopes ∂m/∂T of `res` (the fit at τ̂), the data move by −G e_T, so δ log τ̂ = hᵀe_T/(aᵀa) and
 
-        ΔVar(log τ̂) = hᵀ K h / (aᵀ a)²,     h = Gᵀ C⁻¹ a_raw,  a = L⁻¹ a_raw,  C = L Lᵀ.
+        ΔVar(log τ̂) = hᵀ K h / (aᵀ a)²,   Cov(e_T, log τ̂) = K h / (aᵀ a),   h = Gᵀ C⁻¹ a_raw,  a = L⁻¹ a_raw.
 
     Arrhenius logs with a 5 min lag: without it τ̂'s errors were 3–5× the stated σ (and 1× without sensor noise).
-    Zero without a lag, a trace or sensor noise."""
+    (0, None) without a lag, a trace or sensor noise."""
     from .thermal import temperature_error_cross_times
 
     pl = res.plateaus
@@ -1492,12 +1499,34 @@ def lag_temperature_error_variance(res: FitResult, C, resid_lo, resid_hi, d: flo
     a = times(W, a_raw)
     info = float(a @ a)
     if not info > 0:
-        return 0.0
+        return 0.0, None
     g = _dm_dT(res.temperature_model, res.coef, pl.temperature_c, on_device(pl.theta_deg),
                on_device(pl.table_rate_dps + res.earth_rate_dps))
     h = np.einsum("nc,nc->n", g, times(W, a, transpose=True).reshape(-1, 2))
     Kh = temperature_error_cross_times(pl, h)
-    return 0.0 if Kh is None else max(float(h @ Kh), 0.0) / info**2
+    if Kh is None:
+        return 0.0, None
+    return max(float(h @ Kh), 0.0) / info**2, Kh / info
+
+
+def lag_cross_covariance(fit_at, pl: Plateaus, res: FitResult, cov_t_tau: np.ndarray) -> np.ndarray:
+    """Cov(δy, log τ̂) (free coefficients y): δy the coefficients' error at fixed τ that the temperature errors
+    e_T bring (`temperature_error_sandwich`'s), log τ̂'s their share (`lag_temperature_error_variance`); both
+    come from the same e_T, so the coefficients' covariance holds c gᵀ + g cᵀ besides the two, g = ∂y/∂log τ.
+    With the data moved by −G e_T and R the fit's linear response to a change of the plateau means,
+    c = −R G Cov(e_T, log τ̂), R taken by refitting (`fit_at(plateaus)`: the fit at τ̂ with its plateau covariance
+    held) with the means moved by ±ε G Cov(e_T, log τ̂), ε sized to a tenth of the smallest plateau σ."""
+    g = _dm_dT(res.temperature_model, res.coef, pl.temperature_c, on_device(pl.theta_deg),
+               on_device(pl.table_rate_dps + res.earth_rate_dps))
+    dm = g * cov_t_tau[:, None]                                                 # (N, 2)
+    sigma = np.sqrt(np.diag(pl.pooled_covariance()))[None, :] / np.sqrt(pl.n)[:, None]
+    peak = float(np.max(np.abs(dm) / sigma))
+    if not peak > 0:
+        return np.zeros(len(np.asarray(res.solution.y)))
+    eps = 0.1 / peak
+    y_up, y_dn = (np.asarray(fit_at(dataclasses.replace(pl, mean=pl.mean + s * eps * dm)).solution.y)
+                  for s in (1.0, -1.0))
+    return -(y_up - y_dn) / (2 * eps)
 
 
 def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:

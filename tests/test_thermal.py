@@ -448,3 +448,56 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
         z = err / tab.columns[k.replace("_deg", "_sigma_deg")][inside]
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
         assert np.max(np.abs(err)) < 0.005
+
+
+@pytest.mark.slow
+def test_the_coefficients_and_tau_move_together_with_the_temperature_error_as_stated():
+    """The sensor's error e_T of the plateau temperatures (cross-plateau covariance K) moves the coefficients at
+    fixed τ and τ̂ together: Cov(δy, log τ̂) (`fitting.lag_cross_covariance`) and Var(log τ̂)'s share
+    (`lag_temperature_error_variance`) against refits over 300 replicates of e_T drawn from K, each added to the
+    plateau temperatures of a lagged Arrhenius ramp (fixed model and plateau covariance; τ̂ the vertex of χ² at
+    τ e^{−d}, τ, τ e^{d}). The projection of δy on the stated covariance's direction agrees within 4 standard
+    errors of the replicates' covariance (and keeps its sign), the variance within 30 %. (2 min)"""
+    from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme
+    from gyroid.fitting import fit, fit_turntable, lag_cross_covariance, lag_temperature_error_variance
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+    from gyroid.thermal import plateau_temperatures, temperature_error_cross_times
+
+    cols = chamber_log(arrhenius_laws(0.15, poly=True), ramp_programme(-40.0, 0.0, rate_c_per_min=2.0, legs=2,
+                                                                       soak_ends_s=300.0),
+                       Plan(dwell_s=10.0), lag_s=300.0, seed=31)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius")
+    tau = 300.0
+    res = fit(log, temperature_model="poly:4", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=tau)
+    tm, C = res.temperature_model, res.plateau_cov
+    pl0 = plateaus(log)
+    at = lambda t, e=0.0: dataclasses.replace(pl0, temperature_c=plateau_temperatures(pl0, t) + e, lag_s=t)  # noqa: E731
+    fixed = lambda p: fit_turntable(p, temperature_model=tm, noise_cov=C, excess_noise=False, fixed={"k": 0.6},  # noqa: E731
+                                    latitude_deg=50.45)
+    d = 0.02
+    r_lo, r_hat, r_hi = (fixed(at(tau * math.exp(s * d))) for s in (-1, 0, 1))
+    var_sensor, cov_t_tau = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
+    c = lag_cross_covariance(fixed, at(tau), r_hat, cov_t_tau)
+    K = temperature_error_cross_times(at(tau), np.eye(len(pl0)))
+    lam, V = np.linalg.eigh(0.5 * (K + K.T))
+    L = V * np.sqrt(np.clip(lam, 0.0, None))               # draws e_T = L z with covariance K
+    rng = np.random.default_rng(7)
+
+    def vertex(e):
+        f = [fixed(at(tau * math.exp(s * d), e)) for s in (-1, 0, 1)]
+        lo, mid, hi = (r.chi2 for r in f)
+        return d * (lo - hi) / (2 * (lo - 2 * mid + hi)), np.asarray(f[1].solution.y)
+
+    x0, y0 = vertex(0.0)
+    v = c / np.linalg.norm(c)
+    q, lt = [], []
+    for _ in range(300):
+        x, y = vertex(L @ rng.standard_normal(len(pl0)))
+        q.append(v @ (y - y0))
+        lt.append(x - x0)
+    q, lt = np.array(q), np.array(lt)
+    emp = float(np.mean(q * lt))                              # the true means are 0
+    se = float(np.std(q * lt) / math.sqrt(len(q)))
+    assert abs(emp - np.linalg.norm(c)) < 4 * se and emp > 0, (emp, float(np.linalg.norm(c)), se)
+    assert abs(np.mean(lt**2) / var_sensor - 1.0) < 0.3, (float(np.mean(lt**2)), var_sensor)
