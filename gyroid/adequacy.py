@@ -139,6 +139,52 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
     return np.stack(out, axis=1)
 
 
+def _whitened(res):
+    """(W, r, J): L⁻¹ with C = L Lᵀ (dense, or (N, 2, 2) blocks for white noise: O(N)), the whitened residuals and
+    the whitened model Jacobian of a fit."""
+    from .fitting import times, whitener
+
+    W = whitener(res.plateau_cov)[1]
+    return W, times(W, res.residuals.ravel()), times(W, res.solution.jacobian)
+
+
+def _scorer(checks: list, W, r, J):
+    """``score(name, X, detail, advice)``: the score test of the columns X (plateau-mean space) against the whitened
+    residuals r of a fit with Jacobian J, appended to `checks` as a `Check`."""
+    from .fitting import times
+
+    def score(name, X, detail, advice):
+        if X is None:
+            checks.append(Check(name, "untested", None, None, "the plan has nothing to test it with", ""))
+            return
+        lm, k = _score_test(r, J, times(W, X))
+        if k == 0:
+            checks.append(Check(name, "untested", None, None, "the plan cannot test it", advice))
+            return
+        p = _chi2_sf(lm, k)
+        checks.append(Check(name, "fail" if p < P_FAIL else "pass", lm, p, f"chi2 = {lm:.3g} on {k} dof; {detail}",
+                            advice if p < P_FAIL else ""))
+
+    return score
+
+
+def thermal_checks(res) -> tuple[Check, ...]:
+    """``temperature_structure`` and ``heating_cooling`` of a fit with a temperature model (as `check_fit` makes
+    them), alone: what ``auto``'s selection asks of a candidate (`gyroid.fitting.fit_temperature`)."""
+    from .constants import DEG
+
+    pl = res.plateaus
+    if pl is None or res.solution is None or res.solution.jacobian is None or res.temperature_model.n_basis < 2:
+        return ()
+    W, r, J = _whitened(res)
+    checks = []
+    from .fitting import times
+
+    _thermal_checks(_scorer(checks, W, r, J), pl, 2 * DEG * pl.theta_deg, pl.table_rate_dps + res.earth_rate_dps,
+                    lambda X: _score_test(r, J, times(W, X)))
+    return tuple(checks)
+
+
 def check_fit(res) -> tuple[Check, ...]:
     """Run every check on a `gyroid.fitting.FitResult` (module docstring)."""
     from .constants import DEG
@@ -152,26 +198,13 @@ def check_fit(res) -> tuple[Check, ...]:
     from .fitting import times, whitener
 
     e = res.residuals.ravel()
-    W = whitener(res.plateau_cov)[1]        # L⁻¹ with C = L Lᵀ: (N, 2, 2) blocks for white noise, O(N)
-    r = times(W, e)
-    J = times(W, res.solution.jacobian)
+    W, r, J = _whitened(res)
     n = len(r)
     dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg
     rate = pl.table_rate_dps + res.earth_rate_dps
     checks = []
-
-    def score(name, X, detail, advice):
-        if X is None:
-            checks.append(Check(name, "untested", None, None, "the plan has nothing to test it with", ""))
-            return
-        lm, k = _score_test(r, J, times(W, X))
-        if k == 0:
-            checks.append(Check(name, "untested", None, None, "the plan cannot test it", advice))
-            return
-        p = _chi2_sf(lm, k)
-        checks.append(Check(name, "fail" if p < P_FAIL else "pass", lm, p, f"chi2 = {lm:.3g} on {k} dof; {detail}",
-                            advice if p < P_FAIL else ""))
+    score = _scorer(checks, W, r, J)
 
     tr = pl.transient
     if tr is not None and tr.detected and not pl.settle_auto:
@@ -251,11 +284,11 @@ def check_fit(res) -> tuple[Check, ...]:
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     if res.selection_scores:
-        checks.append(_selection_edge(res.selection_scores))
+        checks.append(_selection_edge(res.selection_scores, res.selection_rejected))
     return tuple(checks)
 
 
-def _selection_edge(scores: dict) -> Check:
+def _selection_edge(scores: dict, rejected=()) -> Check:
     """``selection_edge``: the temperature-model selection ended on its most flexible candidate (or a GCV λ on an
     edge of its widened grid, `gyroid.fitting.selection_edge`): the laws may hold structure finer than any
     candidate follows, and the bands may understate the error there (a 2° knee on soaks, `invspline:180`, the
@@ -263,7 +296,7 @@ def _selection_edge(scores: dict) -> Check:
     from .fitting import selection_edge
 
     lam = not isinstance(next(iter(scores)), str)
-    edge = selection_edge(scores, both_ends=lam)
+    edge = selection_edge(scores, both_ends=lam, rejected=rejected)
     if edge is None:
         return Check("selection_edge", "pass", None, None, f"the temperature-model selection ended inside its "
                      f"{len(scores)} candidates")
