@@ -82,9 +82,11 @@ def _chi2_sf(x: float, k: int) -> float:
     return float(chdtrc(k, x))
 
 
-def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray) -> tuple[float, int]:
-    """LM statistic and rank of the whitened extra columns X after projecting out the whitened Jacobian J."""
-    Q, _ = np.linalg.qr(J)
+def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | None = None) -> tuple[float, int]:
+    """LM statistic and rank of the whitened extra columns X after projecting out the whitened Jacobian J (`Q`:
+    an orthonormal basis of J's columns, when the caller has it)."""
+    if Q is None:
+        Q, _ = np.linalg.qr(J)
     Xt = X - Q @ (Q.T @ X)
     if Xt.size == 0:
         return 0.0, 0
@@ -150,14 +152,21 @@ def _whitened(res):
 
 def _scorer(checks: list, W, r, J):
     """``score(name, X, detail, advice)``: the score test of the columns X (plateau-mean space) against the whitened
-    residuals r of a fit with Jacobian J, appended to `checks` as a `Check`."""
+    residuals r of a fit with Jacobian J, appended to `checks` as a `Check`; ``score.lm(X)`` is the bare (LM, rank).
+    J's orthonormal basis is computed once for all of them (a QR per test took 2–3 s per candidate of a soak
+    log's selection: 5 400 rows, 900 columns, 32 tests)."""
     from .fitting import times
+
+    Q, _ = np.linalg.qr(J)
+
+    def lm_of(X):
+        return _score_test(r, J, times(W, X), Q)
 
     def score(name, X, detail, advice):
         if X is None:
             checks.append(Check(name, "untested", None, None, "the plan has nothing to test it with", ""))
             return
-        lm, k = _score_test(r, J, times(W, X))
+        lm, k = lm_of(X)
         if k == 0:
             checks.append(Check(name, "untested", None, None, "the plan cannot test it", advice))
             return
@@ -165,6 +174,7 @@ def _scorer(checks: list, W, r, J):
         checks.append(Check(name, "fail" if p < P_FAIL else "pass", lm, p, f"chi2 = {lm:.3g} on {k} dof; {detail}",
                             advice if p < P_FAIL else ""))
 
+    score.lm = lm_of
     return score
 
 
@@ -178,10 +188,8 @@ def thermal_checks(res) -> tuple[Check, ...]:
         return ()
     W, r, J = _whitened(res)
     checks = []
-    from .fitting import times
-
-    _thermal_checks(_scorer(checks, W, r, J), pl, 2 * DEG * pl.theta_deg, pl.table_rate_dps + res.earth_rate_dps,
-                    lambda X: _score_test(r, J, times(W, X)))
+    score = _scorer(checks, W, r, J)
+    _thermal_checks(score, pl, 2 * DEG * pl.theta_deg, pl.table_rate_dps + res.earth_rate_dps, score.lm)
     return tuple(checks)
 
 
@@ -257,7 +265,7 @@ def check_fit(res) -> tuple[Check, ...]:
         checks.append(_settling_model(pl, res.transient_coef))
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
-        _thermal_checks(score, pl, th, rate, lambda X: _score_test(r, J, times(W, X)))
+        _thermal_checks(score, pl, th, rate, score.lm)
         checks.append(_temperature_coverage(pl, tm))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     rho1, z = lag1_statistic(r[order], J[order])

@@ -1554,6 +1554,10 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
 ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, (F, q) per channel by maximum "
                     "likelihood of the within-plateau Haar statistics alone (more than REML_MAX_PLATEAUS plateaus)")
 
+STRUCTURE_TRIES = 6
+"""``auto`` judges at most this many of its best-scoring candidates by ``temperature_structure`` before keeping
+the best (`fit_temperature`): at a τ_th still off (the lag profile's first selection) every candidate can fail."""
+
 PROFILE_MAX_BASIS = 27
 """The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
 
@@ -1933,8 +1937,13 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             # failed the check at −39 … −18 °C, p = 4e−4; `invspline:27` passes, p = 0.01). None passing: the best.
             from .adequacy import thermal_checks
 
-            for key in sorted(scores, key=scores.get):
-                if not any(c.name == "temperature_structure" and c.result == "fail" for c in thermal_checks(fits[key][1])):
+            for key in sorted(scores, key=scores.get)[:STRUCTURE_TRIES]:
+                checks = thermal_checks(fits[key][1])
+                if not checks:              # a constant model: nothing to judge it by
+                    if key == best:
+                        break
+                    continue
+                if not any(c.name == "temperature_structure" and c.result == "fail" for c in checks):
                     break
                 rejected.append(key)
             else:
