@@ -141,20 +141,11 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
     return np.stack(out, axis=1)
 
 
-def _whitened(res):
-    """(W, r, J): L⁻¹ with C = L Lᵀ (dense, or (N, 2, 2) blocks for white noise: O(N)), the whitened residuals and
-    the whitened model Jacobian of a fit."""
-    from .fitting import times, whitener
-
-    W = whitener(res.plateau_cov)[1]
-    return W, times(W, res.residuals.ravel()), times(W, res.solution.jacobian)
-
-
 def _scorer(checks: list, W, r, J):
     """``score(name, X, detail, advice)``: the score test of the columns X (plateau-mean space) against the whitened
     residuals r of a fit with Jacobian J, appended to `checks` as a `Check`; ``score.lm(X)`` is the bare (LM, rank).
-    J's orthonormal basis is computed once for all of them (a QR per test took 2–3 s per candidate of a soak
-    log's selection: 5 400 rows, 900 columns, 32 tests)."""
+    J's orthonormal basis is computed once for all of them (`check_fit` runs about 35 tests, the temperature
+    checks' one per B-spline among them; a QR of each took seconds on a soak log: 5 400 rows, 900 columns)."""
     from .fitting import times
 
     Q, _ = np.linalg.qr(J)
@@ -178,21 +169,6 @@ def _scorer(checks: list, W, r, J):
     return score
 
 
-def thermal_checks(res) -> tuple[Check, ...]:
-    """``temperature_structure`` and ``heating_cooling`` of a fit with a temperature model (as `check_fit` makes
-    them), alone: what ``auto``'s selection asks of a candidate (`gyroid.fitting.fit_temperature`)."""
-    from .constants import DEG
-
-    pl = res.plateaus
-    if pl is None or res.solution is None or res.solution.jacobian is None or res.temperature_model.n_basis < 2:
-        return ()
-    W, r, J = _whitened(res)
-    checks = []
-    score = _scorer(checks, W, r, J)
-    _thermal_checks(score, pl, 2 * DEG * pl.theta_deg, pl.table_rate_dps + res.earth_rate_dps, score.lm)
-    return tuple(checks)
-
-
 def check_fit(res) -> tuple[Check, ...]:
     """Run every check on a `gyroid.fitting.FitResult` (module docstring)."""
     from .constants import DEG
@@ -206,7 +182,9 @@ def check_fit(res) -> tuple[Check, ...]:
     from .fitting import times, whitener
 
     e = res.residuals.ravel()
-    W, r, J = _whitened(res)
+    W = whitener(res.plateau_cov)[1]        # L⁻¹ with C = L Lᵀ: (N, 2, 2) blocks for white noise, O(N)
+    r = times(W, e)
+    J = times(W, res.solution.jacobian)
     n = len(r)
     dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg
@@ -292,11 +270,11 @@ def check_fit(res) -> tuple[Check, ...]:
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     if res.selection_scores:
-        checks.append(_selection_edge(res.selection_scores, res.selection_rejected))
+        checks.append(_selection_edge(res.selection_scores))
     return tuple(checks)
 
 
-def _selection_edge(scores: dict, rejected=()) -> Check:
+def _selection_edge(scores: dict) -> Check:
     """``selection_edge``: the temperature-model selection ended on its most flexible candidate (or a GCV λ on an
     edge of its widened grid, `gyroid.fitting.selection_edge`): the laws may hold structure finer than any
     candidate follows, and the bands may understate the error there (a 2° knee on soaks, `invspline:180`, the
@@ -304,7 +282,7 @@ def _selection_edge(scores: dict, rejected=()) -> Check:
     from .fitting import selection_edge
 
     lam = not isinstance(next(iter(scores)), str)
-    edge = selection_edge(scores, both_ends=lam, rejected=rejected)
+    edge = selection_edge(scores, both_ends=lam)
     if edge is None:
         return Check("selection_edge", "pass", None, None, f"the temperature-model selection ended inside its "
                      f"{len(scores)} candidates")

@@ -134,7 +134,6 @@ class FitResult:
     plateaus: Plateaus | None = None
     inputs: tuple[tuple[str, str], ...] = ()
     selection_scores: dict = field(default_factory=dict)
-    selection_rejected: tuple = ()    # candidates ``auto`` passed over: their temperature_structure check failed
     adequacy: tuple = ()
     scale_factor: dict = field(default_factory=dict)    # fitted SCALE_FACTOR_TERMS: name → (value, stderr) [1]
     scale_factor_cov: np.ndarray | None = None
@@ -1361,7 +1360,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
             if changed:
                 continue        # that model's own τ̂
             break
-        coarser, rejected = res1.coarser, res1.selection_rejected
+        coarser = res1.coarser
         kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
         res1 = fit_turntable(at(tau), temperature_model=tm1, **kw_tau)
         if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
@@ -1370,7 +1369,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
                                         noise_cov=res1.plateau_cov, **kw_tau)
             except InputError:
                 pass
-        res1 = dataclasses.replace(res1, coarser=coarser, selection_rejected=rejected)
+        res1 = dataclasses.replace(res1, coarser=coarser)
         break
     C = res1.plateau_cov
     fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
@@ -1553,10 +1552,6 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
 
 ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, (F, q) per channel by maximum "
                     "likelihood of the within-plateau Haar statistics alone (more than REML_MAX_PLATEAUS plateaus)")
-
-STRUCTURE_TRIES = 6
-"""``auto`` judges at most this many of its best-scoring candidates by ``temperature_structure`` before keeping
-the best (`fit_temperature`): at a τ_th still off (the lag profile's first selection) every candidate can fail."""
 
 PROFILE_MAX_BASIS = 27
 """The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
@@ -1766,10 +1761,9 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
     return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)
 
 
-def selection_edge(scores: dict, both_ends: bool = False, rejected=()):
+def selection_edge(scores: dict, both_ends: bool = False):
     """The winner of a model selection's `scores` (candidate → score, the smaller the better, in the order
-    tried; those in `rejected` passed over) when it is the most flexible of its family (or, `both_ends`, the
-    first: λ grids), else None. The
+    tried) when it is the most flexible of its family (or, `both_ends`, the first: λ grids), else None. The
     families of ``auto`` are the keys' prefixes (``poly:``, ``invspline:``, ``spline:``): the polynomials go on
     into the splines, so only the finest spline of either kind is an edge. Knees (keys ``knee:…``, tried after
     the smooth candidates) are not part of that grid: a spline of the finest knots winning over them still ends
@@ -1777,7 +1771,7 @@ def selection_edge(scores: dict, both_ends: bool = False, rejected=()):
     from .temperature import SPLINE_KINDS
 
     keys = [k for k in scores if not str(k).startswith("knee:")]
-    best = min((k for k in scores if k not in rejected), key=scores.get)
+    best = min(scores, key=scores.get)
     if len(keys) < 2:
         return None
     family = str(best).partition(":")[0]
@@ -1929,31 +1923,8 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                     if fits[b][0][0] in SPLINE_KINDS and all(abs(t - tk) > 0.5 * w for t, _ in found.get(b, [])):
                         knee(b, tk, w)
             best = min(scores, key=scores.get)
-        rejected = []
-        if max_basis is None:
-            # the best-scoring candidate whose residuals hold no structure in T that `temperature_structure` sees
-            # (a failure there refuses the table): BIC prices extra knots over the whole range, while an Arrhenius
-            # law bends at its cold end only (0.15 eV with a 5 min lag: `invspline:15` won on 2 of 10 logs and
-            # failed the check at −39 … −18 °C, p = 4e−4; `invspline:27` passes, p = 0.01). None passing: the best.
-            from .adequacy import thermal_checks
-
-            for key in sorted(scores, key=scores.get)[:STRUCTURE_TRIES]:
-                checks = thermal_checks(fits[key][1])
-                if not checks:              # a constant model: nothing to judge it by
-                    if key == best:
-                        break
-                    continue
-                if not any(c.name == "temperature_structure" and c.result == "fail" for c in checks):
-                    break
-                rejected.append(key)
-            else:
-                key, rejected = best, []
-            if key != best:
-                _say(f"temperature model: {', '.join(rejected)} failed temperature_structure; {key} chosen")
-                best = key
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)
-        out = dataclasses.replace(out, selection_rejected=tuple(rejected))
         # the spline's approximation error (`spline_model_error`, τ_th's share in `_fit_lag`) from its fit with the
         # next coarser knots of `spline_sizes`: a candidate's, or (below the smallest candidate, which has more
         # functions than the polynomials have terms) a fit of its own; with the chosen knee, if any

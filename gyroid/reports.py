@@ -79,7 +79,6 @@ def temperature_model_section(res) -> dict:
            "t_lo_c": tm.t_lo_c, "t_hi_c": tm.t_hi_c, "smoothing": tm.smoothing,
            "knee_c": tm.knee_c, "knee_width_c": tm.knee_width_c,
            "description": tm.describe(),
-           "selection_rejected": list(res.selection_rejected),
            "note": "products and derived quantities above are at t_ref_c; `gyroid lut` tabulates them over T",
            # What `gyroid.fitted` reads back: SI parameters p_i(T) = sum_j c_ij b_j(T) in the model's own
            # basis. Without a pinned gauge they sit at the internal gauge k = 1; products are unaffected.

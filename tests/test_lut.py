@@ -326,10 +326,6 @@ def test_a_selection_won_by_its_most_flexible_candidate_is_on_the_edge_even_afte
     assert selection_edge({**two, "invspline:9": 0.2}) is None            # invspline:9 wins: not its family's finest
     assert selection_edge({**two, "spline:16": 0.1}) == "spline:16"
     assert selection_edge({**two, "poly:3": 0.0}) is None
-    # a candidate passed over (its temperature_structure failed): the edge is judged on the one chosen instead
-    assert selection_edge({**two, "invspline:9": 0.2}, rejected=("invspline:9",)) == "invspline:16"
-    assert selection_edge(two, rejected=("invspline:16",)) == "spline:16"    # chosen, and its family's finest
-    assert selection_edge(two, rejected=("invspline:16", "spline:16")) is None   # invspline:9 chosen
     from gyroid.adequacy import _selection_edge       # the adequacy entry (lut.json, WARNING, exit 3 under --strict)
 
     assert _selection_edge(two).result == "fail" and "invspline:16" in _selection_edge(two).detail

@@ -501,30 +501,3 @@ def test_the_coefficients_and_tau_move_together_with_the_temperature_error_as_st
     se = float(np.std(q * lt) / math.sqrt(len(q)))
     assert abs(emp - np.linalg.norm(c)) < 4 * se and emp > 0, (emp, float(np.linalg.norm(c)), se)
     assert abs(np.mean(lt**2) / var_sensor - 1.0) < 0.3, (float(np.mean(lt**2)), var_sensor)
-
-
-@pytest.mark.slow
-def test_a_candidate_failing_temperature_structure_is_passed_over_for_one_that_passes():
-    """Arrhenius 0.15 eV with a 5 min lag, −40 … 85 °C (the study's seed 2002): BIC's winner, `invspline:15`,
-    leaves structure at the cold end (temperature_structure p = 4e−4, the table refused). ``auto`` passes it
-    over for the best-scoring candidate whose check passes, names it in ``selection_rejected``, and the table
-    is kept and within 3σ of the truth at every degree. (1 min)"""
-    from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme, truth_angles
-    from gyroid import lut as L
-    from gyroid.fitting import fit
-    from gyroid.io import Log
-
-    laws = arrhenius_laws(0.15, poly=True)
-    cols = chamber_log(laws, ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
-                       Plan(dwell_s=10.0), lag_s=300.0, seed=2002)
-    res = fit(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius"),
-              temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
-    assert res.selection_rejected and res.selection_rejected[0] == min(res.selection_scores, key=res.selection_scores.get)
-    tab = L.build(res, -40.0, 85.0)
-    checks = (*res.adequacy, *tab.checks)
-    assert [c.name for c in checks if c.result == "fail"] == [] and L.refusal(tab.columns, 0.01, checks) is None
-    truth = truth_angles(laws, tab.columns["temperature_c"])
-    inside = tab.columns["extrapolated"] == 0
-    for k in ("theta_b_deg", "theta_mk_deg"):
-        z = ((tab.columns[k] - truth[k]) / tab.columns[k.replace("_deg", "_sigma_deg")])[inside]
-        assert np.max(np.abs(z)) < 3.0, (k, float(np.max(np.abs(z))))

@@ -165,9 +165,7 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
         what = "" if isinstance(next(iter(sc)), str) else "lambda " if tm.is_spline else "degree "
         run.say(f"temperature model by score: " + ", ".join(f"{what}{d:g}: {v:.4g}" if not isinstance(d, str) else
                                                               f"{d}: {v:.4g}" for d, v in sc.items())
-                + f" -> {tm.describe()}"
-                + (f" (passed over, temperature_structure failed: {', '.join(res.selection_rejected)})"
-                   if res.selection_rejected else ""))
+                + f" -> {tm.describe()}")
     lag = res.thermal_lag or {}
     if lag.get("kept") or lag.get("selected") == "given":
         run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"
@@ -398,8 +396,7 @@ def cmd_lut(a) -> int:
         for msg in tab.notes:
             run.say(msg)
     model = {"temperature_model": tab.model_description, "fixed": dict(a.fix), "latitude_deg": a.latitude_deg,
-             "settle_s": pl.settle_s, "selection_scores": res.selection_scores if res else {},
-             "selection_rejected": list(res.selection_rejected) if res else []}
+             "settle_s": pl.settle_s, "selection_scores": res.selection_scores if res else {}}
     extra = dict(tab.extra_metadata)
     lag = (res.thermal_lag or {}) if res is not None else {}
     if lag.get("tau_s"):
