@@ -305,7 +305,10 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
       in T that the temperature model lacks (a knee, an Arrhenius law a low degree cannot follow).
     - ``heating_cooling``: the same patterns, and their slope in T, times the sign of dT/dt (the resonator
       temperature's, from the log's trace): heating and cooling legs that disagree (hysteresis, or a thermal
-      lag the model lacks or has wrong). Untested without both signs.
+      lag the model lacks or has wrong). A plateau's sign is 0 unless |dT/dt| exceeds both 1e-6 °C/s and
+      z · its standard error under the sensor noise (`gyroid.thermal.plateau_temperatures`), z the one-sided
+      normal quantile of `P_FAIL`/N over the N plateaus (4.5 for 2 700): a soak's end has no sign. Untested
+      without both signs (a heating-only plan).
     """
     from .temperature import for_temperatures
     from .thermal import plateau_temperatures
@@ -327,8 +330,14 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
           f"times the bias and rate patterns){where}",
           "the temperature laws have structure the temperature model lacks (a knee, a non-polynomial law): use "
           "a spline model (--temperature-model spline:K) or a higher degree")
-    _, slope = plateau_temperatures(pl, pl.lag_s, slopes=True)
-    sgn = np.sign(np.where(np.abs(slope) > 1e-6, slope, 0.0))
+    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    # a leg heats or cools where its rate is beyond the sensor noise's, Bonferroni over the plateaus (a soak's
+    # end holds still: its rate's sign is noise, and one such plateau read as cooling made a heating-only plan
+    # testable by a handful of plateaus; measured 4 of 2700 beyond 1e-6 °C/s on a soak plan), and 1e-6 °C/s
+    from scipy.special import ndtri
+
+    z_sign = float(-ndtri(P_FAIL / max(len(pl), 1)))
+    sgn = np.sign(np.where(np.abs(slope) > np.maximum(1e-6, z_sign * slope_se), slope, 0.0))
     tau = (T - T.mean()) / max(float(np.ptp(T)), 1e-9)
     legs = [sgn * p * f for p in pats for f in (1.0, tau)] if sgn.min() < 0 < sgn.max() else None
     score("heating_cooling", _per_channel(legs, legs) if legs else None,

@@ -1218,7 +1218,7 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
     from .reduction import detrended
     from .thermal import plateau_temperatures
 
-    T, dT_dt = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    T, dT_dt, _ = plateau_temperatures(pl, pl.lag_s, slopes=True)
     if not np.any(dT_dt):
         return pl
     return detrended(pl, _dm_dT(tm, coef, T, theta, rate) * dT_dt[:, None])

@@ -86,11 +86,11 @@ def _resonator_trace(pl, tau_s: float):
 def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
     """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
     temperature trace (`Plateaus.trace_t_s`), file by file in time order (at τ_th = 0 the logged means, whatever
-    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] (least squares over the trace's
-    blocks; zero without a trace)."""
+    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] and that rate's standard error [°C/s] under
+    the sensor's noise (`_smoothed_slopes`; zero without a trace or for a noise-free one)."""
     if pl.trace_t_s is None:
         T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
-        return (T, np.zeros(len(pl))) if slopes else T
+        return (T, np.zeros(len(pl)), np.zeros(len(pl))) if slopes else T
     y, w = _resonator_trace(pl, tau_s)
     mean = np.nansum(w * y, axis=1)
     if not slopes:
@@ -100,7 +100,7 @@ def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
     den = np.nansum(w * dt**2, axis=1)
     num = np.nansum(w * dt * (y - mean[:, None]), axis=1)
     own = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
-    return mean, _smoothed_slopes(pl, mean, own, y, w)
+    return (mean, *_smoothed_slopes(pl, mean, own, y, w))
 
 
 SLOPE_WINDOWS = ((-6, 6), (-3, 3), ((-6, 0), (0, 6)), ((-3, 0), (0, 3)))
@@ -109,7 +109,7 @@ plateau's temperature rate (`_smoothed_slopes`), in the order tried; a pair is t
 lines), of which the better fitting is taken."""
 
 
-def _smoothed_slopes(pl, mean, own, y, w) -> np.ndarray:
+def _smoothed_slopes(pl, mean, own, y, w) -> tuple[np.ndarray, np.ndarray]:
     """dT/dt [°C/s] inside each plateau from a quadratic in time through the mean temperatures of it and its
     neighbours in the same file (`SLOPE_WINDOWS`; ±6 plateaus: 2 min on 10 s plateaus; a quadratic's slope at
     the centre is as precise as a line's and follows a lag's curve). One plateau's own trace
@@ -119,14 +119,20 @@ def _smoothed_slopes(pl, mean, own, y, w) -> np.ndarray:
     or a random walk. The temperature is smooth over minutes except at a programme's corners (a ramp meeting a
     soak): a window whose quadratic misses its means (χ² beyond the 0.1 % point under the sensor noise,
     `temperature_noise_variance`) is narrowed, then made one-sided (the corner outside it), and only the plateau
-    that holds the corner keeps its own slope."""
+    that holds the corner keeps its own slope.
+
+    Also each slope's standard error under the sensor noise: √(A⁻¹)₁₁ of the window's weighted least squares
+    (weights 1/Var T̄, `temperature_noise_variance`), and for a plateau's own slope √(12 ν/(n L²)), ν the noise
+    level per sample, n the samples, L the kept seconds (a line through white noise; the lag's smoothing only
+    lowers it). Zeros for a noise-free trace."""
     var = temperature_noise_variance(pl)
     if var is None:
-        return own
+        return own, np.zeros(len(own))
     from scipy.stats import chi2 as _chi2
 
     tc = np.nansum(w * pl.trace_t_s, axis=1)
     out = own.copy()
+    se = np.sqrt(12.0 * sensor_noise_level(pl) / (pl.n * np.maximum(pl.kept_s, 1e-9) ** 2))
     for f in np.unique(pl.file):
         idx = np.flatnonzero(pl.file == f)
         idx = idx[np.argsort(tc[idx], kind="stable")]
@@ -134,8 +140,8 @@ def _smoothed_slopes(pl, mean, own, y, w) -> np.ndarray:
         done = np.zeros(n, bool)
 
         def fit(lo, hi):
-            """(slope, χ²/dof, good) of the quadratic (a straight line when one-sided: its end slope is four
-            times noisier) over plateaus pos+lo … pos+hi."""
+            """(slope, χ²/dof, good, its standard error) of the quadratic (a straight line when one-sided: its
+            end slope is four times noisier) over plateaus pos+lo … pos+hi."""
             off = np.arange(lo, hi + 1)
             pos = np.arange(n)[:, None] + off[None, :]
             valid = (pos >= 0) & (pos < n)
@@ -150,20 +156,23 @@ def _smoothed_slopes(pl, mean, own, y, w) -> np.ndarray:
             ok = (dof > 0) & (np.abs(np.linalg.det(A)) > 0)
             coef = np.zeros((n, X.shape[-1]))
             coef[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+            sd = np.full(n, np.inf)
+            sd[ok] = np.sqrt(np.linalg.inv(A[ok])[:, 1, 1])
             q = np.sum(wt * (v - np.einsum("nmi,ni->nm", X, coef)) ** 2, axis=1)
-            return coef[:, 1], q / np.maximum(dof, 1), ok & (q < _chi2.isf(1e-3, np.maximum(dof, 1)))
+            return coef[:, 1], q / np.maximum(dof, 1), ok & (q < _chi2.isf(1e-3, np.maximum(dof, 1))), sd
 
         for win in SLOPE_WINDOWS:
             if isinstance(win[0], int):
-                slope, _, good = fit(*win)
+                slope, _, good, sd = fit(*win)
             else:
-                (s1, q1, g1), (s2, q2, g2) = fit(*win[0]), fit(*win[1])
+                (s1, q1, g1, d1), (s2, q2, g2, d2) = fit(*win[0]), fit(*win[1])
                 first = g1 & (~g2 | (q1 <= q2))
-                slope, good = np.where(first, s1, s2), g1 | g2
+                slope, good, sd = np.where(first, s1, s2), g1 | g2, np.where(first, d1, d2)
             take = good & ~done
             out[idx[take]] = slope[take]
+            se[idx[take]] = sd[take]
             done |= take
-    return out
+    return out, se
 
 
 def plateau_temperature_variance(pl) -> np.ndarray:

@@ -163,6 +163,26 @@ def test_no_false_alarm_on_the_ideal_lagged_log(lagged_fit):
     assert all(c.result != "fail" for c in res.adequacy), [c.line() for c in res.adequacy if c.result == "fail"]
 
 
+def test_a_heating_only_soak_plan_has_no_cooling_legs_to_test():
+    """Soaks held still read dT/dt ≈ 0 ± sensor noise: about a third of them were read as cooling (161 of 540
+    plateaus below −1e-6 °C/s here), and ``heating_cooling`` then compared soak ends against heating ramps. A sign
+    needs the rate beyond its noise: the plan only heats, so the check is untested."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, soak_programme
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+    from gyroid.thermal import plateau_temperatures
+
+    cols = chamber_log(polynomial_laws(), soak_programme([-20, 0, 20, 40], 900.0, ramp_c_per_min=2.0),
+                       Plan(dwell_s=10.0), seed=31)
+    res = fit(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "soaks"),
+              temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=None)
+    _, rate, _ = plateau_temperatures(res.plateaus, 0.0, slopes=True)
+    assert np.sum(rate < -1e-6) > 50 and np.sum(rate > 1e-3) > 50      # noise either way on the soaks; the ramps
+    hc = next(c for c in res.adequacy if c.name == "heating_cooling")
+    assert hc.result == "untested", hc.line()
+    assert all(c.result != "fail" for c in res.adequacy), [c.line() for c in res.adequacy if c.result == "fail"]
+
+
 def test_a_lag_left_out_is_flagged_by_heating_against_cooling(lagged_fit):
     from gyroid.adequacy import check_fit
     from gyroid.fitting import fit
@@ -269,10 +289,19 @@ def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them(
     clean_trace = np.array(pl.trace_temperature_c)
     base = plateau_temperatures(lagged, 300.0)
     rng = np.random.default_rng(11)
-    draws = []
-    for _ in range(300):
+    draws, rates, rate_ses = [], [], []
+    for i in range(300):
         noisy = clean_trace + rng.standard_normal(clean_trace.shape) * sigma / np.sqrt(np.maximum(pl.trace_n, 1))
-        draws.append(plateau_temperatures(dataclasses.replace(lagged, trace_temperature_c=noisy), 300.0) - base)
+        T_i, r_i, se_i = plateau_temperatures(dataclasses.replace(lagged, trace_temperature_c=noisy), 300.0, slopes=True)
+        draws.append(T_i - base)
+        rates.append(r_i)
+        rate_ses.append(se_i)
+    # the rates' standard error under a lag: never short of their scatter over the replicates where the local
+    # quadratic takes them (the smoothing correlates the errors across plateaus, which the error ignores: it is
+    # about 2× long there), and the same for every replicate to the noise level's own scatter
+    sd_rate, se_rate = np.std(rates, axis=0), np.median(rate_ses, axis=0)
+    ratio = sd_rate / se_rate
+    assert np.quantile(ratio, 0.9) < 1.0 and np.median(ratio) > 0.25, np.quantile(ratio, [0.1, 0.5, 0.9])
     empirical = np.var(draws, axis=0)
     order = np.argsort(pl.t_kept_s)
     start, steady = order[:3], order[60:]
@@ -304,12 +333,16 @@ def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them(
     np.testing.assert_allclose(K2[np.ix_(f0, f0)], K[np.ix_(f0, f0)], rtol=1e-12)
     first1 = f1[np.argsort(rank[f1])[:2]]                        # the second file's first two plateaus
     assert K2[first1[0], first1[1]] > 10 * K[first1[0], first1[1]]   # its filter's start error, ν/n₀ again
-    T, rate = plateau_temperatures(pl, 0.0, slopes=True)
+    T, rate, rate_se = plateau_temperatures(pl, 0.0, slopes=True)
     w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)
     tc = np.nansum(w * pl.trace_t_s, axis=1)
     true = (prog(tc + 1.0) - prog(tc - 1.0)) / 2.0
     err = np.abs(rate - true)
     assert np.median(err) < 2e-5 and np.quantile(err, 0.99) < 1.5e-4     # own slopes: median 2.4e-4
+    # without a lag the rate's standard error is about its error's (never short; measured 1.26× long): the sign
+    # of dT/dt that ``heating_cooling`` reads needs |rate| beyond z × this error
+    z = (rate - true) / rate_se
+    assert 0.5 < 1.4826 * np.median(np.abs(z)) < 1.1, np.median(np.abs(z))
     clean = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=5, sensor_noise_c=0.0)
     pl0 = plateaus(Log.from_columns({k: v for k, v in clean.items() if not k.startswith("true")}, "clean"))
     assert temperature_noise_variance(pl0) is None
