@@ -1,4 +1,5 @@
-"""Benchmark: one evaluation of −log REML and its gradient, gyroid's numpy/LAPACK code against the same
+"""Benchmark: one evaluation of −log REML and its gradient, gyroid's numpy/LAPACK code (`drift.reml_scoring`,
+which also gives the average information) against the same
 function jitted in JAX with autodiff, on the paper log's noise model (issue 14 asks for a jitted REML step).
 
 Run:  .venv/bin/python bench/bench_reml.py [--repeats 300]
@@ -76,13 +77,15 @@ def main():
     g_j = np.asarray(g_j)
     compile_s = time.perf_counter() - t
     with one_blas_thread():
-        v_n, g_n = D.neg_reml_grad(basis, drift, ev, J)
+        sig = np.exp(2.0 * h0)
+        v_n, g_s, _ = D.reml_scoring(basis, sig, ev, J)
+        g_n = 2.0 * sig * g_s                  # the gradient in σ = e^{2h}, taken to h
         assert np.allclose(g_n, g_j, rtol=1e-8, atol=1e-8 * np.abs(g_n).max()), (g_n, g_j)
         assert abs(float(v_j) - v_n) < 1e-8 * abs(v_n)
         ts_n = []
         for _ in range(a.repeats):
             t = time.perf_counter()
-            D.neg_reml_grad(basis, drift, ev, J)
+            D.reml_scoring(basis, sig, ev, J)
             ts_n.append(time.perf_counter() - t)
     ts_j = []
     for _ in range(a.repeats):
@@ -91,7 +94,7 @@ def main():
         ts_j.append(time.perf_counter() - t)
     n_ms, j_ms = 1e3 * statistics.median(ts_n), 1e3 * statistics.median(ts_j)
     print(f"plateau covariance {N2} x {N2}, {J.shape[1]} model columns; value and gradient agree")
-    print(f"gyroid numpy/LAPACK neg_reml_grad: {n_ms:.3f} ms (median of {a.repeats})")
+    print(f"gyroid numpy/LAPACK reml_scoring (value, gradient, average information): {n_ms:.3f} ms (median of {a.repeats})")
     print(f"JAX jit(value_and_grad): {j_ms:.3f} ms (compile {compile_s:.2f} s)")
     print(f"ratio numpy / JAX: {n_ms / j_ms:.2f}")
 

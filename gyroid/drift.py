@@ -190,14 +190,20 @@ class NoiseBasis:
             self.ss = np.where(self._use[..., None], haar_ss, 0.0)
             self.within = None
 
-    def covariance(self, drift: dict | None) -> np.ndarray:
-        """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+    @functools.cached_property
+    def _fixed(self) -> np.ndarray:
+        """The white noise's and the measured inputs' share of the covariance (built once)."""
         C = white_covariance(self.n, self.S)
         if getattr(self, "inputs", None) is not None:
             idx = np.arange(len(self.n))
             for c in (0, 1):
                 for d in (0, 1):
                     C[2 * idx + c, 2 * idx + d] += self.inputs[:, c, d]
+        return C
+
+    def covariance(self, drift: dict | None) -> np.ndarray:
+        """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+        C = self._fixed.copy()
         if drift:
             for c, ch in ((0, "x"), (1, "y")):
                 f, q = drift.get(f"flicker_{ch}", 0.0), drift.get(f"rw_{ch}", 0.0)
@@ -207,17 +213,20 @@ class NoiseBasis:
                     C[c::2, c::2] += q**2 * self.walk
         return C
 
-    def within_nll_grad(self, c: int, floor: float, rw: float) -> tuple[float, float, float]:
-        """`within_nll` and its derivatives in log F and log q: with E = S_cc·w + 2F² + q²·v,
-        ∂/∂E = −ss/(2E²) + count/(2E), ∂E/∂log F = 4F², ∂E/∂log q = 2q²·v."""
+    def within_scoring(self, c: int, floor_sq: float, rw_sq: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """`within_nll` of channel c at (F², q²), its gradient in (F², q²) and its expected information: with
+        E = S_cc·w + 2F² + q²·v, ∂/∂E = −ss/(2E²) + count/(2E), E[∂²/∂E²] = count/(2E²), ∂E/∂F² = 2,
+        ∂E/∂q² = v (each ss is E·χ²_count)."""
         if not self.has_within:
-            return 0.0, 0.0, 0.0
+            return 0.0, np.zeros(2), np.zeros((2, 2))
         use = self.count > 0
-        E = (self.S[c, c] * self.white_haar + 2.0 * floor**2 + rw**2 * self.walk_haar)[use]
+        v = self.walk_haar[use]
+        E = self.S[c, c] * self.white_haar[use] + 2.0 * floor_sq + rw_sq * v
         ss, cnt = self.ss[..., c][use], self.count[use]
-        dE = -ss / (2.0 * E**2) + 0.5 * cnt / E
-        return (float(np.sum(ss / (2.0 * E) + 0.5 * cnt * np.log(E))), float(np.sum(dE) * 4.0 * floor**2),
-                float(np.sum(dE * self.walk_haar[use]) * 2.0 * rw**2))
+        dE, hE = -ss / (2.0 * E**2) + 0.5 * cnt / E, 0.5 * cnt / E**2
+        grad = np.array([2.0 * np.sum(dE), float(np.sum(dE * v))])
+        info = np.array([[4.0 * np.sum(hE), 2.0 * np.sum(hE * v)], [2.0 * np.sum(hE * v), float(np.sum(hE * v * v))]])
+        return float(np.sum(ss / (2.0 * E) + 0.5 * cnt * np.log(E))), grad, info
 
     def within_nll(self, c: int, floor: float, rw: float) -> float:
         """−log likelihood of channel c's within-plateau Haar statistics under (F, q) (module docstring)."""
@@ -286,38 +295,131 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = Fals
     return (value, quad) if with_quad else value
 
 
-def neg_reml_grad(basis: "NoiseBasis", drift: dict, e: np.ndarray, J: np.ndarray) -> tuple[float, np.ndarray]:
-    """`neg_reml` under ``basis.covariance(drift)`` and its gradient in h = log(F_x, q_x, F_y, q_y): with
-    P = C⁻¹ − C⁻¹J(JᵀC⁻¹J)⁻¹JᵀC⁻¹, ∂/∂θ = ½[tr(P ∂C/∂θ) − eᵀP (∂C/∂θ) P e], and ∂C/∂log F_c = 2F_c² × the
-    flicker basis on channel c's entries (2q_c² × the walk basis for log q_c)."""
+def reml_scoring(basis: "NoiseBasis", sig: np.ndarray, e: np.ndarray, J: np.ndarray):
+    """`neg_reml` under ``basis.covariance`` at the variance components σ = (F_x², q_x², F_y², q_y²), its gradient
+    in σ and the average information (Gilmour, Thompson & Cullis 1995): C = W + Σ_k σ_k B_k is linear in σ, so
+    with P = C⁻¹ − C⁻¹J(JᵀC⁻¹J)⁻¹JᵀC⁻¹,
+
+        ∂/∂σ_k = ½ [tr(P B_k) − eᵀP B_k P e],    AI_kl = ½ u_kᵀ P u_l,  u_k = B_k P e,
+
+    (AI is the mean of the observed and expected information, to O(1)), B_k the flicker or walk basis on channel
+    c's entries. C⁻¹ from the Cholesky factor by LAPACK ``potri``. Returns (value, gradient (4,), AI (4, 4)), or
+    (inf, None, None) where C or JᵀC⁻¹J is not positive definite."""
     from scipy.linalg import lapack
 
-    C = basis.covariance(drift)
+    C = basis.covariance(dict(zip(NOISE_KEYS, np.sqrt(np.maximum(sig, 0.0)).tolist())))
     Lc, info = lapack.dpotrf(C, lower=1, clean=1)
     if info != 0:
-        return 1e300, np.zeros(4)
+        return math.inf, None, None
     Ci, info = lapack.dpotri(Lc, lower=1)       # C⁻¹ from the factor: a third of the flops of solving for I
     if info != 0:
-        return 1e300, np.zeros(4)
+        return math.inf, None, None
     Ci = np.tril(Ci)
     Ci += np.tril(Ci, -1).T
     CiJ = Ci @ J
     M = J.T @ CiJ
     sign, logdet_m = np.linalg.slogdet(M)
     if sign <= 0:
-        return 1e300, np.zeros(4)
+        return math.inf, None, None
     P = Ci - CiJ @ np.linalg.solve(M, CiJ.T)
     Pe = P @ e
     value = 0.5 * (2 * np.log(np.diag(Lc)).sum() + logdet_m + float(e @ Pe))
-    grad = np.zeros(4)
-    for c, ch in ((0, "x"), (1, "y")):
-        Pc, pe = P[c::2, c::2], Pe[c::2]
-        for j, (key, B) in enumerate(((f"flicker_{ch}", "flicker"), (f"rw_{ch}", "walk"))):
-            v = drift.get(key, 0.0)
-            if v > 0:
-                Bm = getattr(basis, B)
-                grad[2 * c + j] = v**2 * (float(np.sum(Pc * Bm)) - float(pe @ Bm @ pe))
-    return value, grad
+    grad, U = np.zeros(4), np.zeros((len(e), 4))
+    for k in range(4):
+        c, B = k // 2, (basis.flicker, basis.walk)[k % 2]
+        pe = Pe[c::2]
+        U[c::2, k] = B @ pe
+        grad[k] = 0.5 * (float(np.sum(P[c::2, c::2] * B)) - float(pe @ U[c::2, k]))
+    return value, grad, 0.5 * (U.T @ (P @ U))
+
+
+SCORING_TOLERANCE = 1e-4
+"""`scoring` stops when the predicted decrease of −log L, −gᵀΔ, is below this [nats]."""
+SCORING_MAX_STEPS = 60
+
+
+def _solve_psd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A⁻¹b for a small positive semi-definite A (its pseudo-inverse where it is singular)."""
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(A, rcond=1e-10, hermitian=True) @ b
+
+
+_HELD_SETS = [np.array([(m >> i) & 1 == 1 for i in range(4)]) for m in range(1, 16)]
+
+
+def _box_step(g: np.ndarray, info: np.ndarray, down: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The step Δ that minimises the quadratic model gᵀΔ + ½ΔᵀIΔ over down ≤ Δ ≤ up: the Newton step where it
+    stays inside the box; else the model's minimum with the components held at their lower bound that the
+    Newton step takes below it or that sit there pushed down, if it is inside the box and no held
+    component's model gradient points inward (the KKT conditions); else, for every set of components held
+    there (2⁴ sets), the minimum over the others, and the best inside the box. Exact for a positive definite
+    I when no upper bound binds (the box's upper ends are 10³ noise levels away); a term whose optimum is 0
+    goes there in one step. Falls back to the clipped Newton step."""
+    newton = -_solve_psd(info, g)
+    if np.all(newton >= down) and np.all(newton <= up):
+        return newton
+
+    def held_at(held):
+        step = np.where(held, down, 0.0)
+        free = ~held
+        if free.any():
+            step[free] = -_solve_psd(info[free][:, free], g[free] + info[free] @ step)
+            if np.any(step[free] < down[free]) or np.any(step[free] > up[free]):
+                return None
+        return step
+
+    if len(g) == 4:
+        guess = (newton < down) | ((down >= -1e-300) & (g > 0))
+        step = held_at(guess) if guess.any() else None
+        if step is not None and np.all((g + info @ step)[guess] >= 0):
+            return step
+    sets = _HELD_SETS if len(g) == 4 else [np.array([(m >> i) & 1 == 1 for i in range(len(g))])
+                                            for m in range(1, 1 << len(g))]
+    best, best_q = None, math.inf
+    for held in sets:
+        step = held_at(held)
+        if step is None:
+            continue
+        q = float(g @ step + 0.5 * step @ info @ step)
+        if q < best_q:
+            best, best_q = step, q
+    return np.clip(newton, down, up) if best is None else best
+
+
+def scoring(parts, sig0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float, dict]:
+    """Minimise a −log likelihood over variance components σ in the box [lo, hi] by projected scoring:
+    `parts`(σ) gives (value, gradient, information); each step minimises the quadratic model over the box
+    (`_box_step`: a component held at its lower bound is a term the data do not see), halved until the value
+    falls (Armijo).
+    Variance components, not their logs: at σ → 0 a log parametrisation has a vanishing gradient, and a
+    quasi-Newton search stalled there (three L-BFGS-B starts on log σ ended at three optima 1 nat apart on the
+    paper log; this reaches the best of them from one start). Stops when the predicted decrease is below
+    `SCORING_TOLERANCE`. Returns (σ, value, report: steps, evaluations, converged)."""
+    sig = np.clip(np.asarray(sig0, dtype=np.float64), lo, hi)
+    val, g, info = parts(sig)
+    evals, converged, step_n = 1, False, 0
+    if not math.isfinite(val):
+        return sig, val, {"steps": 0, "evaluations": 1, "converged": False}
+    for step_n in range(SCORING_MAX_STEPS):
+        step = _box_step(g, info, lo - sig, hi - sig)
+        if -float(g @ step) < SCORING_TOLERANCE:
+            converged = True
+            break
+        t = 1.0
+        while True:
+            new = np.clip(sig + t * step, lo, hi)
+            v2, g2, i2 = parts(new)
+            evals += 1
+            if v2 <= val + 1e-4 * float(g @ (new - sig)) or t < 1e-3:
+                break
+            t *= 0.5
+        if not v2 <= val:                # no descent along the step: at the optimum to round-off
+            converged = abs(v2 - val) < 1e-6 * max(1.0, abs(val))
+            break
+        sig, val, g, info = new, v2, g2, i2
+    return sig, val, {"steps": step_n, "evaluations": evals, "converged": converged}
 
 
 def _bounds(pl: Plateaus, S: np.ndarray):
@@ -339,28 +441,18 @@ def _as_dict(h) -> dict:
 
 def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None) -> dict:
     """(F, q) per channel from the within-plateau Haar statistics alone (no plateau means): the noise the
-    samples show, against which the plateau means' scatter is judged. All zero when no plateau has
+    samples show, against which the plateau means' scatter is judged. `scoring` per channel from the lower
+    bounds: a term the samples cannot see (a slow random walk) stays there. All zero when no plateau has
     enough samples for a Haar level of at least 8 samples."""
-    from scipy.optimize import minimize
-
     basis = basis or NoiseBasis(pl, S)
     if not basis.has_within:
         return dict.fromkeys(NOISE_KEYS, 0.0)
-    bounds = _bounds(pl, S)
-    h = []
+    lo, hi = (np.exp(2.0 * np.array(b)) for b in zip(*_bounds(pl, S)))
+    sig = np.zeros(4)
     for c in (0, 1):
-        bx = bounds[2 * c:2 * c + 2]
-        def f(v, c=c):
-            value, g_f, g_q = basis.within_nll_grad(c, math.exp(v[0]), math.exp(v[1]))
-            return value, np.array([g_f, g_q])
-
-        # from the lower bounds first: a term the samples cannot see (a slow random walk) stays there
-        starts = [np.array([b[0] for b in bx]), np.array([lo + 0.5 * (hi - lo) for lo, hi in bx])]
-        with np.errstate(all="ignore"):
-            res = [minimize(f, s, jac=True, method="L-BFGS-B", bounds=bx) for s in starts]
-        best = res[0] if res[0].fun <= res[1].fun + 0.01 else res[1]
-        h += list(best.x)
-    return _as_dict(np.array(h))
+        blk = slice(2 * c, 2 * c + 2)
+        sig[blk] = scoring(lambda v, c=c: basis.within_scoring(c, v[0], v[1]), lo[blk], lo[blk], hi[blk])[0]
+    return dict(zip(NOISE_KEYS, np.sqrt(sig).tolist()))
 
 
 def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: np.ndarray | None = None) -> dict:
@@ -428,8 +520,6 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring). `tests`: also the
     likelihood-ratio tests of each term (``flicker_seen_x``, …) and the likelihood without drift; an estimate
     that only starts the next noise iteration needs neither (eight REML evaluations fewer)."""
-    from scipy.optimize import minimize
-
     from ._threads import one_blas_thread
 
     basis = basis or NoiseBasis(pl, S)
@@ -445,33 +535,40 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     def f(h):
         return neg_reml(basis.covariance(_as_dict(h)), ev, J) + within(h)
 
-    def f_and_grad(h):
-        """f and its exact gradient (`neg_reml_grad`, `NoiseBasis.within_nll_grad`): L-BFGS-B needs no finite
-        differences (about 5 evaluations per step fewer, and a tighter optimum)."""
-        d = np.exp(h)
-        value, grad = neg_reml_grad(basis, _as_dict(h), ev, J)
+    def parts(sig):
+        """−log L, its gradient in σ = (F², q²) and the information: the REML's average information
+        (`reml_scoring`) and the Haar statistics' expected information (`NoiseBasis.within_scoring`)."""
+        value, grad, info = reml_scoring(basis, sig, ev, J)
+        if grad is None:
+            return value, None, None
         for c in (0, 1):
-            w, g_f, g_q = basis.within_nll_grad(c, d[2 * c], d[2 * c + 1])
+            blk = slice(2 * c, 2 * c + 2)
+            w, g_w, i_w = basis.within_scoring(c, sig[2 * c], sig[2 * c + 1])
             value += w
-            grad[2 * c] += g_f
-            grad[2 * c + 1] += g_q
-        return value, grad
+            grad[blk] += g_w
+            info[blk, blk] += i_w
+        return value, grad, info
 
     if basis.within is None:
         basis.within = within_estimate(pl, S, basis)
     within_only = basis.within
-    h_in = np.clip(np.log([max((start or within_only).get(k, 0.0), 1e-300) for k in NOISE_KEYS]), lower, upper)
-    candidates = [h_in] if start else [
-        h_in, np.where([k.startswith("rw") for k in NOISE_KEYS], lower + 0.5 * (upper - lower), h_in),
-        lower + 0.4 * (upper - lower)]
+    lo, hi = np.exp(2.0 * lower), np.exp(2.0 * upper)
+    # a first estimate from two starts, the middle of the (log) box and the noise the samples show: the
+    # likelihood can have two optima (a misspecified model's, 5 nats apart on a log fitted without its Earth
+    # rate; only the middle start reached the better one); a later iteration from the last estimate
+    starts = [np.array([(start or within_only).get(k, 0.0) ** 2 for k in NOISE_KEYS])] if start else [
+        np.sqrt(lo * hi), np.array([within_only.get(k, 0.0) ** 2 for k in NOISE_KEYS])]
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
     with np.errstate(all="ignore"), one_blas_thread():
-        best = min((minimize(f_and_grad, c, jac=True, method="L-BFGS-B", bounds=bounds) for c in candidates),
-                   key=lambda r: r.fun)
-    h = best.x
+        runs = [scoring(parts, s0, lo, hi) for s0 in starts]
+    sig, value, report = min(runs, key=lambda r: r[1])
+    report = {**report, "evaluations": sum(r[2]["evaluations"] for r in runs), "starts": len(runs)}
+    h = 0.5 * np.log(sig)
+    solver = {"optimizer": "projected average-information scoring on the variance components (F^2, q^2)",
+              "optimizer_success": bool(report["converged"]), "optimizer_steps": int(report["steps"]),
+              "optimizer_evaluations": int(report["evaluations"]), "optimizer_starts": int(report["starts"])}
     if not tests:
-        return {**_as_dict(h), "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
-                "optimizer": "scipy L-BFGS-B, exact gradient", "optimizer_success": bool(best.success)}
+        return {**_as_dict(h), "within_plateau": within_only, "neg_log_likelihood": float(value), **solver}
     h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)
     tests = {}
     for c, ch in ((0, "x"), (1, "y")):
@@ -482,16 +579,15 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         inside[2 * c + 1] = lower[2 * c + 1]
         # flicker seen: the likelihood falls without it; drift beyond the within-plateau noise: the plateau
         # means are much less likely under the flicker the samples show (at most the joint estimate) alone
-        tests[f"flicker_seen_{ch}"] = bool(f(off) - best.fun > SEEN_LOG_LR)
-        tests[f"slow_drift_{ch}"] = bool(f(inside) - best.fun > SEEN_LOG_LR)
+        tests[f"flicker_seen_{ch}"] = bool(f(off) - value > SEEN_LOG_LR)
+        tests[f"slow_drift_{ch}"] = bool(f(inside) - value > SEEN_LOG_LR)
         alone[2 * c + 1] = lower[2 * c + 1]
-        tests[f"rw_seen_{ch}"] = bool(f(alone) - best.fun > SEEN_LOG_LR)
+        tests[f"rw_seen_{ch}"] = bool(f(alone) - value > SEEN_LOG_LR)
         other = h.copy()                   # the other channel's walk in this one: not excluded?
         other[2 * c + 1] = max(h[2 * (1 - c) + 1], h[2 * c + 1])
-        tests[f"rw_as_other_{ch}"] = bool(f(other) - best.fun < OTHER_WALK_LOG_LR)
-    return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(best.fun),
-            "neg_log_likelihood_no_drift": float(f(lower)), "optimizer": "scipy L-BFGS-B, exact gradient",
-            "optimizer_success": bool(best.success)}
+        tests[f"rw_as_other_{ch}"] = bool(f(other) - value < OTHER_WALK_LOG_LR)
+    return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(value),
+            "neg_log_likelihood_no_drift": float(f(lower)), **solver}
 
 
 def uncertain_terms(drift: dict) -> list[bool]:

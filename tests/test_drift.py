@@ -202,3 +202,82 @@ about 4 % here; 1024 draws: 0.6 %)."""
     want2 = _posterior_by_quadrature(basis, X, e, base, ["flicker_x", "rw_x"],
                                      [np.linspace(0.0, 1.5e-5, 41), np.linspace(0.0, 6e-6, 121)])
     np.testing.assert_allclose(np.diag(got2), np.diag(want2), rtol=0.06)
+
+
+def test_the_reml_gradient_is_exact_and_the_estimate_is_the_likelihoods_best(weak_walk_problem):
+    """`reml_scoring`'s gradient in σ = (F², q²) against central differences of `neg_reml`, the Haar term's
+    (`NoiseBasis.within_scoring`) against `within_nll`; and `estimate_drift`'s optimum against a brute force:
+    L-BFGS-B on log(F, q) from 81 starts over the search box (a 3⁴ grid), whose best it must match or beat. (The
+    estimator was three such starts: on the paper log they ended at three optima 1 nat apart.)"""
+    from itertools import product
+
+    from scipy.optimize import minimize
+
+    from gyroid.drift import NOISE_KEYS, _bounds, estimate_drift, neg_reml, reml_scoring
+
+    basis, X, e, drift = weak_walk_problem
+    sig = np.array([max(drift[k], 1e-6) ** 2 for k in NOISE_KEYS])
+
+    def nll(s):
+        return neg_reml(basis.covariance(dict(zip(NOISE_KEYS, np.sqrt(s)))), e, X)
+
+    v, g, ai = reml_scoring(basis, sig, e, X)
+    assert v == pytest.approx(nll(sig), rel=1e-12)
+    for k in range(4):
+        h = 1e-4 * sig[k]
+        up, dn = sig.copy(), sig.copy()
+        up[k] += h
+        dn[k] -= h
+        assert g[k] == pytest.approx((nll(up) - nll(dn)) / (2 * h), rel=1e-4, abs=1e-6 * np.abs(g).max())
+    assert np.all(np.linalg.eigvalsh(ai) > 0)
+    for c in (0, 1):
+        s2 = sig[2 * c:2 * c + 2]
+        w, gw, iw = basis.within_scoring(c, *s2)
+        assert w == pytest.approx(basis.within_nll(c, *np.sqrt(s2)), rel=1e-12)
+        for j in range(2):
+            h = 1e-4 * s2[j]
+            up, dn = s2.copy(), s2.copy()
+            up[j] += h
+            dn[j] -= h
+            fd = (basis.within_nll(c, *np.sqrt(up)) - basis.within_nll(c, *np.sqrt(dn))) / (2 * h)
+            assert gw[j] == pytest.approx(fd, rel=1e-4, abs=1e-6 * np.abs(gw).max())
+
+    pl, S = basis._pl, basis.S
+    est = estimate_drift(pl, S, e, X, basis=basis)
+    bounds = _bounds(pl, S)
+
+    def f(hv):
+        d = dict(zip(NOISE_KEYS, np.exp(hv)))
+        return (neg_reml(basis.covariance(d), e, X) + basis.within_nll(0, d["flicker_x"], d["rw_x"])
+                + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
+
+    best = min(minimize(f, np.array([lo + u * (hi - lo) for (lo, hi), u in zip(bounds, us)]), method="L-BFGS-B",
+                        bounds=bounds).fun for us in product((0.1, 0.5, 0.9), repeat=4))
+    assert est["neg_log_likelihood"] <= best + 1e-3, (est["neg_log_likelihood"], best)
+    assert est["optimizer_success"] and est["optimizer_evaluations"] < 40
+
+
+def test_the_box_step_solves_the_bounded_quadratic():
+    """`_box_step` against a brute-force minimum of gᵀΔ + ½ΔᵀIΔ over a box (a fine grid search refined by
+    scipy's bounded L-BFGS-B from every grid point's best), on random positive definite problems where the
+    bounds bind."""
+    from scipy.optimize import minimize
+
+    from gyroid.drift import _box_step
+
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        A = rng.standard_normal((4, 4))
+        info = A @ A.T + 0.1 * np.eye(4)
+        g = rng.standard_normal(4) * 3
+        down, up = -rng.uniform(0, 1, 4), np.full(4, 1e3)
+        step = _box_step(g, info, down, up)
+        assert np.all(step >= down - 1e-12) and np.all(step <= up)
+
+        def q(d):
+            return g @ d + 0.5 * d @ info @ d
+
+        ref = min((minimize(q, np.clip(x0, down, 5.0), jac=lambda d: g + info @ d, method="L-BFGS-B",
+                            bounds=list(zip(down, np.full(4, 50.0))), options={"ftol": 1e-14, "gtol": 1e-12})
+                   for x0 in rng.uniform(-1, 5, (8, 4))), key=lambda r: r.fun)
+        assert q(step) <= ref.fun + 1e-9 * max(1.0, abs(ref.fun)), (q(step), ref.fun)
