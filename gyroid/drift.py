@@ -442,8 +442,12 @@ def _as_dict(h) -> dict:
 def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None) -> dict:
     """(F, q) per channel from the within-plateau Haar statistics alone (no plateau means): the noise the
     samples show, against which the plateau means' scatter is judged. `scoring` per channel from the lower
-    bounds: a term the samples cannot see (a slow random walk) stays there. All zero when no plateau has
-    enough samples for a Haar level of at least 8 samples."""
+    bounds, with and without the random walk; the walk is kept only where it raises the log-likelihood by
+    more than `SEEN_LOG_LR` over flicker alone. Inside plateaus of seconds the two trade off (both grow with
+    the Haar scale): on logs of flicker alone (1.5e−5) the unconstrained optimum put half of it into a walk of
+    1–2e−5/√s, 0.01–1 nats better, and the plateau means then looked like drift beyond the noise the samples
+    show (``slow_drift_*``), which averaged the errors over a walk the data never had (50 % too wide). All zero
+    when no plateau has enough samples for a Haar level of at least 8 samples."""
     basis = basis or NoiseBasis(pl, S)
     if not basis.has_within:
         return dict.fromkeys(NOISE_KEYS, 0.0)
@@ -451,7 +455,13 @@ def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None
     sig = np.zeros(4)
     for c in (0, 1):
         blk = slice(2 * c, 2 * c + 2)
-        sig[blk] = scoring(lambda v, c=c: basis.within_scoring(c, v[0], v[1]), lo[blk], lo[blk], hi[blk])[0]
+
+        def parts(v, c=c):
+            return basis.within_scoring(c, v[0], v[1])
+
+        both, v_both, _ = scoring(parts, lo[blk], lo[blk], hi[blk])
+        alone, v_alone, _ = scoring(parts, lo[blk], lo[blk], np.array([hi[2 * c], lo[2 * c + 1]]))
+        sig[blk] = both if v_alone - v_both > SEEN_LOG_LR else alone
     return dict(zip(NOISE_KEYS, np.sqrt(sig).tolist()))
 
 

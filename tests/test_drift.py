@@ -281,3 +281,26 @@ def test_the_box_step_solves_the_bounded_quadratic():
                             bounds=list(zip(down, np.full(4, 50.0))), options={"ftol": 1e-14, "gtol": 1e-12})
                    for x0 in rng.uniform(-1, 5, (8, 4))), key=lambda r: r.fun)
         assert q(step) <= ref.fun + 1e-9 * max(1.0, abs(ref.fun)), (q(step), ref.fun)
+
+
+def test_the_within_plateau_estimate_gives_flicker_to_flicker():
+    """On logs of flicker alone (Allan floor 1.5e−5, the independent generator) the Haar statistics inside 6 s
+    plateaus put the floor at its true value and no random walk: inside seconds the two trade off, and the
+    unconstrained optimum gave half the flicker to a walk of 1–2e−5/√s on 7 of 10 such logs (0.01–1 nats
+    better), which the plateau means then read as drift beyond the noise the samples show."""
+    from data_synth.realistic import Noise, turntable_log
+    from gyroid.drift import within_estimate
+    from gyroid.log import Log
+    from gyroid.reduction import plateaus
+
+    floors = []
+    for seed in range(1000, 1008):
+        pl = plateaus(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0,
+                                                     noise=Noise(flicker_x=1.5e-5, flicker_y=1.5e-5)), "f.csv"))
+        w = within_estimate(pl, pl.pooled_covariance())
+        for ch in "xy":
+            assert w[f"rw_{ch}"] < 1e-8, (seed, w)
+            floors.append(w[f"flicker_{ch}"])
+    # one floor's spread is about 15 % (1.1–2.1e−5 over 20 such estimates): their mean within 3 of its errors
+    assert np.mean(floors) == pytest.approx(1.5e-5, rel=0.12), floors
+    assert max(abs(np.log(np.array(floors) / 1.5e-5))) < np.log(1.6), floors
