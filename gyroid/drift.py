@@ -476,7 +476,9 @@ def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: 
     kept when the samples and those differences together favour it by more than `SEEN_LOG_LR`, at the
     samples' estimate. Inside the plateaus alone the test kept a walk on 2 of 100 white-noise chamber logs
     (the largest Haar level 3σ high by chance), which then spread a random walk of 2–4e−5/√s over a run of
-    2.4 h (time_order failed); the adjacent means refute it. (The differences do not *estimate* the walk:
+    2.4 h (time_order failed); the adjacent means refute it. A flicker floor must pass the same test: the
+    exact optimum of the Haar statistics kept a floor of 1.5–2.6e−5 on 3 of 100 white-noise chamber logs
+    (long Haar blocks high by chance), and time_order failed on each. (The differences do not *estimate* the walk:
     the white-weighted fit's residuals carry the parameters' error from a strong walk, which differs
     between adjacent plateaus of other (θ, Ω), and gave q 3–6× too large.)"""
     out = dict(within)
@@ -484,7 +486,7 @@ def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: 
     for c, ch in ((0, "x"), (1, "y")):
         f, q = within[f"flicker_{ch}"], within[f"rw_{ch}"]
 
-        def nll(q, c=c, f=f):
+        def nll(f, q, c=c):
             v = basis.within_nll(c, f, q)
             if diffs is not None:
                 d, white, walk = diffs
@@ -492,11 +494,25 @@ def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: 
                 v += float(np.sum(d[:, c] ** 2 / (2.0 * var) + 0.5 * np.log(var)))
             return v
 
-        seen = basis.within_nll(c, f, 0.0) - basis.within_nll(c, f, q) > SEEN_LOG_LR
-        out[f"rw_{ch}"] = q if seen and nll(0.0) - nll(q) > SEEN_LOG_LR else 0.0
-        if basis.within_nll(c, 0.0, out[f"rw_{ch}"]) - basis.within_nll(c, f, out[f"rw_{ch}"]) <= SEEN_LOG_LR:
-            out[f"flicker_{ch}"] = 0.0
+        # without the walk, the flicker the samples show alone (a walk and a flicker trade off inside
+        # plateaus: the null is the flicker refitted, not the joint estimate's with its walk removed)
+        f0 = _flicker_alone(basis, c) if q > 0 else f
+        keep = q > 0 and nll(f0, 0.0) - nll(f, q) > SEEN_LOG_LR
+        f, q = (f, q) if keep else (f0, 0.0)
+        out[f"rw_{ch}"] = q
+        out[f"flicker_{ch}"] = f if nll(0.0, q) - nll(f, q) > SEEN_LOG_LR else 0.0
     return out
+
+
+def _flicker_alone(basis: NoiseBasis, c: int) -> float:
+    """Channel c's flicker floor F from the within-plateau Haar statistics with no random walk (`scoring`)."""
+    if not basis.has_within:
+        return 0.0
+    lo, hi = (np.exp(2.0 * np.array(b)) for b in zip(*_bounds(basis._pl, basis.S)))
+    blk = slice(2 * c, 2 * c + 2)
+    sig, _, _ = scoring(lambda v: basis.within_scoring(c, v[0], v[1]), lo[blk], lo[blk],
+                        np.array([hi[2 * c], lo[2 * c + 1]]))
+    return float(np.sqrt(sig[0]))
 
 
 def adjacent_differences(pl: Plateaus, e: np.ndarray):
