@@ -486,13 +486,15 @@ def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: 
     for c, ch in ((0, "x"), (1, "y")):
         f, q = within[f"flicker_{ch}"], within[f"rw_{ch}"]
 
+        def between(f, q, c=c):
+            if diffs is None:
+                return 0.0
+            d, white, walk, inputs = diffs
+            var = basis.S[c, c] * white + inputs[:, c] + 2.0 * f**2 + q**2 * walk
+            return float(np.sum(d[:, c] ** 2 / (2.0 * var) + 0.5 * np.log(var)))
+
         def nll(f, q, c=c):
-            v = basis.within_nll(c, f, q)
-            if diffs is not None:
-                d, white, walk = diffs
-                var = basis.S[c, c] * white + 2.0 * f**2 + q**2 * walk
-                v += float(np.sum(d[:, c] ** 2 / (2.0 * var) + 0.5 * np.log(var)))
-            return v
+            return basis.within_nll(c, f, q) + between(f, q)
 
         # without the walk, the flicker the samples show alone (a walk and a flicker trade off inside
         # plateaus: the null is the flicker refitted, not the joint estimate's with its walk removed)
@@ -500,7 +502,9 @@ def within_seen(basis: NoiseBasis, within: dict, pl: Plateaus | None = None, e: 
         keep = q > 0 and nll(f0, 0.0) - nll(f, q) > SEEN_LOG_LR
         f, q = (f, q) if keep else (f0, 0.0)
         out[f"rw_{ch}"] = q
-        out[f"flicker_{ch}"] = f if nll(0.0, q) - nll(f, q) > SEEN_LOG_LR else 0.0
+        # a floor the adjacent means do not favour is the samples' alone: on a steep law (a knee) the trend
+        # inside the plateaus, taken out at the fit's slope, leaves long Haar blocks a little high
+        out[f"flicker_{ch}"] = f if nll(0.0, q) - nll(f, q) > SEEN_LOG_LR and between(0.0, q) > between(f, q) else 0.0
     return out
 
 
@@ -523,8 +527,10 @@ def adjacent_differences(pl: Plateaus, e: np.ndarray):
         d = e_{i+1} − e_i,   Var d = S_cc (1/n_i + 1/n_{i+1}) + 2F² + q² (g_i + (L_i + L_{i+1})/3),
 
     g_i the gap between the two kept intervals, L their lengths (`random_walk_covariance`: Var m = u + L/3,
-    Cov = u_i + L_i/2), 2F² a flicker floor's (the Allan variance of adjacent means). Returns (d (M, 2),
-    white (M,), walk (M,))."""
+    Cov = u_i + L_i/2), 2F² a flicker floor's (the Allan variance of adjacent means), plus the measured inputs'
+    share (``pl.input_cov``: the logged temperature's noise through ∂m/∂T, large on a steep law; their covariance
+    across the pair, under a thermal lag, is left out, which only overstates it). Returns (d (M, 2),
+    white (M,), walk (M,), inputs (M, 2))."""
     o = np.lexsort((pl.t_kept_s, pl.file))
     a, L, n, f = pl.t_kept_s[o], pl.kept_s[o], pl.n[o].astype(float), pl.file[o]
     ee = np.asarray(e, dtype=np.float64).reshape(-1, 2)[o]
@@ -537,7 +543,10 @@ def adjacent_differences(pl: Plateaus, e: np.ndarray):
             i += 1
     i = np.asarray(pairs, dtype=int)
     gap = np.maximum(a[i + 1] - (a[i] + L[i]), 0.0)
-    return ee[i + 1] - ee[i], 1.0 / n[i] + 1.0 / n[i + 1], gap + (L[i] + L[i + 1]) / 3.0
+    inp = getattr(pl, "input_cov", None)
+    var_in = (np.zeros((len(i), 2)) if inp is None else
+              np.diagonal(np.asarray(inp)[o][i], axis1=1, axis2=2) + np.diagonal(np.asarray(inp)[o][i + 1], axis1=1, axis2=2))
+    return ee[i + 1] - ee[i], 1.0 / n[i] + 1.0 / n[i + 1], gap + (L[i] + L[i + 1]) / 3.0, var_in
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,

@@ -116,7 +116,8 @@ def test_adjacent_plateau_differences_have_the_stated_variance():
     z = walk + sigma * rng.standard_normal((reps, total))
     means = np.stack([z[:, s:s + m].mean(axis=1) for s, m in zip(start, n)], axis=1)
     pl = SimpleNamespace(t_kept_s=start * dt, kept_s=n * dt, n=n, file=np.array([0, 0, 0, 0, 1, 1, 1]))
-    d, white, walk_w = adjacent_differences(pl, np.stack([means[0], means[0]], axis=1))
+    d, white, walk_w, inputs = adjacent_differences(pl, np.stack([means[0], means[0]], axis=1))
+    assert np.all(inputs == 0)                                 # no measured inputs' share on these
     assert len(d) == 3                                          # (0, 1), (2, 3), (4, 5): plateau 3 ends file 0
     d_all = np.stack([adjacent_differences(pl, np.stack([m, m], axis=1))[0][:, 0] for m in means])
     want = sigma**2 * white + q**2 * walk_w
