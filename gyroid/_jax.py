@@ -1,8 +1,11 @@
-"""JAX set-up shared by every numerical module: float64 and a persistent compile cache.
+"""JAX set-up shared by every numerical module: float64, a persistent compile cache and a cache of traced
+programs.
 
 Importing this module is the one place gyroid touches JAX configuration. The compile cache
 lives in ``$GYROID_JAX_CACHE`` (default ``~/.cache/gyroid/jax``), so a second CLI run does not
-pay for XLA compilation again. Set ``GYROID_JAX_CACHE=off`` to disable it.
+pay for XLA compilation again; the traced programs of the solver and the report functions
+(`traced_once`) in its ``traced/`` folder, so that it does not trace them again either. Set
+``GYROID_JAX_CACHE=off`` to disable both.
 """
 
 import os
@@ -12,6 +15,8 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 _cache = os.environ.get("GYROID_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "gyroid", "jax"))
+TRACED_DIR = None
+"""Where `traced_once` keeps serialised programs (None: off, as the compile cache)."""
 if _cache.lower() != "off":
     try:
         os.makedirs(_cache, exist_ok=True)
@@ -20,12 +25,13 @@ if _cache.lower() != "off":
         # (`gyroid lut`: 77 programs under 50 ms, 0.7 s in all, before this was 0)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        TRACED_DIR = os.path.join(_cache, "traced")
     except OSError:  # read-only home: run without the cache
         pass
 
 import jax.numpy as jnp  # noqa: E402
 
-__all__ = ["jax", "jnp", "on_device"]
+__all__ = ["jax", "jnp", "on_device", "status_code", "solver_status", "traced_once"]
 
 
 def on_device(x):
@@ -38,3 +44,112 @@ def on_device(x):
     if isinstance(x, jax.Array):
         return x
     return jax.device_put(np.asarray(x))
+
+
+def _fingerprint() -> str:
+    """What a traced program depends on besides its arguments: JAX's version and gyroid's own source."""
+    import hashlib
+    from pathlib import Path
+
+    import jaxlib
+
+    h = hashlib.sha256(f"{jax.__version__} {jaxlib.__version__}".encode())
+    for path in sorted(Path(__file__).parent.rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _static_repr(v) -> str:
+    """A repr of a static argument that is the same in every process (a function by its qualified name)."""
+    if callable(v):
+        return f"{v.__module__}.{v.__qualname__}"
+    if isinstance(v, tuple):
+        return "(" + ",".join(_static_repr(x) for x in v) + ")"
+    return repr(v)
+
+
+def traced_once(fn):
+    """Decorator for a jitted function called with static keyword arguments: each (static arguments, argument
+    shapes and dtypes) is traced once per installation, not once per process. The traced program is
+    serialised by `jax.export` into `TRACED_DIR` (keyed by the function, its static arguments, the arguments'
+    shapes and dtypes, JAX's version and gyroid's source) and a later process loads it and calls it through
+    the compile cache: the same StableHLO, so the same compiled code and the same numbers. Tracing
+    optimistix's Dogleg took 0.14–0.42 s per basis width, three per `gyroid lut`. Outputs must be arrays (an
+    optimistix status as its integer code). Anything that fails on the way (a read-only folder, a program
+    JAX cannot serialise) falls back to the plain call."""
+    import functools
+
+    loaded = {}
+
+    @functools.wraps(fn)
+    def call(*args, **static):
+        if TRACED_DIR is None:
+            return fn(*args, **static)
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        key = (tuple(sorted((k, _static_repr(v)) for k, v in static.items())), str(tree),
+               tuple(str(jax.typeof(x)) for x in leaves))
+        prog = loaded.get(key)
+        if prog is None:
+            prog = loaded[key] = _load_or_export(fn, static, args, key)
+        return prog(*args) if prog is not False else fn(*args, **static)
+
+    call.forget = loaded.clear          # what a fresh process starts with (tests)
+    return call
+
+
+def _load_or_export(fn, static, args, key):
+    """`traced_once`'s program for one key: deserialised from `TRACED_DIR`, else exported and written there
+    (atomically); False where that fails."""
+    import functools
+    import hashlib
+    import re
+
+    from jax import export
+
+    global _FINGERPRINT
+    try:
+        if _FINGERPRINT is None:
+            _FINGERPRINT = _fingerprint()
+        name = f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}"
+        digest = hashlib.sha256(repr((name, key, _FINGERPRINT)).encode()).hexdigest()[:32]
+        path = os.path.join(TRACED_DIR, f"{name}-{digest}.jaxexport")
+        if os.path.exists(path):
+            with open(path, "rb") as f:
+                exp = export.deserialize(bytearray(f.read()))
+        else:
+            target = jax.jit(functools.partial(fn, **static))
+            checks = []
+            for _ in range(8):      # gyroid's own machine only: the LAPACK custom calls need no stability promise
+                try:
+                    exp = export.export(target, disabled_checks=checks)(*args)
+                    break
+                except ValueError as e:
+                    names = set(re.findall(r"custom_call @([A-Za-z0-9_]+)", str(e)))
+                    if not names:
+                        raise
+                    checks += [export.DisabledSafetyCheck.custom_call(n) for n in sorted(names)]
+            else:
+                return False
+            os.makedirs(TRACED_DIR, exist_ok=True)
+            tmp = f"{path}.{os.getpid()}.tmp"
+            with open(tmp, "wb") as f:
+                f.write(exp.serialize())
+            os.replace(tmp, path)
+        return jax.jit(exp.call)
+    except Exception:           # noqa: BLE001 - a cache: never the reason a fit fails
+        return False
+
+
+_FINGERPRINT = None
+
+
+def status_code(result):
+    """An `optimistix.RESULTS` item (inside a trace) as its integer code: what a `traced_once` function returns."""
+    return jax.tree_util.tree_leaves(result)[0]
+
+
+def solver_status(code):
+    """The `optimistix.RESULTS` item of an integer code from `status_code`."""
+    import optimistix as optx
+
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(optx.RESULTS.successful), [code])

@@ -50,7 +50,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jax import jax, jnp, on_device
+from ._jax import jax, jnp, on_device, solver_status, status_code, traced_once
 from ._threads import on_one_blas_thread
 from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
@@ -294,6 +294,9 @@ class TransientChain(NamedTuple):
     obs_weight: jnp.ndarray  # (N, 2, 2, 2) their whitening Rᵀ/σ, G_i = R Rᵀ (`transient_rows`)
 
 
+jax.export.register_namedtuple_serialization(TransientChain, serialized_name="gyroid.fitting.TransientChain")
+
+
 def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientChain:
     """The `TransientChain` of plateaus whose means keep the transient (``pl.transient_modelled``); `sigma`
     (2,): the white per-sample noise; `modes` ((τ, w², β/α) per channel) replaces the log's measured ones and
@@ -496,11 +499,13 @@ def _solve(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate
     basisp = np.pad(np.asarray(basis), ((0, 0), (0, M - m)))
     args = (y0p, sp, fp, basisp, theta_deg, rate_dps, mean, w, penp, rate_basis, chain)
     normal = (2 * mean.shape[0] + nfp) * len(y0p) ** 2 > NORMAL_EQUATIONS_MIN
-    yv, result, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels, normal=normal)
+    yv, code, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels, normal=normal)
+    result = solver_status(code)
     import optimistix as optx
 
     if normal and not bool(result == optx.RESULTS.successful):  # the normal equations square the condition number
-        yv, result, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels)
+        yv, code, steps, jac, r = _solve_jit(*args, free_index=fi, max_steps=max_steps, channels=channels)
+        result = solver_status(code)
     yv, jac, r = np.asarray(yv), np.asarray(jac), np.asarray(r)
     n_data = 2 * mean.shape[0]
     rows = np.concatenate([np.arange(n_data + P), np.arange(n_data + nfp, r.shape[0])])
@@ -514,11 +519,12 @@ QR of J: half the work and XLA's matrix product instead of its QR (a 5 400 × 60
 9 steps: 1.1 s against 1.9 s); a solve that does not succeed so is redone with QR."""
 
 
+@traced_once
 @partial(jax.jit, static_argnames=("free_index", "max_steps", "channels", "normal"))
 def _solve_jit(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, rate_basis, chain=None, *, free_index,
                max_steps, channels=(), normal=False):
     """Dogleg least squares on the rows of `_residual` (the steps by QR of J, or by the normal equations).
-    Returns the solution, status, steps, J and residuals."""
+    Returns the solution, the status (an `optimistix.RESULTS` code: `solver_status`), steps, J and residuals."""
     import lineax as lx
     import optimistix as optx
 
@@ -529,7 +535,7 @@ def _solve_jit(y0, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, 
     solver = optx.Dogleg(rtol=1e-10, atol=1e-10, linear_solver=lx.Normal(lx.Cholesky()) if normal else lx.QR())
     sol = optx.least_squares(resid, solver, y0, max_steps=max_steps, throw=False)
     jac = jax.jacfwd(resid)(sol.value, None)
-    return sol.value, sol.result, sol.stats["num_steps"], jac, resid(sol.value, None)
+    return sol.value, status_code(sol.result), sol.stats["num_steps"], jac, resid(sol.value, None)
 
 
 def linear_products(pl: Plateaus, rate_dps: np.ndarray) -> Products:
@@ -988,6 +994,7 @@ def _grid_eval(y, scale, fixed_flat, rows, extra, *, free_index, fn):
     return np.asarray(v)[:k], np.asarray(g)[:k][..., real]
 
 
+@traced_once
 @partial(jax.jit, static_argnames=("free_index", "fn"))
 def _grid_eval_jit(y, scale, fixed_flat, rows, extra, *, free_index, fn):
     def at(b, e):

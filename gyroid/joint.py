@@ -32,7 +32,7 @@ from functools import partial
 
 import numpy as np
 
-from ._jax import jax, jnp, on_device
+from ._jax import jax, jnp, on_device, solver_status, status_code, traced_once
 from .constants import DEG
 from .model import products
 from .params import PARAM_NAMES, Params
@@ -103,15 +103,16 @@ def _ringdown_residual(v, T, Y, mask):
     return _records_residual(C, v[3], v[4:].reshape(-1, 2), T, Y, mask)
 
 
+@traced_once
 @partial(jax.jit, static_argnames=("max_steps",))
 def _ringdown_solve(x0, T, Y, mask, max_steps: int):
     """Levenberg–Marquardt on `_ringdown_residual`, compiled once per set of record shapes (the persistent
-    compile cache then serves a second run); returns the solution, status and the residual there."""
+    compile cache then serves a second run); returns the solution, status (`status_code`) and the residual there."""
     import optimistix as optx
 
     sol = optx.least_squares(lambda v, _: _ringdown_residual(v, T, Y, mask),
                              optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12), x0, max_steps=max_steps, throw=False)
-    return sol.value, sol.result, _ringdown_residual(sol.value, T, Y, mask)
+    return sol.value, status_code(sol.result), _ringdown_residual(sol.value, T, Y, mask)
 
 
 def ringdown_only(records, x0=None, max_steps: int = 200):
@@ -120,7 +121,8 @@ def ringdown_only(records, x0=None, max_steps: int = 200):
     T, Y, mask = _stacked(records)
     if x0 is None:
         x0 = _linear_start(records)
-    value, result, resid = _ringdown_solve(on_device(np.asarray(x0, np.float64)), T, Y, mask, max_steps)
+    value, code, resid = _ringdown_solve(on_device(np.asarray(x0, np.float64)), T, Y, mask, max_steps=max_steps)
+    result = solver_status(code)
     keep = np.asarray(mask).ravel() > 0
     r = np.asarray(resid).reshape(-1, 2)[keep]
     return np.asarray(value), np.sqrt(np.mean(r**2, axis=0)), result
@@ -203,10 +205,11 @@ def _joint_residual(v, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: bool):
     return jnp.concatenate(parts)
 
 
+@traced_once
 @partial(jax.jit, static_argnames=("with_wa", "max_steps"))
 def _joint_solve(x0, scale, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: bool, max_steps: int):
     """Levenberg–Marquardt on `_joint_residual` in units of `scale`, compiled once per set of record shapes;
-    returns the solution, status, steps, the Jacobian and the residual there."""
+    returns the solution, status (`status_code`), steps, the Jacobian and the residual there."""
     import optimistix as optx
 
     def f(u, _):
@@ -217,7 +220,7 @@ def _joint_solve(x0, scale, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: boo
                              throw=False)
     v = sol.value * scale
     res = lambda w: _joint_residual(w, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa)  # noqa: E731
-    return v, sol.result, sol.stats["num_steps"], jax.jacfwd(res)(v), res(v)
+    return v, status_code(sol.result), sol.stats["num_steps"], jax.jacfwd(res)(v), res(v)
 
 
 def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_dps: float = 0.0,
@@ -248,9 +251,10 @@ def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_
         wa["stderr"] = wa["stderr_incl_bias"]
 
     wa_k, wa_se = (float(wa["k"]), float(wa["stderr"])) if wa is not None else (0.0, 0.0)
-    v, result, steps, J, r = _joint_solve(on_device(x0), on_device(np.abs(x0) + 1e-12), T, Y, mask, rms_j,
-                                          on_device(L5), on_device(q6[:5]), wa_k, wa_se, wa is not None, max_steps)
-    sol_ok, n_steps = bool(result == optx.RESULTS.successful), int(steps)
+    v, code, steps, J, r = _joint_solve(on_device(x0), on_device(np.abs(x0) + 1e-12), T, Y, mask, rms_j,
+                                        on_device(L5), on_device(q6[:5]), wa_k, wa_se, with_wa=wa is not None,
+                                        max_steps=max_steps)
+    sol_ok, n_steps = bool(solver_status(code) == optx.RESULTS.successful), int(steps)
     v, J, r = np.asarray(v), np.asarray(J), np.asarray(r)
     real = np.r_[np.ones(5, bool), np.repeat(np.asarray(mask).ravel() > 0, 2), np.ones(len(r) - 5 - mask.size * 2, bool)]
     J, r = J[real], r[real]                     # the padded rows are zero: out of the row count

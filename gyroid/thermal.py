@@ -128,7 +128,7 @@ def _smoothed_slopes(pl, mean, own, y, w) -> tuple[np.ndarray, np.ndarray]:
     var = temperature_noise_variance(pl)
     if var is None:
         return own, np.zeros(len(own))
-    from scipy.stats import chi2 as _chi2
+    from scipy.special import chdtri      # scipy.stats: 0.24 s of imports in a fresh process
 
     tc = np.nansum(w * pl.trace_t_s, axis=1)
     out = own.copy()
@@ -159,7 +159,7 @@ def _smoothed_slopes(pl, mean, own, y, w) -> tuple[np.ndarray, np.ndarray]:
             sd = np.full(n, np.inf)
             sd[ok] = np.sqrt(np.linalg.inv(A[ok])[:, 1, 1])
             q = np.sum(wt * (v - np.einsum("nmi,ni->nm", X, coef)) ** 2, axis=1)
-            return coef[:, 1], q / np.maximum(dof, 1), ok & (q < _chi2.isf(1e-3, np.maximum(dof, 1))), sd
+            return coef[:, 1], q / np.maximum(dof, 1), ok & (q < chdtri(np.maximum(dof, 1), 1e-3)), sd
 
         for win in SLOPE_WINDOWS:
             if isinstance(win[0], int):

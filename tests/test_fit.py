@@ -121,3 +121,28 @@ def test_errors_are_honest_over_replicates(paper_device, true_products, drift):
     assert 0.55 < (np.abs(z) < 1).mean() < 0.8
     if drift:
         assert math.sqrt((np.array(zw) ** 2).mean()) > 5 * rms
+
+
+def test_the_fit_through_traced_programs_on_disk_is_the_same_fit(paper_plateaus, fit_k06, tmp_path, monkeypatch):
+    """`gyroid._jax.traced_once`: the solver and report programs exported to a folder (a first process) and
+    loaded back from it (a later process: nothing traced) give the plain fit bit for bit; a folder that
+    cannot be written falls back to the plain call, with the same numbers."""
+    from gyroid import _jax
+    from gyroid.fitting import _grid_eval_jit, _solve_jit
+
+    def fresh(folder):
+        monkeypatch.setattr(_jax, "TRACED_DIR", str(folder))
+        _solve_jit.forget()
+        _grid_eval_jit.forget()
+        return fit_turntable(paper_plateaus, {"k": 0.6}, latitude_deg=50.45)
+
+    want = (fit_k06.solution.y, fit_k06.cov_free, np.array(fit_k06.products), fit_k06.cov_products)
+    for r in (fresh(tmp_path / "traced"), fresh(tmp_path / "traced")):
+        for a, b in zip(want, (r.solution.y, r.cov_free, np.array(r.products), r.cov_products)):
+            assert np.array_equal(a, b)
+    written = sorted(p.name.split("-")[0] for p in (tmp_path / "traced").iterdir())
+    assert written == ["gyroid.fitting._grid_eval_jit", "gyroid.fitting._solve_jit"]
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    r = fresh(blocked / "traced")
+    assert np.array_equal(r.cov_free, fit_k06.cov_free)
