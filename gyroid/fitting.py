@@ -657,6 +657,7 @@ def plateau_basis(tm: TemperatureModel, pl: Plateaus) -> np.ndarray:
     return tm.averaged_basis(pl.temperature_c, plateau_temperature_variance(pl))
 
 
+@on_one_blas_thread
 def fit_turntable(
     pl: Plateaus,
     fixed: dict[str, float] | None = None,

@@ -77,6 +77,11 @@ def main(argv=None) -> int:
         return _run(argv)
     import os
 
+    # BLAS on one thread, unless the user says otherwise (before numpy is loaded): gyroid's matrices are small
+    # (the plateau means' covariance), and OpenBLAS's threads, idle between calls, spin on the cores XLA and
+    # the next call need: the warm honest fit of the paper log took 35-78 ms with them, 17-19 ms without
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     stop_on_signals()
     code = _run(None)
     for stream in (sys.stdout, sys.stderr):
