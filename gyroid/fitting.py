@@ -1088,6 +1088,7 @@ def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> Non
         raise OptionError("latitude_deg", f"{latitude_deg:g}° is outside [-90, 90]")
 
 
+@on_one_blas_thread
 def fit(data, *, latitude_deg: float | None = None, earth_rate: bool = True, fix: dict | None = None,
         temperature_model: str = "const", settle_s: float | str = "auto", max_steps: int = 200,
         white_noise_errors: bool = False, inputs=(), table_rate_accuracy_ppm: float | None = None,
@@ -1788,6 +1789,7 @@ def selection_edge(scores: dict, both_ends: bool = False):
     return best if best == keys[-1] or (both_ends and best == keys[0]) else None
 
 
+@on_one_blas_thread
 def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None = 0, max_degree: int = 5,
                     smoothing: float | None = None, max_basis: int | None = None, **kwargs) -> tuple[FitResult, dict]:
     """`fit_turntable` with a polynomial temperature model; the degree fixed, or chosen by BIC or CV.

@@ -33,6 +33,7 @@ from functools import partial
 import numpy as np
 
 from ._jax import jax, jnp, on_device, solver_status, status_code, traced_once
+from ._threads import on_one_blas_thread
 from .constants import DEG
 from .model import products
 from .params import PARAM_NAMES, Params
@@ -115,6 +116,7 @@ def _ringdown_solve(x0, T, Y, mask, max_steps: int):
     return sol.value, status_code(sol.result), _ringdown_residual(sol.value, T, Y, mask)
 
 
+@on_one_blas_thread
 def ringdown_only(records, x0=None, max_steps: int = 200):
     """Least squares of the ring-down records alone: (d_xx, d_yy, d_xy, P_x/P_y, o_r…), the per-channel RMS
     of the residuals and the solver's status (an `optimistix.RESULTS`)."""
@@ -223,6 +225,7 @@ def _joint_solve(x0, scale, T, Y, mask, rms_j, L5, q5, wa_k, wa_se, with_wa: boo
     return v, status_code(sol.result), sol.stats["num_steps"], jax.jacfwd(res)(v), res(v)
 
 
+@on_one_blas_thread
 def fit_joint(products_hat, cov_products, records, whole_angle=None, earth_rate_dps: float = 0.0,
               resonant_frequency_hz: float | None = None, max_steps: int = 300) -> dict:
     """Joint least squares (module docstring). `products_hat`, `cov_products`: the six products of a turntable
