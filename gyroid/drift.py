@@ -690,6 +690,9 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     if not tests:
         return {**_as_dict(h), "within_plateau": within_only, "neg_log_likelihood": float(value), **solver}
     h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)
+    def at(hv):     # a test point that is the estimate itself (a term already at its bound) costs nothing
+        return value if np.allclose(hv, h, rtol=0.0, atol=1e-9) else f(hv)
+
     tests = {}
     for c, ch in ((0, "x"), (1, "y")):
         blk = slice(2 * c, 2 * c + 2)
@@ -699,15 +702,15 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
         inside[2 * c + 1] = lower[2 * c + 1]
         # flicker seen: the likelihood falls without it; drift beyond the within-plateau noise: the plateau
         # means are much less likely under the flicker the samples show (at most the joint estimate) alone
-        tests[f"flicker_seen_{ch}"] = bool(f(off) - value > SEEN_LOG_LR)
-        tests[f"slow_drift_{ch}"] = bool(f(inside) - value > SEEN_LOG_LR)
+        tests[f"flicker_seen_{ch}"] = bool(at(off) - value > SEEN_LOG_LR)
+        tests[f"slow_drift_{ch}"] = bool(at(inside) - value > SEEN_LOG_LR)
         alone[2 * c + 1] = lower[2 * c + 1]
-        tests[f"rw_seen_{ch}"] = bool(f(alone) - value > SEEN_LOG_LR)
+        tests[f"rw_seen_{ch}"] = bool(at(alone) - value > SEEN_LOG_LR)
         other = h.copy()                   # the other channel's walk in this one: not excluded?
         other[2 * c + 1] = max(h[2 * (1 - c) + 1], h[2 * c + 1])
-        tests[f"rw_as_other_{ch}"] = bool(f(other) - value < OTHER_WALK_LOG_LR)
+        tests[f"rw_as_other_{ch}"] = bool(at(other) - value < OTHER_WALK_LOG_LR)
     return {**_as_dict(h), **tests, "within_plateau": within_only, "neg_log_likelihood": float(value),
-            "neg_log_likelihood_no_drift": float(f(lower)), **solver}
+            "neg_log_likelihood_no_drift": float(at(lower)), **solver}
 
 
 def uncertain_terms(drift: dict) -> list[bool]:
