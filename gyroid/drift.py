@@ -745,6 +745,21 @@ statistic 2ΔlogL > 6: p ≈ 0.014 on 1 dof); see `uncertain_terms`."""
 MARGINAL_DRAWS = 128
 """Quasi-random draws of the noise parameters in `marginal_covariance`."""
 
+SOBOL_SEED = 20261215
+
+
+@functools.lru_cache(maxsize=None)
+def marginal_draws(d: int) -> np.ndarray:
+    """(`MARGINAL_DRAWS`, d) uniform draws for `marginal_covariance`: scipy's scrambled Sobol points
+    ``qmc.Sobol(d, scramble=True, seed=SOBOL_SEED).random(MARGINAL_DRAWS)``, kept in ``data/marginal_sobol.npz``
+    for d = 1…4 (importing `scipy.stats` costs a fresh process 0.24 s; a test checks the table against scipy)."""
+    from pathlib import Path
+
+    with np.load(Path(__file__).parent / "data" / "marginal_sobol.npz") as z:
+        u = np.array(z[f"d{d}"])
+    u.setflags(write=False)
+    return u
+
 PROFILE_LOG_LR = 2.0
 """`marginal_covariance` sizes its proposal by where each noise term's conditional −log likelihood has
 risen this much above its optimum (about 2σ)."""
@@ -813,8 +828,6 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     √(ν/(ν − 2)) over-corrected, random-walk z spreads 0.81 over 100 logs)."""
     from scipy.linalg import cho_solve, cholesky, solve_triangular
     from scipy.special import ndtri
-    from scipy.stats import qmc
-
     from ._threads import one_blas_thread
 
     s_hat = np.array([max(drift.get(k, 0.0), 0.0) for k in NOISE_KEYS])
@@ -874,7 +887,7 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
                     lower = b_
             width[j] = max(upper - s_hat[i], s_hat[i] - lower, 1e-300) / 1.6
             bounds[NOISE_KEYS[i]] = [lower, upper]
-        u = qmc.Sobol(len(idx), scramble=True, seed=20261215).random(MARGINAL_DRAWS)
+        u = marginal_draws(len(idx))
         zq = ndtri(np.clip(u, 1e-12, 1 - 1e-12))
         rows = []
         for zrow in zq:

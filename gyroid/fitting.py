@@ -1312,7 +1312,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     from .drift import plateau_covariance
     from .thermal import LAG_TEST_P, profile_lag, plateau_temperatures
 
-    from scipy.optimize import minimize_scalar
+    from .brent import minimize_bounded
 
     from .temperature import SPLINE_PENALTY, for_temperatures
 
@@ -1351,8 +1351,8 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
     tm1 = res1.temperature_model
     reselect = LAG_RESELECTIONS
     while tm1 != tm0:          # the chosen model's own best τ, near the profile's
-        r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm1), bounds=(math.log(tau) - 0.05, math.log(tau) + 0.05),
-                            method="bounded", options={"xatol": 1e-6, "maxiter": 30})
+        r = minimize_bounded(lambda x: chi2_white(math.exp(x), tm1), math.log(tau) - 0.05, math.log(tau) + 0.05,
+                             xatol=1e-6, maxiter=30)
         if abs(r.x - math.log(tau)) <= 1e-6:
             break
         # the move's worth in the white fit's own units (its reduced χ²): a significant one re-chooses the model
@@ -1405,8 +1405,8 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         # as `spline_model_error` does for the table
         tm_c = res1.coarser.temperature_model
         for half in (0.05, 0.5):        # ±5 % in τ, widened once when its τ̂ ends on a bound
-            r = minimize_scalar(lambda x: chi2_white(math.exp(x), tm_c), method="bounded",
-                                bounds=(math.log(tau) - half, math.log(tau) + half), options={"xatol": 1e-7, "maxiter": 40})
+            r = minimize_bounded(lambda x: chi2_white(math.exp(x), tm_c), math.log(tau) - half, math.log(tau) + half,
+                                 xatol=1e-7, maxiter=40)
             if abs(r.x - math.log(tau)) < 0.98 * half:
                 break
         if math.isfinite(r.fun) and abs(r.x - math.log(tau)) < 0.98 * half:

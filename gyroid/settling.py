@@ -155,7 +155,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
             taus.append(0.0), amps.append(0.0), log_se.append(0.0)
             continue
-        from scipy.optimize import minimize_scalar
+        from .brent import minimize_bounded
 
         k = np.arange(K)
 
@@ -169,8 +169,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         grid = np.log(np.geomspace(sample_s / 4, longest, 120))
         j = int(np.argmin([cost(v)[0] for v in grid]))
         lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
-        lt = minimize_scalar(lambda v: cost(v)[0], bounds=(lo, hi), method="bounded",
-                             options={"xatol": 1e-7}).x if hi > lo else grid[j]
+        lt = minimize_bounded(lambda v: cost(v)[0], lo, hi, xatol=1e-7).x if hi > lo else grid[j]
         taus.append(float(math.exp(lt)))
         amps.append(cost(lt)[1])
         log_se.append(_log_tau_se(g[:, c], se[0, c], taus[-1], amps[-1], sample_s))
@@ -290,7 +289,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
     blocks : every plateau's `refine_blocks` (None for one of fewer than 4 samples), all of one
         `refine_block_size`; t_start, t_end, file: each plateau's first and last sample time [s] and file.
     Returns the refined `Transient` and every plateau's shape coefficients V_i (α, β), (N, 2, 2)."""
-    from scipy.optimize import minimize, minimize_scalar
+    from .brent import minimize_bounded
     from scipy.special import chdtri
 
     use = np.array([b is not None for b in blocks], dtype=bool)
@@ -339,12 +338,13 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         if tr.tau_s[c] <= 0:
             continue
         lt0 = math.log(tr.tau_s[c])
-        lt1 = minimize_scalar(lambda v: rss([v, 0.0], 1, c), bounds=(lt0 - 1.5, lt0 + 1.5), method="bounded",
-                              options={"xatol": 1e-8}).x
+        lt1 = minimize_bounded(lambda v: rss([v, 0.0], 1, c), lt0 - 1.5, lt0 + 1.5, xatol=1e-8).x
         r1 = rss([lt1, 0.0], 1, c)
         # order 2 in (log τ, v = w²τ²), v > −0.95 (at −1 one decay becomes a constant, the level itself)
         starts2 = [np.array([lt1 + dl, v]) for dl in (0.0, 0.5) for v in (-0.8, -0.3, 0.3, 1.0, 3.0)]
         best = min(starts2, key=lambda x: rss(x, 2, c))
+        from scipy.optimize import minimize
+
         with np.errstate(all="ignore"):
             res2 = minimize(lambda x: rss(x, 2, c) / r1, best, method="L-BFGS-B",
                             bounds=[(lt1 - 3.0, lt1 + 3.0), (-0.95, 50.0)],

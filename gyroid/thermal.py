@@ -333,7 +333,7 @@ def profile_lag(chi2_at, grid=LAG_GRID_S, screen: float | None = None) -> dict:
     grid neighbours of the best point. Returns {"tau_s", "chi2", "grid": {τ: χ²}, "edge", "screened"}; a best
     point on the grid's edge is reported as ``edge``. With `screen`, a grid whose best χ² is less than `screen`
     below χ²(0) ends there with τ = 0 (``screened``): no lag worth refining."""
-    from scipy.optimize import minimize_scalar
+    from .brent import minimize_bounded
 
     scores = {float(tau): float(chi2_at(tau)) for tau in grid}
     taus = np.array(list(scores))
@@ -344,7 +344,6 @@ def profile_lag(chi2_at, grid=LAG_GRID_S, screen: float | None = None) -> dict:
         return {"tau_s": 0.0, "chi2": scores[0.0], "grid": scores, "edge": False, "screened": bool(screened)}
     lo = np.log(taus[best - 1]) if taus[best - 1] > 0 else np.log(taus[best]) - 1.0
     hi = np.log(taus[min(best + 1, len(taus) - 1)])
-    r = minimize_scalar(lambda x: chi2_at(math.exp(x)), bounds=(lo, hi), method="bounded",
-                        options={"xatol": 1e-7, "maxiter": 40})
+    r = minimize_bounded(lambda x: chi2_at(math.exp(x)), lo, hi, xatol=1e-7, maxiter=40)
     tau, chi2 = (math.exp(r.x), float(r.fun)) if r.fun <= scores[taus[best]] else (taus[best], scores[taus[best]])
     return {"tau_s": float(tau), "chi2": chi2, "grid": scores, "edge": bool(edge), "screened": False}

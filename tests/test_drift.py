@@ -305,3 +305,14 @@ def test_the_within_plateau_estimate_gives_flicker_to_flicker():
     # one floor's spread is about 15 % (1.1–2.1e−5 over 20 such estimates): their mean within 3 of its errors
     assert np.mean(floors) == pytest.approx(1.5e-5, rel=0.12), floors
     assert max(abs(np.log(np.array(floors) / 1.5e-5))) < np.log(1.6), floors
+
+
+def test_the_stored_sobol_draws_are_scipys():
+    """`marginal_draws` reads a table so that a fit need not import scipy.stats (0.24 s): it must be exactly the
+    scrambled Sobol points the docstring names, for every number of averaged terms."""
+    from scipy.stats import qmc
+
+    from gyroid.drift import MARGINAL_DRAWS, SOBOL_SEED, marginal_draws
+
+    for d in (1, 2, 3, 4):
+        np.testing.assert_array_equal(marginal_draws(d), qmc.Sobol(d, scramble=True, seed=SOBOL_SEED).random(MARGINAL_DRAWS))

@@ -163,3 +163,26 @@ def test_a_resonator_approaching_a_soak_is_not_a_transient():
     assert not transient().detected
     tr = transient(Settling(0.3))
     assert tr.detected and tr.tau_s[0] == pytest.approx(0.3, rel=0.1) and tr.tau_s[1] == pytest.approx(0.3, rel=0.1)
+
+
+def test_brents_bounded_minimum_is_scipys():
+    """`gyroid.brent.minimize_bounded` (the settling estimate's and the lag profile's 1-D minimum, kept off
+    scipy.optimize's 0.2–0.3 s import) against closed-form minima and scipy's bounded method: the same
+    point to the tolerance and the same number of evaluations (the same algorithm), the bracket's end where
+    the minimum lies outside it, and the evaluation limit kept."""
+    import math
+
+    from scipy.optimize import minimize_scalar
+
+    from gyroid.brent import minimize_bounded
+
+    cases = [(lambda x: (x - 0.3) ** 2, -1.0, 2.0, 0.3), (math.cos, 2.0, 5.0, math.pi),
+             (lambda x: math.exp(x) - 2 * x, -2.0, 3.0, math.log(2.0)), (lambda x: abs(x - 1.234567), 0.0, 3.0, 1.234567),
+             (lambda x: x, 1.0, 4.0, 1.0)]
+    for f, lo, hi, truth in cases:
+        m = minimize_bounded(f, lo, hi, xatol=1e-7)
+        ref = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7})
+        assert abs(m.x - truth) < 1e-6 and lo <= m.x <= hi
+        assert m.x == pytest.approx(ref.x, abs=1e-9) and m.nfev == ref.nfev
+        assert m.fun == f(m.x)
+    assert minimize_bounded(lambda x: (x - 0.3) ** 2, -1.0, 2.0, xatol=1e-12, maxiter=5).nfev == 5
