@@ -46,14 +46,24 @@ def on_device(x):
     return jax.device_put(np.asarray(x))
 
 
+TRACED_PACKAGES = ("jax", "jaxlib", "optimistix", "lineax", "equinox")
+"""The packages whose code a traced program holds: their versions are part of its key (`_fingerprint`)."""
+
+
 def _fingerprint() -> str:
-    """What a traced program depends on besides its arguments: JAX's version and gyroid's own source."""
+    """What a traced program depends on besides its arguments: the versions of `TRACED_PACKAGES` and gyroid's
+    own source."""
     import hashlib
+    from importlib.metadata import PackageNotFoundError, version
     from pathlib import Path
 
-    import jaxlib
+    def installed(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "-"
 
-    h = hashlib.sha256(f"{jax.__version__} {jaxlib.__version__}".encode())
+    h = hashlib.sha256(" ".join(f"{n}={installed(n)}" for n in TRACED_PACKAGES).encode())
     for path in sorted(Path(__file__).parent.rglob("*.py")):
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -72,7 +82,7 @@ def traced_once(fn):
     """Decorator for a jitted function called with static keyword arguments: each (static arguments, argument
     shapes and dtypes) is traced once per installation, not once per process. The traced program is
     serialised by `jax.export` into `TRACED_DIR` (keyed by the function, its static arguments, the arguments'
-    shapes and dtypes, JAX's version and gyroid's source) and a later process loads it and calls it through
+    shapes and dtypes, the versions of JAX and the solver libraries, and gyroid's source) and a later process loads it and calls it through
     the compile cache: the same StableHLO, so the same compiled code and the same numbers. Tracing
     optimistix's Dogleg took 0.14–0.42 s per basis width, three per `gyroid lut`. Outputs must be arrays (an
     optimistix status as its integer code). Anything that fails on the way (a read-only folder, a program
