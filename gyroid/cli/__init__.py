@@ -79,8 +79,9 @@ def main(argv=None) -> int:
 
     # BLAS on one thread, unless the user says otherwise (before numpy is loaded): gyroid's matrices are small
     # (the plateau means' covariance), and OpenBLAS's threads, idle between calls, spin on the cores XLA and
-    # the next call need: the warm honest fit of the paper log took 35-78 ms with them, 17-19 ms without
-    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    # the next call need: the warm honest fit of the paper log took 35-78 ms with them, 17-19 ms without.
+    # Not OMP_NUM_THREADS: pyarrow sizes its thread pool by it (Parquet reads would run on one thread).
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     stop_on_signals()
     code = _run(None)
