@@ -18,6 +18,7 @@ import math
 import os
 import re
 import shutil
+import stat
 import tomllib
 import threading
 import warnings
@@ -109,6 +110,7 @@ class _Columns:
                 raise InputError(path, 1, f"column {n!r}: {err}") from None
             self.rename[n] = schema
         _check_names(path, names, ())                     # the same name twice in the header
+        self.logged = list(names)
         self.names = [self.rename.get(n, n) for n in names]
         dup = sorted({n for n in self.names if self.names.count(n) > 1})
         if dup:
@@ -172,8 +174,8 @@ streamed log (`CHUNK_BYTES`), over the whole file otherwise."""
 CHUNK_BYTES = 1 << 24
 """CSV bytes read and parsed at a time by `open_log` (16 MiB, about 360 000 rows; `PARSE_THREADS` blocks are parsed
 at once): with the parsed columns and the open plateau, the memory a streamed reduction needs whatever the log's
-length. Measured on the 2.46 M-row log (2 cores, medians of 5, one run): read + reduce in 0.49 s with 8 MiB
-blocks, 0.44 s with 16 MiB, 0.53 s with 32 MiB."""
+length. Measured on the 2.46 M-row log (2 cores, medians of 7, one run, `_parse_arrow`): read + reduce in 0.29 s
+with 4 MiB blocks, 0.28 s with 8 MiB, 0.26 s with 16 MiB, 0.29 s with 32 MiB."""
 
 CHUNK_ROWS = 1 << 18
 """Rows read at a time from a Parquet or Feather log by `open_log` (smaller batches let the reduction of one
@@ -184,15 +186,26 @@ ROW_GROUP_ROWS = 1 << 20
 groups of 2^20 read and reduce in 0.17 s, in groups of 2 × 10^5 (one per CSV chunk) in 0.19 s."""
 
 
-def _line_endings(path: Path, text: str, line0: int = 1) -> None:
-    """Refuse a lone carriage return (classic-Mac line endings, or a stray \\r): lines would run together."""
-    i = text.find("\r")
-    while i >= 0 and text[i + 1: i + 2] == "\n":
-        i = text.find("\r", i + 2)
-    if i >= 0:
-        line = line0 + text.count("\n", 0, i)
-        raise InputError(path, line, "a carriage return (\\r) not followed by a newline: unsupported line ending "
-                                     "(save the file with LF or CRLF line endings)")
+_LONE_CR = re.compile(r"\r(?!\n)")
+_LONE_CR_BYTES = re.compile(rb"\r(?!\n)")
+
+
+def _line_endings(path: Path, text, line0: int = 1) -> None:
+    """Refuse a lone carriage return (classic-Mac line endings, or a stray \\r): lines would run together.
+    `text`: a str, or the bytes of ASCII text as a uint8 array (its carriage returns are looked for without the
+    GIL first: a block without one costs a compare)."""
+    if isinstance(text, np.ndarray):
+        if not (text == 13).any():
+            return
+        m = _LONE_CR_BYTES.search(memoryview(text))
+        newlines = (lambda i: int(np.count_nonzero(text[:i] == 10)))
+    else:
+        m = _LONE_CR.search(text)
+        newlines = (lambda i: text.count("\n", 0, i))
+    if m:
+        raise InputError(path, line0 + newlines(m.start()), "a carriage return (\\r) not followed by a newline: "
+                                                             "unsupported line ending (save the file with LF or "
+                                                             "CRLF line endings)")
 
 
 def _header(path: Path, text: str, fmt: LogFormat = PLAIN) -> list[str]:
@@ -303,6 +316,56 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
     return cols, lines
 
 
+def _parse_arrow(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...], line0: int = 2,
+                 fmt: LogFormat = PLAIN, headed: bool = True) -> tuple[dict, int] | None:
+    """What `_parse` gives for CSV bytes of ASCII text (a uint8 array: rows from file line `line0` on, after a
+    header line if `headed`), parsed by pyarrow's CSV reader, or None where it cannot vouch that `_parse` would
+    give the same: a parse error, an empty field or line, a non-finite value, a negative zero in a column of
+    integers (pandas may read it as an int64 column, and ``-0`` as 0), a failed check. Those blocks are parsed
+    again by `_parse`, which names the line: pyarrow only ever reads clean numeric rows, and those it reads to
+    the same doubles as pandas (both round correctly; tests/test_streaming.py, 150 000 random values in seven
+    formats). Why pyarrow: it does a tenth less work than pandas' tokenizer (the 2.46 M-row log on one thread:
+    0.26 s against 0.29 s), none of it under the GIL, and it reads the block where it lies (no copy into a
+    BytesIO); the reduction beside it then runs unhindered. Read + validate + reduce of that log: 0.35 s with
+    pandas, 0.23–0.27 s with this (bench/RESULTS.md)."""
+    import pyarrow as pa
+    import pyarrow.csv as pc
+
+    want = {columns.rename.get(n, n): n for n in columns.logged}
+    if any(columns.convert.get(c) == "iso" for c in required) or len(raw) >= 1 << 30:
+        return None
+    try:
+        table = pc.read_csv(
+            pa.py_buffer(raw),
+            read_options=pc.ReadOptions(use_threads=False, column_names=columns.logged, skip_rows=int(headed),
+                                        block_size=max(len(raw), 1 << 20)),   # one block: zero-copy columns
+            parse_options=pc.ParseOptions(delimiter=fmt.delimiter, ignore_empty_lines=False),
+            convert_options=pc.ConvertOptions(column_types={want[c]: pa.float64() for c in required},
+                                              include_columns=[want[c] for c in required],
+                                              decimal_point=fmt.decimal),
+            memory_pool=pa.system_memory_pool())        # given back by `_trim_heap`
+    except (pa.ArrowException, ValueError, TypeError):
+        return None
+    n = table.num_rows
+    if n == 0:
+        return None
+    cols = {}
+    try:
+        for i, name in enumerate(required):
+            col = table.column(i)
+            if col.null_count:
+                return None
+            v = col.to_numpy()
+            zero = v == 0.0
+            if zero.any() and np.signbit(v[zero]).any() and np.array_equal(np.floor(v), v):
+                return None         # integers only: pandas may have read the column as int64, -0 as 0
+            cols[name] = _checked_values(path, name, columns.values(path, name, v, line0), line0)
+        _check_time(path, cols, line0)
+    except InputError:
+        return None
+    return cols, n
+
+
 def _checked_values(path: Path, name: str, values: np.ndarray, line0: int, blank=None) -> np.ndarray:
     """`values` of column `name` (rows from file line `line0` on), checked: finite, physically possible,
     no logging glitch (`InputError` on the first bad line). A clean column costs two passes (its min and
@@ -410,39 +473,141 @@ ASCII_COMPATIBLE = {"utf-8", "utf-8-sig", "utf8", "latin-1", "latin1", "iso-8859
 bytes is not decoded to be checked (`_block_checked`)."""
 
 PARSE_THREADS = 2
-"""CSV blocks parsed at once (pandas' C tokenizer runs without the GIL), while the caller reduces the blocks
-parsed before them."""
+"""CSV blocks parsed at once (pyarrow's reader, and pandas' C tokenizer, run without the GIL), while the caller
+reduces the blocks parsed before them."""
 
 
-def _block_checked(path: Path, data: bytes, line0: int, enc: str) -> None:
-    """Refuse a block of CSV bytes (from file line `line0` on) that is not text in `enc`, or that has a lone
-    carriage return; pure ASCII in an ASCII-compatible encoding needs no decoding (a quarter of the cost)."""
-    if enc.lower().replace("_", "-") in ASCII_COMPATIBLE and data.isascii():
-        if b"\r" in data:
-            _line_endings(path, data.decode("ascii"), line0)
+def _is_ascii(block: np.ndarray, enc: str) -> bool:
+    """The bytes (uint8) are pure ASCII in an ASCII-compatible encoding (numpy's max runs without the GIL)."""
+    return enc.lower().replace("_", "-") in ASCII_COMPATIBLE and (not len(block) or int(block.max()) < 128)
+
+
+def _block_checked(path: Path, block: np.ndarray, line0: int, enc: str) -> bool:
+    """Refuse a block of CSV bytes (uint8, from file line `line0` on) that is not text in `enc`, or that has a
+    lone carriage return; pure ASCII in an ASCII-compatible encoding needs no decoding (a quarter of the cost). True
+    for such a block."""
+    if _is_ascii(block, enc):
+        _line_endings(path, block, line0)
+        return True
+    _line_endings(path, _decode(path, block.tobytes(), line0, enc), line0)
+    return False
+
+
+def _find(block: np.ndarray, byte: int, last: bool = False) -> int:
+    """The index of the first (`last`: the last) `byte` in the uint8 `block`, -1 if none: a window from that end
+    that grows sixteenfold until it finds one (lines are short, blocks long)."""
+    n, w = len(block), 1 << 12
+    while True:
+        lo, hi = (max(0, n - w), n) if last else (0, min(n, w))
+        hit = np.flatnonzero(block[lo:hi] == byte)
+        if len(hit):
+            return lo + int(hit[-1] if last else hit[0])
+        if hi - lo == n:
+            return -1
+        w *= 16
+
+
+def _mapped_blocks(fh, size: int):
+    """The (block, final) pairs of `_blocks` for a regular file, each block a read-only uint8 view of a memory map
+    of its own (its pages are read where they are parsed, and unmapped when the last view of them goes: the
+    memory stays that of the blocks in flight, whatever the file's length); None for a stream that is not a
+    regular file, or an empty one."""
+    import mmap
+
+    try:
+        fd = fh.fileno()
+        st = os.fstat(fd)
+        pos = fh.tell()
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        return None
+    if not stat.S_ISREG(st.st_mode) or st.st_size <= pos:
+        return None
+    n, grain = st.st_size, mmap.ALLOCATIONGRANULARITY
+
+    def window(a: int, b: int) -> np.ndarray:
+        lo = a - a % grain
+        return np.frombuffer(mmap.mmap(fd, b - lo, access=mmap.ACCESS_READ, offset=lo), np.uint8)[a - lo:]
+
+    def gen():
+        i = pos
+        while i < n:
+            j = min(n, i + size)
+            w = window(i, j)
+            cut = len(w) if j == n else _find(w, 10, last=True) + 1
+            while cut == 0:                 # a line longer than a block: widen the window
+                j = min(n, i + 2 * (j - i))
+                w = window(i, j)
+                cut = len(w) if j == n else _find(w, 10, last=True) + 1
+            yield w[:cut], i + cut == n
+            i += cut
+
+    return gen()
+
+
+def _blocks(fh, size: int | None, hashing=None):
+    """(block, final) pairs of a binary handle's bytes as uint8 arrays: blocks of whole lines of about `size`
+    bytes (None: all at once), the last one (``final``) possibly without a line end. A regular file's blocks are
+    views of memory maps (`_mapped_blocks`); other streams' are arrays of their own, uninitialised and filled by
+    ``readinto`` (the bytes copied once, by the read, with the GIL released). The blocks are the file's bytes in
+    order, each once: `hashing` (`_Hashing`) is handed each before it is yielded."""
+    def out(block, final):
+        if hashing is not None:
+            hashing.add(block)
+        return block, final
+
+    if size is None:
+        yield out(np.frombuffer(fh.read(), np.uint8), True)
         return
-    _line_endings(path, _decode(path, data, line0, enc), line0)
+    mapped = _mapped_blocks(fh, size)
+    if mapped is not None:              # a regular file: blocks are views of its pages, nothing is copied
+        for block, final in mapped:
+            yield out(block, final)
+        return
+    pending, carry = None, b""
+    while True:
+        arr = np.empty(len(carry) + size, np.uint8)
+        arr[:len(carry)] = np.frombuffer(carry, np.uint8)
+        got = fh.readinto(memoryview(arr)[len(carry):])
+        end = len(carry) + got
+        if got == 0:
+            if pending is not None:
+                yield out(pending, not end)
+            if end or pending is None:
+                yield out(arr[:end], True)
+            return
+        cut = _find(arr[:end], 10, last=True) + 1
+        if cut == 0:                    # not one whole line yet: read on
+            carry = arr[:end].tobytes()
+            continue
+        carry = arr[cut:end].tobytes()
+        if pending is not None:
+            yield out(pending, False)
+        pending = arr[:cut]
 
 
 def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, ...], chunk_bytes: int | None,
-                fmt: LogFormat = PLAIN, origin: dict | None = None):
+                fmt: LogFormat = PLAIN, origin: dict | None = None, hashing=None):
     """Validated column chunks (name → float64 array, first line) of one CSV file read from the binary handle
-    `fh`, `chunk_bytes` at a time (None: all at once), cut at line ends. The first item is the tuple of column
-    names read (required, then the optional ones the header has). Up to `PARSE_THREADS` blocks are checked and
-    parsed at once in threads; they are yielded in order, and the first error in file order is raised."""
+    `fh`, `chunk_bytes` at a time (None: all at once), cut at line ends (`_blocks`). The first item is the tuple
+    of column names read (required, then the optional ones the header has). Up to `PARSE_THREADS` blocks are
+    checked and parsed at once in threads (`_parse_arrow`, else `_parse`); they are yielded in order, and the
+    first error in file order is raised."""
     import collections
     from concurrent.futures import ThreadPoolExecutor
 
-    size = chunk_bytes or -1
-    buf, carry, first, line0, prev, header, submitted = fh.read(size), b"", True, 2, None, b"", False
+    first, line0, prev, header, submitted = True, 2, None, b"", False
     const = _Constant()
     jobs: collections.deque = collections.deque()
     pool = ThreadPoolExecutor(PARSE_THREADS, thread_name_prefix="gyroid-parse") if chunk_bytes else None
 
-    def job(pieces, start, final, enc, check):
-        blob = b"".join((header, b"\n", *pieces))     # the block's one copy
-        if check:
-            _block_checked(path, blob, start - 1, enc)   # (its first line is the header's copy)
+    def job(block, start, final, enc, ascii_, headed):
+        # `headed`: the block's first line is the header (the file's first block); `ascii_` None: not checked yet
+        if ascii_ is None:
+            ascii_ = _block_checked(path, block, start, enc)
+        fast = _parse_arrow(path, block, columns, required, start, fmt, headed) if ascii_ else None
+        if fast is not None:
+            return fast
+        blob = block.tobytes() if headed else b"".join((header, b"\n", block))
         return _parse(path, blob, columns, required, start, final, fmt, enc)
 
     def done(depth):
@@ -465,48 +630,47 @@ def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, 
                 yield cols, start
 
     try:
-        while True:
-            nxt = fh.read(size) if buf and chunk_bytes else b""
-            final = not nxt
-            if final:
-                pieces, carry = (carry, buf), b""
-            else:
-                cut = buf.rfind(b"\n") + 1
-                if cut == 0:
-                    carry, buf = carry + buf, nxt       # not one whole line yet: read on
-                    continue
-                pieces, carry = (carry, memoryview(buf)[:cut]), buf[cut:]   # no copy of the block yet
-            buf = nxt
+        for block, final in _blocks(fh, chunk_bytes, hashing):
             enc = fmt.encoding if first or fmt.encoding.lower().replace("_", "-") != "utf-8-sig" else "utf-8"
+            headed, ascii_ = first, None
             if first:
-                data = b"".join(pieces)
-                text = _decode(path, data, 1, enc)       # checks the encoding, names a bad line
-                if not text or text.isspace():
-                    raise InputError(path, 1, "empty file")
-                _line_endings(path, text)
+                sig = enc.lower().replace("_", "-") == "utf-8-sig"
+                if sig and block[:3].tobytes() == b"\xef\xbb\xbf":
+                    block = block[3:]
+                    enc = "utf-8"
+                end = _find(block, 10)
+                ascii_ = _is_ascii(block, enc)
+                if ascii_:                          # only the header needs decoding
+                    head = block[:4096].tobytes()
+                    if not head or head.isspace() and block.tobytes().isspace():
+                        raise InputError(path, 1, "empty file")
+                    _line_endings(path, block)
+                    text = block[:end if end >= 0 else len(block)].tobytes().decode("ascii")
+                else:
+                    text = _decode(path, block.tobytes(), 1, enc)   # names a bad line
+                    if not text or text.isspace():
+                        raise InputError(path, 1, "empty file")
+                    _line_endings(path, text)
                 columns = _Columns(path, _header(path, text, fmt), required, optional, fmt,
                                    {} if origin is None else origin)
                 del text
                 required = tuple(required) + tuple(c for c in optional if c in columns.names)
                 yield required
-                end = data.find(b"\n")
-                header = data[:end] if end >= 0 else data
-                if header.startswith(b"\xef\xbb\xbf") and enc.lower().replace("_", "-") == "utf-8-sig":
-                    header = header[3:]
-                pieces = (data[end + 1:] if end >= 0 else b"",)
-                first, check = False, False
-                enc = "utf-8" if enc.lower().replace("_", "-") == "utf-8-sig" else enc
+                header = (block[:end] if end >= 0 else block).tobytes()
+                has_rows = end >= 0 and end + 1 < len(block)
+                first = False
+                enc = "utf-8" if sig else enc
             else:
-                check = True
-            if any(len(p) for p in pieces) or (final and not submitted):   # a first block of the header alone:
-                args = (pieces, 3 if submitted else 2, final, enc, check)  # read on
+                has_rows = len(block) > 0
+            if has_rows or (final and not submitted):   # a first block of the header alone: read on
+                if headed and not has_rows:
+                    headed, block = False, block[:0]
+                args = (block, 3 if submitted else 2, final, enc, ascii_, headed)
                 # ISO times count from the file's first one (`_Columns.origin`): its block is parsed first, alone
                 alone = pool is None or (not submitted and "iso" in columns.convert.values())
                 jobs.append((_Done(job(*args)) if alone else pool.submit(job, *args), args[1]))
                 submitted = True
                 yield from done(PARSE_THREADS)
-            if final:
-                break
         yield from done(0)
     finally:
         if pool is not None:
@@ -520,7 +684,9 @@ def _csv_chunks(path: Path, fh, required: tuple[str, ...], optional: tuple[str, 
 def _trim_heap() -> None:
     """Return the heap's free pages to the system (glibc's `malloc_trim`; nothing where there is no glibc). The
     parse threads' malloc arenas keep what pandas freed in them: on a 50 M-row log, compile cache off, `gyroid fit`
-    peaked at 1028 MB with its compilation on top, 832 MB with the trim (889 MB read by one thread in 8 MiB blocks)."""
+    peaked at 1028 MB with its compilation on top, 832 MB with the trim (889 MB read by one thread in 8 MiB blocks).
+    `_parse_arrow` allocates through malloc for the same reason: pyarrow's own pool (mimalloc) kept what the parse
+    threads freed (`gyroid fit` of a 2.5 M-row log, compile cache off: 626–645 MB peak, against 496–524 MB)."""
     try:
         ctypes.CDLL(None).malloc_trim(0)
     except (OSError, AttributeError):
@@ -589,7 +755,7 @@ class LogSource:
             fh = _open(path)
             h = hashlib.sha256()
             with fh:
-                reader = _Hashing(fh, h)
+                reader = _Hashing(h)
                 magic = fh.peek(8)[:8]
                 hdf5 = magic == HDF5_MAGIC
                 arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1" or hdf5
@@ -599,7 +765,7 @@ class LogSource:
                     hasher.start()
                 it = _hdf5_chunks(path, want, opt, self.chunk_rows, self.fmt, origin) if hdf5 else \
                     _arrow_chunks(path, magic, want, opt, self.chunk_rows, self.fmt, origin) if arrow else \
-                    _csv_chunks(path, reader, want, opt, self.chunk_bytes, self.fmt, origin)
+                    _csv_chunks(path, fh, want, opt, self.chunk_bytes, self.fmt, origin, reader)
                 got = next(it)
                 if j == 0:
                     self.columns = got
@@ -658,19 +824,17 @@ def _prefetch(gen, depth: int = 2):
 
 
 class _Hashing:
-    """A binary reader that feeds what it reads to a hash (the file's SHA-256 comes with the first pass), in a
+    """Feeds a file's blocks, in order, to a hash (the file's SHA-256 comes with the first pass), each in a
     thread of its own that runs while the block is parsed (hashlib releases the GIL)."""
 
-    def __init__(self, fh, h):
-        self.fh, self.h, self.n, self._job = fh, h, 0, None
+    def __init__(self, h):
+        self.h, self.n, self._job = h, 0, None
 
-    def read(self, size=-1) -> bytes:
-        b = self.fh.read(size)
+    def add(self, block) -> None:
         self._wait()
-        self._job = threading.Thread(target=self.h.update, args=(b,), daemon=True)
+        self._job = threading.Thread(target=self.h.update, args=(block,), daemon=True)
         self._job.start()
-        self.n += len(b)
-        return b
+        self.n += len(block)
 
     def _wait(self) -> None:
         if self._job is not None:

@@ -225,7 +225,7 @@ class _Summary(NamedTuple):
     slope: np.ndarray        # (2,) least-squares slope of the second half [output/s] (0 if under 3 samples)
     t_mid: float             # mean time of the second half [s]
     sxx: float               # Σ (t − t_mid)² over the second half [s²]: the slope's variance is σ²/sxx
-    spacing_s: float         # median sample spacing [s] (nan for one sample)
+    spacing_s: float         # median sample spacing over the first MAX_PROFILE_SAMPLES samples [s] (nan for one)
     file: int
 
 
@@ -240,7 +240,7 @@ def _summary(r: _Run) -> _Summary:
     return _Summary(n, level, ((zh - level) ** 2).sum(axis=0), float(r.t[0]), float(r.t[-1]),
                     float(r.temperature[0]), float(r.temperature[-1]), r.z[:k].copy(), r.t[:k].copy(),
                     slope, float(th.mean()), float(tt @ tt) if len(tt) > 2 else 0.0,
-                    float(np.median(np.diff(r.t))) if n > 1 else math.nan, r.file)
+                    float(np.median(np.diff(r.t[:MAX_PROFILE_SAMPLES + 1]))) if n > 1 else math.nan, r.file)
 
 
 def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=None):

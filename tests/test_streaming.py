@@ -79,6 +79,81 @@ def test_several_files_with_a_gap_stream_as_they_read(tmp_path):
     assert set(whole.file) == {0, 1} and len(whole) == 24
 
 
+def test_pyarrow_reads_the_doubles_pandas_reads(tmp_path):
+    """The fast CSV reader (pyarrow, `gyroid.io._parse_arrow`) and pandas' (`_parse`) read the same text to the
+    same doubles, bit for bit: 150 000 random values of magnitudes 1e-30 to 1e30, in seven formats (round trip,
+    10 digits, fixed (with negative zeros: ``-0.000000``), exponent, 20 and 25 digits)."""
+    from pathlib import Path
+
+    from gyroid import io as gio
+
+    rng = np.random.default_rng(7)
+    n = 50_000
+    x = np.concatenate([rng.standard_normal(n) * 10.0 ** rng.integers(-30, 30, n), rng.uniform(-1, 1, n),
+                        rng.integers(-10 ** 6, 10 ** 6, n).astype(float)])
+    names = ["a", "b"]
+    cols = gio._Columns(Path("v.csv"), names, ("a", "b"), (), gio.PLAIN, {})
+    for fmt in ("%r", "%.17g", "%.10g", "%.6f", "%.3e", "%.20g", "%.25f"):
+        rows = [(repr(float(v)) if fmt == "%r" else fmt % v) for v in x]
+        raw = ("a,b\n" + "\n".join(f"{r},{r}" for r in rows) + "\n").encode()
+        fast = gio._parse_arrow(Path("v.csv"), np.frombuffer(raw, np.uint8), cols, ("a", "b"), 2)
+        slow, lines = gio._parse(Path("v.csv"), raw, cols, ("a", "b"), 2)
+        assert fast is not None and fast[1] == lines == len(x)
+        for c in names:
+            assert np.array_equal(fast[0][c].view(np.int64), slow[c].view(np.int64)), fmt
+
+
+def test_what_the_fast_reader_cannot_vouch_for_is_read_by_pandas(tmp_path):
+    """A negative zero in an integer column (pandas reads ``-0`` as 0, pyarrow as -0.0), an empty field, a
+    quoted number: the fast reader declines or agrees, and the log reads as pandas reads it, for every chunking,
+    from a file (memory-mapped) and from a stream (read into blocks), with a line longer than a block."""
+    import pandas as pd
+
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    lines = path.read_text().splitlines()
+    head = lines[0].split(",")
+    theta = head.index("theta_deg")
+    for i in range(1, len(lines)):
+        f = lines[i].split(",")
+        if f[theta] == "0":
+            f[theta] = "-0"         # every zero angle as -0: the column stays one of integers
+            lines[i] = ",".join(f)
+    lines[7] = '"' + lines[7].replace(",", '","') + '"'
+    lines[9] = lines[9] + " " * 300             # a line longer than the smallest block below
+    (tmp_path / "odd.csv").write_text("\n".join(lines) + "\n")
+    ref = pd.read_csv(tmp_path / "odd.csv")
+    assert (ref["theta_deg"] == 0).any() and not np.signbit(ref["theta_deg"].to_numpy(float)).any()
+    for chunk in (None, 200, 3_000):
+        got = read_log(tmp_path / "odd.csv") if chunk is None else \
+            {k: np.concatenate([c[k] for c in open_log(tmp_path / "odd.csv", chunk_bytes=chunk).chunks()])
+             for k in SCHEMA}
+        for k in SCHEMA:
+            assert np.array_equal(np.asarray(got[k]).view(np.int64), ref[k].to_numpy(float).view(np.int64)), (chunk, k)
+    import io
+
+    from gyroid import io as gio
+
+    stream = gio._csv_chunks(tmp_path / "odd.csv", io.BytesIO((tmp_path / "odd.csv").read_bytes()), SCHEMA, (), 200)
+    assert next(stream) == SCHEMA                   # not a file: blocks are read into arrays of their own
+    piped = [c for c, _ in stream]
+    for k in SCHEMA:
+        assert np.array_equal(np.concatenate([c[k] for c in piped]), ref[k].to_numpy(float))
+
+
+def test_crlf_line_endings_read_as_lf(tmp_path):
+    """A log saved with Windows line endings reads to the same columns (and a lone carriage return is refused:
+    `test_a_bad_byte_or_line_ending_in_a_later_block_is_named_at_its_line`)."""
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    (tmp_path / "crlf.csv").write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
+    want = read_log(path)
+    for chunk in (None, 3_000):
+        got = read_log(tmp_path / "crlf.csv") if chunk is None else \
+            {k: np.concatenate([c[k] for c in open_log(tmp_path / "crlf.csv", chunk_bytes=chunk).chunks()])
+             for k in SCHEMA}
+        for k in SCHEMA:
+            assert np.array_equal(got[k], want[k])
+
+
 def test_a_chunk_boundary_inside_a_bad_row_still_names_its_line(tmp_path):
     """Validation runs per chunk with the file's own line numbers: a NaN on line 501 and time going backwards
     across a chunk boundary are both named at their lines."""
