@@ -1,7 +1,10 @@
 """Benchmark of reading and reducing logs (`gyroid.open_log` + `gyroid.reduction.plateaus`) against the raw
 parsers on the same files, measured in the same run.
 
-Run:  .venv/bin/python bench/bench_read.py [--repeats 3] [--sizes 0.25,2.5,25] [--dir /tmp/gyroid-bench]
+Run:  .venv/bin/python bench/bench_read.py [--repeats 3] [--sizes 0.25,2.5,25] [--dir /tmp/gyroid-bench] [--tree DIR]
+
+`--tree`: the gyroid checkout to measure (default this one), e.g. `git worktree add /tmp/base <commit>`, to set an
+earlier reader beside this one in the same session; `--sizes none` skips the growth table.
 
 1. Warm, in one process, on the 2.46 M-row log of the issue (41 angles × ±60 °/s × 60 s at 500 Hz):
    - CSV: `pandas.read_csv(path)` alone (the parse limit; pandas >= 3.1 parses a path in two threads) and
@@ -51,10 +54,10 @@ print(time.perf_counter() - t, int(hwm) / 1024.0)   # this process's own peak (n
 """
 
 
-def child(what, path, out):
+def child(what, path, out, tree=ROOT):
     """(wall s, peak RSS MB) of one fresh process doing `what` on `path` (its own VmHWM)."""
     r = subprocess.run([sys.executable, "-c", CHILD, what, str(path), str(out)], capture_output=True, text=True,
-                       env=dict(os.environ, GYROID_JAX_CACHE="off"), check=True)
+                       env=dict(os.environ, GYROID_JAX_CACHE="off", PYTHONPATH=str(tree)), check=True)
     t, rss = r.stdout.strip().splitlines()[-1].split()
     return float(t), float(rss)
 
@@ -64,7 +67,9 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", default="0.25,2.5,25", help="log lengths [M rows] for the growth table")
     ap.add_argument("--dir", default="/tmp/gyroid-bench")
+    ap.add_argument("--tree", default=str(ROOT))
     a = ap.parse_args()
+    sys.path.insert(0, a.tree)
     import numpy as np
     import pandas as pd
     import pyarrow.parquet as pq
@@ -96,6 +101,9 @@ def main():
     t_csv = median_time(lambda: plateaus(open_log(csv)), a.repeats)
     t_pq = median_time(lambda: pq.read_table(parquet), a.repeats)
     t_gpq = median_time(lambda: plateaus(open_log(parquet)), a.repeats)
+    import gyroid
+
+    print(f"gyroid from {Path(gyroid.__file__).parent}")
     print(f"log: {rows} rows, CSV {csv.stat().st_size / 1e6:.0f} MB, Parquet {parquet.stat().st_size / 1e6:.0f} MB")
     print("| what | gyroid read + validate + reduce | baseline (parse only) | gyroid's share of the baseline rate |")
     print("| --- | --- | --- | --- |")
@@ -105,6 +113,8 @@ def main():
           f"({rows / t_pd1 / 1e6:.2f} M rows/s) | {t_pd1 / t_csv:.2f} |")
     print(f"| Parquet | {t_gpq:.3f} s ({rows / t_gpq / 1e6:.2f} M rows/s) | pyarrow read_table {t_pq:.3f} s "
           f"({rows / t_pq / 1e6:.2f} M rows/s) | {t_pq / t_gpq:.2f} |")
+    if a.sizes == "none":
+        return
     print()
     print("| rows | plateaus | read + reduce (fresh process) | peak RSS | gyroid fit --no-plots | peak RSS |")
     print("| --- | --- | --- | --- | --- | --- |")
@@ -115,8 +125,8 @@ def main():
             facts = write_long_log(path, n, fmt="csv")
         else:
             facts = {"plateaus": int(np.ceil(n / 30_000))}
-        tr, rr = child("reduce", path, d / "out")
-        tf, rf = child("fit", path, d / f"fit_{n}")
+        tr, rr = child("reduce", path, d / "out", a.tree)
+        tf, rf = child("fit", path, d / f"fit_{n}", a.tree)
         print(f"| {n / 1e6:g} M | {facts['plateaus']} | {tr:.2f} s | {rr:.0f} MB | {tf:.2f} s | {rf:.0f} MB |")
 
 

@@ -324,10 +324,11 @@ def _parse_arrow(path: Path, raw: bytes, columns: _Columns, required: tuple[str,
     integers (pandas may read it as an int64 column, and ``-0`` as 0), a failed check. Those blocks are parsed
     again by `_parse`, which names the line: pyarrow only ever reads clean numeric rows, and those it reads to
     the same doubles as pandas (both round correctly; tests/test_streaming.py, 150 000 random values in seven
-    formats). Why pyarrow: it does a tenth less work than pandas' tokenizer (the 2.46 M-row log on one thread:
-    0.26 s against 0.29 s), none of it under the GIL, and it reads the block where it lies (no copy into a
-    BytesIO); the reduction beside it then runs unhindered. Read + validate + reduce of that log: 0.35 s with
-    pandas, 0.23–0.27 s with this (bench/RESULTS.md)."""
+    formats). Why pyarrow: it does about the work of pandas' tokenizer (a 16 MiB block on one thread: 38 ms
+    against 34 ms), but none of it under the GIL, and it reads the block where it lies (no copy into a BytesIO),
+    so the reduction and the checks run beside it unhindered: read + validate + reduce of the 2.46 M-row log
+    0.26 s, against 0.285 s with pandas parsing the same blocks and 0.34 s for the reader before
+    (bench/RESULTS.md)."""
     import pyarrow as pa
     import pyarrow.csv as pc
 
