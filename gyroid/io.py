@@ -248,6 +248,10 @@ def _check_names(path: Path, names: list[str], required: tuple[str, ...], header
     return names
 
 
+_LONG_ROWS = "Length of header or names does not match length of data"
+"""The start of pandas' ParserWarning for rows with more fields than the header (`_parse`)."""
+
+
 def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...], line0: int = 2,
            final: bool = True, fmt: LogFormat = PLAIN, encoding: str = "utf-8") -> tuple[dict, int]:
     """The validated columns of CSV bytes (a header line, then the rows from file line `line0` on) in schema
@@ -259,16 +263,25 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
     # so it silences only these calls. It is added, not scoped: `warnings.catch_warnings` is not thread-safe
     # (the blocks are parsed in threads), and restoring saved filters out of order leaks them. It is added again
     # if a caller's own catch_warnings removed it
+    # if a caller's own catch_warnings removed it. Rows longer than the header (pandas' ParserWarning with
+    # index_col=False, which keeps pandas from taking their first fields as an index and shifting the named
+    # columns onto the wrong data) are made an error the same way
     quiet = re.escape(__name__)
     if not any(f[0] == "ignore" and f[2] is pd.errors.DtypeWarning and getattr(f[3], "pattern", f[3]) == quiet
                for f in warnings.filters):
         warnings.filterwarnings("ignore", category=pd.errors.DtypeWarning, module=quiet)
+    if not any(f[0] == "error" and f[2] is pd.errors.ParserWarning and getattr(f[3], "pattern", f[3]) == quiet
+               for f in warnings.filters):
+        warnings.filterwarnings("error", message=_LONG_ROWS, category=pd.errors.ParserWarning, module=quiet)
     try:
         df = pd.read_csv(    # low_memory and no skipinitialspace: 40 % faster (numbers may still have spaces)
             io.BytesIO(raw), skip_blank_lines=False, engine="c", sep=fmt.delimiter, decimal=fmt.decimal,
-            encoding=encoding,
+            encoding=encoding, index_col=False,
             dtype={n: str for n, c in columns.rename.items() if columns.convert.get(c) == "iso"} or None,
         )
+    except pd.errors.ParserWarning:
+        raise InputError(path, line0, f"the rows have more fields than the header's {len(columns.names)} (a column "
+                                      "without a name?)") from None
     except pd.errors.ParserError as err:
         msg = str(err)
         m = re.search(r"line (\d+), saw (\d+)", msg)
@@ -512,7 +525,9 @@ def _mapped_blocks(fh, size: int):
     """The (block, final) pairs of `_blocks` for a regular file, each block a read-only uint8 view of a memory map
     of its own (its pages are read where they are parsed, and unmapped when the last view of them goes: the
     memory stays that of the blocks in flight, whatever the file's length); None for a stream that is not a
-    regular file, or an empty one."""
+    regular file, or an empty one. The length is taken when reading starts: rows a logger appends later are not
+    read, and a file truncated while it is read ends the process with SIGBUS, as with any memory-mapped reader
+    (pandas' own two-thread reader maps the file too)."""
     import mmap
 
     try:
