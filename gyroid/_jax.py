@@ -8,6 +8,7 @@ pay for XLA compilation again; the traced programs of the solver and the report 
 ``GYROID_JAX_CACHE=off`` to disable both.
 """
 
+import contextlib
 import os
 
 import jax
@@ -78,6 +79,18 @@ def _static_repr(v) -> str:
     return repr(v)
 
 
+def _aval_key(x) -> str:
+    """What a traced program depends on of an argument: its shape, dtype and weak type. Read off a concrete
+    numpy or JAX array directly (0.4 µs, against 4–5 µs for ``str(jax.typeof(x))``, a dozen leaves a call)."""
+    import numpy as np
+
+    if type(x) is np.ndarray:
+        return f"{x.dtype.str}{x.shape}"
+    if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer):
+        return f"{x.dtype.str}{x.shape}{'w' if x.weak_type else ''}"
+    return str(jax.typeof(x))
+
+
 def traced_once(fn):
     """Decorator for a jitted function called with static keyword arguments: each (static arguments, argument
     shapes and dtypes) is traced once per installation, not once per process. The traced program is
@@ -97,7 +110,7 @@ def traced_once(fn):
             return fn(*args, **static)
         leaves, tree = jax.tree_util.tree_flatten(args)
         key = (tuple(sorted((k, _static_repr(v)) for k, v in static.items())), str(tree),
-               tuple(str(jax.typeof(x)) for x in leaves))
+               tuple(_aval_key(x) for x in leaves))
         prog = loaded.get(key)
         if prog is None:
             prog = loaded[key] = _load_or_export(fn, static, args, key)
@@ -126,6 +139,8 @@ def _load_or_export(fn, static, args, key):
         if os.path.exists(path):
             with open(path, "rb") as f:
                 exp = export.deserialize(bytearray(f.read()))
+            with contextlib.suppress(OSError):
+                os.utime(path)          # used: kept by `_prune`
         else:
             target = jax.jit(functools.partial(fn, **static))
             checks = []
@@ -145,12 +160,29 @@ def _load_or_export(fn, static, args, key):
             with open(tmp, "wb") as f:
                 f.write(exp.serialize())
             os.replace(tmp, path)
+            _prune(TRACED_DIR)
         return jax.jit(exp.call)
     except Exception:           # noqa: BLE001 - a cache: never the reason a fit fails
         return False
 
 
 _FINGERPRINT = None
+
+TRACED_UNUSED_DAYS = 30
+"""A traced program not loaded for this many days is deleted when a new one is written (`_prune`): programs of
+an older gyroid, JAX or solver library are never loaded again, and would otherwise pile up."""
+
+
+def _prune(folder: str, days: float = TRACED_UNUSED_DAYS) -> None:
+    """Delete the traced programs in `folder` not used (loaded or written) for `days` days."""
+    import time
+
+    old = time.time() - days * 86400.0
+    with contextlib.suppress(OSError):
+        for entry in os.scandir(folder):
+            if entry.name.endswith(".jaxexport") and entry.stat().st_mtime < old:
+                with contextlib.suppress(OSError):
+                    os.remove(entry.path)
 
 
 def status_code(result):

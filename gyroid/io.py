@@ -736,7 +736,9 @@ class LogSource:
     (`open_log`); `gyroid.reduction.plateaus` reduces one without holding it. ``chunks()`` starts a fresh
     pass over every file and yields `Log` chunks (rows of one file, ``file_index`` into ``files``,
     ``line`` the file's lines); ``sha256`` and ``n_rows`` are known after a whole pass (``sha256``
-    hashes the files if asked before)."""
+    hashes the files if asked before). A file is hashed once: a later pass over a file whose size and
+    modification time are those of the hashed pass reuses its SHA-256; one whose size or time changed (a
+    logger still writing it) is refused, since the passes would reduce different rows."""
 
     def __init__(self, paths, required, optional=(), chunk_bytes: int | None = CHUNK_BYTES,
                  chunk_rows: int = CHUNK_ROWS, progress=None, fmt: LogFormat = PLAIN):
@@ -748,6 +750,7 @@ class LogSource:
         self.columns: tuple[str, ...] | None = None       # what the first file gave, set by the first pass
         self.n_rows: int | None = None
         self._sha256: tuple[str, ...] | None = None
+        self._stamps: list | None = None                  # (size, mtime) of each file when it was hashed
 
     def __repr__(self) -> str:
         return f"LogSource({list(self.files)!r})"
@@ -755,8 +758,21 @@ class LogSource:
     @property
     def sha256(self) -> tuple[str, ...]:
         if self._sha256 is None:
+            stamps = [_stamp(p) for p in self.paths]
             self._sha256 = tuple(_file_sha256(p) for p in self.paths)
+            self._stamps = stamps
         return self._sha256
+
+    def _unchanged(self) -> bool:
+        """The files are as they were hashed (True), not hashed yet (False); `InputError` naming a file that
+        changed since."""
+        if self._stamps is None or self._sha256 is None:
+            return False
+        for path, was in zip(self.paths, self._stamps):
+            if _stamp(path) != was:
+                raise InputError(path, None, "the file changed between two passes of the reduction (a logger still "
+                                             "writing it?): read a copy made after the logger closed it")
+        return True
 
     def chunks(self):
         """A fresh pass: the `Log` chunks of every file in order. Streamed sources read and validate the next
@@ -766,16 +782,18 @@ class LogSource:
     def _read(self):
         total = sum(_size(p) for p in self.paths)
         done, rows, hashes, origin = 0, 0, [], {}
+        known = self._unchanged()
+        stamps = [_stamp(p) for p in self.paths]
         for j, path in enumerate(self.paths):
             want, opt = (self.required, self.optional) if j == 0 else (self.columns, ())
             fh = _open(path)
-            h = hashlib.sha256()
             with fh:
-                reader = _Hashing(h)
+                reader = _Hashing(None if known else hashlib.sha256())
                 magic = fh.peek(8)[:8]
                 hdf5 = magic == HDF5_MAGIC
-                arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1" or hdf5
-                if arrow:       # pyarrow (h5py) reads the file itself: hash it beside (hashlib releases the GIL)
+                arrow = magic[:4] == b"PAR1" or magic[:6] == b"ARROW1"
+                beside = (arrow or hdf5) and not known
+                if beside:      # pyarrow (h5py) reads the file itself: hash it beside (hashlib releases the GIL)
                     digest: list = []
                     hasher = threading.Thread(target=lambda: digest.append(_file_sha256(path)), daemon=True)
                     hasher.start()
@@ -792,12 +810,13 @@ class LogSource:
                               np.full(n, j, dtype=np.int64), np.arange(line0, line0 + n, dtype=np.int64))
                     if self.progress is not None:
                         self.progress(done + reader.tell(), total)
-            if arrow:
+            if beside:
                 hasher.join()
-            hashes.append((digest[0] if digest else _file_sha256(path)) if arrow else reader.hexdigest())
+            hashes.append(self._sha256[j] if known else
+                          (digest[0] if digest else _file_sha256(path)) if beside else reader.hexdigest())
             done += _size(path)
         self.n_rows = rows
-        self._sha256 = tuple(hashes)
+        self._sha256, self._stamps = tuple(hashes), stamps
 
 
 def _prefetch(gen, depth: int = 2):
@@ -841,16 +860,19 @@ def _prefetch(gen, depth: int = 2):
 
 class _Hashing:
     """Feeds a file's blocks, in order, to a hash (the file's SHA-256 comes with the first pass), each in a
-    thread of its own that runs while the block is parsed (hashlib releases the GIL)."""
+    thread of its own that runs while the block is parsed (hashlib releases the GIL); `h` None: only counts
+    the bytes (for the progress bar), the file's hash being known."""
 
     def __init__(self, h):
         self.h, self.n, self._job = h, 0, None
 
     def add(self, block) -> None:
+        self.n += len(block)
+        if self.h is None:
+            return
         self._wait()
         self._job = threading.Thread(target=self.h.update, args=(block,), daemon=True)
         self._job.start()
-        self.n += len(block)
 
     def _wait(self) -> None:
         if self._job is not None:
@@ -863,6 +885,15 @@ class _Hashing:
 
     def tell(self) -> int:
         return self.n
+
+
+def _stamp(path: Path) -> tuple:
+    """(size, modification time [ns]) of a file, or () if it cannot be read: what tells that it changed."""
+    try:
+        st = path.stat()
+    except OSError:
+        return ()
+    return st.st_size, st.st_mtime_ns
 
 
 def _size(path: Path) -> int:

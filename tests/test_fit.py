@@ -146,3 +146,38 @@ def test_the_fit_through_traced_programs_on_disk_is_the_same_fit(paper_plateaus,
     blocked.write_text("")
     r = fresh(blocked / "traced")
     assert np.array_equal(r.cov_free, fit_k06.cov_free)
+
+
+def test_traced_programs_unused_for_a_month_are_deleted_when_one_is_written(paper_plateaus, tmp_path, monkeypatch):
+    """`gyroid._jax._prune`: writing a new traced program deletes those not loaded or written for
+    `TRACED_UNUSED_DAYS` days (an older gyroid's); a program loaded since is kept, whatever its age."""
+    import os
+    import time
+
+    from gyroid import _jax
+    from gyroid.fitting import _grid_eval_jit, _solve_jit
+
+    def fit():
+        _solve_jit.forget()
+        _grid_eval_jit.forget()
+        fit_turntable(paper_plateaus, {"k": 0.6}, latitude_deg=50.45)
+
+    folder = tmp_path / "traced"
+    monkeypatch.setattr(_jax, "TRACED_DIR", str(folder))
+    fit()
+    programs = sorted(folder.iterdir())
+    stale = folder / "gyroid.fitting._old-0123.jaxexport"
+    stale.write_bytes(b"")
+    month = time.time() - 40 * 86400.0
+    for p in [stale, *programs]:
+        os.utime(p, (month, month))
+    fit()                           # both programs loaded, none written: nothing deleted, the two marked used
+    assert set(folder.iterdir()) == {*programs, stale}
+    assert all(p.stat().st_mtime > month + 86400.0 for p in programs)
+    for p in programs:
+        os.utime(p, (month, month))
+    grid = next(p for p in programs if p.name.startswith("gyroid.fitting._grid_eval_jit"))
+    grid.unlink()
+    fit()                           # the solver's loaded (used), the report's written anew: the stale one goes
+    assert sorted(p.name.split("-")[0] for p in folder.iterdir()) == ["gyroid.fitting._grid_eval_jit",
+                                                                      "gyroid.fitting._solve_jit"]

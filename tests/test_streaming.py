@@ -360,3 +360,24 @@ def test_iso_times_count_from_the_first_row_however_the_blocks_finish(tmp_path, 
     parts = list(open_log(tmp_path / "daq.csv", chunk_bytes=4_000, fmt=fmt).chunks())
     t = np.concatenate([p["time_s"] for p in parts])
     assert len(parts) > 3 and t[0] == 0.0 and np.array_equal(t, whole["time_s"])
+
+
+def test_a_log_that_changes_between_passes_is_refused(tmp_path):
+    """The reduction reads a log up to three times. A later pass reuses the first pass's SHA-256 when the file's
+    size and modification time are unchanged (the hash is not recomputed: it equals the file's), and refuses a
+    file that a logger went on writing, whose passes would reduce different rows."""
+    import hashlib
+    import os
+
+    from gyroid.errors import InputError
+
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    src = open_log(path, chunk_bytes=3_000)
+    for _ in range(2):
+        assert sum(len(c) for c in src.chunks()) == 800
+    assert src.sha256 == (hashlib.sha256(path.read_bytes()).hexdigest(),)
+    with open(path, "a") as f:
+        f.write(path.read_text().splitlines()[-1] + "\n")
+    os.utime(path, ns=(0, 10 ** 18))
+    with pytest.raises(InputError, match="changed between two passes"):
+        list(src.chunks())
