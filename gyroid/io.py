@@ -365,8 +365,8 @@ def _parse_arrow(path: Path, raw: bytes, columns: _Columns, required: tuple[str,
         return None
     cols = {}
     try:
-        for i, name in enumerate(required):
-            col = table.column(i)
+        for name in required:
+            col = table.column(want[name])
             if col.null_count:
                 return None
             v = col.to_numpy()
