@@ -249,7 +249,33 @@ def _check_names(path: Path, names: list[str], required: tuple[str, ...], header
 
 
 _LONG_ROWS = "Length of header or names does not match length of data"
-"""The start of pandas' ParserWarning for rows with more fields than the header (`_parse`)."""
+"""The start of pandas' ParserWarning for a first row with more fields than the header (`_parse`)."""
+
+
+def _first_row_checked(path: Path, raw: bytes, line0: int, n_header: int, fmt: LogFormat, encoding: str) -> None:
+    """Refuse CSV bytes (a header line, then rows from file line `line0` on) whose first row has more fields than
+    the header. pandas decides by that row alone: it would take the extra fields as an index (and read the named
+    columns shifted onto the wrong data) or, with ``index_col=False``, drop them; any later row that is too long
+    it refuses itself, at its line."""
+    start = raw.find(b"\n") + 1
+    if start == 0:
+        return
+
+    def lines():        # as many as the first record takes (a quoted field may hold a line end)
+        i = start
+        while i < len(raw):
+            j = raw.find(b"\n", i)
+            j = len(raw) if j < 0 else j + 1
+            yield bytes(raw[i:j]).decode(encoding, errors="replace")
+            i = j
+
+    try:
+        fields = len(next(csv.reader(lines(), delimiter=fmt.delimiter), []))
+    except csv.Error:
+        return
+    if fields > n_header:
+        raise InputError(path, line0, f"row has {fields} fields, the header has {n_header} (a delimiter at the end "
+                                      "of the line? a column without a name?)")
 
 
 def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...], line0: int = 2,
@@ -263,16 +289,17 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
     # so it silences only these calls. It is added, not scoped: `warnings.catch_warnings` is not thread-safe
     # (the blocks are parsed in threads), and restoring saved filters out of order leaks them. It is added again
     # if a caller's own catch_warnings removed it
-    # if a caller's own catch_warnings removed it. Rows longer than the header (pandas' ParserWarning with
-    # index_col=False, which keeps pandas from taking their first fields as an index and shifting the named
-    # columns onto the wrong data) are made an error the same way
+    # if a caller's own catch_warnings removed it
     quiet = re.escape(__name__)
     if not any(f[0] == "ignore" and f[2] is pd.errors.DtypeWarning and getattr(f[3], "pattern", f[3]) == quiet
                for f in warnings.filters):
         warnings.filterwarnings("ignore", category=pd.errors.DtypeWarning, module=quiet)
+    # a first row longer than the header that the check below does not see as pandas does (pandas' ParserWarning
+    # under index_col=False: it would drop the extra fields) is an error too
     if not any(f[0] == "error" and f[2] is pd.errors.ParserWarning and getattr(f[3], "pattern", f[3]) == quiet
                for f in warnings.filters):
         warnings.filterwarnings("error", message=_LONG_ROWS, category=pd.errors.ParserWarning, module=quiet)
+    _first_row_checked(path, raw, line0, len(columns.logged), fmt, encoding)
     try:
         df = pd.read_csv(    # low_memory and no skipinitialspace: 40 % faster (numbers may still have spaces)
             io.BytesIO(raw), skip_blank_lines=False, engine="c", sep=fmt.delimiter, decimal=fmt.decimal,
@@ -280,14 +307,14 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
             dtype={n: str for n, c in columns.rename.items() if columns.convert.get(c) == "iso"} or None,
         )
     except pd.errors.ParserWarning:
-        raise InputError(path, line0, f"the rows have more fields than the header's {len(columns.names)} (a column "
-                                      "without a name?)") from None
+        raise InputError(path, line0, f"the first row has more fields than the header's {len(columns.logged)}") \
+            from None
     except pd.errors.ParserError as err:
         msg = str(err)
         m = re.search(r"line (\d+), saw (\d+)", msg)
         if m:
             raise InputError(path, line0 - 2 + int(m.group(1)),
-                             f"row has {m.group(2)} fields, the header has fewer") from None
+                             f"row has {m.group(2)} fields, the header has {len(columns.logged)}") from None
         raise InputError(path, None, f"cannot parse CSV: {msg}") from None
     except pd.errors.EmptyDataError:
         df = pd.DataFrame(columns=list(required))
@@ -310,6 +337,8 @@ def _parse(path: Path, raw: bytes, columns: _Columns, required: tuple[str, ...],
         if columns.convert.get(name) == "iso":
             cols[name] = _checked_values(path, name, columns.values(path, name, col, line0), line0, blank)
             continue
+        if col.dtype == bool or str(col.dtype) == "boolean":     # pandas reads a column of True/False as 1/0
+            raise InputError(path, line0, f"column {name!r} holds true/false values, not numbers")
         if col.dtype == object or str(col.dtype).startswith(("str", "string")):
             try:
                 num = pd.to_numeric(col, errors="coerce")

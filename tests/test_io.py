@@ -45,6 +45,8 @@ CATALOGUE = [
     ("NaN value", edit(12, 5, "NaN"), 14, "NaN"),
     ("empty cell", edit(20, 2, ""), 22, "empty"),
     ("infinite value", edit(5, 4, "inf"), 7, "not finite"),
+    ("true/false column", text([",".join(r.split(",")[:4] + ["True" if i % 2 else "False"] + r.split(",")[5:])
+                                for i, r in enumerate(good_rows())]), 2, "true/false"),
     ("time goes backwards", edit(10, 0, "1.0"), 12, "goes backwards"),
     ("time repeats", edit(10, 0, "4.500"), 12, "repeats"),
     ("temperature below absolute zero", edit(15, 3, "-300"), 17, "absolute zero"),
@@ -52,11 +54,12 @@ CATALOGUE = [
     ("impossible wave angle", edit(15, 1, "5000"), 17, "impossible"),
     ("ragged row", text(good_rows()[:6] + [good_rows()[6] + ",7,8"] + good_rows()[7:]), 8, "fields"),
     # every row one field longer than the header: pandas would take the first fields as an index and shift
-    # the named columns onto the wrong data (a delimiter ending every row, an empty field, is read)
+    # the named columns onto the wrong data
     ("an unnamed column in every row", text([f"{i}," + r for i, r in enumerate(good_rows())]), 2,
-     "more fields than the header's 6"),
+     "row has 7 fields, the header has 6"),
     ("a value beyond the header in every row", text([r + ",7" for r in good_rows()]), 2,
-     "more fields than the header's 6"),
+     "row has 7 fields, the header has 6"),
+    ("a delimiter ending every row", text([r + "," for r in good_rows()]), 2, "row has 7 fields, the header has 6"),
     ("blank line inside", text(good_rows()[:6] + [""] + good_rows()[6:]), 8, "empty line"),
     ("duplicate column", text([r + ",1" for r in good_rows()], header=HEADER + ",z_x"), 1, "duplicate column"),
     ("binary file", b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", 1, "not UTF-8"),
@@ -119,17 +122,3 @@ def test_bad_cli_options_exit_2(tmp_path, capsys):
     assert "unknown parameter" in err and len(err.strip().splitlines()) == 1
     assert main(["fit", "x.csv", "--out", "o", "--latitude-deg", "95"]) == 2
 
-
-def test_a_delimiter_ending_every_row_reads_as_the_log(tmp_path):
-    """An empty field after the last column on every data row (spreadsheet exports write one) is read, to the
-    same values as the log without it, by whole file and in blocks."""
-    from gyroid.io import open_log
-
-    (tmp_path / "plain.csv").write_text(text(good_rows()))
-    (tmp_path / "trailing.csv").write_text(text([r + "," for r in good_rows()]))
-    want = {k: np.concatenate([c[k] for c in open_log(tmp_path / "plain.csv").chunks()]) for k in HEADER.split(",")}
-    for chunk in (None, 300):
-        got = open_log(tmp_path / "trailing.csv", chunk_bytes=chunk).chunks()
-        got = list(got)
-        for k in HEADER.split(","):
-            assert np.array_equal(np.concatenate([c[k] for c in got]), want[k])
