@@ -29,12 +29,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+CPU = {}
+"""The median CPU time (all threads, `time.process_time`) of the last `median_time` of each function name."""
+
+
 def median_time(fn, repeats):
-    ts = []
+    ts, cs = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
+    CPU[getattr(fn, "__name__", "?")] = statistics.median(cs)
     return statistics.median(ts)
 
 
@@ -91,14 +97,20 @@ def main():
         assert gyroid(["convert", str(csv), str(parquet), "--quiet"]) == 0
     rows = len(pd.read_csv(csv, usecols=["time_s"]))
     plateaus(open_log(csv))                                   # warm: imports, the matched filter's threshold
-    t_pd = median_time(lambda: pd.read_csv(csv), a.repeats)
+    def pandas_parse():
+        pd.read_csv(csv)
+
+    def gyroid_csv():
+        plateaus(open_log(csv))
+
+    t_pd = median_time(pandas_parse, a.repeats)
 
     def serial():
         with open(csv, "rb") as fh:
             pd.read_csv(fh)
 
     t_pd1 = median_time(serial, a.repeats)
-    t_csv = median_time(lambda: plateaus(open_log(csv)), a.repeats)
+    t_csv = median_time(gyroid_csv, a.repeats)
     t_pq = median_time(lambda: pq.read_table(parquet), a.repeats)
     t_gpq = median_time(lambda: plateaus(open_log(parquet)), a.repeats)
     import gyroid
@@ -111,6 +123,7 @@ def main():
           f"({rows / t_pd / 1e6:.2f} M rows/s) | {t_pd / t_csv:.2f} |")
     print(f"| CSV | (same) | pandas.read_csv on a file handle (one thread) {t_pd1:.3f} s "
           f"({rows / t_pd1 / 1e6:.2f} M rows/s) | {t_pd1 / t_csv:.2f} |")
+    print(f"| CSV, CPU time (both cores) | {CPU['gyroid_csv']:.3f} s | pandas.read_csv {CPU['pandas_parse']:.3f} s | |")
     print(f"| Parquet | {t_gpq:.3f} s ({rows / t_gpq / 1e6:.2f} M rows/s) | pyarrow read_table {t_pq:.3f} s "
           f"({rows / t_pq / 1e6:.2f} M rows/s) | {t_pq / t_gpq:.2f} |")
     if a.sizes == "none":
