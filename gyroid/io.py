@@ -573,6 +573,11 @@ def _mapped_blocks(fh, size: int):
         lo = a - a % grain
         return np.frombuffer(mmap.mmap(fd, b - lo, access=mmap.ACCESS_READ, offset=lo), np.uint8)[a - lo:]
 
+    try:
+        window(pos, min(n, pos + 1))    # a file system that cannot map files: read it into blocks instead
+    except (OSError, ValueError):
+        return None
+
     def gen():
         i = pos
         while i < n:

@@ -381,3 +381,20 @@ def test_a_log_that_changes_between_passes_is_refused(tmp_path):
     os.utime(path, ns=(0, 10 ** 18))
     with pytest.raises(InputError, match="changed between two passes"):
         list(src.chunks())
+
+
+def test_a_file_system_that_cannot_map_files_is_read_into_blocks(tmp_path, monkeypatch):
+    """Where mmap fails (some network or FUSE file systems), the log is read with `readinto`, to the same
+    columns."""
+    import mmap
+
+    path = _log(tmp_path / "log.csv", seed=1, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    want = read_log(path)
+
+    def refuse(*args, **kwargs):
+        raise OSError(19, "No such device")
+
+    monkeypatch.setattr(mmap, "mmap", refuse)
+    got = list(open_log(path, chunk_bytes=3_000).chunks())
+    for k in SCHEMA:
+        assert np.array_equal(np.concatenate([c[k] for c in got]), want[k])
