@@ -330,7 +330,7 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
           f"times the bias and rate patterns){where}",
           "the temperature laws have structure the temperature model lacks (a knee, a non-polynomial law): use "
           "a spline model (--temperature-model spline:K) or a higher degree")
-    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True, q=pl.lag_q)
     # a leg heats or cools where its rate is beyond the sensor noise's, Bonferroni over the plateaus (a soak's
     # end holds still: its rate's sign is noise, and one such plateau read as cooling made a heating-only plan
     # testable by a handful of plateaus; measured 4 of 2700 beyond 1e-6 °C/s on a soak plan), and 1e-6 °C/s

@@ -1227,7 +1227,7 @@ def _detrend(pl: Plateaus, tm: TemperatureModel, coef, theta, rate) -> Plateaus:
     from .reduction import detrended
     from .thermal import plateau_temperatures
 
-    T, dT_dt, _ = plateau_temperatures(pl, pl.lag_s, slopes=True)
+    T, dT_dt, _ = plateau_temperatures(pl, pl.lag_s, slopes=True, q=pl.lag_q)
     if not np.any(dT_dt):
         return pl
     return detrended(pl, _dm_dT(tm, coef, T, theta, rate) * dT_dt[:, None])
@@ -1292,78 +1292,104 @@ it is not expected to find the lag significant. This spares the refinement and t
 the fits of a lut run) on logs without a lag."""
 
 
-def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
-    """A thermal lag profiled over τ_th, kept when the likelihood-ratio test asks for it (`gyroid.thermal`).
-    `tm0`: the temperature model chosen at τ = 0 with white weights; `at_zero()`: the full fit at τ = 0 and its
-    selection scores, what is returned when no lag is kept.
+def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool = True, second: dict | None = None) -> tuple:
+    """A thermal lag profiled over τ_th (and a second node's shape q), kept when likelihood-ratio tests ask for
+    it (`gyroid.thermal`). `tm0`: the temperature model chosen at τ = 0 with white weights; `at_zero()`: the full
+    fit at τ = 0 and its selection scores, what is returned when no lag is kept.
 
     1. χ²(τ_th) of `tm0` (a spline of `PROFILE_MAX_BASIS` if that one is
-       larger), with white-noise weights, over `LAG_GRID_S` and a bounded refinement; 2. the model re-chosen at
-       that τ, its own best τ̂ within ±5 % (white weights), the model chosen again there when that move is significant
-       (`LAG_RESELECT_CHI2`, at most `LAG_RESELECTIONS` times), refitted there with the full noise model; 3. with that
-       fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of `LAG_TEST_P`, and
-       the curvature of χ² in log τ at τ̂ (Var log τ̂ = 2/χ²''); 4. the coefficients' response to log τ enters
-       their covariance, Cov y + Var(log τ̂) (∂y/∂log τ)(∂y/∂log τ)ᵀ, so that every error reported includes it
-       (Var log τ̂ with the spline's approximation share, as in fit.json's ``tau_s_stderr``).
+       larger), with white-noise weights, over `LAG_GRID_S` and a bounded refinement; then (`two_node`) a second
+       node, q = τ₁τ₂/τ_th² ∈ [0, ¼], by coordinate descent in (q, log τ) (`_best_lag`), carried on only when it
+       lowers that χ² by more than `LAG_SCREEN` times the test's threshold; 2. the model re-chosen at that
+       (τ, q), its own best (τ̂, q̂) near it (white weights), the model chosen again there when that move is
+       significant (`LAG_RESELECT_CHI2`, at most `LAG_RESELECTIONS` times), refitted there with the full noise
+       model; 3. with that fit's plateau covariance held fixed, Δχ² = χ²(0) − χ²(τ̂) against the χ²₁ quantile of
+       `LAG_TEST_P`, and for a second node Δχ² = min_τ χ²(τ, q = 0) − χ²(τ̂, q̂) against the χ²₁ quantile of
+       2·`LAG_TEST_P` (q = 0 lies on the boundary: the statistic is ½χ²₀ + ½χ²₁ there); a second node that fails
+       it is dropped and the one-node lag fitted again from the start; 4. the covariance of (log τ̂, q̂): the
+       model's (the curvature of χ² in log τ for one node, 2/χ''; the Gauss–Newton information (AᵀA)⁻¹ of the
+       whitened residuals' derivatives A for two), the sensor's share and the cluster-robust one
+       (`lag_robust_variance`, `lag_temperature_error_variance`; the larger of the two, `_envelope`), and the
+       spline's approximation share; 5. the coefficients' response to (log τ, q) enters their covariance,
+       Cov y + G Cov(log τ̂, q̂) Gᵀ, so that every error reported includes it.
     Returns (fit, scores, lag document); the fit's plateaus carry the resonator temperatures.
     """
     from scipy.special import chdtri
 
     from .drift import plateau_covariance
-    from .thermal import LAG_TEST_P, profile_lag, plateau_temperatures
+    from .thermal import LAG_TEST_P, lag_nodes, profile_lag, plateau_temperatures
 
     from .brent import minimize_bounded
 
     from .temperature import SPLINE_PENALTY, for_temperatures
 
+    tm_given = tm0
     if tm0.n_smooth > PROFILE_MAX_BASIS:     # the profile's model: flexible enough, cheap enough for 20 fits
         smooth = for_temperatures(pl.temperature_c, PROFILE_MAX_BASIS, "spline", SPLINE_PENALTY)
         tm0 = smooth.with_knee(tm0.knee_c, tm0.knee_width_c) if tm0.has_knee else smooth
     fit_kw = {k: v for k, v in kw.items() if k not in ("excess_noise", "smoothing")}
-    at = lambda tau: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau), lag_s=tau)  # noqa: E731
+    at = lambda tau, q=0.0: dataclasses.replace(pl, temperature_c=plateau_temperatures(pl, tau, q=q), lag_s=tau,  # noqa: E731
+                                                lag_q=q if tau > 0 else 0.0)
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
-    last = {}                   # each model's latest (τ, solution): a τ near it starts from it
+    last = {}                   # each model's latest (τ, q, solution): a (τ, q) near it starts from it
+    dof_of = {}
 
-    def chi2_white(tau, tm):
-        _say(f"thermal lag: tau_th = {tau:.5g} s")
-        tau_last, coef = last.get(tm, (None, None))
-        near = tau_last is not None and abs(math.log((tau + 1.0) / (tau_last + 1.0))) < WARM_START_LOG_TAU
+    def white_fit(tau, tm, q=0.0):
+        _say(f"thermal lag: tau_th = {tau:.5g} s" + (f", second node q = {q:.4g}" if q else ""))
+        tau_last, q_last, coef = last.get(tm, (None, None, None))
+        near = (tau_last is not None and abs(math.log((tau + 1.0) / (tau_last + 1.0))) < WARM_START_LOG_TAU
+                and abs(q - q_last) < WARM_START_Q)
         try:
-            r = fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False,
+            r = fit_turntable(at(tau, q), temperature_model=tm, noise_cov=white, excess_noise=False,
                               start_coef=coef if near else None, **fit_kw)
             if near and not r.converged:        # the warm start was a worse one: from the linear products
-                r = fit_turntable(at(tau), temperature_model=tm, noise_cov=white, excess_noise=False, **fit_kw)
+                r = fit_turntable(at(tau, q), temperature_model=tm, noise_cov=white, excess_noise=False, **fit_kw)
         except InputError:      # a lag that squeezes the temperatures off some of the model's knots
-            return math.inf
-        last[tm] = (tau, r.coef)
-        return r.chi2
+            return None
+        last[tm] = (tau, q, r.coef)
+        dof_of[tm] = r.dof
+        return r
+
+    def chi2_white(tau, tm, q=0.0):
+        r = white_fit(tau, tm, q)
+        return math.inf if r is None else r.chi2
 
     threshold = float(chdtri(1, LAG_TEST_P))
     prof = profile_lag(lambda tau: chi2_white(tau, tm0), screen=LAG_SCREEN * threshold)
-    tau = prof["tau_s"]
-    doc0 = {"model": "first-order lag of the logged temperature, tau_th dT_r/dt = T_log - T_r",
+    tau, q = prof["tau_s"], 0.0
+    doc0 = {"model": LAG_ONE_NODE, "nodes": 1,
             "selected": "likelihood-ratio test", "test_p": LAG_TEST_P, "tau_best_s": tau,
-            "profile_chi2_white": prof["grid"], "edge": prof["edge"], "screened": prof["screened"]}
+            "profile_chi2_white": prof["grid"], "edge": prof["edge"], "screened": prof["screened"], **(second or {})}
     if tau == 0:
         return *at_zero(), {**doc0, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False, "delta_chi2": 0.0}
-    pl_tau = at(tau)
+    if two_node:        # a second node: screened along q at τ̂ first, in the white fit's own units (its reduced χ²)
+        r = minimize_bounded(lambda v: chi2_white(tau, tm0, v), 0.0, 0.25, xatol=1e-3, maxiter=20)
+        unit = max(r.fun / max(dof_of.get(tm0, 1), 1), 1.0)
+        doc0["second_node_profile"] = {"q": float(r.x), "delta_chi2_white": float(prof["chi2"] - r.fun),
+                                       "reduced_chi2_white": float(unit)}
+        if (prof["chi2"] - r.fun) / unit > LAG_SCREEN * threshold:
+            tau, q, _ = _lm_lag(lambda t, v: white_fit(t, tm0, v), tau, float(r.x))
+    pl_tau = at(tau, q)
     res1, scores1 = fit_temperature(pl_tau, selection, degree, **kw)
     tm1 = res1.temperature_model
     reselect = LAG_RESELECTIONS
-    while tm1 != tm0:          # the chosen model's own best τ, near the profile's
-        r = minimize_bounded(lambda x: chi2_white(math.exp(x), tm1), math.log(tau) - 0.05, math.log(tau) + 0.05,
-                             xatol=1e-6, maxiter=30)
-        if abs(r.x - math.log(tau)) <= 1e-6:
+    while tm1 != tm0:          # the chosen model's own best (τ, q), near the profile's
+        f_here = chi2_white(tau, tm1, q)
+        if q > 0:
+            tau_n, q_n, f_n = _lm_lag(lambda t, v: white_fit(t, tm1, v), tau, q)
+        else:
+            tau_n, q_n, f_n = _best_lag(lambda t, v: chi2_white(t, tm1, v), tau, q, f_here, q_half=None)
+        if abs(math.log(tau_n / tau)) <= 1e-6 and abs(q_n - q) <= 1e-5:
             break
         # the move's worth in the white fit's own units (its reduced χ²): a significant one re-chooses the model
         # there, as the profile's model (no knee, at most PROFILE_MAX_BASIS functions) can put τ̂ where a knee
         # does not fit at all (`LAG_RESELECT_CHI2`)
-        gain = (chi2_white(tau, tm1) - r.fun) / max(r.fun / max(res1.dof, 1), 1e-300)
-        tau = math.exp(r.x)
+        gain = (f_here - f_n) / max(f_n / max(res1.dof, 1), 1e-300)
+        tau, q = tau_n, q_n
         if reselect and gain > LAG_RESELECT_CHI2:
             reselect -= 1
             _say(f"thermal lag: the temperature model chosen again at tau_th {tau:.5g} s")
-            res_n, scores_n = fit_temperature(at(tau), selection, degree, **kw)
+            res_n, scores_n = fit_temperature(at(tau, q), selection, degree, **kw)
             changed = res_n.temperature_model != tm1
             res1, scores1, tm1 = res_n, scores_n, res_n.temperature_model
             if changed:
@@ -1371,17 +1397,17 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
             break
         coarser = res1.coarser
         kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
-        res1 = fit_turntable(at(tau), temperature_model=tm1, **kw_tau)
+        res1 = fit_turntable(at(tau, q), temperature_model=tm1, **kw_tau)
         if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
             try:
-                coarser = fit_turntable(at(tau), temperature_model=coarser.temperature_model,
+                coarser = fit_turntable(at(tau, q), temperature_model=coarser.temperature_model,
                                         noise_cov=res1.plateau_cov, **kw_tau)
             except InputError:
                 pass
         res1 = dataclasses.replace(res1, coarser=coarser)
         break
     C = res1.plateau_cov
-    fixed_fit = lambda t: fit_turntable(at(t), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
+    fixed_fit = lambda t, v=q: fit_turntable(at(t, v), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
     r_hat = fixed_fit(tau)
     try:
         delta, source = fixed_fit(0.0).chi2 - r_hat.chi2, "the chosen model, its plateau covariance held fixed"
@@ -1389,45 +1415,180 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw) -> tuple:
         # the model chosen at τ̂ is not identified at τ = 0 (a spline whose knots only the lagged temperatures
         # reach, between the soaks of a soak plan): the test is the profile's, of the τ = 0 model
         delta, source = chi2_white(0.0, tm0) - chi2_white(tau, tm0), "the profile's model, white weights"
+    doc = {**doc0, "delta_chi2": float(delta), "delta_chi2_of": source, "threshold": threshold}
+    if q > 0:       # the second node's own test: the best one node under the same covariance
+        r1 = minimize_bounded(lambda x: fixed_fit(math.exp(x), 0.0).chi2, math.log(tau) - 0.1, math.log(tau) + 0.1,
+                              xatol=1e-6, maxiter=30)
+        test = {"delta_chi2_second_node": float(r1.fun - r_hat.chi2),
+                "threshold_second_node": float(chdtri(1, 2 * LAG_TEST_P)), "tau_one_node_s": float(math.exp(r1.x))}
+        if not test["delta_chi2_second_node"] > test["threshold_second_node"]:
+            _say("thermal lag: the second node is not significant; one node again")
+            return _fit_lag(pl, tm_given, at_zero, selection, degree, kw, two_node=False,
+                            second={"second_node_rejected": test})
+        doc.update(test)
     d = 0.1
     r_lo, r_hi = fixed_fit(tau * math.exp(-d)), fixed_fit(tau * math.exp(d))
     curv = (r_lo.chi2 - 2 * r_hat.chi2 + r_hi.chi2) / d**2
-    doc = {**doc0, "delta_chi2": float(delta), "delta_chi2_of": source, "threshold": threshold}
     if delta <= threshold or not curv > 0:
         return *at_zero(), {**doc, "tau_s": 0.0, "tau_s_stderr": 0.0, "kept": False}
-    var_model = 2.0 / curv
-    var_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, r_lo.residuals, r_hi.residuals, d)
-    var_sensor, cov_t_tau = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
-    var_log = max(var_model + var_sensor, var_robust)
+    pairs = [(r_lo, r_hi, 2 * d)]
+    if q > 0:               # the shape's step: ±0.01 in q, inside [0, ¼]
+        q_lo, q_hi = max(q - LAG_Q_STEP, 0.0), min(q + LAG_Q_STEP, 0.25)
+        pairs.append((fixed_fit(tau, q_lo), fixed_fit(tau, q_hi), q_hi - q_lo))
+    a_raw = np.stack([(np.ravel(hi.residuals) - np.ravel(lo.residuals)) / h for lo, hi, h in pairs], axis=1)
+    G = np.stack([(np.asarray(hi.solution.y) - np.asarray(lo.solution.y)) / h for lo, hi, h in pairs], axis=1)
+    cov_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, a_raw)
+    cov_sensor, cov_t_lag = lag_temperature_error_variance(r_hat, C, a_raw)
+    cov_model = np.array([[2.0 / curv]]) if q == 0 else np.linalg.inv(_whitened_information(C, a_raw))
+    cov_lag = _envelope(cov_model + cov_sensor, cov_robust)
     approx = {}
+    cov_approx = np.zeros_like(cov_lag)
     if res1.coarser is not None:
-        # the spline's approximation error moves τ̂ too: τ̂ of the next coarser knots, and Richardson's divisor,
-        # as `spline_model_error` does for the table
+        # the spline's approximation error moves τ̂ (and q̂) too: those of the next coarser knots, and Richardson's
+        # divisor, as `spline_model_error` does for the table
         tm_c = res1.coarser.temperature_model
         for half in (0.05, 0.5):        # ±5 % in τ, widened once when its τ̂ ends on a bound
-            r = minimize_bounded(lambda x: chi2_white(math.exp(x), tm_c), math.log(tau) - half, math.log(tau) + half,
-                                 xatol=1e-7, maxiter=40)
-            if abs(r.x - math.log(tau)) < 0.98 * half:
+            if q > 0:
+                tau_c, q_c, f_c = _lm_lag(lambda t, v: white_fit(t, tm_c, v), tau, q)
+            else:
+                tau_c, q_c, f_c = _best_lag(lambda t, v: chi2_white(t, tm_c, v), tau, q, math.inf, half=half,
+                                            q_half=None, xatol=1e-7, maxiter=40)
+            if abs(math.log(tau_c / tau)) < 0.98 * half:
                 break
-        if math.isfinite(r.fun) and abs(r.x - math.log(tau)) < 0.98 * half:
-            approx = {"tau_coarser_s": float(math.exp(r.x)), "tau_coarser_model": tm_c.describe(),
-                      "tau_s_stderr_approximation": float(tau * abs(r.x - math.log(tau)) / richardson_divisor(tm1, tm_c))}
+        if math.isfinite(f_c) and abs(math.log(tau_c / tau)) < 0.98 * half:
+            div = richardson_divisor(tm1, tm_c)
+            shares = np.array([math.log(tau_c / tau), q_c - q][: len(pairs)]) / div
+            cov_approx = np.diag(shares**2)
+            approx = {"tau_coarser_s": float(tau_c), "tau_coarser_model": tm_c.describe(),
+                      "tau_s_stderr_approximation": float(tau * abs(shares[0]))}
+            if q > 0:
+                approx.update(q_coarser=float(q_c), q_stderr_approximation=float(abs(shares[1])))
     if not approx and (tm1.is_spline or tm1.has_knee):
         doc["tau_s_stderr_scope"] = LAG_SPLINE_STDERR_NOTE
-    se_approx = approx.get("tau_s_stderr_approximation", 0.0)
-    # every coefficient's response to log τ, with τ̂'s whole variance (the approximation share too)
-    g = (np.asarray(r_hi.solution.y) - np.asarray(r_lo.solution.y)) / (2 * d)
-    added = (var_log + (se_approx / tau) ** 2) * np.outer(g, g)
-    if cov_t_tau is not None:            # the sensor's error moves the coefficients and τ̂ together
-        c = lag_cross_covariance(lambda p: fit_turntable(p, temperature_model=tm1, noise_cov=C, excess_noise=False,
-                                                         start_coef=r_hat.coef, **fit_kw), at(tau), r_hat, cov_t_tau)
-        added = added + np.outer(c, g) + np.outer(g, c)
+    cov_total = cov_lag + cov_approx
+    # every coefficient's response to (log τ, q), with their whole covariance (the approximation share too)
+    added = G @ cov_total @ G.T
+    if cov_t_lag is not None:            # the sensor's error moves the coefficients and the lag together
+        for k in range(len(pairs)):
+            c = lag_cross_covariance(lambda p: fit_turntable(p, temperature_model=tm1, noise_cov=C, excess_noise=False,
+                                                             start_coef=r_hat.coef, **fit_kw), at(tau, q), r_hat,
+                                     cov_t_lag[:, k])
+            added = added + np.outer(c, G[:, k]) + np.outer(G[:, k], c)
     res = _with_cov_y(res1, res1.solution.cov_y + added)
-    return res, scores1, {**doc, "tau_s": tau, "tau_s_stderr": math.hypot(tau * math.sqrt(var_log), se_approx),
-                          "kept": True, "tau_s_stderr_model": tau * math.sqrt(var_model),
-                          "tau_s_stderr_robust": tau * math.sqrt(var_robust), "robust_blocks": blocks,
-                          "tau_s_stderr_sensor": tau * math.sqrt(var_sensor), **approx,
-                          "covariance_added": added}
+    out = {**doc, "tau_s": tau, "tau_s_stderr": float(tau * math.sqrt(cov_total[0, 0])), "kept": True,
+           "tau_s_stderr_model": float(tau * math.sqrt(cov_model[0, 0])),
+           "tau_s_stderr_robust": float(tau * math.sqrt(cov_robust[0, 0])), "robust_blocks": blocks,
+           "tau_s_stderr_sensor": float(tau * math.sqrt(max(cov_sensor[0, 0], 0.0))), **approx,
+           "covariance_added": added}
+    if q > 0:
+        tau1, tau2 = lag_nodes(tau, q)
+        root = math.sqrt(max(1.0 - 4.0 * q, 1e-300))
+        J = np.array([[tau1, -tau / root], [tau2, tau / root]])      # ∂(τ₁, τ₂)/∂(log τ, q)
+        cov_nodes = J @ cov_total @ J.T
+        out.update(model=LAG_TWO_NODES, nodes=2, q=float(q), q_stderr=float(math.sqrt(cov_total[1, 1])),
+                   tau1_s=float(tau1), tau2_s=float(tau2), tau1_s_stderr=float(math.sqrt(cov_nodes[0, 0])),
+                   tau2_s_stderr=float(math.sqrt(cov_nodes[1, 1])),
+                   correlation_log_tau_q=float(cov_total[0, 1] / math.sqrt(cov_total[0, 0] * cov_total[1, 1])))
+    return res, scores1, out
+
+
+LAG_ONE_NODE = "first-order lag of the logged temperature, tau_th dT_r/dt = T_log - T_r"
+LAG_TWO_NODES = ("two-node lag of the logged temperature: T_r = H T_log, H(s) = 1/((1 + s tau1)(1 + s tau2)), "
+                 "tau_s = tau1 + tau2, q = tau1 tau2 / tau_s^2")
+"""fit.json ``thermal_lag.model`` of one node and of two (`gyroid.thermal`)."""
+
+LAG_Q_STEP = 0.01
+"""The step in the two-node shape q of the central differences in `_fit_lag` (one-sided within [0, ¼])."""
+
+WARM_START_Q = 0.02
+"""A profile fit starts from the last solution of its model only when that q was within this (and τ within
+`WARM_START_LOG_TAU`)."""
+
+
+def _best_lag(chi2_at, tau: float, q: float, f: float, half: float = 0.05, q_half: float | None = None,
+              xatol: float = 1e-6, maxiter: int = 30) -> tuple[float, float, float]:
+    """The τ [s] that minimises ``chi2_at(τ, q)`` within ±`half` in log τ of `tau` (bounded Brent), kept only where
+    it lowers the value `f` (``inf``: not known). Returns (τ, q, value)."""
+    from .brent import minimize_bounded
+
+    x0 = math.log(tau)
+    r = minimize_bounded(lambda x: chi2_at(math.exp(x), q), x0 - half, x0 + half, xatol=xatol, maxiter=maxiter)
+    return (math.exp(r.x), q, r.fun) if r.fun < f else (tau, q, f)
+
+
+def _lm_lag(fit_at, tau: float, q: float, max_iter: int = 25) -> tuple[float, float, float]:
+    """The two-node lag (τ [s], q ∈ [0, ¼]) that minimises the χ² of ``fit_at(τ, q)`` (a fit with its coefficients
+    refitted, or None where it cannot be made): Levenberg–Marquardt on its whitened residuals in (log τ, q), the
+    Jacobian by forward differences (variable projection), q kept inside [0, ¼] (a step that leaves it is cut at
+    the bound, and a bound the gradient presses against holds q there). A ramp and a corner do not measure τ and q
+    apart: on a 10 + 5 min lag with 10 min soaks χ² falls along a valley across both, which alternating
+    one-dimensional searches climbed in steps of 0.01 in q. Returns (τ, q, χ²)."""
+    def at(x):
+        r = fit_at(math.exp(x[0]), float(x[1]))
+        if r is None:
+            return None, math.inf
+        _, W = whitener(r.plateau_cov, dense=len(r.plateaus) <= DENSE_WHITENING_MAX)
+        v = times(W, np.ravel(r.residuals))
+        return v, float(v @ v)
+
+    x = np.array([math.log(tau), q], dtype=np.float64)
+    v, f = at(x)
+    if v is None:
+        return tau, q, math.inf
+    mu = 1e-3
+    for _ in range(max_iter):
+        J = np.empty((len(v), 2))
+        for k, h in enumerate((LM_STEP_LOG_TAU, LM_STEP_Q)):
+            e = np.zeros(2)
+            e[k] = h if k == 0 or x[1] + h <= 0.25 else -h
+            vk, _ = at(x + e)
+            if vk is None:
+                return math.exp(x[0]), float(x[1]), f
+            J[:, k] = (vk - v) / e[k]
+        g, A = J.T @ v, J.T @ J
+        free = np.ones(2, bool)
+        if (x[1] <= 0.0 and g[1] > 0) or (x[1] >= 0.25 and g[1] < 0):
+            free[1] = False                     # q on a bound that the descent presses against
+        for _ in range(8):
+            step = np.zeros(2)
+            Af = A[np.ix_(free, free)]
+            step[free] = np.linalg.solve(Af + mu * np.diag(np.diag(Af)), -g[free])
+            x_new = x + step
+            x_new[1] = min(max(x_new[1], 0.0), 0.25)
+            v_new, f_new = at(x_new)
+            if f_new < f:
+                break
+            mu *= 4.0
+        else:
+            break
+        done = abs(x_new[0] - x[0]) < 1e-6 and abs(x_new[1] - x[1]) < 1e-6 or f - f_new < 1e-10 * f
+        x, v, f, mu = x_new, v_new, f_new, max(mu / 3.0, 1e-9)
+        if done:
+            break
+    return math.exp(x[0]), float(x[1]), f
+
+
+LM_STEP_LOG_TAU = 1e-3
+LM_STEP_Q = 1e-3
+"""Forward-difference steps of `_lm_lag` in log τ and in q."""
+
+
+def _whitened_information(C, a_raw: np.ndarray) -> np.ndarray:
+    """AᵀA, A = L⁻¹ a_raw (C = LLᵀ, `whitener`): the Gauss–Newton information of the lag's parameters."""
+    _, W = whitener(C, dense=len(a_raw) // 2 <= DENSE_WHITENING_MAX)
+    A = times(W, a_raw)
+    return A.T @ A
+
+
+def _envelope(S: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The smallest covariance that is at least S and at least R along every direction of S's eigenbasis after
+    whitening by S (S^{½} max(I, S^{−½} R S^{−½}) S^{½}): for one parameter max(S, R)."""
+    if not np.all(np.isfinite(R)) or not np.any(R):
+        return S
+    L = np.linalg.cholesky(S)
+    Li = np.linalg.inv(L)
+    lam, V = np.linalg.eigh(Li @ R @ Li.T)
+    return L @ (V * np.maximum(lam, 1.0)) @ V.T @ L.T
 
 
 LAG_RESELECT_CHI2 = 9.0
@@ -1454,68 +1615,76 @@ LAG_ROBUST_BLOCKS = 10
 """Time blocks of the cluster-robust variance of log τ_th (`lag_robust_variance`)."""
 
 
-def lag_robust_variance(pl: Plateaus, C, resid, resid_lo, resid_hi, d: float) -> tuple[float, int]:
-    """Cluster-robust (sandwich) variance of log τ̂_th over `LAG_ROBUST_BLOCKS` contiguous time blocks of
-    plateaus. With r the whitened residuals (innovations in time order, C = LLᵀ, r = L⁻¹(m − ẑ)) at τ̂ and
-    a = ∂r/∂log τ along the profile (the coefficients refitted; central difference between τ̂e^{∓d}), the
-    score of block b is s_b = Σ_{j∈b} r_j a_j and
+def lag_robust_variance(pl: Plateaus, C, resid, a_raw) -> tuple[np.ndarray, int]:
+    """Cluster-robust (sandwich) covariance of the lag's parameters θ (log τ̂_th, and q̂ for two nodes) over
+    `LAG_ROBUST_BLOCKS` contiguous time blocks of plateaus. With r the whitened residuals (innovations in time
+    order, C = LLᵀ, r = L⁻¹(m − ẑ)) at θ̂ and A = L⁻¹ a_raw, a_raw (2N, k) the residuals' derivatives along θ (the
+    coefficients refitted; central differences), the score of block b is s_b = Σ_{j∈b} r_j A_j and
 
-        Var(log τ̂) = B/(B − 1) · Σ_b s_b² / (aᵀa)²,
+        Cov(θ̂) = B/(B − 1) · I⁻¹ (Σ_b s_b s_bᵀ) I⁻¹,   I = AᵀA,
 
-    against the model's 1/(aᵀa). A temperature law that misfits (an Arrhenius or a knee shape the basis only
-    approximates) puts its derivative's error into the heating/cooling difference that measures τ_th, in
-    residuals correlated along each leg, which the model-based variance takes for independent noise (τ_th z
-    up to 7 on Arrhenius logs); the robust one sees their pattern. The larger of the two is reported.
-    Returns (variance, number of blocks used)."""
+    against the model's I⁻¹ (one parameter: B/(B − 1) Σ_b s_b² / (aᵀa)²). A temperature law that misfits (an
+    Arrhenius or a knee shape the basis only approximates) puts its derivative's error into the heating/cooling
+    difference that measures τ_th, in residuals correlated along each leg, which the model-based variance takes
+    for independent noise (τ_th z up to 7 on Arrhenius logs); the robust one sees their pattern. The larger of
+    the two is reported (`_envelope`). Returns (covariance (k, k), number of blocks used)."""
     L, _ = whitener(C, dense=False)
     from scipy.linalg import solve_triangular
 
+    n = len(pl.t_start_s)
+
     def white(v):
-        v = np.asarray(v, dtype=np.float64).ravel()
+        v = np.asarray(v, dtype=np.float64).reshape(2 * n, -1)
         if L.ndim == 3:
-            return np.linalg.solve(L, v.reshape(-1, 2, 1)).ravel()
+            return np.linalg.solve(L, v.reshape(-1, 2, v.shape[1])).reshape(v.shape)
         return solve_triangular(L, v, lower=True, check_finite=False)
 
-    r = white(resid)
-    a = (white(resid_hi) - white(resid_lo)) / (2 * d)
-    info = float(a @ a)
+    A = white(a_raw)
+    k = A.shape[1]
+    r = white(resid)[:, 0]
+    info = A.T @ A
     order = np.argsort(pl.t_start_s, kind="stable")
     B = min(LAG_ROBUST_BLOCKS, len(order) // 2)
-    if B < 2 or not info > 0:
-        return 0.0, 0
+    if B < 2 or not np.linalg.det(info) > 0:
+        return np.zeros((k, k)), 0
     rows = (2 * order[:, None] + np.arange(2)[None, :])          # plateau i's two rows, in time order
-    score = (r * a)[rows].sum(axis=1)                            # per plateau
-    s_b = np.array([blk.sum() for blk in np.array_split(score, B)])
-    return float(B / (B - 1) * np.sum(s_b**2) / info**2), int(B)
+    score = (r[:, None] * A)[rows].sum(axis=1)                   # per plateau, (N, k)
+    s_b = np.array([blk.sum(axis=0) for blk in np.array_split(score, B)])
+    inv = np.linalg.inv(info)
+    return B / (B - 1) * inv @ (s_b.T @ s_b) @ inv, int(B)
 
 
-def lag_temperature_error_variance(res: FitResult, C, resid_lo, resid_hi, d: float) -> tuple[float, np.ndarray | None]:
-    """The share of Var(log τ̂_th) that the lag filter's error e_T of the plateau temperatures brings through its
-    correlation across plateaus (`gyroid.thermal.temperature_error_cross_times`, K), which the plateau
-    covariance C holds only on its diagonal, and the covariance of e_T with log τ̂ (N,): with a = ∂r/∂log τ the
-    whitened residuals' (data − model) response along the profile (central difference between τ̂e^{∓d}) and G
-    the slopes ∂m/∂T of `res` (the fit at τ̂), the data move by −G e_T, so δ log τ̂ = hᵀe_T/(aᵀa) and
+def lag_temperature_error_variance(res: FitResult, C, a_raw) -> tuple[np.ndarray, np.ndarray | None]:
+    """The share of Cov(θ̂) (θ = log τ̂_th, and q̂ for two nodes) that the lag filter's error e_T of the plateau
+    temperatures brings through its correlation across plateaus (`gyroid.thermal.temperature_error_cross_times`,
+    K), which the plateau covariance C holds only on its diagonal, and the covariance of e_T with θ̂ (N, k): with
+    a_raw (2N, k) the residuals' (data − model) derivatives along θ (central differences), A = W a_raw whitened
+    and G the slopes ∂m/∂T of `res` (the fit at θ̂), the data move by −G e_T, so δθ̂ = I⁻¹ Hᵀ e_T, I = AᵀA, and
 
-        ΔVar(log τ̂) = hᵀ K h / (aᵀ a)²,   Cov(e_T, log τ̂) = K h / (aᵀ a),   h = Gᵀ C⁻¹ a_raw,  a = L⁻¹ a_raw.
+        ΔCov(θ̂) = I⁻¹ Hᵀ K H I⁻¹,   Cov(e_T, θ̂) = K H I⁻¹,   H = Gᵀ C⁻¹ a_raw (per plateau, (N, k)).
 
     Arrhenius logs with a 5 min lag: without it τ̂'s errors were 3–5× the stated σ (and 1× without sensor noise).
-    (0, None) without a lag, a trace or sensor noise."""
+    (zeros, None) without a lag, a trace or sensor noise."""
     from .thermal import temperature_error_cross_times
 
     pl = res.plateaus
+    a_raw = np.asarray(a_raw, dtype=np.float64).reshape(2 * len(pl), -1)
+    k = a_raw.shape[1]
     _, W = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
-    a_raw = (np.asarray(resid_hi, dtype=np.float64) - np.asarray(resid_lo, dtype=np.float64)).ravel() / (2 * d)
-    a = times(W, a_raw)
-    info = float(a @ a)
-    if not info > 0:
-        return 0.0, None
+    A = times(W, a_raw)
+    info = A.T @ A
+    if not np.linalg.det(info) > 0:
+        return np.zeros((k, k)), None
     g = _dm_dT(res.temperature_model, res.coef, pl.temperature_c, on_device(pl.theta_deg),
                on_device(pl.table_rate_dps + res.earth_rate_dps))
-    h = np.einsum("nc,nc->n", g, times(W, a, transpose=True).reshape(-1, 2))
-    Kh = temperature_error_cross_times(pl, h)
-    if Kh is None:
-        return 0.0, None
-    return max(float(h @ Kh), 0.0) / info**2, Kh / info
+    H = np.einsum("nc,nck->nk", g, times(W, A, transpose=True).reshape(-1, 2, k))
+    KH = temperature_error_cross_times(pl, H)
+    if KH is None:
+        return np.zeros((k, k)), None
+    inv = np.linalg.inv(info)
+    cov = inv @ (H.T @ KH) @ inv
+    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    return (V * np.maximum(lam, 0.0)) @ V.T, KH @ inv
 
 
 def lag_cross_covariance(fit_at, pl: Plateaus, res: FitResult, cov_t_tau: np.ndarray) -> np.ndarray:

@@ -476,6 +476,36 @@ def _lag_lines(meta: dict, name: str, up: str) -> list[str]:
     f = (meta.get("thermal_lag") or {}).get("filter")
     if not f:
         return [f"/* No thermal lag: look the table up with the sensor temperature itself. */", ""]
+    if f.get("alpha2") is not None:
+        return [
+            f"/* Thermal lag: the table is indexed by the RESONATOR temperature, two first-order lags (tau1 =",
+            f" * {f['tau1_s']:.6g} s, tau2 = {f['tau2_s']:.6g} s) of the sensor reading. Filter every reading at "
+            f"{f['sample_rate_hz']:g} Hz",
+            " * before the lookup: u[k] = y[k] = mean(x[0..k]) for the first START_READINGS readings (a soaked",
+            " * start), then u[k] = u[k-1] + ALPHA * (x[k] - u[k-1]) and y[k] = y[k-1] + ALPHA2 * (u[k] - y[k-1]).",
+            " * Start with state[0] = state[1] = 0 and *count = 0. The states are doubles: in float the tiny steps",
+            " * are lost against the states' rounding. */",
+            f"#define {up}_LAG_TAU_S ({float(f['tau_s']):.9g})",
+            f"#define {up}_LAG_TAU1_S ({float(f['tau1_s']):.9g})",
+            f"#define {up}_LAG_TAU2_S ({float(f['tau2_s']):.9g})",
+            f"#define {up}_LAG_RATE_HZ ({float(f['sample_rate_hz']):.9g})",
+            f"#define {up}_LAG_ALPHA ({float(f['alpha']):.12g})",
+            f"#define {up}_LAG_ALPHA2 ({float(f['alpha2']):.12g})",
+            f"#define {up}_LAG_START_READINGS ({int(f.get('start_readings', 1))}u)",
+            f"static inline float {name}_filter(double state[2], unsigned *count, float t_c)",
+            "{",
+            f"    if (*count < {up}_LAG_START_READINGS) {{",
+            "        *count += 1u;",
+            "        state[0] += ((double)t_c - state[0]) / (double)*count;",
+            "        state[1] = state[0];",
+            "    } else {",
+            f"        state[0] += {up}_LAG_ALPHA * ((double)t_c - state[0]);",
+            f"        state[1] += {up}_LAG_ALPHA2 * (state[0] - state[1]);",
+            "    }",
+            "    return (float)state[1];",
+            "}",
+            "",
+        ]
     return [
         f"/* Thermal lag: the table is indexed by the RESONATOR temperature, a first-order lag (tau_th =",
         f" * {f['tau_s']:.6g} s) of the sensor reading. Filter every reading at {f['sample_rate_hz']:g} Hz before the",
@@ -651,11 +681,12 @@ def apply_table(log, table, latitude_deg: float | None = None, bin_c: float = 1.
         raise InputError(*log.where(i), f"temperature {T[i]:g} degC is outside the table "
                                         f"({Tt[0]:g} .. {Tt[-1]:g} degC)")
     lo, hi = table.get("metadata", {}).get("tested_range_c", (Tt[0], Tt[-1]))
-    lag_s = float((table.get("metadata", {}).get("thermal_lag") or {}).get("tau_s") or 0.0)
+    lag = table.get("metadata", {}).get("thermal_lag") or {}
+    lag_s, lag_q = float(lag.get("tau_s") or 0.0), float(lag.get("q") or 0.0)
     if lag_s > 0:       # the table is indexed by the resonator temperature: filter the log's as firmware does
         from .thermal import lag_response
 
-        T = np.concatenate([lag_response(log["time_s"][log.file_index == f], T[log.file_index == f], lag_s)
+        T = np.concatenate([lag_response(log["time_s"][log.file_index == f], T[log.file_index == f], lag_s, q=lag_q)
                             for f in np.unique(log.file_index)])
     sf = np.interp(T, Tt, table["scale_factor_per_dps"])
     v = (log["z_y"] - log["z_x"]) / sf - (log["table_rate_dps"] + earth)

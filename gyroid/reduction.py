@@ -73,6 +73,7 @@ class Plateaus:
     trace_temperature_c: np.ndarray | None = None
     trace_n: np.ndarray | None = None  # (N, B) samples per block (the blocks' weights)
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
+    lag_q: float = 0.0                 # ... of this two-node shape q = τ₁τ₂/τ_th² (0: one node; `gyroid.thermal`)
     rate_var: np.ndarray | None = None   # (N,) variance of each plateau's mean measured table rate [(°/s)²], and
     theta_var: np.ndarray | None = None  # of its mean measured wave angle [°²] (None: the inputs are constant)
     segmentation: object = None        # the `Segmentation` that grouped the rows

@@ -1,4 +1,4 @@
-"""Thermal lag: the resonator's temperature as a first-order lag of the logged temperature.
+"""Thermal lag: the resonator's temperature as a first-order (or two-node) lag of the logged temperature.
 
 A chamber sensor reads the air (or the case); the resonator follows it with a time constant τ_th [s]:
 
@@ -12,17 +12,31 @@ over [t_a, t_b] with slope s = (T_b − T_a)/(t_b − t_a),
 On a steady ramp of s °C/s the resonator trails the sensor by τ_th·s °C, so that heating and cooling legs
 disagree by 2 τ_th s in logged temperature: the hysteresis a lag makes. τ_th = 0 is no lag.
 
+**Two nodes.** Where the sensor reads the air and the heat reaches the resonator through a case, the
+resonator is two first-order lags behind it (chamber → case, τ₁; case → resonator, τ₂):
+T_r = H T_log, H(s) = 1/((1 + sτ₁)(1 + sτ₂)) = 1/(1 + sτ_th + s²qτ_th²), with
+
+    τ_th = τ₁ + τ₂  (the ramp lag, as for one node),    q = τ₁τ₂/τ_th² ∈ [0, ¼]  (0: one node; ¼: τ₁ = τ₂),
+    τ₁,₂ = τ_th (1 ± √(1 − 4q))/2  (`lag_nodes`).
+
+A ramp cannot tell the two apart (both trail by τ_th s); the corners and soaks can: the step response of two
+nodes starts flat, 1 − (τ₁e^{−t/τ₁} − τ₂e^{−t/τ₂})/(τ₁ − τ₂). The two nodes commute, and each is applied as
+the one-node closed form above to the previous node's output, taken as straight between the trace's points
+(their spacing, about a second, against τ₂ of minutes: errors below 1e−4 °C).
+
 With a lag, the fitted temperature laws and the table are functions of T_r, and firmware must filter its
 sensor reading the same way before the lookup (`firmware_filter`):
 
     y_k = mean(x_0 … x_k)  for k < N,      y_k = y_{k−1} + α (x_k − y_{k−1}),   α = 1 − e^{−Δt/τ_th},
 
-whose lag on a steady ramp is Δt/(e^{Δt/τ_th} − 1) ≈ τ_th − Δt/2. The start (N readings, `FILTER_START_S`)
-assumes a soaked start, T_r = T_log at power-on: one reading's own noise would stay in y for about τ_th.
-`lag_response` starts the same way.
+whose lag on a steady ramp is Δt/(e^{Δt/τ_th} − 1) ≈ τ_th − Δt/2 (two nodes: the same recursion twice, α₁ and
+α₂, the second on the first's output). The start (N readings, `FILTER_START_S`) assumes a soaked start,
+T_r = T_log at power-on: one reading's own noise would stay in y for about τ_th. `lag_response` starts the
+same way.
 
-τ_th is estimated by profiling the fit's χ² over it (`profile_lag`, called by `gyroid.fitting.fit`) and kept
-when the likelihood-ratio test asks for it; its uncertainty enters every reported error (`lag_covariance`).
+τ_th (and q) are estimated by profiling the fit's χ² over them (`profile_lag`, called by
+`gyroid.fitting.fit`) and kept when likelihood-ratio tests ask for them; their uncertainty enters every
+reported error.
 """
 
 from __future__ import annotations
@@ -47,29 +61,52 @@ def start_readings(t_s, start_s: float = FILTER_START_S) -> int:
     return max(1, int(np.searchsorted(t, t[0] + start_s, side="left"))) if len(t) else 0
 
 
-def lag_response(t_s, temperature_c, tau_s: float, start_s: float = FILTER_START_S) -> np.ndarray:
+def lag_nodes(tau_s: float, q: float = 0.0) -> tuple[float, float]:
+    """(τ₁, τ₂) [s], τ₁ ≥ τ₂, of the two-node lag of ramp lag τ_th = `tau_s` [s] and shape q = τ₁τ₂/τ_th² ∈ [0, ¼]
+    (module docstring): τ_th (1 ± √(1 − 4q))/2; (τ_th, 0) for one node."""
+    if not 0.0 <= q <= 0.25 + 1e-12:
+        raise ValueError(f"the two-node shape q must lie in [0, 1/4], got {q!r}")
+    r = math.sqrt(max(1.0 - 4.0 * q, 0.0))
+    return 0.5 * tau_s * (1.0 + r), 0.5 * tau_s * (1.0 - r)
+
+
+def lag_response(t_s, temperature_c, tau_s: float, start_s: float = FILTER_START_S, q: float = 0.0) -> np.ndarray:
     """T_r at the times t_s [s] of a logged temperature [°C] (one file, t increasing): the exact first-order
     lag of the piecewise-linear input (module docstring), from a soaked start: over the readings of the first
-    `start_s` their running mean (`FILTER_START_S`)."""
+    `start_s` their running mean (`FILTER_START_S`). With a two-node shape `q` > 0, the second node
+    (`lag_nodes`) follows the first's output the same way, from the same start."""
     t = np.asarray(t_s, dtype=np.float64)
     u = np.asarray(temperature_c, dtype=np.float64)
     if tau_s <= 0 or len(u) < 2:
         return u.copy()
-    dt = np.diff(t)
-    slope = np.diff(u) / np.where(dt > 0, dt, 1.0)
-    a = np.exp(-dt / tau_s)
-    y = np.empty_like(u)
     n0 = start_readings(t, start_s)
-    y[:n0] = np.cumsum(u[:n0]) / np.arange(1, n0 + 1)
-    c = u[1:] - tau_s * slope                       # y_b = c + (y_a − u_a + τ s) a
-    off = -u[:-1] + tau_s * slope
+    start = np.cumsum(u[:n0]) / np.arange(1, n0 + 1)
+    dt = np.diff(t)
+    y = u
+    for tau in lag_nodes(tau_s, q):
+        if tau > 0:
+            y = _first_order(dt, y, tau, start)
+    return y
+
+
+def _first_order(dt, u, tau: float, start) -> np.ndarray:
+    """The first-order lag τ [s] of `u` (straight between its samples, spaced `dt`), held at `start` over the
+    first len(start) samples."""
+    slope = np.diff(u) / np.where(dt > 0, dt, 1.0)
+    a = np.exp(-dt / tau)
+    y = np.empty_like(u)
+    n0 = len(start)
+    y[:n0] = start
+    c = u[1:] - tau * slope                         # y_b = c + (y_a − u_a + τ s) a
+    off = -u[:-1] + tau * slope
     for k in range(n0 - 1, len(dt)):                # a first-order recursion; O(samples of the trace)
         y[k + 1] = c[k] + (y[k] + off[k]) * a[k]
     return y
 
 
-def _resonator_trace(pl, tau_s: float):
-    """The trace's block temperatures (N, B) [°C] under a lag τ_th = `tau_s` [s] and their weights (N, B)."""
+def _resonator_trace(pl, tau_s: float, q: float = 0.0):
+    """The trace's block temperatures (N, B) [°C] under a lag τ_th = `tau_s` [s] (two-node shape `q`) and their
+    weights (N, B)."""
     y = np.array(pl.trace_temperature_c, dtype=np.float64)
     if tau_s > 0:
         for f in np.unique(pl.file):
@@ -78,20 +115,20 @@ def _resonator_trace(pl, tau_s: float):
             ok = np.flatnonzero(np.isfinite(t))
             order = ok[np.argsort(t[ok], kind="stable")]
             flat = np.full(t.shape, np.nan)
-            flat[order] = lag_response(t[order], T[order], tau_s)
+            flat[order] = lag_response(t[order], T[order], tau_s, q=q)
             y[idx] = flat.reshape(len(idx), -1)
     return y, pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)        # block weights: their sample counts
 
 
-def plateau_temperatures(pl, tau_s: float, slopes: bool = False):
+def plateau_temperatures(pl, tau_s: float, slopes: bool = False, q: float = 0.0):
     """Each plateau's mean resonator temperature [°C] under a lag τ_th = `tau_s` [s], from the reduction's
     temperature trace (`Plateaus.trace_t_s`), file by file in time order (at τ_th = 0 the logged means, whatever
-    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `slopes`: also its rate of change inside each plateau [°C/s] and that rate's standard error [°C/s] under
+    `pl.temperature_c` holds); `pl.temperature_c` without a trace. `q`: the lag's two-node shape (`lag_nodes`). `slopes`: also its rate of change inside each plateau [°C/s] and that rate's standard error [°C/s] under
     the sensor's noise (`_smoothed_slopes`; zero without a trace or for a noise-free one)."""
     if pl.trace_t_s is None:
         T = np.asarray(pl.temperature_c, dtype=np.float64).copy()
         return (T, np.zeros(len(pl)), np.zeros(len(pl))) if slopes else T
-    y, w = _resonator_trace(pl, tau_s)
+    y, w = _resonator_trace(pl, tau_s, q)
     mean = np.nansum(w * y, axis=1)
     if not slopes:
         return mean
@@ -181,7 +218,7 @@ def plateau_temperature_variance(pl) -> np.ndarray:
     A law that curves inside a plateau moves its mean by ½ p''(T) Var T (`TemperatureModel.averaged_basis`)."""
     if pl.trace_t_s is None:
         return np.zeros(len(pl))
-    y, w = _resonator_trace(pl, pl.lag_s)
+    y, w = _resonator_trace(pl, pl.lag_s, pl.lag_q)
     mean = np.nansum(w * y, axis=1, keepdims=True)
     return np.nansum(w * (y - mean) ** 2, axis=1)
 
@@ -272,7 +309,11 @@ def temperature_error_cross_times(pl, u: np.ndarray) -> np.ndarray | None:
     ē the mean of e^{−t/τ_th} over the plateau. Over τ_th the error is common to every plateau: its share of
     τ_th's error and of the table's is what it brings to many plateaus at once, which a per-plateau variance
     misses (a 5 min lag's τ̂ on Arrhenius logs: errors 3–5× the stated σ, none without sensor noise). Semi-
-    separable: two recursions, O(N k)."""
+    separable: two recursions, O(N k).
+
+    Under a two-node lag (q > 0) this is the kernel of one node of τ_th = τ₁ + τ₂: the two-node error has the same
+    variance (∫h² = 1/(2(τ₁ + τ₂))) and the same correlation time (∫ρ = τ₁ + τ₂), so sums over plateaus spread over
+    more than τ_th are as exact; its correlation is flatter at lags below τ₂, which it does not follow."""
     nu = sensor_noise_level(pl)
     if nu is None or pl.lag_s <= 0:
         return None
@@ -310,15 +351,22 @@ def has_time_span(pl) -> bool:
     return pl.trace_t_s is not None and len(pl) > 2 and float(np.ptp(pl.temperature_c)) > 1.0
 
 
-def firmware_filter(tau_s: float, sample_rate_hz: float) -> dict:
-    """The discrete filter firmware applies to its sensor reading before the table lookup (module docstring)."""
+def firmware_filter(tau_s: float, sample_rate_hz: float, q: float = 0.0) -> dict:
+    """The discrete filter firmware applies to its sensor reading before the table lookup (module docstring); with
+    a two-node shape `q` > 0, two recursions (``alpha``, then ``alpha2`` on the first's output)."""
     dt = 1.0 / sample_rate_hz
-    alpha = -math.expm1(-dt / tau_s) if tau_s > 0 else 1.0
+    tau1, tau2 = lag_nodes(tau_s, q) if tau_s > 0 else (0.0, 0.0)
+    alpha, alpha2 = (-math.expm1(-dt / tau) if tau > 0 else 1.0 for tau in (tau1, tau2))
     n0 = max(1, int(math.ceil(FILTER_START_S * sample_rate_hz - 1e-9)))
-    return {"form": "y[k] = mean(x[0..k]) for k < start_readings, then y[k] = y[k-1] + alpha * (x[k] - y[k-1])",
-            "tau_s": float(tau_s), "sample_rate_hz": float(sample_rate_hz), "alpha": float(alpha),
-            "start_readings": n0,
-            "ramp_lag_s": float(dt / math.expm1(dt / tau_s)) if tau_s > 0 else 0.0}
+    ramp = sum(dt / math.expm1(dt / tau) for tau in (tau1, tau2) if tau > 0)
+    out = {"form": "y[k] = mean(x[0..k]) for k < start_readings, then y[k] = y[k-1] + alpha * (x[k] - y[k-1])",
+           "tau_s": float(tau_s), "sample_rate_hz": float(sample_rate_hz), "alpha": float(alpha),
+           "start_readings": n0, "ramp_lag_s": float(ramp)}
+    if tau2 > 0:
+        out.update(form="two nodes: u[k] = y[k] = mean(x[0..k]) for k < start_readings, then "
+                        "u[k] = u[k-1] + alpha * (x[k] - u[k-1]) and y[k] = y[k-1] + alpha2 * (u[k] - y[k-1])",
+                   q=float(q), tau1_s=float(tau1), tau2_s=float(tau2), alpha2=float(alpha2))
+    return out
 
 
 LAG_TEST_P = 1e-3

@@ -83,6 +83,13 @@ def run_one(case: str, seed: int) -> dict:
     # two nodes: a steady ramp sees τ1 + τ2, the lag a first-order fit should find
     out["tau_z"] = ((out["tau_s"] - lag - lag2) / out["tau_stderr_s"]) if out["tau_stderr_s"] else None
     out["lag_kept"] = bool(lagd.get("kept"))
+    out["lag_nodes"] = int(lagd.get("nodes", 1)) if out["lag_kept"] else 0
+    if lagd.get("nodes") == 2:          # the nodes against the generator's (τ1 case, τ2 resonator; they commute)
+        fit_nodes = sorted((lagd["tau1_s"], lagd["tau2_s"]), reverse=True)
+        true_nodes = sorted((lag, lag2), reverse=True)
+        out["tau_nodes_s"], out["tau_nodes_z"] = fit_nodes, [
+            (f - t) / s for f, t, s in zip(fit_nodes, true_nodes,
+                                           sorted((lagd["tau1_s_stderr"], lagd["tau2_s_stderr"]), reverse=True))]
     return out
 
 
@@ -91,18 +98,26 @@ HELD_OUT_RAMP_C_PER_MIN = 1.0
 temperature by rate × error)."""
 
 
-def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float, start_s: float = 10.0) -> np.ndarray:
+def firmware_temperature(time_s: np.ndarray, temp_c: np.ndarray, tau_s: float, start_s: float = 10.0,
+                         q: float = 0.0) -> np.ndarray:
     """What firmware looks the table up with (lut.h's recipe): the sensor reading through the discrete
     first-order filter y_k = y_{k−1} + (1 − e^{−Δt/τ})(x_k − y_{k−1}), started as the running mean of the
-    readings of the first `start_s` seconds (τ = 0: the reading)."""
+    readings of the first `start_s` seconds (τ = 0: the reading); two nodes (shape q = τ₁τ₂/τ²): the same
+    recursion with τ₁, then with τ₂ on its output, from the same start."""
     if tau_s <= 0:
         return temp_c
-    a = 1.0 - np.exp(-np.diff(time_s, prepend=time_s[0]) / tau_s)
-    y = np.empty_like(temp_c)
-    acc, n0 = 0.0, int(np.sum(time_s < time_s[0] + start_s))
-    for k, (x, ak) in enumerate(zip(temp_c, a)):
-        acc += (x - acc) / (k + 1) if k < n0 else ak * (x - acc)
-        y[k] = acc
+    root = np.sqrt(max(1.0 - 4.0 * q, 0.0))
+    n0 = int(np.sum(time_s < time_s[0] + start_s))
+    y = temp_c
+    for tau in (0.5 * tau_s * (1.0 + root), 0.5 * tau_s * (1.0 - root)):
+        if tau <= 0:
+            continue
+        a = 1.0 - np.exp(-np.diff(time_s, prepend=time_s[0]) / tau)
+        x, y = y, np.empty_like(temp_c)
+        acc = 0.0
+        for k, (xk, ak) in enumerate(zip(x, a)):
+            acc += (temp_c[k] - acc) / (k + 1) if k < n0 else ak * (xk - acc)
+            y[k] = acc
     return y
 
 
@@ -129,6 +144,8 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
     from gyroid.reports import CALIBRATION_LIMITED
 
     tau = float((res.thermal_lag or {}).get("tau_s") or 0.0)
+    q_fit = float((res.thermal_lag or {}).get("q") or 0.0)
+    q_true = lag_s * lag2_s / (lag_s + lag2_s) ** 2 if lag2_s > 0 else 0.0
     # the table a little wider than the log: at a soak on the table's last row, interpolation clamps the sensor
     # noise's one side only (θ's mean off by θ_B'·E|n|/2, 2–3 noise floors at 85 °C); rows outside the tested
     # range are marked extrapolated and their bins with them
@@ -137,22 +154,22 @@ def held_out(res, laws, lag_s: float, seed: int, lag2_s: float = 0.0, t_step_c: 
     lo, hi = float(res.plateaus.temperature_c.min()), float(res.plateaus.temperature_c.max())
     prog = ch.ramp_programme(-40.0, 85.0, rate_c_per_min=HELD_OUT_RAMP_C_PER_MIN, legs=2, soak_ends_s=600.0)
 
-    def bins(theta_b_deg, tau_s):
+    def bins(theta_b_deg, tau_s, q):
         """apply-lut's bins on the held-out log recorded with θ following `theta_b_deg` on the table's grid,
         looked up with the sensor reading filtered by `tau_s` (the same noise seed for every table)."""
         def theta_of(t, temp):
-            return np.interp(firmware_temperature(t, temp, tau_s), tab["temperature_c"], theta_b_deg)
+            return np.interp(firmware_temperature(t, temp, tau_s, q=q), tab["temperature_c"], theta_b_deg)
 
         cols = ch.chamber_log(laws, prog, None, theta_of=theta_of, fixed_rate_dps=0.0, lag_s=lag_s, lag2_s=lag2_s,
                               seed=seed + 50_000, theta_step_deg=None)
         log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"held-out-{seed}")
         table = {**tab, "theta_b_deg": theta_b_deg,
-                 "metadata": {"tested_range_c": (lo, hi), "thermal_lag": {**dict(res.thermal_lag or {}), "tau_s": tau_s}}}
+                 "metadata": {"tested_range_c": (lo, hi), "thermal_lag": {**dict(res.thermal_lag or {}), "tau_s": tau_s, "q": q}}}
         return apply_table(log, table, latitude_deg=50.45)["bins"]
 
-    b = bins(tab["theta_b_deg"], tau)
+    b = bins(tab["theta_b_deg"], tau, q_fit)
     # the same log's noise with the true θ_B(T) and τ_th: what the metric gives for a perfect table
-    bt = bins(ch.truth_angles(laws, tab["temperature_c"])["theta_b_deg"], lag_s + lag2_s)
+    bt = bins(ch.truth_angles(laws, tab["temperature_c"])["theta_b_deg"], lag_s + lag2_s, q_true)
     zt = np.abs(bt["residual_bias_dps"] / bt["residual_bias_stderr_dps"])[bt["extrapolated"] == 0]
     inside = b["extrapolated"] == 0
     z = np.abs(b["residual_bias_dps"] / b["residual_bias_stderr_dps"])

@@ -245,18 +245,16 @@ def test_the_robust_lag_variance_is_the_sandwich_of_a_linear_profile():
     pl = SimpleNamespace(t_start_s=np.arange(n) * 10.0)
     C = np.eye(2 * n)
     a = 1.0 + 0.5 * np.sin(np.arange(2 * n) / 30.0)
-    d = 0.1
-    lo, hi = -d * a, d * a                    # residuals at τ̂e^{∓d} minus those at τ̂: a = ∂r/∂log τ
-    B = LAG_ROBUST_BLOCKS
+    B = LAG_ROBUST_BLOCKS                     # a = ∂r/∂log τ, the residuals' derivative along the profile
     blocks = np.array_split(np.arange(2 * n), B)
     iid, shock = [], []
     for _ in range(400):
         r = rng.standard_normal(2 * n)
-        iid.append(lag_robust_variance(pl, C, r, r + lo, r + hi, d)[0])
+        iid.append(lag_robust_variance(pl, C, r, a[:, None])[0][0, 0])
         u = np.zeros(2 * n)
         for b in blocks:
             u[b] = rng.standard_normal()
-        shock.append(lag_robust_variance(pl, C, r + 0.5 * u, r + 0.5 * u + lo, r + 0.5 * u + hi, d)[0])
+        shock.append(lag_robust_variance(pl, C, r + 0.5 * u, a[:, None])[0][0, 0])
     info = a @ a
     assert np.mean(iid) * info == pytest.approx(B / (B - 1), rel=0.1)
     truth = (info + 0.25 * sum(a[b].sum() ** 2 for b in blocks)) / info**2
@@ -510,7 +508,9 @@ def test_the_coefficients_and_tau_move_together_with_the_temperature_error_as_st
                                     latitude_deg=50.45)
     d = 0.02
     r_lo, r_hat, r_hi = (fixed(at(tau * math.exp(s * d))) for s in (-1, 0, 1))
-    var_sensor, cov_t_tau = lag_temperature_error_variance(r_hat, C, r_lo.residuals, r_hi.residuals, d)
+    a_raw = (np.ravel(r_hi.residuals) - np.ravel(r_lo.residuals))[:, None] / (2 * d)
+    var_sensor, cov_t_tau = lag_temperature_error_variance(r_hat, C, a_raw)
+    var_sensor, cov_t_tau = float(var_sensor[0, 0]), cov_t_tau[:, 0]
     c = lag_cross_covariance(fixed, at(tau), r_hat, cov_t_tau)
     K = temperature_error_cross_times(at(tau), np.eye(len(pl0)))
     lam, V = np.linalg.eigh(0.5 * (K + K.T))
@@ -534,3 +534,133 @@ def test_the_coefficients_and_tau_move_together_with_the_temperature_error_as_st
     se = float(np.std(q * lt) / math.sqrt(len(q)))
     assert abs(emp - np.linalg.norm(c)) < 4 * se and emp > 0, (emp, float(np.linalg.norm(c)), se)
     assert abs(np.mean(lt**2) / var_sensor - 1.0) < 0.3, (float(np.mean(lt**2)), var_sensor)
+
+
+def test_two_node_lag_response_is_the_independent_generators_closed_form():
+    """Two nodes (chamber → case τ₁ → resonator τ₂): `lag_response` with q = τ₁τ₂/(τ₁ + τ₂)² against the
+    generator's closed-form superposition; the nodes commute; the firmware filter's ramp lag is the sum of the
+    nodes' Δt/(e^{Δt/τ} − 1)."""
+    from data_synth.chamber import ramp_programme, resonator_temperature
+    from gyroid.thermal import firmware_filter, lag_nodes, lag_response
+
+    t1, t2, fs = 600.0, 300.0, 10.0
+    tau, q = t1 + t2, t1 * t2 / (t1 + t2) ** 2
+    assert lag_nodes(tau, q) == pytest.approx((t1, t2), rel=1e-12)
+    assert lag_nodes(tau, 0.0) == (tau, 0.0)
+    prog = ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0)
+    t = np.arange(int(prog.duration_s * fs)) / fs
+    mine = lag_response(t, prog(t), tau, q=q)
+    theirs = resonator_temperature(prog, t, lag_s=t1, lag2_s=t2)
+    assert np.max(np.abs(mine - theirs)[t > 10.0]) < 1e-6
+    assert np.max(np.abs(lag_response(t, prog(t), tau) - theirs)) > 1.0      # one node of τ₁ + τ₂ is degrees off
+    f = firmware_filter(tau, fs, q)
+    x = 2.0 / 60.0 * t[:60000]
+    u, y = x.copy(), x.copy()
+    for i in range(1, len(x)):
+        u[i] = u[i - 1] + f["alpha"] * (x[i] - u[i - 1])
+        y[i] = y[i - 1] + f["alpha2"] * (u[i] - y[i - 1])
+    assert (x[-1] - y[-1]) / (2.0 / 60.0) == pytest.approx(f["ramp_lag_s"], rel=1e-3)
+    assert f["ramp_lag_s"] == pytest.approx(tau - 1.0 / fs, rel=1e-6)
+    with pytest.raises(ValueError):
+        lag_nodes(tau, 0.3)
+
+
+@pytest.fixture(scope="module")
+def two_node_fit():
+    """The independent generator's two-node log: polynomial laws, −40 … 85 °C at 2 °C/min with 10 min soaks,
+    τ₁ = 10 min (chamber → case), τ₂ = 5 min (case → resonator)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme, truth_angles
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    laws = polynomial_laws()
+    prog = ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0)
+    cols = chamber_log(laws, prog, Plan(dwell_s=10.0), lag_s=600.0, lag2_s=300.0, seed=2000)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "two-node")
+    return fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45), laws, truth_angles, prog
+
+
+def test_a_two_node_lag_is_found_and_its_table_is_honest(two_node_fit):
+    """Before the second node, this log's table was refused by five checks (θ_B off by 0.1°, 46σ): one node
+    of the best τ put the resonator up to 5 °C off at the corners."""
+    from gyroid.lut import build_table
+
+    res, laws, truth_angles, _ = two_node_fit
+    lag = res.thermal_lag
+    assert lag["kept"] and lag["nodes"] == 2
+    assert lag["delta_chi2_second_node"] > lag["threshold_second_node"]
+    for key, true in (("tau1_s", 600.0), ("tau2_s", 300.0), ("tau_s", 900.0)):
+        assert abs(lag[key] - true) < 3 * lag[key + "_stderr"], (key, lag[key], lag[key + "_stderr"])
+    assert res.temperature_model.kind == "poly"
+    failed = {c.name for c in res.adequacy if c.result == "fail"}
+    assert not failed & {"temperature_structure", "heating_cooling", "within_plateau_chi2", "time_order"}, failed
+    lo, hi = float(res.plateaus.temperature_c.min()), float(res.plateaus.temperature_c.max())
+    tab = build_table(res, res.plateaus, np.ceil(lo), np.floor(hi), 1.0)
+    tr = truth_angles(laws, tab["temperature_c"])
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        z = (tab[k] - tr[k]) / tab[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z)) < 4.0, (k, np.max(np.abs(z)))
+
+
+def test_a_one_node_lag_keeps_one_node(lagged_fit):
+    """The second node's test on a one-node log: not kept (its false-alarm rate is the study's)."""
+    lag = lagged_fit[0].thermal_lag
+    assert lag["nodes"] == 1 and "q" not in lag
+
+
+def test_the_two_node_table_applied_through_both_filters_leaves_noise(two_node_fit):
+    """A held-out two-node ramp with θ following the table through the two-node filter (lut.json's `q`):
+    the residual bias per bin is noise; with one node of the same τ_th it is not."""
+    from scipy.special import chdtri
+
+    from data_synth.chamber import chamber_log
+    from gyroid.io import Log
+    from gyroid.lut import apply_table, build_table
+    from gyroid.thermal import lag_response
+
+    res, laws, _, prog = two_node_fit
+    lo, hi = float(res.plateaus.temperature_c.min()), float(res.plateaus.temperature_c.max())
+    tab = build_table(res, res.plateaus, -45.0, 90.0, 1.0)        # wider than the log; rows outside are flagged
+    tau, q = res.thermal_lag["tau_s"], res.thermal_lag["q"]
+    T_tab, th_tab = tab["temperature_c"], tab["theta_b_deg"]
+    zz = []
+    for qq in (q, 0.0):
+        cols = chamber_log(laws, prog, theta_of=lambda t, T: np.interp(lag_response(t, T, tau, q=qq), T_tab, th_tab),
+                           lag_s=600.0, lag2_s=300.0, seed=99)
+        log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held-out")
+        table = {**tab, "metadata": {"tested_range_c": (lo, hi), "thermal_lag": {"tau_s": tau, "q": qq}}}
+        b = apply_table(log, table, latitude_deg=50.45)["bins"]
+        inside = b["extrapolated"] == 0
+        z = b["residual_bias_dps"][inside] / b["residual_bias_stderr_dps"][inside]
+        zz.append((float(z @ z), float(chdtri(int(inside.sum()), 1e-3)), int(inside.sum())))
+    assert zz[0][2] > 80 and zz[0][0] < zz[0][1], zz
+    assert zz[1][0] > zz[1][1], zz
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_the_two_node_c_filter_follows_the_two_node_lag(tmp_path):
+    """lut.h's two-node filter, compiled: the running mean of the first 10 s in both states, then the two
+    recursions; against `lag_response` with the same q within Δt of ramp lag and float32."""
+    from gyroid.lut import _lag_lines
+    from gyroid.thermal import firmware_filter, lag_response
+
+    tau, q, fs = 900.0, 2.0 / 9.0, 10.0
+    f = firmware_filter(tau, fs, q)
+    rng = np.random.default_rng(5)
+    t = np.arange(40000) / fs
+    x = -40.0 + np.where(t > 600.0, (t - 600.0) / 60.0, 0.0) + 0.01 * rng.standard_normal(t.size)
+    data = tmp_path / "x.txt"
+    np.savetxt(data, x, fmt="%.9g")
+    prog = tmp_path / "f.c"
+    prog.write_text("#include <stdio.h>\n" + "\n".join(_lag_lines({"thermal_lag": {"filter": f}}, "g", "G"))
+                    + '\nint main(void){ double s[2] = {0.0, 0.0}; unsigned n = 0u; float v;\n'
+                    '  while (scanf("%f", &v) == 1) { printf("%.9g\\n", g_filter(s, &n, v)); }\n  return 0;\n}\n')
+    subprocess.run(["gcc", "-Wall", "-Werror", "-std=c99", str(prog), "-o", str(tmp_path / "f")], check=True)
+    with data.open() as fh:
+        y = np.array(subprocess.run([str(tmp_path / "f")], stdin=fh, capture_output=True, text=True,
+                                    check=True).stdout.split(), float)
+    xf = x.astype(np.float32).astype(np.float64)
+    np.testing.assert_allclose(y[:100], np.cumsum(xf[:100]) / np.arange(1, 101), atol=2e-6)
+    r = lag_response(t, x, tau, q=q)
+    assert np.max(np.abs(r[100:] - y[100:])) < 2e-3
+    assert np.max(np.abs(lag_response(t, x, tau) - y)) > 0.1      # one node is not this filter

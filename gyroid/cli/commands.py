@@ -168,6 +168,10 @@ def _fit(run: Run, a, log, pl, fixed: dict, max_steps: int = 200, white: bool = 
                 + f" -> {tm.describe()}")
     lag = res.thermal_lag or {}
     if lag.get("kept") or lag.get("selected") == "given":
+        if lag.get("nodes") == 2:
+            run.say(f"thermal lag: two nodes, tau1 = {lag['tau1_s']:.4g} +- {lag['tau1_s_stderr']:.2g} s, "
+                    f"tau2 = {lag['tau2_s']:.4g} +- {lag['tau2_s_stderr']:.2g} s (second node: delta chi2 "
+                    f"{lag['delta_chi2_second_node']:.4g} > {lag['threshold_second_node']:.3g})")
         run.say(f"thermal lag tau_th = {lag['tau_s']:.4g} +- {lag['tau_s_stderr']:.2g} s ({lag['selected']}"
                 + (f", delta chi2 {lag['delta_chi2']:.4g} > {lag['threshold']:.3g}" if lag.get("kept") else "")
                 + "): the temperature laws are functions of the resonator temperature")
@@ -403,11 +407,12 @@ def cmd_lut(a) -> int:
         from ..thermal import firmware_filter
 
         rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(pl.kept_s / pl.n))
-        extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected") if k in lag},
+        extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected", "nodes", "q", "q_stderr",
+                                                       "tau1_s", "tau1_s_stderr", "tau2_s", "tau2_s_stderr") if k in lag},
                                 **({"tau_s_stderr_scope": lag["tau_s_stderr_scope"]} if "tau_s_stderr_scope" in lag else {}),
                                 "index": "the table is indexed by the resonator temperature: filter the sensor reading "
                                          "with `filter` before the lookup",
-                                "filter": firmware_filter(lag["tau_s"], rate_hz)}
+                                "filter": firmware_filter(lag["tau_s"], rate_hz, float(lag.get("q") or 0.0))}
     else:
         extra["thermal_lag"] = {"tau_s": 0.0, "index": "the table is indexed by the logged (sensor) temperature"}
     checks = (*(res.adequacy if res is not None else prior_checks if population is not None else ()), *tab.checks)
