@@ -227,7 +227,7 @@ def check_fit(res) -> tuple[Check, ...]:
     if res.scale_factor:
         sel = res.scale_factor_selection or {}
         checks.append(Check("scale_factor_linearity", "pass", None, sel.get("score_test_p"),
-                            "modelled: the quadratic, cubic and asymmetric terms (IEEE Std 1431) are fitted "
+                            f"modelled: the {', '.join(res.scale_factor)} term(s) (IEEE Std 1431) are fitted "
                             f"({len(mags)} rate magnitudes; p is the linear model's score test)"))
     elif len(mags) >= 2:
         score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",

@@ -279,6 +279,31 @@ SF_SCALE = 1e-3
 """Solver scale of the scale-factor coefficients."""
 
 
+def identifiable_scale_factor_terms(pl: Plateaus, earth_rate_dps: float) -> tuple[str, ...]:
+    """The `SCALE_FACTOR_TERMS` a plan can separate, in their order: a term is kept when its values at the
+    plan's distinct rates Ω (table rate + Earth rate, rest included) are independent of the bias, the linear
+    scale factor and the terms kept before it. n distinct rates identify at most n − 2 terms: +90, −90 and
+    +30 °/s identify one (the quadratic; |Ω| is the same even function there), ±30 and ±90 °/s two (quadratic
+    and cubic), the same with rest plateaus all three."""
+    from .reduction import rate_magnitudes
+
+    rates = [0.0] if np.any(pl.table_rate_dps == 0) else []
+    for sign in (1.0, -1.0):
+        rates += [sign * m for m in rate_magnitudes(dataclasses.replace(
+            pl, table_rate_dps=np.where(sign * pl.table_rate_dps > 0, pl.table_rate_dps, 0.0)))]
+    omega = np.asarray(rates) + earth_rate_dps
+    cols = [np.ones_like(omega), omega]
+    kept = []
+    for name, (_, phi) in SCALE_FACTOR_TERMS.items():
+        trial = np.column_stack(cols + [phi(omega)])
+        trial = trial / np.maximum(np.linalg.norm(trial, axis=0), 1e-300)
+        sv = np.linalg.svd(trial, compute_uv=False)
+        if len(omega) >= trial.shape[1] and sv[-1] > 1e-6 * sv[0]:
+            cols.append(phi(omega))
+            kept.append(name)
+    return tuple(kept)
+
+
 class TransientChain(NamedTuple):
     """What `transient_means` needs of the plateaus: 1 where plateau i follows i − 1 without a break
     (`gyroid.settling.joined`), (N,); the propagators P_i of the transient's shape coefficients over the
@@ -1204,10 +1229,12 @@ def _fit(data, latitude_deg, earth_rate, fix, temperature_model, settle_s, max_s
     mags = rate_magnitudes(pl)
     sf = next((c for c in checks if c.name == "scale_factor_linearity"), None)
     choice = {"model": "linear", "rate_magnitudes_dps": mags.tolist(), "score_test_p": None if sf is None else sf.p_value,
-              "rule": f"the IEEE 1431 terms are fitted when the plan has two or more rate magnitudes and their "
-                      f"score test on the linear fit gives p < {SF_SELECT_P:g}"}
-    if len(mags) >= 2 and sf is not None and sf.p_value is not None and sf.p_value < SF_SELECT_P:
-        res, scores = fit_temperature(pl, selection, degree, **kw, scale_factor_terms=tuple(SCALE_FACTOR_TERMS),
+              "rule": f"the IEEE 1431 terms the plan's rates separate (`identifiable_scale_factor_terms`) are fitted "
+                      f"when their score test on the linear fit gives p < {SF_SELECT_P:g}"}
+    sf_terms = identifiable_scale_factor_terms(pl, res.earth_rate_dps)
+    if sf_terms and sf is not None and sf.p_value is not None and sf.p_value < SF_SELECT_P:
+        choice["terms"] = list(sf_terms)
+        res, scores = fit_temperature(pl, selection, degree, **kw, scale_factor_terms=sf_terms,
                                       drift_start=(res.noise or {}).get("drift"))
         if lag_cov is not None:
             res = _with_cov_y(res, res.solution.cov_y + lag_cov)

@@ -4,6 +4,7 @@ Truth comes from the generator (its own implementation of seed eq. 12); the chec
 over many ideal logs are measured by studies/fit_coverage.py (docs/adequacy.md), not here.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -101,6 +102,30 @@ def test_scale_factor_nonlinearity_is_modelled_with_several_rate_magnitudes():
     clean = fit(log_of(seed=5, **plan), latitude_deg=50.45)
     assert clean.scale_factor_selection["model"] == "linear" and not clean.scale_factor
     assert results(clean)["scale_factor_linearity"] == "pass"
+
+
+def test_a_plan_of_three_rates_fits_the_one_term_it_separates():
+    """+90, −90, +30 °/s: three rates carry the bias, the scale factor and one more even-or-odd term. With a
+    quadratic nonlinearity the score test asks for the terms, and the refit takes the quadratic alone (it
+    stopped with exit 2, "cannot identify the model", when it took all three)."""
+    from gyroid.fitting import identifiable_scale_factor_terms
+
+    plan = dict(fs=10.0, rates_dps=(90.0, -90.0, 30.0), thetas_deg=np.arange(0, 180, 18.0))
+    res = fit(log_of(seed=8, sf=ScaleFactor(quadratic=1e-3), **plan), latitude_deg=50.45)
+    assert res.scale_factor_selection["model"] == "IEEE 1431 polynomial"
+    assert res.scale_factor_selection["terms"] == ["quadratic"] and list(res.scale_factor) == ["quadratic"]
+    q, se = res.scale_factor["quadratic"]
+    assert abs(q - 1e-3) < 4 * se and se < 1e-4
+    truth = derived(TRUTH_PAPER)
+    for k in ("theta_mk_deg", "theta_b_deg"):
+        assert abs(res.derived[k] - truth[k]) < 4 * res.derived_stderr[k], k
+    # n distinct rates (rest counted) carry at most n − 2 terms
+    pl = res.plateaus
+    for rates, want in (((90.0, -90.0, 30.0), ("quadratic",)), ((90.0, -90.0), ()), ((30.0, -30.0, 90.0, -90.0),
+                        ("quadratic", "cubic")), ((0.0, 30.0, -30.0, 90.0, -90.0), ("quadratic", "cubic", "asymmetry")),
+                        ((60.0, 60.0, 0.0), ())):
+        r = np.resize(np.asarray(rates), len(pl))
+        assert identifiable_scale_factor_terms(dataclasses.replace(pl, table_rate_dps=r), 0.0032) == want, rates
 
 
 @pytest.mark.parametrize("kw,cause", [
