@@ -144,6 +144,10 @@ def from_fit_document(doc: dict, source: str) -> FittedDevice:
         coef = np.asarray(matrix, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError("key 'temperature_model.basis_coefficients.matrix': expected a matrix of numbers") from None
+    if tm.kind == "poly" and tm.has_knee and coef.shape == (6, tm.n_basis - 2):
+        raise ValueError("key 'temperature_model.basis_coefficients.matrix': a knee of four columns on a polynomial, "
+                         "written by gyroid before 2026-12-24 (it has six now: gyroid.temperature.KNEE_COLUMNS); "
+                         "fit the logs again")
     if coef.shape != (6, tm.n_basis) or not np.all(np.isfinite(coef)):
         raise ValueError(f"key 'temperature_model.basis_coefficients.matrix': expected a finite 6 x {tm.n_basis} "
                          f"matrix, got shape {coef.shape}")

@@ -1543,55 +1543,65 @@ def _best_lag(chi2_at, tau: float, q: float, f: float, half: float = 0.05, q_hal
     return (math.exp(r.x), q, r.fun) if r.fun < f else (tau, q, f)
 
 
-def _lm_lag(fit_at, tau: float, q: float, max_iter: int = 25) -> tuple[float, float, float]:
-    """The two-node lag (τ [s], q ∈ [0, ¼]) that minimises the χ² of ``fit_at(τ, q)`` (a fit with its coefficients
-    refitted, or None where it cannot be made): Levenberg–Marquardt on its whitened residuals in (log τ, q), the
-    Jacobian by forward differences (variable projection), q kept inside [0, ¼] (a step that leaves it is cut at
-    the bound, and a bound the gradient presses against holds q there). A ramp and a corner do not measure τ and q
-    apart: on a 10 + 5 min lag with 10 min soaks χ² falls along a valley across both, which alternating
-    one-dimensional searches climbed in steps of 0.01 in q. Returns (τ, q, χ²)."""
+def _lm_profile(fit_at, x0, lo, hi, steps, max_iter: int = 25):
+    """The point x of a box [lo, hi] (a few nonlinear parameters) where the χ² of ``fit_at(x)`` is least, ``fit_at``
+    a fit with the linear coefficients refitted at x (variable projection), or None where it cannot be made:
+    Levenberg–Marquardt on its whitened residuals, the Jacobian by forward differences of ``steps`` (taken
+    backwards at an upper bound); a step that leaves the box is cut at its faces, and a coordinate on a face the
+    gradient presses against is held there. Returns (x, χ², the fit at x)."""
     def at(x):
-        r = fit_at(math.exp(x[0]), float(x[1]))
+        r = fit_at(x)
         if r is None:
-            return None, math.inf
+            return None, math.inf, None
         _, W = whitener(r.plateau_cov, dense=len(r.plateaus) <= DENSE_WHITENING_MAX)
         v = times(W, np.ravel(r.residuals))
-        return v, float(v @ v)
+        return v, float(v @ v), r
 
-    x = np.array([math.log(tau), q], dtype=np.float64)
-    v, f = at(x)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
+    n = len(x)
+    v, f, r = at(x)
     if v is None:
-        return tau, q, math.inf
+        return x, math.inf, None
     mu = 1e-3
     for _ in range(max_iter):
-        J = np.empty((len(v), 2))
-        for k, h in enumerate((LM_STEP_LOG_TAU, LM_STEP_Q)):
-            e = np.zeros(2)
-            e[k] = h if k == 0 or x[1] + h <= 0.25 else -h
-            vk, _ = at(x + e)
+        J = np.empty((len(v), n))
+        for k, h in enumerate(steps):
+            e = np.zeros(n)
+            e[k] = h if x[k] + h <= hi[k] else -h
+            vk, _, _ = at(x + e)
             if vk is None:
-                return math.exp(x[0]), float(x[1]), f
+                return x, f, r
             J[:, k] = (vk - v) / e[k]
         g, A = J.T @ v, J.T @ J
-        free = np.ones(2, bool)
-        if (x[1] <= 0.0 and g[1] > 0) or (x[1] >= 0.25 and g[1] < 0):
-            free[1] = False                     # q on a bound that the descent presses against
+        free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        if not free.any():
+            break
         for _ in range(8):
-            step = np.zeros(2)
+            step = np.zeros(n)
             Af = A[np.ix_(free, free)]
             step[free] = np.linalg.solve(Af + mu * np.diag(np.diag(Af)), -g[free])
-            x_new = x + step
-            x_new[1] = min(max(x_new[1], 0.0), 0.25)
-            v_new, f_new = at(x_new)
+            x_new = np.clip(x + step, lo, hi)
+            v_new, f_new, r_new = at(x_new)
             if f_new < f:
                 break
             mu *= 4.0
         else:
             break
-        done = abs(x_new[0] - x[0]) < 1e-6 and abs(x_new[1] - x[1]) < 1e-6 or f - f_new < 1e-10 * f
-        x, v, f, mu = x_new, v_new, f_new, max(mu / 3.0, 1e-9)
+        done = np.all(np.abs(x_new - x) < 1e-6) or f - f_new < 1e-10 * f
+        x, v, f, r, mu = x_new, v_new, f_new, r_new, max(mu / 3.0, 1e-9)
         if done:
             break
+    return x, f, r
+
+
+def _lm_lag(fit_at, tau: float, q: float, max_iter: int = 25) -> tuple[float, float, float]:
+    """The two-node lag (τ [s], q ∈ [0, ¼]) that minimises the χ² of ``fit_at(τ, q)``: `_lm_profile` in (log τ, q).
+    A ramp and a corner do not measure τ and q apart: on a 10 + 5 min lag with 10 min soaks χ² falls along a
+    valley across both, which alternating one-dimensional searches climbed in steps of 0.01 in q. Returns
+    (τ, q, χ²)."""
+    x, f, _ = _lm_profile(lambda x: fit_at(math.exp(x[0]), float(x[1])), (math.log(tau), q), (-math.inf, 0.0),
+                          (math.inf, 0.25), (LM_STEP_LOG_TAU, LM_STEP_Q), max_iter)
     return math.exp(x[0]), float(x[1]), f
 
 
@@ -1831,12 +1841,12 @@ def knee_scan(res: FitResult, input_cov: np.ndarray | None = None, widths=KNEE_W
     """Where a knee (`gyroid.temperature.KNEE_COLUMNS`) would lower the χ² of a fit with a smooth temperature
     model most: [(score, T_k [°C], w [°C])], the best T_k for each width, best first.
 
-    The score is the Lagrange-multiplier statistic of adding the knee's four columns to every free parameter,
+    The score is the Lagrange-multiplier statistic of adding the knee's columns to every free parameter,
     sᵀ(GᵀG)⁻¹s with s = Gᵀr, r the residuals and G = W ∂m/∂p_i b_k(T) whitened by the white-noise blocks
     (S/n_i and the inputs' share `input_cov`); G is not projected on the fit's own columns, which makes the
     score a lower bound that favours narrow knees. It only ranks: the caller fits the best ones. O(N) per grid
     point (T_k every min(w/2, 1 °C) over the tested range): a whole scan costs less than one fit."""
-    from .temperature import knee_columns
+    from .temperature import KNEE_COLUMNS, knee_columns
 
     pl, tm = res.plateaus, res.temperature_model
     T = pl.temperature_c
@@ -1860,14 +1870,14 @@ def knee_scan(res: FitResult, input_cov: np.ndarray | None = None, widths=KNEE_W
     r = np.einsum("nij,nj->ni", W, np.asarray(res.residuals))
     u = np.einsum("nik,ni->nk", M, r)                                          # (N, nf)
     P = np.einsum("nik,nil->nkl", M, M).reshape(len(T), -1)                   # (N, nf²)
-    nf, nk = len(free), 4
+    nf, nk = len(free), KNEE_COLUMNS[tm.kind]
     lo, hi = float(T.min()), float(T.max())
     best = []
     for w in widths:
         step = min(w / 2.0, 1.0)
         top = (-math.inf, math.nan)
         for tk in np.arange(lo + step / 2, hi, step):
-            b = knee_columns(T, tk, w, tm.t_scale_c)                             # (N, 4)
+            b = knee_columns(T, tk, w, tm.t_scale_c, nk)                         # (N, nk)
             sv = (u.T @ b).ravel()                                              # (nf·4,)
             bb = (b[:, :, None] * b[:, None, :]).reshape(len(T), -1)
             H = (P.T @ bb).reshape(nf, nf, nk, nk).transpose(0, 2, 1, 3).reshape(nf * nk, nf * nk)
@@ -1899,8 +1909,12 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
     the grid point `knee_scan` chose, steps of w/2 and log √2 along each coordinate, a parabola's vertex
     through the three χ² of a coordinate tried too, both steps halved when no move lowers χ² (until
     `KNEE_SEARCH_TOLERANCE`, or a round gains less than `KNEE_SEARCH_CHI2`; `KNEE_SEARCH_FITS` fits at most), w kept in [0.5, 16] °C and T_k in the
-    tested range. The fits are made under `white_cov` (white noise: cheap) when given, and the fit at the
-    last knee under `noise_cov`.
+    tested range; then Levenberg–Marquardt on (T_k, log w) from its best point (`_lm_profile`,
+    `KNEE_LM_ITERATIONS`). A large knee is sharp in both: on a 2° step (w = 4 °C, a cold-side knee times a cubic
+    law, 20 min lag) χ² was 2 756 at w = 4, 34 550 at w = 4.63 and 3 606 at T_k 0.79 °C away, and the compass
+    search spent its 24 fits 0.3 °C from the truth, where ``temperature_structure`` failed (χ² 364 on 198 dof
+    against 205 at the truth). The fits are made under `white_cov` (white noise: cheap) when given, and the fit
+    at the last knee under `noise_cov`.
 
     Why not Newton steps from the derivative columns' coefficients (δT_k = −w c/a): the bump 1 − s² of
     width w is nearly a combination of B-splines a few °C apart, so the spline takes part of it and c is
@@ -1960,10 +1974,26 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
             break                       # a finer place changes χ² by less than BIC could notice
         if gain <= 0.0:
             h, halved = [0.5 * h[0], 0.5 * h[1]], True
-    r = best["r"]
+    def fit_at(x):
+        try:
+            return fit_turntable(pl, temperature_model=tm.with_knee(float(x[0]), math.exp(x[1])), noise_cov=step_cov,
+                                 start_coef=best["r"].coef, **kwargs)
+        except InputError:
+            return None
+    w_best = math.exp(best["x"][1])
+    _, f_lm, r_lm = _lm_profile(fit_at, best["x"], (lo, lw_lo), (hi, lw_hi), (KNEE_LM_STEP * w_best, KNEE_LM_STEP),
+                                KNEE_LM_ITERATIONS)
+    r = r_lm if r_lm is not None and f_lm < best["r"].chi2 else best["r"]
     if step_cov is noise_cov:
         return r
     return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)
+
+
+KNEE_LM_STEP = 1e-3
+"""Forward-difference steps of `knee_refined`'s Levenberg–Marquardt polish: T_k in units of the width, log w."""
+
+KNEE_LM_ITERATIONS = 8
+"""Levenberg–Marquardt iterations `knee_refined` makes at most after its compass search."""
 
 
 def selection_edge(scores: dict, both_ends: bool = False):

@@ -31,13 +31,19 @@ from typing import NamedTuple
 import numpy as np
 
 
-KNEE_COLUMNS = 4
-"""A knee adds four functions of u = (T − T_k)/w to every free parameter: s = tanh u, (T − T_k)/T_scale · s,
-1 − s² and u (1 − s²). The first two switch the law, over a width w about T_k, between two branches that
-differ in level (the step) and in slope (the kink): either meaning of "knee". The last two are the step's
-derivatives in T_k and in log w, so that the linear fit moves and widens each parameter's step to first order
-about the grid point the selection chose (`gyroid.fitting.knee_scan`), and the table's 1σ carries the
-uncertainty of where the knee lies."""
+KNEE_COLUMNS = {"poly": 6, "spline": 4, "invspline": 4}
+"""A knee adds these many functions of u = (T − T_k)/w to every free parameter, by the kind of its smooth base:
+s = tanh u, v s, v² s and v³ s with v = (T − T_k)/T_scale, 1 − s² and u (1 − s²); on a spline base the same
+without v² s and v³ s. The first ones switch the law, over a width w about T_k, between two branches that differ
+in level (the step), slope (the kink) and, on a polynomial, curvature up to a cubic: a knee in a parameter that
+itself follows a cubic law, p(T) = p_poly(T)·(1 + a s), is p_poly + a p_poly s, which needs all four (with the
+first two only, a 1° knee of that form on an independent generator's ramps left ``temperature_structure`` at
+χ² 318 on 212 dof at the true T_k and w; 220 with four). A cubic spline follows the branches' curvature itself
+(|v|³ is a cubic spline with a knot at T_k, and v|v| nearly one): there v² s and v³ s would be all but
+collinear with it, and the coefficients' covariance lost its precision (a negative variance). The last two
+are the step's derivatives in T_k and in log w, so that the linear fit moves and widens each parameter's step
+to first order about the place the search found (`gyroid.fitting.knee_refined`), and the table's 1σ carries
+the uncertainty of where the knee lies."""
 
 
 SPLINE_KINDS = ("spline", "invspline")
@@ -58,6 +64,11 @@ class TemperatureModel(NamedTuple):
     smoothing: float = 0.0
     knee_c: float = 0.0
     knee_width_c: float = 0.0
+
+    @property
+    def n_knee(self) -> int:
+        """The knee's columns in the basis: `KNEE_COLUMNS` of the base's kind, 0 without a knee."""
+        return KNEE_COLUMNS[self.kind] if self.knee_width_c > 0 else 0
 
     @property
     def has_knee(self) -> bool:
@@ -82,12 +93,12 @@ class TemperatureModel(NamedTuple):
 
     @property
     def n_basis(self) -> int:
-        return self.n_smooth + KNEE_COLUMNS * self.has_knee
+        return self.n_smooth + self.n_knee
 
     def constant(self, value: float) -> np.ndarray:
         """Coefficients of the constant function `value` (B-splines sum to one)."""
         c = np.full(self.n_smooth, value) if self.is_spline else np.r_[value, np.zeros(self.degree)]
-        return np.r_[c, np.zeros(KNEE_COLUMNS * self.has_knee)]
+        return np.r_[c, np.zeros(self.n_knee)]
 
     def penalty(self) -> np.ndarray:
         """Second-difference matrix D₂ (rows × n_basis) of the roughness penalty on a spline's coefficients;
@@ -95,7 +106,7 @@ class TemperatureModel(NamedTuple):
         if not self.is_spline:
             return np.zeros((0, self.n_basis))
         D2 = np.diff(np.eye(self.n_smooth), n=2, axis=0)
-        return np.hstack([D2, np.zeros((len(D2), KNEE_COLUMNS * self.has_knee))])
+        return np.hstack([D2, np.zeros((len(D2), self.n_knee))])
 
     def basis(self, temperature_c):
         """(N, n_basis) numpy matrix of b_j(T); callers pass it to the jitted code as data."""
@@ -107,7 +118,7 @@ class TemperatureModel(NamedTuple):
             tau = (T - self.t_ref_c) / self.t_scale_c
             B = np.stack([tau**j for j in range(self.n_smooth)], axis=-1)
         if self.has_knee:
-            B = np.concatenate([B, knee_columns(T, self.knee_c, self.knee_width_c, self.t_scale_c)], axis=-1)
+            B = np.concatenate([B, knee_columns(T, self.knee_c, self.knee_width_c, self.t_scale_c, self.n_knee)], axis=-1)
         return B
 
     def averaged_basis(self, temperature_c, variance_c2) -> np.ndarray:
@@ -125,7 +136,7 @@ class TemperatureModel(NamedTuple):
     def physical(self, coef: np.ndarray) -> np.ndarray:
         """Coefficients per (T − T_ref)^j [unit/°C^j] from those per τ^j (last axis j); the knee's
         (`KNEE_COLUMNS`) as they are."""
-        return coef / np.r_[self.t_scale_c ** np.arange(self.n_smooth), np.ones(KNEE_COLUMNS * self.has_knee)]
+        return coef / np.r_[self.t_scale_c ** np.arange(self.n_smooth), np.ones(self.n_knee)]
 
     def describe(self) -> str:
         knee = (f", plus a knee tanh((T - {self.knee_c:.3g} °C)/{self.knee_width_c:.3g} °C)" if self.has_knee else "")
@@ -144,12 +155,15 @@ class TemperatureModel(NamedTuple):
         return self._replace(knee_c=float(knee_c), knee_width_c=float(width_c))
 
 
-def knee_columns(temperature_c, knee_c: float, width_c: float, t_scale_c: float) -> np.ndarray:
-    """(…, `KNEE_COLUMNS`) the knee's functions s, (T − T_k)/T_scale · s, 1 − s², u (1 − s²), u = (T − T_k)/w."""
+def knee_columns(temperature_c, knee_c: float, width_c: float, t_scale_c: float, n: int = 6) -> np.ndarray:
+    """(…, n) the knee's functions (`KNEE_COLUMNS`): s, v s, v² s, v³ s, 1 − s², u (1 − s²) for n = 6, the same
+    without v² s, v³ s for n = 4; s = tanh u, u = (T − T_k)/w, v = (T − T_k)/T_scale."""
     T = np.asarray(temperature_c, dtype=np.float64)
     u = (T - knee_c) / width_c
+    v = (T - knee_c) / t_scale_c
     s = np.tanh(u)
-    return np.stack([s, (T - knee_c) / t_scale_c * s, 1.0 - s * s, u * (1.0 - s * s)], axis=-1)
+    branches = [s, v * s, v * v * s, v ** 3 * s][:n - 2]
+    return np.stack([*branches, 1.0 - s * s, u * (1.0 - s * s)], axis=-1)
 
 
 def _bspline_basis(T: np.ndarray, lo: float, hi: float, k: int) -> np.ndarray:

@@ -402,8 +402,35 @@ def test_knee_refinement_reaches_the_true_knee_from_a_grid_point_beside_it(knee_
     assert r.chi2 <= at_truth.chi2 + 1.0
 
 
+def test_a_knee_times_a_cubic_law_is_followed():
+    """The second independent generator's knee (`data_synth.chamber2`): d_xx → d_xx,poly(T)·(1 + a s(T)), a cold-side
+    tanh 4 °C wide at 0 °C times a cubic law, 1° in θ_B, with a 5 min lag, on 2 °C/min ramps. It needs the knee's
+    curvature columns (v² s, v³ s): with level and slope alone ``temperature_structure`` failed (χ² 318 on 212 dof
+    on a 1 °C/min log) and the table was refused, 3.8σ off. Here the knee is found, no check fails, and θ_B, θ_MK
+    are within 3.5σ of the generator's own laws at every row."""
+    from data_synth import chamber2
+    from gyroid import lut as L
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    cols, truth = chamber2.make_log("knee", lag_s=300.0, plan="ramps", ramp_c_per_min=2.0, knee_step_deg=1.0, seed=7)
+    res = fit(Log.from_columns(cols, "knee2"), temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
+    tm = res.temperature_model
+    assert tm.has_knee and abs(tm.knee_c) < 0.5 and abs(tm.knee_width_c / 4.0 - 1.0) < 0.1, tm.describe()
+    assert abs(res.thermal_lag["tau_s"] - 300.0) < 4 * res.thermal_lag["tau_s_stderr"], res.thermal_lag
+    assert [c.name for c in res.adequacy if c.result == "fail"] == []
+    lo, hi = (float(v) for v in np.percentile(res.plateaus.temperature_c, [0, 100]))
+    tab = L.build(res, math.ceil(lo), math.floor(hi))
+    T = tab.columns["temperature_c"]
+    laws = chamber2.Laws("knee", knee_step_deg=1.0)
+    for k, f in (("theta_b_deg", chamber2.truth_theta_b), ("theta_mk_deg", chamber2.truth_theta_mk)):
+        z = (tab.columns[k] - f(T, laws)) / tab.columns[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+
+
 def test_no_knee_is_chosen_for_smooth_laws():
-    """The knee's search costs 22 parameters in BIC: smooth laws keep their polynomial."""
+    """A knee on a polynomial costs 32 parameters in BIC (six columns on five free parameters, T_k, w): smooth
+    laws keep their polynomial."""
     from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
     from gyroid.fitting import fit
     from gyroid.io import Log
