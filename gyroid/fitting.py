@@ -1032,12 +1032,17 @@ def _grid_eval_jit(y, scale, fixed_flat, rows, extra, *, free_index, fn):
     return jax.vmap(at)(rows, extra)
 
 
+INDEFINITE_RTOL = 1e-10
+"""`delta_on_grid`: a variance gᵀΣg below −this × |g|ᵀ|Σ||g| is NaN (Σ indefinite there), above it clipped at 0."""
+
+
 def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_error: bool = True):
     """Values and delta-method standard errors of ``fn(products, extra_t) -> vector`` at each temperature.
 
     `fn` must be a module-level function (it is a static jit argument); `extra` holds one row per
     temperature (e.g. a tabulated wave angle). Returns (values (T, k), stderr (T, k)); the stderr includes a
-    spline's approximation error (`spline_model_error`) unless `with_model_error` is False.
+    spline's approximation error (`spline_model_error`) unless `with_model_error` is False, and is NaN where the
+    coefficients' covariance is not positive definite along g (`INDEFINITE_RTOL`).
     """
     y, scale, fixed_flat, free_index, cov_y = res.solution[:5]
     T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
@@ -1048,11 +1053,15 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
     v, g = np.asarray(v), np.asarray(g)
     # gᵀ Σ g per temperature and output, as a BLAS product in blocks of temperatures: the three-operand einsum ran
     # as a naive loop, 17× slower (minutes for a knee table's interpolation check: 10⁴ points × 600 coefficients)
-    var = np.empty(g.shape[:2])
+    var, bound = np.empty(g.shape[:2]), np.empty(g.shape[:2])
+    cov_abs = np.abs(cov_y)
     for s in range(0, len(g), 1024):
         gs = g[s:s + 1024]
         var[s:s + 1024] = np.einsum("tij,tij->ti", gs @ cov_y, gs)
-    var = np.clip(var, 0.0, None)
+        bound[s:s + 1024] = np.einsum("tij,tij->ti", np.abs(gs) @ cov_abs, np.abs(gs))
+    # gᵀΣg below zero by more than its rounding (about ε·|g|ᵀ|Σ||g|) is a covariance that is not positive definite
+    # in that direction (columns of the basis all but collinear): not a number, which `gyroid.lut.refusal` refuses
+    var = np.where(var < -INDEFINITE_RTOL * bound, np.nan, np.clip(var, 0.0, None))
     if with_model_error and res.coarser is not None:
         var = var + spline_model_error(res, v, T, fn, extra) ** 2
     return v, np.sqrt(var)
@@ -1904,7 +1913,8 @@ KNEE_SEARCH_CHI2 = 0.1
 reduced χ² when that exceeds 1)."""
 
 
-def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, **kwargs) -> FitResult:
+def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, search: bool = True,
+                 polish: bool = True, **kwargs) -> FitResult:
     """The fit with the knee's place T_k and width w where χ² is least: a compass search on (T_k, log w) from
     the grid point `knee_scan` chose, steps of w/2 and log √2 along each coordinate, a parabola's vertex
     through the three χ² of a coordinate tried too, both steps halved when no move lowers χ² (until
@@ -1913,8 +1923,9 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
     `KNEE_LM_ITERATIONS`). A large knee is sharp in both: on a 2° step (w = 4 °C, a cold-side knee times a cubic
     law, 20 min lag) χ² was 2 756 at w = 4, 34 550 at w = 4.63 and 3 606 at T_k 0.79 °C away, and the compass
     search spent its 24 fits 0.3 °C from the truth, where ``temperature_structure`` failed (χ² 364 on 198 dof
-    against 205 at the truth). The fits are made under `white_cov` (white noise: cheap) when given, and the fit
-    at the last knee under `noise_cov`.
+    against 205 at the truth). ``search`` / ``polish`` False skip the compass search / the polish (``auto``
+    polishes only its best knee: polishing every candidate doubled the suite's CPU time). The fits are made
+    under `white_cov` (white noise: cheap) when given, and the fit at the last knee under `noise_cov`.
 
     Why not Newton steps from the derivative columns' coefficients (δT_k = −w c/a): the bump 1 − s² of
     width w is nearly a combination of B-splines a few °C apart, so the spline takes part of it and c is
@@ -1951,7 +1962,7 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
         raise InputError(kwargs.get("source", "<log>"), None, "the log cannot identify a knee there")
     h = [0.5 * w0, 0.5 * math.log(2.0)]
     halved = False
-    while len(fits) < KNEE_SEARCH_FITS and (h[0] > KNEE_SEARCH_TOLERANCE * math.exp(x[1])
+    while search and len(fits) < KNEE_SEARCH_FITS and (h[0] > KNEE_SEARCH_TOLERANCE * math.exp(x[1])
                                             or h[1] > KNEE_SEARCH_TOLERANCE):
         f_round = best["r"].chi2
         for i in (0, 1):
@@ -1980,10 +1991,12 @@ def knee_refined(pl: Plateaus, tm: TemperatureModel, noise_cov, white_cov=None, 
                                  start_coef=best["r"].coef, **kwargs)
         except InputError:
             return None
-    w_best = math.exp(best["x"][1])
-    _, f_lm, r_lm = _lm_profile(fit_at, best["x"], (lo, lw_lo), (hi, lw_hi), (KNEE_LM_STEP * w_best, KNEE_LM_STEP),
-                                KNEE_LM_ITERATIONS)
-    r = r_lm if r_lm is not None and f_lm < best["r"].chi2 else best["r"]
+    r = best["r"]
+    if polish:
+        w_best = math.exp(best["x"][1])
+        _, f_lm, r_lm = _lm_profile(fit_at, best["x"], (lo, lw_lo), (hi, lw_hi), (KNEE_LM_STEP * w_best, KNEE_LM_STEP),
+                                    KNEE_LM_ITERATIONS)
+        r = r_lm if r_lm is not None and f_lm < best["r"].chi2 else best["r"]
     if step_cov is noise_cov:
         return r
     return fit_turntable(pl, temperature_model=r.temperature_model, noise_cov=noise_cov, start_coef=r.coef, **kwargs)
@@ -2134,16 +2147,25 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
             bases = [b for b in bases if b is not None]
             found = {}
 
-            def knee(b, tk, w):
-                _say(f"temperature model: a knee at {tk:.3g} °C, {w:.3g} °C wide, on {b}")
+            knee_base = {}
+
+            def knee(b, tk, w, polish=False):
+                _say(f"temperature model: a knee at {tk:.3g} °C, {w:.3g} °C wide, on {b}" + (", polished" if polish else ""))
                 try:
-                    r = knee_refined(pl, model(("knee", fits[b][0], tk, w)), ref.plateau_cov, white, **kwargs)
+                    r = knee_refined(pl, model(("knee", fits[b][0], tk, w)), ref.plateau_cov, white,
+                                     search=not polish, polish=polish, **kwargs)
                 except InputError:
                     return
                 tk, w = r.temperature_model.knee_c, r.temperature_model.knee_width_c
+                t_lo, t_hi = float(np.min(T)), float(np.max(T))
+                if not t_lo + w <= tk <= t_hi - w:
+                    _say(f"temperature model: the knee went to {tk:.3g} °C, {w:.3g} °C wide, less than a width "
+                         f"inside the tested range: not a knee, dropped")
+                    return          # extra curvature at an end, whose columns all but repeat the base's there
                 key = f"knee:{b}:{tk:.3g}:{w:.3g}"
                 scores[key] = r.chi2 + (r.edf + 2) * math.log(2 * len(pl))
                 fits[key] = (("knee", fits[b][0], tk, w), r)
+                knee_base[key] = b
                 found.setdefault(b, []).append((tk, w))
 
             for b in bases:
@@ -2158,6 +2180,9 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                 for b in bases:
                     if fits[b][0][0] in SPLINE_KINDS and all(abs(t - tk) > 0.5 * w for t, _ in found.get(b, [])):
                         knee(b, tk, w)
+                # the best knee polished (`knee_refined`'s Levenberg–Marquardt), scored as one more candidate
+                kb = min((k for k in scores if k.startswith("knee:")), key=scores.get)
+                knee(knee_base[kb], *fits[kb][0][2:], polish=True)
             best = min(scores, key=scores.get)
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)

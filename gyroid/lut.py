@@ -262,8 +262,9 @@ data, so the table's 1σ understates its error where the structure lies. (Checks
 
 def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
     """Why a table must not reach firmware, or None: a failed check of `REFUSING_CHECKS` (among the
-    `gyroid.adequacy.Check`s `adequacy`), or the 1σ of θ_B or θ_MK above `max_sigma_deg` [°] anywhere in the
-    tested range (rows not extrapolated)."""
+    `gyroid.adequacy.Check`s `adequacy`), a 1σ of θ_B or θ_MK that is not a positive number (an indefinite
+    covariance: `gyroid.fitting.delta_on_grid`), or above `max_sigma_deg` [°], anywhere in the tested range
+    (rows not extrapolated)."""
     for c in adequacy:
         if c.name in REFUSING_CHECKS and c.result == "fail":
             if c.name in ("temperature_coverage", "population_conflict", "interpolation"):
@@ -276,6 +277,13 @@ def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
         s = np.asarray(table[col])[inside]
         if s.size and np.all(np.isnan(s)):
             continue
+        bad = ~(s > 0.0)
+        if bad.any():
+            T = np.asarray(table["temperature_c"])[inside][bad]
+            return (f"{col.replace('_sigma_deg', '')} has no positive 1 sigma at {T.min():g} .. {T.max():g} degC "
+                    f"({int(bad.sum())} rows): the fit's covariance is not positive definite there (columns of the "
+                    f"temperature model all but collinear), so no band can be stated; try --temperature-model with a "
+                    f"smaller model")
         bad = ~(s <= max_sigma_deg)
         if bad.any():
             T = np.asarray(table["temperature_c"])[inside][bad]

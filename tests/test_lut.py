@@ -235,6 +235,24 @@ def test_lut_on_a_two_angle_ramp_at_rest(tmp_path, paper_device):
                        check=True)
 
 
+def test_a_table_whose_band_is_not_a_positive_number_is_refused():
+    """A 1σ of 0 or NaN on a tested row (an indefinite covariance: `fitting.delta_on_grid` gives NaN) is refused by
+    name; before, the variance was clipped at 0 and such a table went out with exit 0 and σ = 0 on 110 rows."""
+    from gyroid.lut import refusal
+
+    T = np.arange(-40.0, 86.0, 1.0)
+    good = {"temperature_c": T, "extrapolated": np.zeros(len(T), int),
+            "theta_b_sigma_deg": np.full(len(T), 1e-4), "theta_mk_sigma_deg": np.full(len(T), 1e-4)}
+    assert refusal(good, 0.01) is None
+    for bad_value in (0.0, np.nan):
+        tab = {**good, "theta_b_sigma_deg": good["theta_b_sigma_deg"].copy()}
+        tab["theta_b_sigma_deg"][3:7] = bad_value
+        why = refusal(tab, 0.01)
+        assert why is not None and "no positive 1 sigma at -37 .. -34 degC (4 rows)" in why, why
+    tab = {**good, "extrapolated": (T > 80).astype(int), "theta_b_sigma_deg": np.where(T > 80, 0.0, 1e-4)}
+    assert refusal(tab, 0.01) is None                   # extrapolated rows are not the tested range
+
+
 def test_a_table_from_too_few_temperatures_is_refused(tmp_path):
     """A quadratic through 3 chamber temperatures passes through their means with nothing left to test it: its
     1σ then covers the noise but not the model's error between them (24σ off in θ_B for the paper device's

@@ -404,20 +404,21 @@ def test_knee_refinement_reaches_the_true_knee_from_a_grid_point_beside_it(knee_
 
 def test_a_knee_times_a_cubic_law_is_followed():
     """The second independent generator's knee (`data_synth.chamber2`): d_xx → d_xx,poly(T)·(1 + a s(T)), a cold-side
-    tanh 4 °C wide at 0 °C times a cubic law, 1° in θ_B, with a 5 min lag, on 2 °C/min ramps. It needs the knee's
-    curvature columns (v² s, v³ s): with level and slope alone ``temperature_structure`` failed (χ² 318 on 212 dof
-    on a 1 °C/min log) and the table was refused, 3.8σ off. Here the knee is found, no check fails, and θ_B, θ_MK
-    are within 3.5σ of the generator's own laws at every row."""
+    tanh 4 °C wide at 0 °C times a cubic law, 1° in θ_B, on 2 °C/min ramps (no lag: that is tested elsewhere, and
+    it doubles the time). It needs the knee's curvature columns (v² s, v³ s): with level and slope alone
+    ``temperature_structure`` failed (χ² 318 on 212 dof on a 1 °C/min log with a 5 min lag) and the table was
+    refused, 3.8σ off. Here the knee is found, no check fails, and θ_B, θ_MK are within 3.5σ of the generator's
+    own laws at every row."""
     from data_synth import chamber2
     from gyroid import lut as L
     from gyroid.fitting import fit
     from gyroid.io import Log
 
-    cols, truth = chamber2.make_log("knee", lag_s=300.0, plan="ramps", ramp_c_per_min=2.0, knee_step_deg=1.0, seed=7)
-    res = fit(Log.from_columns(cols, "knee2"), temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)
+    cols, truth = chamber2.make_log("knee", lag_s=0.0, plan="ramps", ramp_c_per_min=2.0, knee_step_deg=1.0, seed=7)
+    res = fit(Log.from_columns(cols, "knee2"), temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45,
+              thermal_lag=None)
     tm = res.temperature_model
     assert tm.has_knee and abs(tm.knee_c) < 0.5 and abs(tm.knee_width_c / 4.0 - 1.0) < 0.1, tm.describe()
-    assert abs(res.thermal_lag["tau_s"] - 300.0) < 4 * res.thermal_lag["tau_s_stderr"], res.thermal_lag
     assert [c.name for c in res.adequacy if c.result == "fail"] == []
     lo, hi = (float(v) for v in np.percentile(res.plateaus.temperature_c, [0, 100]))
     tab = L.build(res, math.ceil(lo), math.floor(hi))
@@ -425,6 +426,37 @@ def test_a_knee_times_a_cubic_law_is_followed():
     laws = chamber2.Laws("knee", knee_step_deg=1.0)
     for k, f in (("theta_b_deg", chamber2.truth_theta_b), ("theta_mk_deg", chamber2.truth_theta_mk)):
         z = (tab.columns[k] - f(T, laws)) / tab.columns[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+
+
+def test_an_arrhenius_law_is_not_taken_for_a_knee_at_the_cold_end():
+    """`chamber2`'s Arrhenius damping (0.10 / 0.14 / 0.12 eV, θ_B 21 … 32°) on 2 °C/min ramps, no lag (with a 5 min
+    lag the same happens, in twice the time). Its best knee went to the cold end (−40 °C, 16 °C wide: the
+    search's bounds), where its columns all but repeat the base's, and BIC took it; with the lag the
+    coefficients' covariance was then indefinite (θ_B's 1σ 0 on 23 rows, written with exit 0 before the variance
+    was checked: `test_lut.py::test_a_table_whose_band_is_not_a_positive_number_is_refused`). A knee less than a
+    width inside the tested range is dropped: every 1σ is positive, no check fails and θ_B, θ_MK are within 3.5σ
+    at every row."""
+    from data_synth import chamber2
+    from gyroid import lut as L
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    laws = chamber2.Laws("arrhenius", arrhenius_ev=(0.10, 0.14, 0.12))
+    cols, _ = chamber2.make_log(laws, lag_s=0.0, plan="ramps", ramp_c_per_min=2.0, seed=1)
+    res = fit(Log.from_columns(cols, "arrhenius2"), temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45,
+              thermal_lag=None)
+    tm = res.temperature_model
+    lo, hi = (float(v) for v in np.percentile(res.plateaus.temperature_c, [0, 100]))
+    assert not tm.has_knee or lo + tm.knee_width_c <= tm.knee_c <= hi - tm.knee_width_c, tm.describe()
+    tab = L.build(res, math.ceil(lo), math.floor(hi))
+    checks = (*res.adequacy, *tab.checks)
+    assert L.refusal(tab.columns, 0.01, checks) is None and [c.name for c in checks if c.result == "fail"] == []
+    T = tab.columns["temperature_c"]
+    for k, f in (("theta_b_deg", chamber2.truth_theta_b), ("theta_mk_deg", chamber2.truth_theta_mk)):
+        s = tab.columns[k.replace("_deg", "_sigma_deg")]
+        assert np.all(s > 0)
+        z = (tab.columns[k] - f(T, laws)) / s
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
 
 
