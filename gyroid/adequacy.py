@@ -37,6 +37,8 @@ Other checks
   (p < 0.001) fails: the noise model misses correlated noise or a slow misfit.
 - ``selection_edge`` (temperature-model selections): fails when the selection ended on its most flexible candidate
   or a GCV λ on an edge of its grid (`_selection_edge`); a printed line alone had left a 3.66σ table unmarked.
+- ``covariance``: every reported standard error is a number; where the covariance is not positive definite along
+  a quantity its stderr is NaN (null in fit.json) and the check fails, naming it.
 - ``within_plateau_chi2``: the GLS χ² of the plateau means (model projected out) under the noise model
   estimated from the *within-plateau* samples alone (`gyroid.drift.within_estimate`: white, flicker
   floor, random walk), per degree of freedom, beside the drift the fit needed. The drift cannot absorb a
@@ -271,7 +273,26 @@ def check_fit(res) -> tuple[Check, ...]:
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
     if res.selection_scores:
         checks.append(_selection_edge(res.selection_scores))
+    checks.append(_covariance(res))
     return tuple(checks)
+
+
+def _covariance(res) -> Check:
+    """``covariance``: every reported standard error is a number. Where the coefficients' covariance is not
+    positive definite along a reported quantity (`gyroid.fitting.definite_variance`: columns all but collinear, or a
+    thermal lag's cross-covariance added to it) its stderr is NaN (null in fit.json) and the check fails, naming
+    them. Deterministic: a covariance from a Gauss-Newton inverse alone never fails it."""
+    from .model import PRODUCT_NAMES
+
+    se = {**dict(zip(PRODUCT_NAMES, res.product_stderr)), **res.derived_stderr,
+          **(res.param_stderr_ref._asdict() if res.param_stderr_ref is not None else {})}
+    bad = sorted(n for n, v in se.items() if not math.isfinite(v))
+    if not bad:
+        return Check("covariance", "pass", None, None, f"the {len(se)} reported standard errors are numbers")
+    return Check("covariance", "fail", float(len(bad)), None,
+                 f"the covariance is not positive definite along {', '.join(bad)}: no standard error (null in fit.json)",
+                 "the model has columns the data all but confound: give a simpler --temperature-model, fix the "
+                 "thermal lag (--thermal-lag-s), or log more temperatures")
 
 
 def _selection_edge(scores: dict) -> Check:

@@ -145,6 +145,7 @@ class FitResult:
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
     thermal_lag: dict = field(default_factory=dict)  # `gyroid.thermal`: τ_th, its stderr and the test behind it
     coarser: "FitResult | None" = None   # a spline's fit with the next coarser knots (`spline_model_error`)
+    product_stderr: Products | None = None   # √diag(cov_products); NaN where it is indefinite (`stderr_along`)
 
     @property
     def type_b_sensitivity(self) -> dict:
@@ -176,10 +177,6 @@ class FitResult:
         ``plateau_cov`` is the full (2N, 2N) covariance, ordered [x_0, y_0, x_1, …].
         """
         return np.sqrt(np.diag(self.plateau_cov)).reshape(-1, 2)
-
-    @property
-    def product_stderr(self) -> Products:
-        return Products(*np.sqrt(np.clip(np.diag(self.cov_products), 0.0, None)))
 
     def to_document(self, provenance: dict | None = None) -> dict:
         """The ``fit.json`` document (`gyroid.reports.fit_document`); by default with the provenance of a
@@ -909,13 +906,12 @@ def fit_turntable(
     v, g = v_ref, g_ref
     prod, g_prod, der, g_der = v[:6], g[:6], v[6:], g[6:]
     names = sorted(DERIVED_UNITS)
-    cov_der = g_der @ cov_y @ g_der.T
     coef = np.asarray(_coef(y, args[0], args[1], free_index, m))
     p_fit = Params(*(coef @ b_ref[0]).tolist())
     se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
     for k, i in enumerate(free_params):
         blk = slice(k * m, (k + 1) * m)
-        se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
+        se_ref[PARAM_NAMES[i]] = float(stderr_along(b_ref[:1], cov_free[blk, blk])[0])
     at_fit = (on_device(y_all[ns:]), chain, channels)
     shape_coef = None
     if channels:        # the fitted transient's shape coefficients in every plateau (for the settling_model check)
@@ -949,8 +945,9 @@ def fit_turntable(
         params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
         free_names=free_names, cov_free=cov_free,
         products=Products(*prod.tolist()), cov_products=g_prod @ cov_y @ g_prod.T,
+        product_stderr=Products(*stderr_along(g_prod, cov_y).tolist()),
         derived={n: float(v) for n, v in zip(names, der)},
-        derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
+        derived_stderr=dict(zip(names, stderr_along(g_der, cov_y).tolist())),
         noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,
         predicted=pred, residuals=resid, plateau_cov=C, earth_rate_dps=omega_e, latitude_deg=latitude_deg,
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
@@ -1033,7 +1030,78 @@ def _grid_eval_jit(y, scale, fixed_flat, rows, extra, *, free_index, fn):
 
 
 INDEFINITE_RTOL = 1e-10
-"""`delta_on_grid`: a variance gᵀΣg below −this × |g|ᵀ|Σ||g| is NaN (Σ indefinite there), above it clipped at 0."""
+"""A variance gᵀΣg below −this × |g|ᵀ|Σ||g| is NaN (Σ indefinite along g), above it clipped at 0 (`definite_variance`)."""
+
+
+def definite_variance(var, bound):
+    """gᵀΣg with its rounding clipped at 0, NaN where it is negative by more than rounding explains.
+
+    `bound` = |g|ᵀ|Σ||g| (the rounding of gᵀΣg is about ε times it). A Σ that is not positive definite along g
+    (columns of a basis all but collinear, or a lag's cross-covariance c gᵀ + g cᵀ added to it) gives no standard
+    error: NaN, which the fit's ``covariance`` adequacy check and `gyroid.lut.refusal` report."""
+    var = np.asarray(var, dtype=np.float64)
+    return np.where(var < -INDEFINITE_RTOL * np.asarray(bound), np.nan, np.clip(var, 0.0, None))
+
+
+def stderr_along(G: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Standard errors of G·x for x of covariance `cov`: √diag(G Σ Gᵀ), NaN where Σ is indefinite along a row of G
+    (`definite_variance`)."""
+    var = np.einsum("ij,jk,ik->i", G, cov, G)
+    bound = np.einsum("ij,jk,ik->i", np.abs(G), np.abs(cov), np.abs(G))
+    return np.sqrt(definite_variance(var, bound))
+
+
+def _grid_gradients(res: FitResult, temperature_c, fn, extra=None):
+    """(T, values (T, k), gradients (T, k, n)) of ``fn(products, extra_t)`` at each temperature, the gradients with
+    respect to the fit's n free (scaled) coefficients, whose covariance is ``res.solution.cov_y``."""
+    y, scale, fixed_flat, free_index = res.solution[:4]
+    T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
+    rows = res.temperature_model.basis(T)
+    extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
+    v, g = _grid_eval(on_device(y), on_device(scale), on_device(fixed_flat), on_device(rows),
+                      on_device(extra), free_index=free_index, fn=fn)
+    return T, np.asarray(v), np.asarray(g)
+
+
+BAND_LEVEL = 0.9973
+"""The simultaneous confidence of a table's band (`band_critical_value`): the chance that the whole tabulated curve
+lies within 3 of its stated σ at every row, as a single Gaussian value does within 3σ."""
+BAND_DRAWS = 20_000
+BAND_SEED = 1431
+
+
+def max_abs_z_quantile(G: np.ndarray, cov: np.ndarray, level: float = BAND_LEVEL, draws: int = BAND_DRAWS,
+                       seed: int = BAND_SEED) -> float:
+    """The `level` quantile of max_i |g_iᵀδ| / √(g_iᵀΣg_i) over the rows g_i of G, δ ~ N(0, Σ).
+
+    Monte Carlo in the space the normalised rows span: with Σ = AAᵀ (its eigenvalues clipped at 0), the rows of
+    GA scaled to unit length, and their SVD U S Vᵀ truncated at 1e-9 of the largest singular value, z = U S ξ with
+    ξ ~ N(0, I_r): `draws` draws from a fixed `seed` (the same table gives the same band). Rows with no variance are
+    dropped. One row (or rows all along one direction): the |N(0, 1)| quantile, 3.0 at 0.9973; r orthogonal rows:
+    the c with (2Φ(c) − 1)^r = level; never above √χ²_r(level) (Scheffé)."""
+    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    A = V * np.sqrt(np.clip(lam, 0.0, None))
+    GA = np.asarray(G, dtype=np.float64) @ A
+    sd = np.linalg.norm(GA, axis=1)
+    keep = np.isfinite(sd) & (sd > 0)
+    if not keep.any():
+        return math.nan
+    U, S, _ = np.linalg.svd(GA[keep] / sd[keep, None], full_matrices=False)
+    r = int(np.sum(S > 1e-9 * S[0]))
+    M = (U[:, :r] * S[:r]).T                                       # (r, rows)
+    rng = np.random.default_rng(seed)
+    peak = np.concatenate([np.abs(rng.standard_normal((min(4096, draws - s), r)) @ M).max(axis=1)
+                           for s in range(0, draws, 4096)])
+    return float(np.quantile(peak, level))
+
+
+def band_critical_value(res: FitResult, temperature_c, fn, outputs, extra=None, level: float = BAND_LEVEL) -> float:
+    """c such that, under the fit's covariance, the outputs `outputs` of ``fn`` at every temperature lie within c of
+    their delta-method standard errors together with probability `level` (`max_abs_z_quantile`): the simultaneous
+    band c·σ(T) holds the whole curve as ±3σ holds one value when c is used in place of 3."""
+    _, _, g = _grid_gradients(res, temperature_c, fn, extra)
+    G = g[:, list(outputs), :].reshape(-1, g.shape[-1])
+    return max_abs_z_quantile(G, res.solution.cov_y, level)
 
 
 def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_error: bool = True):
@@ -1044,13 +1112,8 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
     spline's approximation error (`spline_model_error`) unless `with_model_error` is False, and is NaN where the
     coefficients' covariance is not positive definite along g (`INDEFINITE_RTOL`).
     """
-    y, scale, fixed_flat, free_index, cov_y = res.solution[:5]
-    T = np.atleast_1d(np.asarray(temperature_c, dtype=np.float64))
-    rows = res.temperature_model.basis(T)
-    extra = np.zeros((len(T), 1)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(len(T), -1)
-    v, g = _grid_eval(on_device(y), on_device(scale), on_device(fixed_flat), on_device(rows),
-                      on_device(extra), free_index=free_index, fn=fn)
-    v, g = np.asarray(v), np.asarray(g)
+    T, v, g = _grid_gradients(res, temperature_c, fn, extra)
+    cov_y = res.solution.cov_y
     # gᵀ Σ g per temperature and output, as a BLAS product in blocks of temperatures: the three-operand einsum ran
     # as a naive loop, 17× slower (minutes for a knee table's interpolation check: 10⁴ points × 600 coefficients)
     var, bound = np.empty(g.shape[:2]), np.empty(g.shape[:2])
@@ -1061,7 +1124,7 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
         bound[s:s + 1024] = np.einsum("tij,tij->ti", np.abs(gs) @ cov_abs, np.abs(gs))
     # gᵀΣg below zero by more than its rounding (about ε·|g|ᵀ|Σ||g|) is a covariance that is not positive definite
     # in that direction (columns of the basis all but collinear): not a number, which `gyroid.lut.refusal` refuses
-    var = np.where(var < -INDEFINITE_RTOL * bound, np.nan, np.clip(var, 0.0, None))
+    var = definite_variance(var, bound)
     if with_model_error and res.coarser is not None:
         var = var + spline_model_error(res, v, T, fn, extra) ** 2
     return v, np.sqrt(var)
@@ -1106,8 +1169,17 @@ def on_temperature_grid(res: FitResult, temperature_c) -> dict:
     Returns name → (values, stderr), arrays over `temperature_c` [°C].
     """
     v, se = delta_on_grid(res, temperature_c, _products_and_derived)
-    names = [*PRODUCT_NAMES, *sorted(DERIVED_UNITS)]
-    return {n: (v[:, i], se[:, i]) for i, n in enumerate(names)}
+    return {n: (v[:, i], se[:, i]) for i, n in enumerate(GRID_NAMES)}
+
+
+GRID_NAMES = (*PRODUCT_NAMES, *sorted(DERIVED_UNITS))
+"""The outputs of `on_temperature_grid` (and `band_on_grid`), in order: the six products, then the derived."""
+
+
+def band_on_grid(res: FitResult, temperature_c, names=("theta_b_deg", "theta_mk_deg")) -> float:
+    """The simultaneous critical value c of the quantities `names` of `on_temperature_grid` over the temperatures
+    (`band_critical_value`): all of them within c·σ(T) at every T with probability `BAND_LEVEL`."""
+    return band_critical_value(res, temperature_c, _products_and_derived, [GRID_NAMES.index(n) for n in names])
 
 
 def check_earth_rate(latitude_deg: float | None, earth_rate: bool = True) -> None:
@@ -1762,15 +1834,15 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
                                                 on_device(b_ref), np.zeros((1, 1)), free_index=sol.free_index,
                                                 fn=_products_and_derived))
     names = sorted(DERIVED_UNITS)
-    cov_der = g[6:] @ cov_y @ g[6:].T
     cov_free = cov_y * np.outer(sol.scale, sol.scale)
     m = tm.n_basis
     se_ref = dict.fromkeys(PARAM_NAMES, 0.0)
     for k, i in enumerate(res.gauge_spec.free_index):
         blk = slice(k * m, (k + 1) * m)
-        se_ref[PARAM_NAMES[i]] = float(np.sqrt(b_ref[0] @ cov_free[blk, blk] @ b_ref[0]))
+        se_ref[PARAM_NAMES[i]] = float(stderr_along(b_ref[:1], cov_free[blk, blk])[0])
     return dataclasses.replace(res, solution=sol, cov_free=cov_free, cov_products=g[:6] @ cov_y @ g[:6].T,
-                               derived_stderr={n: float(np.sqrt(max(cov_der[i, i], 0.0))) for i, n in enumerate(names)},
+                               product_stderr=Products(*stderr_along(g[:6], cov_y).tolist()),
+                               derived_stderr=dict(zip(names, stderr_along(g[6:], cov_y).tolist())),
                                param_stderr_ref=Params(**se_ref))
 
 

@@ -3,8 +3,10 @@
 Table columns (one row per temperature T [°C]):
 
 - ``theta_b_deg``, ``theta_b_sigma_deg``: zero-differential-bias angle θ_B(T) (seed eq. 14) and
-  its 1σ (delta method through the temperature model);
-- ``theta_mk_deg``, ``theta_mk_sigma_deg``: equal-scale-factor angle θ_MK(T);
+  its 1σ as a simultaneous band: the table lies within 3 of it at every tested row, θ_B and θ_MK together, with
+  99.73 % probability (`simultaneous_band`); ``theta_b_pointwise_sigma_deg``: the pointwise 1σ (delta method
+  through the temperature model), for an error budget at one temperature;
+- ``theta_mk_deg``, ``theta_mk_sigma_deg``, ``theta_mk_pointwise_sigma_deg``: equal-scale-factor angle θ_MK(T);
 - ``residual_bias_dps``, ``residual_bias_sigma_dps``: predicted differential bias (B_y − B_x)/(MK_x + MK_y)
   at the tabulated θ_B [°/s]: zero by construction, with the 1σ that the model's uncertainty leaves;
 - ``scale_factor_per_dps``: MK_x + MK_y at the tabulated angle, the scale factor of z_y − z_x [output/(°/s)];
@@ -79,7 +81,9 @@ class LookupTable:
                     "(use a finer --t-step)")
         th = c["theta_b_deg"][inside]
         lines = [f"theta_B(T): {np.nanmin(th):.4f} .. {np.nanmax(th):.4f} deg over the tested {lo:.1f} .. {hi:.1f} degC "
-                 f"(max 1 sigma {np.nanmax(c['theta_b_sigma_deg'][inside]):.2g} deg)"]
+                 f"(max 1 sigma {np.nanmax(c['theta_b_sigma_deg'][inside]):.2g} deg"
+                 + (f", a simultaneous band: the pointwise 1 sigma times {band['factor']:.3g}"
+                    if (band := self.extra_metadata.get("band")) else "") + ")"]
         err = self.interpolation_error_deg
         lines.append("max linear-interpolation error: " + ", ".join(f"{k} {v:.2g} deg" for k, v in err.items()))
         d = self.extra_metadata.get("two_angle") or {}
@@ -136,6 +140,8 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         need = step / math.sqrt(ratio) / 1.1
         steps = [v for v in steps if v <= need] or steps[-1:]
     err = {c: float(e.max()) for c, e in errors.items()}
+    checks = (interpolation_check(table, errors, max_sigma_deg),)
+    band = simultaneous_band(res, table)
     fixed = {n: v for n, v in zip(PARAM_NAMES, res.spec.fixed) if v is not None}
     source = res.inputs[0][0] if res.inputs else "<log>"
     est = temperature_estimates(pl, fixed, res.latitude_deg, source)
@@ -151,8 +157,39 @@ def build(res: FitResult, t_min: float = -40.0, t_max: float = 85.0, t_step: flo
         notes.append(f"two-angle method skipped: {e}")
     return LookupTable(table, err, uncertainty, tm.describe(),
                        (float(pl.temperature_c.min()), float(pl.temperature_c.max())),
-                       {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {})}, tuple(notes), est, two,
-                       (interpolation_check(table, errors, max_sigma_deg),))
+                       {"two_angle": two_doc, "thermal_lag": dict(res.thermal_lag or {}), "band": band}, tuple(notes),
+                       est, two, checks)
+
+
+BAND_COLUMNS = ("theta_b", "theta_mk")
+"""The angle columns whose 1σ `simultaneous_band` states for the whole tested range at once."""
+
+
+def simultaneous_band(res: FitResult, table: dict) -> dict:
+    """Widen the angle columns' 1σ so that ±3σ holds θ_B(T) and θ_MK(T) together at every tested row with 99.73 %
+    probability (`gyroid.fitting.BAND_LEVEL`), as ±3σ holds one value: each 1σ times c/3, c the simultaneous
+    critical value of the two curves over the tested rows under the fit's covariance (`band_on_grid`; about 3.8 for
+    a cubic, where the rows hold 20 coefficients). A pointwise 1σ leaves some row of a right table beyond 3σ on
+    2–5 % of logs (measured: 2 of 100 ideal chamber logs, up to 4.1σ). The pointwise 1σ stays in the
+    ``*_pointwise_sigma_deg`` columns (for an error budget at one temperature); ``residual_bias_sigma_dps`` stays
+    pointwise (`apply_table` takes the largest bin itself). Changes `table` in place; returns lut.json's ``band``."""
+    from .fitting import BAND_LEVEL, band_on_grid
+
+    inside = table["extrapolated"] == 0
+    c = band_on_grid(res, table["temperature_c"][inside]) if inside.any() else math.nan
+    factor = max(c / 3.0, 1.0) if math.isfinite(c) else 1.0
+    cols = list(table.items())
+    table.clear()
+    for k, v in cols:                                  # each pointwise column beside its band's
+        if k in {f"{q}_sigma_deg" for q in BAND_COLUMNS}:
+            table[k] = np.asarray(v, dtype=np.float64) * factor
+            table[k.replace("_sigma_deg", "_pointwise_sigma_deg")] = np.asarray(v, dtype=np.float64)
+        else:
+            table[k] = v
+    return {"level": BAND_LEVEL, "critical_value": c, "factor": factor, "rows": int(inside.sum()),
+            "meaning": "theta_b_sigma_deg and theta_mk_sigma_deg are the pointwise 1 sigma times factor = c/3: "
+                       "the table lies within 3 of them at every tested row, both angles together, with probability "
+                       "level; *_pointwise_sigma_deg hold the pointwise 1 sigma"}
 
 
 def build_two_angle(pl: Plateaus, latitude_deg: float | None, temperature_model: str = "poly:4",

@@ -314,8 +314,8 @@ def posterior_document(post, fit, provenance: dict | None = None) -> dict:
 # --- lookup tables (gyroid lut, apply-lut) ------------------------------------------------------
 
 LUT_UNITS = {
-    "temperature_c": "degC", "theta_b_deg": "deg", "theta_b_sigma_deg": "deg", "theta_mk_deg": "deg",
-    "theta_mk_sigma_deg": "deg", "residual_bias_dps": "deg/s", "residual_bias_sigma_dps": "deg/s",
+    "temperature_c": "degC", "theta_b_deg": "deg", "theta_b_sigma_deg": "deg", "theta_b_pointwise_sigma_deg": "deg",
+    "theta_mk_deg": "deg", "theta_mk_sigma_deg": "deg", "theta_mk_pointwise_sigma_deg": "deg", "residual_bias_dps": "deg/s", "residual_bias_sigma_dps": "deg/s",
     "scale_factor_per_dps": "output/(deg/s)", "raw_bias_theta0_dps": "deg/s", "extrapolated": "1 = outside the tested range",
     "bias_x_0": "output", "bias_y_0": "output", "bias_x_45": "output", "bias_y_45": "output",
 }

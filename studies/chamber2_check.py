@@ -78,15 +78,18 @@ def run_one(case: str, seed: int) -> dict:
         row["tau_z"] = (lag["tau_s"] - kw["lag_s"]) / lag["tau_s_stderr"]
     for k, f in (("theta_b_deg", c2.truth_theta_b), ("theta_mk_deg", c2.truth_theta_mk)):
         e = (np.asarray(c[k], float) - f(T, law))[inside]
-        s = np.asarray(c[k.replace("_deg", "_sigma_deg")], float)[inside]
-        row[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_error_deg": float(np.max(np.abs(e)))}
+        s = np.asarray(c[k.replace("_deg", "_sigma_deg")], float)[inside]          # the table's stated (band) 1σ
+        sp = np.asarray(c.get(k.replace("_deg", "_pointwise_sigma_deg"), s), float)[inside]
+        row[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_z_pointwise": float(np.max(np.abs(e / sp))),
+                  "max_abs_error_deg": float(np.max(np.abs(e)))}
+    row["band_factor"] = (m.get("band") or {}).get("factor")
     return row
 
 
 def summary(rows: list[dict]) -> str:
     out = ["# `gyroid lut` on the second independent chamber generator (issue 12)", "",
            "Generator, plans and scoring as in the docstring of `studies/chamber2_check.py`. *Honest*: θ_B and θ_MK "
-           "within 3 stated σ at every tested row; *refused*: exit 3 with `metadata.refused` naming the reason.", "",
+           "within 3 stated σ at every tested row (the stated σ is the table's `theta_*_sigma_deg`: since the simultaneous band, the pointwise 1σ times the band factor c/3; the pointwise figures in brackets); *refused*: exit 3 with `metadata.refused` naming the reason.", "",
            "| case | runs | honest | refused | neither | exit codes | worst \\|z\\| θ_B / θ_MK (not refused) | "
            "max error θ_B [°] | τ_th z | refusals | run s (median) |", "| --- | " * 1 + "--- | " * 10]
     for case in CASES:
@@ -99,6 +102,11 @@ def summary(rows: list[dict]) -> str:
         kept = [r for r in ok if not r.get("refused")]
         worst = (f"{max(r['theta_b_deg']['max_abs_z'] for r in kept):.2f} / "
                  f"{max(r['theta_mk_deg']['max_abs_z'] for r in kept):.2f}") if kept else "-"
+        pw = [r for r in kept if "max_abs_z_pointwise" in r["theta_b_deg"]]
+        if pw:
+            worst += (f" (pointwise {max(r['theta_b_deg']['max_abs_z_pointwise'] for r in pw):.2f} / "
+                      f"{max(r['theta_mk_deg']['max_abs_z_pointwise'] for r in pw):.2f}; band factor "
+                      f"{min(r['band_factor'] for r in pw):.2f} .. {max(r['band_factor'] for r in pw):.2f})")
         err = f"{max(r['theta_b_deg']['max_abs_error_deg'] for r in ok):.2g}" if ok else "-"
         tz = [r["tau_z"] for r in ok if "tau_z" in r]
         why = sorted({(r["refused"] or "").split(" (")[0] for r in refused})

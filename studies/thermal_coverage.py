@@ -72,10 +72,13 @@ def run_one(case: str, seed: int) -> dict:
            "interpolation_ratio": checks[-1].statistic, "t_step_c": step}
     for k in ("theta_b_deg", "theta_mk_deg"):
         e = (tab[k] - tr[k])[inside]
-        s = tab[k.replace("_deg", "_sigma_deg")][inside]
-        out[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_error_deg": float(np.max(np.abs(e))),
+        s = tab[k.replace("_deg", "_sigma_deg")][inside]               # the stated 1σ: the simultaneous band's
+        sp = tab.get(k.replace("_deg", "_pointwise_sigma_deg"), s)[inside]
+        out[k] = {"max_abs_z": float(np.max(np.abs(e / s))), "max_abs_z_pointwise": float(np.max(np.abs(e / sp))),
+                  "max_abs_error_deg": float(np.max(np.abs(e))),
                   "within_0.005": float(np.mean(np.abs(e) < 0.005)), "max_sigma_deg": float(np.max(s)),
-                  "z": (e / s).tolist()}          # at every tested degree (`band_z_text`)
+                  "z": (e / sp).tolist()}          # pointwise, at every tested degree (`band_z_text`)
+    out["band_factor"] = (lut.extra_metadata.get("band") or {}).get("factor")
     out["temperature_c"] = tab["temperature_c"][inside].tolist()
     out["held_out"] = held_out(res, laws, lag, seed, lag2, step)
     lagd = res.thermal_lag or {}
@@ -208,7 +211,9 @@ def is_refused(r: dict) -> bool:
 def summary(rows: list[dict]) -> str:
     lines = ["# Thermal tables on independent chamber logs (issue 12)", "",
              "Generator, plan and fit as in the docstring of `studies/thermal_coverage.py`. A seed is *honest* "
-             "when θ_B and θ_MK are within 3 stated σ at every tested degree; *flagged* when a check failed or "
+             "when θ_B and θ_MK are within 3 stated σ at every tested degree (the table's `theta_*_sigma_deg`: "
+             "for runs with a band factor, the simultaneous band's 1σ, the pointwise 1σ times c/3, "
+             "`gyroid.lut.simultaneous_band`; the pointwise figures in brackets); *flagged* when a check failed or "
              "the table was refused (1σ > 0.01°).", "",
              "A table is *refused* (`gyroid.lut.refusal`) when a check of `gyroid.lut.REFUSING_CHECKS` failed or its "
              "1σ exceeds 0.01°; runs recorded before that rule (their `refused` is null) are scored from their recorded "
@@ -239,6 +244,11 @@ def summary(rows: list[dict]) -> str:
         unfl = [r for r, f in zip(rs, flagged) if not f]
         worst = (f"{max(r['theta_b_deg']['max_abs_z'] for r in unfl):.2g} / "
                  f"{max(r['theta_mk_deg']['max_abs_z'] for r in unfl):.2g}") if unfl else "-"
+        pw = [r for r in unfl if r.get("band_factor")]
+        if pw:
+            worst += (f" (pointwise {max(r['theta_b_deg']['max_abs_z_pointwise'] for r in pw):.2g} / "
+                      f"{max(r['theta_mk_deg']['max_abs_z_pointwise'] for r in pw):.2g}; band factor "
+                      f"{min(r['band_factor'] for r in pw):.2f} .. {max(r['band_factor'] for r in pw):.2f})")
         taus = [r["tau_z"] for r in rs if r["tau_z"] is not None]
         lag_txt = (f"{sum(r['lag_kept'] for r in rs)}/{len(rs)}" + (f" ({min(taus):.2g} .. {max(taus):.2g})" if taus else ""))
         lines.append(f"| {case} | {len(rs)} | {sum(honest)} | {sum(refused)} | {unmet} | {sum(flagged)} | {silent} | "
@@ -251,7 +261,7 @@ def summary(rows: list[dict]) -> str:
     bands = [b for b in bands if b]
     if bands:
         lines += ["", "## The bands at fixed temperatures", "",
-                  "z = (table − truth)/stated σ at each tested degree, over the seeds of a case (seeds with a table "
+                  "z = (table − truth)/pointwise σ at each tested degree, over the seeds of a case (seeds with a table "
                   "refused left out): an honest band has a z spread of 1 at every temperature, and 0.27 % of "
                   "(degree, seed) pairs beyond 3. The spread's own sampling error is about 1/√(2n) for n seeds.", "",
                   "| case | seeds | quantity | z sd: median over T (min .. max) | z sd at the coldest / hottest degree | "

@@ -31,7 +31,7 @@ def test_ideal_log_passes_every_check():
     res = fit(log_of(seed=3), latitude_deg=50.45)
     got = results(res)
     assert set(got) >= {"settling", "angle_harmonics", "rate_sign", "scale_factor_linearity", "time_order",
-                        "within_plateau_chi2"}
+                        "within_plateau_chi2", "covariance"}
     assert "fail" not in got.values(), got
     # one rate magnitude: the scale-factor linearity is tested only against a rate offset, and says so
     assert any("rate magnitude" in c.detail for c in res.adequacy if c.name == "scale_factor_linearity")
@@ -258,3 +258,23 @@ def test_the_time_order_statistic_is_standard_normal_after_a_smooth_fit():
     plain = np.sum(R[:, 1:] * R[:, :-1], axis=1) / np.sum(R**2, axis=1) * np.sqrt(n)
     assert abs(z.mean()) < 0.15 and 0.91 < z.std() < 1.09, (z.mean(), z.std())
     assert plain.mean() < -0.7                      # what the plain statistic did
+
+
+def test_a_covariance_that_is_not_positive_definite_gives_no_stderr_and_fails_the_check():
+    """A variance gᵀΣg < 0 has no square root: it was clipped to a stderr of 0, written with exit 0. Now the
+    stderr is NaN (null in fit.json) and the ``covariance`` check fails, naming the quantities; rounding (a
+    variance a hair below 0 along a direction the data fix exactly) still reads 0."""
+    from gyroid.adequacy import check_fit
+    from gyroid.fitting import _with_cov_y, definite_variance
+    from gyroid.io import to_json
+    from gyroid.reports import fit_document
+
+    assert definite_variance(-1e-12, 1.0) == 0.0 and np.isnan(definite_variance(-1e-8, 1.0))
+    res = fit(log_of(seed=4), latitude_deg=50.45)
+    assert results(res)["covariance"] == "pass"
+    bad = _with_cov_y(res, -res.solution.cov_y)          # negative definite: every free direction
+    assert np.isnan(bad.derived_stderr["theta_b_deg"]) and np.isnan(bad.product_stderr.D_x_d_xx)
+    check = next(c for c in check_fit(bad) if c.name == "covariance")
+    assert check.result == "fail" and "theta_b_deg" in check.detail and "D_x_d_xx" in check.detail
+    doc = json.loads(to_json(fit_document(bad)))
+    assert doc["derived"]["theta_b_deg"]["stderr"] is None

@@ -54,9 +54,14 @@ def test_lut_acceptance_against_truth(lut_dir, paper_device):
     eb = c["theta_b_deg"][inside] - tb
     em = c["theta_mk_deg"][inside] - tmk
     assert np.abs(eb).max() < 0.05 and np.abs(em).max() < 0.02
-    # the 1σ are consistent with the errors (z-scores of a smooth, correlated curve: max below 4)
-    assert np.abs(eb / c["theta_b_sigma_deg"][inside]).max() < 4
-    assert np.abs(em / c["theta_mk_sigma_deg"][inside]).max() < 4
+    # the 1σ are consistent with the errors (z-scores of a smooth, correlated curve: max below 4), and the band's
+    # 1σ (pointwise times c/3, c the simultaneous critical value of the two curves) holds every row within 3
+    assert np.abs(eb / c["theta_b_pointwise_sigma_deg"][inside]).max() < 4
+    assert np.abs(em / c["theta_mk_pointwise_sigma_deg"][inside]).max() < 4
+    band = doc["metadata"]["band"]
+    assert 3.0 < band["critical_value"] < 5.0 and band["factor"] == pytest.approx(band["critical_value"] / 3)
+    np.testing.assert_allclose(c["theta_b_sigma_deg"], band["factor"] * c["theta_b_pointwise_sigma_deg"], rtol=1e-12)
+    assert np.abs(eb / c["theta_b_sigma_deg"][inside]).max() < 3 and np.abs(em / c["theta_mk_sigma_deg"][inside]).max() < 3
     assert list(c["extrapolated"][c["temperature_c"] > 70.5]) == [1] * 15
     assert c["extrapolated"][inside].sum() == 0
     meta = doc["metadata"]
@@ -348,3 +353,30 @@ def test_a_selection_won_by_its_most_flexible_candidate_is_on_the_edge_even_afte
 
     assert _selection_edge(two).result == "fail" and "invspline:16" in _selection_edge(two).detail
     assert _selection_edge({**two, "poly:3": 0.0}).result == "pass"
+
+
+def test_the_band_critical_value_matches_its_closed_forms():
+    """`max_abs_z_quantile`, the simultaneous critical value behind the table's band: 3 for rows along one
+    direction (one Gaussian value), the c of (2Φ(c) − 1)^r = 0.9973 for r orthogonal rows, and for a cubic's rows
+    over a range (the law of a table) the value of a direct simulation of δ ~ N(0, Σ), below Scheffé's √χ²_4."""
+    from scipy.optimize import brentq
+    from scipy.stats import chi2, norm
+
+    from gyroid.fitting import BAND_LEVEL, max_abs_z_quantile
+
+    rng = np.random.default_rng(7)
+    A = rng.standard_normal((6, 6))
+    cov = A @ A.T + np.eye(6)
+    one = np.outer(rng.uniform(0.1, 3.0, 40), rng.standard_normal(6))
+    assert max_abs_z_quantile(one, cov) == pytest.approx(3.0, abs=0.08)
+    for r in (2, 5, 20):
+        c = brentq(lambda c: (2 * norm.cdf(c) - 1) ** r - BAND_LEVEL, 1.0, 10.0)
+        assert max_abs_z_quantile(np.diag(rng.uniform(0.5, 2.0, r)), np.eye(r)) == pytest.approx(c, rel=0.02)
+    t = np.linspace(-1.0, 1.0, 126)
+    G = np.vander(t, 4)
+    cov = np.diag([0.3, 1.0, 2.0, 0.5])
+    got = max_abs_z_quantile(G, cov)
+    assert got == max_abs_z_quantile(G, cov)                      # a fixed seed: the same table, the same band
+    d = np.random.default_rng(8).multivariate_normal(np.zeros(4), cov, size=100_000)
+    direct = np.quantile(np.max(np.abs(d @ G.T) / np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G)), axis=1), BAND_LEVEL)
+    assert got == pytest.approx(direct, rel=0.03) and 3.0 < got < math.sqrt(chi2.ppf(BAND_LEVEL, 4))

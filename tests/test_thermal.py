@@ -380,8 +380,10 @@ def test_a_knee_is_found_and_its_table_is_honest(knee_fit):
     assert T[1] - T[0] < 1.0
     truth = truth_angles(laws, T)
     for k in ("theta_b_deg", "theta_mk_deg"):
-        z = (tab.columns[k] - truth[k]) / tab.columns[k.replace("_deg", "_sigma_deg")]
+        z = (tab.columns[k] - truth[k]) / tab.columns[k.replace("_deg", "_pointwise_sigma_deg")]
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+        band = tab.columns[k.replace("_deg", "_sigma_deg")]      # the simultaneous band: 3σ holds every row
+        assert np.max(np.abs(tab.columns[k] - truth[k]) / band) < 3.0, k
     assert np.max(np.abs(tab.columns["theta_b_deg"] - truth["theta_b_deg"])) < 0.005
 
 
@@ -425,7 +427,7 @@ def test_a_knee_times_a_cubic_law_is_followed():
     T = tab.columns["temperature_c"]
     laws = chamber2.Laws("knee", knee_step_deg=1.0)
     for k, f in (("theta_b_deg", chamber2.truth_theta_b), ("theta_mk_deg", chamber2.truth_theta_mk)):
-        z = (tab.columns[k] - f(T, laws)) / tab.columns[k.replace("_deg", "_sigma_deg")]
+        z = (tab.columns[k] - f(T, laws)) / tab.columns[k.replace("_deg", "_pointwise_sigma_deg")]
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
 
 
@@ -454,10 +456,11 @@ def test_an_arrhenius_law_is_not_taken_for_a_knee_at_the_cold_end():
     assert L.refusal(tab.columns, 0.01, checks) is None and [c.name for c in checks if c.result == "fail"] == []
     T = tab.columns["temperature_c"]
     for k, f in (("theta_b_deg", chamber2.truth_theta_b), ("theta_mk_deg", chamber2.truth_theta_mk)):
-        s = tab.columns[k.replace("_deg", "_sigma_deg")]
+        s = tab.columns[k.replace("_deg", "_pointwise_sigma_deg")]
         assert np.all(s > 0)
         z = (tab.columns[k] - f(T, laws)) / s
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
+        assert np.max(np.abs(tab.columns[k] - f(T, laws)) / tab.columns[k.replace("_deg", "_sigma_deg")]) < 3.0, k
 
 
 def test_no_knee_is_chosen_for_smooth_laws():
@@ -535,7 +538,7 @@ def test_an_arrhenius_cold_end_is_followed_by_a_spline_in_inverse_temperature(la
     inside = tab.columns["extrapolated"] == 0
     for k in ("theta_b_deg", "theta_mk_deg"):
         err = (tab.columns[k] - truth[k])[inside]
-        z = err / tab.columns[k.replace("_deg", "_sigma_deg")][inside]
+        z = err / tab.columns[k.replace("_deg", "_pointwise_sigma_deg")][inside]
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
         assert np.max(np.abs(err)) < 0.005
 
