@@ -1969,6 +1969,35 @@ def knee_scan(res: FitResult, input_cov: np.ndarray | None = None, widths=KNEE_W
     return sorted(best, reverse=True)
 
 
+DEGREE_STEP_P = 1e-3
+"""`_degree_the_data_demand`: a polynomial winner of BIC is raised one degree while the likelihood-ratio test of the
+next degree against it has p below this (the adequacy checks' level, `gyroid.adequacy.P_FAIL`)."""
+
+
+def _degree_the_data_demand(best: str, fits: dict) -> str:
+    """BIC's polynomial winner, raised one degree at a time while the next degree's likelihood-ratio test rejects
+    it: Δχ² = χ²_d − χ²_{d+1} against χ²_{Δedf}, p < `DEGREE_STEP_P` (the candidates were scored under one plateau
+    covariance, so Δχ² is the test's statistic). BIC's price, ln(2N) per coefficient (10 for 10 000 plateaus), can
+    leave a degree the data resolve at many σ: a polynomial per *parameter* under the constant-k pin follows
+    d·0.6/k(T), which is no polynomial when k has a tempco, and on a 10 700-plateau soak log (`chamber3`, k's
+    tempco −4e−5/°C) BIC kept poly:4 over poly:5 by 17 while poly:5 lowered χ² by 43 on 6 coefficients
+    (p = 1e−7): θ_B was 4.0 pointwise σ off, an error of 2.8e−5°. On a log whose laws are of degree d the test
+    raises it on 0.1 % of logs, at a small cost in precision. Splines and knees are left as BIC chose them (a
+    spline's approximation error is in its band, `spline_model_error`)."""
+    from .adequacy import _chi2_sf
+
+    while best.startswith("poly:") and f"poly:{int(best[5:]) + 1}" in fits:
+        up = f"poly:{int(best[5:]) + 1}"
+        r0, r1 = fits[best][1], fits[up][1]
+        dof = int(round(r1.edf - r0.edf))
+        if dof < 1 or not _chi2_sf(max(r0.chi2 - r1.chi2, 0.0), dof) < DEGREE_STEP_P:
+            break
+        _say(f"temperature model: {up} over BIC's {best}: chi2 lower by {r0.chi2 - r1.chi2:.3g} on {dof} "
+             f"coefficients (likelihood-ratio p = {_chi2_sf(r0.chi2 - r1.chi2, dof):.2g} < {DEGREE_STEP_P:g})")
+        best = up
+    return best
+
+
 KNEE_MAX_REDUCED_CHI2 = 100.0
 """``auto`` looks for a knee only when its best smooth candidate's reduced χ² is below this: a knee is a
 refinement of a model that nearly fits, not the cure of a misfit of orders of magnitude (a thermal lag left
@@ -2256,6 +2285,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                 kb = min((k for k in scores if k.startswith("knee:")), key=scores.get)
                 knee(knee_base[kb], *fits[kb][0][2:], polish=True)
             best = min(scores, key=scores.get)
+        best = _degree_the_data_demand(best, fits)
         out = ref if best == f"{cands[-1][0]}:{cands[-1][1]}" else fit_turntable(
             pl, temperature_model=model(fits[best][0]), **kwargs)
         # the spline's approximation error (`spline_model_error`, τ_th's share in `_fit_lag`) from its fit with the

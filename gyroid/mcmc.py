@@ -203,7 +203,9 @@ def initial_walkers(fit: FitResult, tree: Params, sampled, n_walkers: int, rng) 
     """Walkers about the least-squares products (jitter 0.1 σ); k drawn from its prior when sampled."""
     u = u_from_theta(fit.params)
     u_se = np.abs(u) * 1e-6
-    q_se = np.asarray(fit.product_stderr) / np.maximum(np.abs(np.asarray(fit.products)), 1e-300)
+    # a product without a stderr (the covariance indefinite there: the fit's `covariance` check) jitters by 1e-6
+    q_se = np.nan_to_num(np.asarray(fit.product_stderr), nan=1e-6 * np.abs(np.asarray(fit.products))) / np.maximum(
+        np.abs(np.asarray(fit.products)), 1e-300)
     u_se[1:] = np.abs(u[1:]) * q_se[:5]
     x = u[None, :] + 0.1 * rng.standard_normal((n_walkers, 6)) * u_se[None, :]
     kp = tree.k

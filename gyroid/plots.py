@@ -511,8 +511,10 @@ def lut_figure(table: dict, estimates: dict | None = None, two_angle: np.ndarray
         ax, axd = axes[row]
         v, s = np.asarray(table[f"{key}_deg"], float), np.asarray(table[f"{key}_sigma_deg"], float)
         ax.plot(T, v, color="C0", label=f"{label}(T), {model_name}")
-        axd.fill_between(T, -3 * s, 3 * s, color="C0", alpha=0.15, label=f"{model_name} ±3σ")
-        axd.fill_between(T, -s, s, color="C0", alpha=0.3, label=f"{model_name} ±1σ")
+        sp = np.asarray(table.get(f"{key}_pointwise_sigma_deg", s), float)
+        band = f"{model_name} ±3σ, simultaneous" if f"{key}_pointwise_sigma_deg" in table else f"{model_name} ±3σ"
+        axd.fill_between(T, -3 * s, 3 * s, color="C0", alpha=0.15, label=band)
+        axd.fill_between(T, -sp, sp, color="C0", alpha=0.3, label=f"{model_name} ±1σ (pointwise)")
         if estimates is not None and len(estimates["temperature_c"]):
             te = estimates["temperature_c"]
             ax.errorbar(te, estimates[f"{key}_deg"], yerr=estimates[f"{key}_sigma_deg"], fmt="o", ms=4,
