@@ -1977,11 +1977,11 @@ next degree against it has p below this (the adequacy checks' level, `gyroid.ade
 def _degree_the_data_demand(best: str, fits: dict) -> str:
     """BIC's polynomial winner, raised one degree at a time while the next degree's likelihood-ratio test rejects
     it: Δχ² = χ²_d − χ²_{d+1} against χ²_{Δedf}, p < `DEGREE_STEP_P` (the candidates were scored under one plateau
-    covariance, so Δχ² is the test's statistic). BIC's price, ln(2N) per coefficient (10 for 10 000 plateaus), can
+    covariance, so Δχ² is the test's statistic). BIC's price, ln(2N) per coefficient (9.2 for 5 142 plateaus), can
     leave a degree the data resolve at many σ: a polynomial per *parameter* under the constant-k pin follows
-    d·0.6/k(T), which is no polynomial when k has a tempco, and on a 10 700-plateau soak log (`chamber3`, k's
-    tempco −4e−5/°C) BIC kept poly:4 over poly:5 by 17 while poly:5 lowered χ² by 43 on 6 coefficients
-    (p = 1e−7): θ_B was 4.0 pointwise σ off, an error of 2.8e−5°. On a log whose laws are of degree d the test
+    d·0.6/k(T), which is no polynomial when k has a tempco, and on a 5 142-plateau soak log (`chamber3`, k's
+    tempco −4e−5/°C) BIC kept poly:4 over poly:5 by 17 while poly:5 lowered χ² by 29.2 on 5 coefficients
+    (p = 2e−5): θ_B was 4.0 pointwise σ off, an error of 2.8e−5°. On a log whose laws are of degree d the test
     raises it on 0.1 % of logs, at a small cost in precision. Splines and knees are left as BIC chose them (a
     spline's approximation error is in its band, `spline_model_error`)."""
     from .adequacy import _chi2_sf

@@ -731,7 +731,7 @@ def test_the_two_node_c_filter_follows_the_two_node_lag(tmp_path):
 def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     """`_degree_the_data_demand`: BIC's polynomial winner goes up one degree while the next degree's likelihood-ratio
     test rejects it at p < 1e-3 (χ²_Δedf; scipy.stats as the reference), and stays where it is not (a χ² drop of
-    43 on 6 coefficients, the chamber3 soak log's, is p = 1e-7; a drop of 16 is p = 0.014), or where no higher
+    29.2 on 5 coefficients, the chamber3 soak log's, is p = 2e-5; a drop of 16 on 6 is p = 0.014), or where no higher
     degree was fitted. Splines and knees are left alone."""
     from types import SimpleNamespace
 
@@ -742,8 +742,9 @@ def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     def fits(chi2s, per_degree=6):
         return {f"poly:{d}": (("poly", d), SimpleNamespace(chi2=c, edf=per_degree * (d + 1))) for d, c in enumerate(chi2s)}
 
-    assert chi2.sf(43.0, 6) < DEGREE_STEP_P < chi2.sf(16.0, 6)
+    assert chi2.sf(29.2, 5) < DEGREE_STEP_P < chi2.sf(16.0, 6)
     assert _degree_the_data_demand("poly:4", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1957.0])) == "poly:5"
+    assert _degree_the_data_demand("poly:4", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1970.8], per_degree=5)) == "poly:5"
     assert _degree_the_data_demand("poly:3", fits([1e9, 1e6, 5e4, 2000.0, 1984.0, 1980.0])) == "poly:3"
     assert _degree_the_data_demand("poly:2", fits([1e9, 1e6, 2100.0, 2050.0, 2000.0, 1999.0])) == "poly:4"
     assert _degree_the_data_demand("poly:5", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1957.0])) == "poly:5"
