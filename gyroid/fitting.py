@@ -922,7 +922,7 @@ def fit_turntable(
     # The Type B sensitivities need derivatives with respect to the inputs (their own compilation): computed on
     # first use, so that the many candidate fits of a model selection or a lag profile do not pay for them.
     type_b = functools.partial(_type_b_sensitivity, tm, y, args, free_index, coef @ basis.T, rate, rate_basis, sf_coef,
-                               at_fit, pl.table_rate_dps, latitude_deg, times(L, jac_d), w, np.vstack([g_prod, g_der]),
+                               at_fit, pl.table_rate_dps, latitude_deg, times(L, jac_d), C, np.vstack([g_prod, g_der]),
                                names, prior=J[n_data:].T @ J[n_data:] if len(J) > n_data else None)
     resid = pl.mean - pred
     n_tot = pl.n.sum()
@@ -962,7 +962,7 @@ def fit_turntable(
 
 
 def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf_coef, at_fit, table_rate_dps,
-                        latitude_deg, X, W, G, derived_names, prior=None) -> dict:
+                        latitude_deg, X, C, G, derived_names, prior=None) -> dict:
     """How the reported products and derived quantities move per unit of each Type B source (GUM): the
     linear response of the GLS estimate, Δy = (XᵀC⁻¹X)⁻¹XᵀC⁻¹Δm, to the plateau-mean change Δm that the
     source makes, and then G Δy (G: the delta-method gradients of the reported quantities):
@@ -971,8 +971,14 @@ def _type_b_sensitivity(tm, y, args, free_index, p_plateau, rate, rate_basis, sf
     - ``latitude_per_deg``: the site is 1° off: Δm = ∂m/∂Ω · Ω_E cos φ · π/180 (zero without Earth rate);
     - ``temperature_per_c``: every logged temperature reads 1 °C low, so the reported T_ref is really
       T_ref + 1 °C: the slope of each quantity in T at T_ref (zero for a constant temperature model).
+
+    `C` is the fit's plateau covariance, whitened here (W = L⁻¹): a dense W of (2N)² kept by every candidate fit of
+    a model selection until first use held 92 MB a candidate on 1 700 plateaus, and a 5 142-plateau knee search
+    was killed for memory at 21 GB.
     """
     from .constants import EARTH_RATE_DPS
+
+    W = whitener(C, dense=len(C) // 2 <= DENSE_WHITENING_MAX)[1]
 
     names = list(PRODUCT_NAMES) + list(derived_names)
     h = 1e-3
