@@ -192,8 +192,16 @@ class NoiseBasis:
             self.__dict__.pop("_haar_used", None)
 
     @functools.cached_property
+    def _fixed_blocks(self) -> np.ndarray:
+        """The white noise's and the measured inputs' share of the covariance as (N, 2, 2) blocks."""
+        C = np.asarray(self.S, dtype=np.float64)[None, :, :] / np.asarray(self.n, dtype=np.float64)[:, None, None]
+        return C + self.inputs if getattr(self, "inputs", None) is not None else C
+
+    @functools.cached_property
     def _fixed(self) -> np.ndarray:
-        """The white noise's and the measured inputs' share of the covariance (built once)."""
+        """The white noise's and the measured inputs' share of the covariance, dense (built once)."""
+        if as_blocks(len(self.n)):
+            return dense(self._fixed_blocks)
         C = white_covariance(self.n, self.S)
         if getattr(self, "inputs", None) is not None:
             idx = np.arange(len(self.n))
@@ -227,7 +235,10 @@ class NoiseBasis:
         return C
 
     def covariance(self, drift: dict | None) -> np.ndarray:
-        """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]."""
+        """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]; (N, 2, 2) blocks where no
+        flicker or walk term is positive on more than `DENSE_WHITENING_MAX` plateaus (`as_blocks`)."""
+        if as_blocks(len(self.n)) and not any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS):
+            return self._fixed_blocks.copy()
         C = self._fixed.copy()
         if drift:
             for c, ch in ((0, "x"), (1, "y")):
@@ -282,9 +293,37 @@ def input_covariance(pl: Plateaus, dm_drate: np.ndarray, dm_dtheta: np.ndarray) 
     return out
 
 
+DENSE_WHITENING_MAX = 600
+"""Up to this many plateaus a plateau-mean covariance is always dense (2N, 2N), white noise or not, so that the
+fits of one log share one compilation and one code path; above, a block-diagonal covariance (white noise and
+the inputs' share, no flicker or walk) is held as (N, 2, 2) blocks: O(N) memory and work where the dense form
+took (2N)² · 8 B (0.85 GB on a 17 h staircase of 5 142 plateaus, copied once per candidate of a selection)."""
+
+
+def as_blocks(n_plateaus: int) -> bool:
+    """Whether a block-diagonal covariance of `n_plateaus` plateau means is held as (N, 2, 2) blocks."""
+    return n_plateaus > DENSE_WHITENING_MAX
+
+
+def dense(C: np.ndarray) -> np.ndarray:
+    """A plateau-mean covariance as the dense (2N, 2N) matrix, ordered [x_0, y_0, x_1, …], from either form."""
+    if C.ndim == 2:
+        return C
+    k = len(C)
+    out = np.zeros((2 * k, 2 * k))
+    idx = np.arange(k)
+    for c in (0, 1):
+        for d in (0, 1):
+            out[2 * idx + c, 2 * idx + d] = C[:, c, d]
+    return out
+
+
 def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """Covariance (2N, 2N) of the plateau means under white noise alone: block-diagonal S/n_i."""
+    """Covariance of the plateau means under white noise alone: block-diagonal S/n_i, (2N, 2N), or (N, 2, 2)
+    blocks above `DENSE_WHITENING_MAX` plateaus."""
     k = len(n)
+    if as_blocks(k):
+        return np.asarray(S, dtype=np.float64)[None, :, :] / np.asarray(n, dtype=np.float64)[:, None, None]
     C = np.zeros((2 * k, 2 * k))
     idx = np.arange(k)
     for c in (0, 1):
@@ -295,7 +334,8 @@ def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 def plateau_covariance(pl: Plateaus, S: np.ndarray, drift: dict | None, basis: NoiseBasis | None = None) -> np.ndarray:
     """Covariance (2N, 2N) of the plateau means under the noise model (module docstring), ordered
-    [x_0, y_0, x_1, y_1, …]. `drift`: ``flicker_x``, ``rw_x``, ``flicker_y``, ``rw_y`` (None: white only);
+    [x_0, y_0, x_1, y_1, …] ((N, 2, 2) blocks where it is block-diagonal on more than `DENSE_WHITENING_MAX`
+    plateaus). `drift`: ``flicker_x``, ``rw_x``, ``flicker_y``, ``rw_y`` (None: white only);
     `basis`: a `NoiseBasis` of `pl`, for repeated calls. The measured inputs' share ``pl.input_cov`` is included."""
     if not drift and getattr(pl, "input_cov", None) is None:
         return white_covariance(pl.n, S)
@@ -311,10 +351,19 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = Fals
     from scipy.linalg import lapack
 
     bad = (1e300, math.inf) if with_quad else 1e300
-    L, info = lapack.dpotrf(C, lower=1)
-    if info != 0:
-        return bad
-    Ab, info = lapack.dtrtrs(L, np.column_stack([J, e]), lower=1)
+    if C.ndim == 3:             # (N, 2, 2) blocks: O(N)
+        try:
+            L = np.linalg.cholesky(C)
+        except np.linalg.LinAlgError:
+            return bad
+        Ab = np.linalg.solve(L, np.column_stack([J, e]).reshape(len(C), 2, -1)).reshape(2 * len(C), -1)
+        logdet_half = float(np.log(L[:, [0, 1], [0, 1]]).sum())
+    else:
+        L, info = lapack.dpotrf(C, lower=1)
+        if info != 0:
+            return bad
+        Ab, info = lapack.dtrtrs(L, np.column_stack([J, e]), lower=1)
+        logdet_half = float(np.log(np.diag(L)).sum())
     A, b = Ab[:, :-1], Ab[:, -1]
     try:
         cM = np.linalg.cholesky(A.T @ A)
@@ -322,7 +371,7 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = Fals
         return bad
     z = np.linalg.solve(cM, A.T @ b)
     quad = float(b @ b - z @ z)
-    value = float(np.log(np.diag(L)).sum() + np.log(np.diag(cM)).sum() + 0.5 * quad)
+    value = float(logdet_half + np.log(np.diag(cM)).sum() + 0.5 * quad)
     return (value, quad) if with_quad else value
 
 

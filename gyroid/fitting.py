@@ -56,10 +56,9 @@ from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
-from .drift import (ESTIMATOR, NOISE_KEYS, NoiseBasis, estimate_drift, marginal_covariance, plateau_covariance,
-                    posterior_mean_drift,
-                    white_covariance,
-                    uncertain_terms, within_estimate, within_seen)
+from .drift import (DENSE_WHITENING_MAX, ESTIMATOR, NOISE_KEYS, NoiseBasis, dense, estimate_drift,
+                    marginal_covariance, plateau_covariance, posterior_mean_drift, white_covariance, uncertain_terms,
+                    within_estimate, within_seen)
 from .reduction import Plateaus
 from .temperature import TemperatureModel, temperature_clusters
 
@@ -174,9 +173,11 @@ class FitResult:
     def plateau_stderr(self) -> np.ndarray:
         """Standard error of each plateau mean under the fitted noise model, (N, 2) [output].
 
-        ``plateau_cov`` is the full (2N, 2N) covariance, ordered [x_0, y_0, x_1, …].
+        ``plateau_cov`` is the full (2N, 2N) covariance, ordered [x_0, y_0, x_1, …], or its (N, 2, 2) blocks where
+        it is block-diagonal on more than `gyroid.drift.DENSE_WHITENING_MAX` plateaus (`gyroid.drift.dense`).
         """
-        return np.sqrt(np.diag(self.plateau_cov)).reshape(-1, 2)
+        C = self.plateau_cov
+        return np.sqrt(C[:, [0, 1], [0, 1]] if C.ndim == 3 else np.diag(C).reshape(-1, 2))
 
     def to_document(self, provenance: dict | None = None) -> dict:
         """The ``fit.json`` document (`gyroid.reports.fit_document`); by default with the provenance of a
@@ -221,10 +222,18 @@ def whitened_residuals(p, theta_deg, rate_dps, mean, w):
 
 def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(L, W) with C = L Lᵀ and W = L⁻¹ for a plateau-mean covariance C (2N, 2N): as (N, 2, 2) blocks when C is
-    block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense."""
+    block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense.
+
+    A dense C of more than `DENSE_WHITENING_MAX` plateaus is factorised once (`_DENSE_WHITENER`): a model selection
+    fits every candidate under one reference covariance, and at 5 142 plateaus (a 17 h staircase whose noise model
+    holds flicker) the factorisation was 96 % of each candidate's 31–39 s. Such a C is made read-only, so that a
+    factor can never be reused for a matrix changed in place."""
     if C.ndim == 3:                 # already (N, 2, 2) blocks
         L = np.linalg.cholesky(C)
         return L, np.linalg.inv(L)
+    cached = _DENSE_WHITENER.get("of")
+    if cached is not None and cached() is C:
+        return _DENSE_WHITENER["L"], _DENSE_WHITENER["W"]
     n = C.shape[0] // 2
     i = np.arange(n)
     blocks = C.reshape(n, 2, n, 2)[i, :, i, :]
@@ -237,7 +246,19 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
 
     with one_blas_thread():
         L = np.linalg.cholesky(C)
-        return L, solve_triangular(L, np.eye(len(C)), lower=True, check_finite=False)
+        W = solve_triangular(L, np.eye(len(C)), lower=True, check_finite=False)
+    if n > DENSE_WHITENING_MAX:
+        import weakref
+
+        _DENSE_WHITENER.clear()
+        C.flags.writeable = False
+        _DENSE_WHITENER.update(of=weakref.ref(C, lambda _: _DENSE_WHITENER.clear()), L=L, W=W)
+    return L, W
+
+
+_DENSE_WHITENER: dict = {}
+"""The last dense factorisation of more than `DENSE_WHITENING_MAX` plateaus (`whitener`): a weak reference to its
+covariance (the entry goes with it), L and W."""
 
 
 def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:
@@ -478,9 +499,6 @@ rows, so that a model selection over a dozen candidates compiles two shapes inst
 (XLA compilation was 19 s of the 28 s of `gyroid lut` on the README's chamber log, about 1 s per shape
 whatever its size; the padded solve costs microseconds more)."""
 
-DENSE_WHITENING_MAX = 600
-"""Up to this many plateaus the whitening matrix is always dense (2N, 2N), white noise or not, so that the
-fits of one log share one compilation; above, block-diagonal covariances stay (N, 2, 2) blocks (memory)."""
 
 
 def _padded(free_index: tuple, m: int):
@@ -708,7 +726,8 @@ def fit_turntable(
         False gives the white-noise (sample-level) errors, which are overconfident on real logs.
     temperature_model : each free parameter as a linear basis in T (`gyroid.temperature`);
         None is constant. Products and derived quantities are then reported at its T_ref.
-    noise_cov : use this (2N, 2N) plateau-mean covariance instead of estimating one.
+    noise_cov : use this plateau-mean covariance ((2N, 2N), or (N, 2, 2) blocks: ``FitResult.plateau_cov``) instead
+        of estimating one.
     check_signs : refuse logs whose sign conventions are not gyroid's (`check_conventions`).
     scale_factor_terms : names of `SCALE_FACTOR_TERMS` fitted beside the model (IEEE Std 1431).
     drift_start : a noise estimate (``noise["drift"]`` of an earlier fit of the same plateaus) to start from.
@@ -768,6 +787,8 @@ def fit_turntable(
     drift = None
     if drift_start and noise_cov is None and excess_noise:
         drift = {k: drift_start[k] for k in NOISE_KEYS}
+        if drift_start.get("estimator") == "within-plateau":     # not a REML: no marginal over its posterior
+            drift.update(estimator="within-plateau", within_plateau=drift_start.get("within_plateau"))
         C = noise_basis.covariance(drift)
     scale_j = on_device(scale)
     args = (scale_j, fixed_flat, on_device(basis), on_device(pl.theta_deg), on_device(rate),
@@ -2319,7 +2340,7 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
     elif selection == "cv":
         if n_clusters < 3:
             raise InputError(kwargs.get("source", "<log>"), None, "cross-validation needs three or more temperatures")
-        white = plateau_covariance(pl, pl.pooled_covariance(), None)
+        white = dense(plateau_covariance(pl, pl.pooled_covariance(), None))
         kw = {k: v for k, v in kwargs.items() if k != "excess_noise"}
         for d in range(top + 1):
             score = 0.0

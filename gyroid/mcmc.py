@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jax import jax, jnp
+from .drift import dense
 from .errors import InputError, OptionError
 from .fitting import FitResult, whitened_residuals
 from .model import PRODUCT_NAMES, derived, products
@@ -142,7 +143,7 @@ def make_log_posterior(pl: Plateaus, fit: FitResult, priors: Params):
     pinned = pins_gauge(priors)
     tree = priors if pinned else priors._replace(k=Prior("fixed", 1.0))
     sampled = tuple(i for i, p in enumerate(tree) if p.kind != "fixed")
-    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(fit.plateau_cov)))
+    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(dense(fit.plateau_cov))))
     theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
     mean = jnp.asarray(pl.mean)
     used = [(i, p) for i, p in enumerate(tree) if p.kind not in ("flat", "fixed")]
@@ -178,7 +179,7 @@ def make_coefficient_log_posterior(pl: Plateaus, fit: FitResult):
     D2 = tm.penalty()
     pen = jnp.asarray(np.sqrt(tm.smoothing) * np.kron(np.eye(n_free), D2) if len(D2) else np.zeros((0, len(free_index))))
     basis = jnp.asarray(tm.basis(pl.temperature_c))
-    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(fit.plateau_cov)))
+    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(dense(fit.plateau_cov))))
     theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
     mean = jnp.asarray(pl.mean)
     sc, ff = jnp.asarray(scale), jnp.asarray(fixed_flat)

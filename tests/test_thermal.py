@@ -749,3 +749,69 @@ def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     assert _degree_the_data_demand("poly:2", fits([1e9, 1e6, 2100.0, 2050.0, 2000.0, 1999.0])) == "poly:4"
     assert _degree_the_data_demand("poly:5", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1957.0])) == "poly:5"
     assert _degree_the_data_demand("spline:15", fits([1e9, 1e6])) == "spline:15"
+
+
+def test_a_long_white_noise_log_keeps_its_plateau_covariance_as_blocks():
+    """Above `DENSE_WHITENING_MAX` plateaus a block-diagonal plateau covariance (white noise and the inputs' share) is
+    held as (N, 2, 2) blocks: memory O(N), where the dense (2N)² form took 0.85 GB on a 17 h staircase of 5 142
+    plateaus and the fit of a 2 200-plateau ramp traced 488 MB. The fit's traced peak stays below one dense copy;
+    the white share of the blocks is S/n_i; the estimate under the blocks is the one under the same matrix dense,
+    and the REML value on both forms is the same number."""
+    import tracemalloc
+
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.drift import DENSE_WHITENING_MAX, dense, neg_reml
+    from gyroid.fitting import fit, fit_turntable, times, whitener
+    from gyroid.io import Log
+
+    cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=3.0), seed=12)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber")
+    tracemalloc.start()
+    try:
+        res = fit(log, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=0.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    pl, C = res.plateaus, res.plateau_cov
+    N = len(pl)
+    assert N > 3 * DENSE_WHITENING_MAX and C.shape == (N, 2, 2)
+    assert peak < (2 * N) ** 2 * 8
+    white = pl.pooled_covariance()[None] / pl.n[:, None, None]
+    assert np.all(C[:, [0, 1], [0, 1]] >= white[:, [0, 1], [0, 1]] * (1 - 1e-12))
+    np.testing.assert_allclose(C[:, 0, 1] - (pl.input_cov[:, 0, 1] if pl.input_cov is not None else 0.0),
+                               white[:, 0, 1], rtol=1e-9, atol=1e-30)
+    blocks, full = (fit_turntable(pl, temperature_model=res.temperature_model, noise_cov=c, fixed={"k": 0.6},
+                                  latitude_deg=50.45) for c in (C, dense(C)))
+    np.testing.assert_allclose(blocks.coef, full.coef, rtol=1e-10, atol=1e-30)
+    np.testing.assert_allclose(blocks.cov_free, full.cov_free, rtol=1e-8, atol=1e-300)
+    e, J = np.ravel(res.residuals), res.solution.jacobian
+    sub = slice(0, 2 * DENSE_WHITENING_MAX)          # the dense whitener of a part, against the blocks'
+    np.testing.assert_allclose(times(whitener(C[:DENSE_WHITENING_MAX])[1], J[sub]),
+                               whitener(dense(C)[sub, sub], dense=True)[1] @ J[sub], rtol=1e-9, atol=1e-9)
+    assert neg_reml(C, e, J, with_quad=True) == pytest.approx(neg_reml(dense(C), e, J, with_quad=True), rel=1e-10)
+
+
+def test_a_dense_covariance_of_many_plateaus_is_factorised_once_and_never_for_a_changed_matrix():
+    """`whitener` keeps the last dense factor of more than `DENSE_WHITENING_MAX` plateaus (every candidate of a model
+    selection is fitted under one reference covariance): the same matrix gets the same factor, W L = I and
+    L Lᵀ = C; the matrix is made read-only, and an edited copy is factorised anew."""
+    from gyroid.drift import DENSE_WHITENING_MAX, drift_covariance, flicker_taus
+    from gyroid.fitting import whitener
+
+    N = DENSE_WHITENING_MAX + 50
+    t = np.arange(N) * 12.0
+    kept = np.full(N, 10.0)
+    K = sum(drift_covariance(t, kept, np.zeros(N, int), 1.0, tau) for tau in flicker_taus(10.0, 12.0 * N))
+    C = np.kron(np.eye(N), np.array([[4.0, 1.0], [1.0, 3.0]]) * 1e-2)
+    C[0::2, 0::2] += 1e-3 * K
+    L, W = whitener(C)
+    assert whitener(C)[1] is W and not C.flags.writeable
+    np.testing.assert_allclose(L @ L.T, C, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(W[:40] @ L, np.eye(2 * N)[:40], atol=1e-10)
+    with pytest.raises(ValueError):
+        C[0, 0] = 1.0
+    C2 = C.copy()
+    C2[0, 0] *= 2.0
+    L2, W2 = whitener(C2)
+    assert W2 is not W and L2[0, 0] == pytest.approx(math.sqrt(C2[0, 0]))
