@@ -95,6 +95,77 @@ def random_walk_covariance(start_s, length_s, group, origin_s) -> np.ndarray:
     return np.where(np.equal.outer(g, g), cov, 0.0)
 
 
+def _by_file_in_time_order(start_s, group):
+    """Per independent clock (file), the indices of its intervals in time order."""
+    a, g = np.asarray(start_s, float), np.asarray(group)
+    for f in np.unique(g):
+        idx = np.flatnonzero(g == f)
+        yield idx[np.argsort(a[idx], kind="stable")]
+
+
+def drift_covariance_times(start_s, length_s, group, tau_s, u: np.ndarray) -> np.ndarray:
+    """K u, K the *off-diagonal* part of `drift_covariance` (sigma = 1) summed over the correlation times `tau_s`
+    (one or an array), for u (N,) or (N, k), in O(N k) per time and without forming K: it is semiseparable. In
+    each file, intervals in time order, s = (1 − e^{−L/τ}) τ/L, b = a + L:
+
+        (K u)_j = s_j (f_j + g_j),   f_j = Σ_{i<j} s_i e^{−(a_j − b_i)/τ} u_i,   g_j = Σ_{i>j} s_i e^{−(a_i − b_j)/τ} u_i,
+
+    two recursions with factors e^{−(a_j − b_{j−1})/τ}, e^{−(b_j − b_{j−1})/τ} and e^{−(a_{j+1} − a_j)/τ}, all ≤ 1
+    for disjoint intervals (an overlap is taken as a zero gap, as the dense form does)."""
+    a_all, L_all = np.asarray(start_s, float), np.asarray(length_s, float)
+    taus = np.atleast_1d(np.asarray(tau_s, dtype=np.float64))[:, None]                 # (T, 1)
+    u = np.asarray(u, dtype=np.float64)
+    flat = u.reshape(len(u), -1)                                                         # (N, k)
+    out = np.zeros_like(flat)
+    for idx in _by_file_in_time_order(a_all, group):
+        if len(idx) < 2:
+            continue
+        a, L = a_all[idx], L_all[idx]
+        b = a + L
+        s = -np.expm1(-L[None, :] / taus) * taus / L[None, :]                           # (T, n)
+        su = s[:, :, None] * flat[idx][None, :, :]                                       # (T, n, k)
+        gap = np.exp(-np.maximum(a[1:] - b[:-1], 0.0)[None, :] / taus)[:, :, None]       # e^{−(a_j − b_{j−1})/τ}
+        step_b = np.exp(-np.maximum(b[1:] - b[:-1], 0.0)[None, :] / taus)[:, :, None]
+        step_a = np.exp(-np.maximum(a[1:] - a[:-1], 0.0)[None, :] / taus)[:, :, None]
+        fg = np.zeros_like(su)
+        acc = su[:, 0].copy()               # F_j = Σ_{i≤j} s_i e^{−(b_j − b_i)/τ} u_i
+        for j in range(1, len(idx)):
+            fg[:, j] = gap[:, j - 1] * acc
+            acc = su[:, j] + step_b[:, j - 1] * acc
+        acc = su[:, -1].copy()              # H_j = Σ_{i≥j} s_i e^{−(a_i − a_j)/τ} u_i
+        for j in range(len(idx) - 2, -1, -1):
+            fg[:, j] += gap[:, j] * acc      # g_j = e^{−(a_{j+1} − b_j)/τ} H_{j+1}
+            acc = su[:, j] + step_a[:, j] * acc
+        out[idx] = np.einsum("tn,tnk->nk", s, fg)
+    return out.reshape(u.shape)
+
+
+def random_walk_covariance_times(start_s, length_s, group, origin_s, u: np.ndarray) -> np.ndarray:
+    """K u, K the off-diagonal part of `random_walk_covariance`, in O(N k): in each file, in time order,
+    (K u)_j = Σ_{i<j} m_i u_i + m_j Σ_{i>j} u_i with m = a − t₀ + L/2 (the earlier interval's mid-time)."""
+    a_all, L_all = np.asarray(start_s, float), np.asarray(length_s, float)
+    m_all = a_all - np.asarray(origin_s, float) + L_all / 2
+    u = np.asarray(u, dtype=np.float64)
+    out = np.zeros_like(u)
+    for idx in _by_file_in_time_order(a_all, group):
+        m = m_all[idx].reshape((-1,) + (1,) * (u.ndim - 1))
+        uu = u[idx]
+        before = np.cumsum(m * uu, axis=0) - m * uu              # Σ_{i<j} m_i u_i
+        after = uu.sum(axis=0) - np.cumsum(uu, axis=0)          # Σ_{i>j} u_i
+        out[idx] = before + m * after
+    return out
+
+
+DENSE_COVARIANCE_MAX = 6000
+"""Above this many plateaus a plateau covariance with flicker or a random walk in it is not formed: its dense
+(2N)² matrix, Cholesky factor and whitener are 3 × 8 (2N)² bytes (0.85 GB each at 5 142 plateaus, where one
+`gyroid lut` run peaked at 7.3 GB; 3.5 GB each at 10 000). The fit is then weighted by the blocks (white noise,
+the inputs' share and each plateau's own drift variance) and its errors are the sandwich with the drift's
+cross-plateau covariance (`NoiseBasis.drift_times`, O(N)): a GLS under a simpler weight, whose covariance is
+exact (`gyroid.fitting.fit_turntable`). Fixed, not sized to the machine, so that a log gives the same result
+everywhere."""
+
+
 FLICKER_TERMS_PER_DECADE = 2
 
 
@@ -234,11 +305,69 @@ class NoiseBasis:
                 blk += sig[2 * c + 1] * self.walk
         return C
 
+    @functools.cached_property
+    def _drift_diagonals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each plateau mean's own variance under unit flicker (F = 1) and unit walk (q = 1): the diagonals of
+        ``flicker`` and ``walk``, without forming them."""
+        pl = self._pl
+        x = [pl.kept_s / tau for tau in flicker_taus(float(pl.kept_s.min()), _span_s(pl))]
+        flick = flicker_weight(1.0) * sum(2.0 * _x_minus_1_plus_exp_minus_x(v) / v**2 for v in x)
+        walk = pl.t_kept_s - file_origins(pl) + pl.kept_s / 3.0
+        return flick, walk
+
+    def sandwiched(self, drift: dict | None) -> bool:
+        """Whether `covariance` leaves the drift's cross-plateau part out (more than `DENSE_COVARIANCE_MAX`
+        plateaus, a flicker or walk term positive): the fit then adds it to its errors (`drift_times`)."""
+        return len(self.n) > DENSE_COVARIANCE_MAX and any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS)
+
+    def drift_times(self, drift: dict, X: np.ndarray) -> np.ndarray:
+        """D X for X (2N, k), ordered [x_0, y_0, …]: D the drift's covariance between *different* plateaus
+        (flicker F_c² · `flicker_weight`(1) · Σ_τ K_τ and walk q_c² K_q per channel, off-diagonal parts of
+        ``flicker`` and ``walk``), by the semiseparable recursions (`drift_covariance_times`,
+        `random_walk_covariance_times`): O(N k) time and memory."""
+        pl = self._pl
+        X = np.asarray(X, dtype=np.float64).reshape(2 * len(self.n), -1)
+        out = np.zeros_like(X)
+        taus = flicker_taus(float(pl.kept_s.min()), _span_s(pl))
+        for c, ch in ((0, "x"), (1, "y")):
+            f, q = drift.get(f"flicker_{ch}", 0.0), drift.get(f"rw_{ch}", 0.0)
+            xc = X[c::2]
+            if f > 0:
+                out[c::2] += f**2 * flicker_weight(1.0) * drift_covariance_times(pl.t_kept_s, pl.kept_s, pl.file,
+                                                                                 taus, xc)
+            if q > 0:
+                out[c::2] += q**2 * random_walk_covariance_times(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl), xc)
+        return out
+
+    def drift_between(self, drift: dict, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(M, 2) the drift's covariance of plateaus p and q (index arrays, p before q in one file) per channel:
+        the entries of `drift_times`'s D for those pairs, from `drift_covariance`'s and `random_walk_covariance`'s
+        closed forms."""
+        pl = self._pl
+        a, L = pl.t_kept_s, pl.kept_s
+        gap = np.maximum(a[q] - (a[p] + L[p]), 0.0)
+        flick = np.zeros(len(p))
+        for tau in flicker_taus(float(L.min()), _span_s(pl)):
+            sp, sq = (-np.expm1(-L[i] / tau) * tau / L[i] for i in (p, q))
+            flick += sp * sq * np.exp(-gap / tau)
+        flick *= flicker_weight(1.0)
+        walk = a[p] - file_origins(pl)[p] + L[p] / 2.0
+        return np.stack([drift.get(f"flicker_{ch}", 0.0) ** 2 * flick + drift.get(f"rw_{ch}", 0.0) ** 2 * walk
+                         for ch in "xy"], axis=1)
+
     def covariance(self, drift: dict | None) -> np.ndarray:
         """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]; (N, 2, 2) blocks where no
-        flicker or walk term is positive on more than `DENSE_WHITENING_MAX` plateaus (`as_blocks`)."""
-        if as_blocks(len(self.n)) and not any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS):
+        flicker or walk term is positive on more than `DENSE_WHITENING_MAX` plateaus (`as_blocks`), and on more
+        than `DENSE_COVARIANCE_MAX` the blocks with each plateau's own drift variance added (`sandwiched`)."""
+        positive = any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS)
+        if as_blocks(len(self.n)) and not positive:
             return self._fixed_blocks.copy()
+        if self.sandwiched(drift):
+            C = self._fixed_blocks.copy()
+            flick, walk = self._drift_diagonals
+            for c, ch in ((0, "x"), (1, "y")):
+                C[:, c, c] += drift.get(f"flicker_{ch}", 0.0) ** 2 * flick + drift.get(f"rw_{ch}", 0.0) ** 2 * walk
+            return C
         C = self._fixed.copy()
         if drift:
             for c, ch in ((0, "x"), (1, "y")):

@@ -240,13 +240,15 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
     if not dense and np.count_nonzero(C) <= np.count_nonzero(blocks):
         L = np.linalg.cholesky(blocks)
         return L, np.linalg.inv(L)
-    from scipy.linalg import solve_triangular
+    from scipy.linalg import lapack
 
     from ._threads import one_blas_thread
 
     with one_blas_thread():
         L = np.linalg.cholesky(C)
-        W = solve_triangular(L, np.eye(len(C)), lower=True, check_finite=False)
+        W, info = lapack.dtrtri(L, lower=1)     # L⁻¹ in place of a solve against I: 3.7× faster at 8 000², no I
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the plateau covariance's Cholesky factor is singular (dtrtri info {info})")
     if n > DENSE_WHITENING_MAX:
         import weakref
 
@@ -893,6 +895,14 @@ def fit_turntable(
             v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(on_device(np.asarray(y)[:nf]), *args[:2],
                                                                  on_device(b_ref), np.zeros((1, 1)),
                                                                  free_index=free_index, fn=_products_and_derived))
+    if noise_cov is None and drift is not None and noise_basis.sandwiched(drift):
+        # more than DENSE_COVARIANCE_MAX plateaus with drift: weighted by the blocks V (each plateau's own drift
+        # variance in them), and the drift's covariance D between plateaus in the errors, O(N):
+        # Cov ŷ = Σ + Σ (V⁻¹J)ᵀ D (V⁻¹J) Σ,  Σ = (Jᵀ V⁻¹ J)⁻¹
+        H = times(w, jac_d, transpose=True)
+        M = H.T @ noise_basis.drift_times(drift, H)
+        cov_y = cov_y + cov_gls @ (0.5 * (M + M.T)) @ cov_gls
+        drift = {**drift, "errors": SANDWICH_ERRORS}
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
@@ -1878,6 +1888,10 @@ ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, 
 
 PROFILE_MAX_BASIS = 27
 """The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
+
+SANDWICH_ERRORS = ("weights: each plateau's own noise (white, inputs, its drift variance); errors: the sandwich "
+                   "with the drift's covariance between plateaus (more than gyroid.drift.DENSE_COVARIANCE_MAX plateaus)")
+"""fit.json ``noise.drift.errors`` where the plateau covariance with drift was too large to form (`fit_turntable`)."""
 
 REML_MAX_PLATEAUS = 600
 """Above this many plateaus (a chamber log of hours) the drift is the one seen inside the plateaus

@@ -275,6 +275,10 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
     `checkpoint(posterior)` is called every 500 steps (for the resumable store).
     """
     t0 = time.perf_counter()
+    if "errors" in ((fit.noise or {}).get("drift") or {}):
+        raise OptionError("fit", f"the fit's plateau covariance with drift was too large to form ({len(pl)} plateaus, "
+                          "more than gyroid.drift.DENSE_COVARIANCE_MAX): its errors are a sandwich, and a posterior "
+                          "under its block weights would leave the drift between plateaus out; sample a shorter log")
     kind = "coefficients" if fit.temperature_model is not None and fit.temperature_model.n_basis > 1 else "gauge"
     pinned = pins_gauge(priors)
     to_coef = None
