@@ -246,7 +246,7 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
 
     with one_blas_thread():
         L = np.linalg.cholesky(C)
-        W, info = lapack.dtrtri(L, lower=1)     # L⁻¹ in place of a solve against I: 3.7× faster at 8 000², no I
+        W, info = lapack.dtrtri(L, lower=1)     # L⁻¹ in place of a solve against I: 3.7× faster at 4 000², no I
     if info != 0:
         raise np.linalg.LinAlgError(f"the plateau covariance's Cholesky factor is singular (dtrtri info {info})")
     if n > DENSE_WHITENING_MAX:
