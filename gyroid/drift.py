@@ -103,6 +103,10 @@ def _by_file_in_time_order(start_s, group):
         yield idx[np.argsort(a[idx], kind="stable")]
 
 
+DRIFT_TIMES_COLUMNS = 64
+"""`drift_covariance_times` works on this many columns at a time (its work arrays are terms × N × columns)."""
+
+
 def drift_covariance_times(start_s, length_s, group, tau_s, u: np.ndarray) -> np.ndarray:
     """K u, K the *off-diagonal* part of `drift_covariance` (sigma = 1) summed over the correlation times `tau_s`
     (one or an array), for u (N,) or (N, k), in O(N k) per time and without forming K: it is semiseparable. In
@@ -116,6 +120,9 @@ def drift_covariance_times(start_s, length_s, group, tau_s, u: np.ndarray) -> np
     taus = np.atleast_1d(np.asarray(tau_s, dtype=np.float64))[:, None]                 # (T, 1)
     u = np.asarray(u, dtype=np.float64)
     flat = u.reshape(len(u), -1)                                                         # (N, k)
+    if flat.shape[1] > DRIFT_TIMES_COLUMNS:        # the (T, N, k) work arrays bounded: columns in chunks
+        return np.concatenate([drift_covariance_times(a_all, L_all, group, tau_s, flat[:, i:i + DRIFT_TIMES_COLUMNS])
+                               for i in range(0, flat.shape[1], DRIFT_TIMES_COLUMNS)], axis=1).reshape(u.shape)
     out = np.zeros_like(flat)
     for idx in _by_file_in_time_order(a_all, group):
         if len(idx) < 2:
