@@ -1,10 +1,13 @@
-"""The closed-form covariance of interval means of a Gauss–Markov drift (`gyroid.drift`) against brute force.
+"""The closed-form covariance of interval means of a Gauss–Markov drift (`gyroid.drift`) against brute force, and
+the forms the plateau covariance takes at thousands of plateaus (blocks, one dense factor, the sandwich).
 
 Two independent computations of the same quantity:
 - quadrature: the mean over a fine grid of both intervals of the kernel s² exp(−|t − t'|/τ);
 - simulation: an exact AR(1) discretisation of the process, averaged over each interval, with the
   sample covariance over many realisations (checked within its sampling error).
 """
+
+import math
 
 import numpy as np
 import pytest
@@ -316,3 +319,118 @@ def test_the_stored_sobol_draws_are_scipys():
 
     for d in (1, 2, 3, 4):
         np.testing.assert_array_equal(marginal_draws(d), qmc.Sobol(d, scramble=True, seed=SOBOL_SEED).random(MARGINAL_DRAWS))
+
+
+def test_a_long_white_noise_log_keeps_its_plateau_covariance_as_blocks():
+    """Above `DENSE_WHITENING_MAX` plateaus a block-diagonal plateau covariance (white noise and the inputs' share) is
+    held as (N, 2, 2) blocks: memory O(N), where the dense (2N)² form took 0.85 GB on a 17 h staircase of 5 142
+    plateaus and the fit of a 1 650-plateau ramp traced 283 MB (42 MB now). The fit's traced peak stays below one dense copy;
+    the white share of the blocks is S/n_i; the estimate under the blocks is the one under the same matrix dense,
+    and the REML value on both forms is the same number."""
+    import tracemalloc
+
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.drift import DENSE_WHITENING_MAX, dense, neg_reml
+    from gyroid.fitting import fit, fit_turntable, times, whitener
+    from gyroid.io import Log
+
+    cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=4.0, legs=2, soak_ends_s=300.0),
+                       Plan(dwell_s=2.0), seed=12)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber")
+    tracemalloc.start()
+    try:
+        res = fit(log, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=0.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    pl, C = res.plateaus, res.plateau_cov
+    N = len(pl)
+    assert N > 2 * DENSE_WHITENING_MAX and C.shape == (N, 2, 2)
+    assert peak < (2 * N) ** 2 * 8
+    white = pl.pooled_covariance()[None] / pl.n[:, None, None]
+    assert np.all(C[:, [0, 1], [0, 1]] >= white[:, [0, 1], [0, 1]] * (1 - 1e-12))
+    np.testing.assert_allclose(C[:, 0, 1] - (pl.input_cov[:, 0, 1] if pl.input_cov is not None else 0.0),
+                               white[:, 0, 1], rtol=1e-9, atol=1e-30)
+    again = fit_turntable(pl, temperature_model=res.temperature_model, noise_cov=dense(C), fixed={"k": 0.6},
+                          latitude_deg=50.45)
+    blocks = fit_turntable(pl, temperature_model=res.temperature_model, noise_cov=C, fixed={"k": 0.6}, latitude_deg=50.45)
+    np.testing.assert_allclose(blocks.coef, again.coef, rtol=1e-10, atol=1e-30)
+    np.testing.assert_allclose(blocks.cov_free, again.cov_free, rtol=1e-8, atol=1e-300)
+    e, J = np.ravel(res.residuals), res.solution.jacobian
+    sub = slice(0, 2 * DENSE_WHITENING_MAX)          # the dense whitener of a part, against the blocks'
+    np.testing.assert_allclose(times(whitener(C[:DENSE_WHITENING_MAX])[1], J[sub]),
+                               whitener(dense(C)[sub, sub], dense=True)[1] @ J[sub], rtol=1e-9, atol=1e-9)
+    assert neg_reml(C, e, J, with_quad=True) == pytest.approx(neg_reml(dense(C), e, J, with_quad=True), rel=1e-10)
+
+
+def test_a_dense_covariance_of_many_plateaus_is_factorised_once_and_never_for_a_changed_matrix():
+    """`whitener` keeps the last dense factor of more than `DENSE_WHITENING_MAX` plateaus (every candidate of a model
+    selection is fitted under one reference covariance): the same matrix gets the same factor, W L = I and
+    L Lᵀ = C; the matrix is made read-only, and an edited copy is factorised anew."""
+    from gyroid.drift import DENSE_WHITENING_MAX, drift_covariance, flicker_taus
+    from gyroid.fitting import whitener
+
+    N = DENSE_WHITENING_MAX + 50
+    t = np.arange(N) * 12.0
+    kept = np.full(N, 10.0)
+    K = sum(drift_covariance(t, kept, np.zeros(N, int), 1.0, tau) for tau in flicker_taus(10.0, 12.0 * N))
+    C = np.kron(np.eye(N), np.array([[4.0, 1.0], [1.0, 3.0]]) * 1e-2)
+    C[0::2, 0::2] += 1e-3 * K
+    L, W = whitener(C)
+    assert whitener(C)[1] is W and not C.flags.writeable
+    np.testing.assert_allclose(L @ L.T, C, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(W[:40] @ L, np.eye(2 * N)[:40], atol=1e-10)
+    with pytest.raises(ValueError):
+        C[0, 0] = 1.0
+    C2 = C.copy()
+    C2[0, 0] *= 2.0
+    L2, W2 = whitener(C2)
+    assert W2 is not W and L2[0, 0] == pytest.approx(math.sqrt(C2[0, 0]))
+
+
+def test_beyond_the_dense_limit_a_drifting_log_is_weighted_by_blocks_with_exact_sandwich_errors(monkeypatch):
+    """Above `DENSE_COVARIANCE_MAX` plateaus a covariance with flicker is not formed: the fit is weighted by the
+    blocks V (white, inputs, each plateau's own drift variance) and its covariance is the sandwich with the drift's
+    cross-plateau part D, applied by semiseparable recursions. Against closed forms: those recursions equal the
+    dense kernels' products; the reported covariance equals A C Aᵀ, A = (JᵀV⁻¹J)⁻¹JᵀV⁻¹, with the dense C of the
+    same noise model; the whitened residuals' checks take D in (time_order and within_plateau_chi2 pass on this
+    log of real flicker, where the plain statistics under V assumed white fail: z 7.7 on a 1 400-plateau one)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from data_synth.realistic import Noise
+    from gyroid import drift as D
+    from gyroid.adequacy import P_FAIL
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+
+    rng = np.random.default_rng(3)
+    L = rng.uniform(5.0, 15.0, 200)
+    a = np.cumsum(L + rng.uniform(0.0, 4.0, 200)) - L
+    grp = (np.arange(200) >= 120).astype(int)
+    u = rng.normal(size=(200, 3))
+    taus = np.array([2.0, 60.0, 3e4])
+    K = sum(D.drift_covariance(a, L, grp, 1.0, t) for t in taus)
+    np.fill_diagonal(K, 0.0)
+    np.testing.assert_allclose(D.drift_covariance_times(a, L, grp, taus, u), K @ u, rtol=1e-12, atol=1e-12)
+    origin = np.where(grp == 0, a[grp == 0].min(), a[grp == 1].min())
+    Kw = D.random_walk_covariance(a, L, grp, origin)
+    np.fill_diagonal(Kw, 0.0)
+    np.testing.assert_allclose(D.random_walk_covariance_times(a, L, grp, origin, u), Kw @ u, rtol=1e-12, atol=1e-9)
+
+    monkeypatch.setattr(D, "DENSE_COVARIANCE_MAX", 700)
+    cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=1.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=15.0), seed=21, noise=Noise(flicker_x=2e-5, flicker_y=1.5e-5))
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber")
+    res = fit(log, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=0.0)
+    pl, drift = res.plateaus, res.noise["drift"]
+    assert len(pl) > 700 and res.plateau_cov.shape == (len(pl), 2, 2)
+    assert drift["flicker_x"] > 1e-5 and "errors" in drift
+    J = res.solution.jacobian                                   # raw, (2N, p) in the solver's coordinates
+    V = D.dense(res.plateau_cov)
+    monkeypatch.setattr(D, "DENSE_COVARIANCE_MAX", 10**9)
+    C = D.NoiseBasis(pl, pl.pooled_covariance()).covariance(drift)
+    assert C.ndim == 2
+    ViJ = np.linalg.solve(V, J)
+    A = np.linalg.solve(J.T @ ViJ, ViJ.T)
+    np.testing.assert_allclose(res.solution.cov_y, A @ C @ A.T, rtol=1e-6, atol=1e-30)
+    checks = {c.name: c for c in res.adequacy}
+    assert checks["time_order"].p_value > P_FAIL and checks["within_plateau_chi2"].p_value > P_FAIL
