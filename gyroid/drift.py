@@ -19,10 +19,12 @@ adjacent block means of 2^k samples, per plateau) measure the noise *within* pla
 means measure it *between* them. (F_x, q_x, F_y, q_y) maximise the sum of the two log-likelihoods:
 
     −log L = REML(plateau residuals | C(F, q))  +  Σ_c Σ_{i,k} [ ss_ikc / (2 E_ikc) + n_ik/2 · log E_ikc ],
-    E_ikc = E[(block-mean difference)²] = 2 S_cc/m_k + 2 F_c² + (2/3) q_c² B_ik,  B_ik = m_k Δt_i,
+    E_ikc = E[(block-mean difference)²] = 2 σ_c²/m_k + 2 F_c² + (2/3) q_c² B_ik,  B_ik = m_k Δt_i,
+    σ_c² = S_cc − a F_c² − b q_c²,
 
 (white, ideal flicker and random walk; a Haar coefficient of white noise has variance 2σ²/m, of
-flicker 2σ_A² at every scale, of a random walk 2q²B/3). REML (restricted maximum likelihood)
+flicker 2σ_A² at every scale, of a random walk 2q²B/3; the pooled scatter S holds the drift inside the
+plateaus too, a and b times (`_drift_in_scatter`), so the white variance is what is left of it). REML (restricted maximum likelihood)
 accounts for the degrees of freedom the fitted model absorbs. The within-plateau term alone
 (`within_estimate`) is what the adequacy check ``within_plateau_chi2`` compares the plateau means with.
 Within a plateau the flicker floor is well measured (hundreds of Haar coefficients per level); a random
@@ -213,6 +215,27 @@ def plateau_drift_variance(floor, rw, length_s, taus, exp=np.exp):
     return out
 
 
+def _drift_in_scatter(pl: Plateaus) -> tuple[float, float]:
+    """(a, b): the pooled within-plateau variance S = Σ scatter / Σ(n − 1) holds a unit flicker floor a times
+    and a unit random walk b times, besides the white noise. With D(l) = E(z_{j+l} − z_j)², the scatter of n
+    samples about their mean has E Σ(z_j − z̄)² = Σ_{l<n} (1 − l/n) D(l). For flicker h/f up to the Nyquist
+    frequency (ADEV floor F, h = F²/(2 ln 2)) D(l) = 2h Cin(πl), Cin(x) = γ + ln x − Ci(x); for a walk of
+    density q, E scatter = q² Δt (n² − 1)/6. For 300 samples a = 4.29 (4.28 over 400 000 samples of the
+    FFT generator of `data_synth`): on 30 s plateaus at 10 Hz under flicker 1.5e−5 the white noise read from S,
+    2S/m at Haar level m, took half of the flicker's 2F² at m = 8, and F came out 7–13 % low."""
+    from scipy.special import sici
+
+    n = pl.n.astype(np.int64)
+    lag = np.arange(1, max(int(n.max()), 2), dtype=np.float64)
+    x = math.pi * lag
+    D = (np.euler_gamma + np.log(x) - sici(x)[1]) / math.log(2.0)         # 2h Cin(πl) per unit F²
+    cd, cld = np.concatenate(([0.0], np.cumsum(D))), np.concatenate(([0.0], np.cumsum(lag * D)))
+    scatter = cd[n - 1] - cld[n - 1] / n
+    dof = float((n - 1).sum())
+    dt = pl.kept_s / pl.n
+    return float(scatter.sum()) / dof, float((dt * (n.astype(np.float64) ** 2 - 1.0)).sum()) / (6.0 * dof)
+
+
 def file_origins(pl: Plateaus) -> np.ndarray:
     """The start time [s] of each plateau's file (its first plateau's first row), per plateau."""
     origin = np.empty(len(pl))
@@ -241,7 +264,12 @@ class NoiseBasis:
         self._use = use
         self.ss = np.where(use[..., None], pl.haar_ss, 0.0) if K else np.zeros((len(pl), 0, 2))
         self.white_haar = np.broadcast_to(2.0 / m, self.count.shape)                # × S_cc
-        self.walk_haar = (2.0 / 3.0) * m[None, :] * dt[:, None]                     # × q²
+        # S is the scatter about each plateau's mean, which holds the drift inside the plateau besides the white
+        # noise: E S_cc = σ_w² + aF² + bq² (`_drift_in_scatter`); the white noise at level m is σ_w²·2/m
+        self.drift_in_S = _drift_in_scatter(pl) if K else (0.0, 0.0)
+        a, b = self.drift_in_S
+        self.flicker_haar = 2.0 - a * self.white_haar                                # × F²
+        self.walk_haar = (2.0 / 3.0) * m[None, :] * dt[:, None] - b * self.white_haar  # × q²
         # a transient that the fit models (longer than half a plateau) leaves, through the uncertainty of its
         # shape, more in the long Haar blocks than the noise does (a 0.2 % error of w² at τ = 1 s: 2.5e-4 of a
         # unit step against 5e-5 of noise at 64 samples, seen as flicker): the noise is then measured from
@@ -387,32 +415,38 @@ class NoiseBasis:
 
     @functools.cached_property
     def _haar_used(self) -> list:
-        """Per channel, the used Haar levels' (white design, walk design, counts, sums of squares)."""
+        """Per channel, the used Haar levels' (white, flicker and walk designs, counts, sums of squares)."""
         use = self.count > 0
-        return [(self.white_haar[use], self.walk_haar[use], self.count[use], self.ss[..., c][use]) for c in (0, 1)]
+        return [(self.white_haar[use], self.flicker_haar[use], self.walk_haar[use], self.count[use],
+                 self.ss[..., c][use]) for c in (0, 1)]
+
+    def _haar_expected(self, c: int, floor_sq: float, rw_sq: float) -> tuple:
+        w, f, v, cnt, ss = self._haar_used[c]
+        # the white share σ_w² = S_cc − aF² − bq² stays positive (a drift beyond all of the scatter: at most 1e-6 S)
+        E = np.maximum(self.S[c, c] * w + floor_sq * f + rw_sq * v, 1e-6 * self.S[c, c] * w)
+        return E, f, v, cnt, ss
 
     def within_scoring(self, c: int, floor_sq: float, rw_sq: float) -> tuple[float, np.ndarray, np.ndarray]:
         """`within_nll` of channel c at (F², q²), its gradient in (F², q²) and its expected information: with
-        E = S_cc·w + 2F² + q²·v, ∂/∂E = −ss/(2E²) + count/(2E), E[∂²/∂E²] = count/(2E²), ∂E/∂F² = 2,
-        ∂E/∂q² = v (each ss is E·χ²_count)."""
+        E = S_cc·w + F²·f + q²·v (``flicker_haar`` f = 2 − a·w and ``walk_haar`` v: the drift's own share less
+        its share of S), ∂/∂E = −ss/(2E²) + count/(2E), E[∂²/∂E²] = count/(2E²), ∂E/∂F² = f, ∂E/∂q² = v (each ss
+        is E·χ²_count)."""
         if not self.has_within:
             return 0.0, np.zeros(2), np.zeros((2, 2))
-        w, v, cnt, ss = self._haar_used[c]
-        E = self.S[c, c] * w + 2.0 * floor_sq + rw_sq * v
+        E, f, v, cnt, ss = self._haar_expected(c, floor_sq, rw_sq)
         r = 1.0 / E
         dE = 0.5 * r * (cnt - ss * r)
         h = 0.5 * cnt * r * r
-        hv = h @ v
-        return (float(0.5 * (ss @ r) + 0.5 * (cnt @ np.log(E))), np.array([2.0 * dE.sum(), dE @ v]),
-                np.array([[4.0 * h.sum(), 2.0 * hv], [2.0 * hv, (h * v) @ v]]))
+        hf, hv = h * f, h * v
+        return (float(0.5 * (ss @ r) + 0.5 * (cnt @ np.log(E))), np.array([dE @ f, dE @ v]),
+                np.array([[hf @ f, hf @ v], [hf @ v, hv @ v]]))
 
     def within_nll(self, c: int, floor: float, rw: float) -> float:
         """−log likelihood of channel c's within-plateau Haar statistics under (F, q) (module docstring)."""
         if not self.has_within:
             return 0.0
-        E = self.S[c, c] * self.white_haar + 2.0 * floor**2 + rw**2 * self.walk_haar
-        use = self.count > 0
-        return float(np.sum(self.ss[..., c][use] / (2.0 * E[use]) + 0.5 * self.count[use] * np.log(E[use])))
+        E, _, _, cnt, ss = self._haar_expected(c, floor**2, rw**2)
+        return float(0.5 * (ss @ (1.0 / E)) + 0.5 * (cnt @ np.log(E)))
 
 
 def input_covariance(pl: Plateaus, dm_drate: np.ndarray, dm_dtheta: np.ndarray) -> np.ndarray | None:

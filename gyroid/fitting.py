@@ -1477,6 +1477,22 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool =
                                                 lag_q=q if tau > 0 else 0.0)
     white = plateau_covariance(pl, pl.pooled_covariance(), None)
     last = {}                   # each model's latest (τ, q, solution): a (τ, q) near it starts from it
+    kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
+
+    def full_fit(res, tau, q, start=None):
+        """The chosen model refitted at (τ, q) with the full noise model, and its coarser knots under that
+        fit's covariance (their difference holds τ's step too). `start`: a fit of that model near (τ, q), whose
+        coefficients and noise estimate it starts from."""
+        coarser = res.coarser
+        warm = {} if start is None else {"start_coef": start.coef, "drift_start": (start.noise or {}).get("drift")}
+        res = fit_turntable(at(tau, q), temperature_model=res.temperature_model, **warm, **kw_tau)
+        if coarser is not None:
+            try:
+                coarser = fit_turntable(at(tau, q), temperature_model=coarser.temperature_model,
+                                        noise_cov=res.plateau_cov, **kw_tau)
+            except InputError:
+                pass
+        return dataclasses.replace(res, coarser=coarser)
     dof_of = {}
 
     def white_fit(tau, tm, q=0.0):
@@ -1540,20 +1556,24 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool =
             if changed:
                 continue        # that model's own τ̂
             break
-        coarser = res1.coarser
-        kw_tau = {k: v for k, v in kw.items() if k != "smoothing"}
-        res1 = fit_turntable(at(tau, q), temperature_model=tm1, **kw_tau)
-        if coarser is not None:     # the coarser knots at the same τ, or their difference holds τ's step too
-            try:
-                coarser = fit_turntable(at(tau, q), temperature_model=coarser.temperature_model,
-                                        noise_cov=res1.plateau_cov, **kw_tau)
-            except InputError:
-                pass
-        res1 = dataclasses.replace(res1, coarser=coarser)
+        res1 = full_fit(res1, tau, q)
         break
     C = res1.plateau_cov
     fixed_fit = lambda t, v=q: fit_turntable(at(t, v), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
     r_hat = fixed_fit(tau)
+    # (τ̂, q̂) under the fit's own covariance: the profile's are white-weighted, and where the plateau means share
+    # a drift (flicker) the GLS puts τ̂ elsewhere, by more than its own error (a 10 min lag under flicker 1.5e-5:
+    # 599.3 s white-weighted against 599.95 s under C, the C-error 0.07 s; the heating/cooling test, at C, then
+    # saw the difference: chi2 133 on 16 dof, 17.7 at the true 600 s)
+    tau_c, q_c, f_c = _lag_under(fixed_fit, tau, q, r_hat.chi2)
+    doc0.update(tau_white_s=tau, delta_chi2_refined=float(r_hat.chi2 - f_c), refined=bool(r_hat.chi2 - f_c > LAG_REFINE_CHI2))
+    if doc0["refined"]:
+        _say(f"thermal lag: tau_th {tau:.6g} -> {tau_c:.6g} s under the fit's own plateau covariance")
+        tau, q = tau_c, q_c
+        res1 = full_fit(res1, tau, q, start=res1)
+        C = res1.plateau_cov
+        fixed_fit = lambda t, v=q: fit_turntable(at(t, v), temperature_model=tm1, noise_cov=C, excess_noise=False, **fit_kw)  # noqa: E731
+        r_hat = fixed_fit(tau)
     try:
         delta, source = fixed_fit(0.0).chi2 - r_hat.chi2, "the chosen model, its plateau covariance held fixed"
     except InputError:
@@ -1659,6 +1679,57 @@ def _best_lag(chi2_at, tau: float, q: float, f: float, half: float = 0.05, q_hal
     x0 = math.log(tau)
     r = minimize_bounded(lambda x: chi2_at(math.exp(x), q), x0 - half, x0 + half, xatol=xatol, maxiter=maxiter)
     return (math.exp(r.x), q, r.fun) if r.fun < f else (tau, q, f)
+
+
+LAG_REFINE_CHI2 = 1.0
+"""`_fit_lag` moves τ̂ (and q̂) to the optimum under the chosen fit's own plateau covariance, and refits there,
+when that lowers the fit's χ² by more than this (a 1σ move of the lag)."""
+
+
+def _lag_under(fixed_fit, tau: float, q: float, f: float) -> tuple[float, float, float]:
+    """(τ, q, χ²) at the least χ² of ``fixed_fit(τ, q)`` (a fit under one plateau covariance) near (τ, q). One node:
+    Newton steps in log τ on the parabola through ±h, h = `LAG_NEWTON_STEP` and then the last step's length (the χ²
+    of a lag is close to quadratic in log τ over its error: three fits a step, where a bounded Brent search took
+    15–25), at most four, each to the lowest of the three points and the vertex; two nodes: `_lm_lag`. (τ, q, f) where nothing lower than `f` is found."""
+    def chi2(t, v=0.0):
+        try:
+            return fixed_fit(t, v).chi2
+        except InputError:
+            return math.inf
+
+    if q > 0:
+        def fit_at(t, v):
+            try:
+                return fixed_fit(t, v)
+            except InputError:
+                return None
+        t, v, g = _lm_lag(fit_at, tau, q)
+        return (t, v, g) if g < f else (tau, q, f)
+    x, h = math.log(tau), LAG_NEWTON_STEP
+    for _ in range(4):
+        lo, hi = chi2(math.exp(x - h)), chi2(math.exp(x + h))
+        curv = lo - 2.0 * f + hi
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            break
+        step = -0.5 * h * (hi - lo) / curv if curv > 0 else math.copysign(4.0 * h, lo - hi)
+        step = max(min(step, 0.5), -0.5)          # at most a factor e^½ in τ a step
+        x_new = x + step
+        g = chi2(math.exp(x_new))
+        best = min((g, x_new), (lo, x - h), (hi, x + h))
+        if not best[0] < f:
+            break
+        gain, (f, x) = f - best[0], best
+        if gain < 0.01:
+            break
+        # the next parabola over the last step's length (its central difference is biased by the cubic term,
+        # ∝ h²), not below a tenth of the first (the fits' own rounding)
+        h = max(min(h, abs(step)), 0.1 * LAG_NEWTON_STEP)
+    return math.exp(x), 0.0, f
+
+
+LAG_NEWTON_STEP = 1e-3
+"""`_lag_under`'s step in log τ for the parabola (0.6 s at τ = 600 s, where a lag's error under flicker is 0.04–0.08 s
+and χ² rises by about (0.6/0.06)² = 100: well above the fits' rounding, inside the parabola's range)."""
 
 
 def _lm_profile(fit_at, x0, lo, hi, steps, max_iter: int = 25):

@@ -72,6 +72,15 @@ def value(v, stderr=None, unit: str = "1") -> dict:
 
 # --- turntable fit ------------------------------------------------------------------------------
 
+def thermal_lag_section(res) -> dict | None:
+    """fit.json ``thermal_lag``: the lag's document (`gyroid.fitting.fit`, docs/thermal.md) without the coefficients'
+    added covariance (it is in ``covariance``); None for a log without a temperature model."""
+    lag = getattr(res, "thermal_lag", None)
+    if not lag:
+        return None
+    return {**_json_safe({k: v for k, v in lag.items() if k != "covariance_added"}), "unit": "s (tau_*), 1 (q)"}
+
+
 def temperature_model_section(res) -> dict:
     """The ``temperature_model`` section of fit.json: the model, and the basis coefficients `gyroid.fitted` reads."""
     tm = res.temperature_model
@@ -147,6 +156,7 @@ def fit_document(res, provenance: dict | None = None) -> dict:
         "site": {"latitude_deg": res.latitude_deg, "earth_rate_dps": res.earth_rate_dps},
         "temperature_model": temperature_model_section(res),
         "temperature_c": {"min": float(pl.temperature_c.min()), "max": float(pl.temperature_c.max())},
+        "thermal_lag": thermal_lag_section(res),
         "scale_factor": scale_factor_section(res),
         "uncertainty_budget": uncertainty_budget(res),
         "adequacy": {"checks": [c.as_dict() for c in res.adequacy],

@@ -52,6 +52,12 @@ CHAMBER2_CASES = {
     "poly, soaks, lag 10 min": dict(laws="poly", lag_s=600.0, plan="soaks"),
     "knee 2 deg, soaks, lag 10 min": dict(laws="knee", knee_step_deg=2.0, lag_s=600.0, plan="soaks"),
     "Arrhenius, soaks, lag 5 min": dict(laws="arrhenius", lag_s=300.0, plan="soaks"),
+    # 1/f noise of ADEV floor 1.48e-5 (std 4.4e-5 over the 366 000 samples): 1 220 plateaus, more than are weighed
+    # by a REML of the plateau means, so the floor comes from the Haar statistics inside them
+    "poly, lag 10 min, flicker": dict(laws="poly", lag_s=600.0, plan="ramps", flicker_sigma=4.4e-5),
+    "knee 2 deg, lag 10 min, flicker": dict(laws="knee", knee_step_deg=2.0, lag_s=600.0, plan="ramps",
+                                            flicker_sigma=4.4e-5),
+    "Arrhenius, lag 10 min, flicker": dict(laws="arrhenius", lag_s=600.0, plan="ramps", flicker_sigma=4.4e-5),
 }
 ARRHENIUS_EV = (0.10, 0.14, 0.12)
 """Activation energies of d_xx, d_yy, d_xy [eV]; the generator's default (0.10, 0.20, 0.15) swings θ_B by 24°."""

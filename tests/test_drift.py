@@ -310,6 +310,54 @@ def test_the_within_plateau_estimate_gives_flicker_to_flicker():
     assert max(abs(np.log(np.array(floors) / 1.5e-5))) < np.log(1.6), floors
 
 
+def test_the_pooled_scatter_holds_the_drift_inside_the_plateaus():
+    """`_drift_in_scatter`: the pooled within-plateau variance S = Σ scatter / Σ(n − 1) holds a unit flicker floor
+    a times (E Σ(z − z̄)² = Σ_{l<n} (1 − l/n) D(l), D(l) = 2h Cin(πl)) and a unit random walk b times
+    (q² Δt (n² − 1)/6): both against records of the independent FFT flicker generator and of a simulated walk,
+    for plateaus of 100, 300 and 1 000 samples, within 3 % (the simulation's own error is below 1 %)."""
+    from types import SimpleNamespace
+
+    from data_synth.realistic import _flicker
+    from gyroid.drift import _drift_in_scatter
+
+    fs, total = 10.0, 400_000
+    records = [_flicker(total, fs, 1.0, np.random.default_rng(s)) for s in range(4)]
+    walks = [np.cumsum(np.sqrt(1.0 / fs) * np.random.default_rng(10 + s).standard_normal(total)) for s in range(4)]
+    for n in (100, 300, 1000):
+        k = total // n
+        pl = SimpleNamespace(n=np.full(k, n), kept_s=np.full(k, n / fs))
+        a, b = _drift_in_scatter(pl)
+        for recs, want in ((records, a), (walks, b)):
+            got = np.mean([np.var(r[:k * n].reshape(k, n), axis=1, ddof=1).mean() for r in recs])
+            assert got == pytest.approx(want, rel=0.03), (n, got, want)
+
+
+def test_the_within_plateau_floor_is_not_taken_by_the_white_noise_read_from_the_scatter():
+    """On 30 s plateaus at 10 Hz with white noise of 3e−5 (twice the flicker floor of 1.5e−5, the independent
+    generator) the floor comes out at its value: the white noise is the scatter less the drift inside the plateaus
+    (`_drift_in_scatter`). Read as all of the scatter, the white share 2S/m of each Haar level took the flicker's
+    2F² · a/m (a = 4.3) and the floor came out 23 % low (0.67–0.89 of its value on these logs). A log whose
+    plateaus the reduction gives a modelled transient measures its noise from the plateau means alone and is
+    skipped."""
+    from data_synth.realistic import Noise, turntable_log
+    from gyroid.drift import NoiseBasis, within_estimate
+    from gyroid.log import Log
+    from gyroid.reduction import plateaus
+
+    floors = []
+    for seed in range(1000, 1004):
+        pl = plateaus(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=10.0, dwell_s=30.0, noise=Noise(
+            sigma_x=3e-5, sigma_y=3e-5, flicker_x=1.5e-5, flicker_y=1.5e-5)), "f.csv"))
+        if not NoiseBasis(pl, pl.pooled_covariance()).has_within:
+            continue
+        w = within_estimate(pl, pl.pooled_covariance())
+        floors += [w["flicker_x"] / 1.5e-5, w["flicker_y"] / 1.5e-5]
+    assert len(floors) >= 4, floors
+    # one floor's spread is 3 % here: the mean within 6 % (four of its standard errors), each within 15 %
+    assert np.mean(floors) == pytest.approx(1.0, abs=0.06), floors
+    assert np.all(np.abs(np.array(floors) - 1.0) < 0.15), floors
+
+
 def test_the_stored_sobol_draws_are_scipys():
     """`marginal_draws` reads a table so that a fit need not import scipy.stats (0.24 s): it must be exactly the
     scrambled Sobol points the docstring names, for every number of averaged terms."""

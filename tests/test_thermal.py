@@ -262,6 +262,32 @@ def test_the_robust_lag_variance_is_the_sandwich_of_a_linear_profile():
     assert np.mean(shock) > 10 / info          # the model-based 1/aᵀa is ten times too small here
 
 
+def test_the_lag_is_moved_to_the_least_chi2_under_the_fits_own_covariance():
+    """`_lag_under`: from the white-weighted τ̂ to the least χ² under the fit's plateau covariance. Under flicker the
+    two differ by more than the lag's error (a 10 min lag, flicker 1.5e−5, 2 060 plateaus: 599.3 s against 600.0 s,
+    its error 0.08 s, and the heating/cooling test failed with χ² 133 on 16 dof at 599.3 s). On a χ² that is
+    quadratic in log τ with a cubic term (a lag's error of 0.07 s at 600 s), from 10 errors away, it ends within
+    0.05 errors of the least point in at most 13 fits, and a start at the least point stays."""
+    from types import SimpleNamespace
+
+    from gyroid.fitting import _lag_under
+
+    sd = 0.07 / 600.0                                    # the error in log τ
+    calls = []
+
+    def fixed_fit(t, v=0.0):
+        calls.append(t)
+        u = (np.log(t) - np.log(600.0)) / sd
+        return SimpleNamespace(chi2=1000.0 + u * u + 0.02 * u**3)
+
+    start = 600.0 * np.exp(-10 * sd)
+    tau, q, chi2 = _lag_under(fixed_fit, start, 0.0, fixed_fit(start).chi2)
+    assert q == 0.0 and abs(np.log(tau / 600.0)) < 0.05 * sd, tau
+    assert chi2 == pytest.approx(fixed_fit(tau).chi2) and len(calls) <= 14, len(calls)
+    calls.clear()
+    assert _lag_under(fixed_fit, 600.0, 0.0, 1000.0)[0] == 600.0
+
+
 def test_the_sensor_noise_of_the_plateau_temperatures_and_the_rates_inside_them():
     """`temperature_noise_variance` against the generator's sensor noise (Var T̄ = σ²/n; under a lag τ the
     resonator averages ~2τ of it: σ²/n · L/(2τ)), and the smoothed rates against the programme's slope, corners
