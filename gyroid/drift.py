@@ -177,6 +177,13 @@ everywhere."""
 
 FLICKER_TERMS_PER_DECADE = 2
 
+FLICKER_SHORTEST = 0.01
+"""The shortest correlation time of the flicker mixture, as a fraction of the shortest plateau. The Allan variance
+of adjacent 15 s means of flicker h/f is 2F² (F the floor; the PSD integral to 5 Hz); the mixture's from a tenth
+of the plateau was 1.859 F², 7 % low, because the frequencies above 1/(2π · 1.5 s) that the mean of 15 s still
+passes were left out (plateau means 100 apart: 8.62 against 8.81 F²). From a hundredth: 1.991 F² and 8.75 F².
+Three or four terms per decade instead of two change these by under 1 %."""
+
 
 def _span_s(pl: Plateaus) -> float:
     return max(float(np.ptp(pl.t_kept_s + pl.kept_s)), float(pl.kept_s.max()))
@@ -184,9 +191,9 @@ def _span_s(pl: Plateaus) -> float:
 
 def flicker_taus(shortest_s: float, span_s: float) -> np.ndarray:
     """Correlation times [s] of the Gauss–Markov terms whose sum stands for flicker noise in the plateau
-    means: log-spaced, `FLICKER_TERMS_PER_DECADE` per decade, from a tenth of the shortest plateau to the
-    length of the run (a record cannot tell slower flicker from a constant bias)."""
-    lo, hi = math.log10(0.1 * shortest_s), math.log10(max(span_s, shortest_s))
+    means: log-spaced, `FLICKER_TERMS_PER_DECADE` per decade, from `FLICKER_SHORTEST` of the shortest plateau to
+    the length of the run (a record cannot tell slower flicker from a constant bias)."""
+    lo, hi = math.log10(FLICKER_SHORTEST * shortest_s), math.log10(max(span_s, shortest_s))
     return 10.0 ** np.linspace(lo, hi, max(int(round((hi - lo) * FLICKER_TERMS_PER_DECADE)) + 1, 2))
 
 

@@ -358,6 +358,28 @@ def test_the_within_plateau_floor_is_not_taken_by_the_white_noise_read_from_the_
     assert np.all(np.abs(np.array(floors) - 1.0) < 0.15), floors
 
 
+def test_the_flicker_mixture_has_flickers_allan_variance_at_the_plateau_scale():
+    """The Gauss–Markov mixture that stands for flicker in the plateau means (`flicker_taus`, `flicker_weight`):
+    the variance of the difference of two interval means of length L, adjacent and 10 L apart, against the same for
+    flicker h/f up to 10 Hz's Nyquist frequency by quadrature of its PSD, Var = 2∫ S(f) sinc²(fL)(1 − cos 2πfd) df.
+    Adjacent means of flicker differ by exactly the Allan variance 2F². Within 2.5 % for L = 6, 15 and 60 s in a 4 h
+    run: two terms a decade ripple by ±2 % (−0.4 … +1.9 % here). From a tenth of the plateau the mixture was 7 %
+    low at L = 15 s."""
+    from gyroid.drift import drift_covariance, flicker_taus, flicker_weight
+
+    span, h = 4 * 3600.0, 1.0 / (2.0 * np.log(2.0))
+    f = np.logspace(-7, np.log10(5.0), 400_000)
+    for L in (6.0, 15.0, 60.0):
+        t = np.array([0.0, L, 10 * L])
+        K = flicker_weight(1.0) * sum(drift_covariance(t, np.full(3, L), np.zeros(3, int), 1.0, tau)
+                                      for tau in flicker_taus(L, span))
+        for j, d in ((1, L), (2, 10 * L)):
+            want = 2.0 * np.trapezoid(h / f * np.sinc(f * L) ** 2 * (1.0 - np.cos(2 * np.pi * f * d)), f)
+            got = 2.0 * (K[0, 0] - K[0, j])
+            assert got == pytest.approx(want, rel=0.025), (L, d, got, want)
+        assert 2.0 * (K[0, 0] - K[0, 1]) == pytest.approx(2.0, rel=0.025)
+
+
 def test_the_stored_sobol_draws_are_scipys():
     """`marginal_draws` reads a table so that a fit need not import scipy.stats (0.24 s): it must be exactly the
     scrambled Sobol points the docstring names, for every number of averaged terms."""
