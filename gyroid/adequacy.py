@@ -115,16 +115,17 @@ LAG1_PROBES = 256
 """Random probes of the Hutchinson trace estimate in `_lag1_under_drift` (a fixed seed: the same fit, the same z)."""
 
 
-def _drift_operator(res, W):
+def _drift_operator(res, W, drift: dict | None = None):
     """For a fit whose block weights W leave the drift's covariance D between plateaus out (`_sandwiched`), the map
     X ↦ G X, G = W D Wᵀ (whitened rows; `NoiseBasis.drift_times`, O(N) per column): its whitened residuals have
-    the covariance M(I + G)M, M the projection off the whitened Jacobian. None for every other fit."""
+    the covariance M(I + G)M, M the projection off the whitened Jacobian. `drift`: another noise model's D (with
+    its own block weights W), by default the fit's. None for every other fit."""
     if not _sandwiched(res):
         return None
     from .drift import NoiseBasis
     from .fitting import times
 
-    drift = res.noise["drift"]
+    drift = res.noise["drift"] if drift is None else drift
     basis = NoiseBasis(res.plateaus, res.plateaus.pooled_covariance())
 
     def G(X):
@@ -357,10 +358,15 @@ def check_fit(res) -> tuple[Check, ...]:
     C_w = plateau_covariance(pl, pl.pooled_covariance(), inside or None)
     _, chi2_w = neg_reml(C_w, e, res.solution.jacobian, with_quad=True)
     p = _chi2_sf(chi2_w, dof)
-    if G is not None and inside == {k: drift.get(k, 0.0) for k in inside}:
-        # under the fit's own block weights: χ² = rᵀr has mean tr Σ and variance 2 tr Σ² (Σ = M(I + G)M), matched
-        # by a scaled χ² (Satterthwaite)
-        tr_s, tr_ss = _sigma_moments(G, np.linalg.qr(J)[0], n)
+    if G is not None and inside:
+        # under the block weights of the within-plateau noise: χ² = rᵀr has mean tr Σ and variance 2 tr Σ²
+        # (Σ = M(I + G)M, G that noise's drift between plateaus), matched by a scaled χ² (Satterthwaite)
+        if inside == {k: drift.get(k, 0.0) for k in inside}:
+            G_w, Q_w = G, np.linalg.qr(J)[0]
+        else:       # the fit's drift is another estimate (`gyroid.drift.block_estimate`): its own weights
+            W_w = whitener(C_w)[1]
+            G_w, Q_w = _drift_operator(res, W_w, inside), np.linalg.qr(times(W_w, res.solution.jacobian))[0]
+        tr_s, tr_ss = _sigma_moments(G_w, Q_w, n)
         g, h = tr_ss / tr_s, tr_s**2 / tr_ss
         chi2_w, dof, p = chi2_w * dof / tr_s, dof, _chi2_sf(chi2_w / g, max(int(round(h)), 1))
 

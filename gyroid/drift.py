@@ -222,6 +222,17 @@ def plateau_drift_variance(floor, rw, length_s, taus, exp=np.exp):
     return out
 
 
+def _variance_scoring(E, f, v, cnt, ss) -> tuple[float, np.ndarray, np.ndarray]:
+    """−log likelihood of sums of squares ss, each of cnt independent N(0, E) values with E = E₀ + F²·f + q²·v, its
+    gradient in (F², q²) and its expected information: ∂/∂E = −ss/(2E²) + cnt/(2E), E[∂²/∂E²] = cnt/(2E²)."""
+    r = 1.0 / E
+    dE = 0.5 * r * (cnt - ss * r)
+    h = 0.5 * cnt * r * r
+    hf, hv = h * f, h * v
+    return (float(0.5 * (ss @ r) + 0.5 * (cnt @ np.log(E))), np.array([dE @ f, dE @ v]),
+            np.array([[hf @ f, hf @ v], [hf @ v, hv @ v]]))
+
+
 def _drift_in_scatter(pl: Plateaus) -> tuple[float, float]:
     """(a, b): the pooled within-plateau variance S = Σ scatter / Σ(n − 1) holds a unit flicker floor a times
     and a unit random walk b times, besides the white noise. With D(l) = E(z_{j+l} − z_j)², the scatter of n
@@ -440,13 +451,7 @@ class NoiseBasis:
         is E·χ²_count)."""
         if not self.has_within:
             return 0.0, np.zeros(2), np.zeros((2, 2))
-        E, f, v, cnt, ss = self._haar_expected(c, floor_sq, rw_sq)
-        r = 1.0 / E
-        dE = 0.5 * r * (cnt - ss * r)
-        h = 0.5 * cnt * r * r
-        hf, hv = h * f, h * v
-        return (float(0.5 * (ss @ r) + 0.5 * (cnt @ np.log(E))), np.array([dE @ f, dE @ v]),
-                np.array([[hf @ f, hf @ v], [hf @ v, hv @ v]]))
+        return _variance_scoring(*self._haar_expected(c, floor_sq, rw_sq))
 
     def within_nll(self, c: int, floor: float, rw: float) -> float:
         """−log likelihood of channel c's within-plateau Haar statistics under (F, q) (module docstring)."""
@@ -735,6 +740,145 @@ def _as_dict(h) -> dict:
     return dict(zip(NOISE_KEYS, np.exp(h).tolist()))
 
 
+REML_BLOCKS = 400
+"""`BlockMeans` averages consecutive plateaus into at most about this many blocks per channel: a REML evaluation
+of 800 means costs what one of 400 plateaus does."""
+
+
+class BlockMeans:
+    """The plateau means' side of the drift's likelihood on a long log, in O(N) memory: the REML of the means of
+    blocks of consecutive plateaus of one file (at most about `REML_BLOCKS` of them, ⌈N/REML_BLOCKS⌉ plateaus each),
+    with the within-plateau Haar statistics of every plateau (`estimate_drift` with this as its basis). The block
+    means ē = A e of the residuals have the model A J and the covariance A C Aᵀ, linear in (F², q²) like C; the
+    drift's parts A K Aᵀ are applied by the semiseparable recursions (`drift_covariance_times`,
+    `random_walk_covariance_times`) without forming K. A restricted likelihood of a linear transform of the data is
+    exact for that transform: what it leaves out is the drift between plateaus of one block.
+
+    Above `gyroid.fitting.REML_MAX_PLATEAUS` the drift came from inside the plateaus alone, whose long Haar blocks
+    hold few differences: on 1 400 plateaus of 15 s at 10 Hz it put a flicker of 1.5e−5 at 1.3e−5 (the REML of all
+    plateau means: 1.52e−5), the fit's reduced χ² was 1.136 (1.026), and `within_plateau_chi2` failed on 4 of 12 such
+    logs."""
+
+    def __init__(self, basis: NoiseBasis, e: np.ndarray, blocks: int | None = None):
+        pl = basis._pl
+        N = len(pl.n)
+        size = 2 * max(1, math.ceil(N / (2 * (blocks or REML_BLOCKS))))        # even: pairs stay inside blocks
+        group, nb, first = np.empty(N, dtype=np.int64), 0, []
+        for idx in _by_file_in_time_order(pl.t_kept_s, pl.file):
+            k = np.arange(len(idx)) // size
+            group[idx] = nb + k
+            nb += int(k[-1]) + 1
+            first.append(idx[0:len(idx) - 1:2])
+        self._pairs(basis, np.concatenate(first), np.reshape(e, (-1, 2)))
+        self.group, self.size = group, size
+        count = np.bincount(group, minlength=nb).astype(np.float64)
+        self.n = count                              # the number of blocks is len(n), as for NoiseBasis
+        self._fine = basis
+        self._pl, self.S = pl, basis.S
+        flick, walk = basis._drift_diagonals
+        taus = flicker_taus(float(pl.kept_s.min()), _span_s(pl))
+        origins = file_origins(pl)
+        self.flicker, self.walk = np.empty((nb, nb)), np.empty((nb, nb))
+        rows = np.arange(N)
+        for lo in range(0, nb, DRIFT_TIMES_COLUMNS):       # A K Aᵀ a few columns of Aᵀ at a time: O(N) memory
+            w = min(DRIFT_TIMES_COLUMNS, nb - lo)
+            At = np.zeros((N, w))
+            inside = (group >= lo) & (group < lo + w)
+            At[rows[inside], group[inside] - lo] = 1.0 / count[group[inside]]
+            KF = flicker_weight(1.0) * drift_covariance_times(pl.t_kept_s, pl.kept_s, pl.file, taus, At) + flick[:, None] * At
+            Kq = random_walk_covariance_times(pl.t_kept_s, pl.kept_s, pl.file, origins, At) + walk[:, None] * At
+            self.flicker[:, lo:lo + w], self.walk[:, lo:lo + w] = self.means(KF), self.means(Kq)
+        fixed = self.means(basis._fixed_blocks.reshape(N, 4)).reshape(nb, 2, 2) / count[:, None, None]
+        C = np.zeros((2 * nb, 2 * nb))
+        i = np.arange(nb)
+        for c in (0, 1):
+            for d in (0, 1):
+                C[c * nb + i, d * nb + i] = fixed[:, c, d]
+        self._fixed_by_channel = C
+
+    def means(self, X: np.ndarray) -> np.ndarray:
+        """The block means A X of per-plateau rows X (N, …)."""
+        X = np.asarray(X, dtype=np.float64)
+        out = np.zeros((len(self.n),) + X.shape[1:])
+        np.add.at(out, self.group, X)
+        return out / self.n.reshape((-1,) + (1,) * (X.ndim - 1))
+
+    def residuals(self, e: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The block means of residuals e (N, 2) and of the Jacobian J (2N, p), rows [x_0, y_0, …]."""
+        nb = len(self.n)
+        return self.means(np.reshape(e, (-1, 2))), self.means(np.reshape(J, (-1, 2, J.shape[1]))).reshape(2 * nb, -1)
+
+    @functools.cached_property
+    def order(self) -> np.ndarray:
+        nb = len(self.n)
+        return np.concatenate([np.arange(0, 2 * nb, 2), np.arange(1, 2 * nb, 2)])
+
+    def covariance_by_channel(self, sig: np.ndarray) -> np.ndarray:
+        """A C Aᵀ at σ = (F_x², q_x², F_y², q_y²), channels first (as `NoiseBasis.covariance_by_channel`)."""
+        nb = len(self.n)
+        C = self._fixed_by_channel.copy()
+        for c in (0, 1):
+            blk = C[c * nb:(c + 1) * nb, c * nb:(c + 1) * nb]
+            if sig[2 * c] > 0:
+                blk += sig[2 * c] * self.flicker
+            if sig[2 * c + 1] > 0:
+                blk += sig[2 * c + 1] * self.walk
+        return C
+
+    def _pairs(self, basis: NoiseBasis, i: np.ndarray, e: np.ndarray) -> None:
+        """The differences d = e_j − e_i of disjoint pairs of adjacent plateaus (i, j = its successor in time, same
+        file) and their variance E₀ + F² f + q² v: white S_cc(1/n_i + 1/n_j) and the inputs' share in E₀, and
+        f, v = K_ii + K_jj − 2K_ij of the unit flicker mixture and walk (`NoiseBasis.drift_between`,
+        ``_drift_diagonals``): the drift on the scale of one plateau, which the block means average out."""
+        pl = basis._pl
+        order = np.concatenate(list(_by_file_in_time_order(pl.t_kept_s, pl.file)))
+        nxt = np.empty(len(order), dtype=np.int64)
+        nxt[order[:-1]] = order[1:]
+        i = i[np.isin(i, order[:-1])]
+        j = nxt[i]
+        flick, walk = basis._drift_diagonals
+        unit = {k: 0.0 for k in NOISE_KEYS}
+        f = flick[i] + flick[j] - 2.0 * basis.drift_between({**unit, "flicker_x": 1.0}, i, j)[:, 0]
+        v = walk[i] + walk[j] - 2.0 * basis.drift_between({**unit, "rw_x": 1.0}, i, j)[:, 0]
+        inputs = basis.inputs
+        e0 = [basis.S[c, c] * (1.0 / pl.n[i] + 1.0 / pl.n[j])
+              + (0.0 if inputs is None else inputs[i, c, c] + inputs[j, c, c]) for c in (0, 1)]
+        d = e[j] - e[i]
+        self.pairs = (i, j)
+        self._pair_terms = [(e0[c], f, v, np.ones(len(i)), d[:, c] ** 2) for c in (0, 1)]
+
+    def _pair_expected(self, c, floor_sq, rw_sq):
+        e0, f, v, cnt, ss = self._pair_terms[c]
+        return np.maximum(e0 + floor_sq * f + rw_sq * v, 1e-6 * e0), f, v, cnt, ss
+
+    @property
+    def within(self):
+        return self._fine.within
+
+    @property
+    def has_within(self) -> bool:
+        return self._fine.has_within
+
+    def within_nll(self, c, floor, rw):
+        """The samples' Haar statistics and the adjacent pairs' differences, −log likelihood."""
+        return self._fine.within_nll(c, floor, rw) + _variance_scoring(*self._pair_expected(c, floor**2, rw**2))[0]
+
+    def within_scoring(self, c, floor_sq, rw_sq):
+        a, b = self._fine.within_scoring(c, floor_sq, rw_sq), _variance_scoring(*self._pair_expected(c, floor_sq, rw_sq))
+        return a[0] + b[0], a[1] + b[1], a[2] + b[2]
+
+
+def block_estimate(basis: NoiseBasis, seen: dict, e: np.ndarray, J: np.ndarray) -> dict:
+    """The drift terms that `within_seen` keeps, estimated again from the within-plateau Haar statistics and the
+    REML of block means of the plateau residuals e (N, 2) with Jacobian J (2N, p) together (`BlockMeans`); the
+    terms it drops stay 0. Returns `estimate_drift`'s dict with ``blocks`` and ``plateaus_per_block``."""
+    blocks = BlockMeans(basis, e)
+    e_b, J_b = blocks.residuals(e, J)
+    out = estimate_drift(basis._pl, basis.S, e_b, J_b, basis=blocks, tests=False,
+                         hold=[not seen.get(k, 0.0) > 0 for k in NOISE_KEYS])
+    return {**out, "blocks": len(blocks.n), "plateaus_per_block": blocks.size}
+
+
 def within_estimate(pl: Plateaus, S: np.ndarray, basis: NoiseBasis | None = None) -> dict:
     """(F, q) per channel from the within-plateau Haar statistics alone (no plateau means): the noise the
     samples show, against which the plateau means' scatter is judged. `scoring` per channel from the lower
@@ -853,17 +997,21 @@ def adjacent_differences(pl: Plateaus, e: np.ndarray):
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,
-                   basis: NoiseBasis | None = None, tests: bool = True) -> dict:
+                   basis: NoiseBasis | None = None, tests: bool = True, hold=None) -> dict:
     """Maximum-likelihood (F, q) per channel from the within-plateau Haar statistics and the REML of the
     plateau residuals e (N, 2) with Jacobian J (2N, p) together (module docstring). `tests`: also the
     likelihood-ratio tests of each term (``flicker_seen_x``, …) and the likelihood without drift; an estimate
-    that only starts the next noise iteration needs neither (eight REML evaluations fewer)."""
+    that only starts the next noise iteration needs neither (eight REML evaluations fewer). `basis`: a
+    `BlockMeans` makes it the REML of block means (e and J then those of the blocks). `hold`: (4,) booleans in
+    `NOISE_KEYS` order, terms held at their lower bound (reported as 0)."""
     from ._threads import one_blas_thread
 
     basis = basis or NoiseBasis(pl, S)
     bounds = _bounds(pl, S)
     lower = np.array([b[0] for b in bounds])
     upper = np.array([b[1] for b in bounds])
+    held = np.zeros(4, bool) if hold is None else np.asarray(hold, bool)
+    upper = np.where(held, lower, upper)
     ev, Jo = e.ravel()[basis.order], J[basis.order]     # channels first: each drift term one block
 
     def within(h):
@@ -913,6 +1061,8 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     solver = {"optimizer": "projected average-information scoring on the variance components (F^2, q^2)",
               "optimizer_success": bool(report["converged"]), "optimizer_steps": int(report["steps"]),
               "optimizer_evaluations": int(report["evaluations"]), "optimizer_starts": int(report["starts"])}
+    if held.any():
+        h = np.where(held, -np.inf, h)
     if not tests:
         return {**_as_dict(h), "within_plateau": within_only, "neg_log_likelihood": float(value), **solver}
     h_within = np.clip(np.log([max(within_only[k], 1e-300) for k in NOISE_KEYS]), lower, upper)

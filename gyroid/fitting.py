@@ -789,8 +789,8 @@ def fit_turntable(
     drift = None
     if drift_start and noise_cov is None and excess_noise:
         drift = {k: drift_start[k] for k in NOISE_KEYS}
-        if drift_start.get("estimator") == "within-plateau":     # not a REML: no marginal over its posterior
-            drift.update(estimator="within-plateau", within_plateau=drift_start.get("within_plateau"))
+        if drift_start.get("estimator") in LONG_LOG_ESTIMATORS:     # no marginal over its posterior
+            drift.update(estimator=drift_start["estimator"], within_plateau=drift_start.get("within_plateau"))
         C = noise_basis.covariance(drift)
     scale_j = on_device(scale)
     args = (scale_j, fixed_flat, on_device(basis), on_device(pl.theta_deg), on_device(rate),
@@ -836,7 +836,13 @@ def fit_turntable(
                 break
             noise_basis.within = noise_basis.within or within_estimate(pl, S, noise_basis)
             seen = within_seen(noise_basis, noise_basis.within, pl, times(L, r_d).reshape(-1, 2))
-            drift = {**seen, "within_plateau": seen, "estimator": "within-plateau"}
+            drift = {**seen, "within_plateau": seen, "estimator": ESTIMATOR_WITHIN_NAME}
+            if any(seen[k] > 0 for k in NOISE_KEYS):     # their level from the plateau means too, at O(N) memory
+                from .drift import block_estimate
+
+                est = block_estimate(noise_basis, seen, times(L, r_d).reshape(-1, 2), times(L, jac_d))
+                drift = {**{k: est[k] for k in NOISE_KEYS}, "within_plateau": seen, "estimator": ESTIMATOR_BLOCKS_NAME,
+                         **{k: est[k] for k in est if k.startswith("optimizer") or k in ("blocks", "plateaus_per_block")}}
             C = noise_basis.covariance(drift)
             continue
         if channels:        # the within-plateau statistics, with this fit's transient taken out
@@ -870,7 +876,7 @@ def fit_turntable(
                                                          on_device(b_ref), np.zeros((1, 1)),
                                                          free_index=free_index, fn=_products_and_derived))
     report_s = time.perf_counter() - ts
-    if drift is not None and drift.get("estimator") != "within-plateau":   # the noise parameters are estimates
+    if drift is not None and drift.get("estimator") not in LONG_LOG_ESTIMATORS:   # the noise parameters are estimates
         # too: average over their posterior
         X = times(L, jac_d)
         extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
@@ -963,7 +969,7 @@ def fit_turntable(
     dof = int(round(2 * len(pl) - edf))
     noise = {
         "estimator": ("GLS on plateau means, Cov = S/n_i (white noise only)" if not excess_noise else
-                      ESTIMATOR_WITHIN if (drift or {}).get("estimator") == "within-plateau" else ESTIMATOR),
+                      LONG_LOG_ESTIMATORS.get((drift or {}).get("estimator"), ESTIMATOR)),
         "sigma_x": float(np.sqrt(S[0, 0])),
         "sigma_y": float(np.sqrt(S[1, 1])),
         "rho": float(S[0, 1] / np.sqrt(S[0, 0] * S[1, 1])),
@@ -1956,6 +1962,14 @@ def _with_cov_y(res: FitResult, cov_y: np.ndarray) -> FitResult:
 
 ESTIMATOR_WITHIN = ("GLS on plateau means; Cov = S/n_i + flicker + random walk, (F, q) per channel by maximum "
                     "likelihood of the within-plateau Haar statistics alone (more than REML_MAX_PLATEAUS plateaus)")
+ESTIMATOR_BLOCKS = ("GLS on plateau means; Cov = S/n_i + flicker + random walk; which terms by the within-plateau Haar "
+                    "statistics, their (F, q) per channel by maximum likelihood of those and of the REML of the means "
+                    "of blocks of consecutive plateaus together (more than REML_MAX_PLATEAUS plateaus; "
+                    "gyroid.drift.BlockMeans)")
+ESTIMATOR_WITHIN_NAME, ESTIMATOR_BLOCKS_NAME = "within-plateau", "within-plateau and block-mean REML"
+LONG_LOG_ESTIMATORS = {ESTIMATOR_WITHIN_NAME: ESTIMATOR_WITHIN, ESTIMATOR_BLOCKS_NAME: ESTIMATOR_BLOCKS}
+"""``noise.drift.estimator`` above `REML_MAX_PLATEAUS` plateaus: no posterior average over the noise parameters
+(`marginal_covariance` is O(N³))."""
 
 PROFILE_MAX_BASIS = 27
 """The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
@@ -1965,9 +1979,9 @@ SANDWICH_ERRORS = ("weights: each plateau's own noise (white, inputs, its drift 
 """fit.json ``noise.drift.errors`` where the plateau covariance with drift was too large to form (`fit_turntable`)."""
 
 REML_MAX_PLATEAUS = 600
-"""Above this many plateaus (a chamber log of hours) the drift is the one seen inside the plateaus
-(`gyroid.drift.within_estimate`) instead of the REML of the plateau means, whose every evaluation is O(N³);
-the adequacy check ``within_plateau_chi2`` then fails when the plateau means scatter more than that."""
+"""Above this many plateaus (a chamber log of hours) no REML of every plateau mean is made (each evaluation is
+O(N³)): the terms are the ones seen inside the plateaus (`gyroid.drift.within_seen`), and their levels come from
+the Haar statistics, the REML of block means and adjacent pairs together (`gyroid.drift.block_estimate`)."""
 
 SF_SELECT_P = 0.01
 """p-value of the scale-factor score test below which `fit` adds the IEEE 1431 terms (plans with two or

@@ -380,6 +380,50 @@ def test_the_flicker_mixture_has_flickers_allan_variance_at_the_plateau_scale():
         assert 2.0 * (K[0, 0] - K[0, 1]) == pytest.approx(2.0, rel=0.025)
 
 
+def test_the_block_means_covariance_is_that_of_the_averaged_plateau_means():
+    """`BlockMeans`: the REML side of a long log's drift on means of blocks of consecutive plateaus. Its covariance
+    at (F², q²) equals Ā C Āᵀ with the dense plateau covariance C of the same noise model and Ā the averaging
+    matrix (both channels; the recursions for the drift, the 2×2 blocks for the white noise), to 1e−10; its
+    block residuals are Ā e and Ā J; blocks never straddle a file and hold an even number of plateaus, and its
+    adjacent pairs' variance E₀ + F² f + q² v is that of the difference of the two dense means."""
+    from data_synth.realistic import Noise, turntable_log
+    from gyroid.drift import BlockMeans, NoiseBasis
+    from gyroid.log import Log
+    from gyroid.reduction import plateaus
+
+    pl = plateaus(Log.from_columns(turntable_log(seed=5, noise=Noise(flicker_x=2e-5, rw_y=1e-5)), "f.csv"))
+    N = len(pl)
+    basis = NoiseBasis(pl, pl.pooled_covariance())
+    rng = np.random.default_rng(2)
+    e, J = rng.normal(size=(N, 2)), rng.normal(size=(2 * N, 3))
+    blocks = BlockMeans(basis, e, blocks=N // 6)
+    nb = len(blocks.n)
+    assert blocks.size % 2 == 0 and nb < N and np.all(blocks.n <= blocks.size)
+    A = np.zeros((nb, N))
+    A[blocks.group, np.arange(N)] = 1.0
+    A /= A.sum(axis=1, keepdims=True)
+    o = basis.order
+    sig = np.array([4e-10, 1e-11, 1e-10, 1e-10])               # (F_x², q_x², F_y², q_y²)
+    C = basis.covariance_by_channel(sig)                       # channels first, dense
+    Abig = np.kron(np.eye(2), A)
+    np.testing.assert_allclose(blocks.covariance_by_channel(sig), Abig @ C @ Abig.T, rtol=1e-10, atol=1e-22)
+    e_b, J_b = blocks.residuals(e, J)
+    np.testing.assert_allclose(e_b, A @ e, rtol=1e-12)
+    np.testing.assert_allclose(J_b[blocks.order], Abig @ J[o], rtol=1e-12)
+    i, j = blocks.pairs
+    t_order = np.lexsort((pl.t_kept_s, pl.file))
+    nxt = dict(zip(t_order[:-1], t_order[1:]))
+    assert len(i) >= N // 2 - 1 and len(set(i) | set(j)) == 2 * len(i)            # disjoint pairs
+    assert all(nxt[a] == b and pl.file[a] == pl.file[b] for a, b in zip(i, j))
+    assert np.all(blocks.group[i] == blocks.group[j])                             # inside the blocks
+    e0, f, v, cnt, ss = blocks._pair_terms[0]
+    K = basis.covariance_by_channel(np.array([1.0, 0.0, 0.0, 0.0]))[:N, :N] - basis._fixed_by_channel[:N, :N]
+    W = basis.covariance_by_channel(np.array([0.0, 1.0, 0.0, 0.0]))[:N, :N] - basis._fixed_by_channel[:N, :N]
+    np.testing.assert_allclose(f, K[i, i] + K[j, j] - 2 * K[i, j], rtol=1e-9)
+    np.testing.assert_allclose(v, W[i, i] + W[j, j] - 2 * W[i, j], rtol=1e-9)
+    np.testing.assert_allclose(ss, (e[j, 0] - e[i, 0]) ** 2)
+
+
 def test_the_stored_sobol_draws_are_scipys():
     """`marginal_draws` reads a table so that a fit need not import scipy.stats (0.24 s): it must be exactly the
     scrambled Sobol points the docstring names, for every number of averaged terms."""
