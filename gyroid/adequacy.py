@@ -285,6 +285,12 @@ def check_fit(res) -> tuple[Check, ...]:
     W = whitener(res.plateau_cov)[1]        # L⁻¹ with C = L Lᵀ: (N, 2, 2) blocks for white noise, O(N)
     r = times(W, e)
     J = times(W, res.solution.jacobian)
+    lag_derivative = (res.thermal_lag or {}).get("_residual_derivative")
+    if lag_derivative is not None and np.shape(lag_derivative)[0] == len(r):
+        # the lag is fitted too: its direction (the residuals' derivative along log τ and q) is projected out with
+        # the model's. Under weights that leave the drift out (a sandwich fit) τ̂ is not the GLS one, and the
+        # heating/cooling patterns, which a lag moves, saw its error: χ² 364 on 16 dof on a 6 180-plateau flicker log
+        J = np.column_stack([J, times(W, np.asarray(lag_derivative))])
     n = len(r)
     dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg

@@ -1611,6 +1611,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool =
     cov_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, a_raw)
     cov_sensor, cov_t_lag = lag_temperature_error_variance(r_hat, C, a_raw)
     cov_model = np.array([[2.0 / curv]]) if q == 0 else np.linalg.inv(_whitened_information(C, a_raw))
+    cov_model = cov_model + _lag_sandwich(res1, C, a_raw)
     cov_lag = _envelope(cov_model + cov_sensor, cov_robust)
     approx = {}
     cov_approx = np.zeros_like(cov_lag)
@@ -1647,6 +1648,7 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool =
             added = added + np.outer(c, G[:, k]) + np.outer(G[:, k], c)
     res = _with_cov_y(res1, res1.solution.cov_y + added)
     out = {**doc, "tau_s": tau, "tau_s_stderr": float(tau * math.sqrt(cov_total[0, 0])), "kept": True,
+           "_residual_derivative": a_raw,
            "tau_s_stderr_model": float(tau * math.sqrt(cov_model[0, 0])),
            "tau_s_stderr_robust": float(tau * math.sqrt(cov_robust[0, 0])), "robust_blocks": blocks,
            "tau_s_stderr_sensor": float(tau * math.sqrt(max(cov_sensor[0, 0], 0.0))), **approx,
@@ -1803,6 +1805,24 @@ def _lm_lag(fit_at, tau: float, q: float, max_iter: int = 25) -> tuple[float, fl
 LM_STEP_LOG_TAU = 1e-3
 LM_STEP_Q = 1e-3
 """Forward-difference steps of `_lm_lag` in log τ and in q."""
+
+
+def _lag_sandwich(res: FitResult, C, a_raw: np.ndarray) -> np.ndarray:
+    """What the drift between plateaus adds to the covariance of (log τ̂, q̂) when the fit's weights C are blocks
+    that leave it out (more than `gyroid.drift.DENSE_COVARIANCE_MAX` plateaus, `SANDWICH_ERRORS`): with H = C⁻¹a
+    (a the residuals' derivative along the lag, coefficients refitted) and D the drift's covariance between
+    plateaus (`NoiseBasis.drift_times`), (aᵀC⁻¹a)⁻¹ HᵀDH (aᵀC⁻¹a)⁻¹, as for the coefficients. Zero otherwise. On a
+    6 180-plateau log with flicker 1.5e−5 the weights' own 1σ of τ_th was 0.083 s against an error of 0.9 s."""
+    drift = (res.noise or {}).get("drift") or {}
+    if "errors" not in drift:
+        return np.zeros((a_raw.shape[1],) * 2)
+    from .drift import NoiseBasis
+
+    _, W = whitener(C, dense=False)
+    H = times(W, times(W, a_raw), transpose=True)
+    inv = np.linalg.inv(H.T @ a_raw)
+    M = H.T @ NoiseBasis(res.plateaus, res.plateaus.pooled_covariance()).drift_times(drift, H)
+    return inv @ (0.5 * (M + M.T)) @ inv
 
 
 def _whitened_information(C, a_raw: np.ndarray) -> np.ndarray:

@@ -546,5 +546,12 @@ def test_beyond_the_dense_limit_a_drifting_log_is_weighted_by_blocks_with_exact_
     ViJ = np.linalg.solve(V, J)
     A = np.linalg.solve(J.T @ ViJ, ViJ.T)
     np.testing.assert_allclose(res.solution.cov_y, A @ C @ A.T, rtol=1e-6, atol=1e-30)
+    # a thermal lag's share, the same sandwich along the residuals' derivative a: (aᵀV⁻¹a)⁻¹ aᵀV⁻¹(C − V)V⁻¹a (aᵀV⁻¹a)⁻¹
+    from gyroid.fitting import _lag_sandwich
+
+    a = np.random.default_rng(4).normal(size=(2 * len(pl), 1)) * np.sqrt(np.diag(V))[:, None]
+    Via = np.linalg.solve(V, a)
+    inv = np.linalg.inv(a.T @ Via)
+    np.testing.assert_allclose(_lag_sandwich(res, res.plateau_cov, a), inv @ Via.T @ (C - V) @ Via @ inv, rtol=1e-6)
     checks = {c.name: c for c in res.adequacy}
     assert checks["time_order"].p_value > P_FAIL and checks["within_plateau_chi2"].p_value > P_FAIL
