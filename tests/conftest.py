@@ -1,6 +1,28 @@
 import os
+import shutil
+import tempfile
 
-os.environ.setdefault("GYROID_JAX_CACHE", "off")  # tests measure nothing about the cache
+# One compile cache per test run, shared by the xdist workers (they inherit the controller's environment) and the
+# CLI subprocesses: a run starts empty, so nothing of an earlier run or of the user's own cache is used, and every
+# program is still compiled once in the run. 346 s -> 273 s for the suite on the 2-core machine. Tests of the
+# cache itself set their own folder.
+_RUN_CACHE = None
+if "GYROID_JAX_CACHE" not in os.environ:
+    _RUN_CACHE = os.environ["GYROID_JAX_CACHE"] = tempfile.mkdtemp(prefix="gyroid-test-jax-")
+
+HEAVY_FIRST = ("test_thermal.py", "test_readme.py", "test_reliability.py", "test_fleet.py", "test_plots.py")
+"""Files scheduled first under ``--dist loadfile`` (each goes whole to one worker, in collection order): the
+longest file started last was the suite's critical path."""
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))   # stable: the rest keep their order
+
+
+def pytest_unconfigure(config):
+    if _RUN_CACHE is not None and not hasattr(config, "workerinput"):     # the controller, after the workers
+        shutil.rmtree(_RUN_CACHE, ignore_errors=True)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
