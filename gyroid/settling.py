@@ -149,9 +149,14 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
             x2 = float(u @ u - Wu @ np.linalg.solve(np.eye(2) + Wr.T @ Wr, Wu))
             WB = B @ W                                                           # (n_tau, 2)
             bb_c = bb + np.einsum("ti,ij,tj->t", WB, Q, WB)
-        mf = float(np.max((B @ g[:, c]) ** 2 / bb_c)) / se[0, c] ** 2        # the matched filter's best τ
+        # the same two tests with the heads' own scatter about the profile as the null (`_sandwich_null`): noise
+        # that is slow inside a plateau (flicker, a random walk) is shared by a head's samples, and read against a
+        # white null it looked like a transient on 41 of 60 logs of 1.5e-5 flicker beside 3e-5 white noise
+        rho = z_head[:, :, c] - level[:, c][:, None] - steps[:, c][:, None] * g[:, c][None, :]
+        p_robust, v_tau = _sandwich_null(rho, steps[:, c], g[:, c], B)
+        mf = float(np.max((B @ g[:, c]) ** 2 / np.maximum(bb_c * se[0, c] ** 2, v_tau)))   # the best τ, in se²
         stats.append(x2)
-        by_chi2 = chdtrc(K, x2) < p_detect
+        by_chi2 = chdtrc(K, x2) < p_detect and p_robust < p_detect
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
             taus.append(0.0), amps.append(0.0), log_se.append(0.0)
             continue
@@ -174,6 +179,48 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         amps.append(cost(lt)[1])
         log_se.append(_log_tau_se(g[:, c], se[0, c], taus[-1], amps[-1], sample_s))
     return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se, tuple(log_se))
+
+
+SANDWICH_PAIRS_PLATEAUS = 400
+"""`_sandwich_null` estimates tr(V²) from the pairs of at most this many plateaus (evenly spread): O(N²K) work."""
+
+
+def _sandwich_null(rho: np.ndarray, steps: np.ndarray, g: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
+    """The χ² test's p and the matched filter's variances under the heads' own scatter, for one channel.
+
+    The profile g = Σ_i Δ_i e_i/ΣΔ² (e_i the head's deviations from its level) has, whatever the noise inside a
+    plateau, the covariance V = Σ_i Δ_i² Cov(e_i)/(ΣΔ²)² when heads are independent of each other; it is estimated
+    from the residuals ρ_i = e_i − Δ_i g (the regression's own sandwich, so a real transient does not enter it).
+    With white noise V = σ²/ΣΔ² I, the white null's; flicker or a walk inside the plateaus add a part shared by a
+    head's samples, which the white null reads as a transient. For the χ² statistic |g|²: Satterthwaite's
+    |g|² ≈ (tr V²/tr V) χ²_ν, ν = (tr V)²/tr V², with tr V = Σ Δ_i² |ρ_i|²/(ΣΔ²)² and tr V² = tr(Σ²)/(ΣΔ²)², tr Σ²
+    from the pairs i ≠ j (for one Cov(e_i) = Σ, E(ρ_i·ρ_j)² = tr Σ²). For each decay b_τ of the matched filter:
+    Var(b_τ·g) ≈ Σ Δ_i² (b_τ·ρ_i)²/(ΣΔ²)². Returns (p, (n_τ,) variances).
+
+    Measured (`turntable_log` of `data_synth.realistic`, 10 Hz, 30 s plateaus, white 3e−5, 80 plateaus): with
+    flicker of 1.5e−5 or 3e−5 a transient was detected on 5 and 4 of 60 logs, with a random walk of 1e−5/√s on 0
+    of 60 (41, 49 and 55 of 60 with the white null alone); a 0.3 s loop transient on all. The p is still optimistic under flicker: p < 10⁻³ on 2–3 % of
+    channels, not 0.1 % (heads of neighbouring plateaus are not independent, and ν is estimated)."""
+    from scipy.special import chdtrc
+
+    w2 = steps**2
+    W = float(w2.sum())
+    use = np.flatnonzero(w2 > 0)
+    if len(use) < 3 or W <= 0:
+        return 0.0, np.zeros(B.shape[0])
+    a = steps[use, None] * rho[use]                                      # (M, K): each head's part of W g
+    tr_v = float(np.einsum("ik,ik->", a, a)) / W**2
+    pick = np.arange(len(use)) if len(use) <= SANDWICH_PAIRS_PLATEAUS else \
+        np.linspace(0, len(use) - 1, SANDWICH_PAIRS_PLATEAUS).round().astype(int)
+    G = (a[pick] @ a[pick].T) ** 2                     # (Δ_i Δ_j ρ_i·ρ_j)², of mean Δ_i² Δ_j² tr Σ² for i ≠ j
+    np.fill_diagonal(G, 0.0)
+    ws = w2[use][pick]
+    pairs = ws.sum() ** 2 - (ws**2).sum()
+    tr_v2 = float(G.sum()) / pairs / W**2 if pairs > 0 else tr_v**2
+    v_tau = np.sum((a @ B.T) ** 2, axis=0) / W**2
+    if tr_v <= 0 or tr_v2 <= 0:
+        return 0.0, v_tau
+    return float(chdtrc(tr_v**2 / tr_v2, float(g @ g) * tr_v / tr_v2)), v_tau
 
 
 def _log_tau_se(g: np.ndarray, se: float, tau: float, amp: float, sample_s: float) -> float:

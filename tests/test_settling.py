@@ -165,6 +165,25 @@ def test_a_resonator_approaching_a_soak_is_not_a_transient():
     assert tr.detected and tr.tau_s[0] == pytest.approx(0.3, rel=0.1) and tr.tau_s[1] == pytest.approx(0.3, rel=0.1)
 
 
+def test_slow_noise_inside_the_plateaus_is_not_a_transient_and_a_real_one_still_is():
+    """Turntable logs of the independent generator at 10 Hz, 30 s plateaus, 3e−5 white noise beside a slower
+    noise that is shared by a head's samples: 1/f flicker of 3e−5, or a random walk of 1e−5/√s. Against the white
+    null a transient was detected on 49 and 55 of 60 such logs (a false ``transient_modelled`` fit); under the
+    heads' own scatter (`gyroid.settling._sandwich_null`) on 4 and 0 of 60. Here 40 logs: at most 4 (about 34
+    before). A 0.3 s first-order loop on the same noise is found on every log, at its τ."""
+    cases = (Noise(sigma_x=3e-5, sigma_y=3.2e-5, flicker_x=3e-5, flicker_y=3e-5),
+             Noise(sigma_x=3e-5, sigma_y=3.2e-5, rw_x=1e-5, rw_y=1e-5))
+
+    def transient(seed, noise, settling=None):
+        cols = turntable_log(seed=seed, sample_rate_hz=10.0, dwell_s=30.0, noise=noise, settling=settling)
+        return plateaus(Log.from_columns(cols, "slow.csv")).transient
+
+    assert sum(transient(7000 + s, noise).detected for noise in cases for s in range(20)) <= 4
+    for s in range(3):
+        tr = transient(7100 + s, cases[0], Settling(0.3))
+        assert tr.detected and all(t == pytest.approx(0.3, rel=0.15) for t in tr.tau_s), tr.tau_s
+
+
 def test_brents_bounded_minimum_is_scipys():
     """`gyroid.brent.minimize_bounded` (the settling estimate's and the lag profile's 1-D minimum, kept off
     scipy.optimize's 0.2–0.3 s import) against closed-form minima and scipy's bounded method: the same
