@@ -347,7 +347,7 @@ def check_fit(res) -> tuple[Check, ...]:
               "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
               "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
     if res.transient_coef is not None:
-        checks.append(_settling_model(pl, res.transient_coef))
+        checks.append(_settling_model(pl, res.transient_coef, (res.noise.get("drift") or {})))
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
         _thermal_checks(score, pl, th, rate, score.lm)
@@ -510,13 +510,17 @@ def _temperature_coverage(pl, tm) -> Check:
                                "temperatures, or a lower degree")
 
 
-def _settling_model(pl, coef: np.ndarray) -> Check:
+def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
     """``settling_model``: does the fitted transient describe the samples? Per channel, the variance left
     inside the plateaus once each plateau's level and the fitted transient are taken out, s²_model, against
-    the white variance from adjacent-sample differences (Haar level 0), which the transient cannot reach.
-    A shape the model lacks (a third-order loop, a nonlinear or delayed response) leaves s²_model/S > 1;
-    slow noise adds well under 1 % on 6 s plateaus. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples
-    (the two estimators' standard errors added, p < 0.001 at most)."""
+    the white variance from adjacent-sample differences (Haar level 0), which the transient cannot reach, plus
+    what the fitted slow noise (`drift`: flicker F, walk q) leaves in a plateau's scatter, a F² + b q²
+    (`gyroid.drift._drift_in_scatter`). A shape the model lacks (a third-order loop, a nonlinear or delayed
+    response) leaves s²_model/(S + a F² + b q²) > 1. Slow noise adds well under 1 % on 6 s plateaus, but 0.8 on
+    30 s plateaus at 10 Hz with a flicker of half the white noise, where the check failed on every log without
+    it. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples (the two estimators' standard errors added,
+    p < 0.001 at most)."""
+    from .drift import _drift_in_scatter
     from .reduction import scatter_corrected
 
     S = pl.pooled_covariance()
@@ -524,7 +528,10 @@ def _settling_model(pl, coef: np.ndarray) -> Check:
     n = float(pl.n.sum())
     limit = 1.0 + 3.29 * (math.sqrt(2.0 / n) + math.sqrt(4.0 / n))
     tr = pl.transient
-    ratios = [float(left[c, c] / S[c, c]) for c in (0, 1) if tr.tau_s[c] > 0]
+    a, b = _drift_in_scatter(pl) if drift else (0.0, 0.0)
+    slow = [a * float(drift.get(f"flicker_{x}", 0.0)) ** 2 + b * float(drift.get(f"rw_{x}", 0.0)) ** 2 if drift else 0.0
+            for x in "xy"]
+    ratios = [float(left[c, c] / (S[c, c] + slow[c])) for c in (0, 1) if tr.tau_s[c] > 0]
     worst = max(ratios)
     bad = worst > limit
     shape = "/".join(f"order {o}" for o in tr.order)

@@ -165,6 +165,27 @@ def random_walk_covariance_times(start_s, length_s, group, origin_s, u: np.ndarr
     return out
 
 
+def interval_drift_times(start_s, length_s, group, origin_s, floor: float, rw: float, taus, u: np.ndarray) -> np.ndarray:
+    """K u for the interval means of the drift, K whole (diagonal included): flicker of Allan floor `floor` as the
+    mixture of `taus` (`flicker_taus`, terms of variance `flicker_weight`), and a random walk of density `rw`
+    from each group's `origin_s`; intervals of different groups independent. u (M, k). O(M k) per term, K never
+    formed (`drift_covariance_times`, `random_walk_covariance_times`), so it serves intervals much shorter than
+    a plateau (`gyroid.fitting.transient_joint`: blocks of each plateau)."""
+    a, L = np.asarray(start_s, float), np.asarray(length_s, float)
+    u = np.asarray(u, dtype=np.float64)
+    out = np.zeros_like(u)
+    col = (slice(None),) + (None,) * (u.ndim - 1)
+    if floor > 0:
+        s2 = flicker_weight(1.0) * floor**2
+        taus = np.asarray(taus, dtype=np.float64)
+        diag = sum(2.0 * _x_minus_1_plus_exp_minus_x(L / t) / (L / t) ** 2 for t in taus)
+        out += s2 * (drift_covariance_times(a, L, group, taus, u) + diag[col] * u)
+    if rw > 0:
+        diag = a - np.asarray(origin_s, float) + L / 3.0
+        out += rw**2 * (random_walk_covariance_times(a, L, group, origin_s, u) + diag[col] * u)
+    return out
+
+
 DENSE_COVARIANCE_MAX = 6000
 """Above this many plateaus a plateau covariance with flicker or a random walk in it is not formed: its dense
 (2N)² matrix, Cholesky factor and whitener are 3 × 8 (2N)² bytes (0.85 GB each at 5 142 plateaus, where one

@@ -337,6 +337,8 @@ class TransientChain(NamedTuple):
     shape: jnp.ndarray      # (α₀, β₀) per channel (2, 2): the step response's coefficients (`_transient_of`)
     obs: jnp.ndarray        # (N, 2, 2) each plateau's own shape coefficients ĉ_i (`gyroid.settling.shape_coefficients`)
     obs_weight: jnp.ndarray  # (N, 2, 2, 2) their whitening Rᵀ/σ, G_i = R Rᵀ (`transient_rows`)
+    row_mix: jnp.ndarray | None = None    # (R, 2N) and (R, R): the rows whitened jointly with the means under the
+    row_white: jnp.ndarray | None = None  # drift (`transient_joint`); None: the rows as they are (white noise)
 
 
 jax.export.register_namedtuple_serialization(TransientChain, serialized_name="gyroid.fitting.TransientChain")
@@ -372,6 +374,100 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
         weight[:, c, :o, :o] = np.swapaxes(R, 1, 2) * ok[:, None, None] / sigma[c]
     return TransientChain(on_device(np.asarray(jn, dtype=np.float64)), on_device(prop), on_device(window),
                           on_device(shape), on_device(obs), on_device(weight))
+
+
+TRANSIENT_JOINT_BLOCKS = 16
+"""Blocks per plateau in which `transient_joint` takes the drift's covariance (the shapes' block means exact)."""
+
+
+def transient_joint(pl: Plateaus, drift: dict, w: np.ndarray, sigma: np.ndarray, channels) -> tuple[np.ndarray, np.ndarray]:
+    """The plateaus' own transient coefficients whitened jointly with the means, under the drift (F, q).
+
+    Slow noise d(t) inside plateau i moves its shape coefficients ĉ_i = G_i⁻¹ Σ_k (u_k − ū) z_k by
+    G_i⁻¹ h_i, h_i = Σ_k (u_k − ū) d_k: a contrast of the drift early against late in the plateau, which the
+    white σ² G_i⁻¹ leaves out (flicker of half the white noise on 30 s plateaus: 5.8 times the white spread),
+    and which is correlated with the means of the plateau and its neighbours (−0.16 with the next one's, +0.20
+    with the previous one's, −0.16 with the next contrast: 400 replicates of `data_synth` flicker). In the rows'
+    coordinates ρ_i = R_iᵀ(ĉ_i − v_i)/σ (G_i = R_i R_iᵀ) the drift part is R_i⁻¹ h_i/σ. Each plateau is cut into
+    `TRANSIENT_JOINT_BLOCKS` blocks of samples; h_i ≈ Σ_b n_b (ū_b − ū) d̄_b (the shapes' block means exact,
+    `gyroid.settling.mode_window_means`; what is lost is the drift's correlation with the shapes inside a
+    block), and the block means' covariance K is the drift's (`gyroid.drift.interval_drift_times`). With T the
+    map from block means to (means, rows) of a channel, T K Tᵀ gives the rows' covariance I + D and their
+    covariance X with the means. For [e; ρ] of covariance [[C, X], [Xᵀ, I + D]] and W = L⁻¹ the means'
+    whitener (C = L Lᵀ): the whitened rows are B (ρ − A W e), A = (W X)ᵀ, B = chol(I + D − A Aᵀ)⁻¹, and the
+    means' rows stay W e. Returns (A (R, 2N), B (R, R)), R = 2N per modelled channel (`transient_rows`)."""
+    from .drift import _span_s, file_origins, flicker_taus, interval_drift_times
+    from .settling import mode_window_means
+
+    tr = pl.transient
+    N, nb = len(pl), TRANSIENT_JOINT_BLOCKS
+    n = pl.n.astype(np.int64)
+    cnt = (n[:, None] // nb + (np.arange(nb)[None, :] < (n % nb)[:, None])).astype(np.float64)     # (N, B)
+    first = np.concatenate([np.zeros((N, 1)), np.cumsum(cnt, axis=1)[:, :-1]], axis=1)
+    dt = pl.kept_s / pl.n
+    start = (pl.t_kept_s[:, None] + first * dt[:, None]).ravel()
+    length = np.maximum(cnt * dt[:, None], 1e-12).ravel()
+    group = np.repeat(pl.file, nb)
+    origin = np.repeat(file_origins(pl), nb)
+    taus = flicker_taus(float(pl.kept_s.min()), _span_s(pl))
+    R_all = 2 * N * len(channels)
+    X, D = np.zeros((2 * N, R_all)), np.zeros((R_all, R_all))
+    for k, (c, order) in enumerate(channels):
+        ch = "xy"[c]
+        f, q = float(drift.get(f"flicker_{ch}", 0.0)), float(drift.get(f"rw_{ch}", 0.0))
+        if f <= 0 and q <= 0:
+            continue
+        u = mode_window_means((pl.t_kept_s - pl.t_start_s)[:, None] + first * dt[:, None], np.maximum(cnt, 1.0),
+                              tr.sample_s, tr.tau_s[c], tr.omega2[c], tr.order[c])[..., :order]       # (N, B, o)
+        ubar = np.einsum("nb,nbo->no", cnt, u) / n[:, None]
+        H = cnt[..., None] * (u - ubar[:, None, :])                                                   # (N, B, o)
+        G = pl.transient_obs_gram[:, c, :order, :order]
+        ok = np.linalg.det(G) > 0
+        Rl = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(order)))
+        rows = np.linalg.solve(Rl, np.swapaxes(H, 1, 2)) * ok[:, None, None] / sigma[c]               # (N, o, B)
+        U = np.zeros((N * nb, N * (1 + order)))      # columns: the means, then the rows (plateau, slot)
+        idx = np.arange(N)
+        blocks = idx[:, None] * nb + np.arange(nb)[None, :]
+        U[blocks, idx[:, None]] = cnt / n[:, None]
+        for j in range(order):
+            U[blocks, (N + idx * order + j)[:, None]] = rows[:, j, :]
+        T = U.T @ interval_drift_times(start, length, group, origin, f, q, taus, U)
+        base = 2 * N * k
+        slots = base + (2 * idx[:, None] + np.arange(order)[None, :]).ravel()        # the rows of `transient_rows`
+        X[np.ix_(2 * idx + c, slots)] = T[:N, N:]
+        D[np.ix_(slots, slots)] = T[N:, N:]
+    Wd = dense(w) if w.ndim == 3 else w
+    A = (Wd @ X).T
+    S22 = np.eye(R_all) + D - A @ A.T
+    Lb = np.linalg.cholesky(0.5 * (S22 + S22.T))
+    return A, np.linalg.inv(Lb)
+
+
+def transient_rows_sigma(r: np.ndarray, first: int, n: int, channels, sigma: np.ndarray, white: np.ndarray) -> np.ndarray:
+    """The per-channel σ that whitens the plateaus' own transient coefficients (`transient_rows`), from their
+    residual rows r[first:] at a fit made with `sigma` (ρ = their rows): σ √(Σρ²/(n_rows − 1)) where that
+    exceeds the white σ beyond chance (`TRANSIENT_ROWS_P`), else the white σ. Under white noise Cov(ĉ_i) = σ² G_i⁻¹
+    and the rows have unit variance; flicker or a walk inside the plateaus moves ĉ_i too (the shapes are slow), by
+    more than the white noise on long plateaus: weighted as white, those rows set the transient's size, and with it
+    k·D, by their noise (z of 5–11 over five flicker logs with a 6 s loop on 30 s plateaus; their rows' scatter
+    there is 4.5–6 σ)."""
+    from scipy.special import chdtrc
+
+    out = np.array(white, dtype=np.float64)
+    k = first
+    for c, order in channels:
+        rows = r[k:k + 2 * n].reshape(n, 2)[:, :order]
+        k += 2 * n
+        used = np.count_nonzero(rows)
+        chi2 = float(np.sum(rows**2)) * (sigma[c] / white[c]) ** 2        # the rows' χ² at the white σ
+        if used > 1 and chdtrc(used - 1, chi2) < TRANSIENT_ROWS_P:
+            out[c] = white[c] * math.sqrt(chi2 / (used - 1))
+    return out
+
+
+TRANSIENT_ROWS_P = 1e-3
+"""`transient_rows_sigma` leaves the white σ unless the rows' χ² at it passes this tail probability: on white-noise
+logs their scatter is 1.0–1.2 σ (the shape's own estimate moves them), which the fit's shape covariance covers."""
 
 
 def _chain_step(v, x):
@@ -440,7 +536,7 @@ _model_means = partial(jax.jit, static_argnames=("channels",))(model_means)
 one-operation programs on a cold fit (about 2 s)."""
 
 
-def _mode_covariance(pl, y, solve_args, sigma, J, *, free_index, channels) -> np.ndarray:
+def _mode_covariance(pl, y, solve_args, sigma, J, *, free_index, channels, joint=None) -> np.ndarray:
     """What the uncertainty of the transient's shape adds to Cov(y): Σ_c D_c Σ_c D_cᵀ, Σ_c = Cov(log τ, w², β/α)
     of channel c (`gyroid.settling.refine`), D_c the linear response of the estimate to each shape
     parameter, δ = −(JᵀJ)⁻¹ Jᵀ ∂r/∂ψ (r: every residual row at the optimum, the plateaus' own transient
@@ -464,6 +560,8 @@ def _mode_covariance(pl, y, solve_args, sigma, J, *, free_index, channels) -> np
                 if j < 2:
                     shift[c, j] = sgn * h
                 chain = transient_chain(pl, sigma, modes, shift)
+                if joint is not None:
+                    chain = chain._replace(row_mix=joint[0], row_white=joint[1])
                 moved.append(np.asarray(_residual(y, *solve_args, chain, free_index=free_index, channels=channels)))
             D.append(-gain @ ((moved[0] - moved[1]) / (2 * h)))
         D = np.stack(D, axis=1)
@@ -489,9 +587,14 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
         amps = _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels))
         m = steady + transient_means(steady, amps, chain)
         own = transient_rows(steady, amps, chain)
-        rows += [own[:, c].ravel() for c, _ in channels]
+        own_rows = jnp.concatenate([own[:, c].ravel() for c, _ in channels])
     e = mean - m
-    return jnp.concatenate([(jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel())] + rows)
+    we = jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel()
+    if channels:
+        if chain.row_mix is not None:          # whitened with the means under the drift (`transient_joint`)
+            own_rows = chain.row_white @ (own_rows - chain.row_mix @ we)
+        rows.append(own_rows)
+    return jnp.concatenate([we] + rows)
 
 
 BASIS_WIDTHS = (1, 16, 32, 64)
@@ -770,7 +873,8 @@ def fit_turntable(
     if pl.transient_modelled and pl.transient is not None:       # the means keep the transient: model it
         tr = pl.transient
         channels = tuple((c, tr.order[c]) for c in (0, 1) if tr.tau_s[c] > 0)
-        chain = transient_chain(pl, np.sqrt(np.diag(pl.pooled_covariance())))
+        obs_sigma = obs_white = np.sqrt(np.diag(pl.pooled_covariance()))
+        chain = transient_chain(pl, obs_sigma)
         y = np.concatenate([y, np.ones(len(channels))])
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
@@ -796,8 +900,13 @@ def fit_turntable(
     args = (scale_j, fixed_flat, on_device(basis), on_device(pl.theta_deg), on_device(rate),
             on_device(pl.mean))
     steps_total, compile_s = 0, None
+    joint = None
     for it in range(1, max_noise_iterations + 1):
         L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
+        if channels and drift and len(pl) <= DENSE_WHITENING_MAX and any(drift.get(k, 0.0) > 0 for k in NOISE_KEYS):
+            joint = tuple(on_device(a) for a in transient_joint(pl, drift, np.asarray(w), obs_white, channels))
+            obs_sigma = obs_white
+            chain = transient_chain(pl, obs_sigma)._replace(row_mix=joint[0], row_white=joint[1])
         ts = time.perf_counter()
         y, result, steps, jac, r = _solve(y, *args, on_device(w), on_device(pen), on_device(rate_basis),
                                           chain, free_index=free_index, max_steps=max_steps, channels=channels)
@@ -829,7 +938,18 @@ def fit_turntable(
                 C = noise_basis.covariance(drift)
             if refit:
                 continue
+        rescaled = False
+        if channels and excess_noise and joint is None:
+            # the plateaus' own transient coefficients carry the noise that is slow inside a plateau too (flicker,
+            # a walk), which σ²G⁻¹ leaves out: their rows' scale from their own residuals (`TRANSIENT_ROWS_SCALE`)
+            obs_new = transient_rows_sigma(np.asarray(r), n_data + pen.shape[0], len(pl), channels, obs_sigma,
+                                           np.sqrt(np.diag(S)))
+            if np.any(np.abs(obs_new / obs_sigma - 1.0) > 0.02):
+                obs_sigma, rescaled = obs_new, True
+                chain = transient_chain(pl, obs_sigma)
         if not excess_noise or noise_cov is not None:
+            if rescaled and it < max_noise_iterations:
+                continue
             break
         if len(pl) > REML_MAX_PLATEAUS:     # each REML evaluation is O(N³): the noise seen inside the plateaus
             if drift is not None:
@@ -861,7 +981,7 @@ def fit_turntable(
         done = drift is not None and all(
             abs(math.log(max(new[k], 1e-300) / max(drift[k], 1e-300))) < 1e-2 for k in NOISE_KEYS)
         drift = new
-        if done:
+        if done and not rescaled:
             break
     import optimistix as optx
 
@@ -911,7 +1031,8 @@ def fit_turntable(
         drift = {**drift, "errors": SANDWICH_ERRORS}
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
-                                         np.sqrt(np.diag(S)), J, free_index=free_index, channels=channels)
+                                         np.sqrt(np.diag(S)) * obs_sigma / obs_white, J, free_index=free_index,
+                                         channels=channels, joint=joint)
     if m > 1 and noise_cov is None and pl.lag_s > 0:
         coef_now = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
         extra_T = temperature_error_sandwich(pl, tm, coef_now, args[3],

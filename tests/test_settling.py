@@ -77,6 +77,27 @@ def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
     assert doc["settling"]["modelled"] and doc["settling"]["model"]["x"]["order"] in (1, 2)
 
 
+def test_a_long_transient_under_flicker_is_fitted_honestly():
+    """A 6 s loop on 30 s plateaus at 10 Hz (modelled: half a plateau cannot clear it), 3e−5 white noise and a
+    1/f flicker of 1.5e−5. The flicker inside a plateau moves the plateau's own transient coefficients 5.8× more
+    than the white noise, and those moves are correlated with the neighbouring means (`gyroid.fitting.transient_joint`).
+    Weighted as white they set the transient's size and k·D by their noise: z of 5–11 on five logs, and
+    ``settling_model`` (which took the flicker's share of the scatter for a misfit) failed on all of them. Whitened
+    jointly with the means, on 64 logs: z RMS 0.85–1.16 per product, 1 log beyond 3σ (3.9), no check failed.
+    Here 4 logs: no check fails and every |z| < 3.5."""
+    names = ("k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy", "D_x_d_xy", "D_y_d_xy")
+    truth = np.array([products(TRUTH_PAPER)[k] for k in names])
+    Z = []
+    for seed in range(3100, 3104):
+        cols = turntable_log(seed=seed, sample_rate_hz=10.0, dwell_s=30.0, settling=Settling(6.0),
+                             noise=Noise(sigma_x=3e-5, sigma_y=3.2e-5, flicker_x=1.5e-5, flicker_y=1.5e-5))
+        res = fit(Log.from_columns(cols, "flicker.csv"), latitude_deg=50.45)
+        assert res.plateaus.transient_modelled
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        Z.append((np.array(res.products) - truth) / np.array(res.product_stderr))
+    assert np.abs(np.array(Z)).max() < 3.5, Z
+
+
 def test_a_transient_shape_the_model_lacks_fails_settling_model():
     """A loop that answers each set-point change only after a dead time of 0.3 s, then as a first-order lag
     (τ = 1 s): no first- or second-order response has that shape. Built here with numpy from the noise-free
