@@ -347,7 +347,9 @@ def check_fit(res) -> tuple[Check, ...]:
               "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
               "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
     if res.transient_coef is not None:
-        checks.append(_settling_model(pl, res.transient_coef, (res.noise.get("drift") or {})))
+        # the drift's share of the scatter is counted only where the fit weighted the transient under that drift
+        joint = all(m.get("own_coefficients") == "joint" for m in (res.transient or {}).values())
+        checks.append(_settling_model(pl, res.transient_coef, (res.noise.get("drift") or {}) if joint else None))
     tm = res.temperature_model
     if tm is not None and tm.n_basis > 1:
         _thermal_checks(score, pl, th, rate, score.lm)
@@ -518,7 +520,9 @@ def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
     (`gyroid.drift._drift_in_scatter`). A shape the model lacks (a third-order loop, a nonlinear or delayed
     response) leaves s²_model/(S + a F² + b q²) > 1. Slow noise adds well under 1 % on 6 s plateaus, but 0.8 on
     30 s plateaus at 10 Hz with a flicker of half the white noise, where the check failed on every log without
-    it. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples (the two estimators' standard errors added,
+    it. `drift` is given only where the fit whitened the transient's own coefficients under that drift
+    (``own_coefficients`` "joint", `gyroid.fitting.transient_joint`): where they were only scaled (more than
+    `DENSE_WHITENING_MAX` plateaus) k·D was 1.8σ RMS off under flicker, and the check still fails there. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples (the two estimators' standard errors added,
     p < 0.001 at most)."""
     from .drift import _drift_in_scatter
     from .reduction import scatter_corrected

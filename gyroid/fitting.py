@@ -376,6 +376,12 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
                           on_device(shape), on_device(obs), on_device(weight))
 
 
+TRANSIENT_JOINT_MAX = DENSE_WHITENING_MAX
+"""`transient_joint` up to this many plateaus (its matrices are (2N·channels)²); beyond, the rows are scaled by
+their own scatter (`transient_rows_sigma`). Not raised: above `REML_MAX_PLATEAUS` a modelled transient leaves the
+drift to the block means' REML alone, which took a flicker of 1.5e−5 for 2e−6 on 640 plateaus with a 6 s loop
+(five checks failed, z up to 10, with the joint rows or without)."""
+
 TRANSIENT_JOINT_BLOCKS = 16
 """Blocks per plateau in which `transient_joint` takes the drift's covariance (the shapes' block means exact)."""
 
@@ -903,7 +909,7 @@ def fit_turntable(
     joint = None
     for it in range(1, max_noise_iterations + 1):
         L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
-        if channels and drift and len(pl) <= DENSE_WHITENING_MAX and any(drift.get(k, 0.0) > 0 for k in NOISE_KEYS):
+        if channels and drift and len(pl) <= TRANSIENT_JOINT_MAX and any(drift.get(k, 0.0) > 0 for k in NOISE_KEYS):
             joint = tuple(on_device(a) for a in transient_joint(pl, drift, np.asarray(w), obs_white, channels))
             obs_sigma = obs_white
             chain = transient_chain(pl, obs_sigma)._replace(row_mix=joint[0], row_white=joint[1])
@@ -957,10 +963,14 @@ def fit_turntable(
             noise_basis.within = noise_basis.within or within_estimate(pl, S, noise_basis)
             seen = within_seen(noise_basis, noise_basis.within, pl, times(L, r_d).reshape(-1, 2))
             drift = {**seen, "within_plateau": seen, "estimator": ESTIMATOR_WITHIN_NAME}
-            if any(seen[k] > 0 for k in NOISE_KEYS):     # their level from the plateau means too, at O(N) memory
+            # a modelled transient keeps the within-plateau statistics out (`NoiseBasis.has_within`): every term is
+            # then free in the block means' REML, the plateau means alone, as at fewer plateaus (at 640 plateaus
+            # of flicker with a 6 s loop the fit had no drift at all: z up to 155, seven checks failing)
+            free = seen if noise_basis.has_within else {k: 1.0 for k in NOISE_KEYS}
+            if any(free[k] > 0 for k in NOISE_KEYS):     # their level from the plateau means too, at O(N) memory
                 from .drift import block_estimate
 
-                est = block_estimate(noise_basis, seen, times(L, r_d).reshape(-1, 2), times(L, jac_d))
+                est = block_estimate(noise_basis, free, times(L, r_d).reshape(-1, 2), times(L, jac_d))
                 drift = {**{k: est[k] for k in NOISE_KEYS}, "within_plateau": seen, "estimator": ESTIMATOR_BLOCKS_NAME,
                          **{k: est[k] for k in est if k.startswith("optimizer") or k in ("blocks", "plateaus_per_block")}}
             C = noise_basis.covariance(drift)
@@ -1057,7 +1067,10 @@ def fit_turntable(
             "omega2_stderr": math.sqrt(max(tr.mode_cov[c][1][1], 0.0)) if order == 2 else None,
             "alpha": g * a0, "alpha_stderr": g_se * abs(a0),
             "beta_per_s": g * b0 if order == 2 else None, "beta_over_alpha": b0 / a0 if order == 2 and a0 else None,
-            "beta_over_alpha_stderr": math.sqrt(max(tr.mode_cov[c][2][2], 0.0)) if order == 2 else None}
+            "beta_over_alpha_stderr": math.sqrt(max(tr.mode_cov[c][2][2], 0.0)) if order == 2 else None,
+            # how the plateaus' own transient coefficients were weighted (`transient_joint`, `transient_rows_sigma`)
+            "own_coefficients": "joint" if joint is not None else "scaled" if obs_sigma[c] > obs_white[c] else "white",
+            "own_coefficients_sigma_scale": float(obs_sigma[c] / obs_white[c])}
     y, cov_y = on_device(y_all[:nf]), cov_all[:nf, :nf]
     cov_free = cov_y * np.outer(scale, scale)
 

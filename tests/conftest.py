@@ -4,7 +4,8 @@ import tempfile
 
 # One compile cache per test run, shared by the xdist workers (they inherit the controller's environment) and the
 # CLI subprocesses: a run starts empty, so nothing of an earlier run or of the user's own cache is used, and every
-# program is still compiled once in the run. 346 s -> 273 s for the suite on the 2-core machine. Tests of the
+# program is still compiled once in the run. The suite on the 2-core machine: 289 s against 336 s with the cache
+# off, one after the other (2026-12-25). Tests of the
 # cache itself set their own folder.
 _RUN_CACHE = None
 if "GYROID_JAX_CACHE" not in os.environ:
