@@ -522,7 +522,7 @@ def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
     30 s plateaus at 10 Hz with a flicker of half the white noise, where the check failed on every log without
     it. `drift` is given only where the fit whitened the transient's own coefficients under that drift
     (``own_coefficients`` "joint", `gyroid.fitting.transient_joint`): where they were only scaled (more than
-    `DENSE_WHITENING_MAX` plateaus) k·D was 1.8σ RMS off under flicker, and the check still fails there. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples (the two estimators' standard errors added,
+    `gyroid.fitting.TRANSIENT_JOINT_MAX` plateaus) k·D was 1.8σ RMS off under flicker, and the check still fails there. It fails above 1 + 3.29 (√(2/n) + √(4/n)), n the samples (the two estimators' standard errors added,
     p < 0.001 at most)."""
     from .drift import _drift_in_scatter
     from .reduction import scatter_corrected

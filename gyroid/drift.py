@@ -588,11 +588,33 @@ def reml_scoring(basis: "NoiseBasis", sig: np.ndarray, e: np.ndarray, J: np.ndar
     (AI is the mean of the observed and expected information, to O(1)), B_k the flicker or walk basis on channel
     c's entries. Computed channels first (`NoiseBasis.order`: each B_k one contiguous block), C⁻¹ from the
     Cholesky factor by LAPACK ``potri``. Returns (value, gradient (4,), AI (4, 4)), or (inf, None, None) where C
-    or JᵀC⁻¹J is not positive definite. (The observed information, 2 AI − ½ tr(P B_k P B_l), costs 40 % more
+    or JᵀC⁻¹J is not positive definite (J is first reduced to its span where its columns are not independent,
+    `column_span`). (The observed information, 2 AI − ½ tr(P B_k P B_l), costs 40 % more
     per evaluation and took more evaluations, 221 against 189 over 16 logs of white, flicker and random-walk
     noise, in modified Newton steps.)"""
     o = basis.order
-    return _reml_scoring(basis, sig, e[o], J[o])
+    return _reml_scoring(basis, sig, e[o], column_span(J[o]))
+
+
+REML_SPAN_RTOL = 1e-8
+"""`column_span` keeps the directions of the unit-norm columns whose singular value exceeds this share of the largest."""
+
+
+def column_span(J: np.ndarray) -> np.ndarray:
+    """J itself when its columns are independent, else a basis of their span (the REML depends on the design
+    only through its span, up to a constant): the left singular vectors of J's unit-norm columns with singular
+    values above `REML_SPAN_RTOL` of the largest. Decided from J alone, so the same for every σ of one estimate.
+    Block means of a plan of ±Ω pairs average the rate columns nearly away: at 640 plateaus JᵀC⁻¹J was singular
+    to 1e−16, its Cholesky factor failed or not with the tenth digit of σ, and the REML stopped at its start
+    (a flicker of 1.5e−5 taken for 2e−6)."""
+    J = np.asarray(J, dtype=np.float64)
+    norms = np.linalg.norm(J, axis=0)
+    use = norms > 0
+    if not use.any():
+        return J
+    U, s, _ = np.linalg.svd(J[:, use] / norms[use], full_matrices=False)
+    keep = s > REML_SPAN_RTOL * s[0]
+    return J if keep.all() and use.all() else U[:, keep] * s[keep]
 
 
 def _reml_scoring(basis: "NoiseBasis", sig: np.ndarray, e: np.ndarray, J: np.ndarray):
@@ -1033,7 +1055,7 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     upper = np.array([b[1] for b in bounds])
     held = np.zeros(4, bool) if hold is None else np.asarray(hold, bool)
     upper = np.where(held, lower, upper)
-    ev, Jo = e.ravel()[basis.order], J[basis.order]     # channels first: each drift term one block
+    ev, Jo = e.ravel()[basis.order], column_span(J[basis.order])     # channels first: each drift term one block
 
     def within(h):
         d = np.exp(h)

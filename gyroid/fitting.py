@@ -376,11 +376,10 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
                           on_device(shape), on_device(obs), on_device(weight))
 
 
-TRANSIENT_JOINT_MAX = DENSE_WHITENING_MAX
-"""`transient_joint` up to this many plateaus (its matrices are (2N·channels)²); beyond, the rows are scaled by
-their own scatter (`transient_rows_sigma`). Not raised: above `REML_MAX_PLATEAUS` a modelled transient leaves the
-drift to the block means' REML alone, which took a flicker of 1.5e−5 for 2e−6 on 640 plateaus with a 6 s loop
-(five checks failed, z up to 10, with the joint rows or without)."""
+TRANSIENT_JOINT_MAX = 1000
+"""`transient_joint` up to this many plateaus: its matrices are (2N·channels)², 128 MB each at 1 000 plateaus with
+two channels; beyond, the rows are only scaled by their own scatter (`transient_rows_sigma`). On 640 plateaus of
+30 s with flicker and a 6 s loop (four logs): every |z| ≤ 2.4, no check failed."""
 
 TRANSIENT_JOINT_BLOCKS = 16
 """Blocks per plateau in which `transient_joint` takes the drift's covariance (the shapes' block means exact)."""
@@ -1112,6 +1111,7 @@ def fit_turntable(
         "excess_estimated": bool(excess_noise),
     }
     free_names = tuple(PARAM_NAMES[i] if m == 1 else f"{PARAM_NAMES[i]}[{j}]" for i in free_params for j in range(m))
+    noise_converged = drift is None or drift.get("optimizer_success", True) is not False   # its solver's report
     return FitResult(
         params=p_fit, spec=spec, gauge_spec=gspec, identifiable=spec.breaks_gauge,
         free_names=free_names, cov_free=cov_free,
@@ -1119,7 +1119,9 @@ def fit_turntable(
         product_stderr=Products(*stderr_along(g_prod, cov_y).tolist()),
         derived={n: float(v) for n, v in zip(names, der)},
         derived_stderr=dict(zip(names, stderr_along(g_der, cov_y).tolist())),
-        noise=noise, converged=converged, message=message, solver_steps=int(steps), n_iterations=it,
+        noise=noise, converged=converged and noise_converged, message=message if not converged or noise_converged else
+        (f"the noise model's variance components did not converge ({drift.get('optimizer')}, "
+         f"{drift.get('optimizer_steps')} steps): its errors are not trustworthy"), solver_steps=int(steps), n_iterations=it,
         predicted=pred, residuals=resid, plateau_cov=C, earth_rate_dps=omega_e, latitude_deg=latitude_deg,
         n_samples=int(n_tot), rms=rms, chi2=float((r**2).sum()), dof=dof, condition_number=cond,
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,

@@ -261,6 +261,27 @@ def test_the_reml_gradient_is_exact_and_the_estimate_is_the_likelihoods_best(wea
     assert est["optimizer_success"] and est["optimizer_evaluations"] < 40
 
 
+def test_the_reml_of_a_design_with_a_repeated_column_is_that_of_its_span(weak_walk_problem):
+    """A design whose columns are not all independent (a column repeated; block means of ±Ω pairs come close:
+    the rate columns nearly cancel): JᵀC⁻¹J has no usable Cholesky factor, and `reml_scoring` takes the REML over
+    the columns' span, which is the REML of the design without the repeated column: the same gradient and
+    information, and the same value up to a constant (½ log det of the span's own metric, which no σ moves),
+    checked as the change of value between two σ. (It returned inf before, and the estimate stopped at its
+    start.)"""
+    from gyroid.drift import NOISE_KEYS, reml_scoring
+
+    basis, X, e, drift = weak_walk_problem
+    sig = np.array([max(drift[k], 1e-6) ** 2 for k in NOISE_KEYS])
+    X2 = np.column_stack([X, X[:, 3]])
+    want, want_b = reml_scoring(basis, sig, e, X), reml_scoring(basis, 4.0 * sig, e, X)
+    got, got_b = reml_scoring(basis, sig, e, X2), reml_scoring(basis, 4.0 * sig, e, X2)
+    assert np.isfinite(got[0]) and np.isfinite(got_b[0])
+    assert got_b[0] - got[0] == pytest.approx(want_b[0] - want[0], rel=1e-8)
+    for a, b in ((got, want), (got_b, want_b)):
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-7, atol=1e-9 * np.abs(b[1]).max())
+        np.testing.assert_allclose(a[2], b[2], rtol=1e-7, atol=1e-9 * np.abs(b[2]).max())
+
+
 def test_the_box_step_solves_the_bounded_quadratic():
     """`_box_step` against a brute-force minimum of gᵀΔ + ½ΔᵀIΔ over a box (a fine grid search refined by
     scipy's bounded L-BFGS-B from every grid point's best), on random positive definite problems where the
@@ -555,3 +576,22 @@ def test_beyond_the_dense_limit_a_drifting_log_is_weighted_by_blocks_with_exact_
     np.testing.assert_allclose(_lag_sandwich(res, res.plateau_cov, a), inv @ Via.T @ (C - V) @ Via @ inv, rtol=1e-6)
     checks = {c.name: c for c in res.adequacy}
     assert checks["time_order"].p_value > P_FAIL and checks["within_plateau_chi2"].p_value > P_FAIL
+
+
+def test_a_noise_estimate_that_does_not_converge_marks_the_fit(paper_plateaus, monkeypatch):
+    """The REML scoring's own report is read: where it did not converge (here forced), the fit is not
+    ``converged`` and says why, so the CLI exits 1 with the results marked (it was a field of fit.json that
+    nothing read)."""
+    from gyroid import drift as D
+    from gyroid.fitting import fit_turntable
+
+    assert fit_turntable(paper_plateaus, {"k": 0.6}, latitude_deg=50.45).converged
+    real = D.scoring
+
+    def stalled(*args, **kwargs):
+        sig, value, report = real(*args, **kwargs)
+        return sig, value, {**report, "converged": False}
+
+    monkeypatch.setattr(D, "scoring", stalled)
+    res = fit_turntable(paper_plateaus, {"k": 0.6}, latitude_deg=50.45)
+    assert not res.converged and "noise model" in res.message

@@ -98,6 +98,29 @@ def test_a_long_transient_under_flicker_is_fitted_honestly():
     assert np.abs(np.array(Z)).max() < 3.5, Z
 
 
+@pytest.mark.slow
+def test_a_long_transient_under_flicker_on_many_plateaus_is_fitted_honestly():
+    """The same loop and noise on 640 plateaus (320 angles × ±60 °/s), beyond the REML of every plateau mean: the
+    within-plateau statistics stay out (a modelled transient), so every drift term is free in the block means'
+    REML, on the design's span (`gyroid.drift.column_span`: the block means of ±Ω pairs nearly cancel the rate
+    columns). Before, no drift was estimated (z up to 155, seven checks failing), and then the REML stopped at
+    its start (a flicker of 2e−6 for 1.5e−5; z up to 10, five checks failing). Two logs, 20 s each: the flicker
+    within 10 %, no check fails, every |z| < 3.5."""
+    names = ("k_D_x", "k_D_y", "D_x_d_xx", "D_y_d_yy", "D_x_d_xy", "D_y_d_xy")
+    truth = np.array([products(TRUTH_PAPER)[k] for k in names])
+    for seed in (5, 6):
+        cols = turntable_log(seed=seed, sample_rate_hz=10.0, dwell_s=30.0, settling=Settling(6.0),
+                             thetas_deg=np.linspace(0.0, 179.5, 320),
+                             noise=Noise(sigma_x=3e-5, sigma_y=3.2e-5, flicker_x=1.5e-5, flicker_y=1.5e-5))
+        res = fit(Log.from_columns(cols, "many.csv"), latitude_deg=50.45)
+        assert len(res.plateaus) == 640 and res.plateaus.transient_modelled
+        drift = res.noise["drift"]
+        assert all(abs(drift[f"flicker_{c}"] / 1.5e-5 - 1.0) < 0.1 for c in "xy"), drift
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        z = (np.array(res.products) - truth) / np.array(res.product_stderr)
+        assert np.abs(z).max() < 3.5, z
+
+
 def test_a_transient_shape_the_model_lacks_fails_settling_model():
     """A loop that answers each set-point change only after a dead time of 0.3 s, then as a first-order lag
     (τ = 1 s): no first- or second-order response has that shape. Built here with numpy from the noise-free
