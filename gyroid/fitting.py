@@ -946,9 +946,9 @@ def fit_turntable(
         rescaled = False
         if channels and excess_noise and joint is None:
             # the plateaus' own transient coefficients carry the noise that is slow inside a plateau too (flicker,
-            # a walk), which σ²G⁻¹ leaves out: their rows' scale from their own residuals (`TRANSIENT_ROWS_SCALE`)
+            # a walk), which σ²G⁻¹ leaves out: their rows' scale from their own residuals (`transient_rows_sigma`)
             obs_new = transient_rows_sigma(np.asarray(r), n_data + pen.shape[0], len(pl), channels, obs_sigma,
-                                           np.sqrt(np.diag(S)))
+                                           obs_white)
             if np.any(np.abs(obs_new / obs_sigma - 1.0) > 0.02):
                 obs_sigma, rescaled = obs_new, True
                 chain = transient_chain(pl, obs_sigma)
