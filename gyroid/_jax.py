@@ -44,6 +44,8 @@ def on_device(x):
 
     if isinstance(x, jax.Array):
         return x
+    if isinstance(x, tuple) and hasattr(x, "_fields"):      # a NamedTuple of arrays (`gyroid.semiseparable.Whitener`)
+        return type(x)(*(on_device(v) for v in x))
     return jax.device_put(np.asarray(x))
 
 

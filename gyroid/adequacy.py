@@ -84,11 +84,9 @@ def _chi2_sf(x: float, k: int) -> float:
     return float(chdtrc(k, x))
 
 
-def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | None = None, G=None) -> tuple[float, int]:
+def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | None = None) -> tuple[float, int]:
     """LM statistic and rank of the whitened extra columns X after projecting out the whitened Jacobian J (`Q`:
-    an orthonormal basis of J's columns, when the caller has it). `G`: where the whitened residuals are not white
-    but have the covariance M(I + G)M (a sandwich fit, `_drift_operator`), the statistic is bᵀ(I + uᵀGu)⁻¹b,
-    b = uᵀr, u an orthonormal basis of the projected columns: χ² on rank(u) under that covariance too."""
+    an orthonormal basis of J's columns, when the caller has it)."""
     if Q is None:
         Q, _ = np.linalg.qr(J)
     Xt = X - Q @ (Q.T @ X)
@@ -100,102 +98,7 @@ def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | Non
         return 0.0, 0
     u = U[:, keep]
     b = u.T @ r
-    if G is None:
-        return float(np.sum(b**2)), int(keep.sum())
-    V = np.eye(u.shape[1]) + u.T @ G(u)
-    return float(b @ np.linalg.solve(0.5 * (V + V.T), b)), int(keep.sum())
-
-
-def _sandwiched(res) -> bool:
-    """Whether the fit's weights left the drift's covariance between plateaus out (`gyroid.fitting.SANDWICH_ERRORS`)."""
-    return "errors" in ((res.noise or {}).get("drift") or {})
-
-
-LAG1_PROBES = 256
-"""Random probes of the Hutchinson trace estimate in `_lag1_under_drift` (a fixed seed: the same fit, the same z)."""
-
-
-def _drift_operator(res, W, drift: dict | None = None):
-    """For a fit whose block weights W leave the drift's covariance D between plateaus out (`_sandwiched`), the map
-    X ↦ G X, G = W D Wᵀ (whitened rows; `NoiseBasis.drift_times`, O(N) per column): its whitened residuals have
-    the covariance M(I + G)M, M the projection off the whitened Jacobian. `drift`: another noise model's D (with
-    its own block weights W), by default the fit's. None for every other fit."""
-    if not _sandwiched(res):
-        return None
-    from .drift import NoiseBasis
-    from .fitting import times
-
-    drift = res.noise["drift"] if drift is None else drift
-    basis = NoiseBasis(res.plateaus, res.plateaus.pooled_covariance())
-
-    def G(X):
-        return times(W, basis.drift_times(drift, times(W, X, transpose=True)).reshape(np.shape(X)))
-
-    G.trace_adjacent = lambda: _adjacent_trace(res, W, basis, drift)
-    return G
-
-
-def _sigma_moments(G, Q, n: int, B=None):
-    """Σ = M(I + G)M: (tr Σ, tr((BΣ)²) or tr(Σ²)) for a symmetric map B, the second by `LAG1_PROBES` Rademacher
-    probes (Hutchinson; a fixed seed, so the same fit gives the same number)."""
-    def proj(X):
-        return X - Q @ (Q.T @ X)
-
-    def sigma(X):
-        X = proj(X)
-        return proj(X + G(X))
-
-    tr = (n - Q.shape[1]) - float(np.trace(Q.T @ G(Q)))
-    Z = np.random.default_rng(1431).choice(np.array([-1.0, 1.0]), size=(n, LAG1_PROBES))
-    SZ = sigma(Z)
-    if B is None:
-        return tr, float(np.sum(SZ * SZ)) / LAG1_PROBES                   # E zᵀΣΣz
-    return tr, float(np.sum(B(Z) * sigma(B(SZ)))) / LAG1_PROBES          # E zᵀBΣBΣz
-
-
-def _lag1_under_drift(r, J, order, G) -> tuple[float, float]:
-    """`lag1_statistic` for a fit whose block weights leave the drift's covariance between plateaus out (more than
-    `gyroid.drift.DENSE_COVARIANCE_MAX` plateaus): its whitened residuals r then have the covariance
-    Σ = M(I + G)M (`_drift_operator`). The slow flicker in G lies mostly in the fit's own columns (measured: the
-    lag-1 mean moved by −0.06 without the projection, +0.09 seen), so both moments are taken under Σ: with A
-    the lag-1 matrix in time order and c = tr(AΣ)/tr Σ,
-
-        tr Σ = n − k − tr(QᵀGQ),   tr(AΣ) = −tr F + tr(AG) − 2 tr(QᵀAGQ) + tr(F QᵀGQ),   F = QᵀAQ,
-
-    exact (tr(AG) from G's entries between plateaus adjacent in time, `_adjacent_trace`), and
-    z = rᵀ(A − cI)r / √(2 tr(((A − cI)Σ)²)), the trace by Hutchinson (`_sigma_moments`)."""
-    n = len(r)
-    Q = np.linalg.qr(J)[0] if J.size else np.zeros((n, 0))
-    inv = np.empty_like(order)
-    inv[order] = np.arange(n)
-
-    def lag(X):                       # A X, A the lag-1 matrix in time order (½ on its first off-diagonals)
-        Xo = X[order]
-        out = np.zeros_like(Xo)
-        out[1:] += 0.5 * Xo[:-1]
-        out[:-1] += 0.5 * Xo[1:]
-        return out[inv]
-
-    GQ, AQ = G(Q), lag(Q)
-    F, QGQ = Q.T @ AQ, Q.T @ GQ
-    tr_sigma = (n - Q.shape[1]) - float(np.trace(QGQ))
-    tr_a_sigma = -float(np.trace(F)) + G.trace_adjacent() - 2.0 * float(np.sum(AQ * GQ)) + float(np.sum(F * QGQ))
-    c = tr_a_sigma / tr_sigma
-    _, tr_bsbs = _sigma_moments(G, Q, n, B=lambda X: lag(X) - c * X)
-    rho = float(np.sum(r[order][1:] * r[order][:-1]) / np.sum(r**2))
-    return rho, (float(r @ lag(r)) - c * float(r @ r)) / math.sqrt(max(2.0 * tr_bsbs, 1e-300))
-
-
-def _adjacent_trace(res, W, basis, drift) -> float:
-    """tr(A G) = Σ_i G_{o_i, o_{i+1}} over the whitened rows in time order, G = W D Wᵀ: rows run x_p, y_p, x_q, …,
-    D is zero inside a plateau, so the pairs are (y_p, x_q) of consecutive plateaus p, q of one file:
-    (W_p D_pq W_qᵀ)[1, 0], D_pq diagonal (`NoiseBasis.drift_between`)."""
-    pl = res.plateaus
-    o = np.lexsort((pl.t_kept_s, pl.file))
-    same = pl.file[o][1:] == pl.file[o][:-1]
-    p, q = o[:-1][same], o[1:][same]
-    d = basis.drift_between(drift, p, q)
-    return float(np.sum(W[p, 1, :] * d * W[q, 0, :]))
+    return float(np.sum(b**2)), int(keep.sum())
 
 
 def lag1_statistic(r: np.ndarray, J: np.ndarray) -> tuple[float, float]:
@@ -241,7 +144,7 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
     return np.stack(out, axis=1)
 
 
-def _scorer(checks: list, W, r, J, G=None):
+def _scorer(checks: list, W, r, J):
     """``score(name, X, detail, advice)``: the score test of the columns X (plateau-mean space) against the whitened
     residuals r of a fit with Jacobian J, appended to `checks` as a `Check`; ``score.lm(X)`` is the bare (LM, rank).
     J's orthonormal basis is computed once for all of them (`check_fit` runs about 35 tests, the temperature
@@ -251,7 +154,7 @@ def _scorer(checks: list, W, r, J, G=None):
     Q, _ = np.linalg.qr(J)
 
     def lm_of(X):
-        return _score_test(r, J, times(W, X), Q, G)
+        return _score_test(r, J, times(W, X), Q)
 
     def score(name, X, detail, advice):
         if X is None:
@@ -288,16 +191,13 @@ def check_fit(res) -> tuple[Check, ...]:
     lag_derivative = (res.thermal_lag or {}).get("_residual_derivative")
     if lag_derivative is not None and np.shape(lag_derivative)[0] == len(r):
         # the lag is fitted too: its direction (the residuals' derivative along log τ and q) is projected out with
-        # the model's. Under weights that leave the drift out (a sandwich fit) τ̂ is not the GLS one, and the
-        # heating/cooling patterns, which a lag moves, saw its error: χ² 364 on 16 dof on a 6 180-plateau flicker log
+        # the model's (the heating/cooling patterns, which a lag moves, see its error otherwise)
         J = np.column_stack([J, times(W, np.asarray(lag_derivative))])
-    n = len(r)
     dof = max(res.dof, 1)
     th = 2 * DEG * pl.theta_deg
     rate = pl.table_rate_dps + res.earth_rate_dps
     checks = []
-    G = _drift_operator(res, W)          # a sandwich fit's residual covariance beyond its weights
-    score = _scorer(checks, W, r, J, G)
+    score = _scorer(checks, W, r, J)
 
     tr = pl.transient
     if tr is not None and tr.detected and not pl.settle_auto:
@@ -355,7 +255,9 @@ def check_fit(res) -> tuple[Check, ...]:
         _thermal_checks(score, pl, th, rate, score.lm)
         checks.append(_temperature_coverage(pl, tm))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
-    rho1, z = lag1_statistic(r[order], J[order]) if G is None else _lag1_under_drift(r, J, order, G)
+    if hasattr(W, "factor"):        # a semiseparable factor's whitened rows are in that order already
+        order = np.arange(len(r))
+    rho1, z = lag1_statistic(r[order], J[order])
     p = math.erfc(abs(z) / math.sqrt(2))
     checks.append(Check("time_order", "fail" if p < P_FAIL else "pass", z, p,
                         f"lag-1 autocorrelation of the whitened residuals {rho1:+.3f}",
@@ -366,17 +268,6 @@ def check_fit(res) -> tuple[Check, ...]:
     C_w = plateau_covariance(pl, pl.pooled_covariance(), inside or None)
     _, chi2_w = neg_reml(C_w, e, res.solution.jacobian, with_quad=True)
     p = _chi2_sf(chi2_w, dof)
-    if G is not None and inside:
-        # under the block weights of the within-plateau noise: χ² = rᵀr has mean tr Σ and variance 2 tr Σ²
-        # (Σ = M(I + G)M, G that noise's drift between plateaus), matched by a scaled χ² (Satterthwaite)
-        if inside == {k: drift.get(k, 0.0) for k in inside}:
-            G_w, Q_w = G, np.linalg.qr(J)[0]
-        else:       # the fit's drift is another estimate (`gyroid.drift.block_estimate`): its own weights
-            W_w = whitener(C_w)[1]
-            G_w, Q_w = _drift_operator(res, W_w, inside), np.linalg.qr(times(W_w, res.solution.jacobian))[0]
-        tr_s, tr_ss = _sigma_moments(G_w, Q_w, n)
-        g, h = tr_ss / tr_s, tr_s**2 / tr_ss
-        chi2_w, dof, p = chi2_w * dof / tr_s, dof, _chi2_sf(chi2_w / g, max(int(round(h)), 1))
 
     def fq(d, ch):
         return f"F_{ch} = {d.get(f'flicker_{ch}', 0.0):.2g}, q_{ch} = {d.get(f'rw_{ch}', 0.0):.2g}"

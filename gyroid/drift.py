@@ -186,16 +186,6 @@ def interval_drift_times(start_s, length_s, group, origin_s, floor: float, rw: f
     return out
 
 
-DENSE_COVARIANCE_MAX = 6000
-"""Above this many plateaus a plateau covariance with flicker or a random walk in it is not formed: its dense
-(2N)² matrix, Cholesky factor and whitener are 3 × 8 (2N)² bytes (0.85 GB each at 5 142 plateaus, where one
-`gyroid lut` run peaked at 7.3 GB; 3.5 GB each at 10 000). The fit is then weighted by the blocks (white noise,
-the inputs' share and each plateau's own drift variance) and its errors are the sandwich with the drift's
-cross-plateau covariance (`NoiseBasis.drift_times`, O(N)): a GLS under a simpler weight, whose covariance is
-exact (`gyroid.fitting.fit_turntable`). Fixed, not sized to the machine, so that a log gives the same result
-everywhere."""
-
-
 FLICKER_TERMS_PER_DECADE = 2
 
 FLICKER_SHORTEST = 0.01
@@ -389,33 +379,9 @@ class NoiseBasis:
         walk = pl.t_kept_s - file_origins(pl) + pl.kept_s / 3.0
         return flick, walk
 
-    def sandwiched(self, drift: dict | None) -> bool:
-        """Whether `covariance` leaves the drift's cross-plateau part out (more than `DENSE_COVARIANCE_MAX`
-        plateaus, a flicker or walk term positive): the fit then adds it to its errors (`drift_times`)."""
-        return len(self.n) > DENSE_COVARIANCE_MAX and any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS)
-
-    def drift_times(self, drift: dict, X: np.ndarray) -> np.ndarray:
-        """D X for X (2N, k), ordered [x_0, y_0, …]: D the drift's covariance between *different* plateaus
-        (flicker F_c² · `flicker_weight`(1) · Σ_τ K_τ and walk q_c² K_q per channel, off-diagonal parts of
-        ``flicker`` and ``walk``), by the semiseparable recursions (`drift_covariance_times`,
-        `random_walk_covariance_times`): O(N k) time and memory."""
-        pl = self._pl
-        X = np.asarray(X, dtype=np.float64).reshape(2 * len(self.n), -1)
-        out = np.zeros_like(X)
-        taus = flicker_taus(float(pl.kept_s.min()), _span_s(pl))
-        for c, ch in ((0, "x"), (1, "y")):
-            f, q = drift.get(f"flicker_{ch}", 0.0), drift.get(f"rw_{ch}", 0.0)
-            xc = X[c::2]
-            if f > 0:
-                out[c::2] += f**2 * flicker_weight(1.0) * drift_covariance_times(pl.t_kept_s, pl.kept_s, pl.file,
-                                                                                 taus, xc)
-            if q > 0:
-                out[c::2] += q**2 * random_walk_covariance_times(pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl), xc)
-        return out
-
     def drift_between(self, drift: dict, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(M, 2) the drift's covariance of plateaus p and q (index arrays, p before q in one file) per channel:
-        the entries of `drift_times`'s D for those pairs, from `drift_covariance`'s and `random_walk_covariance`'s
+        the entries of the drift's covariance between plateaus for those pairs, from `drift_covariance`'s and `random_walk_covariance`'s
         closed forms."""
         pl = self._pl
         a, L = pl.t_kept_s, pl.kept_s
@@ -429,19 +395,26 @@ class NoiseBasis:
         return np.stack([drift.get(f"flicker_{ch}", 0.0) ** 2 * flick + drift.get(f"rw_{ch}", 0.0) ** 2 * walk
                          for ch in "xy"], axis=1)
 
+    def semiseparable(self, drift: dict) -> "DriftCovariance":
+        """`covariance` held by its generators and factorised in O(N) (`gyroid.semiseparable.DriftCovariance`): the
+        diagonal blocks (white noise, the inputs' share, each mean's own drift variance) and the drift's terms."""
+        from .semiseparable import DriftCovariance
+
+        pl = self._pl
+        C = self._fixed_blocks.copy()
+        flick, walk = self._drift_diagonals
+        for c, ch in ((0, "x"), (1, "y")):
+            C[:, c, c] += drift.get(f"flicker_{ch}", 0.0) ** 2 * flick + drift.get(f"rw_{ch}", 0.0) ** 2 * walk
+        return DriftCovariance(C, pl.t_kept_s, pl.kept_s, pl.file, file_origins(pl),
+                               flicker_taus(float(pl.kept_s.min()), _span_s(pl)), flicker_weight(1.0), drift)
+
     def covariance(self, drift: dict | None) -> np.ndarray:
         """Covariance (2N, 2N) of the plateau means, ordered [x_0, y_0, x_1, y_1, …]; (N, 2, 2) blocks where no
-        flicker or walk term is positive on more than `DENSE_WHITENING_MAX` plateaus (`as_blocks`), and on more
-        than `DENSE_COVARIANCE_MAX` the blocks with each plateau's own drift variance added (`sandwiched`)."""
+        flicker or walk term is positive on more than `DENSE_WHITENING_MAX` plateaus (`as_blocks`), and where one is
+        the O(N) `semiseparable` form (the same matrix, never formed)."""
         positive = any((drift or {}).get(k, 0.0) > 0 for k in NOISE_KEYS)
-        if as_blocks(len(self.n)) and not positive:
-            return self._fixed_blocks.copy()
-        if self.sandwiched(drift):
-            C = self._fixed_blocks.copy()
-            flick, walk = self._drift_diagonals
-            for c, ch in ((0, "x"), (1, "y")):
-                C[:, c, c] += drift.get(f"flicker_{ch}", 0.0) ** 2 * flick + drift.get(f"rw_{ch}", 0.0) ** 2 * walk
-            return C
+        if as_blocks(len(self.n)):
+            return self.semiseparable(drift) if positive else self._fixed_blocks.copy()
         C = self._fixed.copy()
         if drift:
             for c, ch in ((0, "x"), (1, "y")):
@@ -509,7 +482,9 @@ def as_blocks(n_plateaus: int) -> bool:
 
 
 def dense(C: np.ndarray) -> np.ndarray:
-    """A plateau-mean covariance as the dense (2N, 2N) matrix, ordered [x_0, y_0, x_1, …], from either form."""
+    """A plateau-mean covariance as the dense (2N, 2N) matrix, ordered [x_0, y_0, x_1, …], from any form."""
+    if hasattr(C, "factor"):        # `gyroid.semiseparable.DriftCovariance`
+        return C.dense()
     if C.ndim == 2:
         return C
     k = len(C)
@@ -519,6 +494,17 @@ def dense(C: np.ndarray) -> np.ndarray:
         for d in (0, 1):
             out[2 * idx + c, 2 * idx + d] = C[:, c, d]
     return out
+
+
+def diagonal_blocks(C) -> np.ndarray:
+    """The (N, 2, 2) diagonal blocks of a plateau-mean covariance in any form (dense, blocks, semiseparable)."""
+    if hasattr(C, "factor"):
+        return C.diagonal()
+    if C.ndim == 3:
+        return C
+    n = C.shape[0] // 2
+    i = np.arange(n)
+    return C.reshape(n, 2, n, 2)[i, :, i, :]
 
 
 def white_covariance(n: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -554,7 +540,16 @@ def neg_reml(C: np.ndarray, e: np.ndarray, J: np.ndarray, with_quad: bool = Fals
     from scipy.linalg import lapack
 
     bad = (1e300, math.inf) if with_quad else 1e300
-    if C.ndim == 3:             # (N, 2, 2) blocks: O(N)
+    if hasattr(C, "factor"):    # `gyroid.semiseparable.DriftCovariance`: O(N)
+        from .semiseparable import whiten
+
+        try:
+            f = C.factor
+        except np.linalg.LinAlgError:
+            return bad
+        Ab = whiten(f, np.column_stack([J, e]))
+        logdet_half = float(f.half_logdet)
+    elif C.ndim == 3:           # (N, 2, 2) blocks: O(N)
         try:
             L = np.linalg.cholesky(C)
         except np.linalg.LinAlgError:

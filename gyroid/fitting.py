@@ -176,8 +176,9 @@ class FitResult:
         ``plateau_cov`` is the full (2N, 2N) covariance, ordered [x_0, y_0, x_1, …], or its (N, 2, 2) blocks where
         it is block-diagonal on more than `gyroid.drift.DENSE_WHITENING_MAX` plateaus (`gyroid.drift.dense`).
         """
-        C = self.plateau_cov
-        return np.sqrt(C[:, [0, 1], [0, 1]] if C.ndim == 3 else np.diag(C).reshape(-1, 2))
+        from .drift import diagonal_blocks
+
+        return np.sqrt(diagonal_blocks(self.plateau_cov)[:, [0, 1], [0, 1]])
 
     def to_document(self, provenance: dict | None = None) -> dict:
         """The ``fit.json`` document (`gyroid.reports.fit_document`); by default with the provenance of a
@@ -216,8 +217,18 @@ def _means(p, theta_deg, rate_dps):
 
 
 def whitened_residuals(p, theta_deg, rate_dps, mean, w):
-    """W (m − z(p)) for parameters p ((6,) or (6, N)), plateau means m (N, 2), whitening W (2N, 2N)."""
-    return w @ (mean - _means(p, theta_deg, rate_dps)).ravel()
+    """W (m − z(p)) for parameters p ((6,) or (6, N)), plateau means m (N, 2), whitening W (`whiten_traced`)."""
+    return whiten_traced(w, mean - _means(p, theta_deg, rate_dps))
+
+
+def whiten_traced(w, e):
+    """W e for plateau-mean residuals e (N, 2) in traced code: W dense (2N, 2N), (N, 2, 2) blocks, or a
+    `gyroid.semiseparable.Whitener` (the result then in its plateau order)."""
+    from .semiseparable import Whitener, whiten_traced as semiseparable
+
+    if isinstance(w, Whitener):
+        return semiseparable(w, e.ravel())
+    return jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel()
 
 
 def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -227,7 +238,12 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
     A dense C of more than `DENSE_WHITENING_MAX` plateaus is factorised once (`_DENSE_WHITENER`): a model selection
     fits every candidate under one reference covariance, and at 5 142 plateaus (a 17 h staircase whose noise model
     holds flicker) the factorisation was 96 % of each candidate's 31–39 s. Such a C is made read-only, so that a
-    factor can never be reused for a matrix changed in place."""
+    factor can never be reused for a matrix changed in place. A `gyroid.semiseparable.DriftCovariance` (drift on
+    more than `DENSE_WHITENING_MAX` plateaus) gives its O(N) factor: (`Lower`, `Whitener`)."""
+    from .semiseparable import DriftCovariance, Lower, Whitener
+
+    if isinstance(C, DriftCovariance):
+        return Lower(C.factor), Whitener(C.factor)
     if C.ndim == 3:                 # already (N, 2, 2) blocks
         L = np.linalg.cholesky(C)
         return L, np.linalg.inv(L)
@@ -264,7 +280,16 @@ covariance (the entry goes with it), L and W."""
 
 
 def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """M v (or Mᵀ v) for M dense (2N, 2N) or (N, 2, 2) blocks (`whitener`); v (2N,) or (2N, k)."""
+    """M v (or Mᵀ v) for M dense (2N, 2N), (N, 2, 2) blocks or the semiseparable `Lower` and `Whitener`
+    (`whitener`); v (2N,) or (2N, k)."""
+    from . import semiseparable as ss
+
+    if isinstance(M, ss.Whitener):
+        return (ss.whiten_transpose if transpose else ss.whiten)(M.factor, v)
+    if isinstance(M, ss.Lower):
+        if transpose:
+            raise NotImplementedError("Gᵀ v of a semiseparable factor")
+        return ss.lower_times(M.factor, v)
     if M.ndim == 2:
         return (M.T if transpose else M) @ v
     vv = np.asarray(v).reshape(M.shape[0], 2, -1)
@@ -441,8 +466,7 @@ def transient_joint(pl: Plateaus, drift: dict, w: np.ndarray, sigma: np.ndarray,
         slots = base + (2 * idx[:, None] + np.arange(order)[None, :]).ravel()        # the rows of `transient_rows`
         X[np.ix_(2 * idx + c, slots)] = T[:N, N:]
         D[np.ix_(slots, slots)] = T[N:, N:]
-    Wd = dense(w) if w.ndim == 3 else w
-    A = (Wd @ X).T
+    A = times(w, X).T
     S22 = np.eye(R_all) + D - A @ A.T
     Lb = np.linalg.cholesky(0.5 * (S22 + S22.T))
     return A, np.linalg.inv(Lb)
@@ -594,7 +618,7 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
         own = transient_rows(steady, amps, chain)
         own_rows = jnp.concatenate([own[:, c].ravel() for c, _ in channels])
     e = mean - m
-    we = jnp.einsum("nij,nj->ni", w, e).ravel() if w.ndim == 3 else w @ e.ravel()
+    we = whiten_traced(w, e)
     if channels:
         if chain.row_mix is not None:          # whitened with the means under the drift (`transient_joint`)
             own_rows = chain.row_white @ (own_rows - chain.row_mix @ we)
@@ -1030,14 +1054,6 @@ def fit_turntable(
             v_ref, g_ref = (np.asarray(a)[0] for a in _grid_eval(on_device(np.asarray(y)[:nf]), *args[:2],
                                                                  on_device(b_ref), np.zeros((1, 1)),
                                                                  free_index=free_index, fn=_products_and_derived))
-    if noise_cov is None and drift is not None and noise_basis.sandwiched(drift):
-        # more than DENSE_COVARIANCE_MAX plateaus with drift: weighted by the blocks V (each plateau's own drift
-        # variance in them), and the drift's covariance D between plateaus in the errors, O(N):
-        # Cov ŷ = Σ + Σ (V⁻¹J)ᵀ D (V⁻¹J) Σ,  Σ = (Jᵀ V⁻¹ J)⁻¹
-        H = times(w, jac_d, transpose=True)
-        M = H.T @ noise_basis.drift_times(drift, H)
-        cov_y = cov_y + cov_gls @ (0.5 * (M + M.T)) @ cov_gls
-        drift = {**drift, "errors": SANDWICH_ERRORS}
     if channels:
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)) * obs_sigma / obs_white, J, free_index=free_index,
@@ -1747,7 +1763,6 @@ def _fit_lag(pl: Plateaus, tm0, at_zero, selection, degree, kw, two_node: bool =
     cov_robust, blocks = lag_robust_variance(pl, C, r_hat.residuals, a_raw)
     cov_sensor, cov_t_lag = lag_temperature_error_variance(r_hat, C, a_raw)
     cov_model = np.array([[2.0 / curv]]) if q == 0 else np.linalg.inv(_whitened_information(C, a_raw))
-    cov_model = cov_model + _lag_sandwich(res1, C, a_raw)
     cov_lag = _envelope(cov_model + cov_sensor, cov_robust)
     approx = {}
     cov_approx = np.zeros_like(cov_lag)
@@ -1943,24 +1958,6 @@ LM_STEP_Q = 1e-3
 """Forward-difference steps of `_lm_lag` in log τ and in q."""
 
 
-def _lag_sandwich(res: FitResult, C, a_raw: np.ndarray) -> np.ndarray:
-    """What the drift between plateaus adds to the covariance of (log τ̂, q̂) when the fit's weights C are blocks
-    that leave it out (more than `gyroid.drift.DENSE_COVARIANCE_MAX` plateaus, `SANDWICH_ERRORS`): with H = C⁻¹a
-    (a the residuals' derivative along the lag, coefficients refitted) and D the drift's covariance between
-    plateaus (`NoiseBasis.drift_times`), (aᵀC⁻¹a)⁻¹ HᵀDH (aᵀC⁻¹a)⁻¹, as for the coefficients. Zero otherwise. On a
-    6 180-plateau log with flicker 1.5e−5 the weights' own 1σ of τ_th was 0.083 s against an error of 0.9 s."""
-    drift = (res.noise or {}).get("drift") or {}
-    if "errors" not in drift:
-        return np.zeros((a_raw.shape[1],) * 2)
-    from .drift import NoiseBasis
-
-    _, W = whitener(C, dense=False)
-    H = times(W, times(W, a_raw), transpose=True)
-    inv = np.linalg.inv(H.T @ a_raw)
-    M = H.T @ NoiseBasis(res.plateaus, res.plateaus.pooled_covariance()).drift_times(drift, H)
-    return inv @ (0.5 * (M + M.T)) @ inv
-
-
 def _whitened_information(C, a_raw: np.ndarray) -> np.ndarray:
     """AᵀA, A = L⁻¹ a_raw (C = LLᵀ, `whitener`): the Gauss–Newton information of the lag's parameters."""
     _, W = whitener(C, dense=len(a_raw) // 2 <= DENSE_WHITENING_MAX)
@@ -2016,13 +2013,17 @@ def lag_robust_variance(pl: Plateaus, C, resid, a_raw) -> tuple[np.ndarray, int]
     difference that measures τ_th, in residuals correlated along each leg, which the model-based variance takes
     for independent noise (τ_th z up to 7 on Arrhenius logs); the robust one sees their pattern. The larger of
     the two is reported (`_envelope`). Returns (covariance (k, k), number of blocks used)."""
-    L, _ = whitener(C, dense=False)
+    L, W = whitener(C, dense=False)
     from scipy.linalg import solve_triangular
 
     n = len(pl.t_start_s)
+    # the plateau of each pair of whitened rows: a semiseparable factor's rows are in its own order (file, time)
+    at_row = np.asarray(W.factor.perm) if hasattr(W, "factor") else np.arange(n)
 
     def white(v):
         v = np.asarray(v, dtype=np.float64).reshape(2 * n, -1)
+        if hasattr(W, "factor"):
+            return times(W, v)
         if L.ndim == 3:
             return np.linalg.solve(L, v.reshape(-1, 2, v.shape[1])).reshape(v.shape)
         return solve_triangular(L, v, lower=True, check_finite=False)
@@ -2035,7 +2036,9 @@ def lag_robust_variance(pl: Plateaus, C, resid, a_raw) -> tuple[np.ndarray, int]
     B = min(LAG_ROBUST_BLOCKS, len(order) // 2)
     if B < 2 or not np.linalg.det(info) > 0:
         return np.zeros((k, k)), 0
-    rows = (2 * order[:, None] + np.arange(2)[None, :])          # plateau i's two rows, in time order
+    row_of = np.empty(n, dtype=np.int64)
+    row_of[at_row] = np.arange(n)
+    rows = (2 * row_of[order][:, None] + np.arange(2)[None, :])  # plateau i's two rows, in time order
     score = (r[:, None] * A)[rows].sum(axis=1)                   # per plateau, (N, k)
     s_b = np.array([blk.sum(axis=0) for blk in np.array_split(score, B)])
     inv = np.linalg.inv(info)
@@ -2129,10 +2132,6 @@ LONG_LOG_ESTIMATORS = {ESTIMATOR_WITHIN_NAME: ESTIMATOR_WITHIN, ESTIMATOR_BLOCKS
 
 PROFILE_MAX_BASIS = 27
 """The thermal-lag profile fits a temperature model of at most this many basis functions (`_fit_lag`)."""
-
-SANDWICH_ERRORS = ("weights: each plateau's own noise (white, inputs, its drift variance); errors: the sandwich "
-                   "with the drift's covariance between plateaus (more than gyroid.drift.DENSE_COVARIANCE_MAX plateaus)")
-"""fit.json ``noise.drift.errors`` where the plateau covariance with drift was too large to form (`fit_turntable`)."""
 
 REML_MAX_PLATEAUS = 600
 """Above this many plateaus (a chamber log of hours) no REML of every plateau mean is made (each evaluation is

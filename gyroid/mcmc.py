@@ -133,6 +133,16 @@ def u_from_theta(p) -> np.ndarray:
     return np.array([k, k * dx, k * dy, dx * dxx, dy * dyy, dx * dxy])
 
 
+def _whitener(C):
+    """The whitening of the fit's plateau covariance for the log densities: W = L⁻¹ dense, or the O(N)
+    `gyroid.semiseparable.Whitener` of a covariance with drift on many plateaus."""
+    if hasattr(C, "factor"):
+        from .fitting import whitener
+
+        return whitener(C)[1]
+    return jnp.asarray(np.linalg.inv(np.linalg.cholesky(dense(C))))
+
+
 def make_log_posterior(pl: Plateaus, fit: FitResult, priors: Params):
     """Jitted, walker-vectorised log posterior over the sampled coordinates u (`U_NAMES`).
 
@@ -143,7 +153,7 @@ def make_log_posterior(pl: Plateaus, fit: FitResult, priors: Params):
     pinned = pins_gauge(priors)
     tree = priors if pinned else priors._replace(k=Prior("fixed", 1.0))
     sampled = tuple(i for i, p in enumerate(tree) if p.kind != "fixed")
-    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(dense(fit.plateau_cov))))
+    w = _whitener(fit.plateau_cov)
     theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
     mean = jnp.asarray(pl.mean)
     used = [(i, p) for i, p in enumerate(tree) if p.kind not in ("flat", "fixed")]
@@ -179,7 +189,7 @@ def make_coefficient_log_posterior(pl: Plateaus, fit: FitResult):
     D2 = tm.penalty()
     pen = jnp.asarray(np.sqrt(tm.smoothing) * np.kron(np.eye(n_free), D2) if len(D2) else np.zeros((0, len(free_index))))
     basis = jnp.asarray(tm.basis(pl.temperature_c))
-    w = jnp.asarray(np.linalg.inv(np.linalg.cholesky(dense(fit.plateau_cov))))
+    w = _whitener(fit.plateau_cov)
     theta, rate = jnp.asarray(pl.theta_deg), jnp.asarray(pl.table_rate_dps + fit.earth_rate_dps)
     mean = jnp.asarray(pl.mean)
     sc, ff = jnp.asarray(scale), jnp.asarray(fixed_flat)
@@ -275,10 +285,6 @@ def sample(pl: Plateaus, fit: FitResult, priors: Params, n_walkers: int = 32, n_
     `checkpoint(posterior)` is called every 500 steps (for the resumable store).
     """
     t0 = time.perf_counter()
-    if "errors" in ((fit.noise or {}).get("drift") or {}):
-        raise OptionError("fit", f"the fit's plateau covariance with drift was too large to form ({len(pl)} plateaus, "
-                          "more than gyroid.drift.DENSE_COVARIANCE_MAX): its errors are a sandwich, and a posterior "
-                          "under its block weights would leave the drift between plateaus out; sample a shorter log")
     kind = "coefficients" if fit.temperature_model is not None and fit.temperature_model.n_basis > 1 else "gauge"
     pinned = pins_gauge(priors)
     to_coef = None

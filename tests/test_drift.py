@@ -523,61 +523,6 @@ def test_a_dense_covariance_of_many_plateaus_is_factorised_once_and_never_for_a_
     assert W2 is not W and L2[0, 0] == pytest.approx(math.sqrt(C2[0, 0]))
 
 
-def test_beyond_the_dense_limit_a_drifting_log_is_weighted_by_blocks_with_exact_sandwich_errors(monkeypatch):
-    """Above `DENSE_COVARIANCE_MAX` plateaus a covariance with flicker is not formed: the fit is weighted by the
-    blocks V (white, inputs, each plateau's own drift variance) and its covariance is the sandwich with the drift's
-    cross-plateau part D, applied by semiseparable recursions. Against closed forms: those recursions equal the
-    dense kernels' products; the reported covariance equals A C Aᵀ, A = (JᵀV⁻¹J)⁻¹JᵀV⁻¹, with the dense C of the
-    same noise model; the whitened residuals' checks take D in (time_order and within_plateau_chi2 pass on this
-    log of real flicker, where the plain statistics under V assumed white fail: z 7.7 on a 1 400-plateau one)."""
-    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
-    from data_synth.realistic import Noise
-    from gyroid import drift as D
-    from gyroid.adequacy import P_FAIL
-    from gyroid.fitting import fit
-    from gyroid.io import Log
-
-    rng = np.random.default_rng(3)
-    L = rng.uniform(5.0, 15.0, 200)
-    a = np.cumsum(L + rng.uniform(0.0, 4.0, 200)) - L
-    grp = (np.arange(200) >= 120).astype(int)
-    u = rng.normal(size=(200, 3))
-    taus = np.array([2.0, 60.0, 3e4])
-    K = sum(D.drift_covariance(a, L, grp, 1.0, t) for t in taus)
-    np.fill_diagonal(K, 0.0)
-    np.testing.assert_allclose(D.drift_covariance_times(a, L, grp, taus, u), K @ u, rtol=1e-12, atol=1e-12)
-    origin = np.where(grp == 0, a[grp == 0].min(), a[grp == 1].min())
-    Kw = D.random_walk_covariance(a, L, grp, origin)
-    np.fill_diagonal(Kw, 0.0)
-    np.testing.assert_allclose(D.random_walk_covariance_times(a, L, grp, origin, u), Kw @ u, rtol=1e-12, atol=1e-9)
-
-    monkeypatch.setattr(D, "DENSE_COVARIANCE_MAX", 700)
-    cols = chamber_log(polynomial_laws(), ramp_programme(-20.0, 60.0, rate_c_per_min=1.0, legs=2, soak_ends_s=600.0),
-                       Plan(dwell_s=15.0), seed=21, noise=Noise(flicker_x=2e-5, flicker_y=1.5e-5))
-    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "chamber")
-    res = fit(log, temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=0.0)
-    pl, drift = res.plateaus, res.noise["drift"]
-    assert len(pl) > 700 and res.plateau_cov.shape == (len(pl), 2, 2)
-    assert drift["flicker_x"] > 1e-5 and "errors" in drift
-    J = res.solution.jacobian                                   # raw, (2N, p) in the solver's coordinates
-    V = D.dense(res.plateau_cov)
-    monkeypatch.setattr(D, "DENSE_COVARIANCE_MAX", 10**9)
-    C = D.NoiseBasis(pl, pl.pooled_covariance()).covariance(drift)
-    assert C.ndim == 2
-    ViJ = np.linalg.solve(V, J)
-    A = np.linalg.solve(J.T @ ViJ, ViJ.T)
-    np.testing.assert_allclose(res.solution.cov_y, A @ C @ A.T, rtol=1e-6, atol=1e-30)
-    # a thermal lag's share, the same sandwich along the residuals' derivative a: (aᵀV⁻¹a)⁻¹ aᵀV⁻¹(C − V)V⁻¹a (aᵀV⁻¹a)⁻¹
-    from gyroid.fitting import _lag_sandwich
-
-    a = np.random.default_rng(4).normal(size=(2 * len(pl), 1)) * np.sqrt(np.diag(V))[:, None]
-    Via = np.linalg.solve(V, a)
-    inv = np.linalg.inv(a.T @ Via)
-    np.testing.assert_allclose(_lag_sandwich(res, res.plateau_cov, a), inv @ Via.T @ (C - V) @ Via @ inv, rtol=1e-6)
-    checks = {c.name: c for c in res.adequacy}
-    assert checks["time_order"].p_value > P_FAIL and checks["within_plateau_chi2"].p_value > P_FAIL
-
-
 def test_a_noise_estimate_that_does_not_converge_marks_the_fit(paper_plateaus, monkeypatch):
     """The REML scoring's own report is read: where it did not converge (here forced), the fit is not
     ``converged`` and says why, so the CLI exits 1 with the results marked (it was a field of fit.json that
