@@ -235,11 +235,9 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
     """(L, W) with C = L Lᵀ and W = L⁻¹ for a plateau-mean covariance C (2N, 2N): as (N, 2, 2) blocks when C is
     block-diagonal (white noise: O(N) work, which a chamber log of thousands of plateaus needs), else dense.
 
-    A dense C of more than `DENSE_WHITENING_MAX` plateaus is factorised once (`_DENSE_WHITENER`): a model selection
-    fits every candidate under one reference covariance, and at 5 142 plateaus (a 17 h staircase whose noise model
-    holds flicker) the factorisation was 96 % of each candidate's 31–39 s. Such a C is made read-only, so that a
-    factor can never be reused for a matrix changed in place. A `gyroid.semiseparable.DriftCovariance` (drift on
-    more than `DENSE_WHITENING_MAX` plateaus) gives its O(N) factor: (`Lower`, `Whitener`)."""
+    A `gyroid.semiseparable.DriftCovariance` (drift on more than `DENSE_WHITENING_MAX` plateaus) gives its O(N)
+    factor, computed once per matrix (every candidate of a model selection is fitted under one reference
+    covariance): (`Lower`, `Whitener`)."""
     from .semiseparable import DriftCovariance, Lower, Whitener
 
     if isinstance(C, DriftCovariance):
@@ -247,9 +245,6 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
     if C.ndim == 3:                 # already (N, 2, 2) blocks
         L = np.linalg.cholesky(C)
         return L, np.linalg.inv(L)
-    cached = _DENSE_WHITENER.get("of")
-    if cached is not None and cached() is C:
-        return _DENSE_WHITENER["L"], _DENSE_WHITENER["W"]
     n = C.shape[0] // 2
     i = np.arange(n)
     blocks = C.reshape(n, 2, n, 2)[i, :, i, :]
@@ -265,18 +260,7 @@ def whitener(C: np.ndarray, dense: bool = False) -> tuple[np.ndarray, np.ndarray
         W, info = lapack.dtrtri(L, lower=1)     # L⁻¹ in place of a solve against I: 3.7× faster at 4 000², no I
     if info != 0:
         raise np.linalg.LinAlgError(f"the plateau covariance's Cholesky factor is singular (dtrtri info {info})")
-    if n > DENSE_WHITENING_MAX:
-        import weakref
-
-        _DENSE_WHITENER.clear()
-        C.flags.writeable = False
-        _DENSE_WHITENER.update(of=weakref.ref(C, lambda _: _DENSE_WHITENER.clear()), L=L, W=W)
     return L, W
-
-
-_DENSE_WHITENER: dict = {}
-"""The last dense factorisation of more than `DENSE_WHITENING_MAX` plateaus (`whitener`): a weak reference to its
-covariance (the entry goes with it), L and W."""
 
 
 def times(M: np.ndarray, v: np.ndarray, transpose: bool = False) -> np.ndarray:

@@ -22,7 +22,7 @@ celerite's (Foreman-Mackey et al. 2017) for interval means, every factor ≤ 1 (
 
 and with D_i = R_i R_iᵀ (2 × 2 Cholesky) C = G Gᵀ, G = L R. The whitening G⁻¹ v, Gᵀ-solves and G v are one
 recursion each over the plateaus (`whiten`, `whiten_transpose`, `lower_times`), log det C = 2 Σ log diag R_i.
-Time and memory are O(N J²) and O(N J); at 5 142 plateaus and 28 terms the factor is 5 MB where the dense C,
+Time and memory are O(N J²) and O(N J); at 5 142 plateaus and 28 terms the factor is 7 MB where the dense C,
 L and W were 2.5 GB. D_i ≥ the white share S/n_i, so the recursion cannot break down for a positive S.
 
 The rows of a whitened vector are in the factor's plateau order `perm` (file, then time): a whitened residual is
@@ -67,6 +67,21 @@ class Whitener(NamedTuple):
     """G⁻¹ of a `Factor`: what `gyroid.fitting.whitener` returns as ``W`` for a `DriftCovariance` (a pytree: it is
     passed to the jitted solver as it is)."""
     factor: Factor
+
+
+def _exportable():
+    """`jax.export` serialises a program's argument tree only with its NamedTuple types registered: the fit's solver
+    is exported with a `Whitener` argument (`gyroid._jax.traced_once`)."""
+    from jax import export
+
+    for cls in (Factor, Whitener):
+        try:
+            export.register_namedtuple_serialization(cls, serialized_name=f"gyroid.semiseparable.{cls.__name__}")
+        except ValueError:          # registered already (a module reloaded)
+            pass
+
+
+_exportable()
 
 
 def _chol2(D):

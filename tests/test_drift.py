@@ -498,31 +498,6 @@ def test_a_long_white_noise_log_keeps_its_plateau_covariance_as_blocks():
     assert neg_reml(C, e, J, with_quad=True) == pytest.approx(neg_reml(dense(C), e, J, with_quad=True), rel=1e-10)
 
 
-def test_a_dense_covariance_of_many_plateaus_is_factorised_once_and_never_for_a_changed_matrix():
-    """`whitener` keeps the last dense factor of more than `DENSE_WHITENING_MAX` plateaus (every candidate of a model
-    selection is fitted under one reference covariance): the same matrix gets the same factor, W L = I and
-    L Lᵀ = C; the matrix is made read-only, and an edited copy is factorised anew."""
-    from gyroid.drift import DENSE_WHITENING_MAX, drift_covariance, flicker_taus
-    from gyroid.fitting import whitener
-
-    N = DENSE_WHITENING_MAX + 50
-    t = np.arange(N) * 12.0
-    kept = np.full(N, 10.0)
-    K = sum(drift_covariance(t, kept, np.zeros(N, int), 1.0, tau) for tau in flicker_taus(10.0, 12.0 * N))
-    C = np.kron(np.eye(N), np.array([[4.0, 1.0], [1.0, 3.0]]) * 1e-2)
-    C[0::2, 0::2] += 1e-3 * K
-    L, W = whitener(C)
-    assert whitener(C)[1] is W and not C.flags.writeable
-    np.testing.assert_allclose(L @ L.T, C, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(W[:40] @ L, np.eye(2 * N)[:40], atol=1e-10)
-    with pytest.raises(ValueError):
-        C[0, 0] = 1.0
-    C2 = C.copy()
-    C2[0, 0] *= 2.0
-    L2, W2 = whitener(C2)
-    assert W2 is not W and L2[0, 0] == pytest.approx(math.sqrt(C2[0, 0]))
-
-
 def test_a_noise_estimate_that_does_not_converge_marks_the_fit(paper_plateaus, monkeypatch):
     """The REML scoring's own report is read: where it did not converge (here forced), the fit is not
     ``converged`` and says why, so the CLI exits 1 with the results marked (it was a field of fit.json that
