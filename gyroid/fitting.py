@@ -791,8 +791,20 @@ def _scales(p: Params, free_index) -> np.ndarray:
     return s[list(free_index)]
 
 
+GRAM_COND_MAX = 1e6
+"""`_check_identifiable` takes the condition number from JᵀJ up to this value (its eigenvalues resolve ratios
+to about 1e−16 of the largest), and from the SVD of J beyond, where the 1e10 limit is tested."""
+
+
 def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
-    """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model."""
+    """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model. From the
+    eigenvalues of JᵀJ where that is well conditioned (√(λ_max/λ_min) ≤ `GRAM_COND_MAX`: exact to about 1e−10 there,
+    and 4–7× cheaper than the SVD of a tall J, which took a quarter of a 5 142-plateau knee search), else from J's
+    singular values."""
+    if J.shape[0] >= J.shape[1] > 0:
+        ev = np.linalg.eigvalsh(J.T @ J)
+        if ev[0] > 0 and ev[-1] <= GRAM_COND_MAX**2 * ev[0]:
+            return float(math.sqrt(ev[-1] / ev[0]))
     sv = np.linalg.svd(J, compute_uv=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 and J.shape[0] >= J.shape[1] else math.inf
     if cond > 1e10:

@@ -96,6 +96,24 @@ def test_unidentifiable_plan_is_an_input_error(paper_device):
         fit_turntable(plateaus(as_log(cols)), {"k": 0.6})
 
 
+def test_the_condition_number_is_that_of_the_singular_values_at_every_conditioning(paper_plateaus):
+    """`_check_identifiable` takes the condition number from JᵀJ where that is safe and from the SVD beyond: on
+    tall matrices of known singular values 1 … κ (κ = 10, 1e5 below the switch, 1e8 above it, 1e12 beyond the 1e10
+    limit) it gives κ, and refuses the last with the plan's own error."""
+    from gyroid.errors import InputError
+    from gyroid.fitting import GRAM_COND_MAX, _check_identifiable
+
+    rng = np.random.default_rng(5)
+    U, _ = np.linalg.qr(rng.normal(size=(3000, 12)))
+    V, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+    for kappa in (10.0, 1e5, 1e8):
+        J = (U * np.geomspace(kappa, 1.0, 12)) @ V.T
+        assert (kappa < GRAM_COND_MAX) == (kappa == 1e5 or kappa == 10.0)
+        assert _check_identifiable(J, paper_plateaus, "log.csv") == pytest.approx(kappa, rel=1e-6)
+    with pytest.raises(InputError, match="cannot identify"):
+        _check_identifiable((U * np.geomspace(1e12, 1.0, 12)) @ V.T, paper_plateaus, "log.csv")
+
+
 @pytest.mark.slow  # a replicate loop: the second test stage (studies/fit_coverage.py covers it too)
 @pytest.mark.parametrize("drift", [0.0, 2e-5])
 def test_errors_are_honest_over_replicates(paper_device, true_products, drift):
