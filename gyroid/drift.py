@@ -1248,14 +1248,14 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     keep = np.asarray(vary, bool)
     P, g = prior if prior is not None else (np.zeros((X.shape[1],) * 2), np.zeros(X.shape[1]))
     if not keep.any():
-        return np.linalg.inv(X.T @ np.linalg.solve(basis.covariance(drift), X) + P), {"draws": 0}
+        return np.linalg.inv(X.T @ np.linalg.solve(dense(basis.covariance(drift)), X) + P), {"draws": 0}
     Xe = np.column_stack([X, e])
 
     def evaluate(s, full=True):
         """−log posterior density (up to a constant) at s, with the GLS covariance and shift when `full`."""
         d = dict(zip(NOISE_KEYS, s.tolist()))
         try:
-            Lc = cholesky(basis.covariance(d), lower=True, check_finite=False)
+            Lc = cholesky(dense(basis.covariance(d)), lower=True, check_finite=False)   # dense: at most 600 plateaus
         except np.linalg.LinAlgError:
             return None
         Ab = solve_triangular(Lc, Xe, lower=True, check_finite=False)
@@ -1356,20 +1356,16 @@ def plan_covariance(noise, dwell_s: np.ndarray, settle_s: float = 0.0) -> np.nda
     model `noise` (`gyroid.noisemodel.ChannelNoise`: white σ, ρ at f_s, flicker floors, random walks):
     plateau i lasts `dwell_s`[i] seconds of which the first `settle_s` are dropped. What a design predicts
     with it is what `gyroid fit` will report on that plan (one noise model, drift included)."""
-    from types import SimpleNamespace
-
     dwell = np.asarray(dwell_s, dtype=np.float64)
     start = np.concatenate([[0.0], np.cumsum(dwell)[:-1]])
     kept = np.maximum(dwell - settle_s, 1.0 / noise.sample_rate_hz)
     n = np.maximum(np.round(kept * noise.sample_rate_hz), 1.0)
-    pl = SimpleNamespace(t_kept_s=start + settle_s, file=np.zeros(len(dwell), int))
-    basis = NoiseBasis.__new__(NoiseBasis)
-    basis.S, basis.n = noise.covariance(), n
+    t, group = start + settle_s, np.zeros(len(dwell), int)
+    C = dense(white_covariance(n, noise.covariance()))     # dense at any length: a design's plans are short
     if noise.has_drift:
-        basis.flicker = flicker_weight(1.0) * sum(drift_covariance(pl.t_kept_s, kept, pl.file, 1.0, tau)
-                                                  for tau in flicker_taus(float(kept.min()), float(dwell.sum())))
-        basis.walk = random_walk_covariance(pl.t_kept_s, kept, pl.file, np.zeros(len(dwell)))
-    else:
-        basis.flicker = basis.walk = np.zeros((len(dwell), len(dwell)))
-    return basis.covariance({"flicker_x": noise.flicker_x, "rw_x": noise.rw_x,
-                             "flicker_y": noise.flicker_y, "rw_y": noise.rw_y})
+        K_f = flicker_weight(1.0) * sum(drift_covariance(t, kept, group, 1.0, tau)
+                                        for tau in flicker_taus(float(kept.min()), float(dwell.sum())))
+        K_q = random_walk_covariance(t, kept, group, np.zeros(len(dwell)))
+        for c, (f, q) in enumerate(((noise.flicker_x, noise.rw_x), (noise.flicker_y, noise.rw_y))):
+            C[c::2, c::2] += f**2 * K_f + q**2 * K_q
+    return C

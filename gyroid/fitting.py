@@ -929,7 +929,7 @@ def fit_turntable(
     for it in range(1, max_noise_iterations + 1):
         L, w = whitener(C, dense=len(pl) <= DENSE_WHITENING_MAX)
         if channels and drift and len(pl) <= TRANSIENT_JOINT_MAX and any(drift.get(k, 0.0) > 0 for k in NOISE_KEYS):
-            joint = tuple(on_device(a) for a in transient_joint(pl, drift, np.asarray(w), obs_white, channels))
+            joint = tuple(on_device(a) for a in transient_joint(pl, drift, w, obs_white, channels))
             obs_sigma = obs_white
             chain = transient_chain(pl, obs_sigma)._replace(row_mix=joint[0], row_white=joint[1])
         ts = time.perf_counter()

@@ -143,6 +143,31 @@ def test_design_under_drift_beats_the_white_noise_design_under_drift(paper_devic
     assert sd["drift"] < 0.9 * sd["white"], sd
 
 
+def test_the_plan_covariance_of_a_long_plan_is_dense_with_the_drift_of_each_plateau():
+    """`plan_covariance` of a plan longer than `DENSE_WHITENING_MAX` plateaus with flicker (it raised on such plans,
+    which the fit holds in other forms): the dense (2N, 2N) matrix, each plateau's 2 × 2 block Σ/n plus its own
+    flicker variance (`plateau_drift_variance`, the closed form a design trades against averaging time), no
+    correlation between channels of different plateaus, neighbours of one channel positively correlated."""
+    from gyroid.drift import DENSE_WHITENING_MAX, flicker_taus, plan_covariance, plateau_drift_variance
+
+    N = DENSE_WHITENING_MAX + 50
+    dwell = np.where(np.arange(N) % 2 == 0, 6.0, 10.0)
+    nz = ChannelNoise(2e-4, 3e-4, 0.3, FS, flicker_x=2e-5, flicker_y=1e-5)
+    C = plan_covariance(nz, dwell, settle_s=1.0)
+    assert C.shape == (2 * N, 2 * N)
+    np.testing.assert_allclose(C, C.T, rtol=0, atol=0)
+    kept = dwell - 1.0
+    n = np.round(kept * FS)
+    taus = flicker_taus(float(kept.min()), float(dwell.sum()))
+    i = np.arange(N)
+    for c, F in ((0, 2e-5), (1, 1e-5)):
+        own = nz.covariance()[c, c] / n + plateau_drift_variance(F, 0.0, kept, taus)
+        np.testing.assert_allclose(C[2 * i + c, 2 * i + c], own, rtol=1e-9)    # x − 1 + e^{−x} by two routes
+        assert np.all(C[2 * i[:-1] + c, 2 * i[1:] + c] > 0)
+    np.testing.assert_allclose(C[2 * i, 2 * i + 1], nz.covariance()[0, 1] / n, rtol=1e-12)
+    assert np.all(C[2 * i[:-1], 2 * i[1:] + 1] == 0)
+
+
 def test_lag_soak_is_the_first_order_settling_time():
     """soak = τ ln(ΔT/ε) with ε = 0.1 σ / max|dθ/dT| (closed form of the first-order approach ΔT e^{−t/τ} = ε)."""
     import math
