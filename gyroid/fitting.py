@@ -799,7 +799,7 @@ to about 1e−16 of the largest), and from the SVD of J beyond, where the 1e10 l
 def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
     """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model. From the
     eigenvalues of JᵀJ where that is well conditioned (√(λ_max/λ_min) ≤ `GRAM_COND_MAX`: exact to about 1e−10 there,
-    and 4–7× cheaper than the SVD of a tall J, which took a quarter of a 5 142-plateau knee search), else from J's
+    and 3–6× cheaper than the SVD of a tall J, which took a quarter of a 5 142-plateau knee search), else from J's
     singular values."""
     if J.shape[0] >= J.shape[1] > 0:
         ev = np.linalg.eigvalsh(J.T @ J)
