@@ -1267,7 +1267,8 @@ def max_abs_z_quantile(G: np.ndarray, cov: np.ndarray, level: float = BAND_LEVEL
 
     Monte Carlo in the space the normalised rows span: with Σ = AAᵀ (its eigenvalues clipped at 0), the rows of
     GA scaled to unit length, and their SVD U S Vᵀ truncated at 1e-9 of the largest singular value, z = U S ξ with
-    ξ ~ N(0, I_r): `draws` draws from a fixed `seed` (the same table gives the same band). Rows with no variance are
+    ξ ~ N(0, I_r): `draws` draws from a fixed `seed` and U's signs fixed (the same table gives the same band, under
+    any equivalent covariance). Rows with no variance are
     dropped. One row (or rows all along one direction): the |N(0, 1)| quantile, 3.0 at 0.9973; r orthogonal rows:
     the c with (2Φ(c) − 1)^r = level; never above √χ²_r(level) (Scheffé)."""
     lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
@@ -1279,6 +1280,12 @@ def max_abs_z_quantile(G: np.ndarray, cov: np.ndarray, level: float = BAND_LEVEL
         return math.nan
     U, S, _ = np.linalg.svd(GA[keep] / sd[keep, None], full_matrices=False)
     r = int(np.sum(S > 1e-9 * S[0]))
+    # each singular vector's sign fixed (its first entry of at least half its largest magnitude positive: the
+    # largest alone ties between rows symmetric in T): the SVD's own choice flips with rounding, and the same
+    # draws then give another quantile of the same law (0.8 % on a knee table, its Monte Carlo error), so one
+    # table could get two bands from two equivalent covariances or BLAS builds
+    first = np.argmax(np.abs(U) >= 0.5 * np.abs(U).max(axis=0), axis=0)
+    U = U * np.where(U[first, np.arange(U.shape[1])] < 0, -1.0, 1.0)
     M = (U[:, :r] * S[:r]).T                                       # (r, rows)
     rng = np.random.default_rng(seed)
     peak = np.concatenate([np.abs(rng.standard_normal((min(4096, draws - s), r)) @ M).max(axis=1)

@@ -377,6 +377,10 @@ def test_the_band_critical_value_matches_its_closed_forms():
     cov = np.diag([0.3, 1.0, 2.0, 0.5])
     got = max_abs_z_quantile(G, cov)
     assert got == max_abs_z_quantile(G, cov)                      # a fixed seed: the same table, the same band
+    # and the same band in other coordinates of the coefficients (G Q, Qᵀ Σ Q: the same law, other SVD signs)
+    for seed in range(4):
+        Q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((4, 4)))
+        assert max_abs_z_quantile(G @ Q, Q.T @ cov @ Q) == pytest.approx(got, rel=1e-9)
     d = np.random.default_rng(8).multivariate_normal(np.zeros(4), cov, size=100_000)
     direct = np.quantile(np.max(np.abs(d @ G.T) / np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G)), axis=1), BAND_LEVEL)
     assert got == pytest.approx(direct, rel=0.03) and 3.0 < got < math.sqrt(chi2.ppf(BAND_LEVEL, 4))
