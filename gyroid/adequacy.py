@@ -84,9 +84,13 @@ def _chi2_sf(x: float, k: int) -> float:
     return float(chdtrc(k, x))
 
 
-def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | None = None) -> tuple[float, int]:
+def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | None = None, cross=None
+                ) -> tuple[float, int]:
     """LM statistic and rank of the whitened extra columns X after projecting out the whitened Jacobian J (`Q`:
-    an orthonormal basis of J's columns, when the caller has it)."""
+    an orthonormal basis of J's columns, when the caller has it). With u an orthonormal basis of the projected
+    columns and b = uᵀr, LM = bᵀb: χ²_rank under the model, where the whitened residuals are r = M W e with
+    Cov(W e) = I. `cross`(u): uᵀ W ΔC Wᵀ u for a part ΔC of the means' covariance that the weights leave out
+    (`_temperature_cross`); then Cov b = I + cross(u) and LM = bᵀ(I + cross(u))⁻¹b."""
     if Q is None:
         Q, _ = np.linalg.qr(J)
     Xt = X - Q @ (Q.T @ X)
@@ -98,7 +102,41 @@ def _score_test(r: np.ndarray, J: np.ndarray, X: np.ndarray, Q: np.ndarray | Non
         return 0.0, 0
     u = U[:, keep]
     b = u.T @ r
-    return float(np.sum(b**2)), int(keep.sum())
+    extra = cross(u) if cross is not None else None
+    if extra is None:
+        return float(np.sum(b**2)), int(keep.sum())
+    lam, V = np.linalg.eigh(np.eye(len(b)) + extra)     # positive definite: uᵀW(C + G K Gᵀ)Wᵀu
+    return float(np.sum((V.T @ b) ** 2 / np.maximum(lam, 1e-9))), int(keep.sum())
+
+
+def _temperature_cross(res, W):
+    """`_score_test`'s ``cross`` for a fit whose plateau temperatures come through a lag filter from a noisy
+    sensor: the filter's error e_T is correlated across plateaus over τ_th (covariance K,
+    `gyroid.thermal.temperature_error_cross_times`), and moves the means by G e_T, G the (2N, N) slopes ∂m/∂T
+    (`FitResult.temperature_slopes`). The fit's weights hold only each plateau's own share; the cross share
+    ΔC = G K Gᵀ enters the parameters' covariance as a sandwich (`gyroid.fitting.temperature_error_sandwich`)
+    and the tests' null here:
+
+        uᵀ W ΔC Wᵀ u = Hᵀ K H,      H = Gᵀ Wᵀ u   (N, k).
+
+    Left out, a smooth test in T (``temperature_structure``, ``heating_cooling``) reads e_T as misfit where the
+    laws are steep: an Arrhenius log's ``heating_cooling`` p was 5e−4 with a 0.01 °C sensor, 0.56 with none.
+    None without such a share."""
+    from .fitting import times
+    from .thermal import temperature_error_cross_times
+
+    g, pl = res.temperature_slopes, res.plateaus
+    if g is None or temperature_error_cross_times(pl, np.zeros(len(pl))) is None:
+        return None
+
+    def cross(u):
+        v = np.asarray(times(W, u, transpose=True)).reshape(len(pl), 2, -1)
+        H = np.einsum("nc,nck->nk", g, v)
+        KH = temperature_error_cross_times(pl, H)
+        M = H.T @ KH
+        return 0.5 * (M + M.T)
+
+    return cross
 
 
 def lag1_statistic(r: np.ndarray, J: np.ndarray) -> tuple[float, float]:
@@ -144,7 +182,7 @@ def _per_channel(cols_x: list[np.ndarray], cols_y: list[np.ndarray]) -> np.ndarr
     return np.stack(out, axis=1)
 
 
-def _scorer(checks: list, W, r, J):
+def _scorer(checks: list, W, r, J, cross=None):
     """``score(name, X, detail, advice)``: the score test of the columns X (plateau-mean space) against the whitened
     residuals r of a fit with Jacobian J, appended to `checks` as a `Check`; ``score.lm(X)`` is the bare (LM, rank).
     J's orthonormal basis is computed once for all of them (`check_fit` runs about 35 tests, the temperature
@@ -154,7 +192,7 @@ def _scorer(checks: list, W, r, J):
     Q, _ = np.linalg.qr(J)
 
     def lm_of(X):
-        return _score_test(r, J, times(W, X), Q)
+        return _score_test(r, J, times(W, X), Q, cross)
 
     def score(name, X, detail, advice):
         if X is None:
@@ -197,7 +235,7 @@ def check_fit(res) -> tuple[Check, ...]:
     th = 2 * DEG * pl.theta_deg
     rate = pl.table_rate_dps + res.earth_rate_dps
     checks = []
-    score = _scorer(checks, W, r, J)
+    score = _scorer(checks, W, r, J, _temperature_cross(res, W))
 
     tr = pl.transient
     if tr is not None and tr.detected and not pl.settle_auto:

@@ -163,6 +163,9 @@ class FitResult:
         return self.plateaus.mean - (self.predicted - self.steady_predicted)
 
     steady_predicted: np.ndarray | None = None      # the model's steady outputs per plateau (N, 2)
+    # ∂m/∂T (N, 2) of the model means where the lag filter's temperature error is correlated across plateaus
+    # (`temperature_error_sandwich`; the adequacy checks' null covariance holds it too); None otherwise
+    temperature_slopes: np.ndarray | None = None
 
     @property
     def param_stderr(self) -> Params:
@@ -1054,12 +1057,15 @@ def fit_turntable(
         cov_y = cov_y + _mode_covariance(pl, y, (*args, on_device(w), on_device(pen), on_device(rate_basis)),
                                          np.sqrt(np.diag(S)) * obs_sigma / obs_white, J, free_index=free_index,
                                          channels=channels, joint=joint)
+    slopes_T = None
     if m > 1 and noise_cov is None and pl.lag_s > 0:
         coef_now = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
-        extra_T = temperature_error_sandwich(pl, tm, coef_now, args[3],
-                                             sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE),
-                                             times(w, jac_d, transpose=True), cov_gls)
-        if extra_T is not None:
+        slopes_T = _dm_dT(tm, coef_now, pl.temperature_c, args[3],
+                          sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE))
+        extra_T = temperature_error_sandwich(pl, slopes_T, times(w, jac_d, transpose=True), cov_gls)
+        if extra_T is None:
+            slopes_T = None
+        else:
             cov_y = cov_y + extra_T
     edf = float(np.sum((jac_d @ cov_gls) * jac_d)) if len(pen) else float(len(y))   # tr(J Σ Jᵀ), O(n p²)
     y_all, cov_all = np.asarray(y), cov_y
@@ -1143,6 +1149,7 @@ def fit_turntable(
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_fn=type_b, transient=transient, transient_coef=shape_coef,
         steady_predicted=np.asarray(_model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),
+        temperature_slopes=slopes_T,
     )
 
 
@@ -1563,8 +1570,8 @@ def temperature_input_covariance(pl: Plateaus, tm: TemperatureModel, coef, theta
     return g[:, :, None] * g[:, None, :] * var[:, None, None]
 
 
-def temperature_error_sandwich(pl: Plateaus, tm: TemperatureModel, coef, theta, rate, Cinv_J: np.ndarray,
-                               cov: np.ndarray) -> np.ndarray | None:
+def temperature_error_sandwich(pl: Plateaus, slopes: np.ndarray, Cinv_J: np.ndarray, cov: np.ndarray
+                               ) -> np.ndarray | None:
     """What the lag filter's error of the plateau temperatures, correlated across plateaus over τ_th, adds to
     the covariance of a GLS estimate whose weights hold only its per-plateau share
     (`temperature_input_covariance`): with ΔC = G K Gᵀ, K the cross-plateau covariance of the temperature errors
@@ -1576,8 +1583,7 @@ def temperature_error_sandwich(pl: Plateaus, tm: TemperatureModel, coef, theta, 
     noise."""
     from .thermal import temperature_error_cross_times
 
-    g = _dm_dT(tm, coef, pl.temperature_c, theta, rate)                      # (N, 2)
-    H = np.einsum("nc,ncp->np", g, Cinv_J.reshape(len(pl), 2, -1))          # Gᵀ C⁻¹ J
+    H = np.einsum("nc,ncp->np", slopes, Cinv_J.reshape(len(pl), 2, -1))     # Gᵀ C⁻¹ J, `slopes` = `_dm_dT` (N, 2)
     KH = temperature_error_cross_times(pl, H)
     if KH is None:
         return None

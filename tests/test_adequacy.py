@@ -278,3 +278,60 @@ def test_a_covariance_that_is_not_positive_definite_gives_no_stderr_and_fails_th
     assert check.result == "fail" and "theta_b_deg" in check.detail and "D_x_d_xx" in check.detail
     doc = json.loads(to_json(fit_document(bad)))
     assert doc["derived"]["theta_b_deg"]["stderr"] is None
+
+
+def test_the_score_tests_null_holds_the_lag_filters_temperature_error_across_plateaus():
+    """A lagged Arrhenius ramp with a 0.01 °C sensor: the lag filter's error is common to the plateaus within τ_th
+    of each other, and moves the means by G e_T where the laws are steep. Plateau means drawn from the model's
+    full covariance C + G K Gᵀ (built densely here: K from `temperature_error_cross_times` on the identity), and
+    the ``heating_cooling`` columns scored as `check_fit` scores them: the corrected statistic
+    bᵀ(I + HᵀKH)⁻¹b has the χ²_k mean and a 1 % tail of 1 %; without the correction the mean is about 1.5 k and
+    a fifth of right logs fall below p = 0.01 (on seed 2002's full run the check failed at p = 5e−4 with the
+    sensor, 0.56 without one)."""
+    from scipy.special import chdtrc
+
+    from data_synth.chamber import Plan, arrhenius_laws, chamber_log, ramp_programme
+    from gyroid import adequacy as A
+    from gyroid.thermal import plateau_temperatures, temperature_error_cross_times
+
+    cols = chamber_log(arrhenius_laws(0.15, poly=True), ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2,
+                                                                       soak_ends_s=600.0),
+                       Plan(dwell_s=10.0), lag_s=300.0, seed=2002, sensor_noise_c=0.01)
+    log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "arrhenius")
+    res = fit(log, temperature_model="invspline:15", fix={"k": 0.6}, latitude_deg=50.45, thermal_lag=300.0)
+    pl, g = res.plateaus, res.temperature_slopes
+    assert g is not None and g.shape == (len(pl), 2)
+    n = len(pl)
+    C = res.plateau_cov
+    if C.ndim == 3:
+        C = np.einsum("nij,nm->nimj", C, np.eye(n)).reshape(2 * n, 2 * n)
+    G = np.zeros((2 * n, n))
+    G[0::2], G[1::2] = np.diag(g[:, 0]), np.diag(g[:, 1])
+    K = temperature_error_cross_times(pl, np.eye(n))
+    draw = np.linalg.cholesky(C + G @ K @ G.T)
+    W = np.linalg.inv(np.linalg.cholesky(C))
+    J = W @ res.solution.jacobian       # τ_th given, not fitted: no lag direction to project out
+    Q = np.linalg.qr(J)[0]
+    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True, q=pl.lag_q)
+    sgn = np.sign(np.where(np.abs(slope) > 4.0 * slope_se, slope, 0.0))
+    th, rate = np.radians(2.0 * pl.theta_deg), pl.table_rate_dps + res.earth_rate_dps
+    T = pl.temperature_c
+    legs = [sgn * p * f for p in (np.cos(th), np.sin(th), rate * np.cos(th), rate * np.sin(th))
+            for f in (1.0, (T - T.mean()) / np.ptp(T))]
+    WX = W @ A._per_channel(legs, legs)
+    cross = A._temperature_cross(res, W)
+    rng = np.random.default_rng(9)
+    fixed, plain = [], []
+    for _ in range(200):
+        r = W @ (draw @ rng.standard_normal(2 * n))
+        r -= Q @ (Q.T @ r)
+        fixed.append(A._score_test(r, J, WX, Q, cross))
+        plain.append(A._score_test(r, J, WX, Q))
+    k = fixed[0][1]
+    assert k == 16
+    lm, lm_plain = np.array([f[0] for f in fixed]), np.array([f[0] for f in plain])
+    se = np.sqrt(2.0 * k / len(lm))
+    assert abs(lm.mean() - k) < 4 * se, (lm.mean(), k)
+    assert lm_plain.mean() > k + 10 * se, lm_plain.mean()
+    assert np.mean(chdtrc(k, lm) < 0.01) < 0.035
+    assert np.mean(chdtrc(k, lm_plain) < 0.01) > 0.1
