@@ -72,6 +72,12 @@ class Plateaus:
     trace_t_s: np.ndarray | None = None
     trace_temperature_c: np.ndarray | None = None
     trace_n: np.ndarray | None = None  # (N, B) samples per block (the blocks' weights)
+    # a held temperature channel's reading period [s] (0: fresh): its readings were moved to the samples' times
+    # (`_retimed`), in `temperature_c` and the trace; and per plateau what its trace's noise statistic expects of
+    # the held readings, as a share of a fresh channel's, and its degrees of freedom (N, 2) (`_held_noise_factor`;
+    # None: fresh)
+    temperature_held_s: float = 0.0
+    trace_noise_factor: np.ndarray | None = None
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
     lag_q: float = 0.0                 # ... of this two-node shape q = τ₁τ₂/τ_th² (0: one node; `gyroid.thermal`)
     rate_var: np.ndarray | None = None   # (N,) variance of each plateau's mean measured table rate [(°/s)²], and
@@ -281,12 +287,116 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     size = np.full(nb, nk // nb)
     size[:nk % nb] += 1
     first = np.concatenate([[0], np.cumsum(size)[:-1]])
-    trace = np.full((3, TRACE_BLOCKS), np.nan)
-    trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(r.temperature[keep:], first) / size, size]
+    trace = np.full((4, TRACE_BLOCKS), np.nan)
+    Tk = r.temperature[keep:]
+    changed = np.flatnonzero(Tk[1:] != Tk[:-1])[:HELD_PROBE] + 1
+    gaps = (r.file, r.line + keep + changed)       # the file rows where the temperature changed (`_held_period`)
+    trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, r.line + keep + first]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
     return (measured[1][0], measured[0][0], r.temperature[keep:].mean(), nk, m, d.T @ d, t[0], tk[0], nk * dt_i,
-            r.file, r.line, haar, coef, trace, sums, trend, (measured[0][1], measured[1][1]))
+            r.file, r.line, haar, coef, trace, sums, trend, (measured[0][1], measured[1][1]), gaps)
+
+
+HELD_PROBE = 32
+"""`_held_period` looks at the first this many changes of the temperature in each plateau: O(plateaus) memory."""
+
+HELD_SHARE = 0.95
+"""`_held_period`: the share of the gaps between changes that must be multiples of the period, and of the changes
+that must share one phase modulo it (file by file), for the channel to count as held."""
+
+
+def _held_period(changes: list[tuple[int, np.ndarray]]) -> tuple[int, dict]:
+    """The period m [rows] at which a held temperature channel (a slow DAQ channel forward-filled to the gyro's
+    rate) takes a new reading, and each file's row phase of the readings; (0, {}) for a fresh channel.
+    `changes`: per plateau its file and the rows where the temperature changed (its first `HELD_PROBE`). Held with
+    the largest m ≥ 2 dividing the commonest gap between changes inside a plateau such that at least
+    `HELD_SHARE` of the gaps are multiples of m (a quantised reading may repeat: gaps of 2m, 3m) and as many of
+    the changes share one row phase modulo m in each file (the DAQ takes its readings on a fixed grid). A 1 Hz
+    channel forward-filled at 10 Hz: m = 10. A fresh channel changes on nearly every row (m = 1) or, quantised,
+    where the temperature crosses a step: at a spacing that follows the ramp's rate, and at phases that do not
+    line up across legs."""
+    gaps = [np.diff(c) for _, c in changes if len(c) >= 2]
+    g = np.concatenate(gaps) if gaps else np.zeros(0, int)
+    if len(g) < 10:
+        return 0, {}
+    mode = int(np.argmax(np.bincount(g)))
+    for m in range(mode, 1, -1):            # the largest divisor of the commonest gap that passes
+        if mode % m or np.mean(g % m == 0) < HELD_SHARE:
+            continue
+        files = {}
+        for f, c in changes:
+            files.setdefault(f, []).append(np.asarray(c) % m)
+        phase = {}
+        for f, ph in files.items():
+            count = np.bincount(np.concatenate(ph), minlength=m)
+            if count.sum() and count.max() < HELD_SHARE * count.sum():
+                break
+            phase[f] = int(np.argmax(count))
+        else:
+            return m, phase
+    return 0, {}
+
+
+def _retimed(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
+    """A held channel's block temperatures and plateau means moved to the samples' times (`_held_period`): a
+    row's reading is ((row − φ) mod m) rows old (m the period, φ its file's phase), a block's on average a, so
+    T(t) = T_held + a · dt · dT/dt, with dT/dt the plateau's own slope through its blocks (a weighted straight
+    line in time). Left uncorrected, a 1 Hz channel forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp
+    0.015 °C, opposite on heating and cooling legs, which a 10 min thermal lag almost absorbs but not at the
+    ramps' corners (θ_B 4σ off at 70 °C with no check failing, τ̂ 0.52 s short)."""
+    w = np.nan_to_num(trace_n)
+    ok = w > 0
+    n = w.astype(np.int64)
+    start = (np.nan_to_num(trace_row).astype(np.int64) - np.array([phase.get(f, 0) for f in file])[:, None]) % period
+    # mean of (start + j) mod m over j < n: whole periods average (m − 1)/2, the rest from `start` on
+    full, rest = n // period, n % period
+    over = np.maximum(start + rest - period, 0)          # the rest wraps past m − 1 back to 0
+    partial = ((start + rest - over) * (start + rest - over - 1) - start * (start - 1)) / 2.0 + over * (over - 1) / 2.0
+    a = np.where(ok, (full * period * (period - 1) / 2.0 + partial) / np.maximum(n, 1), 0.0)
+    sw = np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+    t = np.where(ok, trace_t, 0.0)
+    T = np.where(ok, trace_T, 0.0)
+    tc = t - (w * t).sum(axis=1, keepdims=True) / sw
+    Tc = T - (w * T).sum(axis=1, keepdims=True) / sw
+    den = (w * tc**2).sum(axis=1, keepdims=True)
+    slope = np.where(den > 0, (w * tc * Tc).sum(axis=1, keepdims=True) / np.where(den > 0, den, 1.0), 0.0)
+    shift = np.where(ok, a * dt * slope, 0.0)
+    return np.where(ok, trace_T + shift, trace_T), (w * shift).sum(axis=1) / sw[:, 0]
+
+
+def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.ndarray:
+    """Per plateau (N, 2): E[s²]/ν and the effective degrees of freedom of s² (Satterthwaite, (tr MG)²/tr(MG)²,
+    G = D F Fᵀ D) for a held channel, s² = Σ n_b r_b²/(B − 2) the trace's noise statistic
+    (`gyroid.thermal.sensor_noise_level`: block means about a weighted line in time) and ν = m ν_r the noise per
+    sample of the fresh channel with the same low-frequency level (ν_r the variance of one reading, m the period
+    in rows): 1 for a fresh channel. A block mean of held readings is Σ_j f_bj T_j, f_bj the share of block b's
+    rows that reading j fills, so with D = diag(√n_b) and M the projection off the weighted line,
+    E[s²] = ν_r tr(M D F Fᵀ D)/(B − 2). A block of 11 rows holds one or two 10-row readings: the statistic
+    alone read 0.63 of ν (0.31 at 20 rows per reading), and the sensor's share of τ̂'s error was short with it."""
+    out = np.ones((len(trace_t), 2))
+    out[:, 1] = np.nan
+    w = np.nan_to_num(trace_n).astype(np.int64)
+    for i in range(len(trace_t)):
+        ok = w[i] > 0
+        B = int(ok.sum())
+        if B < 3:
+            continue
+        n, start = w[i][ok], np.nan_to_num(trace_row[i][ok]).astype(np.int64) - phase.get(int(file[i]), 0)
+        j0 = start[0] // period
+        J = int((start[-1] + n[-1] - 1) // period - j0 + 1)
+        lo = (j0 + np.arange(J)) * period                      # each reading's first row
+        over = np.clip(np.minimum(start[:, None] + n[:, None], lo[None, :] + period)
+                       - np.maximum(start[:, None], lo[None, :]), 0, None)
+        DF = over / np.sqrt(n)[:, None]                       # √n_b f_bj
+        t = trace_t[i][ok]
+        X = np.sqrt(n)[:, None] * np.column_stack([np.ones(B), t - t.mean()])
+        Q = np.linalg.qr(X)[0]
+        MG = DF @ DF.T
+        MG -= Q @ (Q.T @ MG)
+        tr = np.trace(MG)
+        out[i] = tr / (B - 2) / period, tr**2 / max(np.sum(MG * MG.T), 1e-300)
+    return out
 
 
 @on_one_blas_thread
@@ -385,16 +495,24 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
                          ("transient_obs", "transient_obs_gram", "transient_obs_grad"), start=2)})
     else:
         haar_ss = haar_all
+    trace = np.array(cols[13])                                  # (N, 4, B): times, temperatures, sizes, rows
+    trace_T, temperature_c = trace[:, 1], np.array(cols[2])
+    held, phase = _held_period(cols[17])
+    noise_factor = None
+    if held:
+        trace_T, shift = _retimed(trace[:, 0], trace_T, trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase, dt)
+        temperature_c = temperature_c + shift
+        noise_factor = _held_noise_factor(trace[:, 0], trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase)
     return Plateaus(
-        theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=np.array(cols[2]),
+        theta_deg=np.array(cols[0]), table_rate_dps=np.array(cols[1]), temperature_c=temperature_c,
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=int(n_all.sum()), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
-        trace_t_s=np.array([c[0] for c in cols[13]]), trace_temperature_c=np.array([c[1] for c in cols[13]]),
-        trace_n=np.nan_to_num(np.array([c[2] for c in cols[13]])), **cross,
+        trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
+        temperature_held_s=held * dt, trace_noise_factor=noise_factor, **cross,
         **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
            if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,
     )

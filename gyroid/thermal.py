@@ -272,6 +272,9 @@ def sensor_noise_level(pl) -> float | None:
     slope = np.where(den > 0, (w * t0 * y0).sum(axis=1, keepdims=True) / np.where(den > 0, den, 1.0), 0.0)
     s2 = (w * (y0 - slope * t0) ** 2).sum(axis=1)[use] / (B[use] - 2)
     k = float(np.median(B[use] - 2))
+    held = getattr(pl, "trace_noise_factor", None)
+    if held is not None:            # a held channel: what the statistic expects of its readings (`reduction`)
+        s2, k = s2 / held[use, 0], float(np.nanmedian(held[use, 1]))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
     return nu if nu > 1e-18 else None          # below 1e-9 °C: round-off of a noise-free trace
 

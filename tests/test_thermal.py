@@ -775,3 +775,71 @@ def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     assert _degree_the_data_demand("poly:2", fits([1e9, 1e6, 2100.0, 2050.0, 2000.0, 1999.0])) == "poly:4"
     assert _degree_the_data_demand("poly:5", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1957.0])) == "poly:5"
     assert _degree_the_data_demand("spline:15", fits([1e9, 1e6])) == "spline:15"
+
+
+@pytest.mark.parametrize("every, resolution, noise, held", [
+    (10, 0.0, 0.01, 1.0),       # a 1 Hz channel forward-filled at 10 Hz
+    (10, 0.1, 0.01, 1.0),       # ... quantised to 0.1 °C: readings repeat, gaps of 2 and 3 periods
+    (4, 0.01, 0.01, 0.4),
+    (1, 0.0, 0.01, 0.0),        # fresh channels: never taken for held
+    (1, 0.01, 0.01, 0.0),
+    (1, 0.01, 0.001, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
+])
+def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_samples_times(every, resolution, noise,
+                                                                                        held):
+    """A slow temperature channel forward-filled into a fast log reads late: a 1 Hz reading held over ten 10 Hz
+    samples is on average 0.45 s old, 0.015 °C on a 2 °C/min ramp, opposite on heating and cooling (with a 10 min
+    lag it put θ_B 4σ off, exit 0). `plateaus` finds the hold from where the temperature changes (a period m and
+    one row phase per file) and moves each plateau's temperature to its samples' times. Against the generator's
+    true chamber temperature averaged over each plateau's kept samples: no difference between the legs beyond
+    the sensor noise (4 standard errors), where uncorrected it would be 0.03 °C; and the sensor's noise level,
+    which the trace's blocks of held readings read at 0.63 of it without their model (`_held_noise_factor`)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+
+    prog = ramp_programme(-20.0, 20.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0)
+    cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=3, sensor_noise_c=noise,
+                       temperature_every=every, temperature_resolution_c=resolution)
+    pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held"))
+    assert pl.temperature_held_s == pytest.approx(held, abs=1e-9)
+    t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
+    err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
+                                       for a, L in zip(pl.t_kept_s, pl.kept_s)])
+    slope = np.interp(pl.t_kept_s + 0.5 * pl.kept_s, t, np.gradient(truth, t))
+    up, down = slope > 0.02, slope < -0.02           # the ramps, at ±0.033 °C/s
+    diff = err[up].mean() - err[down].mean()
+    se = np.hypot(err[up].std() / np.sqrt(up.sum()), err[down].std() / np.sqrt(down.sum()))
+    assert abs(diff) < max(4 * se, 2e-4), (diff, se)
+    # the sensor's noise per sample, as a fresh channel of the same low-frequency level: m times a reading's
+    # variance (σ² + q²/12 where the step q is finer than the noise)
+    from gyroid.thermal import sensor_noise_level
+
+    if resolution < noise:
+        assert sensor_noise_level(pl) == pytest.approx(every * (noise**2 + resolution**2 / 12), rel=0.1)
+
+
+@pytest.mark.slow
+def test_a_lag_fitted_through_a_held_temperature_channel_is_the_true_one():
+    """End to end, a 1 Hz temperature channel forward-filled at 10 Hz on a lagged ramp (τ_th = 600 s, −20 … 30 °C):
+    τ̂ within 3 of its stated σ of the truth and the table within its band. Before the re-timing τ̂ was 599.32 ±
+    0.06 s (11σ short) and θ_B 3.2 band σ off, no check failing. (30 s, most of it compiling)"""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme, truth_angles
+    from gyroid.fitting import fit
+    from gyroid.io import Log
+    from gyroid.lut import build
+
+    laws = polynomial_laws()
+    cols = chamber_log(laws, ramp_programme(-20.0, 30.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0),
+                       Plan(dwell_s=10.0), lag_s=600.0, seed=2, temperature_every=10)
+    res = fit(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held"),
+              temperature_model="poly:3", fix={"k": 0.6}, latitude_deg=50.45)
+    assert res.plateaus.temperature_held_s == pytest.approx(1.0)
+    lag = res.thermal_lag
+    assert abs(lag["tau_s"] - 600.0) < 3 * lag["tau_s_stderr"], lag
+    tab = build(res, -20.0, 30.0).columns
+    truth = truth_angles(laws, tab["temperature_c"])
+    inside = tab["extrapolated"] == 0
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        z = (tab[k] - truth[k]) / tab[k.replace("_deg", "_sigma_deg")]
+        assert np.max(np.abs(z[inside])) < 3.0, k
