@@ -72,11 +72,12 @@ class Plateaus:
     trace_t_s: np.ndarray | None = None
     trace_temperature_c: np.ndarray | None = None
     trace_n: np.ndarray | None = None  # (N, B) samples per block (the blocks' weights)
-    # a held temperature channel's reading period [s] (0: fresh): its readings were moved to the samples' times
-    # (`_retimed`), in `temperature_c` and the trace; and per plateau what its trace's noise statistic expects of
-    # the held readings, as a share of a fresh channel's, and its degrees of freedom (N, 2) (`_held_noise_factor`;
-    # None: fresh)
+    # a held temperature channel's reading period [s] (0: fresh), the mean age of each trace block's reading [s]
+    # (N, B) (`_reading_ages`; `temperature_c` is moved to the samples' times, the trace is as logged), and per
+    # plateau what its trace's noise statistic expects of the held readings, as a share of a fresh channel's, and
+    # its degrees of freedom (N, 2) (`_held_noise_factor`); None for a fresh channel
     temperature_held_s: float = 0.0
+    trace_age_s: np.ndarray | None = None
     trace_noise_factor: np.ndarray | None = None
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
     lag_q: float = 0.0                 # ... of this two-node shape q = τ₁τ₂/τ_th² (0: one node; `gyroid.thermal`)
@@ -338,13 +339,26 @@ def _held_period(changes: list[tuple[int, np.ndarray]]) -> tuple[int, dict]:
     return 0, {}
 
 
-def _retimed(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
-    """A held channel's block temperatures and plateau means moved to the samples' times (`_held_period`): a
-    row's reading is ((row − φ) mod m) rows old (m the period, φ its file's phase), a block's on average a, so
-    T(t) = T_held + a · dt · dT/dt, with dT/dt the plateau's own slope through its blocks (a weighted straight
-    line in time). Left uncorrected, a 1 Hz channel forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp
-    0.015 °C, opposite on heating and cooling legs, which a 10 min thermal lag almost absorbs but not at the
-    ramps' corners (θ_B 4σ off at 70 °C with no check failing, τ̂ 0.52 s short)."""
+def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Each plateau's slope dy/dt (N,) through its trace blocks (N, B): the straight line weighted by w (NaN-padded
+    blocks have weight 0); 0 where the blocks span no time."""
+    ok = w > 0
+    sw = np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+    t, y = np.where(ok, t, 0.0), np.where(ok, y, 0.0)
+    tc = t - (w * t).sum(axis=1, keepdims=True) / sw
+    yc = y - (w * y).sum(axis=1, keepdims=True) / sw
+    den = (w * tc**2).sum(axis=1)
+    return np.where(den > 0, (w * tc * yc).sum(axis=1) / np.where(den > 0, den, 1.0), 0.0)
+
+
+def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
+    """A held channel's reading ages (`_held_period`): a row's reading is ((row − φ) mod m) rows old (m the period,
+    φ its file's phase); each trace block's mean age [s] (N, B), and each plateau mean's shift to its samples'
+    times, the mean age times the plateau's own slope (`block_slopes`) [°C] (N,). The lag filter takes the
+    blocks at their readings' times (`gyroid.thermal._resonator_trace`). Left uncorrected, a 1 Hz channel
+    forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp 0.015 °C, opposite on heating and cooling legs,
+    which a 10 min thermal lag almost absorbs but not at the ramps' corners (θ_B 4σ off at 70 °C with no check
+    failing, τ̂ 0.52 s short)."""
     w = np.nan_to_num(trace_n)
     ok = w > 0
     n = w.astype(np.int64)
@@ -353,16 +367,9 @@ def _retimed(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
     full, rest = n // period, n % period
     over = np.maximum(start + rest - period, 0)          # the rest wraps past m − 1 back to 0
     partial = ((start + rest - over) * (start + rest - over - 1) - start * (start - 1)) / 2.0 + over * (over - 1) / 2.0
-    a = np.where(ok, (full * period * (period - 1) / 2.0 + partial) / np.maximum(n, 1), 0.0)
-    sw = np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
-    t = np.where(ok, trace_t, 0.0)
-    T = np.where(ok, trace_T, 0.0)
-    tc = t - (w * t).sum(axis=1, keepdims=True) / sw
-    Tc = T - (w * T).sum(axis=1, keepdims=True) / sw
-    den = (w * tc**2).sum(axis=1, keepdims=True)
-    slope = np.where(den > 0, (w * tc * Tc).sum(axis=1, keepdims=True) / np.where(den > 0, den, 1.0), 0.0)
-    shift = np.where(ok, a * dt * slope, 0.0)
-    return np.where(ok, trace_T + shift, trace_T), (w * shift).sum(axis=1) / sw[:, 0]
+    age = np.where(ok, (full * period * (period - 1) / 2.0 + partial) / np.maximum(n, 1), 0.0) * dt
+    shift = (w * age).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * block_slopes(trace_t, trace_T, w)
+    return np.where(ok, age, np.nan), shift
 
 
 def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.ndarray:
@@ -498,9 +505,9 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     trace = np.array(cols[13])                                  # (N, 4, B): times, temperatures, sizes, rows
     trace_T, temperature_c = trace[:, 1], np.array(cols[2])
     held, phase = _held_period(cols[17])
-    noise_factor = None
+    noise_factor = age = None
     if held:
-        trace_T, shift = _retimed(trace[:, 0], trace_T, trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase, dt)
+        age, shift = _reading_ages(trace[:, 0], trace_T, trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase, dt)
         temperature_c = temperature_c + shift
         noise_factor = _held_noise_factor(trace[:, 0], trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase)
     return Plateaus(
@@ -512,7 +519,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
-        temperature_held_s=held * dt, trace_noise_factor=noise_factor, **cross,
+        temperature_held_s=held * dt, trace_age_s=age, trace_noise_factor=noise_factor, **cross,
         **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
            if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,
     )

@@ -108,16 +108,27 @@ def _resonator_trace(pl, tau_s: float, q: float = 0.0):
     """The trace's block temperatures (N, B) [°C] under a lag τ_th = `tau_s` [s] (two-node shape `q`) and their
     weights (N, B)."""
     y = np.array(pl.trace_temperature_c, dtype=np.float64)
+    w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)              # block weights: their sample counts
+    age = getattr(pl, "trace_age_s", None)
+    if age is not None and tau_s <= 0:      # a held channel (`reduction._reading_ages`): at the samples' times
+        from .reduction import block_slopes
+
+        y = y + np.nan_to_num(age) * block_slopes(pl.trace_t_s, y, w)[:, None]
     if tau_s > 0:
         for f in np.unique(pl.file):
             idx = np.flatnonzero(pl.file == f)
             t, T = pl.trace_t_s[idx].ravel(), pl.trace_temperature_c[idx].ravel()
+            if age is not None:             # each block's reading at its own time, the output back at the samples'
+                a = np.nan_to_num(age[idx].ravel())
+                t = t - a
             ok = np.flatnonzero(np.isfinite(t))
             order = ok[np.argsort(t[ok], kind="stable")]
             flat = np.full(t.shape, np.nan)
-            flat[order] = lag_response(t[order], T[order], tau_s, q=q)
+            flat[order] = out = lag_response(t[order], T[order], tau_s, q=q)
+            if age is not None and len(order) > 1:     # the output is smooth: its own derivative moves it on
+                flat[order] = out + a[order] * np.gradient(out, t[order])
             y[idx] = flat.reshape(len(idx), -1)
-    return y, pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)        # block weights: their sample counts
+    return y, w
 
 
 def plateau_temperatures(pl, tau_s: float, slopes: bool = False, q: float = 0.0):
