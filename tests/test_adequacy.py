@@ -319,7 +319,14 @@ def test_the_score_tests_null_holds_the_lag_filters_temperature_error_across_pla
     legs = [sgn * p * f for p in (np.cos(th), np.sin(th), rate * np.cos(th), rate * np.sin(th))
             for f in (1.0, (T - T.mean()) / np.ptp(T))]
     WX = W @ A._per_channel(legs, legs)
-    cross = A._temperature_cross(res, W)
+    full = A._temperature_cross(res, W)
+    once = {}
+
+    def cross(u):       # u depends on the columns alone: the same in every draw
+        if "E" not in once:
+            once["E"] = full(u)
+        return once["E"]
+
     rng = np.random.default_rng(9)
     fixed, plain = [], []
     for _ in range(200):
