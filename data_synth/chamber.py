@@ -59,9 +59,9 @@ N = round(duration_s·fs) samples at t_n = n/fs (``time_s``, continuous).
 
 * ``temperature_c`` (the logged column) is the chamber sensor: T_ch(t_n) + e_n, e_n white, std
   ``sensor_noise_c`` (default 0.01 °C). A DAQ's slow channel: ``temperature_every`` = m > 1 reads the
-  sensor on every m-th sample only (n = 0, m, 2m, …) and holds that reading until the next one (the
-  usual forward fill of a slow channel into a fast log), and ``temperature_resolution_c`` rounds each
-  reading to that step.
+  sensor only on the samples n = ⌈k·m⌉ (k = 0, 1, …; m need not be an integer: a sensor read every 4/3 s
+  into a 10 Hz log) and holds that reading until the next one (the usual forward fill of a slow channel
+  into a fast log), and ``temperature_resolution_c`` rounds each reading to that step.
 * The resonator follows a first-order lag, τ dT_r/dt = T_ch − T_r, τ = ``lag_s`` (0: T_r = T_ch),
   starting at equilibrium, T_r(0) = T_ch(0). It is integrated exactly: between samples where T_ch
   is linear with slope σ = (u_k − u_{k−1})/Δ (u = T_ch at the samples, Δ = 1/fs)::
@@ -638,7 +638,7 @@ def chamber_log(
     settling: Settling | None = None,
     latitude_deg: float | None = 50.45,
     sensor_noise_c: float = 0.01,
-    temperature_every: int = 1,
+    temperature_every: float = 1,
     temperature_resolution_c: float = 0.0,
     theta_step_deg: float | None = 1e-3,
 ) -> dict[str, np.ndarray]:
@@ -669,8 +669,10 @@ def chamber_log(
         temp_log += sensor_noise_c * np.random.default_rng(streams[5]).standard_normal(n)
     if temperature_resolution_c > 0:
         temp_log = np.round(temp_log / temperature_resolution_c) * temperature_resolution_c
-    if int(temperature_every) > 1:
-        temp_log = temp_log[(np.arange(n) // int(temperature_every)) * int(temperature_every)]
+    if temperature_every > 1:       # readings on rows ⌈k·m⌉, each held until the next
+        read = np.unique(np.ceil(np.arange(0.0, n, float(temperature_every)) - 1e-9).astype(np.int64))
+        read = read[read < n]
+        temp_log = temp_log[read[np.searchsorted(read, np.arange(n), side="right") - 1]]
     t_r = resonator_temperature(programme, time_s, lag_s, lag2_s)
 
     if theta_of is None:

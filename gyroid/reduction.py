@@ -307,36 +307,67 @@ HELD_SHARE = 0.95
 that must share one phase modulo it (file by file), for the channel to count as held."""
 
 
-def _held_period(changes: list[tuple[int, np.ndarray]]) -> tuple[int, dict]:
-    """The period m [rows] at which a held temperature channel (a slow DAQ channel forward-filled to the gyro's
-    rate) takes a new reading, and each file's row phase of the readings; (0, {}) for a fresh channel.
-    `changes`: per plateau its file and the rows where the temperature changed (its first `HELD_PROBE`). Held with
-    the largest m ≥ 2 dividing the commonest gap between changes inside a plateau such that at least
-    `HELD_SHARE` of the gaps are multiples of m (a quantised reading may repeat: gaps of 2m, 3m) and as many of
-    the changes share one row phase modulo m in each file (the DAQ takes its readings on a fixed grid). A 1 Hz
-    channel forward-filled at 10 Hz: m = 10. A fresh channel changes on nearly every row (m = 1) or, quantised,
-    where the temperature crosses a step: at a spacing that follows the ramp's rate, and at phases that do not
-    line up across legs."""
+def _held_period(changes: list[tuple[int, np.ndarray]]) -> tuple[float, dict]:
+    """The reading grid of a held temperature channel (a slow DAQ channel forward-filled into the gyro's rows):
+    the period P [rows] and per file its phase φ [rows], reading k taken at row position φ + kP and first seen on
+    the next row at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file and the rows where
+    the temperature changed (its first `HELD_PROBE`). A candidate P is the mean of the gaps between changes
+    within a row of the commonest gap (or a fraction of it: a quantised reading may repeat); held when at least
+    `HELD_SHARE` of the gaps are within a row of a multiple of P and, file by file, a straight line through the
+    changes against their reading numbers (`_reading_grid`) leaves them within one row of it, as the first rows
+    after a grid of readings are. A 1 Hz channel at 10 Hz: P = 10; read every 4/3 s: P = 13.33. A fresh channel
+    changes on nearly every row, or, quantised, where the temperature crosses a step: at a spacing that follows
+    the ramp's rate, at phases that do not line up across legs."""
     gaps = [np.diff(c) for _, c in changes if len(c) >= 2]
     g = np.concatenate(gaps) if gaps else np.zeros(0, int)
     if len(g) < 10:
-        return 0, {}
+        return 0.0, {}
     mode = int(np.argmax(np.bincount(g)))
-    for m in range(mode, 1, -1):            # the largest divisor of the commonest gap that passes
-        if mode % m or np.mean(g % m == 0) < HELD_SHARE:
+    if mode < 2:
+        return 0.0, {}
+    near = float(g[np.abs(g - mode) <= 1].mean())
+    for d in range(1, mode // 2 + 1):       # the largest period the gaps are multiples of
+        P = near / d
+        k = np.maximum(np.round(g / P), 1.0)
+        if np.mean(np.abs(g - k * P) <= 1.0 + 1e-9) < HELD_SHARE:
             continue
         files = {}
         for f, c in changes:
-            files.setdefault(f, []).append(np.asarray(c) % m)
-        phase = {}
-        for f, ph in files.items():
-            count = np.bincount(np.concatenate(ph), minlength=m)
-            if count.sum() and count.max() < HELD_SHARE * count.sum():
-                break
-            phase[f] = int(np.argmax(count))
-        else:
-            return m, phase
-    return 0, {}
+            if len(c):
+                files.setdefault(int(f), []).append(np.asarray(c, dtype=np.float64))
+        grid = {f: _reading_grid(cs, P) for f, cs in files.items()}
+        if all(v is not None for v in grid.values()):
+            return float(np.median([v[0] for v in grid.values()])), {f: v[1] for f, v in grid.items()}
+    return 0.0, {}
+
+
+def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float] | None:
+    """One file's reading grid (P, φ) [rows] from its plateaus' change rows (in file order) and a first period P0:
+    each change gets its reading number from the grid fitted so far (least squares of the rows on the numbers,
+    plateau by plateau, so that a period known to a fraction of a row carries across the gaps between
+    plateaus), and the grid holds when every change lies within one row after it (the 1st to 99th percentile
+    of the residuals span at most 1.05 rows). φ is then the latest phase that no change precedes, so that each
+    change is the first row at or after its grid point, ⌈φ + kP⌉. None otherwise."""
+    changes = sorted(changes, key=lambda c: c[0])
+    c0 = changes[0][0]
+    P, phi = P0, c0
+    sums = np.zeros(5)                      # n, Σk, Σk², Σc, Σkc
+    rows, nums = [], []
+    for c in changes:
+        k = np.round((c - phi) / P)
+        rows.append(c)
+        nums.append(k)
+        sums += [len(c), k.sum(), (k * k).sum(), c.sum(), (k * c).sum()]
+        n, sk, skk, sc, skc = sums
+        den = n * skk - sk * sk
+        if den > 0:
+            P = (n * skc - sk * sc) / den
+            phi = (sc - P * sk) / n
+    c, k = np.concatenate(rows), np.concatenate(nums)
+    res = c - (phi + P * k)
+    if len(c) < 3 or P < 2 or np.quantile(res, 0.99) - np.quantile(res, 0.01) > 1.05:
+        return None
+    return float(P), float(phi + res.min())
 
 
 def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -352,8 +383,9 @@ def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
-    """A held channel's reading ages (`_held_period`): a row's reading is ((row − φ) mod m) rows old (m the period,
-    φ its file's phase); each trace block's mean age [s] (N, B), and each plateau mean's shift to its samples'
+    """A held channel's reading ages (`_held_period`): row r holds reading k = ⌊(r − φ)/P⌋ (P the period, φ its
+    file's phase), taken on the row where it first shows, ⌈φ + kP⌉ (as a fresh channel's reading is taken on its
+    own row), so r − ⌈φ + kP⌉ rows old; each trace block's mean age [s] (N, B), and each plateau mean's shift to its samples'
     times, the mean age times the plateau's own slope (`block_slopes`) [°C] (N,). The lag filter takes the
     blocks at their readings' times (`gyroid.thermal._resonator_trace`). Left uncorrected, a 1 Hz channel
     forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp 0.015 °C, opposite on heating and cooling legs,
@@ -362,25 +394,27 @@ def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt)
     w = np.nan_to_num(trace_n)
     ok = w > 0
     n = w.astype(np.int64)
-    start = (np.nan_to_num(trace_row).astype(np.int64) - np.array([phase.get(f, 0) for f in file])[:, None]) % period
-    # mean of (start + j) mod m over j < n: whole periods average (m − 1)/2, the rest from `start` on
-    full, rest = n // period, n % period
-    over = np.maximum(start + rest - period, 0)          # the rest wraps past m − 1 back to 0
-    partial = ((start + rest - over) * (start + rest - over - 1) - start * (start - 1)) / 2.0 + over * (over - 1) / 2.0
-    age = np.where(ok, (full * period * (period - 1) / 2.0 + partial) / np.maximum(n, 1), 0.0) * dt
-    shift = (w * age).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * block_slopes(trace_t, trace_T, w)
-    return np.where(ok, age, np.nan), shift
+    first = np.nan_to_num(trace_row).astype(np.int64)
+    age = np.full(w.shape, np.nan)
+    for i in range(len(w)):
+        phi = phase.get(int(file[i]), 0.0)
+        for b in np.flatnonzero(ok[i]):
+            r = first[i, b] + np.arange(n[i, b])
+            age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi) / period) * period)) * dt
+    shift = (w * np.nan_to_num(age)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * block_slopes(trace_t, trace_T, w)
+    return age, shift
 
 
 def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.ndarray:
     """Per plateau (N, 2): E[s²]/ν and the effective degrees of freedom of s² (Satterthwaite, (tr MG)²/tr(MG)²,
     G = D F Fᵀ D) for a held channel, s² = Σ n_b r_b²/(B − 2) the trace's noise statistic
-    (`gyroid.thermal.sensor_noise_level`: block means about a weighted line in time) and ν = m ν_r the noise per
-    sample of the fresh channel with the same low-frequency level (ν_r the variance of one reading, m the period
-    in rows): 1 for a fresh channel. A block mean of held readings is Σ_j f_bj T_j, f_bj the share of block b's
-    rows that reading j fills, so with D = diag(√n_b) and M the projection off the weighted line,
-    E[s²] = ν_r tr(M D F Fᵀ D)/(B − 2). A block of 11 rows holds one or two 10-row readings: the statistic
-    alone read 0.63 of ν (0.31 at 20 rows per reading), and the sensor's share of τ̂'s error was short with it."""
+    (`gyroid.thermal.sensor_noise_level`: block means about a weighted line in time) and ν = P ν_r the noise per
+    row of the fresh channel with the same low-frequency level (ν_r the variance of one reading, P the period in
+    rows): 1 for a fresh channel. A block mean of held readings is Σ_j f_bj T_j, f_bj the share of block b's
+    rows that reading j fills (reading j: rows ⌈φ + jP⌉ … ⌈φ + (j + 1)P⌉ − 1), so with D = diag(√n_b) and M the
+    projection off the weighted line, E[s²] = ν_r tr(M D F Fᵀ D)/(B − 2). A block of 11 rows holds one or two
+    10-row readings: the statistic alone read 0.63 of ν (0.31 at 20 rows per reading), and the sensor's share of
+    τ̂'s error was short with it."""
     out = np.ones((len(trace_t), 2))
     out[:, 1] = np.nan
     w = np.nan_to_num(trace_n).astype(np.int64)
@@ -389,11 +423,12 @@ def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.n
         B = int(ok.sum())
         if B < 3:
             continue
-        n, start = w[i][ok], np.nan_to_num(trace_row[i][ok]).astype(np.int64) - phase.get(int(file[i]), 0)
-        j0 = start[0] // period
-        J = int((start[-1] + n[-1] - 1) // period - j0 + 1)
-        lo = (j0 + np.arange(J)) * period                      # each reading's first row
-        over = np.clip(np.minimum(start[:, None] + n[:, None], lo[None, :] + period)
+        phi = phase.get(int(file[i]), 0.0)
+        n, start = w[i][ok], np.nan_to_num(trace_row[i][ok]).astype(np.int64)
+        j = np.arange(np.floor((start[0] - phi) / period) - 1, np.floor((start[-1] + n[-1] - phi) / period) + 2)
+        lo = np.ceil(phi + j * period)                         # each reading's first row
+        hi = np.ceil(phi + (j + 1) * period)
+        over = np.clip(np.minimum(start[:, None] + n[:, None], hi[None, :])
                        - np.maximum(start[:, None], lo[None, :]), 0, None)
         DF = over / np.sqrt(n)[:, None]                       # √n_b f_bj
         t = trace_t[i][ok]
@@ -506,7 +541,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     trace_T, temperature_c = trace[:, 1], np.array(cols[2])
     held, phase = _held_period(cols[17])
     noise_factor = age = None
-    if held:
+    if held > 0:
         age, shift = _reading_ages(trace[:, 0], trace_T, trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase, dt)
         temperature_c = temperature_c + shift
         noise_factor = _held_noise_factor(trace[:, 0], trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase)

@@ -781,6 +781,8 @@ def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     (10, 0.0, 0.01, 1.0),       # a 1 Hz channel forward-filled at 10 Hz
     (10, 0.1, 0.01, 1.0),       # ... quantised to 0.1 °C: readings repeat, gaps of 2 and 3 periods
     (4, 0.01, 0.01, 0.4),
+    (40 / 3, 0.0, 0.01, 4 / 3),  # read every 4/3 s: readings 13 and 14 rows apart, on a grid of 13.33
+    (7.3, 0.01, 0.01, 0.73),
     (1, 0.0, 0.01, 0.0),        # fresh channels: never taken for held
     (1, 0.01, 0.01, 0.0),
     (1, 0.01, 0.001, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
@@ -802,7 +804,7 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
     cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=3, sensor_noise_c=noise,
                        temperature_every=every, temperature_resolution_c=resolution)
     pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held"))
-    assert pl.temperature_held_s == pytest.approx(held, abs=1e-9)
+    assert pl.temperature_held_s == pytest.approx(held, rel=1e-4, abs=1e-9)
     t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
     err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
                                        for a, L in zip(pl.t_kept_s, pl.kept_s)])
