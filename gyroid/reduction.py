@@ -291,7 +291,7 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     trace = np.full((4, TRACE_BLOCKS), np.nan)
     Tk = r.temperature[keep:]
     changed = np.flatnonzero(Tk[1:] != Tk[:-1])[:HELD_PROBE] + 1
-    gaps = (r.file, r.line + keep + changed)       # the file rows where the temperature changed (`_held_period`)
+    gaps = (r.file, r.line + keep + changed, Tk[changed] - Tk[changed - 1], Tk[changed])   # where, by how much, to
     trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, r.line + keep + first]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
@@ -307,37 +307,74 @@ HELD_SHARE = 0.95
 that must share one phase modulo it (file by file), for the channel to count as held."""
 
 
-def _held_period(changes: list[tuple[int, np.ndarray]]) -> tuple[float, dict]:
+HELD_ROW_TOL = 0.02
+"""A grid point within this many rows past a row is taken as on it (a fitted grid of readings taken on rows is
+exact only to its fit: ⌈φ + kP⌉ would move a reading one row late where the fit is a hair high)."""
+
+HELD_MIN_PERIOD = 4.0
+"""`_held_period`'s shortest reading period [rows]: at 3 every integer gap is within a row of a multiple of it."""
+
+
+def _a_resolution(q: float) -> bool:
+    """Whether a step q [°C] is one a sensor or DAQ resolves to: 1, 2, 2.5 or 5 times a power of ten, or a power
+    of two (an ADC's 1/16 °C). A noise-free held reading on a ramp moves by rate × period between readings
+    (1/30 °C at 2 °C/min and 1 Hz), which is none of these."""
+    if not q > 0 or not math.isfinite(q):
+        return False
+    m = q / 10.0 ** math.floor(math.log10(q))
+    b = math.log2(q)
+    return any(abs(m - v) < 1e-6 * v for v in (1.0, 2.0, 2.5, 5.0, 10.0)) or abs(b - round(b)) < 1e-9
+
+
+def _held_period(changes: list[tuple]) -> tuple[float, dict]:
     """The reading grid of a held temperature channel (a slow DAQ channel forward-filled into the gyro's rows):
     the period P [rows] and per file its phase φ [rows], reading k taken at row position φ + kP and first seen on
-    the next row at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file and the rows where
-    the temperature changed (its first `HELD_PROBE`). A candidate P is the mean of the gaps between changes
-    within a row of the commonest gap (or a fraction of it: a quantised reading may repeat); held when at least
-    `HELD_SHARE` of the gaps are within a row of a multiple of P and, file by file, a straight line through the
-    changes against their reading numbers (`_reading_grid`) leaves them within one row of it, as the first rows
-    after a grid of readings are. A 1 Hz channel at 10 Hz: P = 10; read every 4/3 s: P = 13.33. A fresh channel
-    changes on nearly every row, or, quantised, where the temperature crosses a step: at a spacing that follows
-    the ramp's rate, at phases that do not line up across legs."""
-    gaps = [np.diff(c) for _, c in changes if len(c) >= 2]
+    the next row at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file, the rows where the
+    temperature changed (its first `HELD_PROBE`) and the steps there. A candidate P is the mean of the gaps
+    between changes within a row of the commonest gap, or a half or a third of it (a quantised reading may
+    repeat), at least `HELD_MIN_PERIOD`; held when at least `HELD_SHARE` of the gaps are within a row of a
+    multiple of P and, file by file (files with fewer than three changes say nothing), a straight line through
+    the changes against their reading numbers (`_reading_grid`) leaves them within one row of it, as the first
+    rows after a grid of readings are. A 1 Hz channel at 10 Hz: P = 10; read every 4/3 s: P = 13.33.
+
+    A fresh channel changes on nearly every row, or, quantised, where the temperature crosses a step. A quiet
+    quantised one (a controller's filtered value) crosses its steps at a spacing that a steady ramp makes regular:
+    its changes are all one step q, in the ramp's direction, to multiples of q, with no reading dithering back, and
+    equally spaced. Those change rows alone cannot tell it from a held channel, so where the changes are all one
+    step q to multiples of it, q a resolution (`_a_resolution`), with fewer than 5 % reversing, the gaps must also
+    differ in their number of periods (a held channel with sensor noise
+    crosses a step at varying readings; a noise-free held one quantised coarser than it moves between readings
+    is missed)."""
+    gaps = [np.diff(c[1]) for c in changes if len(c[1]) >= 2]
     g = np.concatenate(gaps) if gaps else np.zeros(0, int)
     if len(g) < 10:
         return 0.0, {}
+    size = np.abs(np.concatenate([np.asarray(c[2], np.float64) for c in changes if len(c[2])]))
+    value = np.concatenate([np.asarray(c[3], np.float64) for c in changes if len(c[3])])
+    back = np.mean([np.mean(np.diff(np.sign(c[2])) != 0) for c in changes if len(c[2]) >= 2])
+    q = size.max()
+    crossings = bool(np.allclose(size, q, rtol=1e-6, atol=0.0) and back < 0.05 and _a_resolution(q)
+                     and np.allclose(value / q, np.round(value / q), rtol=0.0, atol=1e-6))
     mode = int(np.argmax(np.bincount(g)))
-    if mode < 2:
-        return 0.0, {}
     near = float(g[np.abs(g - mode) <= 1].mean())
-    for d in range(1, mode // 2 + 1):       # the largest period the gaps are multiples of
+    for d in (1, 2, 3):                     # the largest period the gaps are multiples of
         P = near / d
+        if P < HELD_MIN_PERIOD:
+            break
         k = np.maximum(np.round(g / P), 1.0)
-        if np.mean(np.abs(g - k * P) <= 1.0 + 1e-9) < HELD_SHARE:
+        if np.mean(np.abs(g - k * P) <= 1.0 + 1e-9) < HELD_SHARE or crossings and np.all(k == k[0]):
             continue
         files = {}
-        for f, c in changes:
-            if len(c):
-                files.setdefault(int(f), []).append(np.asarray(c, dtype=np.float64))
-        grid = {f: _reading_grid(cs, P) for f, cs in files.items()}
-        if all(v is not None for v in grid.values()):
-            return float(np.median([v[0] for v in grid.values()])), {f: v[1] for f, v in grid.items()}
+        for c in changes:
+            if len(c[1]):
+                files.setdefault(int(c[0]), []).append(np.asarray(c[1], dtype=np.float64))
+        grid = {f: _reading_grid(cs, P) for f, cs in files.items() if sum(map(len, cs)) >= 3}
+        if grid and all(v is not None for v in grid.values()):
+            P_all = float(np.median([v[0] for v in grid.values()]))
+            phase = {f: v[1] for f, v in grid.items()}
+            for f, cs in files.items():         # a file of too few changes: its first change a reading
+                phase.setdefault(f, float(min(c[0] for c in cs)))
+            return P_all, phase
     return 0.0, {}
 
 
@@ -346,8 +383,9 @@ def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float] |
     each change gets its reading number from the grid fitted so far (least squares of the rows on the numbers,
     plateau by plateau, so that a period known to a fraction of a row carries across the gaps between
     plateaus), and the grid holds when every change lies within one row after it (the 1st to 99th percentile
-    of the residuals span at most 1.05 rows). φ is then the latest phase that no change precedes, so that each
-    change is the first row at or after its grid point, ⌈φ + kP⌉. None otherwise."""
+    of the residuals span at most 1.05 rows). φ is then the latest phase that no change precedes (the residuals'
+    1st percentile: a glitch of one row moved the minimum by 4 rows), so that each change is the first row at or
+    after its grid point, ⌈φ + kP⌉. None otherwise."""
     changes = sorted(changes, key=lambda c: c[0])
     c0 = changes[0][0]
     P, phi = P0, c0
@@ -365,9 +403,9 @@ def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float] |
             phi = (sc - P * sk) / n
     c, k = np.concatenate(rows), np.concatenate(nums)
     res = c - (phi + P * k)
-    if len(c) < 3 or P < 2 or np.quantile(res, 0.99) - np.quantile(res, 0.01) > 1.05:
+    if len(c) < 3 or P < HELD_MIN_PERIOD or np.quantile(res, 0.99) - np.quantile(res, 0.01) > 1.05:
         return None
-    return float(P), float(phi + res.min())
+    return float(P), float(phi + np.quantile(res, 0.01))
 
 
 def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -400,8 +438,11 @@ def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt)
         phi = phase.get(int(file[i]), 0.0)
         for b in np.flatnonzero(ok[i]):
             r = first[i, b] + np.arange(n[i, b])
-            age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi) / period) * period)) * dt
-    shift = (w * np.nan_to_num(age)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * block_slopes(trace_t, trace_T, w)
+            age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi + HELD_ROW_TOL) / period) * period
+                                            - HELD_ROW_TOL)) * dt
+    # the slope through the blocks at their readings' times (at the samples' times a staircase's blocks bend)
+    slope = block_slopes(trace_t - np.nan_to_num(age), trace_T, w)
+    shift = (w * np.nan_to_num(age)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * slope
     return age, shift
 
 
@@ -426,8 +467,8 @@ def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.n
         phi = phase.get(int(file[i]), 0.0)
         n, start = w[i][ok], np.nan_to_num(trace_row[i][ok]).astype(np.int64)
         j = np.arange(np.floor((start[0] - phi) / period) - 1, np.floor((start[-1] + n[-1] - phi) / period) + 2)
-        lo = np.ceil(phi + j * period)                         # each reading's first row
-        hi = np.ceil(phi + (j + 1) * period)
+        lo = np.ceil(phi + j * period - HELD_ROW_TOL)          # each reading's first row
+        hi = np.ceil(phi + (j + 1) * period - HELD_ROW_TOL)
         over = np.clip(np.minimum(start[:, None] + n[:, None], hi[None, :])
                        - np.maximum(start[:, None], lo[None, :]), 0, None)
         DF = over / np.sqrt(n)[:, None]                       # √n_b f_bj

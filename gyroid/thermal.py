@@ -113,7 +113,7 @@ def _resonator_trace(pl, tau_s: float, q: float = 0.0):
     if age is not None and tau_s <= 0:      # a held channel (`reduction._reading_ages`): at the samples' times
         from .reduction import block_slopes
 
-        y = y + np.nan_to_num(age) * block_slopes(pl.trace_t_s, y, w)[:, None]
+        y = y + np.nan_to_num(age) * block_slopes(pl.trace_t_s - np.nan_to_num(age), y, w)[:, None]
     if tau_s > 0:
         for f in np.unique(pl.file):
             idx = np.flatnonzero(pl.file == f)
@@ -125,8 +125,8 @@ def _resonator_trace(pl, tau_s: float, q: float = 0.0):
             order = ok[np.argsort(t[ok], kind="stable")]
             flat = np.full(t.shape, np.nan)
             flat[order] = out = lag_response(t[order], T[order], tau_s, q=q)
-            if age is not None and len(order) > 1:     # the output is smooth: its own derivative moves it on
-                flat[order] = out + a[order] * np.gradient(out, t[order])
+            if age is not None:     # moved on by the output's own rate, τ_th dy/dt = reading − y (one node of τ_th:
+                flat[order] = out + a[order] * (T[order] - out) / tau_s     # a two-node lag's on its ramps)
             y[idx] = flat.reshape(len(idx), -1)
     return y, w
 
@@ -270,6 +270,11 @@ def sensor_noise_level(pl) -> float | None:
     if pl.trace_t_s is None or len(pl) < 3:
         return None
     t, y, nb = pl.trace_t_s, pl.trace_temperature_c, pl.trace_n
+    age = getattr(pl, "trace_age_s", None)
+    if age is not None:     # a held channel's blocks at their samples' times: its staircase is no noise on a ramp
+        from .reduction import block_slopes
+
+        y = y + np.nan_to_num(age) * block_slopes(t - np.nan_to_num(age), y, np.nan_to_num(nb))[:, None]
     ok = (nb > 0) & np.isfinite(t) & np.isfinite(y)
     w = np.where(ok, nb, 0.0)
     B = ok.sum(axis=1)

@@ -566,6 +566,8 @@ def test_the_two_node_c_filter_follows_the_two_node_lag(tmp_path):
     (1, 0.0, 0.01, 0.0),        # fresh channels: never taken for held
     (1, 0.01, 0.01, 0.0),
     (1, 0.01, 0.001, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
+    (1, 0.1, 0.0, 0.0),         # quantised and noise-free: one 0.1 °C step every 30 rows, on both legs
+    (10, 0.0, 0.0, 1.0),        # held and noise-free: one 1/30 °C step every 10 rows
 ])
 def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_samples_times(every, resolution, noise,
                                                                                         held):
@@ -588,8 +590,10 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
     t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
     err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
                                        for a, L in zip(pl.t_kept_s, pl.kept_s)])
-    slope = np.interp(pl.t_kept_s + 0.5 * pl.kept_s, t, np.gradient(truth, t))
-    up, down = slope > 0.02, slope < -0.02           # the ramps, at ±0.033 °C/s
+    rate = np.gradient(truth, t)
+    start, end = (np.interp(pl.t_kept_s + f * pl.kept_s, t, rate) for f in (0.0, 1.0))
+    up = (start > 0.02) & (end > 0.02)              # plateaus wholly on a ramp, at ±0.033 °C/s (a corner's plateau
+    down = (start < -0.02) & (end < -0.02)          # bends inside: the lag's test below covers it)
     diff = err[up].mean() - err[down].mean()
     se = np.hypot(err[up].std() / np.sqrt(up.sum()), err[down].std() / np.sqrt(down.sum()))
     assert abs(diff) < max(4 * se, 2e-4), (diff, se)
