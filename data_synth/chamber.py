@@ -62,6 +62,9 @@ N = round(duration_s·fs) samples at t_n = n/fs (``time_s``, continuous).
   sensor only on the samples n = ⌈k·m⌉ (k = 0, 1, …; m need not be an integer: a sensor read every 4/3 s
   into a 10 Hz log) and holds that reading until the next one (the usual forward fill of a slow channel
   into a fast log), and ``temperature_resolution_c`` rounds each reading to that step.
+  ``temperature_jitter_s`` > 0 (with m > 1) reads at t_k = k·m/fs + j_k instead, j_k white with that std
+  (a DAQ polling a sensor on its own clock): each reading is T_ch(t_k) + e_k, between rows, and is shown
+  from the first row at or after t_k.
 * The resonator follows a first-order lag, τ dT_r/dt = T_ch − T_r, τ = ``lag_s`` (0: T_r = T_ch),
   starting at equilibrium, T_r(0) = T_ch(0). It is integrated exactly: between samples where T_ch
   is linear with slope σ = (u_k − u_{k−1})/Δ (u = T_ch at the samples, Δ = 1/fs)::
@@ -640,6 +643,7 @@ def chamber_log(
     sensor_noise_c: float = 0.01,
     temperature_every: float = 1,
     temperature_resolution_c: float = 0.0,
+    temperature_jitter_s: float = 0.0,
     theta_step_deg: float | None = 1e-3,
 ) -> dict[str, np.ndarray]:
     """A thermal-chamber log.
@@ -661,14 +665,32 @@ def chamber_log(
     if n < 1:
         raise ValueError("the programme is shorter than one sample")
     time_s = np.arange(n, dtype=float) / fs
-    streams = np.random.SeedSequence(seed).spawn(6)
+    streams = np.random.SeedSequence(seed).spawn(7)
 
     t_ch = programme(time_s)
-    temp_log = t_ch.copy()
-    if sensor_noise_c > 0:
-        temp_log += sensor_noise_c * np.random.default_rng(streams[5]).standard_normal(n)
-    if temperature_resolution_c > 0:
-        temp_log = np.round(temp_log / temperature_resolution_c) * temperature_resolution_c
+    if temperature_jitter_s < 0:
+        raise ValueError("temperature_jitter_s must be >= 0")
+    if temperature_jitter_s > 0:
+        if temperature_every <= 1:
+            raise ValueError("temperature_jitter_s needs temperature_every > 1")
+        # readings at k·m/fs + jitter, between rows: each the chamber at its own instant, shown from the first
+        # row at or after it (rows before the first reading show the first)
+        t_read = np.arange(0.0, n, float(temperature_every)) / fs
+        t_read = np.sort(t_read + temperature_jitter_s * np.random.default_rng(streams[6]).standard_normal(
+            len(t_read)))
+        value = programme(np.clip(t_read, 0.0, programme.duration_s))
+        if sensor_noise_c > 0:
+            value += sensor_noise_c * np.random.default_rng(streams[5]).standard_normal(len(value))
+        if temperature_resolution_c > 0:
+            value = np.round(value / temperature_resolution_c) * temperature_resolution_c
+        temp_log = value[np.maximum(np.searchsorted(t_read, time_s, side="right") - 1, 0)]
+        temperature_every = 1           # done
+    else:
+        temp_log = t_ch.copy()
+        if sensor_noise_c > 0:
+            temp_log += sensor_noise_c * np.random.default_rng(streams[5]).standard_normal(n)
+        if temperature_resolution_c > 0:
+            temp_log = np.round(temp_log / temperature_resolution_c) * temperature_resolution_c
     if temperature_every > 1:       # readings on rows ⌈k·m⌉, each held until the next
         read = np.unique(np.ceil(np.arange(0.0, n, float(temperature_every)) - 1e-9).astype(np.int64))
         read = read[read < n]

@@ -77,6 +77,7 @@ class Plateaus:
     # plateau what its trace's noise statistic expects of the held readings, as a share of a fresh channel's, and
     # its degrees of freedom (N, 2) (`_held_noise_factor`); None for a fresh channel
     temperature_held_s: float = 0.0
+    temperature_held_jitter_s: float = 0.0   # the held readings' timing jitter, std [s] (0: on their grid)
     trace_age_s: np.ndarray | None = None
     trace_noise_factor: np.ndarray | None = None
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
@@ -307,6 +308,11 @@ HELD_SHARE = 0.95
 that must share one phase modulo it (file by file), for the channel to count as held."""
 
 
+HELD_CROSSING_VARY = 0.2
+"""`_held_period`: a quantised channel that changes by one step at a time is held only where in at least this share
+of the plateaus (of two gaps or more) the gaps span different numbers of periods: a fresh one crossing its steps
+keeps one spacing while the rate holds, and the rate holds through a plateau."""
+
 HELD_ROW_TOL = 0.02
 """A grid point within this many rows past a row is taken as on it (a fitted grid of readings taken on rows is
 exact only to its fit: ⌈φ + kP⌉ would move a reading one row late where the fit is a hair high)."""
@@ -328,23 +334,29 @@ def _a_resolution(q: float) -> bool:
 
 def _held_period(changes: list[tuple]) -> tuple[float, dict]:
     """The reading grid of a held temperature channel (a slow DAQ channel forward-filled into the gyro's rows):
-    the period P [rows] and per file its phase φ [rows], reading k taken at row position φ + kP and first seen on
-    the next row at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file, the rows where the
+    the period P [rows] and per file its phase φ and the readings' jitter σ [rows], reading k taken at row
+    position φ + kP (+ a jitter of std σ, 0 where the readings keep to their grid) and first seen on the next row
+    at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file, the rows where the
     temperature changed (its first `HELD_PROBE`) and the steps there. A candidate P is the mean of the gaps
     between changes within a row of the commonest gap, or a half or a third of it (a quantised reading may
-    repeat), at least `HELD_MIN_PERIOD`; held when at least `HELD_SHARE` of the gaps are within a row of a
-    multiple of P and, file by file (files with fewer than three changes say nothing), a straight line through
-    the changes against their reading numbers (`_reading_grid`) leaves them within one row of it, as the first
-    rows after a grid of readings are. A 1 Hz channel at 10 Hz: P = 10; read every 4/3 s: P = 13.33.
+    repeat), at least `HELD_MIN_PERIOD`; held when at least `HELD_SHARE` of the gaps are within a row (or
+    `HELD_JITTER_GAP` P, for readings that jitter) of a multiple of P and, file by file (files with fewer than
+    three changes say nothing), a straight line through the changes against their reading numbers
+    (`_reading_grid`) leaves them within one row of it, as the first rows after a grid of readings are, or
+    scattered about it as readings jittering by at most `HELD_JITTER_MAX` P are. A 1 Hz channel at 10 Hz:
+    P = 10; read every 4/3 s: P = 13.33; a DAQ that polls the sensor 1 Hz ± 30 ms: P = 10, σ ≈ 0.3.
 
     A fresh channel changes on nearly every row, or, quantised, where the temperature crosses a step. A quiet
     quantised one (a controller's filtered value) crosses its steps at a spacing that a steady ramp makes regular:
     its changes are all one step q, in the ramp's direction, to multiples of q, with no reading dithering back, and
     equally spaced. Those change rows alone cannot tell it from a held channel, so where the changes are all one
     step q to multiples of it, q a resolution (`_a_resolution`), with fewer than 5 % reversing, the gaps must also
-    differ in their number of periods (a held channel with sensor noise
-    crosses a step at varying readings; a noise-free held one quantised coarser than it moves between readings
-    is missed)."""
+    differ in their number of periods inside the plateaus, in at least `HELD_CROSSING_VARY` of them (a held channel
+    with sensor noise crosses a step at varying readings; a noise-free held one quantised coarser than it moves
+    between readings by a whole number of readings is missed). Counted over the whole log, a fresh channel's
+    spacing differs between ramps of different rates (0.05 °C steps at 2 °C/min up and 1 °C/min down: 15 and
+    30 rows), and a little sensor noise makes its crossings jitter about a steady ramp's grid just as jittered
+    readings do (0.01 °C steps at 1.5 °C/min with 0.001 °C of noise: every 4 rows ± 0.4)."""
     gaps = [np.diff(c[1]) for c in changes if len(c[1]) >= 2]
     g = np.concatenate(gaps) if gaps else np.zeros(0, int)
     if len(g) < 10:
@@ -359,11 +371,15 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
     near = float(g[np.abs(g - mode) <= 1].mean())
     for d in (1, 2, 3):                     # the largest period the gaps are multiples of
         P = near / d
-        if P < HELD_MIN_PERIOD:
+        if P < HELD_MIN_PERIOD - 0.1:       # (jittered readings every 4 rows leave gaps of 3 … 5, their mean 3.99)
             break
         k = np.maximum(np.round(g / P), 1.0)
-        if np.mean(np.abs(g - k * P) <= 1.0 + 1e-9) < HELD_SHARE or crossings and np.all(k == k[0]):
+        if np.mean(np.abs(g - k * P) <= max(1.0, HELD_JITTER_GAP * P) + 1e-9) < HELD_SHARE or _gaps_off_grid(g, k):
             continue
+        if crossings:       # the share of plateaus whose gaps span different numbers of periods
+            vary = [np.ptp(np.maximum(np.round(x / P), 1.0)) > 0 for x in gaps if len(x) >= 2]
+            if (np.mean(vary) if vary else 0.0) < HELD_CROSSING_VARY:
+                continue
         files = {}
         for c in changes:
             if len(c[1]):
@@ -371,21 +387,43 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
         grid = {f: _reading_grid(cs, P) for f, cs in files.items() if sum(map(len, cs)) >= 3}
         if grid and all(v is not None for v in grid.values()):
             P_all = float(np.median([v[0] for v in grid.values()]))
-            phase = {f: v[1] for f, v in grid.items()}
+            phase = {f: (v[1], v[2]) for f, v in grid.items()}
+            jitter = float(np.median([v[2] for v in grid.values()]))
             for f, cs in files.items():         # a file of too few changes: its first change a reading
-                phase.setdefault(f, float(min(c[0] for c in cs)))
+                phase.setdefault(f, (float(min(c[0] for c in cs)), jitter))
             return P_all, phase
     return 0.0, {}
 
 
-def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float] | None:
+def _gaps_off_grid(g: np.ndarray, k: np.ndarray) -> bool:
+    """Whether the gaps g [rows] between changes, numbered k periods each, are not k P on average for one P (fitted
+    through the origin): each number with ten gaps or more must have its mean within a row plus four standard
+    errors of k P. The gaps between first rows ⌈φ + jP⌉ of an exact grid are each within a row of k P, and jittered
+    readings scatter them about it; a quantised fresh channel's crossings at 3.53 readings per step are 30 and 40
+    rows apart, which the jitter's tolerance would take for 2 and 3 periods of 13.3 (means 2.1 and 1.85 rows off
+    the best P)."""
+    ks, inv, n = np.unique(k, return_inverse=True, return_counts=True)
+    mean = np.bincount(inv, weights=g) / n
+    sd = np.sqrt(np.maximum(np.bincount(inv, weights=g * g) / n - mean**2, 0.0))
+    use = n >= 10
+    if not use.any():
+        return False
+    P = np.sum((n * ks * mean)[use]) / np.sum((n * ks * ks)[use])
+    return bool(np.any(np.abs(mean - ks * P)[use] > 1.0 + 4.0 * sd[use] / np.sqrt(n[use])))
+
+
+def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float, float] | None:
     """One file's reading grid (P, φ) [rows] from its plateaus' change rows (in file order) and a first period P0:
     each change gets its reading number from the grid fitted so far (least squares of the rows on the numbers,
     plateau by plateau, so that a period known to a fraction of a row carries across the gaps between
     plateaus), and the grid holds when every change lies within one row after it (the 1st to 99th percentile
     of the residuals span at most 1.05 rows). φ is then the latest phase that no change precedes (the residuals'
     1st percentile: a glitch of one row moved the minimum by 4 rows), so that each change is the first row at or
-    after its grid point, ⌈φ + kP⌉. None otherwise."""
+    after its grid point, ⌈φ + kP⌉, and σ = 0. Where the changes keep to that span but not to those rows (readings
+    jittering about a row's time fall on either side of it at random), or scatter wider, and there are at least
+    `HELD_JITTER_MIN_CHANGES`, the readings jitter: φ and σ by the moments of their rows (`_jittered_phase`),
+    held when σ is at most `HELD_JITTER_MAX` P and the 1st to 99th percentile span at most 1.5 + 5.5σ (a normal
+    jitter's span is 4.65σ, plus a row). None otherwise."""
     changes = sorted(changes, key=lambda c: c[0])
     c0 = changes[0][0]
     P, phi = P0, c0
@@ -403,9 +441,79 @@ def _reading_grid(changes: list[np.ndarray], P0: float) -> tuple[float, float] |
             phi = (sc - P * sk) / n
     c, k = np.concatenate(rows), np.concatenate(nums)
     res = c - (phi + P * k)
-    if len(c) < 3 or P < HELD_MIN_PERIOD or np.quantile(res, 0.99) - np.quantile(res, 0.01) > 1.05:
+    if len(c) < 3 or P < HELD_MIN_PERIOD - 0.1:
         return None
-    return float(P), float(phi + np.quantile(res, 0.01))
+    span = np.quantile(res, 0.99) - np.quantile(res, 0.01)
+    first = phi + np.quantile(res, 0.01)
+    # without jitter every change is on the row the grid puts it (⌈φ + kP⌉); readings that jitter about a row's
+    # time fall on either side of it, at random, within a span of one row all the same
+    if span <= 1.05 and np.mean(np.ceil(first + P * k - HELD_ROW_TOL) == c) >= 0.99:
+        return float(P), float(first), 0.0
+    if len(c) < HELD_JITTER_MIN_CHANGES:
+        return None
+    phi_j, sigma = _jittered_phase(c, k, P, phi)
+    if not sigma <= HELD_JITTER_MAX * P or span > 1.5 + 5.5 * sigma:
+        return None
+    return float(P), phi_j, sigma
+
+
+HELD_JITTER_GAP = 0.3
+"""`_held_period`: with readings that jitter, the gaps between changes must lie within this share of the period
+(or a row) of a multiple of it."""
+
+HELD_JITTER_MAX = 0.1
+"""`_reading_grid`: the largest jitter of the readings' times it accepts, as a share of the period: the readings
+are then numbered without doubt (a reading 5σ early is still half a period from its neighbour)."""
+
+HELD_JITTER_MIN_CHANGES = 20
+"""`_reading_grid`: a file's grid with jitter is estimated from at least this many changes."""
+
+
+def _ceil_moments(g: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """E⌈y⌉ and E⌈y⌉² for y ~ N(g, σ²) [rows], elementwise: the row where a reading taken at y first shows."""
+    from scipy.special import ndtr
+
+    w = int(np.ceil(7.0 * sigma)) + 2
+    m = np.floor(g)[:, None] + np.arange(-w, w + 2)[None, :]
+    p = ndtr((m - g[:, None]) / sigma) - ndtr((m - 1.0 - g[:, None]) / sigma)      # P(m − 1 < y ≤ m)
+    return (p * m).sum(axis=1), (p * m * m).sum(axis=1)
+
+
+def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: int = 4000) -> tuple[float, float]:
+    """The phase φ and jitter σ [rows] of readings taken at φ + kP + ε, ε ~ N(0, σ²), each first shown on the row
+    ⌈φ + kP + ε⌉ = c: by the moments, mean_k E⌈φ + kP + ε⌉ = mean c and mean_k E(⌈φ + kP + ε⌉ − φ − kP)² =
+    mean (c − φ − kP)², solved in turn (`_ceil_moments`; both sides rise with φ, the second with σ), from the
+    least-squares line's φ − ½ (a reading shows on average half a row after it is taken). `most` changes, evenly
+    chosen, are enough. Where the first moment is flat in φ (σ well under a row, readings on rows) φ is the latest
+    that meets it, as `_reading_grid` takes the latest phase of a grid without jitter."""
+    if len(c) > most:
+        pick = np.linspace(0, len(c) - 1, most).astype(np.int64)
+        c, k = c[pick], k[pick]
+    base = P * k
+    target1 = float(c.mean())
+
+    def bisect(f, lo, hi, n=50):
+        """The largest x in [lo, hi] with f(x) <= 0, f non-decreasing."""
+        for _ in range(n):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if f(mid) <= 0 else (lo, mid)
+        return lo
+
+    res = c - (phi + base)
+    sigma = float(np.sqrt(max(res.var() - 1.0 / 12.0, 0.05**2)))
+    phi = phi - 0.5
+    for _ in range(3):
+        phi = bisect(lambda x: _ceil_moments(x + base, sigma)[0].mean() - target1, phi - 2.0, phi + 2.0)
+        g = phi + base
+        target2 = float(np.mean((c - g) ** 2))
+
+        def second(s, g=g):
+            m1, m2 = _ceil_moments(g, s)
+            return np.mean(m2 - 2 * g * m1 + g * g) - target2
+
+        sigma = bisect(second, 0.02, max(P / 4.0, 0.05), n=40)
+    phi = bisect(lambda x: _ceil_moments(x + base, sigma)[0].mean() - target1, phi - 2.0, phi + 2.0)
+    return float(phi), float(sigma)
 
 
 def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -428,22 +536,44 @@ def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt)
     blocks at their readings' times (`gyroid.thermal._resonator_trace`). Left uncorrected, a 1 Hz channel
     forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp 0.015 °C, opposite on heating and cooling legs,
     which a 10 min thermal lag almost absorbs but not at the ramps' corners (θ_B 4σ off at 70 °C with no check
-    failing, τ̂ 0.52 s short)."""
+    failing, τ̂ 0.52 s short). Readings that jitter (σ > 0 in `phase`): the mean of `_jittered_ages`, the age from
+    the instant each was taken."""
     w = np.nan_to_num(trace_n)
     ok = w > 0
     n = w.astype(np.int64)
     first = np.nan_to_num(trace_row).astype(np.int64)
     age = np.full(w.shape, np.nan)
     for i in range(len(w)):
-        phi = phase.get(int(file[i]), 0.0)
+        phi, sigma = phase.get(int(file[i]), (0.0, 0.0))
         for b in np.flatnonzero(ok[i]):
             r = first[i, b] + np.arange(n[i, b])
-            age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi + HELD_ROW_TOL) / period) * period
-                                            - HELD_ROW_TOL)) * dt
+            if sigma > 0:
+                age[i, b] = np.mean(_jittered_ages(r.astype(np.float64), period, phi, sigma)) * dt
+            else:
+                age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi + HELD_ROW_TOL) / period) * period
+                                                - HELD_ROW_TOL)) * dt
     # the slope through the blocks at their readings' times (at the samples' times a staircase's blocks bend)
     slope = block_slopes(trace_t - np.nan_to_num(age), trace_T, w)
     shift = (w * np.nan_to_num(age)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * slope
     return age, shift
+
+
+def _jittered_ages(r: np.ndarray, period: float, phi: float, sigma: float) -> np.ndarray:
+    """E[r − t*] [rows] for rows r of a held channel whose reading j is taken at t_j = φ + jP + ε_j, ε_j ~ N(0, σ²)
+    (`_jittered_phase`), t* the latest reading at or before r: over the three nearest readings j, each the latest
+    with probability Φ_j (1 − Φ_{j+1}) (Φ_j = Φ((r − φ − jP)/σ)), and then E[r − t_j | t_j ≤ r] =
+    r − φ − jP + σ ϕ(a)/Φ(a), a = (r − φ − jP)/σ (a truncated normal). Here a reading's age runs from the instant
+    it was taken, which the jitter makes known on average; without jitter it runs from the row where the reading
+    first shows, as a fresh channel's (`_reading_ages`)."""
+    from scipy.special import log_ndtr, ndtr
+
+    j = np.floor((r - phi) / period)[:, None] + np.arange(-1, 3)[None, :]       # j0 − 1 … j0 + 2
+    a = (r[:, None] - phi - j * period) / sigma
+    F = ndtr(a)
+    p = F[:, :3] * (1.0 - F[:, 1:])
+    mills = np.exp(-0.5 * a[:, :3] ** 2 - 0.5 * np.log(2 * np.pi) - log_ndtr(a[:, :3]))
+    ages = sigma * (a[:, :3] + mills)
+    return (p * ages).sum(axis=1) / np.maximum(p.sum(axis=1), 1e-300)
 
 
 def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.ndarray:
@@ -464,18 +594,32 @@ def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.n
         B = int(ok.sum())
         if B < 3:
             continue
-        phi = phase.get(int(file[i]), 0.0)
+        phi, sigma = phase.get(int(file[i]), (0.0, 0.0))
         n, start = w[i][ok], np.nan_to_num(trace_row[i][ok]).astype(np.int64)
-        j = np.arange(np.floor((start[0] - phi) / period) - 1, np.floor((start[-1] + n[-1] - phi) / period) + 2)
-        lo = np.ceil(phi + j * period - HELD_ROW_TOL)          # each reading's first row
-        hi = np.ceil(phi + (j + 1) * period - HELD_ROW_TOL)
-        over = np.clip(np.minimum(start[:, None] + n[:, None], hi[None, :])
-                       - np.maximum(start[:, None], lo[None, :]), 0, None)
-        DF = over / np.sqrt(n)[:, None]                       # √n_b f_bj
+        j = np.arange(np.floor((start[0] - phi) / period) - 1, np.floor((start[-1] + n[-1] - phi) / period) + 3)
+        end = start + n
+        if sigma > 0:
+            # with jitter each reading's first row e_j = ⌈t_j⌉ is random, independent across readings: E[F Fᵀ] summed
+            # over the pairs (e_j, e_{j+1}) that bound reading j, each value m with P(m − 1 < t_j ≤ m)
+            from scipy.special import ndtr
+
+            g = phi + j * period
+            m = np.floor(g - 7.0 * sigma)[:, None] + np.arange(int(np.ceil(14.0 * sigma)) + 3)[None, :]
+            pm = ndtr((m - g[:, None]) / sigma) - ndtr((m - 1.0 - g[:, None]) / sigma)       # (J + 1, S)
+            lo, hi = m[:-1, :, None], m[1:, None, :]                                             # (J, S, 1), (J, 1, S)
+            over = np.clip(np.minimum(end[:, None, None, None], hi[None]) - np.maximum(start[:, None, None, None],
+                                                                                       lo[None]), 0, None)
+            DF = over / np.sqrt(n)[:, None, None, None]                                          # (B, J, S, S)
+            MG = np.einsum("ajst,bjst,js,jt->ab", DF, DF, pm[:-1], pm[1:])
+        else:
+            edge = np.ceil(phi + j * period - HELD_ROW_TOL)
+            lo, hi = edge[:-1], edge[1:]                  # each reading's first row, and the next one's
+            over = np.clip(np.minimum(end[:, None], hi[None, :]) - np.maximum(start[:, None], lo[None, :]), 0, None)
+            DF = over / np.sqrt(n)[:, None]                       # √n_b f_bj
+            MG = DF @ DF.T
         t = trace_t[i][ok]
         X = np.sqrt(n)[:, None] * np.column_stack([np.ones(B), t - t.mean()])
         Q = np.linalg.qr(X)[0]
-        MG = DF @ DF.T
         MG -= Q @ (Q.T @ MG)
         tr = np.trace(MG)
         out[i] = tr / (B - 2) / period, tr**2 / max(np.sum(MG * MG.T), 1e-300)
@@ -595,7 +739,9 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
-        temperature_held_s=held * dt, trace_age_s=age, trace_noise_factor=noise_factor, **cross,
+        temperature_held_s=held * dt, trace_age_s=age,
+        temperature_held_jitter_s=float(np.median([v[1] for v in phase.values()])) * dt if held > 0 else 0.0,
+        trace_noise_factor=noise_factor, **cross,
         **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
            if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,
     )

@@ -6,8 +6,8 @@ Run:  .venv/bin/python studies/thermal_coverage.py --out studies/results/thermal
 Logs come from the independent generator `data_synth/chamber.py` (numpy, apart from the fit code): two legs
 −40 → 85 → −40 °C at 2 °C/min with 10 min soaks at the ends, the turntable cycling θ = 0, 11.25, 22.5,
 33.75, 45° × (+60, −60, 0 °/s), 10 s each, 10 Hz; white noise σ = 3e−4/3.2e−4 per sample, ρ = 0.64; the
-chamber sensor logged with 0.01 °C noise (in the "held" case read once a second and repeated in between, as a
-DAQ fills a slow channel into a fast log); the resonator lagging it by τ_th. The soak case steps every 10 °C
+chamber sensor logged with 0.01 °C noise (in the "held" cases read once a second and repeated in between, as a
+DAQ fills a slow channel into a fast log, once on the second and once with 50 ms of jitter); the resonator lagging it by τ_th. The soak case steps every 10 °C
 from −40 to 80 with 30 min soaks instead. Every log is fitted with the defaults of `gyroid lut`
 (`temperature_model="auto"`, `thermal_lag="auto"`, k fixed at 0.6, latitude 50.45°), and the table is
 built on −40 … 85 °C at 1 °C. Per seed, on the tested rows: the largest |error|/1σ of θ_B and θ_MK, the
@@ -36,11 +36,14 @@ CASES = {
     "poly, soaks every 10 C, lag 10 min": ("poly", 600.0, "soaks"),
     "poly, two-node lag 10 + 5 min": ("poly", 600.0, "ramps", 300.0),
     "poly, lag 10 min, 1 Hz temperature held": ("poly", 600.0, "ramps"),
+    "poly, lag 10 min, 1 Hz temperature held, 50 ms jitter": ("poly", 600.0, "ramps"),
 }
 """case: (laws, lag τ1 [s], plan[, τ2 [s] of a second node: chamber → case (τ1) → resonator (τ2)])."""
 
-HELD = {"poly, lag 10 min, 1 Hz temperature held": 10}
-"""case: the logged temperature read every m samples only and held in between (a slow DAQ channel)."""
+HELD = {"poly, lag 10 min, 1 Hz temperature held": (10, 0.0),
+        "poly, lag 10 min, 1 Hz temperature held, 50 ms jitter": (10, 0.05)}
+"""case: the logged temperature read every m samples only and held in between (a slow DAQ channel), and the
+std of the readings' times about that grid [s] (a DAQ polling the sensor on its own clock)."""
 
 
 def laws_of(name):
@@ -62,7 +65,7 @@ def run_one(case: str, seed: int) -> dict:
     prog = (ch.ramp_programme(-40.0, 85.0, rate_c_per_min=2.0, legs=2, soak_ends_s=600.0) if plan == "ramps"
             else ch.soak_programme(list(range(-40, 81, 10)), 1800.0, ramp_c_per_min=2.0))
     cols = ch.chamber_log(laws, prog, ch.Plan(dwell_s=10.0), lag_s=lag, lag2_s=lag2, seed=seed,
-                          temperature_every=HELD.get(case, 1))
+                          temperature_every=HELD.get(case, (1, 0.0))[0], temperature_jitter_s=HELD.get(case, (1, 0.0))[1])
     log = Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, f"{case}-{seed}")
     t0 = time.perf_counter()
     res = fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45)

@@ -557,36 +557,49 @@ def test_the_two_node_c_filter_follows_the_two_node_lag(tmp_path):
     assert np.max(np.abs(lag_response(t, x, tau) - y)) > 0.1      # one node is not this filter
 
 
-@pytest.mark.parametrize("every, resolution, noise, held", [
-    (10, 0.0, 0.01, 1.0),       # a 1 Hz channel forward-filled at 10 Hz
-    (10, 0.1, 0.01, 1.0),       # ... quantised to 0.1 °C: readings repeat, gaps of 2 and 3 periods
-    (4, 0.01, 0.01, 0.4),
-    (40 / 3, 0.0, 0.01, 4 / 3),  # read every 4/3 s: readings 13 and 14 rows apart, on a grid of 13.33
-    (7.3, 0.01, 0.01, 0.73),
-    (1, 0.0, 0.01, 0.0),        # fresh channels: never taken for held
-    (1, 0.01, 0.01, 0.0),
-    (1, 0.01, 0.001, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
-    (1, 0.1, 0.0, 0.0),         # quantised and noise-free: one 0.1 °C step every 30 rows, on both legs
-    (10, 0.0, 0.0, 1.0),        # held and noise-free: one 1/30 °C step every 10 rows
+@pytest.mark.parametrize("every, resolution, noise, jitter, held", [
+    (10, 0.0, 0.01, 0.0, 1.0),       # a 1 Hz channel forward-filled at 10 Hz
+    (10, 0.1, 0.01, 0.0, 1.0),       # ... quantised to 0.1 °C: readings repeat, gaps of 2 and 3 periods
+    (4, 0.01, 0.01, 0.0, 0.4),
+    (40 / 3, 0.0, 0.01, 0.0, 4 / 3),  # read every 4/3 s: readings 13 and 14 rows apart, on a grid of 13.33
+    (7.3, 0.01, 0.01, 0.0, 0.73),
+    (10, 0.0, 0.01, 0.03, 1.0),      # polled 1 Hz ± 30 ms: on either side of a row at random
+    (10, 0.0, 0.01, 0.08, 1.0),      # ± 80 ms: gaps of 8 … 12 rows
+    (10, 0.1, 0.01, 0.05, 1.0),      # quantised coarser than it moves per reading: one step every 2 to 4 readings
+    (4, 0.01, 0.01, 0.03, 0.4),      # gaps of 3 … 5 rows
+    (40 / 3, 0.0, 0.01, 0.05, 4 / 3),
+    (1, 0.0, 0.01, 0.0, 0.0),        # fresh channels: never taken for held
+    (1, 0.01, 0.01, 0.0, 0.0),
+    (1, 0.01, 0.001, 0.0, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
+    (1, 0.1, 0.0, 0.0, 0.0),         # quantised and noise-free: one 0.1 °C step every 30 rows, on both legs
+    (1, 0.05, 0.001, 0.0, 0.0),      # ... 0.05 °C steps and a little noise: crossings every 15 rows ± 0.3
+    (10, 0.0, 0.0, 0.0, 1.0),        # held and noise-free: one 1/30 °C step every 10 rows
 ])
 def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_samples_times(every, resolution, noise,
-                                                                                        held):
+                                                                                        jitter, held):
     """A slow temperature channel forward-filled into a fast log reads late: a 1 Hz reading held over ten 10 Hz
     samples is on average 0.45 s old, 0.015 °C on a 2 °C/min ramp, opposite on heating and cooling (with a 10 min
-    lag it put θ_B 4σ off, exit 0). `plateaus` finds the hold from where the temperature changes (a period m and
-    one row phase per file) and moves each plateau's temperature to its samples' times. Against the generator's
+    lag it put θ_B 4σ off, exit 0; polled with 30 ms of jitter it was not found, and θ_B was 4.3σ off, exit 0).
+    `plateaus` finds the hold from where the temperature changes (a period m, and per file a phase and the
+    readings' jitter) and moves each plateau's temperature to its samples' times. Against the generator's
     true chamber temperature averaged over each plateau's kept samples: no difference between the legs beyond
-    the sensor noise (4 standard errors), where uncorrected it would be 0.03 °C; and the sensor's noise level,
-    which the trace's blocks of held readings read at 0.63 of it without their model (`_held_noise_factor`)."""
+    the sensor noise (4 standard errors), where uncorrected it would be 0.03 °C; the jitter, where it exceeds
+    half a row; and the sensor's noise level, which the trace's blocks of held readings read at 0.63 of it without
+    their model (`_held_noise_factor`). With jitter on a ramp, which reading fills a block's edge rows is itself
+    random, a real share of the trace's noise, so there the level is only bounded below."""
     from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
     from gyroid.io import Log
     from gyroid.reduction import plateaus
 
     prog = ramp_programme(-20.0, 20.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0)
     cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=3, sensor_noise_c=noise,
-                       temperature_every=every, temperature_resolution_c=resolution)
+                       temperature_every=every, temperature_resolution_c=resolution, temperature_jitter_s=jitter)
     pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held"))
     assert pl.temperature_held_s == pytest.approx(held, rel=1e-4, abs=1e-9)
+    if jitter >= 0.05:
+        assert pl.temperature_held_jitter_s == pytest.approx(jitter, rel=0.25)
+    elif jitter == 0:
+        assert pl.temperature_held_jitter_s == 0.0
     t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
     err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
                                        for a, L in zip(pl.t_kept_s, pl.kept_s)])
@@ -602,7 +615,11 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
     from gyroid.thermal import sensor_noise_level
 
     if resolution < noise:
-        assert sensor_noise_level(pl) == pytest.approx(every * (noise**2 + resolution**2 / 12), rel=0.1)
+        level, expected = sensor_noise_level(pl), every * (noise**2 + resolution**2 / 12)
+        if jitter:
+            assert level > 0.9 * expected
+        else:
+            assert level == pytest.approx(expected, rel=0.1)
 
 
 @pytest.mark.slow

@@ -138,7 +138,10 @@ def _load(run: Run, a):
             + (f" ({pl.n_dropped_plateaus} plateaus too short, dropped)" if pl.n_dropped_plateaus else ""))
     if pl.temperature_held_s:
         run.say(f"temperature channel held between readings every {pl.temperature_held_s:.3g} s (a slow channel "
-                "filled forward): each plateau's temperature moved to its samples' times")
+                "filled forward"
+                + (f"; the readings' times jitter by {pl.temperature_held_jitter_s:.2g} s rms"
+                   if pl.temperature_held_jitter_s else "")
+                + "): each plateau's temperature moved to its samples' times")
     if pl.rate_var is not None or pl.theta_var is not None:
         jit = [f"{what} {np.sqrt(np.median(v * pl.n)):.3g} {unit} rms" for what, v, unit in
                (("table rate", pl.rate_var, "deg/s"), ("wave angle", pl.theta_var, "deg")) if v is not None and v.any()]
