@@ -77,7 +77,8 @@ class Plateaus:
     # plateau what its trace's noise statistic expects of the held readings, as a share of a fresh channel's, and
     # its degrees of freedom (N, 2) (`_held_noise_factor`); None for a fresh channel
     temperature_held_s: float = 0.0
-    temperature_held_jitter_s: float = 0.0   # the held readings' timing jitter, std [s] (0: on their grid)
+    temperature_held_jitter_s: float = 0.0   # the held readings' timing jitter, std [s] (0: on their grid; NaN: under
+    # what the rows resolve, readings jittering about a row's time)
     trace_age_s: np.ndarray | None = None
     trace_noise_factor: np.ndarray | None = None
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
@@ -290,9 +291,11 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     size[:nk % nb] += 1
     first = np.concatenate([[0], np.cumsum(size)[:-1]])
     trace = np.full((4, TRACE_BLOCKS), np.nan)
-    Tk = r.temperature[keep:]
-    changed = np.flatnonzero(Tk[1:] != Tk[:-1])[:HELD_PROBE] + 1
-    gaps = (r.file, r.line + keep + changed, Tk[changed] - Tk[changed - 1], Tk[changed])   # where, by how much, to
+    Tk, Ta = r.temperature[keep:], r.temperature           # kept rows; all rows, the settling's too, for the probe
+    changed = np.flatnonzero(Ta[1:] != Ta[:-1])[:HELD_PROBE] + 1
+    # where, by how much, to what; and the plateau's first and last rows with their values (`_held_period`)
+    gaps = (r.file, r.line + changed, Ta[changed] - Ta[changed - 1], Ta[changed],
+            (r.line, float(Ta[0]), r.line + len(Ta) - 1, float(Ta[-1])))
     trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, r.line + keep + first]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
@@ -312,6 +315,9 @@ HELD_CROSSING_VARY = 0.2
 """`_held_period`: a quantised channel that changes by one step at a time is held only where in at least this share
 of the plateaus (of two gaps or more) the gaps span different numbers of periods: a fresh one crossing its steps
 keeps one spacing while the rate holds, and the rate holds through a plateau."""
+
+HELD_CROSSING_PLATEAUS = 10
+"""... and in at least this many plateaus (one plateau of dithered gaps 38, 1, 1 took a fresh 0.1 °C channel for held)."""
 
 HELD_ROW_TOL = 0.02
 """A grid point within this many rows past a row is taken as on it (a fitted grid of readings taken on rows is
@@ -337,53 +343,82 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
     the period P [rows] and per file its phase φ and the readings' jitter σ [rows], reading k taken at row
     position φ + kP (+ a jitter of std σ, 0 where the readings keep to their grid) and first seen on the next row
     at or after it; (0, {}) for a fresh channel. `changes`: per plateau its file, the rows where the
-    temperature changed (its first `HELD_PROBE`) and the steps there. A candidate P is the mean of the gaps
-    between changes within a row of the commonest gap, or a half or a third of it (a quantised reading may
-    repeat), at least `HELD_MIN_PERIOD`; held when at least `HELD_SHARE` of the gaps are within a row (or
+    temperature changed (its first `HELD_PROBE`) and the steps there, and its edge rows (`_with_boundary_changes`);
+    the gaps are those inside the plateaus and from each plateau's last change to the next one's first. A
+    candidate P is the mean of the gaps about the commonest gap (its row either side, and further while the rows
+    are filled: a jittered gap's spread), or 1/2 … 1/6 of it (a quantised reading may repeat: gaps of 3 and 4
+    periods), at least `HELD_MIN_PERIOD`; held when at least `HELD_SHARE` of the gaps are within a row (or
     `HELD_JITTER_GAP` P, for readings that jitter) of a multiple of P and, file by file (files with fewer than
     three changes say nothing), a straight line through the changes against their reading numbers
     (`_reading_grid`) leaves them within one row of it, as the first rows after a grid of readings are, or
     scattered about it as readings jittering by at most `HELD_JITTER_MAX` P are. A 1 Hz channel at 10 Hz:
-    P = 10; read every 4/3 s: P = 13.33; a DAQ that polls the sensor 1 Hz ± 30 ms: P = 10, σ ≈ 0.3.
+    P = 10; read every 4/3 s: P = 13.33; a DAQ that polls the sensor 1 Hz ± 80 ms: P = 10, σ ≈ 0.8 (± 30 ms about
+    a row's time: σ is not resolved, `JITTER_RESOLVED`).
 
     A fresh channel changes on nearly every row, or, quantised, where the temperature crosses a step. A quiet
     quantised one (a controller's filtered value) crosses its steps at a spacing that a steady ramp makes regular:
     its changes are all one step q, in the ramp's direction, to multiples of q, with no reading dithering back, and
     equally spaced. Those change rows alone cannot tell it from a held channel, so where the changes are all one
     step q to multiples of it, q a resolution (`_a_resolution`), with fewer than 5 % reversing, the gaps must also
-    differ in their number of periods inside the plateaus, in at least `HELD_CROSSING_VARY` of them (a held channel
+    differ in their number of periods inside the plateaus, in at least `HELD_CROSSING_VARY` of them and of at least
+    `HELD_CROSSING_PLATEAUS` (a held channel
     with sensor noise crosses a step at varying readings; a noise-free held one quantised coarser than it moves
     between readings by a whole number of readings is missed). Counted over the whole log, a fresh channel's
     spacing differs between ramps of different rates (0.05 °C steps at 2 °C/min up and 1 °C/min down: 15 and
     30 rows), and a little sensor noise makes its crossings jitter about a steady ramp's grid just as jittered
     readings do (0.01 °C steps at 1.5 °C/min with 0.001 °C of noise: every 4 rows ± 0.4)."""
+    changes = _with_boundary_changes(changes)
     gaps = [np.diff(c[1]) for c in changes if len(c[1]) >= 2]
-    g = np.concatenate(gaps) if gaps else np.zeros(0, int)
+    files = {}
+    for c in changes:
+        if len(c[1]):
+            files.setdefault(int(c[0]), []).append(np.asarray(c[1], dtype=np.float64))
+    # and from each plateau's last change to the next one's first: a period as long as the plateaus leaves them
+    # one change each, or none (a chamber sensor logged every 10 s on 10 s plateaus)
+    across = []
+    for f, rows in files.items():
+        files[f] = rows = sorted(rows, key=lambda r: r[0])
+        across.append(np.array([b[0] - a[-1] for a, b in zip(rows, rows[1:])], dtype=np.int64))
+    g = np.concatenate(gaps + across).astype(np.int64) if gaps or across else np.zeros(0, np.int64)
     if len(g) < 10:
         return 0.0, {}
     size = np.abs(np.concatenate([np.asarray(c[2], np.float64) for c in changes if len(c[2])]))
     value = np.concatenate([np.asarray(c[3], np.float64) for c in changes if len(c[3])])
-    back = np.mean([np.mean(np.diff(np.sign(c[2])) != 0) for c in changes if len(c[2]) >= 2])
+    flips = []          # whether each change reverses the one before, over each file's changes in row order
+    for f in files:
+        mine = [x for x in changes if int(x[0]) == f and len(x[1])]
+        rows, steps = (np.concatenate([np.asarray(x[i], np.float64) for x in mine]) for i in (1, 2))
+        flips.append(np.diff(np.sign(steps[np.argsort(rows, kind="stable")])) != 0)
+    flips = np.concatenate(flips) if flips else np.zeros(0, bool)
+    back = float(flips.mean()) if len(flips) else 1.0
     q = size.max()
     crossings = bool(np.allclose(size, q, rtol=1e-6, atol=0.0) and back < 0.05 and _a_resolution(q)
                      and np.allclose(value / q, np.round(value / q), rtol=0.0, atol=1e-6))
-    mode = int(np.argmax(np.bincount(g)))
-    near = float(g[np.abs(g - mode) <= 1].mean())
-    for d in (1, 2, 3):                     # the largest period the gaps are multiples of
+    count = np.bincount(g)
+    mode = int(np.argmax(count))
+    # the gaps about the commonest one: its row and the next, and further while the rows about it are filled (one
+    # empty row allowed) up to `HELD_JITTER_GAP` of it: jittered gaps spread by rows about the period, and their
+    # mode is then anywhere in it, while a quantised channel's 2, 3 and 4 periods (20, 30, 40 rows) stay apart
+    lo = hi = mode
+    reach = max(1, int(HELD_JITTER_GAP * mode))
+    while lo > max(mode - reach, 1) and (count[lo - 1] or lo > mode - 1 or lo >= 2 and count[lo - 2]):
+        lo -= 1
+    while hi < min(mode + reach, len(count) - 1) and (count[hi + 1] or hi < mode + 1
+                                                       or hi + 2 < len(count) and count[hi + 2]):
+        hi += 1
+    near = float(g[(g >= lo) & (g <= hi)].mean())
+    for d in range(1, 7):                   # the largest period the gaps are multiples of
         P = near / d
         if P < HELD_MIN_PERIOD - 0.1:       # (jittered readings every 4 rows leave gaps of 3 … 5, their mean 3.99)
             break
         k = np.maximum(np.round(g / P), 1.0)
-        if np.mean(np.abs(g - k * P) <= max(1.0, HELD_JITTER_GAP * P) + 1e-9) < HELD_SHARE or _gaps_off_grid(g, k):
+        if np.mean(np.abs(g - k * P) <= max(1.0, HELD_JITTER_GAP * P) + 1e-9) < HELD_SHARE or _gaps_off_grid(g, k) \
+                or np.mean(g < 0.5 * P) > HELD_SHORT_SHARE:
             continue
         if crossings:       # the share of plateaus whose gaps span different numbers of periods
             vary = [np.ptp(np.maximum(np.round(x / P), 1.0)) > 0 for x in gaps if len(x) >= 2]
-            if (np.mean(vary) if vary else 0.0) < HELD_CROSSING_VARY:
+            if len(vary) < HELD_CROSSING_PLATEAUS or np.mean(vary) < HELD_CROSSING_VARY:
                 continue
-        files = {}
-        for c in changes:
-            if len(c[1]):
-                files.setdefault(int(c[0]), []).append(np.asarray(c[1], dtype=np.float64))
         grid = {f: _reading_grid(cs, P) for f, cs in files.items() if sum(map(len, cs)) >= 3}
         if grid and all(v is not None for v in grid.values()):
             P_all = float(np.median([v[0] for v in grid.values()]))
@@ -393,6 +428,23 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
                 phase.setdefault(f, (float(min(c[0] for c in cs)), jitter))
             return P_all, phase
     return 0.0, {}
+
+
+def _with_boundary_changes(changes: list[tuple]) -> list[tuple]:
+    """`changes` (per plateau: file, change rows, steps, values, and its edges (first row, its value, last row, its
+    value)) with a change on a plateau's first row where the previous plateau of its file ends on the row before
+    with another value: a reading that lands on a plateau's first row (readings every 5 s on 10 s plateaus, one
+    on each boundary) is otherwise seen in neither. The probe's length `HELD_PROBE` holds."""
+    out = [list(c[:4]) for c in changes]
+    order = sorted(range(len(changes)), key=lambda i: (int(changes[i][0]), changes[i][4][0]))
+    for a, b in zip(order, order[1:]):
+        (fa, ea), (fb, eb) = (changes[a][0], changes[a][4]), (changes[b][0], changes[b][4])
+        if fa == fb and eb[0] == ea[2] + 1 and eb[1] != ea[3]:
+            c = out[b]
+            c[1] = np.concatenate([[eb[0]], c[1]])[:HELD_PROBE]
+            c[2] = np.concatenate([[eb[1] - ea[3]], c[2]])[:HELD_PROBE]
+            c[3] = np.concatenate([[eb[1]], c[3]])[:HELD_PROBE]
+    return [tuple(c) for c in out]
 
 
 def _gaps_off_grid(g: np.ndarray, k: np.ndarray) -> bool:
@@ -461,6 +513,11 @@ HELD_JITTER_GAP = 0.3
 """`_held_period`: with readings that jitter, the gaps between changes must lie within this share of the period
 (or a row) of a multiple of it."""
 
+HELD_SHORT_SHARE = 0.01
+"""`_held_period`: the largest share of gaps under half the period (a held channel's readings are a period apart, to
+within their jitter; a quantised fresh one dithers back a row after crossing a step: 5 % of its gaps at 0.002 °C of
+noise on 0.1 °C steps, and 5.0 % of its changes reversing, just above the 5 % that marks a channel crossing its steps)."""
+
 HELD_JITTER_MAX = 0.1
 """`_reading_grid`: the largest jitter of the readings' times it accepts, as a share of the period: the readings
 are then numbered without doubt (a reading 5σ early is still half a period from its neighbour)."""
@@ -479,7 +536,16 @@ def _ceil_moments(g: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     return (p * m).sum(axis=1), (p * m * m).sum(axis=1)
 
 
-def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: int = 4000) -> tuple[float, float]:
+JITTER_FLOOR = 0.02
+"""`_jittered_phase`'s least jitter [rows]."""
+
+JITTER_RESOLVED = 0.5
+"""The least jitter [rows] that `Plateaus.temperature_held_jitter_s` reports; NaN (fit.json null) below. Readings
+jittering about a row's time fall on either side of it half the time whatever their jitter under a row, so the
+rows barely measure it (a review found 0.002 s reported for 30 ms); the phase, which the ages need, is measured."""
+
+
+def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: int = 1000) -> tuple[float, float]:
     """The phase φ and jitter σ [rows] of readings taken at φ + kP + ε, ε ~ N(0, σ²), each first shown on the row
     ⌈φ + kP + ε⌉ = c: by the moments, mean_k E⌈φ + kP + ε⌉ = mean c and mean_k E(⌈φ + kP + ε⌉ − φ − kP)² =
     mean (c − φ − kP)², solved in turn (`_ceil_moments`; both sides rise with φ, the second with σ), from the
@@ -492,7 +558,7 @@ def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: in
     base = P * k
     target1 = float(c.mean())
 
-    def bisect(f, lo, hi, n=50):
+    def bisect(f, lo, hi, n=32):
         """The largest x in [lo, hi] with f(x) <= 0, f non-decreasing."""
         for _ in range(n):
             mid = 0.5 * (lo + hi)
@@ -500,7 +566,7 @@ def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: in
         return lo
 
     res = c - (phi + base)
-    sigma = float(np.sqrt(max(res.var() - 1.0 / 12.0, 0.05**2)))
+    sigma = float(np.sqrt(max(res.var() - 1.0 / 12.0, (2 * JITTER_FLOOR)**2)))
     phi = phi - 0.5
     for _ in range(3):
         phi = bisect(lambda x: _ceil_moments(x + base, sigma)[0].mean() - target1, phi - 2.0, phi + 2.0)
@@ -511,7 +577,7 @@ def _jittered_phase(c: np.ndarray, k: np.ndarray, P: float, phi: float, most: in
             m1, m2 = _ceil_moments(g, s)
             return np.mean(m2 - 2 * g * m1 + g * g) - target2
 
-        sigma = bisect(second, 0.02, max(P / 4.0, 0.05), n=40)
+        sigma = bisect(second, JITTER_FLOOR, max(P / 4.0, 0.05))
     phi = bisect(lambda x: _ceil_moments(x + base, sigma)[0].mean() - target1, phi - 2.0, phi + 2.0)
     return float(phi), float(sigma)
 
@@ -531,9 +597,9 @@ def block_slopes(t: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
 def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt):
     """A held channel's reading ages (`_held_period`): row r holds reading k = ⌊(r − φ)/P⌋ (P the period, φ its
     file's phase), taken on the row where it first shows, ⌈φ + kP⌉ (as a fresh channel's reading is taken on its
-    own row), so r − ⌈φ + kP⌉ rows old; each trace block's mean age [s] (N, B), and each plateau mean's shift to its samples'
-    times, the mean age times the plateau's own slope (`block_slopes`) [°C] (N,). The lag filter takes the
-    blocks at their readings' times (`gyroid.thermal._resonator_trace`). Left uncorrected, a 1 Hz channel
+    own row), so r − ⌈φ + kP⌉ rows old; each trace block's mean age [s] (N, B), and each plateau mean's shift to its
+    samples' times [°C] (N,), through the blocks at their samples' times (`held_at_samples`). The lag filter takes
+    the blocks at their readings' times (`gyroid.thermal._resonator_trace`). Left uncorrected, a 1 Hz channel
     forward-filled at 10 Hz is 0.45 s late: on a 2 °C/min ramp 0.015 °C, opposite on heating and cooling legs,
     which a 10 min thermal lag almost absorbs but not at the ramps' corners (θ_B 4σ off at 70 °C with no check
     failing, τ̂ 0.52 s short). Readings that jitter (σ > 0 in `phase`): the mean of `_jittered_ages`, the age from
@@ -552,10 +618,47 @@ def _reading_ages(trace_t, trace_T, trace_n, trace_row, file, period, phase, dt)
             else:
                 age[i, b] = np.mean(r - np.ceil(phi + np.floor((r - phi + HELD_ROW_TOL) / period) * period
                                                 - HELD_ROW_TOL)) * dt
-    # the slope through the blocks at their readings' times (at the samples' times a staircase's blocks bend)
-    slope = block_slopes(trace_t - np.nan_to_num(age), trace_T, w)
-    shift = (w * np.nan_to_num(age)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300) * slope
+    moved = held_at_samples(trace_t, trace_T, age, file)
+    shift = (w * np.nan_to_num(moved - trace_T)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
     return age, shift
+
+
+def held_at_samples(trace_t, trace_T, age, file) -> np.ndarray:
+    """A held channel's trace blocks (N, B) [°C] at their samples' times: file by file, the blocks taken at their
+    readings' times t − a (`_reading_ages`) are the knots of a piecewise-linear temperature, the input the lag
+    filter assumes (`gyroid.thermal.lag_response`), read at each block's mean sample time t; past a file's last
+    knot along the line through its last two distinct knots. Between readings a block's own plateau need not
+    hold a second one: a sensor logged every 10 s on 10 s plateaus fills every block of a plateau with one
+    reading, whose slope through its blocks is then nothing, and the next reading is in the next plateau (the
+    plateau's line had left such logs 5 s stale, refused at 5–23σ). Blocks without samples stay NaN."""
+    y = np.full(np.shape(trace_T), np.nan)
+    a = np.nan_to_num(age)
+    for f in np.unique(file):
+        idx = np.flatnonzero(file == f)
+        t, T = trace_t[idx].ravel(), trace_T[idx].ravel()
+        ok = np.flatnonzero(np.isfinite(t) & np.isfinite(T))
+        if not len(ok):
+            continue
+        knot = t[ok] - a[idx].ravel()[ok]
+        order = np.argsort(knot, kind="stable")
+        kt, kv = knot[order], T[ok][order]
+        out = np.interp(t[ok], kt, kv)
+        late = t[ok] > kt[-1]
+        distinct = np.flatnonzero(kt < kt[-1])
+        if late.any() and len(distinct):
+            j = distinct[-1]
+            out[late] = kv[-1] + (t[ok][late] - kt[-1]) * (kv[-1] - kv[j]) / (kt[-1] - kt[j])
+        flat = np.full(t.shape, np.nan)
+        flat[ok] = out
+        y[idx] = flat.reshape(len(idx), -1)
+    return y
+
+
+def _jitter_s(phase: dict, dt: float) -> float:
+    """The held readings' jitter [s] over the files (`_held_period`'s σ, median): 0 on an exact grid, NaN where the
+    rows do not resolve it (`JITTER_FLOOR`)."""
+    sigma = float(np.median([v[1] for v in phase.values()]))
+    return math.nan if 0 < sigma < JITTER_RESOLVED else sigma * dt
 
 
 def _jittered_ages(r: np.ndarray, period: float, phi: float, sigma: float) -> np.ndarray:
@@ -599,18 +702,20 @@ def _held_noise_factor(trace_t, trace_n, trace_row, file, period, phase) -> np.n
         j = np.arange(np.floor((start[0] - phi) / period) - 1, np.floor((start[-1] + n[-1] - phi) / period) + 3)
         end = start + n
         if sigma > 0:
-            # with jitter each reading's first row e_j = ⌈t_j⌉ is random, independent across readings: E[F Fᵀ] summed
-            # over the pairs (e_j, e_{j+1}) that bound reading j, each value m with P(m − 1 < t_j ≤ m)
+            # with jitter each reading's first row e_j = ⌈t_j⌉ is random, independent across readings. Reading j
+            # fills g_b(e_{j+1}) − g_b(e_j) rows of block b, g_b(x) = clip(x − start_b, 0, n_b), so E[F_j F_jᵀ] =
+            # E[g g ᵀ(e_{j+1})] + E[g gᵀ(e_j)] − E g(e_{j+1}) E gᵀ(e_j) − E g(e_j) E gᵀ(e_{j+1}): each edge's own
+            # moments over its values m, P(m − 1 < t_j ≤ m)
             from scipy.special import ndtr
 
             g = phi + j * period
             m = np.floor(g - 7.0 * sigma)[:, None] + np.arange(int(np.ceil(14.0 * sigma)) + 3)[None, :]
             pm = ndtr((m - g[:, None]) / sigma) - ndtr((m - 1.0 - g[:, None]) / sigma)       # (J + 1, S)
-            lo, hi = m[:-1, :, None], m[1:, None, :]                                             # (J, S, 1), (J, 1, S)
-            over = np.clip(np.minimum(end[:, None, None, None], hi[None]) - np.maximum(start[:, None, None, None],
-                                                                                       lo[None]), 0, None)
-            DF = over / np.sqrt(n)[:, None, None, None]                                          # (B, J, S, S)
-            MG = np.einsum("ajst,bjst,js,jt->ab", DF, DF, pm[:-1], pm[1:])
+            G = np.clip(m[:, :, None] - start[None, None, :], 0, n[None, None, :]) / np.sqrt(n)  # (J + 1, S, B)
+            mu = np.einsum("es,esb->eb", pm, G)
+            MG = np.einsum("es,esb,esc->bc", pm, G, G) * 2.0 - np.einsum("es,esb,esc->bc", pm[[0, -1]], G[[0, -1]],
+                                                                            G[[0, -1]])
+            MG -= mu[1:].T @ mu[:-1] + mu[:-1].T @ mu[1:]
         else:
             edge = np.ceil(phi + j * period - HELD_ROW_TOL)
             lo, hi = edge[:-1], edge[1:]                  # each reading's first row, and the next one's
@@ -740,7 +845,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
         temperature_held_s=held * dt, trace_age_s=age,
-        temperature_held_jitter_s=float(np.median([v[1] for v in phase.values()])) * dt if held > 0 else 0.0,
+        temperature_held_jitter_s=_jitter_s(phase, dt) if held > 0 else 0.0,
         trace_noise_factor=noise_factor, **cross,
         **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
            if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,

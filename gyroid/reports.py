@@ -150,8 +150,10 @@ def fit_document(res, provenance: dict | None = None) -> dict:
             "n_plateaus_dropped": pl.n_dropped_plateaus, "settle_s": pl.settle_s,
             # a held (slow, forward-filled) temperature channel's reading period, its readings re-timed; 0: fresh
             "temperature_held_s": pl.temperature_held_s,
-            # those readings' timing jitter, std [s], from the rows where they first show (0: on their grid)
-            "temperature_held_jitter_s": pl.temperature_held_jitter_s,
+            # those readings' timing jitter, std [s], from the rows where they first show (0: on their grid; null:
+            # they jitter about a row's time by less than the rows resolve)
+            "temperature_held_jitter_s": (pl.temperature_held_jitter_s if np.isfinite(pl.temperature_held_jitter_s)
+                                          else None),
             "rms_x": res.rms[0], "rms_y": res.rms[1], "rms_unit": "output", "chi2": res.chi2, "dof": res.dof,
             "reduced_chi2": res.chi2 / res.dof if res.dof > 0 else None,
             "jacobian_condition_number": res.condition_number, "timings_s": res.timings_s,

@@ -110,23 +110,36 @@ def _resonator_trace(pl, tau_s: float, q: float = 0.0):
     y = np.array(pl.trace_temperature_c, dtype=np.float64)
     w = pl.trace_n / pl.trace_n.sum(axis=1, keepdims=True)              # block weights: their sample counts
     age = getattr(pl, "trace_age_s", None)
-    if age is not None and tau_s <= 0:      # a held channel (`reduction._reading_ages`): at the samples' times
-        from .reduction import block_slopes
+    if age is not None:
+        # a held channel (`reduction._reading_ages`): the blocks at their readings' times are the knots of the
+        # piecewise-linear input, which the filter runs through together with the same input read at the blocks'
+        # samples' times (`reduction.held_at_samples`), where the output is taken
+        from .reduction import held_at_samples
 
-        y = y + np.nan_to_num(age) * block_slopes(pl.trace_t_s - np.nan_to_num(age), y, w)[:, None]
+        at = held_at_samples(pl.trace_t_s, y, age, pl.file)
+        if tau_s <= 0:
+            return at, w
+        for f in np.unique(pl.file):
+            idx = np.flatnonzero(pl.file == f)
+            t, T, u = pl.trace_t_s[idx].ravel(), y[idx].ravel(), at[idx].ravel()
+            ok = np.flatnonzero(np.isfinite(t) & np.isfinite(u))
+            knot = t[ok] - np.nan_to_num(age[idx].ravel()[ok])
+            times, values = np.concatenate([knot, t[ok]]), np.concatenate([T[ok], u[ok]])
+            order = np.argsort(times, kind="stable")
+            out = np.empty(len(times))
+            out[order] = lag_response(times[order], values[order], tau_s, q=q)
+            flat = np.full(t.shape, np.nan)
+            flat[ok] = out[len(ok):]
+            y[idx] = flat.reshape(len(idx), -1)
+        return y, w
     if tau_s > 0:
         for f in np.unique(pl.file):
             idx = np.flatnonzero(pl.file == f)
             t, T = pl.trace_t_s[idx].ravel(), pl.trace_temperature_c[idx].ravel()
-            if age is not None:             # each block's reading at its own time, the output back at the samples'
-                a = np.nan_to_num(age[idx].ravel())
-                t = t - a
             ok = np.flatnonzero(np.isfinite(t))
             order = ok[np.argsort(t[ok], kind="stable")]
             flat = np.full(t.shape, np.nan)
-            flat[order] = out = lag_response(t[order], T[order], tau_s, q=q)
-            if age is not None:     # moved on by the output's own rate, τ_th dy/dt = reading − y (one node of τ_th:
-                flat[order] = out + a[order] * (T[order] - out) / tau_s     # a two-node lag's on its ramps)
+            flat[order] = lag_response(t[order], T[order], tau_s, q=q)
             y[idx] = flat.reshape(len(idx), -1)
     return y, w
 
@@ -290,7 +303,10 @@ def sensor_noise_level(pl) -> float | None:
     k = float(np.median(B[use] - 2))
     held = getattr(pl, "trace_noise_factor", None)
     if held is not None:            # a held channel: what the statistic expects of its readings (`reduction`)
-        s2, k = s2 / held[use, 0], float(np.nanmedian(held[use, 1]))
+        inform = held[use, 0] > 1e-9    # a plateau whose blocks all hold one reading says nothing of its noise
+        if not inform.any():
+            return None
+        s2, k = s2[inform] / held[use, 0][inform], float(np.nanmedian(held[use, 1][inform]))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
     return nu if nu > 1e-18 else None          # below 1e-9 °C: round-off of a noise-free trace
 

@@ -567,7 +567,10 @@ def test_the_two_node_c_filter_follows_the_two_node_lag(tmp_path):
     (10, 0.0, 0.01, 0.08, 1.0),      # ± 80 ms: gaps of 8 … 12 rows
     (10, 0.1, 0.01, 0.05, 1.0),      # quantised coarser than it moves per reading: one step every 2 to 4 readings
     (4, 0.01, 0.01, 0.03, 0.4),      # gaps of 3 … 5 rows
-    (40 / 3, 0.0, 0.01, 0.05, 4 / 3),
+    (40 / 3, 0.0, 0.01, 0.08, 4 / 3),
+    (50, 0.01, 0.01, 0.0, 5.0),      # a chamber sensor logged every 5 s on 10 s plateaus: one reading on each boundary
+    (100, 0.0, 0.01, 0.0, 10.0),     # every 10 s: one reading fills each plateau, changing on its first row
+    (100, 0.0, 0.01, 0.5, 10.0),
     (1, 0.0, 0.01, 0.0, 0.0),        # fresh channels: never taken for held
     (1, 0.01, 0.01, 0.0, 0.0),
     (1, 0.01, 0.001, 0.0, 0.0),      # quantised and quiet: on the ramps a step every 3 samples, at phases of its own
@@ -596,10 +599,12 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
                        temperature_every=every, temperature_resolution_c=resolution, temperature_jitter_s=jitter)
     pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "held"))
     assert pl.temperature_held_s == pytest.approx(held, rel=1e-4, abs=1e-9)
-    if jitter >= 0.05:
+    if jitter >= 0.08:
         assert pl.temperature_held_jitter_s == pytest.approx(jitter, rel=0.25)
     elif jitter == 0:
         assert pl.temperature_held_jitter_s == 0.0
+    elif jitter < 0.05:         # about a row's time, under a row: the rows cannot tell how much, and say so
+        assert np.isnan(pl.temperature_held_jitter_s)
     t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
     err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
                                        for a, L in zip(pl.t_kept_s, pl.kept_s)])
@@ -616,7 +621,9 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
 
     if resolution < noise:
         level, expected = sensor_noise_level(pl), every * (noise**2 + resolution**2 / 12)
-        if jitter:
+        if every >= 100 and not jitter:     # no plateau holds two readings: its blocks say nothing of the noise
+            assert level is None
+        elif jitter:
             assert level > 0.9 * expected
         else:
             assert level == pytest.approx(expected, rel=0.1)

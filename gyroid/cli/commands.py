@@ -140,7 +140,8 @@ def _load(run: Run, a):
         run.say(f"temperature channel held between readings every {pl.temperature_held_s:.3g} s (a slow channel "
                 "filled forward"
                 + (f"; the readings' times jitter by {pl.temperature_held_jitter_s:.2g} s rms"
-                   if pl.temperature_held_jitter_s else "")
+                   if pl.temperature_held_jitter_s > 0 else "; the readings' times jitter, under a row"
+                   if pl.temperature_held_jitter_s != 0 else "")
                 + "): each plateau's temperature moved to its samples' times")
     if pl.rate_var is not None or pl.theta_var is not None:
         jit = [f"{what} {np.sqrt(np.median(v * pl.n)):.3g} {unit} rms" for what, v, unit in
