@@ -81,6 +81,9 @@ class Plateaus:
     # what the rows resolve, readings jittering about a row's time)
     trace_age_s: np.ndarray | None = None
     trace_noise_factor: np.ndarray | None = None
+    # the sensor's noise level [°C²] (per row, as a fresh channel's) from the held readings' second differences
+    # (`_reading_noise`), for logs whose plateaus hold too few readings to show it; None: not seen
+    temperature_held_noise_c2: float | None = None
     lag_s: float = 0.0                 # `temperature_c` is the resonator's under this thermal lag τ_th [s]
     lag_q: float = 0.0                 # ... of this two-node shape q = τ₁τ₂/τ_th² (0: one node; `gyroid.thermal`)
     rate_var: np.ndarray | None = None   # (N,) variance of each plateau's mean measured table rate [(°/s)²], and
@@ -293,10 +296,10 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     trace = np.full((4, TRACE_BLOCKS), np.nan)
     Tk, Ta = r.temperature[keep:], r.temperature           # kept rows; all rows, the settling's too, for the probe
     changed = np.flatnonzero(Ta[1:] != Ta[:-1])[:HELD_PROBE] + 1
-    # where, by how much, to what; and the plateau's first and last rows with their values (`_held_period`)
-    gaps = (r.file, r.line + changed, Ta[changed] - Ta[changed - 1], Ta[changed],
-            (r.line, float(Ta[0]), r.line + len(Ta) - 1, float(Ta[-1])))
-    trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, r.line + keep + first]
+    # when, by how much, to what; and the plateau's first and last times with their values (`_held_period`): times,
+    # not file rows, so that rows a DAQ dropped do not move the readings' grid
+    gaps = (r.file, t[changed], Ta[changed] - Ta[changed - 1], Ta[changed], (t[0], float(Ta[0]), t[-1], float(Ta[-1])))
+    trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, tk[first]]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
     return (measured[1][0], measured[0][0], r.temperature[keep:].mean(), nk, m, d.T @ d, t[0], tk[0], nk * dt_i,
@@ -428,6 +431,55 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
                 phase.setdefault(f, (float(min(c[0] for c in cs)), jitter))
             return P_all, phase
     return 0.0, {}
+
+
+def _reading_noise(changes: list[tuple], period: float, least: int = 20) -> float | None:
+    """A held channel's noise level [°C²] per row (P ν_r, as a fresh channel of the same low-frequency level:
+    `gyroid.thermal.sensor_noise_level`) from its readings themselves: over runs of three consecutive readings,
+    each a period after the one before (the probe's changes in row order, across plateau edges), the second
+    difference of their values is e₃ − 2e₂ + e₁ plus the ramp's curvature, so ν_r = mean(dd²)/6 over those within 5
+    robust σ (a ramp's corner is an outlier; the median alone read a 0.01 °C-quantised reading 35 % high). None from
+    fewer than `least`. A sensor logged every 10 s
+    on 10 s plateaus fills all of a plateau's blocks with one reading, which then say nothing of its noise, and τ̂'s
+    stated error had left the sensor's share out (its z over ten seeds −4.4 … 3.2)."""
+    dd = []
+    for f in {int(c[0]) for c in changes}:
+        mine = [c for c in _with_boundary_changes(changes) if int(c[0]) == f and len(c[1])]
+        if not mine:
+            continue
+        rows = np.concatenate([np.asarray(c[1], np.float64) for c in mine])
+        val = np.concatenate([np.asarray(c[3], np.float64) for c in mine])
+        o = np.argsort(rows, kind="stable")
+        rows, val = rows[o], val[o]
+        step = np.diff(rows)
+        one = np.abs(step - period) <= max(1.0, HELD_JITTER_GAP * period)
+        d = np.diff(val)
+        both = one[1:] & one[:-1]
+        dd.append((d[1:] - d[:-1])[both])
+    dd = np.concatenate(dd) if dd else np.zeros(0)
+    if len(dd) < least:
+        return None
+    scale = np.median(dd**2) / 0.4549                   # for the cut only: a quantised reading's dd is not normal
+    return float(period * np.mean(dd[dd**2 <= 25.0 * scale] ** 2) / 6.0)
+
+
+def _on_rows(changes: list[tuple], trace_first_s: np.ndarray, file: np.ndarray, dt: float):
+    """The held-channel probe's times [s] (`_statistics`: per plateau its changes' times and its edges' times) and
+    the trace blocks' first times (N, B) as rows of a regular grid of spacing `dt` from each file's first sample:
+    round((t − t₀)/dt). Where a DAQ dropped rows the file's row numbers skip the readings' grid (one dropped row in
+    each 1 000 left a 1 Hz channel's period at 0.999 s and its correction 0.014 °C off; three drops of 1 to 37 rows
+    and it was not found), the times do not."""
+    t0 = {}
+    for c in changes:
+        t0[int(c[0])] = min(t0.get(int(c[0]), math.inf), c[4][0])
+    out = []
+    for c in changes:
+        o = t0[int(c[0])]
+        row = lambda t: np.rint((np.asarray(t, dtype=np.float64) - o) / dt)  # noqa: E731
+        e = c[4]
+        out.append((c[0], row(c[1]).astype(np.int64), c[2], c[3], (int(row(e[0])), e[1], int(row(e[2])), e[3])))
+    origin = np.array([t0.get(int(f), 0.0) for f in file])
+    return out, np.rint((trace_first_s - origin[:, None]) / dt)
 
 
 def _with_boundary_changes(changes: list[tuple]) -> list[tuple]:
@@ -827,9 +879,10 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
                          ("transient_obs", "transient_obs_gram", "transient_obs_grad"), start=2)})
     else:
         haar_ss = haar_all
-    trace = np.array(cols[13])                                  # (N, 4, B): times, temperatures, sizes, rows
+    trace = np.array(cols[13])                              # (N, 4, B): times, temperatures, sizes, first times
     trace_T, temperature_c = trace[:, 1], np.array(cols[2])
-    held, phase = _held_period(cols[17])
+    changes, trace[:, 3] = _on_rows(cols[17], trace[:, 3], np.array(cols[9]), dt)
+    held, phase = _held_period(changes)
     noise_factor = age = None
     if held > 0:
         age, shift = _reading_ages(trace[:, 0], trace_T, trace[:, 2], trace[:, 3], np.array(cols[9]), held, phase, dt)
@@ -846,7 +899,8 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
         temperature_held_s=held * dt, trace_age_s=age,
         temperature_held_jitter_s=_jitter_s(phase, dt) if held > 0 else 0.0,
-        trace_noise_factor=noise_factor, **cross,
+        trace_noise_factor=noise_factor, temperature_held_noise_c2=_reading_noise(changes, held) if held > 0 else None,
+        **cross,
         **({"rate_var": np.array([c[0] for c in cols[16]]), "theta_var": np.array([c[1] for c in cols[16]])}
            if any(c != (0.0, 0.0) for c in cols[16]) else {}), segmentation=seg,
     )

@@ -292,8 +292,9 @@ def sensor_noise_level(pl) -> float | None:
     w = np.where(ok, nb, 0.0)
     B = ok.sum(axis=1)
     use = B >= 4
+    from_readings = getattr(pl, "temperature_held_noise_c2", None)   # a held channel's, from its readings
     if not use.any():
-        return None
+        return from_readings
     sw = w.sum(axis=1, keepdims=True)
     t0 = np.where(ok, t, 0.0) - (w * np.where(ok, t, 0.0)).sum(axis=1, keepdims=True) / sw
     y0 = np.where(ok, y, 0.0) - (w * np.where(ok, y, 0.0)).sum(axis=1, keepdims=True) / sw
@@ -303,9 +304,14 @@ def sensor_noise_level(pl) -> float | None:
     k = float(np.median(B[use] - 2))
     held = getattr(pl, "trace_noise_factor", None)
     if held is not None:            # a held channel: what the statistic expects of its readings (`reduction`)
-        inform = held[use, 0] > 1e-9    # a plateau whose blocks all hold one reading says nothing of its noise
-        if not inform.any():
-            return None
+        # a plateau whose blocks hold under four readings says nothing of its noise about their line (two, both
+        # re-timed, lie on it): the readings' own level then (`reduction._reading_noise`)
+        when = np.sort(np.where(ok, t - np.nan_to_num(age), np.inf), axis=1)       # the blocks' reading times
+        new = np.isfinite(when[:, 1:]) & (np.diff(when, axis=1) > 1e-6)
+        readings = np.isfinite(when[:, 0]) + new.sum(axis=1)
+        inform = (held[use, 0] > 1e-9) & (readings[use] >= 4)
+        if inform.sum() < 3:
+            return from_readings
         s2, k = s2[inform] / held[use, 0][inform], float(np.nanmedian(held[use, 1][inform]))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
     return nu if nu > 1e-18 else None          # below 1e-9 °C: round-off of a noise-free trace

@@ -7,7 +7,8 @@ Logs come from the independent generator `data_synth/chamber.py` (numpy, apart f
 −40 → 85 → −40 °C at 2 °C/min with 10 min soaks at the ends, the turntable cycling θ = 0, 11.25, 22.5,
 33.75, 45° × (+60, −60, 0 °/s), 10 s each, 10 Hz; white noise σ = 3e−4/3.2e−4 per sample, ρ = 0.64; the
 chamber sensor logged with 0.01 °C noise (in the "held" cases read once a second and repeated in between, as a
-DAQ fills a slow channel into a fast log, once on the second and once with 50 ms of jitter); the resonator lagging it by τ_th. The soak case steps every 10 °C
+DAQ fills a slow channel into a fast log, once on the second and once with 50 ms of jitter; and read every 10 s,
+one reading per plateau); the resonator lagging it by τ_th. The soak case steps every 10 °C
 from −40 to 80 with 30 min soaks instead. Every log is fitted with the defaults of `gyroid lut`
 (`temperature_model="auto"`, `thermal_lag="auto"`, k fixed at 0.6, latitude 50.45°), and the table is
 built on −40 … 85 °C at 1 °C. Per seed, on the tested rows: the largest |error|/1σ of θ_B and θ_MK, the
@@ -37,11 +38,13 @@ CASES = {
     "poly, two-node lag 10 + 5 min": ("poly", 600.0, "ramps", 300.0),
     "poly, lag 10 min, 1 Hz temperature held": ("poly", 600.0, "ramps"),
     "poly, lag 10 min, 1 Hz temperature held, 50 ms jitter": ("poly", 600.0, "ramps"),
+    "poly, lag 10 min, temperature read every 10 s": ("poly", 600.0, "ramps"),
 }
 """case: (laws, lag τ1 [s], plan[, τ2 [s] of a second node: chamber → case (τ1) → resonator (τ2)])."""
 
 HELD = {"poly, lag 10 min, 1 Hz temperature held": (10, 0.0),
-        "poly, lag 10 min, 1 Hz temperature held, 50 ms jitter": (10, 0.05)}
+        "poly, lag 10 min, 1 Hz temperature held, 50 ms jitter": (10, 0.05),
+        "poly, lag 10 min, temperature read every 10 s": (100, 0.0)}
 """case: the logged temperature read every m samples only and held in between (a slow DAQ channel), and the
 std of the readings' times about that grid [s] (a DAQ polling the sensor on its own clock)."""
 

@@ -11,7 +11,8 @@ _RUN_CACHE = None
 if "GYROID_JAX_CACHE" not in os.environ:
     _RUN_CACHE = os.environ["GYROID_JAX_CACHE"] = tempfile.mkdtemp(prefix="gyroid-test-jax-")
 
-HEAVY_FIRST = ("test_thermal.py", "test_readme.py", "test_reliability.py", "test_fleet.py", "test_plots.py")
+HEAVY_FIRST = ("test_thermal_laws.py", "test_thermal.py", "test_readme.py", "test_reliability.py", "test_fleet.py",
+               "test_plots.py")
 """Files scheduled first under ``--dist loadfile`` (each goes whole to one worker, in collection order): the
 longest file started last was the suite's critical path."""
 

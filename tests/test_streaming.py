@@ -3,6 +3,7 @@ Parquet and Feather logs (`gyroid convert`) fit exactly as their CSV does."""
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -32,7 +33,7 @@ def _same(a, b):
         elif f.name == "transient":
             if (x is None) != (y is None) or (x is not None and x.tau_s != y.tau_s):
                 out.append(f.name)
-        elif x != y:
+        elif x != y and not (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)):
             out.append(f.name)
     return out
 

@@ -605,6 +605,24 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
         assert pl.temperature_held_jitter_s == 0.0
     elif jitter < 0.05:         # about a row's time, under a row: the rows cannot tell how much, and say so
         assert np.isnan(pl.temperature_held_jitter_s)
+    _no_leg_difference(cols, pl)
+    # the sensor's noise per sample, as a fresh channel of the same low-frequency level: m times a reading's
+    # variance (σ² + q²/12 where the step q is finer than the noise)
+    from gyroid.thermal import sensor_noise_level
+
+    if resolution < noise:
+        level, expected = sensor_noise_level(pl), every * (noise**2 + resolution**2 / 12)
+        if every >= 100 and not jitter:     # no plateau holds two readings: the level from the readings themselves
+            assert level == pytest.approx(expected, rel=0.15)
+        elif jitter:
+            assert level > 0.9 * expected
+        else:
+            assert level == pytest.approx(expected, rel=0.1)
+
+
+def _no_leg_difference(cols, pl):
+    """Each plateau's temperature against the generator's true chamber temperature over its kept samples: no
+    difference between the heating and the cooling legs beyond 4 standard errors (or 2e−4 °C)."""
     t, truth = cols["time_s"], cols["true_chamber_temperature_c"]
     err = pl.temperature_c - np.array([truth[(t >= a - 1e-9) & (t < a + L - 1e-9)].mean()
                                        for a, L in zip(pl.t_kept_s, pl.kept_s)])
@@ -615,18 +633,25 @@ def test_a_held_temperature_channel_is_found_and_its_readings_moved_to_the_sampl
     diff = err[up].mean() - err[down].mean()
     se = np.hypot(err[up].std() / np.sqrt(up.sum()), err[down].std() / np.sqrt(down.sum()))
     assert abs(diff) < max(4 * se, 2e-4), (diff, se)
-    # the sensor's noise per sample, as a fresh channel of the same low-frequency level: m times a reading's
-    # variance (σ² + q²/12 where the step q is finer than the noise)
-    from gyroid.thermal import sensor_noise_level
 
-    if resolution < noise:
-        level, expected = sensor_noise_level(pl), every * (noise**2 + resolution**2 / 12)
-        if every >= 100 and not jitter:     # no plateau holds two readings: its blocks say nothing of the noise
-            assert level is None
-        elif jitter:
-            assert level > 0.9 * expected
-        else:
-            assert level == pytest.approx(expected, rel=0.1)
+
+def test_a_held_channel_keeps_its_readings_grid_where_rows_were_dropped():
+    """A DAQ that drops rows (here 1, 3 and 37 of them, and one row in every 997) leaves the file's row numbers off
+    the readings' grid, which runs on in time: found by rows, a 1 Hz channel held at 10 Hz was missed (three
+    drops: 0.45 s stale) or given a period of 0.999 s. The grid is kept in time (`reduction._on_rows`)."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+
+    prog = ramp_programme(-20.0, 20.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0)
+    cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=3, temperature_every=10)
+    keep = np.ones(len(cols["time_s"]), bool)
+    for a, n in [(5003, 37), (20011, 3), (31000, 1)] + [(i, 1) for i in range(1000, 40000, 997)]:
+        keep[a:a + n] = False
+    cols = {k: v[keep] for k, v in cols.items()}
+    pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "dropped"))
+    assert pl.temperature_held_s == pytest.approx(1.0, rel=1e-6)
+    _no_leg_difference(cols, pl)
 
 
 @pytest.mark.slow
