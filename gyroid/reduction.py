@@ -298,7 +298,8 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     changed = np.flatnonzero(Ta[1:] != Ta[:-1])[:HELD_PROBE] + 1
     # when, by how much, to what; and the plateau's first and last times with their values (`_held_period`): times,
     # not file rows, so that rows a DAQ dropped do not move the readings' grid
-    gaps = (r.file, t[changed], Ta[changed] - Ta[changed - 1], Ta[changed], (t[0], float(Ta[0]), t[-1], float(Ta[-1])))
+    gaps = (r.file, t[changed], Ta[changed] - Ta[changed - 1], Ta[changed],
+            (t[0], float(Ta[0]), t[-1], float(Ta[-1]), r.line, r.line + n - 1))
     trace[:, :nb] = [np.add.reduceat(tk, first) / size, np.add.reduceat(Tk, first) / size, size, tk[first]]
     measured = [(float(v[keep:].mean()), float(v[keep:].var(ddof=1)) / nk) if v is not None else (x, 0.0)
                 for v, x in ((r.rate_values, r.rate_dps), (r.theta_values, r.theta_deg))]
@@ -362,8 +363,8 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
     quantised one (a controller's filtered value) crosses its steps at a spacing that a steady ramp makes regular:
     its changes are all one step q, in the ramp's direction, to multiples of q, with no reading dithering back, and
     equally spaced. Those change rows alone cannot tell it from a held channel, so where the changes are all one
-    step q to multiples of it, q a resolution (`_a_resolution`), with fewer than 5 % reversing, the gaps must also
-    differ in their number of periods inside the plateaus, in at least `HELD_CROSSING_VARY` of them and of at least
+    step q to multiples of it, q a resolution (`_a_resolution`), however many reverse (a ramp's corners), the gaps
+    must also differ in their number of periods inside the plateaus, in at least `HELD_CROSSING_VARY` of them and of at least
     `HELD_CROSSING_PLATEAUS` (a held channel
     with sensor noise crosses a step at varying readings; a noise-free held one quantised coarser than it moves
     between readings by a whole number of readings is missed). Counted over the whole log, a fresh channel's
@@ -387,15 +388,8 @@ def _held_period(changes: list[tuple]) -> tuple[float, dict]:
         return 0.0, {}
     size = np.abs(np.concatenate([np.asarray(c[2], np.float64) for c in changes if len(c[2])]))
     value = np.concatenate([np.asarray(c[3], np.float64) for c in changes if len(c[3])])
-    flips = []          # whether each change reverses the one before, over each file's changes in row order
-    for f in files:
-        mine = [x for x in changes if int(x[0]) == f and len(x[1])]
-        rows, steps = (np.concatenate([np.asarray(x[i], np.float64) for x in mine]) for i in (1, 2))
-        flips.append(np.diff(np.sign(steps[np.argsort(rows, kind="stable")])) != 0)
-    flips = np.concatenate(flips) if flips else np.zeros(0, bool)
-    back = float(flips.mean()) if len(flips) else 1.0
     q = size.max()
-    crossings = bool(np.allclose(size, q, rtol=1e-6, atol=0.0) and back < 0.05 and _a_resolution(q)
+    crossings = bool(np.allclose(size, q, rtol=1e-6, atol=0.0) and _a_resolution(q)
                      and np.allclose(value / q, np.round(value / q), rtol=0.0, atol=1e-6))
     count = np.bincount(g)
     mode = int(np.argmax(count))
@@ -463,23 +457,34 @@ def _reading_noise(changes: list[tuple], period: float, least: int = 20) -> floa
     return float(period * np.mean(dd[dd**2 <= 25.0 * scale] ** 2) / 6.0)
 
 
-def _on_rows(changes: list[tuple], trace_first_s: np.ndarray, file: np.ndarray, dt: float):
+def _on_rows(changes: list[tuple], trace_first_s: np.ndarray, file: np.ndarray, dt: float) -> tuple:
     """The held-channel probe's times [s] (`_statistics`: per plateau its changes' times and its edges' times) and
-    the trace blocks' first times (N, B) as rows of a regular grid of spacing `dt` from each file's first sample:
-    round((t − t₀)/dt). Where a DAQ dropped rows the file's row numbers skip the readings' grid (one dropped row in
+    the trace blocks' first times (N, B) as rows of a regular grid from each file's first sample, round((t − t₀)/Δt),
+    Δt the file's own spacing over its plateaus that lost no row (`dt`, the log's median spacing, where none), and
+    those spacings {file: Δt}.
+    Where a DAQ dropped rows the file's row numbers skip the readings' grid (one dropped row in
     each 1 000 left a 1 Hz channel's period at 0.999 s and its correction 0.014 °C off; three drops of 1 to 37 rows
     and it was not found), the times do not."""
-    t0 = {}
-    for c in changes:
-        t0[int(c[0])] = min(t0.get(int(c[0]), math.inf), c[4][0])
+    t0, step = {}, {}
+    for f in {int(c[0]) for c in changes}:
+        mine = [c[4] for c in changes if int(c[0]) == f]
+        t0[f] = min(e[0] for e in mine)
+        # the file's own spacing: its plateaus' spans over their rows, those that lost no row (within half a row of
+        # the median spacing; a global median spacing 7e−5 low put ±1 ms of timestamp jitter 1.7 rows off the grid
+        # over 25 800 rows)
+        span = np.array([e[2] - e[0] for e in mine])
+        rows = np.array([e[5] - e[4] for e in mine], dtype=np.float64)
+        good = (rows > 0) & (np.abs(span - dt * rows) <= 0.5 * dt)
+        step[f] = float(span[good].sum() / rows[good].sum()) if good.any() else dt
     out = []
     for c in changes:
-        o = t0[int(c[0])]
-        row = lambda t: np.rint((np.asarray(t, dtype=np.float64) - o) / dt)  # noqa: E731
+        o, d = t0[int(c[0])], step[int(c[0])]
+        row = lambda t: np.rint((np.asarray(t, dtype=np.float64) - o) / d)  # noqa: E731
         e = c[4]
         out.append((c[0], row(c[1]).astype(np.int64), c[2], c[3], (int(row(e[0])), e[1], int(row(e[2])), e[3])))
     origin = np.array([t0.get(int(f), 0.0) for f in file])
-    return out, np.rint((trace_first_s - origin[:, None]) / dt)
+    spacing = np.array([step.get(int(f), dt) for f in file])
+    return out, np.rint((trace_first_s - origin[:, None]) / spacing[:, None]), step
 
 
 def _with_boundary_changes(changes: list[tuple]) -> list[tuple]:
@@ -568,7 +573,7 @@ HELD_JITTER_GAP = 0.3
 HELD_SHORT_SHARE = 0.01
 """`_held_period`: the largest share of gaps under half the period (a held channel's readings are a period apart, to
 within their jitter; a quantised fresh one dithers back a row after crossing a step: 5 % of its gaps at 0.002 °C of
-noise on 0.1 °C steps, and 5.0 % of its changes reversing, just above the 5 % that marks a channel crossing its steps)."""
+noise on 0.1 °C steps)."""
 
 HELD_JITTER_MAX = 0.1
 """`_reading_grid`: the largest jitter of the readings' times it accepts, as a share of the period: the readings
@@ -881,7 +886,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         haar_ss = haar_all
     trace = np.array(cols[13])                              # (N, 4, B): times, temperatures, sizes, first times
     trace_T, temperature_c = trace[:, 1], np.array(cols[2])
-    changes, trace[:, 3] = _on_rows(cols[17], trace[:, 3], np.array(cols[9]), dt)
+    changes, trace[:, 3], spacing = _on_rows(cols[17], trace[:, 3], np.array(cols[9]), dt)
     held, phase = _held_period(changes)
     noise_factor = age = None
     if held > 0:
@@ -897,7 +902,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
-        temperature_held_s=held * dt, trace_age_s=age,
+        temperature_held_s=held * float(np.median(list(spacing.values()))) if held > 0 else 0.0, trace_age_s=age,
         temperature_held_jitter_s=_jitter_s(phase, dt) if held > 0 else 0.0,
         trace_noise_factor=noise_factor, temperature_held_noise_c2=_reading_noise(changes, held) if held > 0 else None,
         **cross,

@@ -293,6 +293,8 @@ def sensor_noise_level(pl) -> float | None:
     B = ok.sum(axis=1)
     use = B >= 4
     from_readings = getattr(pl, "temperature_held_noise_c2", None)   # a held channel's, from its readings
+    if from_readings is not None and not from_readings > 1e-18:        # round-off of a noise-free one
+        from_readings = None
     if not use.any():
         return from_readings
     sw = w.sum(axis=1, keepdims=True)
@@ -304,17 +306,14 @@ def sensor_noise_level(pl) -> float | None:
     k = float(np.median(B[use] - 2))
     held = getattr(pl, "trace_noise_factor", None)
     if held is not None:            # a held channel: what the statistic expects of its readings (`reduction`)
-        # a plateau whose blocks hold under four readings says nothing of its noise about their line (two, both
-        # re-timed, lie on it): the readings' own level then (`reduction._reading_noise`)
-        when = np.sort(np.where(ok, t - np.nan_to_num(age), np.inf), axis=1)       # the blocks' reading times
-        new = np.isfinite(when[:, 1:]) & (np.diff(when, axis=1) > 1e-6)
-        readings = np.isfinite(when[:, 0]) + new.sum(axis=1)
-        inform = (held[use, 0] > 1e-9) & (readings[use] >= 4)
+        # a plateau of under three reading periods says nothing of its noise about their line (two re-timed
+        # readings lie on it): the readings' own level then (`reduction._reading_noise`)
+        inform = (held[use, 0] > 1e-9) & (pl.kept_s[use] >= 3.0 * pl.temperature_held_s)
         if inform.sum() < 3:
             return from_readings
         s2, k = s2[inform] / held[use, 0][inform], float(np.nanmedian(held[use, 1][inform]))
     nu = float(np.median(s2)) / (1.0 - 2.0 / (9.0 * k)) ** 3
-    return nu if nu > 1e-18 else None          # below 1e-9 °C: round-off of a noise-free trace
+    return nu if nu > 1e-18 else from_readings if held is not None else None   # below 1e-9 °C: round-off
 
 
 def _filter_start(pl, tau: float):

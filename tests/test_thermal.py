@@ -654,6 +654,40 @@ def test_a_held_channel_keeps_its_readings_grid_where_rows_were_dropped():
     _no_leg_difference(cols, pl)
 
 
+def test_a_held_channel_is_found_through_timestamp_jitter():
+    """Timestamps jittering ± 1 ms (a DAQ's clock): the log's median spacing came out 7e−5 low, which over 25 800
+    rows put the readings' grid 1.7 rows off and the heating/cooling legs 5σ apart. Each file's own spacing is
+    taken over its plateaus."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+
+    prog = ramp_programme(-20.0, 20.0, rate_c_per_min=2.0, legs=2, soak_ends_s=300.0)
+    cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=3, temperature_every=10)
+    cols["time_s"] = cols["time_s"] + np.random.default_rng(7).uniform(-1e-3, 1e-3, len(cols["time_s"]))
+    pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "clock"))
+    assert pl.temperature_held_s == pytest.approx(1.0, rel=1e-5)
+    assert pl.temperature_held_jitter_s == 0.0
+    _no_leg_difference(cols, pl)
+
+
+@pytest.mark.parametrize("programme", ["legs", "steps"])
+def test_a_quantised_fresh_channel_on_short_legs_is_not_taken_for_held(programme):
+    """A noise-free 0.1 °C channel on legs of a few steps: its crossings keep one spacing along each leg and whole
+    minutes keep them on one grid across the soaks, while the corners make a tenth of its changes reverse. A review
+    found both logs taken for held (60 s and 12 s), the temperatures then 2–8 × further off."""
+    from data_synth.chamber import Plan, chamber_log, polynomial_laws, ramp_programme, soak_programme
+    from gyroid.io import Log
+    from gyroid.reduction import plateaus
+
+    prog = (ramp_programme(20.0, 21.0, rate_c_per_min=0.1, legs=6, soak_ends_s=120.0) if programme == "legs"
+            else soak_programme([20.0, 20.5] * 8, 300.0, ramp_c_per_min=0.5))
+    cols = chamber_log(polynomial_laws(), prog, Plan(dwell_s=10.0), seed=1, sensor_noise_c=0.0,
+                       temperature_resolution_c=0.1)
+    pl = plateaus(Log.from_columns({k: v for k, v in cols.items() if not k.startswith("true")}, "fresh"))
+    assert pl.temperature_held_s == 0.0
+
+
 @pytest.mark.slow
 def test_a_lag_fitted_through_a_held_temperature_channel_is_the_true_one():
     """End to end, a 1 Hz temperature channel forward-filled at 10 Hz on a lagged ramp (τ_th = 600 s, −20 … 30 °C):

@@ -66,8 +66,10 @@ def test_knee_refinement_reaches_the_true_knee_from_a_grid_point_beside_it(knee_
     assert r.chi2 <= at_truth.chi2 + 1.0
 
 
+@pytest.mark.slow
 def test_a_knee_times_a_cubic_law_is_followed():
-    """The second independent generator's knee (`data_synth.chamber2`): d_xx → d_xx,poly(T)·(1 + a s(T)), a cold-side
+    """(`slow`: 60–76 s, the suite's longest test; `test_a_knee_is_found_and_its_table_is_honest` keeps a knee in the
+    fast suite.) The second independent generator's knee (`data_synth.chamber2`): d_xx → d_xx,poly(T)·(1 + a s(T)), a cold-side
     tanh 4 °C wide at 0 °C times a cubic law, 1° in θ_B, on 2 °C/min ramps (no lag: that is tested elsewhere, and
     it doubles the time). It needs the knee's curvature columns (v² s, v³ s): with level and slope alone
     ``temperature_structure`` failed (χ² 318 on 212 dof on a 1 °C/min log with a 5 min lag) and the table was
