@@ -1240,7 +1240,7 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     Welch–Satterthwaite count from the posterior spread of the conditional variance; large where the
     noise parameters are well measured; reported, not applied: scaling the errors by the t-distribution's
     √(ν/(ν − 2)) over-corrected, random-walk z spreads 0.81 over 100 logs)."""
-    from scipy.linalg import cho_solve, cholesky, solve_triangular
+    from scipy.linalg import lapack
     from scipy.special import ndtri
     from ._threads import one_blas_thread
 
@@ -1249,29 +1249,30 @@ def marginal_covariance(basis: NoiseBasis, drift: dict, X: np.ndarray, e: np.nda
     P, g = prior if prior is not None else (np.zeros((X.shape[1],) * 2), np.zeros(X.shape[1]))
     if not keep.any():
         return np.linalg.inv(X.T @ np.linalg.solve(dense(basis.covariance(drift)), X) + P), {"draws": 0}
-    Xe = np.column_stack([X, e])
+    Xe = np.asfortranarray(np.column_stack([X, e])[basis.order])      # channels first, as `covariance_by_channel`
 
     def evaluate(s, full=True):
         """−log posterior density (up to a constant) at s, with the GLS covariance and shift when `full`."""
-        d = dict(zip(NOISE_KEYS, s.tolist()))
-        try:
-            Lc = cholesky(dense(basis.covariance(d)), lower=True, check_finite=False)   # dense: at most 600 plateaus
-        except np.linalg.LinAlgError:
+        # dense: at most `REML_MAX_PLATEAUS`; LAPACK directly (scipy's checking wrappers cost as much as the
+        # 164 × 164 factorisation itself, and this runs 200 times a fit)
+        Lc, info = lapack.dpotrf(basis.covariance_by_channel(s * s), lower=1, overwrite_a=1)
+        if info != 0:
             return None
-        Ab = solve_triangular(Lc, Xe, lower=True, check_finite=False)
+        Ab, info = lapack.dtrtrs(Lc, Xe, lower=1)
+        if info != 0:
+            return None
         A, b = Ab[:, :-1], Ab[:, -1]
         M = A.T @ A + P
-        try:
-            cM = np.linalg.cholesky(M)
-        except np.linalg.LinAlgError:
+        cM, info = lapack.dpotrf(M, lower=1, clean=1)
+        if info != 0:
             return None
         rhs = A.T @ b + g
-        delta = cho_solve((cM, True), rhs)
+        delta, _ = lapack.dpotrs(cM, rhs, lower=1)
         nll = (np.log(np.diag(Lc)).sum() + np.log(np.diag(cM)).sum() + 0.5 * (b @ b - rhs @ delta)
-               + basis.within_nll(0, d["flicker_x"], d["rw_x"]) + basis.within_nll(1, d["flicker_y"], d["rw_y"]))
+               + basis.within_nll(0, s[0], s[1]) + basis.within_nll(1, s[2], s[3]))
         if not full:
             return nll
-        return nll, cho_solve((cM, True), np.eye(len(M))), delta
+        return nll, lapack.dpotrs(cM, np.eye(len(M)), lower=1)[0], delta
 
     with one_blas_thread():
         first = evaluate(s_hat)
