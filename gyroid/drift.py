@@ -649,6 +649,12 @@ def _reml_scoring(basis: "NoiseBasis", sig: np.ndarray, e: np.ndarray, J: np.nda
 
 SCORING_TOLERANCE = 1e-4
 """`scoring` stops when the predicted decrease of −log L, −gᵀΔ, is below this [nats]."""
+SCORING_SAME_OPTIMUM = 0.25
+"""A run of `scoring` that comes within this squared distance (σ − σ*)ᵀ I (σ − σ*), I the information at its point
+(half a standard error), of an optimum σ* an earlier run reached, at no lower −log L, takes that run's result: it
+is climbing to the same optimum, and the later start is there to find another one. Over 19 logs of white,
+flicker and random-walk noise: 282 → 247 REML evaluations (the paper log 22 → 17), every product within 0.001
+of its standard error and every error within 0.03 % of the runs to the end."""
 SCORING_MAX_STEPS = 60
 
 
@@ -710,8 +716,8 @@ def _held_step(g, info, down, held):
     return step
 
 
-def scoring(parts, sig0: np.ndarray, lo: np.ndarray, hi: np.ndarray, trail: dict | None = None
-            ) -> tuple[np.ndarray, float, dict]:
+def scoring(parts, sig0: np.ndarray, lo: np.ndarray, hi: np.ndarray, trail: dict | None = None,
+            found: list | None = None) -> tuple[np.ndarray, float, dict]:
     """Minimise a −log likelihood over variance components σ in the box [lo, hi] by projected scoring:
     `parts`(σ) gives (value, gradient, information); each step minimises the quadratic model over the box
     (`_box_step`: a component held at its lower bound is a term the data do not see), halved until the value
@@ -722,7 +728,8 @@ def scoring(parts, sig0: np.ndarray, lo: np.ndarray, hi: np.ndarray, trail: dict
     `SCORING_TOLERANCE`. Returns (σ, value, report: steps, evaluations, converged).
 
     `trail`: a dict that runs from several starts share: a run that reaches a point an earlier run passed
-    through returns that run's result (the path on from a point is the same)."""
+    through returns that run's result (the path on from a point is the same). `found`: earlier runs' results; a
+    run that comes within `SCORING_SAME_OPTIMUM` of one of their optima returns it."""
     sig = np.clip(np.asarray(sig0, dtype=np.float64), lo, hi)
     passed = [sig.tobytes()]
     if trail is not None and passed[0] in trail:
@@ -755,6 +762,10 @@ def scoring(parts, sig0: np.ndarray, lo: np.ndarray, hi: np.ndarray, trail: dict
         passed.append(sig.tobytes())
         if trail is not None and passed[-1] in trail:
             return trail[passed[-1]]
+        for run in found or ():
+            d = sig - run[0]
+            if val >= run[1] and float(d @ info @ d) < SCORING_SAME_OPTIMUM:
+                return run
     out = sig, val, {"steps": step_n, "evaluations": evals, "converged": converged}
     if trail is not None:
         trail.update(dict.fromkeys(passed, out))
@@ -1092,7 +1103,9 @@ def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, st
     # The matrices are small: multi-threaded BLAS only contends with JAX's threads (10x slower on 2 cores).
     with np.errstate(all="ignore"), one_blas_thread():
         trail = {}
-        runs = [scoring(parts, s0, lo, hi, trail) for s0 in starts]
+        runs = []
+        for s0 in starts:
+            runs.append(scoring(parts, s0, lo, hi, trail, runs))
     sig, value, report = min(runs, key=lambda r: r[1])
     report = {**report, "evaluations": len(memo), "starts": len(runs)}      # distinct σ evaluated
     h = 0.5 * np.log(sig)
