@@ -416,13 +416,18 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
 
 SPARE_TEMPERATURES = 2
 """``temperature_coverage`` asks for this many chamber temperatures beyond a polynomial model's coefficients."""
+COVERAGE_WIDTH_C = 1.0
+"""``temperature_coverage`` counts the plateau temperatures in groups at most this wide [°C]: a soak, which a chamber
+holds within a few tenths of a degree, is one temperature; a ramp is one per degree it covers. (The model selection's
+groups, `gyroid.temperature.temperature_clusters`' default 5 °C, cut a 21 → 29 °C ramp into two, and a straight line
+through it was refused for "2 chamber temperatures", its 82 plateaus at 82 temperatures.)"""
 
 
 def _temperature_coverage(pl, tm) -> Check:
     """``temperature_coverage``: are there temperatures left to test a polynomial temperature model? With K
-    temperature clusters (`gyroid.temperature.temperature_clusters`) and a polynomial of n = degree + 1
-    coefficients per parameter, the fit passes through the K temperatures' means with K − n to spare; with
-    fewer than `SPARE_TEMPERATURES` spare, ``temperature_structure`` has nothing to test the model with, and the
+    temperature groups (`gyroid.temperature.temperature_clusters`, `COVERAGE_WIDTH_C` wide) and a polynomial of
+    n = degree + 1 coefficients per parameter, the fit passes through the K temperatures' means with K − n to
+    spare; with fewer than `SPARE_TEMPERATURES` spare, ``temperature_structure`` has nothing to test the model with, and the
     table's 1σ covers the noise but not the model's error between the temperatures (measured: a quadratic
     through 3 temperatures of the paper device's laws, 24σ off in θ_B). Fails then; deterministic, so it
     never fires on a plan with enough temperatures. Splines (penalised) are judged by ``temperature_structure``."""
@@ -430,7 +435,7 @@ def _temperature_coverage(pl, tm) -> Check:
 
     if tm.kind != "poly":
         return Check("temperature_coverage", "untested", None, None, "a spline's penalty sets its freedom", "")
-    k = int(temperature_clusters(pl.temperature_c).max()) + 1
+    k = int(temperature_clusters(pl.temperature_c, width_c=COVERAGE_WIDTH_C).max()) + 1
     n = tm.n_smooth     # a knee's columns are local: its fit is judged by ``temperature_structure`` and its 1σ
     ok = k - n >= SPARE_TEMPERATURES
     what = f"a polynomial of {n} coefficients" + (" (and a knee, judged by temperature_structure)" if tm.has_knee else "")

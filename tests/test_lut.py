@@ -384,3 +384,22 @@ def test_the_band_critical_value_matches_its_closed_forms():
     d = np.random.default_rng(8).multivariate_normal(np.zeros(4), cov, size=100_000)
     direct = np.quantile(np.max(np.abs(d @ G.T) / np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G)), axis=1), BAND_LEVEL)
     assert got == pytest.approx(direct, rel=0.03) and 3.0 < got < math.sqrt(chi2.ppf(BAND_LEVEL, 4))
+
+
+def test_a_ramp_covers_a_temperature_per_degree():
+    """``temperature_coverage`` counts a ramp's plateaus by the degrees they cover, a soak as one temperature: an
+    8 °C ramp (21 → 29 °C, plateaus at 82 temperatures) is enough for a straight line, which the 5 °C groups of the
+    model selection had refused ("2 chamber temperatures for a polynomial of 2 coefficients"); three soaks are
+    still three temperatures, too few for a quadratic."""
+    from gyroid.adequacy import _temperature_coverage
+    from gyroid.temperature import TemperatureModel
+
+    class Pl:
+        temperature_c = np.linspace(21.0, 29.0, 82)
+
+    line = TemperatureModel("poly", 1, 25.0, 4.0)
+    assert _temperature_coverage(Pl, line).result == "pass"
+    Pl.temperature_c = np.repeat([-40.0, 15.0, 70.0], 30) + np.random.default_rng(0).normal(0.0, 0.2, 90)
+    quad = TemperatureModel("poly", 2, 15.0, 55.0)
+    check = _temperature_coverage(Pl, quad)
+    assert check.result == "fail" and check.statistic == 3
