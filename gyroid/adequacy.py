@@ -26,7 +26,11 @@ logs are in docs/adequacy.md. The directions:
   (−MK_x for x, +MK_y for y). With one rate magnitude the quadratic and asymmetric terms are one
   column, a constant rate offset (what a wrong latitude or a table-rate offset also give), and the
   cubic is absorbed by the scale factor: the check then tests the offset only, says so, and names the
-  plan that would separate them.
+  plan that would separate them. When the fit's noise model saw drift, the offset is also tested under a
+  noise model re-estimated with the offset in the model (`rate_offset_test`): over an angle sweep in time
+  order the offset's pattern is a slow sinusoid that a random walk absorbs (a latitude of 30° given for a
+  50.45° log: a walk seen in x, p = 0.008 under it, θ₀ 7σ off), and the re-estimated test, calibrated by a
+  parametric bootstrap, has the power the plug-in one lost.
 
 Other checks
 ------------
@@ -39,6 +43,9 @@ Other checks
   or a GCV λ on an edge of its grid (`_selection_edge`); a printed line alone had left a 3.66σ table unmarked.
 - ``covariance``: every reported standard error is a number; where the covariance is not positive definite along
   a quantity its stderr is NaN (null in fit.json) and the check fails, naming it.
+- ``plateau_pairs``: the scatter of adjacent plateaus' residual differences against the noise model's
+  (`_plateau_pairs`): an error set anew at every plateau (an unlogged table-rate error) that the noise model
+  took for flicker.
 - ``within_plateau_chi2``: the GLS χ² of the plateau means (model projected out) under the noise model
   estimated from the *within-plateau* samples alone (`gyroid.drift.within_estimate`: white, flicker
   floor, random walk), per degree of freedom, beside the drift the fit needed. The drift cannot absorb a
@@ -278,12 +285,27 @@ def check_fit(res) -> tuple[Check, ...]:
         score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",
               "the scale factor is not linear in the rate: model it, or keep to the linear range")
     else:
-        score("scale_factor_linearity", X[:, :1],
-              f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): only a rate offset is "
-              "testable (a quadratic or asymmetric scale-factor term, a wrong latitude or a table-rate offset look "
-              "alike; a cubic one is absorbed by the scale factor)",
-              "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
-              "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
+        detail = (f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): only a rate offset is "
+                  "testable (a quadratic or asymmetric scale-factor term, a wrong latitude or a table-rate offset look "
+                  "alike; a cubic one is absorbed by the scale factor)")
+        advice = ("the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
+                  "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
+        score("scale_factor_linearity", X[:, :1], detail, advice)
+        refit = rate_offset_test(res, X[:, :1]) if mags.size == 1 else None
+        if refit is not None:
+            # the plug-in test and the re-estimated one, each at P_FAIL / 2 (Bonferroni: the rate stays P_FAIL)
+            plug = checks.pop()
+            t_bar = float(np.mean(terms[0]))
+            off, off_se = refit["offset"] * t_bar, refit["offset_stderr"] * t_bar        # °/s
+            p = min(plug.p_value if plug.p_value is not None else 1.0, refit["p"])
+            bad = p < P_FAIL / 2
+            checks.append(Check(
+                "scale_factor_linearity", "fail" if bad else "pass", plug.statistic, p,
+                f"{plug.detail}; under the noise re-estimated with the offset in the model (the fit's drift could "
+                f"take it up): chi2 = {refit['lm']:.3g}, p = {refit['p']:.2g}, an extra rate of "
+                f"{off:+.3g} +- {off_se:.2g} deg/s; p is the smaller of the two, failing below {P_FAIL / 2:g}",
+                advice + f" (the data imply {off:+.3g} +- {off_se:.2g} deg/s more rate than the table's plus the "
+                f"Earth rate given)" if bad else ""))
     if res.transient_coef is not None:
         # the drift's share of the scatter is counted only where the fit weighted the transient under that drift
         joint = all(m.get("own_coefficients") == "joint" for m in (res.transient or {}).values())
@@ -318,10 +340,128 @@ def check_fit(res) -> tuple[Check, ...]:
                         "the plateau means scatter more than the noise inside the plateaus explains: slow bias drift "
                         "(a random walk shows only over the run; the errors include it) or a misfit the drift model "
                         "absorbed; the score tests above tell which" if p < P_FAIL else ""))
+    checks.append(_plateau_pairs(res))
     if res.selection_scores:
         checks.append(_selection_edge(res.selection_scores))
     checks.append(_covariance(res))
     return tuple(checks)
+
+
+OFFSET_DRAWS = 64
+"""Parametric-bootstrap draws that calibrate `rate_offset_test`."""
+OFFSET_SEED = 20261225
+"""Their random seed (the check is deterministic)."""
+
+
+def rate_offset_test(res, X: np.ndarray) -> dict | None:
+    """The rate-offset column X (plateau-mean space) tested under a noise model re-estimated with X among the
+    fixed effects: the REML of the drift (`gyroid.drift.estimate_drift`) from the residual contrasts orthogonal
+    to [J, X], then the score test of X under that covariance (LM). A misfit along X that the fit's drift
+    absorbed (a random walk seen where the residuals hold an offset's slow sinusoid) leaves the re-estimated
+    drift, and LM has its power back. The price is a null that is not χ²₁: with X among the fixed effects the
+    REML also takes the part of a real walk that lies along X, so LM runs large on logs with real drift (mean
+    1.5–1.9, variance 4–9 on random-walk and flicker logs, against 1 and 2). LM is therefore calibrated by a
+    parametric bootstrap under the fit's own noise model: `OFFSET_DRAWS` residual vectors drawn from its
+    plateau covariance and projected off the model, each put through the same re-estimation (scoring from the
+    fit's own estimate), and p from the scaled χ² (a χ²_ν/a) with their mean and variance. Measured on 396 logs
+    of flicker and random-walk noise (`data_synth.realistic`, right latitude): p below 0.01 on 0.8 %, below 0.05
+    on 5.8 %, below 0.2 on 22 %, median 0.47; the combined check failed on none of 400. Returns {"lm", "p", "offset", "offset_stderr"} (the
+    offset's coefficient on X and its standard error under the re-estimated covariance), or None where it does
+    not apply: no drift term seen, a long-log noise estimator, a modelled transient, or a thermal lag's
+    temperature errors (their cross share is not in the REML)."""
+    from .drift import NoiseBasis, dense, estimate_drift
+    from .fitting import REML_MAX_PLATEAUS, times, whitener
+
+    pl = res.plateaus
+    drift = (res.noise or {}).get("drift") or {}
+    seen = any(drift.get(f"{t}_{ch}") for t in ("flicker_seen", "rw_seen", "slow_drift") for ch in "xy")
+    if (not seen or drift.get("estimator") or len(pl) > REML_MAX_PLATEAUS or getattr(pl, "transient_modelled", False)
+            or res.temperature_slopes is not None or res.solution is None):
+        return None
+    e = res.residuals.ravel()
+    J = np.asarray(res.solution.jacobian)
+    S = pl.pooled_covariance()
+    basis = NoiseBasis(pl, S, pl.input_cov)
+    JX = np.column_stack([J, X])
+
+    def lm(ev, coefficient=False):
+        new = estimate_drift(pl, S, ev.reshape(-1, 2), JX, drift, basis, tests=False)
+        W = whitener(basis.covariance(new))[1]
+        r, Jw, Xw = times(W, ev), times(W, J), times(W, X)
+        stat, _ = _score_test(r, Jw, Xw)
+        if not coefficient:
+            return stat
+        Q, _ = np.linalg.qr(Jw)
+        Xt = (Xw - Q @ (Q.T @ Xw))[:, 0]
+        info = float(Xt @ Xt)
+        return stat, float(Xt @ r) / info, 1.0 / math.sqrt(info)
+
+    with np.errstate(all="ignore"):
+        obs, coef, se = lm(e, coefficient=True)
+        C = dense(res.plateau_cov)
+        L = np.linalg.cholesky(C)
+        CiJ = np.linalg.solve(C, J)
+        H = np.linalg.solve(J.T @ CiJ, CiJ.T)            # the GLS fit's coefficients of a residual vector
+        rng = np.random.default_rng(OFFSET_SEED)
+        draws = []
+        for _ in range(OFFSET_DRAWS):
+            z = L @ rng.standard_normal(len(e))
+            draws.append(lm(z - J @ (H @ z)))
+    m, v = float(np.mean(draws)), float(np.var(draws, ddof=1))
+    a, nu = v / (2.0 * m), 2.0 * m * m / v
+    return {"lm": obs, "p": _chi2_sf(obs / a, nu), "offset": coef, "offset_stderr": se}
+
+
+def _plateau_pairs(res) -> Check:
+    """``plateau_pairs``: do adjacent plateaus differ as the noise model says? Over disjoint pairs of adjacent
+    plateaus (`gyroid.drift.adjacent_pairs`), d_i = e_j − e_i of the residuals, with V_i its 2 × 2 covariance under
+    the fit's model (the residuals' covariance C − J(JᵀC⁻¹J)⁻¹Jᵀ), T = Σ d_iᵀV_i⁻¹d_i; T's mean and variance under
+    the model are tr(A) and 2 tr(A²), A = blockdiag(V_i)⁻¹ D C_r Dᵀ, and p is from the scaled χ² with those
+    moments. Fails at p < `P_FAIL` (one-sided: more scatter between neighbours than the model allows).
+
+    What it sees: an error set anew at every plateau, such as the table's rate off by a random amount on each
+    (the review's 0.005 °/s per plateau, 83 ppm at 60 °/s, unlogged) or the wave angle set with a random error.
+    The noise model has no such term and takes the excess scatter for flicker, whose correlation between a
+    plateau and the next makes their difference, and with it a scale factor (the difference of the ±Ω plateaus
+    at one angle), look precise: the scale factors' errors came out 3.5× too small, the biases' 6× too large,
+    with exit 0. Drift, a walk or flicker, is smooth across a pair and does not fail it. Dense covariances only
+    (at most `gyroid.fitting.REML_MAX_PLATEAUS` plateaus); untested with a temperature model (a thermal lag's
+    temperature errors are not in C)."""
+    from .drift import adjacent_pairs, dense
+    from .fitting import REML_MAX_PLATEAUS
+
+    pl = res.plateaus
+    tm = res.temperature_model
+    if len(pl) > REML_MAX_PLATEAUS or res.solution is None or (tm is not None and tm.n_basis > 1):
+        return Check("plateau_pairs", "untested", None, None,
+                     "a temperature model's fit or a long log" if len(pl) <= REML_MAX_PLATEAUS else "a long log", "")
+    i, j = adjacent_pairs(pl)
+    if len(i) < 2:
+        return Check("plateau_pairs", "untested", None, None, "fewer than two pairs of adjacent plateaus", "")
+    M, N = len(i), len(pl)
+    D = np.zeros((2 * M, 2 * N))
+    k = np.arange(M)
+    for c in (0, 1):
+        D[2 * k + c, 2 * j + c] = 1.0
+        D[2 * k + c, 2 * i + c] = -1.0
+    C = dense(res.plateau_cov)
+    J = np.asarray(res.solution.jacobian)
+    CiJ = np.linalg.solve(C, J)
+    DJ = D @ J
+    K = D @ C @ D.T - DJ @ np.linalg.solve(J.T @ CiJ, DJ.T)
+    blocks = K.reshape(M, 2, M, 2)[k, :, k, :]                    # (M, 2, 2) each pair's own V_i
+    d = (D @ res.residuals.ravel()).reshape(M, 2)
+    Vi = np.linalg.inv(blocks)
+    T = float(np.einsum("mi,mij,mj->", d, Vi, d))
+    A = np.einsum("mij,mjnk->mink", Vi, K.reshape(M, 2, M, 2)).reshape(2 * M, 2 * M)
+    mean, var = float(np.trace(A)), 2.0 * float(np.sum(A * A.T))
+    p = _chi2_sf(T * 2.0 * mean / var, 2.0 * mean * mean / var)
+    bad = p < P_FAIL
+    return Check("plateau_pairs", "fail" if bad else "pass", T / mean, p,
+                 f"{M} pairs of adjacent plateaus scatter {T / mean:.3g} times what the noise model gives",
+                 "adjacent plateaus differ more than the noise model allows: an error set anew at each plateau (the "
+                 "table's rate or the wave angle: log the measured rate, table_rate_dps from the table's encoder, or "
+                 "the angle read back); the scale factors' errors are then too small" if bad else "")
 
 
 def _covariance(res) -> Check:

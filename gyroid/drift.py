@@ -1027,22 +1027,30 @@ def adjacent_differences(pl: Plateaus, e: np.ndarray):
     share (``pl.input_cov``: the logged temperature's noise through ∂m/∂T, large on a steep law; their covariance
     across the pair, under a thermal lag, is left out, which only overstates it). Returns (d (M, 2),
     white (M,), walk (M,), inputs (M, 2))."""
-    o = np.lexsort((pl.t_kept_s, pl.file))
-    a, L, n, f = pl.t_kept_s[o], pl.kept_s[o], pl.n[o].astype(float), pl.file[o]
-    ee = np.asarray(e, dtype=np.float64).reshape(-1, 2)[o]
-    pairs, i = [], 0
-    while i + 1 < len(o):
-        if f[i] == f[i + 1]:
-            pairs.append(i)
-            i += 2
-        else:
-            i += 1
-    i = np.asarray(pairs, dtype=int)
-    gap = np.maximum(a[i + 1] - (a[i] + L[i]), 0.0)
+    i, j = adjacent_pairs(pl)
+    a, L, n = pl.t_kept_s, pl.kept_s, pl.n.astype(float)
+    ee = np.asarray(e, dtype=np.float64).reshape(-1, 2)
+    gap = np.maximum(a[j] - (a[i] + L[i]), 0.0)
     inp = getattr(pl, "input_cov", None)
     var_in = (np.zeros((len(i), 2)) if inp is None else
-              np.diagonal(np.asarray(inp)[o][i], axis1=1, axis2=2) + np.diagonal(np.asarray(inp)[o][i + 1], axis1=1, axis2=2))
-    return ee[i + 1] - ee[i], 1.0 / n[i] + 1.0 / n[i + 1], gap + (L[i] + L[i + 1]) / 3.0, var_in
+              np.diagonal(np.asarray(inp)[i], axis1=1, axis2=2) + np.diagonal(np.asarray(inp)[j], axis1=1, axis2=2))
+    return ee[j] - ee[i], 1.0 / n[i] + 1.0 / n[j], gap + (L[i] + L[j]) / 3.0, var_in
+
+
+def adjacent_pairs(pl: Plateaus) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) plateau indices of disjoint pairs of adjacent plateaus: consecutive in time within one file, pairs
+    (0, 1), (2, 3), … of each run of them (i before j)."""
+    o = np.lexsort((pl.t_kept_s, pl.file))
+    f = pl.file[o]
+    pairs, k = [], 0
+    while k + 1 < len(o):
+        if f[k] == f[k + 1]:
+            pairs.append(k)
+            k += 2
+        else:
+            k += 1
+    k = np.asarray(pairs, dtype=int)
+    return o[k], o[k + 1]
 
 
 def estimate_drift(pl: Plateaus, S: np.ndarray, e: np.ndarray, J: np.ndarray, start: dict | None = None,

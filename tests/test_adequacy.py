@@ -161,6 +161,55 @@ def test_flicker_is_measured_within_the_plateaus():
     assert results(res)["within_plateau_chi2"] == "pass"
 
 
+@pytest.mark.parametrize("seed", [2, 8])
+def test_a_rate_offset_that_the_drift_took_up_is_found(seed):
+    """A log at 50.45° fitted with a latitude of 30° holds a rate offset of Ω_E (sin 50.45° − sin 30°) = 1.13e−3 °/s.
+    Over the angle sweep, in time order, its pattern is a slow sinusoid in x, and the fit takes it for a random walk
+    in x (seen: the log's noise is white), whose weights leave the plug-in score test p = 0.005 and 0.013 on these
+    seeds, and D_x_d_xy 4.7σ and 9.5σ off (blind review, 2026-12-25). Under the noise re-estimated with the
+    offset among the fixed effects (`gyroid.adequacy.rate_offset_test`) the walk goes and the check fails; the
+    offset it reports is the true one within 4 of its σ."""
+    import re
+
+    from gyroid.adequacy import rate_offset_test
+    from gyroid.constants import EARTH_RATE_DPS
+
+    res = fit(log_of(seed=seed, fs=100.0), latitude_deg=30.0)
+    check = next(c for c in res.adequacy if c.name == "scale_factor_linearity")
+    assert res.noise["drift"]["rw_seen_x"] and check.result == "fail", check.detail
+    plug_chi2 = float(re.search(r"chi2 = ([0-9.]+) on 1 dof", check.detail).group(1))
+    assert plug_chi2 < 10.83           # below χ²₁'s 0.1 % point: the plug-in test alone passes it
+    off, se = (float(v) for v in re.search(r"an extra rate of ([-+0-9.e]+) \+- ([0-9.e-]+) deg/s", check.detail).groups())
+    truth = EARTH_RATE_DPS * (np.sin(np.radians(50.45)) - np.sin(np.radians(30.0)))
+    assert abs(off - truth) < 4 * se, (off, se, truth)
+    # the same log at its own latitude sees no drift, and the check passes
+    right = fit(log_of(seed=seed, fs=100.0), latitude_deg=50.45)
+    assert results(right)["scale_factor_linearity"] == "pass"
+    assert rate_offset_test(right, np.zeros((2 * len(right.plateaus), 1))) is None
+
+
+def test_a_rate_error_set_anew_at_every_plateau_is_found():
+    """The table turns 0.005 °/s (83 ppm) off its logged rate, by a fresh random amount on every plateau. The noise
+    model takes the excess scatter of the means for flicker, whose correlation between neighbours makes the
+    scale factors look precise (a blind review: their errors 3.5× too small, exit 0). ``plateau_pairs`` compares
+    adjacent plateaus' differences with what the noise model gives: it fails on that log and passes on the same
+    log without the error."""
+    cols = turntable_log(seed=4, sample_rate_hz=100.0)
+    clean = fit(Log.from_columns(cols, "clean.csv"), latitude_deg=50.45)
+    assert results(clean)["plateau_pairs"] == "pass"
+    rate = np.asarray(cols["table_rate_dps"], dtype=float)
+    theta = np.asarray(cols["theta_deg"], dtype=float)
+    run = np.cumsum(np.r_[True, (np.diff(rate) != 0) | (np.diff(theta) != 0)]) - 1
+    logged = rate + np.random.default_rng(11).normal(0.0, 0.005, run.max() + 1)[run]     # the truth is `rate`
+    bad = fit(Log.from_columns({**cols, "table_rate_dps": logged}, "jitter.csv"), latitude_deg=50.45)
+    check = next(c for c in bad.adequacy if c.name == "plateau_pairs")
+    assert check.result == "fail" and check.statistic > 1.5, check
+    # the advice: with the table's measured rate logged beside the commanded one, the plateaus sit at their true rates
+    measured = fit(Log.from_columns({**cols, "table_rate_dps": logged, "table_rate_measured_dps": rate}, "m.csv"),
+                   latitude_deg=50.45)
+    assert results(measured)["plateau_pairs"] == "pass"
+
+
 @pytest.mark.parametrize("q, seen_within", [(3e-5, True), (3e-6, False)])
 def test_random_walk_is_estimated_and_named(q, seen_within):
     """A random walk of q = 3e-5/sqrt(s) shows inside 6 s plateaus (the Haar statistics at 2.6 s see it: 6 and
