@@ -293,17 +293,17 @@ def check_fit(res) -> tuple[Check, ...]:
         score("scale_factor_linearity", X[:, :1], detail, advice)
         refit = rate_offset_test(res, X[:, :1]) if mags.size == 1 else None
         if refit is not None:
-            # the plug-in test and the re-estimated one, each at P_FAIL / 2 (Bonferroni: the rate stays P_FAIL)
+            # the plug-in test at P_FAIL, the re-estimated one at OFFSET_WEIGHT × P_FAIL (weighted Bonferroni)
             plug = checks.pop()
             t_bar = float(np.mean(terms[0]))
             off, off_se = refit["offset"] * t_bar, refit["offset_stderr"] * t_bar        # °/s
-            p = min(plug.p_value if plug.p_value is not None else 1.0, refit["p"])
-            bad = p < P_FAIL / 2
+            p = min(plug.p_value if plug.p_value is not None else 1.0, refit["p"] / OFFSET_WEIGHT)
+            bad = p < P_FAIL
             checks.append(Check(
                 "scale_factor_linearity", "fail" if bad else "pass", plug.statistic, p,
                 f"{plug.detail}; under the noise re-estimated with the offset in the model (the fit's drift could "
                 f"take it up): chi2 = {refit['lm']:.3g}, p = {refit['p']:.2g}, an extra rate of "
-                f"{off:+.3g} +- {off_se:.2g} deg/s; p is the smaller of the two, failing below {P_FAIL / 2:g}",
+                f"{off:+.3g} +- {off_se:.2g} deg/s; p = min(plug-in p, {1 / OFFSET_WEIGHT:g} x re-estimated p)",
                 advice + f" (the data imply {off:+.3g} +- {off_se:.2g} deg/s more rate than the table's plus the "
                 f"Earth rate given)" if bad else ""))
     if res.transient_coef is not None:
@@ -351,6 +351,11 @@ OFFSET_DRAWS = 64
 """Parametric-bootstrap draws that calibrate `rate_offset_test`."""
 OFFSET_SEED = 20261225
 """Their random seed (the check is deterministic)."""
+OFFSET_WEIGHT = 0.1
+"""The re-estimated offset test fails below ``OFFSET_WEIGHT × P_FAIL`` (1e−4) and the plug-in one below `P_FAIL`
+(a weighted Bonferroni: the check reports p = min(p_plug-in, p_re-estimated / OFFSET_WEIGHT)). The bootstrap's scaled
+χ² is honest in the bulk but light in the far tail, where the re-estimated statistic behaves like a t² with an
+estimated walk in its denominator: over 969 logs of real drift its smallest p were 1.2e−4, 5.6e−4 and 9.6e−4."""
 
 
 def rate_offset_test(res, X: np.ndarray) -> dict | None:
@@ -365,7 +370,7 @@ def rate_offset_test(res, X: np.ndarray) -> dict | None:
     plateau covariance and projected off the model, each put through the same re-estimation (scoring from the
     fit's own estimate), and p from the scaled χ² (a χ²_ν/a) with their mean and variance. Measured on 396 logs
     of flicker and random-walk noise (`data_synth.realistic`, right latitude): p below 0.01 on 0.8 %, below 0.05
-    on 5.8 %, below 0.2 on 22 %, median 0.47; the combined check failed on none of 400. Returns {"lm", "p", "offset", "offset_stderr"} (the
+    on 5.8 %, below 0.2 on 22 %, median 0.47 (see `OFFSET_WEIGHT` for its far tail). Returns {"lm", "p", "offset", "offset_stderr"} (the
     offset's coefficient on X and its standard error under the re-estimated covariance), or None where it does
     not apply: no drift term seen, a long-log noise estimator, a modelled transient, or a thermal lag's
     temperature errors (their cross share is not in the REML)."""
