@@ -457,16 +457,22 @@ def _plateau_pairs(res) -> Check:
     blocks = K.reshape(M, 2, M, 2)[k, :, k, :]                    # (M, 2, 2) each pair's own V_i
     d = (D @ res.residuals.ravel()).reshape(M, 2)
     Vi = np.linalg.inv(blocks)
-    T = float(np.einsum("mi,mij,mj->", d, Vi, d))
+    each = np.einsum("mi,mij,mj->m", d, Vi, d)
+    T = float(each.sum())
     A = np.einsum("mij,mjnk->mink", Vi, K.reshape(M, 2, M, 2)).reshape(2 * M, 2 * M)
     mean, var = float(np.trace(A)), 2.0 * float(np.sum(A * A.T))
     p = _chi2_sf(T * 2.0 * mean / var, 2.0 * mean * mean / var)
     bad = p < P_FAIL
+    w = int(np.argmax(each))
+    worst = (f"; the largest pair, at {pl.t_start_s[i[w]]:.6g} s of file {int(pl.file[i[w]])}, holds {each[w] / T:.0%} of it "
+             f"(chi2 {each[w]:.3g} on 2)")
     return Check("plateau_pairs", "fail" if bad else "pass", T / mean, p,
-                 f"{M} pairs of adjacent plateaus scatter {T / mean:.3g} times what the noise model gives",
+                 f"{M} pairs of adjacent plateaus scatter {T / mean:.3g} times what the noise model gives" + worst,
                  "adjacent plateaus differ more than the noise model allows: an error set anew at each plateau (the "
                  "table's rate or the wave angle: log the measured rate, table_rate_dps from the table's encoder, or "
-                 "the angle read back); the scale factors' errors are then too small" if bad else "")
+                 "the angle read back), or one plateau that started unsettled (a file's first: the fit takes it as "
+                 "settled; if the largest pair holds most of the excess, drop that plateau's rows); the scale "
+                 "factors' errors are then too small" if bad else "")
 
 
 def _covariance(res) -> Check:
