@@ -31,6 +31,9 @@ logs are in docs/adequacy.md. The directions:
   order the offset's pattern is a slow sinusoid that a random walk absorbs (a latitude of 30° given for a
   50.45° log: a walk seen in x, p = 0.008 under it, θ₀ 7σ off), and the re-estimated test, calibrated by a
   parametric bootstrap, has the power the plug-in one lost.
+- ``rate_offset`` (two or more rate magnitudes): the constant rate-offset column (x: −MK_x, y: +MK_y), which the
+  scale-factor terms do not span; tested as the one-magnitude offset is (`_offset_check`). A wrong latitude on a
+  plan of four magnitudes had failed no check, D_x_d_xy 12σ off.
 
 Other checks
 ------------
@@ -285,27 +288,20 @@ def check_fit(res) -> tuple[Check, ...]:
         score("scale_factor_linearity", X, "quadratic, cubic and asymmetric scale-factor terms (IEEE Std 1431)",
               "the scale factor is not linear in the rate: model it, or keep to the linear range")
     else:
-        detail = (f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): only a rate offset is "
-                  "testable (a quadratic or asymmetric scale-factor term, a wrong latitude or a table-rate offset look "
-                  "alike; a cubic one is absorbed by the scale factor)")
-        advice = ("the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate magnitudes "
-                  "(e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor from it")
-        score("scale_factor_linearity", X[:, :1], detail, advice)
-        refit = rate_offset_test(res, X[:, :1]) if mags.size == 1 else None
-        if refit is not None:
-            # the plug-in test at P_FAIL, the re-estimated one at OFFSET_WEIGHT × P_FAIL (weighted Bonferroni)
-            plug = checks.pop()
-            t_bar = float(np.mean(terms[0]))
-            off, off_se = refit["offset"] * t_bar, refit["offset_stderr"] * t_bar        # °/s
-            p = min(plug.p_value if plug.p_value is not None else 1.0, refit["p"] / OFFSET_WEIGHT)
-            bad = p < P_FAIL
-            checks.append(Check(
-                "scale_factor_linearity", "fail" if bad else "pass", plug.statistic, p,
-                f"{plug.detail}; under the noise re-estimated with the offset in the model (the fit's drift could "
-                f"take it up): chi2 = {refit['lm']:.3g}, p = {refit['p']:.2g}, an extra rate of "
-                f"{off:+.3g} +- {off_se:.2g} deg/s; p = min(plug-in p, {1 / OFFSET_WEIGHT:g} x re-estimated p)",
-                advice + f" (the data imply {off:+.3g} +- {off_se:.2g} deg/s more rate than the table's plus the "
-                f"Earth rate given)" if bad else ""))
+        _offset_check(checks, score, res, X[:, :1], float(np.mean(terms[0])) if len(rate) else 1.0,
+                      "scale_factor_linearity",
+                      f"one rate magnitude ({', '.join(f'{m:g}' for m in mags) or 'none'} deg/s): only a rate offset is "
+                      "testable (a quadratic or asymmetric scale-factor term, a wrong latitude or a table-rate offset "
+                      "look alike; a cubic one is absorbed by the scale factor)",
+                      "the data hold a rate offset: check --latitude-deg and the table's rate; two or more rate "
+                      "magnitudes (e.g. --rates-dps 10,-10,30,-30,60,-60,100,-100) separate a nonlinear scale factor "
+                      "from it")
+    if len(mags) >= 2:
+        # several magnitudes separate a constant rate offset from the scale-factor terms (a wrong latitude left
+        # D_x_d_xy 12 sigma off with every check passing on a plan of four magnitudes, before this column)
+        _offset_check(checks, score, res, np.ravel(np.column_stack([-mk_x, mk_y]))[:, None], 1.0, "rate_offset",
+                      "a constant rate offset in both channels (x: -MK_x, y: +MK_y)",
+                      "the data hold a rate offset: check --latitude-deg (the Earth rate added) and the table's rate")
     if res.transient_coef is not None:
         # the drift's share of the scatter is counted only where the fit weighted the transient under that drift
         joint = all(m.get("own_coefficients") == "joint" for m in (res.transient or {}).values())
@@ -351,11 +347,38 @@ OFFSET_DRAWS = 64
 """Parametric-bootstrap draws that calibrate `rate_offset_test`."""
 OFFSET_SEED = 20261225
 """Their random seed (the check is deterministic)."""
+OFFSET_BOOTSTRAP_MIN = 15.0
+"""`rate_offset_test` runs its bootstrap only when the re-estimated statistic reaches this: below it its χ²₁ p (a lower
+bound on the calibrated one) is above 1e−4 and cannot fail the check. The bootstrap's REML evaluations cost O(N³): on a
+plan of 320 plateaus all 64 draws took about 10 s a fit; there it takes 64 (200/N)² of them, at least 16."""
 OFFSET_WEIGHT = 0.1
 """The re-estimated offset test fails below ``OFFSET_WEIGHT × P_FAIL`` (1e−4) and the plug-in one below `P_FAIL`
 (a weighted Bonferroni: the check reports p = min(p_plug-in, p_re-estimated / OFFSET_WEIGHT)). The bootstrap's scaled
 χ² is honest in the bulk but light in the far tail, where the re-estimated statistic behaves like a t² with an
 estimated walk in its denominator: over 969 logs of real drift its smallest p were 1.2e−4, 5.6e−4 and 9.6e−4."""
+
+
+def _offset_check(checks: list, score, res, X: np.ndarray, scale: float, name: str, detail: str, advice: str) -> None:
+    """The score test of a rate-offset column X (`_scorer`'s ``score``), and where the fit's noise model saw drift
+    also `rate_offset_test`: the plug-in test fails below `P_FAIL`, the re-estimated one below
+    ``OFFSET_WEIGHT × P_FAIL`` (a weighted Bonferroni); the check reports p = min(p_plug-in, p_re-estimated /
+    OFFSET_WEIGHT) and the offset the data imply, its coefficient × `scale` [°/s]."""
+    score(name, X, detail, advice)
+    refit = rate_offset_test(res, X)
+    if refit is None or not math.isfinite(refit["p"]):
+        return
+    plug = checks.pop()
+    off, off_se = refit["offset"] * scale, refit["offset_stderr"] * scale
+    p = min(plug.p_value if plug.p_value is not None else 1.0, refit["p"] / OFFSET_WEIGHT)
+    bad = p < P_FAIL
+    head = plug.detail if plug.p_value is not None else f"{detail}; the plug-in test: {plug.detail}"
+    checks.append(Check(
+        name, "fail" if bad else "pass", plug.statistic if plug.p_value is not None else refit["lm"], p,
+        f"{head}; under the noise re-estimated with the offset in the model (the fit's drift could take it up): "
+        f"chi2 = {refit['lm']:.3g}, p = {refit['p']:.2g}, an extra rate of {off:+.3g} +- {off_se:.2g} deg/s; "
+        f"p = min(plug-in p, {1 / OFFSET_WEIGHT:g} x re-estimated p)",
+        advice + f" (the data imply {off:+.3g} +- {off_se:.2g} deg/s more rate than the table's plus the Earth rate "
+        "given)" if bad else ""))
 
 
 def rate_offset_test(res, X: np.ndarray) -> dict | None:
@@ -403,18 +426,22 @@ def rate_offset_test(res, X: np.ndarray) -> dict | None:
 
     with np.errstate(all="ignore"):
         obs, coef, se = lm(e, coefficient=True)
+        if not obs >= OFFSET_BOOTSTRAP_MIN:
+            # the re-estimated statistic's null lies above χ²₁ (mean 1.5, variance 6): its χ²₁ p is a lower bound,
+            # and below this statistic it cannot fail the check; the bootstrap is not run
+            return {"lm": obs, "p": _chi2_sf(obs, 1), "offset": coef, "offset_stderr": se, "draws": 0}
         C = dense(res.plateau_cov)
         L = np.linalg.cholesky(C)
         CiJ = np.linalg.solve(C, J)
         H = np.linalg.solve(J.T @ CiJ, CiJ.T)            # the GLS fit's coefficients of a residual vector
         rng = np.random.default_rng(OFFSET_SEED)
         draws = []
-        for _ in range(OFFSET_DRAWS):
+        for _ in range(max(16, min(OFFSET_DRAWS, int(OFFSET_DRAWS * (200 / len(pl)) ** 2)))):
             z = L @ rng.standard_normal(len(e))
             draws.append(lm(z - J @ (H @ z)))
     m, v = float(np.mean(draws)), float(np.var(draws, ddof=1))
     a, nu = v / (2.0 * m), 2.0 * m * m / v
-    return {"lm": obs, "p": _chi2_sf(obs / a, nu), "offset": coef, "offset_stderr": se}
+    return {"lm": obs, "p": _chi2_sf(obs / a, nu), "offset": coef, "offset_stderr": se, "draws": len(draws)}
 
 
 def _plateau_pairs(res) -> Check:
@@ -430,8 +457,10 @@ def _plateau_pairs(res) -> Check:
     plateau and the next makes their difference, and with it a scale factor (the difference of the ±Ω plateaus
     at one angle), look precise: the scale factors' errors came out 3.5× too small, the biases' 6× too large,
     with exit 0. Drift, a walk or flicker, is smooth across a pair and does not fail it. Dense covariances only
-    (at most `gyroid.fitting.REML_MAX_PLATEAUS` plateaus); untested with a temperature model (a thermal lag's
-    temperature errors are not in C)."""
+    (at most `gyroid.fitting.REML_MAX_PLATEAUS` plateaus); untested with a temperature model of more than one
+    coefficient (a thermal lag's temperature errors are not in C). Where a settling transient is modelled, the
+    plateaus' own transient coefficients take up most of such an error and the check has little power (a review:
+    2 of 20 logs at 0.005 °/s with `Settling(0.5)`, against 20 of 20 without)."""
     from .drift import adjacent_pairs, dense
     from .fitting import REML_MAX_PLATEAUS
 
@@ -567,26 +596,39 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
 
 SPARE_TEMPERATURES = 2
 """``temperature_coverage`` asks for this many chamber temperatures beyond a polynomial model's coefficients."""
-COVERAGE_WIDTH_C = 1.0
-"""``temperature_coverage`` counts the plateau temperatures in groups at most this wide [°C]: a soak, which a chamber
-holds within a few tenths of a degree, is one temperature; a ramp is one per degree it covers. (The model selection's
-groups, `gyroid.temperature.temperature_clusters`' default 5 °C, cut a 21 → 29 °C ramp into two, and a straight line
-through it was refused for "2 chamber temperatures", its 82 plateaus at 82 temperatures.)"""
+COVERAGE_STEP_C = 2.0
+"""``temperature_coverage`` counts the plateau temperatures as groups split where they leave a gap of more than 2 °C,
+each counting 1 + ⌊(its 5–95 % span) / COVERAGE_STEP_C⌋ temperatures: a soak, however its plateaus scatter or drift
+by a degree or so, is one; a ramp one per 2 °C it covers. (The model selection's groups, at most 5 °C wide, cut a
+21 → 29 °C ramp in two, and a straight line through its 82 plateaus was refused for "2 chamber temperatures"; groups at
+most 1 °C wide, tried next, counted three soaks whose plateaus scatter by 0.3 °C as six, and passed a quadratic
+through them.)"""
+
+
+def coverage_temperatures(T: np.ndarray) -> int:
+    """How many chamber temperatures the plateau temperatures T [°C] hold for ``temperature_coverage``
+    (`COVERAGE_STEP_C`)."""
+    from .temperature import temperature_clusters
+
+    T = np.asarray(T, dtype=np.float64)
+    labels = temperature_clusters(T, gap_c=2.0, width_c=math.inf)
+    k = 0
+    for g in np.unique(labels):
+        lo, hi = np.quantile(T[labels == g], [0.05, 0.95])
+        k += 1 + int((hi - lo) // COVERAGE_STEP_C)
+    return k
 
 
 def _temperature_coverage(pl, tm) -> Check:
     """``temperature_coverage``: are there temperatures left to test a polynomial temperature model? With K
-    temperature groups (`gyroid.temperature.temperature_clusters`, `COVERAGE_WIDTH_C` wide) and a polynomial of
-    n = degree + 1 coefficients per parameter, the fit passes through the K temperatures' means with K − n to
+    temperatures (`coverage_temperatures`) and a polynomial of n = degree + 1 coefficients per parameter, the fit passes through the K temperatures' means with K − n to
     spare; with fewer than `SPARE_TEMPERATURES` spare, ``temperature_structure`` has nothing to test the model with, and the
     table's 1σ covers the noise but not the model's error between the temperatures (measured: a quadratic
     through 3 temperatures of the paper device's laws, 24σ off in θ_B). Fails then; deterministic, so it
     never fires on a plan with enough temperatures. Splines (penalised) are judged by ``temperature_structure``."""
-    from .temperature import temperature_clusters
-
     if tm.kind != "poly":
         return Check("temperature_coverage", "untested", None, None, "a spline's penalty sets its freedom", "")
-    k = int(temperature_clusters(pl.temperature_c, width_c=COVERAGE_WIDTH_C).max()) + 1
+    k = coverage_temperatures(pl.temperature_c)
     n = tm.n_smooth     # a knee's columns are local: its fit is judged by ``temperature_structure`` and its 1σ
     ok = k - n >= SPARE_TEMPERATURES
     what = f"a polynomial of {n} coefficients" + (" (and a knee, judged by temperature_structure)" if tm.has_knee else "")

@@ -188,6 +188,19 @@ def test_a_rate_offset_that_the_drift_took_up_is_found(seed):
     assert rate_offset_test(right, np.zeros((2 * len(right.plateaus), 1))) is None
 
 
+def test_a_rate_offset_is_tested_on_a_plan_of_several_magnitudes():
+    """Four rate magnitudes separate a constant rate offset from the scale-factor terms, which have no constant
+    column: a wrong latitude (30° given for a 50.45° log) failed no check on 20 of 20 seeds of a review's plan, with
+    D_x_d_xy 12σ off. The ``rate_offset`` check tests that column; at the right latitude it passes."""
+    four = (10.0, -10.0, 30.0, -30.0, 60.0, -60.0, 100.0, -100.0)
+    cols = turntable_log(seed=6, sample_rate_hz=100.0, rates_dps=four, thetas_deg=np.arange(20) * 9.0)
+    wrong = fit(Log.from_columns(cols, "x.csv"), latitude_deg=30.0)
+    assert results(wrong)["rate_offset"] == "fail"
+    assert results(wrong)["scale_factor_linearity"] == "pass"      # the nonlinearity columns do not see it
+    right = fit(Log.from_columns(cols, "x.csv"), latitude_deg=50.45)
+    assert "fail" not in results(right).values(), results(right)
+
+
 def test_a_rate_error_set_anew_at_every_plateau_is_found():
     """The table turns 0.005 °/s (83 ppm) off its logged rate, by a fresh random amount on every plateau. The noise
     model takes the excess scatter of the means for flicker, whose correlation between neighbours makes the

@@ -386,11 +386,13 @@ def test_the_band_critical_value_matches_its_closed_forms():
     assert got == pytest.approx(direct, rel=0.03) and 3.0 < got < math.sqrt(chi2.ppf(BAND_LEVEL, 4))
 
 
-def test_a_ramp_covers_a_temperature_per_degree():
-    """``temperature_coverage`` counts a ramp's plateaus by the degrees they cover, a soak as one temperature: an
-    8 °C ramp (21 → 29 °C, plateaus at 82 temperatures) is enough for a straight line, which the 5 °C groups of the
-    model selection had refused ("2 chamber temperatures for a polynomial of 2 coefficients"); three soaks are
-    still three temperatures, too few for a quadratic."""
+def test_a_ramp_covers_a_temperature_per_two_degrees_and_a_soak_one():
+    """``temperature_coverage`` counts a ramp's plateaus by the span they cover (one per 2 °C), a soak as one
+    temperature however its plateaus scatter or drift: an 8 °C ramp (21 → 29 °C, plateaus at 82 temperatures) is
+    enough for a straight line, which the 5 °C groups of the model selection had refused ("2 chamber temperatures
+    for a polynomial of 2 coefficients"); three soaks are three temperatures, too few for a quadratic, whether
+    their plateaus scatter by 0.2 or 0.5 °C or drift by 1.5 °C (1 °C groups, tried in between, counted the
+    scattered ones as 5 or 6 and passed the quadratic: a review)."""
     from gyroid.adequacy import _temperature_coverage
     from gyroid.temperature import TemperatureModel
 
@@ -399,7 +401,9 @@ def test_a_ramp_covers_a_temperature_per_degree():
 
     line = TemperatureModel("poly", 1, 25.0, 4.0)
     assert _temperature_coverage(Pl, line).result == "pass"
-    Pl.temperature_c = np.repeat([-40.0, 15.0, 70.0], 30) + np.random.default_rng(0).normal(0.0, 0.2, 90)
     quad = TemperatureModel("poly", 2, 15.0, 55.0)
-    check = _temperature_coverage(Pl, quad)
-    assert check.result == "fail" and check.statistic == 3
+    rng = np.random.default_rng(0)
+    for soak in (rng.normal(0.0, 0.2, 90), rng.normal(0.0, 0.5, 90), np.tile(np.linspace(0.0, 1.5, 30), 3)):
+        Pl.temperature_c = np.repeat([-40.0, 15.0, 70.0], 30) + soak
+        check = _temperature_coverage(Pl, quad)
+        assert check.result == "fail" and check.statistic == 3, check
