@@ -472,19 +472,18 @@ def _plateau_pairs(res) -> Check:
     i, j = adjacent_pairs(pl)
     if len(i) < 2:
         return Check("plateau_pairs", "untested", None, None, "fewer than two pairs of adjacent plateaus", "")
-    M, N = len(i), len(pl)
-    D = np.zeros((2 * M, 2 * N))
+    M = len(i)
     k = np.arange(M)
-    for c in (0, 1):
-        D[2 * k + c, 2 * j + c] = 1.0
-        D[2 * k + c, 2 * i + c] = -1.0
+    a, b = np.ravel(np.stack([2 * i, 2 * i + 1], 1)), np.ravel(np.stack([2 * j, 2 * j + 1], 1))   # rows of x_i, y_i
     C = dense(res.plateau_cov)
     J = np.asarray(res.solution.jacobian)
     CiJ = np.linalg.solve(C, J)
-    DJ = D @ J
-    K = D @ C @ D.T - DJ @ np.linalg.solve(J.T @ CiJ, DJ.T)
+    DJ = J[b] - J[a]                                    # D J, D the pairs' difference operator (2M, 2N)
+    K = (C[np.ix_(b, b)] - C[np.ix_(b, a)] - C[np.ix_(a, b)] + C[np.ix_(a, a)]
+         - DJ @ np.linalg.solve(J.T @ CiJ, DJ.T))        # D C Dᵀ − D J (JᵀC⁻¹J)⁻¹ Jᵀ Dᵀ
     blocks = K.reshape(M, 2, M, 2)[k, :, k, :]                    # (M, 2, 2) each pair's own V_i
-    d = (D @ res.residuals.ravel()).reshape(M, 2)
+    e = res.residuals.ravel()
+    d = (e[b] - e[a]).reshape(M, 2)
     Vi = np.linalg.inv(blocks)
     each = np.einsum("mi,mij,mj->m", d, Vi, d)
     T = float(each.sum())
