@@ -799,7 +799,7 @@ GRAM_COND_MAX = 1e6
 to about 1e−16 of the largest), and from the SVD of J beyond, where the 1e10 limit is tested."""
 
 
-def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
+def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str, temperature_columns: bool = False) -> float:
     """Condition number of the whitened Jacobian; an `InputError` when the plan cannot identify the model. From the
     eigenvalues of JᵀJ where that is well conditioned (√(λ_max/λ_min) ≤ `GRAM_COND_MAX`: exact to about 1e−10 there,
     and 3–6× cheaper than the SVD of a tall J, which took a quarter of a 5 142-plateau knee search), else from J's
@@ -811,11 +811,19 @@ def _check_identifiable(J: np.ndarray, pl: Plateaus, source: str) -> float:
     sv = np.linalg.svd(J, compute_uv=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 and J.shape[0] >= J.shape[1] else math.inf
     if cond > 1e10:
-        thetas = ", ".join(f"{v:g}" for v in np.unique(pl.theta_deg)[:8])
-        raise InputError(source, None,
-                         f"the log cannot identify the model (Jacobian condition number {cond:.2g}): it needs "
-                         f"two or more table rates at two or more wave angles off the electrodes (θ = {thetas} °)")
+        raise _unidentifiable(pl, source, f"Jacobian condition number {cond:.2g}", temperature_columns)
     return cond
+
+
+def _unidentifiable(pl: Plateaus, source: str, why: str, temperature_columns: bool) -> InputError:
+    """The `InputError` of a plan that cannot identify the model (`_check_identifiable`), `why` in brackets."""
+    thetas = ", ".join(f"{v:g}" for v in np.unique(pl.theta_deg)[:8])
+    return InputError(source, None,
+                      f"the log cannot identify the model ({why}): it needs two or more table rates at two or more wave "
+                      f"angles off the electrodes (θ = {thetas} °)"
+                      + ("; with a temperature model, each (angle, rate) setting at several temperatures (a plan swept "
+                         "once through its angles during one ramp ties temperature to angle: cycle the settings "
+                         "through the ramp, or use a lower degree)" if temperature_columns else ""))
 
 
 @on_one_blas_thread
@@ -945,7 +953,7 @@ def fit_turntable(
             compile_s = time.perf_counter() - ts
         steps_total += int(steps)
         if it == 1:
-            cond = _check_identifiable(np.asarray(jac), pl, source)
+            cond = _check_identifiable(np.asarray(jac), pl, source, m > 1)
             refit = False
             if m > 1 and noise_cov is None:
                 coef_1 = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
@@ -1034,8 +1042,11 @@ def fit_turntable(
         extra, r_extra = J[n_data:], np.asarray(r)[n_data:]      # penalty and transient rows: fixed information
         G = np.zeros((len(v_ref), len(y)))
         G[:, :nf] = g_ref
-        cov_y, marg = marginal_covariance(noise_basis, drift, X, times(L, r_d), vary=uncertain_terms(drift),
-                                          prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
+        try:
+            cov_y, marg = marginal_covariance(noise_basis, drift, X, times(L, r_d), vary=uncertain_terms(drift),
+                                              prior=(extra.T @ extra, extra.T @ r_extra) if len(extra) else None, G=G)
+        except np.linalg.LinAlgError:   # the GLS information is singular to rounding: a plan at the edge of the test
+            raise _unidentifiable(pl, source, "the information matrix is singular at the noise estimate", m > 1) from None
         drift = {**drift, "marginal": marg}
         if marg.get("draws"):
             # the estimate is the GLS under the posterior-mean covariance V̄ = E[V_s] = V(E[s²]) (V is linear in
