@@ -796,7 +796,8 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         the longest plateau and O(plateaus), whatever the log's length, and the result is the same for any
         chunking (every statistic is computed from one plateau's rows, or from per-plateau summaries).
         Passes: one with ``settle_s`` given or no transient found, two with a droppable transient, three
-        with a modelled one.
+        with a modelled one or one whose pooled profile is not a single decay (its shape is then refined from
+        the samples before the drop is sized, `settling.Transient.first_order_rejected`).
     settle_s : seconds dropped at the start of every plateau, or ``"auto"``: the control-loop transient
         is measured from the log (`gyroid.settling`), just enough is dropped to leave less than 0.1/√N σ
         of it in every plateau mean (N plateaus), and the modelled rest is subtracted from the means. Either
@@ -830,15 +831,26 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     dt = float(np.median(spacing)) if spacing else 1.0
     tr, steps, sigma = _transient(S, dt)
     K = tr.profile.shape[0] if tr is not None else 0
+    chain_coef = None
+    if tr is not None and tr.detected and tr.first_order_rejected:
+        # the profile is not one decay (a ringing or two-pole loop): its shape from whole plateaus, orders 1 and 2
+        # (`settling.refine`), before the drop is sized. Sized by the profile's first-order fit, a 0.5 Hz ringing
+        # loop (τ 1 s, taken for 0.19 s) had 3 s of 6 s plateaus dropped, 5 % of every step left in the means,
+        # and the noise model took it up: errors 70x, no check failing
+        tr, chain_coef = _refined(chunks, seg, S, n_all, tr)
     # the drop is sized for twice the estimated τ: a transient seen near the noise has τ uncertain by tens of
-    # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s)
-    safe = tr._replace(tau_s=tuple(SETTLE_SAFETY * v for v in tr.tau_s)) if tr is not None else None
+    # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s);
+    # an oscillation by its envelope, over which the leftover falls monotonically (`Transient.envelope`)
+    safe = None
+    if tr is not None:
+        env = tr.envelope()
+        safe = env._replace(tau_s=tuple(SETTLE_SAFETY * v for v in env.tau_s))
     needed = settling.settle_samples(safe, steps, n_all, sigma, K) if tr is not None else 0
     needed_s = None if tr is not None and tr.detected and needed >= K and \
-        np.max(tr.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
+        np.max(env.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if auto:
         settle_s = needed * dt
-    leftover, modelled, chain_coef = 0.0, False, None
+    leftover, modelled = 0.0, False
     if tr is not None and tr.detected:
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
@@ -851,10 +863,8 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         modelled = auto and needed_s is None
         if modelled:
             settle_s = 0.0
-            size = settling.refine_block_size(n_all)
-            blocks = [settling.refine_blocks(r.z, r.t, *size) if len(r.t) >= 4 else None for r in runs(chunks(), seg)]
-            tr, chain_coef = settling.refine(blocks, np.array([s.t0 for s in S]), np.array([s.t1 for s in S]),
-                                             np.array([s.file for s in S]), tr)
+            if chain_coef is None:
+                tr, chain_coef = _refined(chunks, seg, S, n_all, tr)
     if modelled:
         rows = [_statistics(r, 0.0, min_samples, tr, chain_coef[i]) for i, r in enumerate(runs(chunks(), seg))]
     elif float(settle_s) != first:
@@ -966,6 +976,17 @@ def _ramping(S: list) -> bool:
         return False
     means = [0.5 * (s.temperature0 + s.temperature1) for s in S if s.n > 1]
     return float(np.median(change)) > RAMP_C or float(np.ptp(means)) > CHAMBER_SPAN_C
+
+
+def _refined(chunks, seg, S: list, n_all: np.ndarray, tr):
+    """`settling.refine` of the transient `tr` over every plateau's samples (one more pass over the log): the
+    refined `Transient` and each plateau's shape coefficients."""
+    from . import settling
+
+    edges = settling.refine_block_edges(n_all)
+    blocks = [settling.refine_blocks(r.z, r.t, edges) if len(r.t) >= 4 else None for r in runs(chunks(), seg)]
+    return settling.refine(blocks, np.array([s.t0 for s in S]), np.array([s.t1 for s in S]),
+                           np.array([s.file for s in S]), tr)
 
 
 def _transient(S: list, dt: float):

@@ -40,6 +40,9 @@ import numpy as np
 
 LEFTOVER_SIGMA = 0.1
 """Largest transient left in a plateau mean, in units of that mean's white-noise standard error."""
+SHAPE_P = 1e-6
+"""`estimate` rejects the first-order shape of a detected transient when its profile's misfit has p below this
+under the white and the heads' own null (`Transient.first_order_rejected`)."""
 
 
 class Transient(NamedTuple):
@@ -58,18 +61,55 @@ class Transient(NamedTuple):
     omega2: tuple[float, float] = (0.0, 0.0)         # w² [rad²/s²] of an order-2 transient (< 0: two real decays)
     amplitude2: tuple[float, float] = (0.0, 0.0)     # β of an order-2 transient
     mode_cov: tuple = ()                             # per channel, Cov(log τ, w², β/α) (3, 3) from `refine`
+    shape_p: tuple[float, float] = (1.0, 1.0)        # p of the profile's misfit to a e^{−kΔt/τ} (`estimate`)
 
     @property
     def detected(self) -> bool:
         return any(t > 0 for t in self.tau_s)
 
+    @property
+    def first_order_rejected(self) -> bool:
+        """The pooled profile is not one decay a e^{−kΔt/τ} (`SHAPE_P`, both nulls): a ringing or two-pole loop,
+        whose drop a first-order fit of the profile cannot size."""
+        return any(t > 0 and p < SHAPE_P for t, p in zip(self.tau_s, self.shape_p))
+
+    def envelope(self) -> "Transient":
+        """A first-order transient A e^{−x/τ_e} at least as large as this one's |α C(x) + β S(x)| at every lag, per
+        channel (itself for order 1), to size a drop with `settle_samples`: the mean of a damped oscillation over
+        the rest of a plateau is not monotonic in what is dropped, its envelope is. With λ± = −1/τ ± iw the shapes
+        are α C + β S = c₊e^{λ₊x} + c₋e^{λ₋x}, c± = (α ∓ iβ/w)/2, so |·| ≤ (|c₊| + |c₋|) e^{max Re λ · x}; near
+        w = 0 (|w|τ < 0.05), (|α| + |β|x) e^{−x/τ} ≤ (|α| + 2|β|τ/e) e^{−x/(2τ)}."""
+        if all(o == 1 for o in self.order):
+            return self
+        amp, tau = list(self.amplitude), list(self.tau_s)
+        for c in (0, 1):
+            if self.order[c] != 2 or self.tau_s[c] <= 0:
+                continue
+            t, a, b = self.tau_s[c], self.amplitude[c], self.amplitude2[c]
+            w = np.sqrt(complex(self.omega2[c]))
+            if abs(w) * t < 0.05:
+                amp[c], tau[c] = abs(a) + 2.0 * abs(b) * t / math.e, 2.0 * t
+                continue
+            cp, cm = (a - 1j * b / w) / 2, (a + 1j * b / w) / 2
+            rate = -1.0 / t + abs(w.imag)                # the slower decay of two real ones (w² < 0)
+            amp[c] = float(abs(cp) + abs(cm))
+            tau[c] = math.inf if rate >= 0 else -1.0 / rate
+        return self._replace(amplitude=tuple(amp), tau_s=tuple(tau), order=(1, 1), omega2=(0.0, 0.0),
+                             amplitude2=(0.0, 0.0))
+
     def mean_shift(self, steps: np.ndarray, n: np.ndarray, drop: int) -> np.ndarray:
         """The transient's contribution to each plateau mean after dropping `drop` samples [output], (N, 2):
-        Δ_i a Σ_{k≥drop}^{n_i−1} r^k / (n_i − drop), r = e^{−Δt/τ}; `steps` (N, 2) the Δ_i, `n` (N,) the samples."""
+        Δ_i a Σ_{k≥drop}^{n_i−1} r^k / (n_i − drop), r = e^{−Δt/τ}; order 2: Δ_i (α, β) times the shapes' mean over
+        the kept samples; `steps` (N, 2) the Δ_i, `n` (N,) the samples."""
         out = np.zeros_like(steps, dtype=np.float64)
         m = np.maximum(n - drop, 1).astype(np.float64)
         for c in (0, 1):
             if self.tau_s[c] <= 0:
+                continue
+            if self.order[c] == 2:      # Δ_i (α, β)·(the shapes' mean over the kept samples), `mode_window_means`
+                u = mode_window_means(np.full(len(m), drop * self.sample_s), m, self.sample_s, self.tau_s[c],
+                                      self.omega2[c], 2)
+                out[:, c] = steps[:, c] * (u @ self.coefficients(c))
                 continue
             r = math.exp(-self.sample_s / self.tau_s[c])
             out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
@@ -126,17 +166,17 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
     den = np.sum(steps**2, axis=0)                                    # (2,)
     B = _decays(K, sample_s)                                          # (n_tau, K)
     bb = np.sum(B**2, axis=1)
-    taus, amps, stats, log_se = [], [], [], []
+    taus, amps, stats, log_se, shape_p = [], [], [], [], []
     g = np.zeros((K, 2))
     se = np.full((K, 2), np.inf)
     for c in (0, 1):
         if den[c] <= 0 or K < 3:
-            taus.append(0.0), amps.append(0.0), stats.append(0.0), log_se.append(0.0)
+            taus.append(0.0), amps.append(0.0), stats.append(0.0), log_se.append(0.0), shape_p.append(1.0)
             continue
         g[:, c] = np.einsum("i,ik->k", steps[:, c], z_head[:, :, c] - level[:, c][:, None]) / den[c]
         se[:, c] = sigma[c] / math.sqrt(den[c])
         x2 = float(np.sum((g[:, c] / se[:, c]) ** 2))
-        bb_c = bb
+        bb_c, trend_c = bb, None
         if trend is not None:           # the extrapolated slopes' error (docstring): χ² and filter under it
             lead, v = trend
             w = steps[:, c] ** 2 * v / den[c]
@@ -147,6 +187,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
             u = g[:, c] / se[:, c]                                               # plateaus are alike
             Wu = Wr.T @ u
             x2 = float(u @ u - Wu @ np.linalg.solve(np.eye(2) + Wr.T @ Wr, Wu))
+            trend_c = Wr
             WB = B @ W                                                           # (n_tau, 2)
             bb_c = bb + np.einsum("ti,ij,tj->t", WB, Q, WB)
         # the same two tests with the heads' own scatter about the profile as the null (`_sandwich_null`): noise
@@ -158,7 +199,7 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         stats.append(x2)
         by_chi2 = chdtrc(K, x2) < p_detect and p_robust < p_detect
         if not by_chi2 and mf < matched_filter_threshold(K, sample_s, MATCHED_FILTER_P, level_samples or 10**9):
-            taus.append(0.0), amps.append(0.0), log_se.append(0.0)
+            taus.append(0.0), amps.append(0.0), log_se.append(0.0), shape_p.append(1.0)
             continue
         from .brent import minimize_bounded
 
@@ -178,7 +219,17 @@ def estimate(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np
         taus.append(float(math.exp(lt)))
         amps.append(cost(lt)[1])
         log_se.append(_log_tau_se(g[:, c], se[0, c], taus[-1], amps[-1], sample_s))
-    return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se, tuple(log_se))
+        # is the profile one decay? Its misfit to a e^{−kΔt/τ} under the same two nulls (a ringing loop fitted as
+        # first order had τ 0.19 s for 1 s, and a drop sized by it left 5 % of every step in the means)
+        miss = g[:, c] - amps[-1] * np.exp(-k * sample_s / taus[-1])
+        u = miss / se[:, c]
+        x2m = float(u @ u)
+        if trend_c is not None:
+            Wu = trend_c.T @ u
+            x2m -= float(Wu @ np.linalg.solve(np.eye(2) + trend_c.T @ trend_c, Wu))
+        shape_p.append(max(float(chdtrc(max(K - 2, 1), x2m)), _sandwich_null(rho, steps[:, c], miss, B)[0]))
+    return Transient(tuple(taus), tuple(amps), tuple(stats), K, float(sample_s), g, se, tuple(log_se),
+                     shape_p=tuple(shape_p))
 
 
 SANDWICH_PAIRS_PLATEAUS = 400
@@ -294,28 +345,29 @@ def settle_samples(tr: Transient, steps: np.ndarray, n: np.ndarray, sigma: np.nd
     return lo
 
 
-def refine_blocks(z: np.ndarray, t: np.ndarray, block: int, count: int):
-    """One plateau's block statistics for `refine`: its kept samples z (n, 2) at times t (n,) in `count`
-    consecutive blocks of `block` samples (the last ones shorter or empty). Returns the samples per block
-    (count,), the block means (count, 2) and each block's first lag after the plateau's first sample [s]
-    (count,); zeros for empty blocks."""
+def refine_blocks(z: np.ndarray, t: np.ndarray, edges: np.ndarray):
+    """One plateau's block statistics for `refine`: its kept samples z (n, 2) at times t (n,) in the blocks
+    [edges[j], edges[j + 1]) of `refine_block_edges` (the last ones shorter or empty where n is short). Returns
+    the samples per block (J,), the block means (J, 2) and each block's first lag after the plateau's first
+    sample [s] (J,); zeros for empty blocks."""
     n = len(z)
-    first = block * np.arange(count)
-    cnt = np.clip(n - first, 0, block).astype(np.float64)
+    first, last = np.minimum(edges[:-1], n), np.minimum(edges[1:], n)
+    cnt = (last - first).astype(np.float64)
     csum = np.concatenate([np.zeros((1, 2)), np.cumsum(z, axis=0)])
-    last = np.minimum(first + block, n)
     full = cnt > 0
-    blk = np.where(full[:, None], (csum[np.minimum(last, n)] - csum[np.minimum(first, n)])
-                   / np.maximum(cnt, 1)[:, None], 0.0)
+    blk = np.where(full[:, None], (csum[last] - csum[first]) / np.maximum(cnt, 1)[:, None], 0.0)
     lag0 = np.where(full, t[np.minimum(first, n - 1)] - t[0], 0.0)
     return cnt, blk, lag0
 
 
-def refine_block_size(n: np.ndarray) -> tuple[int, int]:
-    """(samples per block, blocks per plateau) of `refine` for plateaus of n samples: at most `REFINE_BLOCKS`
-    blocks in the longest one."""
-    b = max(1, int(math.ceil(int(np.max(n)) / REFINE_BLOCKS)))
-    return b, int(math.ceil(int(np.max(n)) / b))
+def refine_block_edges(n: np.ndarray) -> np.ndarray:
+    """The blocks of `refine` for plateaus of n samples, as edges (J + 1,) from 0 to the longest plateau: at most
+    `REFINE_BLOCKS` blocks growing geometrically, single samples first. The transient lives at the start of a
+    plateau, where a block of b samples gives up O((bΔt/τ)²) of its information: with 64 equal blocks of 6 s
+    plateaus at 100 Hz (0.1 s each), a 5 Hz loop (ζ 0.3, τ 0.1 s) was averaged away inside the blocks, and its
+    shape's search ended in a flat valley, taken for a first order of 0.006 s."""
+    longest = int(np.max(n))
+    return np.unique(np.round(np.geomspace(1.0, longest + 1.0, REFINE_BLOCKS + 1)).astype(np.int64)) - 1
 
 
 def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr: Transient) -> Transient:
@@ -334,7 +386,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
     between the fitted levels L_i (`mode_propagator`), and Cov(log τ, w²) = 2σ̂² H⁻¹ (H: the Hessian of RSS);
     Var(β/α) from that least squares by the delta method (its correlation with (τ, w²) neglected).
     blocks : every plateau's `refine_blocks` (None for one of fewer than 4 samples), all of one
-        `refine_block_size`; t_start, t_end, file: each plateau's first and last sample time [s] and file.
+        `refine_block_edges`; t_start, t_end, file: each plateau's first and last sample time [s] and file.
     Returns the refined `Transient` and every plateau's shape coefficients V_i (α, β), (N, 2, 2)."""
     from .brent import minimize_bounded
     from scipy.special import chdtri
@@ -343,7 +395,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
     plateau_coef = np.zeros((len(blocks), 2, 2))
     if not use.any():
         return tr, plateau_coef
-    # block means of at most REFINE_BLOCKS blocks per plateau (b samples each, the last one shorter): the
+    # block means of at most REFINE_BLOCKS blocks per plateau (growing from single samples): the
     # shapes' block means are exact in closed form (`mode_window_means`), so the estimator stays exact;
     # it gives up only the information in the shapes' variation inside a block, O((bΔt/τ)²)
     cnt = np.stack([b[0] for b in blocks if b is not None])                # (M, J) samples in each block
@@ -387,14 +439,18 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         lt0 = math.log(tr.tau_s[c])
         lt1 = minimize_bounded(lambda v: rss([v, 0.0], 1, c), lt0 - 1.5, lt0 + 1.5, xatol=1e-8).x
         r1 = rss([lt1, 0.0], 1, c)
-        # order 2 in (log τ, v = w²τ²), v > −0.95 (at −1 one decay becomes a constant, the level itself)
+        # order 2 in (log τ, v = w²τ²), v > −0.95 (at −1 one decay becomes a constant, the level itself); starts
+        # about the first order's τ and the pooled profile's own best second order (`_profile_order2`): a lightly
+        # damped fast loop (ζ 0.3, τ 0.1 s, 5 Hz) lies far from the first order's τ (0.006 s) and v (10)
+        lt_p, v_p = _profile_order2(tr.profile[:, c], dt)
         starts2 = [np.array([lt1 + dl, v]) for dl in (0.0, 0.5) for v in (-0.8, -0.3, 0.3, 1.0, 3.0)]
+        starts2.append(np.array([lt_p, v_p]))
         best = min(starts2, key=lambda x: rss(x, 2, c))
         from scipy.optimize import minimize
 
         with np.errstate(all="ignore"):
             res2 = minimize(lambda x: rss(x, 2, c) / r1, best, method="L-BFGS-B",
-                            bounds=[(lt1 - 3.0, lt1 + 3.0), (-0.95, 50.0)],
+                            bounds=[(min(lt1, lt_p) - 3.0, max(lt1, lt_p) + 3.0), (-0.95, max(50.0, 4.0 * v_p))],
                             options={"ftol": 1e-13, "gtol": 1e-10, "eps": 1e-7, "maxiter": 200})
         res2.fun = res2.fun * r1
         r2 = float(res2.fun)
@@ -466,6 +522,28 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
 
 REFINE_BLOCKS = 64
 """Blocks per plateau in `refine`'s search for the transient's shape."""
+
+
+def _profile_order2(g: np.ndarray, sample_s: float) -> tuple[float, float]:
+    """The second-order shape α C + β S (`mode_shapes`) closest to a pooled profile g_k (k = 0 … K − 1, per unit
+    step) over a grid: τ from half a sample to K samples, and v = w²τ² overdamped (−0.9 … 0) or oscillating with
+    wτ up to the sampling's Nyquist limit πτ/Δt; (α, β) by least squares at every point. Returns the best
+    (log τ, v), a start for `refine`'s search on the samples themselves."""
+    K = len(g)
+    x = np.arange(K) * sample_s
+    best, arg = math.inf, (math.log(sample_s), 0.0)
+    for tau in np.geomspace(sample_s / 2, K * sample_s, 48):
+        top = max(math.pi * tau / sample_s, 0.2)
+        vs = np.concatenate([[-0.9, -0.6, -0.3, -0.1, 0.0], np.geomspace(0.1, top, 40) ** 2])
+        U = np.stack([mode_shapes(x, tau, v / tau**2, 2) for v in vs])        # (V, K, 2)
+        G = np.einsum("vki,vkj->vij", U, U)
+        b = np.einsum("vki,k->vi", U, g)
+        with np.errstate(all="ignore"):
+            rss = float(g @ g) - np.einsum("vi,vij,vj->v", b, np.linalg.pinv(G, rcond=1e-12, hermitian=True), b)
+        j = int(np.nanargmin(rss))
+        if rss[j] < best:
+            best, arg = float(rss[j]), (math.log(tau), float(vs[j]))
+    return arg
 
 
 def _hessian(f, x, order: int, h: float = 1e-3) -> np.ndarray:

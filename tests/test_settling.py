@@ -77,6 +77,36 @@ def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
     assert doc["settling"]["modelled"] and doc["settling"]["model"]["x"]["order"] in (1, 2)
 
 
+@pytest.mark.parametrize("tau, ring_hz, modelled", [(0.1, 5.06, False), (1.0, 0.5, True)],
+                         ids=["5 Hz loop, zeta 0.3, dropped", "0.5 Hz ringing, tau 1 s, modelled"])
+def test_a_ringing_loop_is_sized_by_its_own_shape(tau, ring_hz, modelled):
+    """A lightly damped loop's pooled profile is no single decay: fitted as one, a ζ = 0.3, 5 Hz loop was taken for
+    τ = 0.026 s and too little dropped (mk_d 5.8–6.3σ off, no check failing), and a 0.5 Hz ringing (τ 1 s) for
+    τ = 0.19–0.24 s, 3 s of 6 s plateaus dropped with 5 % of every step left in, which the noise model took up
+    (errors 5 000x, no check failing). The first-order shape is now tested (`Transient.first_order_rejected`),
+    the shape refined from the samples (order 2: τ and w² = ω_d² come back), and the drop sized by its
+    envelope, or, where half a plateau cannot clear it, the transient modelled. Truth: the generator's
+    second-order filter ω_n²/(s² + 2ζω_n s + ω_n²), τ = 1/(ζω_n), ω_d = 2π·ring_hz."""
+    wd = 2 * math.pi * ring_hz
+    zeta = 1.0 / math.sqrt(1.0 + (wd * tau) ** 2)
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    ideal = fit(Log.from_columns(turntable_log(seed=22, sample_rate_hz=100.0), "s.csv"), latitude_deg=50.45)
+    for seed in (21, 22):
+        res = fit(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0,
+                                                 settling=Settling(tau, order=2, zeta=zeta)), "s.csv"), latitude_deg=50.45)
+        tr = res.plateaus.transient
+        assert res.plateaus.transient_modelled == modelled
+        assert tr.order == (2, 2) and np.allclose(tr.tau_s, tau, rtol=0.02), tr
+        assert np.allclose(tr.omega2, wd**2, rtol=0.02), tr.omega2
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+        se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+        z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+        assert max(abs(v) for v in z.values()) < 3.5, z
+        ratio = np.array(res.product_stderr) / np.array(ideal.product_stderr)
+        assert np.all(ratio < 5.0), ratio
+
+
 def test_a_long_transient_under_flicker_is_fitted_honestly():
     """A 6 s loop on 30 s plateaus at 10 Hz (modelled: half a plateau cannot clear it), 3e−5 white noise and a
     1/f flicker of 1.5e−5. The flicker inside a plateau moves the plateau's own transient coefficients 5.8× more
