@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections import Counter
@@ -49,6 +50,8 @@ def cases():
         "settling 0.5 s, second order": {"settling": Settling(0.5, order=2)},
         "settling 0.2 s, second order": {"settling": Settling(0.2, order=2)},
         "settling 0.2 s, trimmed 2 s": {"settling": Settling(0.2), "trim_s": 2.0},
+        "5 Hz ringing loop (zeta 0.3, 0.1 s)": {"settling": Settling(0.1, order=2, zeta=0.3)},
+        "0.5 Hz ringing loop (zeta 0.3, 1 s)": {"settling": Settling(1.0, order=2, zeta=1 / math.sqrt(1 + math.pi**2))},
         "SF cubic + asymmetry, 4 magnitudes": {"sf": ScaleFactor(cubic=5e-4, asymmetry=2e-4), "rates_dps": four},
         "random walk + settling 0.1 s": {"noise": Noise(rw_x=3e-6, rw_y=3e-6), "settling": Settling(0.1)},
         "weak random walk (1e-6)": {"noise": Noise(rw_x=1e-6, rw_y=1e-6)},
