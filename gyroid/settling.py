@@ -93,7 +93,7 @@ class Transient(NamedTuple):
             cp, cm = (a - 1j * b / w) / 2, (a + 1j * b / w) / 2
             rate = -1.0 / t + abs(w.imag)                # the slower decay of two real ones (w² < 0)
             amp[c] = float(abs(cp) + abs(cm))
-            tau[c] = math.inf if rate >= 0 else -1.0 / rate
+            tau[c] = 1e300 if rate >= 0 else -1.0 / rate          # no decay: never cleared by a drop
         return self._replace(amplitude=tuple(amp), tau_s=tuple(tau), order=(1, 1), omega2=(0.0, 0.0),
                              amplitude2=(0.0, 0.0))
 
@@ -111,8 +111,8 @@ class Transient(NamedTuple):
                                       self.omega2[c], 2)
                 out[:, c] = steps[:, c] * (u @ self.coefficients(c))
                 continue
-            r = math.exp(-self.sample_s / self.tau_s[c])
-            out[:, c] = steps[:, c] * self.amplitude[c] * r**drop * (1 - r ** m) / (1 - r) / m
+            x = self.sample_s / self.tau_s[c]               # Σ_{k<m} r^k = (1 − r^m)/(1 − r), exact as r → 1
+            out[:, c] = steps[:, c] * self.amplitude[c] * np.exp(-x * np.asarray(drop, dtype=np.float64)) * np.expm1(-x * m) / math.expm1(-x) / m
         return out
 
     def shapes(self, lag_s: np.ndarray, c: int) -> np.ndarray:
