@@ -45,7 +45,7 @@ Plateaus are the consecutive (θ, rate) pairs: for each θ of ``thetas_deg``, ea
   the output therefore moves from the previous steady value to the new one exactly as the
   continuous step response, e.g. 1 − e^(−t/τ) at first order. If the previous transient had
   not died out it starts from where the output actually was (superposition, no jump). The log
-  starts settled at the first plateau's steady value.
+  starts settled at the first plateau's steady value, or, with ``from_rest``, from zero output.
 * ``trim_s``: the logger drops the rows with t − t_plateau_start < trim_s (the first
   ``round(trim_s · fs)`` samples) of every plateau; kept rows keep their time stamps and their
   noise (noise is generated over the full, untrimmed record).
@@ -172,12 +172,15 @@ class Settling:
     """Output transient after every set-point change.
 
     order 1: 1/(τs + 1). order 2: ω_n²/(s² + 2ζω_n s + ω_n²) with ω_n = 1/(ζτ), so that the
-    envelope of the (underdamped) step response decays as e^(−t/τ).
+    envelope of the (underdamped) step response decays as e^(−t/τ). ``from_rest``: the filter starts
+    from zero state (output 0, a loop switched on with the logger) instead of settled at the first
+    plateau's steady value.
     """
 
     tau_s: float
     order: int = 1
     zeta: float = 0.7
+    from_rest: bool = False
 
     def __post_init__(self):
         if not self.tau_s > 0:
@@ -258,7 +261,8 @@ def steady_outputs(truth, theta_deg, omega_dps):
 
 
 def _settle(u: np.ndarray, settling: Settling, dt: float) -> np.ndarray:
-    """Filter the staircase u (N, 2) through the settling filter, exact ZOH, starting settled."""
+    """Filter the staircase u (N, 2) through the settling filter, exact ZOH, starting settled (or from zero
+    state: ``settling.from_rest``)."""
     if settling.order == 1:
         num, den = [1.0], [settling.tau_s, 1.0]
     else:
@@ -267,7 +271,7 @@ def _settle(u: np.ndarray, settling: Settling, dt: float) -> np.ndarray:
     bd, ad, _ = scipy.signal.cont2discrete((num, den), dt, method="zoh")
     bd = np.atleast_1d(np.squeeze(bd)).astype(float)
     bd[0] = 0.0  # strictly proper: the output at a switch sample has not yet seen the new input
-    u0 = u[0]
+    u0 = 0.0 * u[0] if settling.from_rest else u[0]
     return scipy.signal.lfilter(bd, ad, u - u0, axis=0) + u0
 
 

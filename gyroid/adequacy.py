@@ -470,6 +470,14 @@ def _plateau_pairs(res) -> Check:
         return Check("plateau_pairs", "untested", None, None,
                      "a temperature model's fit or a long log" if len(pl) <= REML_MAX_PLATEAUS else "a long log", "")
     i, j = adjacent_pairs(pl)
+    if getattr(pl, "transient_modelled", False):
+        # a chain start's transient state is free (`gyroid.fitting.chain_starts`) and pinned by the plateau's own
+        # coefficients, which C − J(JᵀC⁻¹J)⁻¹Jᵀ of the means leaves out: its pair would read as scattering 40–200×
+        from .settling import joined
+
+        start = ~joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+        keep = ~(start[i] | start[j])
+        i, j = i[keep], j[keep]
     if len(i) < 2:
         return Check("plateau_pairs", "untested", None, None, "fewer than two pairs of adjacent plateaus", "")
     M = len(i)

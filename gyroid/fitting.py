@@ -351,6 +351,7 @@ class TransientChain(NamedTuple):
     obs_weight: jnp.ndarray  # (N, 2, 2, 2) their whitening Rᵀ/σ, G_i = R Rᵀ (`transient_rows`)
     row_mix: jnp.ndarray | None = None    # (R, 2N) and (R, R): the rows whitened jointly with the means under the
     row_white: jnp.ndarray | None = None  # drift (`transient_joint`); None: the rows as they are (white noise)
+    start_map: jnp.ndarray | None = None  # (N, 2, 2, S): the free shape coefficients where a chain starts (`_initial_of`)
 
 
 jax.export.register_namedtuple_serialization(TransientChain, serialized_name="gyroid.fitting.TransientChain")
@@ -385,7 +386,28 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
         R = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(o)))
         weight[:, c, :o, :o] = np.swapaxes(R, 1, 2) * ok[:, None, None] / sigma[c]
     return TransientChain(on_device(np.asarray(jn, dtype=np.float64)), on_device(prop), on_device(window),
-                          on_device(shape), on_device(obs), on_device(weight))
+                          on_device(shape), on_device(obs), on_device(weight), start_map=on_device(chain_starts(pl, jn)))
+
+
+def chain_starts(pl: Plateaus, jn: np.ndarray) -> np.ndarray:
+    """(N, 2, 2, S): where the transient's chain starts (the first plateau of a file, or one after a gap:
+    ``joined`` false), its shape coefficients are free, one per shape and modelled channel (S in all): the state
+    the loop was in when the log began is not in the log. Taken as settled there, a log whose loop started from
+    rest (a filter from zero state, as a simulator or a logger started with the table) left its first plateau's
+    transient in the fit: D_x·d_xx 4.5–5.4σ off on a 1 s loop, `rate_sign` and `settling_model` failing. The
+    plateau's own coefficients ĉ (its samples) pin these states, so a settled start costs little."""
+    tr = pl.transient
+    cols = [(i, c, k) for i in np.flatnonzero(~np.asarray(jn, dtype=bool)) for c in (0, 1) if tr.tau_s[c] > 0
+            for k in range(tr.order[c])]
+    out = np.zeros((len(pl), 2, 2, len(cols)))
+    for j, (i, c, k) in enumerate(cols):
+        out[i, c, k, j] = 1.0
+    return out
+
+
+def _initial_of(y_tr, chain, n_channels: int):
+    """The free chain-start states (N, 2, 2) from the solver's transient coordinates after the `n_channels` scales."""
+    return jnp.einsum("nckj,j->nck", chain.start_map, y_tr[n_channels:])
 
 
 TRANSIENT_JOINT_MAX = 1000
@@ -487,31 +509,33 @@ logs their scatter is 1.0–1.2 σ (the shape's own estimate moves them), which 
 
 
 def _chain_step(v, x):
-    d, amplitudes, P = x
-    v = d[:, None] * amplitudes + jnp.einsum("ckl,cl->ck", P, v)
+    d, amplitudes, P, start = x
+    v = d[:, None] * amplitudes + jnp.einsum("ckl,cl->ck", P, v) + start
     return v, v
 
 
 @jax.jit
-def transient_state(levels, amplitudes, chain: TransientChain):
-    """The shape coefficients v_i (N, 2, 2) of the transient in every plateau (`transient_means`)."""
+def transient_state(levels, amplitudes, chain: TransientChain, initial=None):
+    """The shape coefficients v_i (N, 2, 2) of the transient in every plateau (`transient_means`); `initial`
+    (N, 2, 2): the free states where a chain starts (`_initial_of`), zero elsewhere (None: all zero)."""
     steps = jnp.concatenate([jnp.zeros((1, 2)), levels[:-1] - levels[1:]]) * chain.joined[:, None]
     amps = jnp.broadcast_to(amplitudes, (len(steps), 2, 2))
-    return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop))[1]
+    start = jnp.zeros((len(steps), 2, 2)) if initial is None else initial
+    return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop, start))[1]
 
 
-def transient_rows(levels, amplitudes, chain: TransientChain):
+def transient_rows(levels, amplitudes, chain: TransientChain, initial=None):
     """The plateaus' own measurement of their transient, as whitened residual rows: Rᵢᵀ(ĉ_i − v_i)/σ per
     channel and plateau, (N, 2, 2), v_i the model's shape coefficients (`transient_state`). ĉ_i (the shape
     coefficients fitted to plateau i's kept samples) is independent of that plateau's mean under white
     noise, with Cov = σ² G_i⁻¹; without these rows the means alone would have to tell the transient's size
     from the rate term (the steps follow the table rate), and k·D would lose a factor 10 in precision."""
-    v = transient_state(levels, amplitudes, chain)
+    v = transient_state(levels, amplitudes, chain, initial)
     return jnp.einsum("nckl,ncl->nck", chain.obs_weight, chain.obs - v)
 
 
 @jax.jit
-def transient_means(levels, amplitudes, chain: TransientChain):
+def transient_means(levels, amplitudes, chain: TransientChain, initial=None):
     """The control-loop transient's part of every plateau mean, (N, 2) [output].
 
     After each set-point change t_j the output moves from the previous level to the new one along the
@@ -522,7 +546,7 @@ def transient_means(levels, amplitudes, chain: TransientChain):
     change is kept: the shape coefficients at each change are v_i = Δ_i (α, β) + P_i v_{i−1} (P_i:
     `mode_propagator` over t_i − t_{i−1}), and plateau i's mean holds v_i · ū_i, ū_i the shapes' mean over
     its kept samples. `levels` (N, 2): the model's steady outputs; amplitudes (2, 2): (α, β) per channel."""
-    return jnp.einsum("nck,nck->nc", chain.window, transient_state(levels, amplitudes, chain))
+    return jnp.einsum("nck,nck->nc", chain.window, transient_state(levels, amplitudes, chain, initial))
 
 
 def _transient_of(y_tr, shape, channels):
@@ -543,7 +567,8 @@ def model_means(p, theta_deg, rate_dps, y_tr=None, chain=None, channels=()):
     each plateau mean keeps (`transient_means`)."""
     m = _means(p, theta_deg, rate_dps)
     if channels:
-        m = m + transient_means(m, _transient_of(y_tr, chain.shape, tuple(c for c, _ in channels)), chain)
+        m = m + transient_means(m, _transient_of(y_tr, chain.shape, tuple(c for c, _ in channels)), chain,
+                                _initial_of(y_tr, chain, len(channels)))
     return m
 
 
@@ -592,7 +617,8 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
     """The whitened residual rows of the fit: W (m − z(y)) (2N), the penalty rows ``pen @ y`` of smoothing
     splines, and, when a transient is modelled, the plateaus' own transient coefficients (`transient_rows`,
     2N per modelled channel). y holds the free coefficients, then the scale-factor terms of `rate_basis`
-    (N, n_sf), then one transient scale per channel in `channels` (`_transient_of`)."""
+    (N, n_sf), then one transient scale per channel in `channels` (`_transient_of`), then the free states where
+    the transient's chain starts (`chain_starts`)."""
     nf = len(free_index)
     ns = nf + rate_basis.shape[1]
     p = _coef(y[:nf], scale, fixed_flat, free_index, basis.shape[1]) @ basis.T
@@ -601,8 +627,9 @@ def _residual(y, scale, fixed_flat, basis, theta_deg, rate_dps, mean, w, pen, ra
     m, rows = steady, [pen @ y[:nf]]
     if channels:
         amps = _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels))
-        m = steady + transient_means(steady, amps, chain)
-        own = transient_rows(steady, amps, chain)
+        start = _initial_of(y[ns:], chain, len(channels))
+        m = steady + transient_means(steady, amps, chain, start)
+        own = transient_rows(steady, amps, chain, start)
         own_rows = jnp.concatenate([own[:, c].ravel() for c, _ in channels])
     e = mean - m
     we = whiten_traced(w, e)
@@ -911,7 +938,7 @@ def fit_turntable(
         channels = tuple((c, tr.order[c]) for c in (0, 1) if tr.tau_s[c] > 0)
         obs_sigma = obs_white = np.sqrt(np.diag(pl.pooled_covariance()))
         chain = transient_chain(pl, obs_sigma)
-        y = np.concatenate([y, np.ones(len(channels))])
+        y = np.concatenate([y, np.ones(len(channels)), np.zeros(chain.start_map.shape[-1])])
     S = pl.pooled_covariance()
     if np.any(np.linalg.eigvalsh(S) <= 0):
         raise InputError(source, None, "the outputs do not vary within plateaus: cannot estimate the noise")
@@ -1011,7 +1038,7 @@ def fit_turntable(
             lev = _model_means(_coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m) @ np.asarray(basis).T, args[3],
                                sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE))
             v_i = np.asarray(transient_state(lev, _transient_of(y[ns:], chain.shape, tuple(c for c, _ in channels)),
-                                             chain))
+                                             chain, _initial_of(y[ns:], chain, len(channels))))
             noise_basis.set_haar(haar_corrected(pl, v_i))
         e = times(L, r_d).reshape(-1, 2)  # the REML needs raw residuals and Jacobian
         # the tests only for an estimate that may be the last (the first one always starts another iteration)
@@ -1116,7 +1143,8 @@ def fit_turntable(
     if channels:        # the fitted transient's shape coefficients in every plateau (for the settling_model check)
         shape_coef = np.asarray(transient_state(
             _model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef)),
-            _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain))
+            _transient_of(at_fit[0], chain.shape, tuple(c for c, _ in channels)), chain,
+            _initial_of(at_fit[0], chain, len(channels))))
     pred = np.asarray(_model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef), *at_fit))
     # The Type B sensitivities need derivatives with respect to the inputs (their own compilation): computed on
     # first use, so that the many candidate fits of a model selection or a lag profile do not pay for them.

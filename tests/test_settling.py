@@ -107,6 +107,24 @@ def test_a_ringing_loop_is_sized_by_its_own_shape(tau, ring_hz, modelled):
         assert np.all(ratio < 5.0), ratio
 
 
+def test_a_loop_that_starts_from_rest_is_fitted_honestly():
+    """The state the loop was in when the log began is not in the log: taken as settled, a 1 s loop started from
+    zero output (`Settling(from_rest=True)`: a filter from zero state, as a simulator or a logger switched on with
+    the gyro) left its first plateau's transient in the fit, D_x·d_xx 4.5–5.4σ off, `rate_sign` and
+    `settling_model` failing. The chain's first state is now free (`gyroid.fitting.chain_starts`), pinned by the
+    plateau's own coefficients; a settled start loses under 3 % of k·D's precision for it."""
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    for seed in (21, 22):
+        res = fit(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0,
+                                                 settling=Settling(1.0, from_rest=True)), "s.csv"), latitude_deg=50.45)
+        assert res.plateaus.transient_modelled
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+        se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+        z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+        assert max(abs(v) for v in z.values()) < 3.5, z
+
+
 def test_a_long_transient_under_flicker_is_fitted_honestly():
     """A 6 s loop on 30 s plateaus at 10 Hz (modelled: half a plateau cannot clear it), 3e−5 white noise and a
     1/f flicker of 1.5e−5. The flicker inside a plateau moves the plateau's own transient coefficients 5.8× more
