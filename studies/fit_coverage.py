@@ -50,6 +50,7 @@ def cases():
         "settling 0.5 s, second order": {"settling": Settling(0.5, order=2)},
         "settling 0.2 s, second order": {"settling": Settling(0.2, order=2)},
         "settling 0.2 s, trimmed 2 s": {"settling": Settling(0.2), "trim_s": 2.0},
+        "settling 1 s, loop started from rest": {"settling": Settling(1.0, from_rest=True)},
         "5 Hz ringing loop (zeta 0.3, 0.1 s)": {"settling": Settling(0.1, order=2, zeta=0.3)},
         "0.5 Hz ringing loop (zeta 0.3, 1 s)": {"settling": Settling(1.0, order=2, zeta=1 / math.sqrt(1 + math.pi**2))},
         "SF cubic + asymmetry, 4 magnitudes": {"sf": ScaleFactor(cubic=5e-4, asymmetry=2e-4), "rates_dps": four},
