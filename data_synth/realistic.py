@@ -57,6 +57,9 @@ Plateaus are the consecutive (θ, rate) pairs: for each θ of ``thetas_deg``, ea
 * ``sf``: rate nonlinearity and asymmetry acting on the total rate Ω (table + Earth):
   Ω_eff = Ω + q Ω²/(100 °/s) + c Ω³/(100 °/s)², then × (1 + a/2) for Ω > 0, × (1 − a/2) for
   Ω < 0. Ω_eff replaces Ω in both channels.
+* ``accel_dps2``: the table's finite acceleration: at each plateau the rate moves from the previous
+  set point to the new one at this rate of change [°/s²] (linearly), then holds; the logged
+  ``table_rate_dps`` is the commanded rate throughout. The wave angle switches at once.
 * ``sign=-1``: the logged ``table_rate_dps`` is the negative of the rate the gyro saw.
 * ``swap_channels=True``: the logged ``z_x`` and ``z_y`` columns are swapped.
 
@@ -316,6 +319,7 @@ def turntable_log(
     sign: int = +1,
     swap_channels: bool = False,
     trim_s: float = 0.0,
+    accel_dps2: float | None = None,
 ) -> dict[str, np.ndarray]:
     """A turntable log: columns time_s, theta_deg, table_rate_dps, temperature_c, z_x, z_y.
 
@@ -353,6 +357,15 @@ def turntable_log(
     theta_col = np.repeat(plat_theta, n_dwell)
     rate_col = np.repeat(plat_rate, n_dwell)
     z = np.column_stack([np.repeat(zx_p, n_dwell), np.repeat(zy_p, n_dwell)])
+    if accel_dps2 is not None:
+        # the table's rate moves from the previous set point to the new one at accel_dps2, then holds; the logged
+        # rate stays the commanded one
+        lag = np.tile(np.arange(n_dwell) * dt, n_plat)
+        prev = np.repeat(np.concatenate([plat_rate[:1], plat_rate[:-1]]), n_dwell)
+        actual = prev + np.clip(rate_col - prev, -accel_dps2 * lag, accel_dps2 * lag)
+        om = actual + earth_rate_dps(latitude_deg)
+        zx_s, zy_s = steady_outputs(truth, theta_col, sf.apply(om) if sf is not None else om)
+        z = np.column_stack([zx_s, zy_s])
 
     if settling is not None:
         z = _settle(z, settling, dt)

@@ -56,7 +56,7 @@ from .constants import DEG, earth_rate_dps
 from .errors import InputError, OptionError
 from .model import DERIVED_UNITS, PRODUCT_NAMES, PRODUCT_UNITS, Products, derived, outputs, products
 from .params import GAUGE_POWER, PARAM_NAMES, PARAM_UNITS, Params, Spec, regauge
-from .drift import (DENSE_WHITENING_MAX, ESTIMATOR, NOISE_KEYS, NoiseBasis, dense, estimate_drift,
+from .drift import (DENSE_WHITENING_MAX, ESTIMATOR, NOISE_KEYS, NoiseBasis, column_span, dense, estimate_drift,
                     marginal_covariance, plateau_covariance, posterior_mean_drift, white_covariance, uncertain_terms,
                     within_estimate, within_seen)
 from .reduction import Plateaus
@@ -88,7 +88,10 @@ class Solution(NamedTuple):
     fixed_flat: np.ndarray
     free_index: tuple[int, ...]
     cov_y: np.ndarray
-    jacobian: np.ndarray | None = None   # ∂(plateau means, ordered x_0, y_0, x_1, …)/∂y at the optimum [output]
+    jacobian: np.ndarray | None = None   # ∂(plateau means, ordered x_0, y_0, x_1, …)/∂y at the optimum [output],
+    # reduced to a basis of its span where its columns are not independent (`gyroid.drift.column_span`: a modelled
+    # transient's free chain-start states move a plateau's mean along one direction, two of them for order 2); the
+    # checks that use it only project onto that span
 
 
 @dataclass(frozen=True)
@@ -1184,7 +1187,8 @@ def fit_turntable(
         timings_s={"first_solve_incl_compile": compile_s, "report_incl_compile": report_s,
                    "total": time.perf_counter() - t0, "solver_steps_all_iterations": steps_total},
         temperature_model=tm, coef=coef, param_stderr_ref=Params(**se_ref), edf=edf,
-        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, times(L, jac_d)), plateaus=pl,
+        solution=Solution(np.asarray(y), scale, np.asarray(fixed_flat), free_index, cov_y, column_span(times(L, jac_d))),
+        plateaus=pl,
         inputs=tuple(inputs), scale_factor=scale_factor, scale_factor_cov=scale_factor_cov,
         type_b_fn=type_b, transient=transient, transient_coef=shape_coef,
         steady_predicted=np.asarray(_model_means(on_device(coef @ basis.T), args[3], sensed_rate(rate, rate_basis, sf_coef))),

@@ -48,6 +48,7 @@ class Plateaus:
     settle_auto: bool = False          # settle_s chosen from the measured transient
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
     transient_modelled: bool = False   # the means keep the transient; the fit models it (`transient_chain`)
+    transient_finite: bool = False     # no decay describes it: dropped where the pooled profile is quiet
     settle_needed_s: float = 0.0       # what the measured transient needs (None: more than half a plateau)
     haar_ss: np.ndarray | None = None  # (N, K, 2) Σ of squared differences of adjacent 2^k-sample block means
     haar_n: np.ndarray | None = None   # (N, K) how many such differences (`haar_statistics`)
@@ -829,9 +830,9 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     n_all = np.array([s.n for s in S])
     spacing = [s.spacing_s for s in S if s.n > 1]
     dt = float(np.median(spacing)) if spacing else 1.0
-    tr, steps, sigma = _transient(S, dt)
+    tr, steps, sigma, profile_args = _transient(S, dt)
     K = tr.profile.shape[0] if tr is not None else 0
-    chain_coef = None
+    chain_coef, finite = None, False
     if tr is not None and tr.detected and tr.first_order_rejected:
         # the profile is not one decay (a ringing or two-pole loop): its shape from whole plateaus, orders 1 and 2
         # (`settling.refine`), before the drop is sized. Sized by the profile's first-order fit, a 0.5 Hz ringing
@@ -848,13 +849,24 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
     needed = settling.settle_samples(safe, steps, n_all, sigma, K) if tr is not None else 0
     needed_s = None if tr is not None and tr.detected and needed >= K and \
         np.max(env.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
+    if needed_s is None and chain_coef is not None and \
+            any(v > SHAPE_MISFIT * s**2 for v, s, t in zip(tr.shape_var, sigma, tr.tau_s) if t > 0):
+        # neither one decay nor two describe it (a rate table's finite acceleration: the output ramps for a second,
+        # then holds; a dead time), so no decay can say how long it lasts, and modelled by one the fit was 145σ off
+        # with `settling_model` failing: dropped instead where the profile shows it over in the heads' first two
+        # thirds, with a quarter more for margin (`settling.quiet_from`)
+        end = settling.quiet_from(*profile_args[:5], level_samples=profile_args[5], trend=profile_args[6])
+        if end is not None:
+            needed, finite = min(K, int(math.ceil(1.25 * end)) + 1), True
+            needed_s = needed * dt
     if auto:
         settle_s = needed * dt
     leftover, modelled = 0.0, False
     if tr is not None and tr.detected:
         user_drop = int(round(settle_s / dt))
         left = tr.leftover(steps, n_all, user_drop, sigma)
-        leftover = float(left.max())
+        # a shape that misfits says nothing of what is left: none past the quiet lag, what it says short of it
+        leftover = 0.0 if finite and user_drop >= needed else float(left.max())
         # longer than half a plateau can clear: the fit models it over whole plateaus (shape from the samples,
         # size fitted with the products from the means and each plateau's own transient, shape uncertainty
         # propagated). A subtraction with the profile's estimate left a bias of e^{-W/τ} of itself (14σ at
@@ -909,7 +921,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=int(n_all.sum()), n_dropped_plateaus=dropped,
         settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
-        transient_modelled=modelled, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
+        transient_modelled=modelled, transient_finite=finite and auto, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),
         temperature_held_s=held * float(np.median(list(spacing.values()))) if held > 0 else 0.0, trace_age_s=age,
@@ -950,6 +962,9 @@ TRACE_BLOCKS = 8
 """Blocks per plateau in the temperature trace (`Plateaus.trace_t_s`): O(plateaus) memory, and for a thermal lag
 of minutes a plateau's temperature is a straight line well inside eight blocks."""
 
+SHAPE_MISFIT = 1.2
+"""A refined transient shape leaving more than this times the white variance in the samples is no decay at all
+(`plateaus` then drops it where the profile shows it over, `gyroid.settling.quiet_from`)."""
 SETTLE_SAFETY = 2.0
 """`auto` drops what a transient of this many times the estimated τ would need (`plateaus`)."""
 
@@ -991,7 +1006,8 @@ def _refined(chunks, seg, S: list, n_all: np.ndarray, tr):
 
 def _transient(S: list, dt: float):
     """The measured transient (`gyroid.settling.estimate`), the steps Δ_i and the white σ per channel, from
-    every plateau's `_Summary`."""
+    every plateau's `_Summary`, and the arguments of its first estimate, against the measured levels (for
+    `gyroid.settling.quiet_from`: a transient that ends leaves the second halves alone)."""
     from . import settling
 
     n_all = np.array([s.n for s in S])
@@ -1006,10 +1022,10 @@ def _transient(S: list, dt: float):
     # profile, so that they do not cut it short
     use = np.any(steps != 0, axis=1) & (n_all >= 0.5 * np.median(n_all))
     if not use.any() or np.any(sigma <= 0):
-        return None, steps, sigma
+        return None, steps, sigma, None
     K = int(min(half[use].min(), MAX_PROFILE_SAMPLES))
     if K < 3:
-        return None, steps, sigma
+        return None, steps, sigma, None
     head = np.stack([S[i].head_z[:K] for i in np.flatnonzero(use)])        # (N_use, K, 2)
     trend = None
     if _ramping(S):
@@ -1026,6 +1042,7 @@ def _transient(S: list, dt: float):
     measured = level
     m = int(np.median(n_all[use] - half[use]))
     tr = settling.estimate(head, level[use], steps[use], sigma, dt, level_samples=m, trend=trend)
+    args = (head, level[use], steps[use], sigma, dt, m, trend)
     for _ in range(3):      # a long transient still moves the second-half levels: correct them, re-estimate
         if not tr.detected:
             break
@@ -1035,7 +1052,7 @@ def _transient(S: list, dt: float):
         if not again.detected:    # keep the estimate that saw the transient
             break
         tr = again
-    return tr, steps, sigma
+    return tr, steps, sigma, args
 
 
 MAGNITUDE_RTOL = 1e-3

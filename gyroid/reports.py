@@ -185,10 +185,13 @@ def settling_section(pl, fitted: dict | None = None) -> dict:
             "needed_s": pl.settle_needed_s,
             "leftover_sigma": pl.transient_leftover_sigma,
             "modelled": modelled, "model": fitted or None,
-            "method": ("the transient is longer than half a plateau can clear: half of each plateau is dropped and "
-                       "the rest is part of the fitted model (its shape from the kept samples by variable projection, "
-                       "its size fitted with the products, the shape's uncertainty propagated; gyroid.settling.refine, "
-                       "gyroid.fitting.transient_means)" if modelled else
+            "method": ("the transient is longer than half a plateau can clear: nothing is dropped and it is part of "
+                       "the fitted model (its shape from the samples by variable projection, its size fitted with the "
+                       "products, the state where each chain of plateaus starts free, the shape's uncertainty "
+                       "propagated; gyroid.settling.refine, gyroid.fitting.transient_means)" if modelled else
+                       "the transient is no decay (neither one nor two fit the samples: a rate table's finite "
+                       "acceleration, a dead time): dropped where the pooled step response goes quiet, and a quarter "
+                       "more (gyroid.settling.quiet_from)" if getattr(pl, "transient_finite", False) else
                        "pooled step response g_k from the log (gyroid.settling); drop until the transient left in "
                        "every plateau mean is below 0.1/sqrt(N) of its white stderr (N plateaus) (auto)")}
 

@@ -62,6 +62,7 @@ class Transient(NamedTuple):
     amplitude2: tuple[float, float] = (0.0, 0.0)     # β of an order-2 transient
     mode_cov: tuple = ()                             # per channel, Cov(log τ, w², β/α) (3, 3) from `refine`
     shape_p: tuple[float, float] = (1.0, 1.0)        # p of the profile's misfit to a e^{−kΔt/τ} (`estimate`)
+    shape_var: tuple[float, float] = (0.0, 0.0)      # what `refine`'s shape leaves in the samples, per sample
 
     @property
     def detected(self) -> bool:
@@ -323,6 +324,24 @@ def matched_filter_threshold(K: int, sample_s: float, p: float, level_samples: i
     return float(np.quantile(stat, 1.0 - p))
 
 
+def quiet_from(z_head: np.ndarray, level: np.ndarray, steps: np.ndarray, sigma: np.ndarray, sample_s: float,
+               level_samples: int = 0, trend=None) -> int | None:
+    """Where a transient that no decay describes (a rate table's finite acceleration, a dead time) is over: the
+    first of about 40 lags k (growing geometrically) from which on the pooled profile, and at every later lag of
+    that grid, `estimate` detects nothing (both nulls, both tests); None when no lag in the first two thirds of
+    the heads is quiet. The same arguments as `estimate`."""
+    K = z_head.shape[1]
+    grid = np.unique(np.round(np.geomspace(1, max(2 * K // 3, 1), 40)).astype(int))
+    quiet = []
+    for k in grid:
+        tail_trend = None if trend is None else (trend[0] - k * sample_s, trend[1])
+        quiet.append(not estimate(z_head[:, k:], level, steps, sigma, sample_s, level_samples=level_samples,
+                                  trend=tail_trend).detected)
+    quiet = np.array(quiet)
+    later = np.logical_and.accumulate(quiet[::-1])[::-1]        # quiet here and at every later lag of the grid
+    return int(grid[np.argmax(later)]) if later.any() else None
+
+
 def tolerance(n_plateaus: int) -> float:
     """The largest leftover per plateau mean, in its σ: `LEFTOVER_SIGMA`/√N (module docstring)."""
     return LEFTOVER_SIGMA / math.sqrt(max(n_plateaus, 1))
@@ -430,7 +449,8 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         return float(np.sum(szz[:, c]) - np.sum(bb * solve(G, bb)))
 
     dof1 = float(np.sum(cnt > 0)) - 2 * M - 1
-    out = {k: list(getattr(tr, k)) for k in ("tau_s", "amplitude", "amplitude2", "order", "omega2", "tau_log_se")}
+    out = {k: list(getattr(tr, k)) for k in ("tau_s", "amplitude", "amplitude2", "order", "omega2", "tau_log_se",
+                                             "shape_var")}
     mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
     jn = joined(file, t_start, t_end)
     for c in (0, 1):
@@ -461,6 +481,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
             order = 2 if np.all(np.linalg.eigvalsh(H) > 0) else 1
         x = res2.x if order == 2 else np.array([lt1, 0.0])
         sigma2 = (r2 / dof2) if order == 2 else (r1 / dof1)
+        out["shape_var"][c] = float(sigma2)
         H = _hessian(lambda v: rss(v, order, c), x, order)
         e_val, e_vec = np.linalg.eigh(H)
         cov = 2 * sigma2 * (e_vec / np.maximum(e_val, 1e-300)) @ e_vec.T

@@ -125,6 +125,23 @@ def test_a_loop_that_starts_from_rest_is_fitted_honestly():
         assert max(abs(v) for v in z.values()) < 3.5, z
 
 
+def test_a_rate_table_that_accelerates_is_dropped_where_the_profile_is_quiet():
+    """A rate table reversing 120 °/s at 100 °/s² (1.2 s, the logged rate the commanded one): the outputs ramp, then
+    hold. No decay describes that; modelled by one, the fit was 219σ off (D_y·d_xy) with `settling_model` failing.
+    Where neither one decay nor two fit the samples, the drop is where the pooled profile goes quiet
+    (`settling.quiet_from`), with a quarter more: here 1.68 s."""
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    for seed in (21, 22):
+        res = fit(Log.from_columns(turntable_log(seed=seed, sample_rate_hz=100.0, accel_dps2=100.0), "s.csv"),
+                  latitude_deg=50.45)
+        assert not res.plateaus.transient_modelled and 1.2 < res.plateaus.settle_s < 3.0
+        assert not [c.name for c in res.adequacy if c.result == "fail"]
+        est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+        se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+        z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+        assert max(abs(v) for v in z.values()) < 3.5, z
+
+
 def test_a_long_transient_under_flicker_is_fitted_honestly():
     """A 6 s loop on 30 s plateaus at 10 Hz (modelled: half a plateau cannot clear it), 3e−5 white noise and a
     1/f flicker of 1.5e−5. The flicker inside a plateau moves the plateau's own transient coefficients 5.8× more

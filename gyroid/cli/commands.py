@@ -131,7 +131,9 @@ def _load(run: Run, a):
     tr = pl.transient
     how = "auto" if pl.settle_auto else "given"
     run.say(f"{len(pl)} plateaus, {pl.n_samples} samples after dropping {pl.settle_s:g} s of settling each ({how}"
-            + (f"; transient tau {max(tr.tau_s):.3g} s measured" if tr is not None and tr.detected else
+            + ("; a transient that no decay describes (a table's acceleration?), dropped where it is over"
+               if getattr(pl, "transient_finite", False) else
+               f"; transient tau {max(tr.tau_s):.3g} s measured" if tr is not None and tr.detected else
                "; no transient detected")
             + (f", the rest modelled in the fit (order {'/'.join(map(str, tr.order))})" if pl.transient_modelled else "")
             + ")"
