@@ -310,6 +310,7 @@ def check_fit(res) -> tuple[Check, ...]:
     if tm is not None and tm.n_basis > 1:
         _thermal_checks(score, pl, th, rate, score.lm)
         checks.append(_temperature_coverage(pl, tm))
+        checks.append(_lag_identifiable(pl, res))
     order = np.lexsort((np.repeat(pl.t_kept_s, 2), np.repeat(pl.file, 2)))     # time order within each file
     if hasattr(W, "factor"):        # a semiseparable factor's whitened rows are in that order already
         order = np.arange(len(r))
@@ -552,6 +553,50 @@ STRUCTURE_STEP_C = 5.0
 STRUCTURE_MAX_BASIS = 30
 
 
+def leg_signs(pl) -> np.ndarray:
+    """Each plateau's sign of dT/dt (the resonator temperature's, from the log's trace): ±1 where its rate is beyond
+    the sensor noise's, Bonferroni over the plateaus, and beyond 1e-6 °C/s; 0 where it holds still (a soak's end:
+    its rate's sign is noise, and one such plateau read as cooling made a heating-only plan testable by a handful
+    of plateaus; measured 4 of 2700 beyond 1e-6 °C/s on a soak plan)."""
+    from scipy.special import ndtri
+
+    from .thermal import plateau_temperatures
+
+    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True, q=pl.lag_q)
+    z_sign = float(-ndtri(P_FAIL / max(len(pl), 1)))
+    return np.sign(np.where(np.abs(slope) > np.maximum(1e-6, z_sign * slope_se), slope, 0.0))
+
+
+ONE_WAY_STILL_SHARE = 0.1
+"""``thermal_lag_identifiable`` fails on a plan whose temperature moves one way only where fewer than this share of
+its plateaus hold still (soaks)."""
+
+
+def _lag_identifiable(pl, res) -> Check:
+    """``thermal_lag_identifiable``: can the log tell a thermal lag at all? Where the temperature only rises (or
+    only falls) and nothing soaks, a resonator lagging the sensor by τ_th reads as the same laws at temperatures
+    shifted by the ramp rate × τ_th: one heating ramp at 2 °C/min with τ_th = 10 min gave a table 20 °C off (θ_B
+    0.165° at z 1 667, "thermal lag not needed", every check passing; a blind review). Heating and cooling legs, or
+    soaks the resonator settles in, tell them apart. Fails on such a plan where the lag was sought from the log
+    (``--thermal-lag-s auto``); untested where it was given or not sought (the user vouches for it)."""
+    lag = res.thermal_lag or {}
+    if lag.get("selected") in (None, "given"):
+        return Check("thermal_lag_identifiable", "untested", None, None, "the thermal lag was given, or not sought", "")
+    sgn = leg_signs(pl)
+    moving = sgn != 0
+    if not moving.any() or (sgn.min() < 0 < sgn.max()):
+        return Check("thermal_lag_identifiable", "pass", None, None,
+                     "heating and cooling legs" if moving.any() else "no plateau ramps", "")
+    still = float(np.mean(~moving))
+    bad = still < ONE_WAY_STILL_SHARE
+    way = "rises" if sgn.max() > 0 else "falls"
+    return Check("thermal_lag_identifiable", "fail" if bad else "pass", still, None,
+                 f"the temperature only {way}; {still:.0%} of the plateaus hold still",
+                 "a thermal lag would shift the whole table by the ramp rate times tau_th and nothing in this log shows "
+                 "it: log a leg the other way or soaks, or give --thermal-lag-s (0 if the resonator follows the "
+                 "sensor)" if bad else "")
+
+
 def _thermal_checks(score, pl, th, rate, lm_of) -> None:
     """The checks of a temperature model (chamber logs):
 
@@ -585,14 +630,7 @@ def _thermal_checks(score, pl, th, rate, lm_of) -> None:
           f"times the bias and rate patterns){where}",
           "the temperature laws have structure the temperature model lacks (a knee, a non-polynomial law): use "
           "a spline model (--temperature-model spline:K) or a higher degree")
-    _, slope, slope_se = plateau_temperatures(pl, pl.lag_s, slopes=True, q=pl.lag_q)
-    # a leg heats or cools where its rate is beyond the sensor noise's, Bonferroni over the plateaus (a soak's
-    # end holds still: its rate's sign is noise, and one such plateau read as cooling made a heating-only plan
-    # testable by a handful of plateaus; measured 4 of 2700 beyond 1e-6 °C/s on a soak plan), and 1e-6 °C/s
-    from scipy.special import ndtri
-
-    z_sign = float(-ndtri(P_FAIL / max(len(pl), 1)))
-    sgn = np.sign(np.where(np.abs(slope) > np.maximum(1e-6, z_sign * slope_se), slope, 0.0))
+    sgn = leg_signs(pl)
     tau = (T - T.mean()) / max(float(np.ptp(T)), 1e-9)
     legs = [sgn * p * f for p in pats for f in (1.0, tau)] if sgn.min() < 0 < sgn.max() else None
     score("heating_cooling", _per_channel(legs, legs) if legs else None,

@@ -147,6 +147,7 @@ class FitResult:
     transient_coef: np.ndarray | None = None        # its shape coefficients in every plateau (N, 2, 2)
     thermal_lag: dict = field(default_factory=dict)  # `gyroid.thermal`: τ_th, its stderr and the test behind it
     coarser: "FitResult | None" = None   # a spline's fit with the next coarser knots (`spline_model_error`)
+    knee_alternatives: tuple = ()        # fits at other knee places the data allow (`knee_place_error`)
     product_stderr: Products | None = None   # √diag(cov_products); NaN where it is indefinite (`stderr_along`)
 
     @property
@@ -1375,7 +1376,61 @@ def delta_on_grid(res: FitResult, temperature_c, fn, extra=None, with_model_erro
     var = definite_variance(var, bound)
     if with_model_error and res.coarser is not None:
         var = var + spline_model_error(res, v, T, fn, extra) ** 2
+    if with_model_error and res.knee_alternatives:
+        var = var + knee_place_error(res, v, T, fn, extra) ** 2
     return v, np.sqrt(var)
+
+
+KNEE_PLACE_CHI2 = 11.83
+"""Knee places (T_k, w) whose fit's χ² is within this of the chosen one's (χ²₂'s 99.73 % point: the ±3σ region of two
+parameters) are ones the data allow (`knee_alternatives`)."""
+
+
+def knee_place_error(res: FitResult, v: np.ndarray, temperature_c, fn=None, extra=None) -> np.ndarray:
+    """A third of the largest difference |v' − v| over the fits at the knee places the data allow
+    (`FitResult.knee_alternatives`): the ±3σ envelope of the knee's place as a 1σ. Between soaks the fit's own
+    error, linear in the knee's place and width, misses how far the law can bend there. Same shape as `v`."""
+    spread = np.zeros_like(v)
+    for alt in res.knee_alternatives:
+        v_alt, _ = delta_on_grid(alt, temperature_c, fn or _products_and_derived, extra, with_model_error=False)
+        spread = np.maximum(spread, np.abs(v_alt - v))
+    return spread / 3.0
+
+
+def knee_alternatives(pl: Plateaus, res: FitResult, **kwargs) -> tuple:
+    """On a plan of soaks only (`gyroid.temperature.soak_means`), the fits at the knee places (T_k, w) the data
+    allow beside `res`'s own: T_k every half soak spacing from the soak below T_k − w to the soak above T_k + w,
+    w in `KNEE_WIDTHS_C`, res's own, half and twice it, each fitted under res's plateau covariance; kept where χ² is within
+    `KNEE_PLACE_CHI2` of res's. With soaks every 10 °C a knee 5 °C wide at 0 °C was fitted 9.95 °C wide at
+    3.34 °C: through every soak, and between them 0.1–0.4° from the truth at 1σ of 2e−4–3e−3° (a blind review;
+    z up to 607, every check passing). () elsewhere: where ramps cover the temperatures the data pin the knee."""
+    from .temperature import soak_means
+
+    tm = res.temperature_model
+    soaks = soak_means(pl.temperature_c)
+    if tm is None or not tm.has_knee or soaks is None:
+        return ()
+    tk0, w0 = tm.knee_c, tm.knee_width_c
+    spacing = float(np.min(np.diff(soaks)))
+    below = soaks[soaks <= tk0 - w0]
+    above = soaks[soaks >= tk0 + w0]
+    lo = float(below[-1]) if len(below) else float(soaks[0])
+    hi = float(above[0]) if len(above) else float(soaks[-1])
+    places = np.arange(lo, hi + 1e-9, spacing / 2.0)
+    widths = sorted(set(KNEE_WIDTHS_C) | {w0, min(2.0 * w0, 16.0), max(0.5 * w0, 0.5)})
+    out = []
+    for tk in places:
+        for w in widths:
+            if abs(tk - tk0) < 1e-9 and abs(w - w0) < 1e-9:
+                continue
+            try:
+                r = fit_turntable(pl, temperature_model=tm.with_knee(float(tk), float(w)), noise_cov=res.plateau_cov,
+                                  start_coef=res.coef, **kwargs)
+            except InputError:
+                continue
+            if r.chi2 - res.chi2 <= KNEE_PLACE_CHI2:
+                out.append(r)
+    return tuple(out)
 
 
 def _products_and_derived(q, _):
@@ -2637,6 +2692,8 @@ def fit_temperature(pl: Plateaus, selection: str = "fixed", degree: int | None =
                 out = dataclasses.replace(out, coarser=coarser)
             except InputError:
                 pass
+        if knee_of is not None:
+            out = dataclasses.replace(out, knee_alternatives=knee_alternatives(pl, out, **kwargs))
         return out, scores
     if selection == "bic":
         ref = fit_turntable(pl, temperature_model=for_temperatures(T, top), **kwargs)

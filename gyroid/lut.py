@@ -291,7 +291,7 @@ def build_with_population(est: dict, population: dict, t_min: float = -40.0, t_m
 
 
 REFUSING_CHECKS = ("temperature_structure", "heating_cooling", "temperature_coverage", "population_conflict",
-                   "interpolation")
+                   "interpolation", "thermal_lag_identifiable")
 """Adequacy checks whose failure refuses the table: the temperature model (or the lag) does not follow the
 data, so the table's 1σ understates its error where the structure lies. (Checks on the noise model, like
 ``time_order``, mark the table but do not refuse it.)"""
@@ -304,7 +304,7 @@ def refusal(table: dict, max_sigma_deg: float, adequacy=()) -> str | None:
     (rows not extrapolated)."""
     for c in adequacy:
         if c.name in REFUSING_CHECKS and c.result == "fail":
-            if c.name in ("temperature_coverage", "population_conflict", "interpolation"):
+            if c.name in ("temperature_coverage", "population_conflict", "interpolation", "thermal_lag_identifiable"):
                 return f"adequacy check {c.name} failed ({c.detail}): {c.advice}"
             return (f"adequacy check {c.name} failed ({c.detail}): the temperature model does not follow the data, so "
                     "the 1 sigma understates the table's error there; log more temperatures (or slower ramps) where "

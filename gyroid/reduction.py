@@ -44,6 +44,7 @@ class Plateaus:
     n_rows: int
     n_dropped_plateaus: int
     settle_s: float = 0.0
+    sample_s: float | None = None      # the median sample spacing [s] (each plateau's own median, then theirs)
     transient: object = None           # `gyroid.settling.Transient` measured from the log
     settle_auto: bool = False          # settle_s chosen from the measured transient
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
@@ -920,7 +921,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         n=np.array(cols[3], dtype=np.int64), mean=np.array(cols[4]), scatter=np.array(cols[5]),
         t_start_s=np.array(cols[6]), t_kept_s=np.array(cols[7]), kept_s=np.array(cols[8]),
         file=np.array(cols[9]), first_line=np.array(cols[10]), n_rows=int(n_all.sum()), n_dropped_plateaus=dropped,
-        settle_s=float(settle_s), transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
+        settle_s=float(settle_s), sample_s=dt, transient=tr, settle_auto=auto, transient_leftover_sigma=leftover,
         transient_modelled=modelled, transient_finite=finite and auto, settle_needed_s=needed_s, haar_ss=haar_ss, haar_n=haar_n,
         haar_sum=haar_sum, trend_t2=np.array([c[0] for c in cols[15]]), trend_tz=np.array([c[1] for c in cols[15]]),
         trace_t_s=trace[:, 0], trace_temperature_c=trace_T, trace_n=np.nan_to_num(trace[:, 2]),

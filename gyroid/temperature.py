@@ -263,6 +263,22 @@ def spline_sizes(temperature_c, settings: int = 1) -> list[int]:
     return out
 
 
+SOAK_SPAN_C = 2.0
+"""A plan is one of soaks only (`soak_means`) when every group of plateau temperatures (split at 2 °C gaps) spans
+less than this [°C] from its 5 % to its 95 % point."""
+
+
+def soak_means(T: np.ndarray) -> np.ndarray | None:
+    """The soaks' mean temperatures [°C], sorted, when the plateau temperatures T are soaks only (`SOAK_SPAN_C`;
+    at least three), else None: between soaks a temperature model's shape rests on its form alone."""
+    T = np.asarray(T, dtype=np.float64)
+    labels = temperature_clusters(T, gap_c=2.0, width_c=math.inf)
+    groups = [T[labels == g] for g in np.unique(labels)]
+    if len(groups) < 3 or max(float(np.ptp(np.quantile(g, [0.05, 0.95]))) for g in groups) >= SOAK_SPAN_C:
+        return None
+    return np.sort([float(g.mean()) for g in groups])
+
+
 def temperature_clusters(T: np.ndarray, gap_c: float = 2.0, width_c: float = 5.0) -> np.ndarray:
     """Labels 0, 1, … of groups of plateau temperatures [°C]: a new group starts after a gap of more than
     `gap_c` or when the group would span more than `width_c` (so that a soak is one group and a ramp is

@@ -228,3 +228,58 @@ def test_a_degree_the_data_demand_is_taken_over_bics_choice():
     assert _degree_the_data_demand("poly:2", fits([1e9, 1e6, 2100.0, 2050.0, 2000.0, 1999.0])) == "poly:4"
     assert _degree_the_data_demand("poly:5", fits([1e9, 1e6, 5e4, 1e4, 2000.0, 1957.0])) == "poly:5"
     assert _degree_the_data_demand("spline:15", fits([1e9, 1e6])) == "spline:15"
+
+
+def _chamber4(tmp_path, *args):
+    """A log and its truth from `data_synth.chamber4` (a reviewer's independent generator)."""
+    import json
+
+    from data_synth import chamber4
+    from gyroid.io import read_log
+
+    out = tmp_path / "c4.csv"
+    chamber4.main(["--out", str(out), *args])
+    return read_log(out), json.loads((tmp_path / "c4.csv.truth.json").read_text())
+
+
+def test_a_lag_on_a_one_way_ramp_is_not_taken_for_absent(tmp_path):
+    """One heating ramp, nothing soaked: a resonator 10 min behind the sensor reads as the same laws 20 °C off
+    (θ_B 0.165° at z 1 667 with "thermal lag not needed" and every check passing, in a review). The log cannot
+    tell: ``thermal_lag_identifiable`` fails, which refuses the table."""
+    from gyroid import lut as L
+    from gyroid.fitting import fit
+
+    log, _ = _chamber4(tmp_path, "--seed", "1", "--plan", "ramps", "--dwell-s", "10", "--soak-s", "0",
+                       "--ramp", "3", "--legs", "1", "--tau-s", "600", "--t-start", "-20", "--t-stop", "40")
+    res = fit(log, temperature_model="poly:2", latitude_deg=50.45, thermal_lag="auto")
+    check = {c.name: c for c in res.adequacy}["thermal_lag_identifiable"]
+    assert check.result == "fail", check
+    tab = L.build(res, -20.0, 40.0)
+    assert "thermal_lag_identifiable" in (L.refusal(tab.columns, 0.01, res.adequacy) or "")
+
+
+@pytest.mark.slow
+def test_a_knee_between_soaks_widens_the_table_by_the_places_the_data_allow(tmp_path):
+    """Soaks every 10 °C and a knee 5 °C wide at 0 °C (a reviewer's generator, `data_synth.chamber4`): the fit went
+    through every soak with its knee 9.95 °C wide at 3.34 °C, and between the soaks the table missed the truth by
+    0.1° at a 1σ of 2e−4° (z 607, exit 0, every check passing). The knee places the data allow
+    (`gyroid.fitting.knee_alternatives`) now widen the 1σ: within 3σ of the truth at every degree, and refused at
+    the default --max-sigma-deg."""
+    from gyroid import lut as L
+    from gyroid.fitting import fit
+
+    log, truth = _chamber4(tmp_path, "--seed", "1", "--plan", "plateaus", "--dwell-s", "20", "--soak-s", "300",
+                           "--drop-transitions", "--knee", "add", "--knee-w", "5", "--knee-t0", "0",
+                           "--knee-bxx", "0.06", "--knee-bxy", "0.4")
+    res = fit(log, temperature_model="auto", latitude_deg=50.45, thermal_lag="auto")
+    assert res.temperature_model.has_knee and res.knee_alternatives
+    tab = L.build(res, -40.0, 85.0)
+    assert L.refusal(tab.columns, 0.01, tuple(res.adequacy) + tuple(tab.checks))
+    T = np.asarray(tab.columns["temperature_c"])
+    whole = (np.abs(T - np.round(T)) < 1e-9) & (np.asarray(tab.columns["extrapolated"]) == 0)
+    Tt = np.asarray(truth["T"])
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        true = np.interp(T[whole], Tt, np.asarray(truth[k]))
+        err = (np.asarray(tab.columns[k])[whole] - true + 45.0) % 90.0 - 45.0
+        z = err / np.asarray(tab.columns[k.replace("_deg", "_sigma_deg")])[whole]
+        assert np.max(np.abs(z)) < 3.0, (k, float(np.max(np.abs(z))))

@@ -415,7 +415,9 @@ def cmd_lut(a) -> int:
     if lag.get("tau_s"):
         from ..thermal import firmware_filter
 
-        rate_hz = a.firmware_rate_hz or 1.0 / float(np.median(pl.kept_s / pl.n))
+        # the log's own sample rate from the median spacing: kept time over samples read a log that dropped 1 % of
+        # its rows as 9.865 Hz for 10 Hz, and the filter's α came out 1.4 % off (a blind review)
+        rate_hz = a.firmware_rate_hz or 1.0 / float(pl.sample_s or np.median(pl.kept_s / pl.n))
         extra["thermal_lag"] = {**{k: lag[k] for k in ("tau_s", "tau_s_stderr", "selected", "nodes", "q", "q_stderr",
                                                        "tau1_s", "tau1_s_stderr", "tau2_s", "tau2_s_stderr") if k in lag},
                                 **({"tau_s_stderr_scope": lag["tau_s_stderr_scope"]} if "tau_s_stderr_scope" in lag else {}),
@@ -438,8 +440,10 @@ def cmd_lut(a) -> int:
     grid = {"t_min_c": a.t_min, "t_max_c": a.t_max,
             "t_step_c": float(T_rows[1] - T_rows[0]) if len(T_rows) > 1 else (a.t_step or L.AUTO_STEPS_C[0]),
             "t_step_chosen": "given (--t-step)" if a.t_step else "auto: the coarsest step interpolating within the 1 sigma"}
-    meta = lut_metadata(device, model, pl.temperature_c, grid, tab.uncertainty, tab.interpolation_error_deg,
-                        run.provenance(), **extra)
+    # the table's own tested range: the resonator's temperatures where a lag is modelled (the log's readings ran
+    # ahead of them to 85 degC where the resonator reached 75.7), as its `extrapolated` rows have it
+    meta = lut_metadata(device, model, np.asarray(tab.tested_range_c), grid, tab.uncertainty,
+                        tab.interpolation_error_deg, run.provenance(), **extra)
     files = {}
     if "csv" in formats:
         files["lut.csv"] = tab.columns
