@@ -250,11 +250,11 @@ def test_a_lag_on_a_one_way_ramp_is_not_taken_for_absent(tmp_path):
     from gyroid.fitting import fit
 
     log, _ = _chamber4(tmp_path, "--seed", "1", "--plan", "ramps", "--dwell-s", "10", "--soak-s", "0",
-                       "--ramp", "3", "--legs", "1", "--tau-s", "600", "--t-start", "-20", "--t-stop", "40")
+                       "--ramp", "3", "--legs", "1", "--tau-s", "600", "--t-start", "0", "--t-stop", "30", "--fs", "5")
     res = fit(log, temperature_model="poly:2", latitude_deg=50.45, thermal_lag="auto")
     check = {c.name: c for c in res.adequacy}["thermal_lag_identifiable"]
     assert check.result == "fail", check
-    tab = L.build(res, -20.0, 40.0)
+    tab = L.build(res, 0.0, 30.0, t_step=1.0)
     assert "thermal_lag_identifiable" in (L.refusal(tab.columns, 0.01, res.adequacy) or "")
 
 
