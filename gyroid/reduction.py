@@ -839,15 +839,19 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         # (`settling.refine`), before the drop is sized. Sized by the profile's first-order fit, a 0.5 Hz ringing
         # loop (τ 1 s, taken for 0.19 s) had 3 s of 6 s plateaus dropped, 5 % of every step left in the means,
         # and the noise model took it up: errors 70x, no check failing
+        profile_tr = tr
         tr, chain_coef = _refined(chunks, seg, S, n_all, tr)
     # the drop is sized for twice the estimated τ: a transient seen near the noise has τ uncertain by tens of
     # per cent, and a drop sized for an underestimate leaves a bias (measured: k·D 0.6σ off at τ = 0.2 s);
-    # an oscillation by its envelope, over which the leftover falls monotonically (`Transient.envelope`)
-    safe = None
-    if tr is not None:
-        env = tr.envelope()
-        safe = env._replace(tau_s=tuple(SETTLE_SAFETY * v for v in env.tau_s))
-    needed = settling.settle_samples(safe, steps, n_all, sigma, K) if tr is not None else 0
+    # an oscillation by its envelope, over which the leftover falls monotonically (`Transient.envelope`); a
+    # refined shape never drops less than the profile's own decay would (at 1 Hz a 0.25 s profile was refined to
+    # 0.056 s, at its search's bound, and the drop of 2 s for 7 s left structure that temperature_structure saw)
+    needed, env = 0, None
+    for t in ((tr,) if chain_coef is None else (tr, profile_tr)) if tr is not None else ():
+        e = t.envelope()
+        safe = e._replace(tau_s=tuple(SETTLE_SAFETY * v for v in e.tau_s))
+        needed = max(needed, settling.settle_samples(safe, steps, n_all, sigma, K))
+        env = e if env is None else env
     needed_s = None if tr is not None and tr.detected and needed >= K and \
         np.max(env.leftover(steps, n_all, K, sigma)) >= settling.tolerance(len(n_all)) else needed * dt
     if needed_s is None and chain_coef is not None and \
