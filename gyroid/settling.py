@@ -509,10 +509,14 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
             rhs = np.einsum("mki,mkl,ml->i", Vu, G, ci)
             coef = np.linalg.lstsq(A, rhs, rcond=None)[0]
             resid = ci - np.einsum("mkl,l->mk", Vu, coef)
-            s2c = float(np.einsum("mk,mkl,ml->", resid, G, resid)) / max(M * order - order, 1)
-            return coef, s2c * np.linalg.pinv(A), V
+            # a chain's first plateau holds whatever the loop did before the log: no measure of (α, β) (a loop
+            # started from rest put a whole level's transient there, and its misfit in the scatter)
+            chained = jn[use]
+            s2c = float(np.einsum("mk,mkl,ml->", resid[chained], G[chained], resid[chained])) / max(
+                int(chained.sum()) * order - order, 1)
+            return coef, s2c * np.linalg.pinv(A), V, ci
 
-        coef, cov_ab, V = shape_fit(tau, w2)
+        coef, cov_ab, V, ci_own = shape_fit(tau, w2)
         if order == 2:
             g = np.array([-coef[1] / coef[0] ** 2, 1.0 / coef[0]])
             var_ratio = float(g @ cov_ab @ g)
@@ -526,7 +530,15 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
                     cf = shape_fit(math.exp(lt_k), w2_k)[0]
                     r_pm.append(cf[1] / cf[0])
                 grad_r[k] = (r_pm[0] - r_pm[1]) / (2 * hk)
-        plateau_coef[:, c, :order] = np.einsum("nkl,l->nk", V, coef)
+        # every plateau's coefficients along the chain, a chain's first plateau its own (`gyroid.fitting.chain_starts`)
+        own = np.zeros((len(blocks), order))
+        own[use] = ci_own
+        P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
+        for i in range(len(blocks)):
+            if i and jn[i] and use[i] and use[i - 1]:
+                plateau_coef[i, c, :order] = (V[i] - P[i] @ V[i - 1]) @ coef + P[i] @ plateau_coef[i - 1, c, :order]
+            else:
+                plateau_coef[i, c, :order] = own[i] if use[i] else np.einsum("kl,l->k", V[i], coef)
         out["tau_s"][c], out["order"][c], out["omega2"][c] = tau, order, w2
         out["amplitude"][c] = float(coef[0])
         out["amplitude2"][c] = float(coef[1]) if order == 2 else 0.0
