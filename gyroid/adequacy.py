@@ -570,6 +570,9 @@ def leg_signs(pl) -> np.ndarray:
 ONE_WAY_STILL_SHARE = 0.1
 """``thermal_lag_identifiable`` fails on a plan whose temperature moves one way only where fewer than this share of
 its plateaus hold still (soaks)."""
+ONE_WAY_SOAK_TAUS = 3.0
+"""… or where its longest soak is shorter than this many fitted τ_th: one heating ramp with 600 s soaks under a 600 s
+lag gave τ_th 369 s and θ_B 0.064° off (z 48), warned only that the lag's 1σ was a lower bound (a blind review)."""
 
 
 def _lag_identifiable(pl, res) -> Check:
@@ -577,7 +580,7 @@ def _lag_identifiable(pl, res) -> Check:
     only falls) and nothing soaks, a resonator lagging the sensor by τ_th reads as the same laws at temperatures
     shifted by the ramp rate × τ_th: one heating ramp at 2 °C/min with τ_th = 10 min gave a table 20 °C off (θ_B
     0.165° at z 1 667, "thermal lag not needed", every check passing; a blind review). Heating and cooling legs, or
-    soaks the resonator settles in, tell them apart. Fails on such a plan where the lag was sought from the log
+    soaks the resonator settles in (`ONE_WAY_SOAK_TAUS`), tell them apart. Fails on such a plan where the lag was sought from the log
     (``--thermal-lag-s auto``); untested where it was given or not sought (the user vouches for it)."""
     lag = res.thermal_lag or {}
     if lag.get("selected") in (None, "given"):
@@ -588,13 +591,28 @@ def _lag_identifiable(pl, res) -> Check:
         return Check("thermal_lag_identifiable", "pass", None, None,
                      "heating and cooling legs" if moving.any() else "no plateau ramps", "")
     still = float(np.mean(~moving))
-    bad = still < ONE_WAY_STILL_SHARE
+    # the longest soak: consecutive plateaus (in time, within a file) that hold still
+    order = np.lexsort((pl.t_start_s, pl.file))
+    longest, start = 0.0, None
+    for a, b in zip(order, list(order[1:]) + [None]):
+        if moving[a]:
+            start = None
+            continue
+        start = a if start is None else start
+        if b is None or moving[b] or pl.file[b] != pl.file[a]:
+            longest = max(longest, float(pl.t_kept_s[a] + pl.kept_s[a] - pl.t_start_s[start]))
+            start = None
+    tau = float(lag.get("tau_s") or 0.0)
+    short = tau > 0 and longest < ONE_WAY_SOAK_TAUS * tau
+    bad = still < ONE_WAY_STILL_SHARE or short
     way = "rises" if sgn.max() > 0 else "falls"
-    return Check("thermal_lag_identifiable", "fail" if bad else "pass", still, None,
-                 f"the temperature only {way}; {still:.0%} of the plateaus hold still",
-                 "a thermal lag would shift the whole table by the ramp rate times tau_th and nothing in this log shows "
-                 "it: log a leg the other way or soaks, or give --thermal-lag-s (0 if the resonator follows the "
-                 "sensor)" if bad else "")
+    detail = f"the temperature only {way}; {still:.0%} of the plateaus hold still, the longest soak {longest:.4g} s"
+    advice = ("a thermal lag would shift the whole table by the ramp rate times tau_th and nothing in this log shows "
+              "it: log a leg the other way or soaks, or give --thermal-lag-s (0 if the resonator follows the sensor)"
+              if still < ONE_WAY_STILL_SHARE else
+              f"the soaks are shorter than {ONE_WAY_SOAK_TAUS:g} tau_th ({tau:.4g} s fitted): the resonator never settles "
+              "in them, so they do not pin the lag; soak longer or log a leg the other way")
+    return Check("thermal_lag_identifiable", "fail" if bad else "pass", still, None, detail, advice if bad else "")
 
 
 def _thermal_checks(score, pl, th, rate, lm_of) -> None:

@@ -829,7 +829,8 @@ STRICT = {
     "fit": "any failed adequacy check: settling, settling_time, settling_model, angle_harmonics, rate_sign, "
            "scale_factor_linearity, rate_offset, plateau_pairs, time_order, covariance, and for a temperature model "
            "temperature_structure, "
-           "heating_cooling, temperature_coverage, selection_edge (docs/adequacy.md; within_plateau_chi2 only warns "
+           "heating_cooling, temperature_coverage, thermal_lag_identifiable, selection_edge (docs/adequacy.md; "
+           "within_plateau_chi2 only warns "
            "where the fit's drift model can explain it)",
     "lut": "any adequacy check of the temperature-model fit (also residual structure in T, heating against cooling)",
     "mcmc": "a chain shorter than 50 autocorrelation times",
