@@ -245,17 +245,28 @@ def _chamber4(tmp_path, *args):
 def test_a_lag_on_a_one_way_ramp_is_not_taken_for_absent(tmp_path):
     """One heating ramp, nothing soaked: a resonator 10 min behind the sensor reads as the same laws 20 °C off
     (θ_B 0.165° at z 1 667 with "thermal lag not needed" and every check passing, in a review). The log cannot
-    tell: ``thermal_lag_identifiable`` fails, which refuses the table."""
-    from gyroid import lut as L
-    from gyroid.fitting import fit
+    tell: ``thermal_lag_identifiable`` fails, and refuses the table; with soaks shorter than 3 τ_th too (600 s
+    soaks under a 600 s lag had τ_th 369 s and θ_B 48σ off). Both legs, or a given lag, pass."""
+    from types import SimpleNamespace
 
-    log, _ = _chamber4(tmp_path, "--seed", "1", "--plan", "ramps", "--dwell-s", "10", "--soak-s", "0",
-                       "--ramp", "3", "--legs", "1", "--tau-s", "600", "--t-start", "0", "--t-stop", "30", "--fs", "5")
-    res = fit(log, temperature_model="poly:2", latitude_deg=50.45, thermal_lag="auto")
-    check = {c.name: c for c in res.adequacy}["thermal_lag_identifiable"]
-    assert check.result == "fail", check
-    tab = L.build(res, 0.0, 30.0, t_step=1.0)
-    assert "thermal_lag_identifiable" in (L.refusal(tab.columns, 0.01, res.adequacy) or "")
+    from gyroid import lut as L
+    from gyroid.adequacy import _lag_identifiable
+    from gyroid.reduction import plateaus
+
+    sought = SimpleNamespace(thermal_lag={"selected": "likelihood-ratio test", "tau_s": 0.0})
+    common = ["--seed", "1", "--plan", "ramps", "--dwell-s", "10", "--ramp", "3", "--tau-s", "600", "--t-start", "0",
+              "--t-stop", "30", "--fs", "5"]
+    one_way = plateaus(_chamber4(tmp_path, *common, "--soak-s", "0", "--legs", "1")[0])
+    assert _lag_identifiable(one_way, sought).result == "fail"
+    assert _lag_identifiable(one_way, SimpleNamespace(thermal_lag={"selected": "given", "tau_s": 600.0})).result == "untested"
+    soaked = plateaus(_chamber4(tmp_path, *common, "--soak-s", "600", "--legs", "1")[0])
+    short = SimpleNamespace(thermal_lag={"selected": "likelihood-ratio test", "tau_s": 369.0})
+    assert _lag_identifiable(soaked, short).result == "fail"
+    assert _lag_identifiable(soaked, SimpleNamespace(thermal_lag={"selected": "likelihood-ratio test", "tau_s": 100.0})
+                             ).result == "pass"
+    both = plateaus(_chamber4(tmp_path, *common, "--soak-s", "0", "--legs", "2")[0])
+    assert _lag_identifiable(both, sought).result == "pass"
+    assert "thermal_lag_identifiable" in L.REFUSING_CHECKS
 
 
 @pytest.mark.slow
