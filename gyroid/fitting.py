@@ -1390,18 +1390,22 @@ def knee_place_error(res: FitResult, v: np.ndarray, temperature_c, fn=None, extr
     """A third of the largest difference |v' − v| over the fits at the knee places the data allow
     (`FitResult.knee_alternatives`): the ±3σ envelope of the knee's place as a 1σ. Between soaks the fit's own
     error, linear in the knee's place and width, misses how far the law can bend there. Same shape as `v`."""
+    ref, *alts = res.knee_alternatives
+    v_ref, _ = delta_on_grid(ref, temperature_c, fn or _products_and_derived, extra, with_model_error=False)
     spread = np.zeros_like(v)
-    for alt in res.knee_alternatives:
+    for alt in alts:
         v_alt, _ = delta_on_grid(alt, temperature_c, fn or _products_and_derived, extra, with_model_error=False)
-        spread = np.maximum(spread, np.abs(v_alt - v))
+        spread = np.maximum(spread, np.abs(v_alt - v_ref))
     return spread / 3.0
 
 
 def knee_alternatives(pl: Plateaus, res: FitResult, **kwargs) -> tuple:
     """On a plan of soaks only (`gyroid.temperature.soak_means`), the fits at the knee places (T_k, w) the data
     allow beside `res`'s own: T_k every half soak spacing from the soak below T_k − w to the soak above T_k + w,
-    w in `KNEE_WIDTHS_C`, res's own, half and twice it, each fitted under res's plateau covariance; kept where χ² is within
-    `KNEE_PLACE_CHI2` of res's. With soaks every 10 °C a knee 5 °C wide at 0 °C was fitted 9.95 °C wide at
+    w in `KNEE_WIDTHS_C`, res's own, half and twice it. Each is fitted under white weights (O(N): a soak log of
+    thousands of plateaus), as is res's knee itself (the first of the result: the others' reference), and kept where
+    its χ² is within `KNEE_PLACE_CHI2` of that one's, the difference divided by the reference's reduced χ² where
+    that exceeds 1 (slow noise the white weights leave out). With soaks every 10 °C a knee 5 °C wide at 0 °C was fitted 9.95 °C wide at
     3.34 °C: through every soak, and between them 0.1–0.4° from the truth at 1σ of 2e−4–3e−3° (a blind review;
     z up to 607, every check passing). () elsewhere: where ramps cover the temperatures the data pin the knee."""
     from .temperature import soak_means
@@ -1418,19 +1422,25 @@ def knee_alternatives(pl: Plateaus, res: FitResult, **kwargs) -> tuple:
     hi = float(above[0]) if len(above) else float(soaks[-1])
     places = np.arange(lo, hi + 1e-9, spacing / 2.0)
     widths = sorted(set(KNEE_WIDTHS_C) | {w0, min(2.0 * w0, 16.0), max(0.5 * w0, 0.5)})
-    out = []
+    white = plateau_covariance(res.plateaus, res.plateaus.pooled_covariance(), None)
+    try:
+        ref = fit_turntable(pl, temperature_model=tm, noise_cov=white, start_coef=res.coef, **kwargs)
+    except InputError:
+        return ()
+    scale = max(1.0, ref.chi2 / max(ref.dof, 1))
+    out = [ref]
     for tk in places:
         for w in widths:
             if abs(tk - tk0) < 1e-9 and abs(w - w0) < 1e-9:
                 continue
             try:
-                r = fit_turntable(pl, temperature_model=tm.with_knee(float(tk), float(w)), noise_cov=res.plateau_cov,
-                                  start_coef=res.coef, **kwargs)
+                r = fit_turntable(pl, temperature_model=tm.with_knee(float(tk), float(w)), noise_cov=white,
+                                  start_coef=ref.coef, **kwargs)
             except InputError:
                 continue
-            if r.chi2 - res.chi2 <= KNEE_PLACE_CHI2:
+            if (r.chi2 - ref.chi2) / scale <= KNEE_PLACE_CHI2:
                 out.append(r)
-    return tuple(out)
+    return tuple(out) if len(out) > 1 else ()
 
 
 def _products_and_derived(q, _):
