@@ -52,7 +52,8 @@ def test_second_order_transient_is_measured_from_the_kept_samples():
         assert tr.amplitude2[c] == pytest.approx(zeta * wn, rel=1e-3)
 
 
-@pytest.mark.parametrize("kw", [{"settling": Settling(1.0, order=2)}, {"settling": Settling(1.0), "trim_s": 2.0}],
+@pytest.mark.parametrize("kw", [{"settling": Settling(1.0, order=2)},
+                                pytest.param({"settling": Settling(1.0), "trim_s": 2.0}, marks=pytest.mark.slow)],
                          ids=["second order", "first order, trimmed 2 s"])
 def test_a_transient_longer_than_half_a_plateau_is_fitted_honestly(kw):
     """τ = 1 s against 6 s plateaus: dropping cannot clear it, subtracting the profile's estimate left k·D 14σ

@@ -138,6 +138,7 @@ def test_thermal_lag_is_found_and_the_table_is_honest(lagged_fit):
     assert {"temperature_structure", "heating_cooling", "within_plateau_chi2"} <= passed
 
 
+@pytest.mark.slow       # 15 s
 def test_a_given_spline_marks_the_lags_1_sigma_a_lower_bound():
     """With a spline given by ``--temperature-model spline:K`` there is no fit with coarser knots to estimate the
     spline's share of τ_th's error from: fit.json says its 1σ is a lower bound (and the CLI prints a WARNING)."""

@@ -95,6 +95,7 @@ def test_a_knee_times_a_cubic_law_is_followed():
         assert np.max(np.abs(z)) < 3.5, (k, float(np.max(np.abs(z))))
 
 
+@pytest.mark.slow       # 45 s; the refusal of an indefinite band it led to is tests/test_lut.py's
 def test_an_arrhenius_law_is_not_taken_for_a_knee_at_the_cold_end():
     """`chamber2`'s Arrhenius damping (0.10 / 0.14 / 0.12 eV, θ_B 21 … 32°) on 2 °C/min ramps, no lag (with a 5 min
     lag the same happens, in twice the time). Its best knee went to the cold end (−40 °C, 16 °C wide: the
