@@ -165,25 +165,55 @@ def random_walk_covariance_times(start_s, length_s, group, origin_s, u: np.ndarr
     return out
 
 
-def interval_drift_times(start_s, length_s, group, origin_s, floor: float, rw: float, taus, u: np.ndarray) -> np.ndarray:
-    """K u for the interval means of the drift, K whole (diagonal included): flicker of Allan floor `floor` as the
-    mixture of `taus` (`flicker_taus`, terms of variance `flicker_weight`), and a random walk of density `rw`
-    from each group's `origin_s`; intervals of different groups independent. u (M, k). O(M k) per term, K never
-    formed (`drift_covariance_times`, `random_walk_covariance_times`), so it serves intervals much shorter than
-    a plateau (`gyroid.fitting.transient_joint`: blocks of each plateau)."""
-    a, L = np.asarray(start_s, float), np.asarray(length_s, float)
-    u = np.asarray(u, dtype=np.float64)
-    out = np.zeros_like(u)
-    col = (slice(None),) + (None,) * (u.ndim - 1)
+def run_drift_gram(start_s, length_s, file, origin_s, floor: float, rw: float, taus, U: np.ndarray) -> np.ndarray:
+    """Uᵀ K U for the drift's covariance K of interval means, the intervals cut from disjoint runs (plateaus):
+    start_s, length_s (N, B) the intervals of each run in time order, file (N,) and origin_s (N,) each run's
+    file and the file's start; U (N, B, m) the weights of each run's intervals in its m columns. Returns
+    (N, m, N, m). K: flicker of Allan floor `floor` as the mixture of `taus` (`flicker_taus`, terms of variance
+    `flicker_weight`, each as in `drift_covariance`), a random walk of density `rw` from each file's origin (as in
+    `random_walk_covariance`: the earlier interval's mid-time, a − t₀ + L/3 on the diagonal), files independent.
+
+    Between runs p before q (first start A_q, last end E_p), a Gauss–Markov term of time τ factorises,
+    e^{−(a_b′ − e_b)/τ} = e^{−(E_p − e_b)/τ} e^{−(A_q − E_p)/τ} e^{−(a_b′ − A_q)/τ}, and the walk's is m_b (the
+    earlier interval's mid-time from the origin), so every block (p, q) of Uᵀ K U is a sum of rank-one terms:
+
+        flicker: s² Σ_τ l_p^τ e^{−(A_q − E_p)/τ} r_q^τᵀ,  l_p^τ = Σ_b U_b s_b e^{−(E_p − e_b)/τ},  r_q^τ = Σ_b U_b s_b e^{−(a_b − A_q)/τ}
+        walk:    q² (Σ_b m_b U_b)(Σ_b U_b)ᵀ,
+
+    s_b = (1 − e^{−L_b/τ}) τ/L_b; within a run K is formed (B × B). O(N² m² T), and no (N B)-row array: the same
+    product as a dense U (N B, N m) through the semiseparable recursions took 3 s a call at 300 plateaus of a chamber
+    ramp, 28 s at 930 (0.35 s and about 3 s this way)."""
+    a, L = np.asarray(start_s, np.float64), np.asarray(length_s, np.float64)
+    e_end = a + L
+    N, B, m = U.shape
+    A, E = a[:, 0], e_end[:, -1]
+    same = np.equal.outer(file, file)
+    later = same & (A[None, :] >= A[:, None]) & ~np.eye(N, dtype=bool)          # q (column) after p (row)
+    gap = np.where(later, np.maximum(A[None, :] - E[:, None], 0.0), np.inf)
+    within = np.zeros((N, B, B))
+    cross = np.zeros((N, m, N, m))
+    iu = np.triu(np.ones((B, B), dtype=bool), 1)
     if floor > 0:
         s2 = flicker_weight(1.0) * floor**2
-        taus = np.asarray(taus, dtype=np.float64)
-        diag = sum(2.0 * _x_minus_1_plus_exp_minus_x(L / t) / (L / t) ** 2 for t in taus)
-        out += s2 * (drift_covariance_times(a, L, group, taus, u) + diag[col] * u)
+        for tau in np.asarray(taus, dtype=np.float64):
+            x = L / tau
+            s = -np.expm1(-x) / x                                                     # (N, B)
+            k = s[:, :, None] * s[:, None, :] * np.exp(-np.maximum(a[:, None, :] - e_end[:, :, None], 0.0) / tau)
+            k = np.where(iu, k, 0.0)
+            within += s2 * (k + np.swapaxes(k, 1, 2))
+            within[:, np.arange(B), np.arange(B)] += s2 * 2.0 * _x_minus_1_plus_exp_minus_x(x) / x**2
+            left = np.einsum("nbk,nb->nk", U, s * np.exp(-(E[:, None] - e_end) / tau))
+            right = np.einsum("nbk,nb->nk", U, s * np.exp(-(a - A[:, None]) / tau))
+            cross += (s2 * left)[:, :, None, None] * (np.exp(-gap / tau)[:, None, :, None] * right[None, None])
     if rw > 0:
-        diag = a - np.asarray(origin_s, float) + L / 3.0
-        out += rw**2 * (random_walk_covariance_times(a, L, group, origin_s, u) + diag[col] * u)
-    return out
+        mid = a - np.asarray(origin_s, np.float64)[:, None] + L / 2.0
+        k = np.where(iu, np.broadcast_to(mid[:, :, None], (N, B, B)), 0.0)           # row b earlier than column b′
+        within += rw**2 * (k + np.swapaxes(k, 1, 2))
+        within[:, np.arange(B), np.arange(B)] += rw**2 * (mid - L / 6.0)                # a − t₀ + L/3
+        cross += (rw**2 * np.einsum("nbk,nb->nk", U, mid))[:, :, None, None] * (later[:, None, :, None] * U.sum(axis=1)[None, None])
+    cross += np.transpose(cross, (2, 3, 0, 1))
+    cross[np.arange(N), :, np.arange(N), :] += np.einsum("nbi,nbc,ncj->nij", U, within, U)
+    return cross
 
 
 FLICKER_TERMS_PER_DECADE = 2

@@ -434,12 +434,12 @@ def transient_joint(pl: Plateaus, drift: dict, w: np.ndarray, sigma: np.ndarray,
     coordinates ρ_i = R_iᵀ(ĉ_i − v_i)/σ (G_i = R_i R_iᵀ) the drift part is R_i⁻¹ h_i/σ. Each plateau is cut into
     `TRANSIENT_JOINT_BLOCKS` blocks of samples; h_i ≈ Σ_b n_b (ū_b − ū) d̄_b (the shapes' block means exact,
     `gyroid.settling.mode_window_means`; what is lost is the drift's correlation with the shapes inside a
-    block), and the block means' covariance K is the drift's (`gyroid.drift.interval_drift_times`). With T the
+    block), and the block means' covariance K is the drift's (`gyroid.drift.run_drift_gram`). With T the
     map from block means to (means, rows) of a channel, T K Tᵀ gives the rows' covariance I + D and their
     covariance X with the means. For [e; ρ] of covariance [[C, X], [Xᵀ, I + D]] and W = L⁻¹ the means'
     whitener (C = L Lᵀ): the whitened rows are B (ρ − A W e), A = (W X)ᵀ, B = chol(I + D − A Aᵀ)⁻¹, and the
     means' rows stay W e. Returns (A (R, 2N), B (R, R)), R = 2N per modelled channel (`transient_rows`)."""
-    from .drift import _span_s, file_origins, flicker_taus, interval_drift_times
+    from .drift import _span_s, file_origins, flicker_taus, run_drift_gram
     from .settling import mode_window_means
 
     tr = pl.transient
@@ -448,13 +448,13 @@ def transient_joint(pl: Plateaus, drift: dict, w: np.ndarray, sigma: np.ndarray,
     cnt = (n[:, None] // nb + (np.arange(nb)[None, :] < (n % nb)[:, None])).astype(np.float64)     # (N, B)
     first = np.concatenate([np.zeros((N, 1)), np.cumsum(cnt, axis=1)[:, :-1]], axis=1)
     dt = pl.kept_s / pl.n
-    start = (pl.t_kept_s[:, None] + first * dt[:, None]).ravel()
-    length = np.maximum(cnt * dt[:, None], 1e-12).ravel()
-    group = np.repeat(pl.file, nb)
-    origin = np.repeat(file_origins(pl), nb)
+    start = pl.t_kept_s[:, None] + first * dt[:, None]
+    length = np.maximum(cnt * dt[:, None], 1e-12)
+    origin = file_origins(pl)
     taus = flicker_taus(float(pl.kept_s.min()), _span_s(pl))
     R_all = 2 * N * len(channels)
     X, D = np.zeros((2 * N, R_all)), np.zeros((R_all, R_all))
+    idx = np.arange(N)
     for k, (c, order) in enumerate(channels):
         ch = "xy"[c]
         f, q = float(drift.get(f"flicker_{ch}", 0.0)), float(drift.get(f"rw_{ch}", 0.0))
@@ -468,21 +468,24 @@ def transient_joint(pl: Plateaus, drift: dict, w: np.ndarray, sigma: np.ndarray,
         ok = np.linalg.det(G) > 0
         Rl = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(order)))
         rows = np.linalg.solve(Rl, np.swapaxes(H, 1, 2)) * ok[:, None, None] / sigma[c]               # (N, o, B)
-        U = np.zeros((N * nb, N * (1 + order)))      # columns: the means, then the rows (plateau, slot)
-        idx = np.arange(N)
-        blocks = idx[:, None] * nb + np.arange(nb)[None, :]
-        U[blocks, idx[:, None]] = cnt / n[:, None]
-        for j in range(order):
-            U[blocks, (N + idx * order + j)[:, None]] = rows[:, j, :]
-        T = U.T @ interval_drift_times(start, length, group, origin, f, q, taus, U)
-        base = 2 * N * k
-        slots = base + (2 * idx[:, None] + np.arange(order)[None, :]).ravel()        # the rows of `transient_rows`
-        X[np.ix_(2 * idx + c, slots)] = T[:N, N:]
-        D[np.ix_(slots, slots)] = T[N:, N:]
+        # each plateau's blocks weighted into its mean (first column) and its rows
+        U = np.concatenate([(cnt / n[:, None])[..., None], np.swapaxes(rows, 1, 2)], axis=2)         # (N, B, 1 + o)
+        T = run_drift_gram(start, length, pl.file, origin, f, q, taus, U)                            # (N, 1+o, N, 1+o)
+        slots = 2 * N * k + (2 * idx[:, None] + np.arange(order)[None, :]).ravel()    # the rows of `transient_rows`
+        X[np.ix_(2 * idx + c, slots)] = T[:, 0, :, 1:].reshape(N, N * order)
+        D[np.ix_(slots, slots)] = T[:, 1:, :, 1:].reshape(N * order, N * order)
     A = times(w, X).T
-    S22 = np.eye(R_all) + D - A @ A.T
-    Lb = np.linalg.cholesky(0.5 * (S22 + S22.T))
-    return A, np.linalg.inv(Lb)
+    # B = chol(I + D − A Aᵀ)⁻¹ from its lower triangles (`syrk`, `potrf`, `trtri`): a general inverse of the
+    # (R, R) factor had taken 3.7 of 7 s a call at 930 plateaus
+    from scipy.linalg import blas, lapack
+
+    S22 = np.eye(R_all) + D - blas.dsyrk(1.0, A, lower=1)
+    Lb, info = lapack.dpotrf(S22, lower=1, clean=1)
+    if info == 0:
+        Lb, info = lapack.dtrtri(Lb, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"transient_joint: the rows' covariance is not positive definite (LAPACK info {info})")
+    return A, Lb
 
 
 def transient_rows_sigma(r: np.ndarray, first: int, n: int, channels, sigma: np.ndarray, white: np.ndarray) -> np.ndarray:

@@ -78,6 +78,36 @@ def test_random_walk_covariance_equals_simulation():
     assert random_walk_covariance(START, LENGTH, GROUP, np.zeros(4))[0, 3] == 0.0
 
 
+def test_the_gram_of_runs_of_intervals_equals_the_dense_covariance():
+    """`run_drift_gram` (rank-one factors between runs) against Uᵀ K U with K the dense interval-mean covariance
+    (`drift_covariance` per flicker term, `random_walk_covariance`, both checked above against quadrature and
+    simulation): 60 runs of 16 uneven intervals with gaps, two files whose clocks both start near 0, m = 3."""
+    from gyroid.drift import flicker_taus, flicker_weight, random_walk_covariance, run_drift_gram
+
+    rng = np.random.default_rng(5)
+    N, B, m = 60, 16, 3
+    run_s, gap_s = rng.uniform(3, 30, N), rng.uniform(0.5, 20, N)
+    file = (np.arange(N) >= 35).astype(int)
+    first = np.cumsum(run_s + gap_s) - run_s
+    first[file == 1] -= first[35] - 4.0
+    cnt = rng.integers(1, 40, (N, B)).astype(float)
+    L = cnt / cnt.sum(axis=1, keepdims=True) * run_s[:, None]
+    a = first[:, None] + np.concatenate([np.zeros((N, 1)), np.cumsum(L, axis=1)[:, :-1]], axis=1)
+    origin = np.where(file == 0, first[0] - 1.0, 2.0)
+    U = rng.standard_normal((N, B, m))
+    Ud = np.zeros((N * B, N * m))
+    for p in range(N):
+        Ud[p * B:(p + 1) * B, p * m:(p + 1) * m] = U[p]
+    taus = flicker_taus(3.0, 2000.0)
+    g, t0 = np.repeat(file, B), np.repeat(origin, B)
+    K_f = sum(flicker_weight(1.0) * drift_covariance(a.ravel(), L.ravel(), g, 1.0, t) for t in taus)
+    K_q = random_walk_covariance(a.ravel(), L.ravel(), g, t0)
+    for floor, rw in ((1e-3, 0.0), (0.0, 2e-4), (1e-3, 2e-4)):
+        want = Ud.T @ (floor**2 * K_f + rw**2 * K_q) @ Ud
+        got = run_drift_gram(a, L, file, origin, floor, rw, taus, U).reshape(N * m, N * m)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_haar_statistics_of_independent_noise_records():
     """The within-plateau Haar statistic's expectation, E d² = 2σ²/m + 2F² + (2/3)q²B (gyroid.drift), on
     white + flicker + random-walk records of the independent generator: per level within 5 of its
