@@ -356,6 +356,11 @@ class TransientChain(NamedTuple):
     row_mix: jnp.ndarray | None = None    # (R, 2N) and (R, R): the rows whitened jointly with the means under the
     row_white: jnp.ndarray | None = None  # drift (`transient_joint`); None: the rows as they are (white noise)
     start_map: jnp.ndarray | None = None  # (N, 2, 2, S): the free shape coefficients where a chain starts (`_initial_of`)
+    # a ramp inside the plateaus (`ramp_terms`): the slope b (N, 2) [output/s] of each plateau's steady output, what
+    # the step into each plateau gains from it (N, 2) [output], and −A⁻ᵀ per channel (2, 2, 2) [s] (the shapes' ODE)
+    slope: jnp.ndarray | None = None
+    step_offset: jnp.ndarray | None = None
+    ramp_map: jnp.ndarray | None = None
 
 
 jax.export.register_namedtuple_serialization(TransientChain, serialized_name="gyroid.fitting.TransientChain")
@@ -389,8 +394,44 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
         ok = np.linalg.det(G) > 0
         R = np.linalg.cholesky(np.where(ok[:, None, None], G, np.eye(o)))
         weight[:, c, :o, :o] = np.swapaxes(R, 1, 2) * ok[:, None, None] / sigma[c]
+    slope, step_offset, ramp_map = ramp_terms(pl, jn, modes)
     return TransientChain(on_device(np.asarray(jn, dtype=np.float64)), on_device(prop), on_device(window),
-                          on_device(shape), on_device(obs), on_device(weight), start_map=on_device(chain_starts(pl, jn)))
+                          on_device(shape), on_device(obs), on_device(weight), start_map=on_device(chain_starts(pl, jn)),
+                          slope=on_device(slope), step_offset=on_device(step_offset), ramp_map=on_device(ramp_map))
+
+
+def ramp_terms(pl: Plateaus, jn: np.ndarray, modes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The loop's response to a ramp of the steady output inside the plateaus (a chamber ramp: b = ∂m/∂T · dT/dt,
+    ``pl.trend_removed``, `_detrend`), for `transient_state` and `transient_means`.
+
+    The loop filters the whole steady output, L_i + b_i (t − t̄_i) on plateau i (t̄_i its kept samples' mean time,
+    where the level L_i is taken), not the levels alone. With the shapes' ODE u′ = A u (`gyroid.settling.mode_shapes`:
+    A = [[−1/τ, −w²], [1, −1/τ]]; order 1, −1/τ) the unit step response is 1 − a·u, the unit ramp response its
+    integral t + q₁ − q·u with q = A⁻ᵀ a (`gyroid.settling.mode_ramp_map`): a slope change Δb at a set-point change adds −Δb q to the shape
+    coefficients, the jump there is between the ramp's values at the change, E_{i−1} − S_i = L_{i−1} − L_i +
+    b_{i−1}(t_i − t̄_{i−1}) − b_i (t_i − t̄_i), and every plateau mean holds b_i q₁ (−b_i times the loop's delay,
+    a τ for a first order). The plateaus' own coefficients lose the trend itself (`gyroid.reduction.detrended`).
+    Left out (a step model of the levels alone), a 2 s loop on a 2 °C/min ramp failed ``heating_cooling`` at p
+    3e−5 to 6e−5 on two of three logs (the heating and cooling trends in the plateaus' own coefficients), and at
+    8 °C/min ``settling_model`` too. Returns (slope (N, 2), step offset (N, 2), −A⁻ᵀ (2, 2, 2)); zeros without a
+    trend."""
+    from .settling import mode_ramp_map
+
+    tr = pl.transient
+    N = len(pl)
+    ramp_map = np.zeros((2, 2, 2))
+    for c in (0, 1):
+        if tr.tau_s[c] > 0:
+            tau, w2 = (modes[c][0], modes[c][1]) if modes is not None else (tr.tau_s[c], tr.omega2[c])
+            ramp_map[c] = mode_ramp_map(tau, w2, tr.order[c])
+    b = pl.trend_removed
+    if b is None or not np.any(b):
+        return np.zeros((N, 2)), np.zeros((N, 2)), ramp_map
+    b = np.asarray(b, dtype=np.float64)
+    t_mean = pl.t_kept_s + 0.5 * pl.kept_s * (pl.n - 1) / np.maximum(pl.n, 1)
+    off = np.zeros((N, 2))
+    off[1:] = b[:-1] * (pl.t_start_s[1:] - t_mean[:-1])[:, None] - b[1:] * (pl.t_start_s[1:] - t_mean[1:])[:, None]
+    return b, off * np.asarray(jn, dtype=np.float64)[:, None], ramp_map
 
 
 def chain_starts(pl: Plateaus, jn: np.ndarray) -> np.ndarray:
@@ -516,19 +557,27 @@ logs their scatter is 1.0–1.2 σ (the shape's own estimate moves them), which 
 
 
 def _chain_step(v, x):
-    d, amplitudes, P, start = x
-    v = d[:, None] * amplitudes + jnp.einsum("ckl,cl->ck", P, v) + start
+    d, amplitudes, P, start, ramp = x
+    v = d[:, None] * amplitudes + jnp.einsum("ckl,cl->ck", P, v) + start + ramp
     return v, v
+
+
+def _ramp_q(amplitudes, chain: TransientChain):
+    """q = A⁻ᵀ a per channel (2, 2) [output·s per output/s] (`ramp_terms`)."""
+    return -jnp.einsum("ckl,cl->ck", chain.ramp_map, amplitudes)
 
 
 @jax.jit
 def transient_state(levels, amplitudes, chain: TransientChain, initial=None):
     """The shape coefficients v_i (N, 2, 2) of the transient in every plateau (`transient_means`); `initial`
     (N, 2, 2): the free states where a chain starts (`_initial_of`), zero elsewhere (None: all zero)."""
-    steps = jnp.concatenate([jnp.zeros((1, 2)), levels[:-1] - levels[1:]]) * chain.joined[:, None]
+    steps = jnp.concatenate([jnp.zeros((1, 2)), levels[:-1] - levels[1:]]) * chain.joined[:, None] + chain.step_offset
     amps = jnp.broadcast_to(amplitudes, (len(steps), 2, 2))
     start = jnp.zeros((len(steps), 2, 2)) if initial is None else initial
-    return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop, start))[1]
+    # a slope change Δb at a set-point change: −Δb q (the loop's ramp response, `ramp_terms`)
+    dslope = jnp.concatenate([jnp.zeros((1, 2)), chain.slope[1:] - chain.slope[:-1]]) * chain.joined[:, None]
+    ramp = -dslope[:, :, None] * _ramp_q(amplitudes, chain)[None]
+    return jax.lax.scan(_chain_step, jnp.zeros((2, 2)), (steps, amps, chain.prop, start, ramp))[1]
 
 
 def transient_rows(levels, amplitudes, chain: TransientChain, initial=None):
@@ -552,8 +601,10 @@ def transient_means(levels, amplitudes, chain: TransientChain, initial=None):
     logger drops T s; second order: a damped oscillation or two real decays). The tail of every earlier
     change is kept: the shape coefficients at each change are v_i = Δ_i (α, β) + P_i v_{i−1} (P_i:
     `mode_propagator` over t_i − t_{i−1}), and plateau i's mean holds v_i · ū_i, ū_i the shapes' mean over
-    its kept samples. `levels` (N, 2): the model's steady outputs; amplitudes (2, 2): (α, β) per channel."""
-    return jnp.einsum("nck,nck->nc", chain.window, transient_state(levels, amplitudes, chain, initial))
+    its kept samples. `levels` (N, 2): the model's steady outputs; amplitudes (2, 2): (α, β) per channel. A ramp
+    inside the plateaus adds its own terms (`ramp_terms`): b_i q₁ to every mean."""
+    return (jnp.einsum("nck,nck->nc", chain.window, transient_state(levels, amplitudes, chain, initial))
+            + chain.slope * _ramp_q(amplitudes, chain)[None, :, 0])
 
 
 def _transient_of(y_tr, shape, channels):
@@ -992,11 +1043,15 @@ def fit_turntable(
             if m > 1 and noise_cov is None:
                 coef_1 = _coef(np.asarray(y)[:nf], scale_j, fixed_flat, free_index, m)
                 sensed_1 = sensed_rate(rate, rate_basis, np.asarray(y)[nf:ns] * SF_SCALE)
-            if m > 1 and excess_noise and noise_cov is None and not channels and pl.trend_t2 is not None:
+            if m > 1 and excess_noise and noise_cov is None and pl.trend_t2 is not None:
                 pl = _detrend(pl, tm, coef_1, args[3], sensed_1)
                 S = pl.pooled_covariance()
-                # refit with the noise of the detrended samples before estimating the drift
+                # refit with the noise of the detrended samples before estimating the drift; a modelled transient
+                # with the loop's response to the ramp (`ramp_terms`)
                 refit = drift is None and len(pl) <= REML_MAX_PLATEAUS
+                if channels and pl.trend_removed is not None and np.any(pl.trend_removed):
+                    chain = transient_chain(pl, obs_sigma)
+                    refit = True
             eiv = temperature_input_covariance(pl, tm, coef_1, args[3], sensed_1) if m > 1 and noise_cov is None \
                 else None
             if eiv is not None:        # the logged temperature's noise, at the first fit's slopes ∂m/∂T

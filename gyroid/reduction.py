@@ -59,16 +59,18 @@ class Plateaus:
     trend_tz: np.ndarray | None = None
     trend_removed: np.ndarray | None = None  # (N, 2) the trend [output/s] already taken out of scatter and Haar
     # transient_modelled: the Haar and scatter Gram matrices of (z_x, z_y, the transient shapes of x (2), of
-    # y (2)), (N, K, 6, 6) and (N, 6, 6), and the shape coefficients subtracted from the samples before
+    # y (2), the time), (N, K, 7, 7) and (N, 7, 7), and the shape coefficients subtracted from the samples before
     # `haar_ss` and `scatter`, (N, 2, 2), so that the fit can put its own transient there (`haar_corrected`)
     haar_gram: np.ndarray | None = None
     haar_subtracted: np.ndarray | None = None
     scatter_gram: np.ndarray | None = None
     # ... and each plateau's own measurement of its transient (`gyroid.settling.shape_coefficients`): the shape
-    # coefficients (N, 2, 2), their Gram (N, 2, 2, 2) and their derivative in (log τ, w²) (N, 2, 2, 2)
+    # coefficients (N, 2, 2), their Gram (N, 2, 2, 2), their derivative in (log τ, w²) (N, 2, 2, 2) and the
+    # coefficients of a unit trend inside the plateau (N, 2, 2) (`detrended`)
     transient_obs: np.ndarray | None = None
     transient_obs_gram: np.ndarray | None = None
     transient_obs_grad: np.ndarray | None = None
+    transient_obs_trend: np.ndarray | None = None
     # the logged temperature inside every plateau, for the thermal lag (`gyroid.thermal`): the kept samples in
     # up to TRACE_BLOCKS consecutive blocks, each block's mean time [s] and mean temperature [°C], (N, B), NaN-padded
     trace_t_s: np.ndarray | None = None
@@ -281,7 +283,7 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     dt_i = (tk[-1] - tk[0]) / (nk - 1)
     if modelled:        # the shapes' statistics beside the samples', for `haar_corrected`/`scatter_corrected`
         cols = np.column_stack([zz] + [tr.shapes(lag, c) if tr.tau_s[c] > 0 else np.zeros((len(lag), 2))
-                                      for c in (0, 1)])                       # z_x, z_y, u_x1, u_x2, u_y1, u_y2
+                                      for c in (0, 1)] + [lag])          # z_x, z_y, u_x1, u_x2, u_y1, u_y2, t
         haar = haar_statistics(cols, gram=True, with_sums=True)
         dc = cols - cols.mean(axis=0)
         coef = (chain_coef, dc.T @ dc) + settling.shape_coefficients(zk, lag, tr)
@@ -897,7 +899,7 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
                                          f"{min_samples} samples" + hint)
     cols = list(zip(*rows))
     K = max(len(h[1]) for h in cols[11])
-    shape = (6, 6) if modelled else (2,)
+    shape = (7, 7) if modelled else (2,)
     haar_all, haar_n = np.zeros((len(rows), K) + shape), np.zeros((len(rows), K), dtype=np.int64)
     haar_sum = np.zeros((len(rows), K, 2))
     for i, ((ss, cnt), sums) in enumerate(zip(cols[11], cols[14])):
@@ -908,7 +910,8 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         cross = dict(haar_gram=haar_all, haar_subtracted=np.array([c[0] for c in cols[12]]),
                      scatter_gram=np.array([c[1] for c in cols[12]]),
                      **{k: np.array([c[j] for c in cols[12]]) for j, k in enumerate(
-                         ("transient_obs", "transient_obs_gram", "transient_obs_grad"), start=2)})
+                         ("transient_obs", "transient_obs_gram", "transient_obs_grad", "transient_obs_trend"),
+                         start=2)})
     else:
         haar_ss = haar_all
     trace = np.array(cols[13])                              # (N, 4, B): times, temperatures, sizes, first times
@@ -1081,7 +1084,11 @@ def detrended(pl: Plateaus, slope: np.ndarray) -> Plateaus:
     within-plateau statistics (scatter, Haar), not the means: on a ramp the outputs follow the temperature.
     With τ = t − t̄ and b the slope beyond what is already removed (``trend_removed``):
     scatter − b·Στz − Στz·b + b b Στ²; a difference of adjacent m-sample blocks has mean μ = −b m Δt, so
-    Σ(d − μ)² = Σd² − 2μ Σd + n_pairs μ² (`haar_sum` holds Σd). Composes: a second call removes the rest."""
+    Σ(d − μ)² = Σd² − 2μ Σd + n_pairs μ² (`haar_sum` holds Σd). Where a transient is modelled, its Gram matrices
+    hold the time, so `haar_corrected` and `scatter_corrected` take the whole ``trend_removed`` out of z, and each
+    plateau's own shape coefficients lose b times those of a unit trend (``transient_obs_trend``; the loop's own
+    response to the ramp is in the fit's model, `gyroid.fitting.TransientChain`). Composes: a second call removes
+    the rest."""
     import dataclasses
 
     prev = pl.trend_removed if pl.trend_removed is not None else np.zeros((len(pl), 2))
@@ -1092,8 +1099,11 @@ def detrended(pl: Plateaus, slope: np.ndarray) -> Plateaus:
     m = 2.0 ** np.arange(pl.haar_ss.shape[1])
     mu = -b[:, None, :] * (m[None, :, None] * (pl.kept_s / pl.n)[:, None, None])
     cnt = pl.haar_n[..., None]
+    obs = {}
+    if pl.transient_obs is not None and pl.transient_obs_trend is not None:
+        obs = dict(transient_obs=pl.transient_obs - pl.transient_obs_trend * b[:, :, None])
     return dataclasses.replace(
-        pl, scatter=scatter, trend_tz=tz - b * pl.trend_t2[:, None], trend_removed=prev + b,
+        pl, **obs, scatter=scatter, trend_tz=tz - b * pl.trend_t2[:, None], trend_removed=prev + b,
         haar_ss=np.maximum(pl.haar_ss - 2 * mu * pl.haar_sum + cnt * mu**2, 0.0), haar_sum=pl.haar_sum - cnt * mu)
 
 
@@ -1106,25 +1116,27 @@ def subset(pl: Plateaus, mask: np.ndarray) -> Plateaus:
     return dataclasses.replace(pl, **arrays)
 
 
-def _remove(coef: np.ndarray, subtracted: np.ndarray) -> np.ndarray:
-    """V (N, 6, 2): z_c − δ_c·u_c as combinations of the Gram columns (z_x, z_y, u_x1, u_x2, u_y1, u_y2),
-    δ = coef − subtracted (N, 2, 2) per channel."""
+def _remove(coef: np.ndarray, subtracted: np.ndarray, trend: np.ndarray | None = None) -> np.ndarray:
+    """V (N, 7, 2): z_c − δ_c·u_c − b_c t as combinations of the Gram columns (z_x, z_y, u_x1, u_x2, u_y1, u_y2,
+    t), δ = coef − subtracted (N, 2, 2) per channel, b = `trend` (N, 2) [output/s] (``trend_removed``; None: 0)."""
     d = np.asarray(coef) - subtracted
-    V = np.zeros((len(d), 6, 2))
+    V = np.zeros((len(d), 7, 2))
     V[:, 0, 0] = V[:, 1, 1] = 1.0
     V[:, 2:4, 0], V[:, 4:6, 1] = -d[:, 0], -d[:, 1]
+    if trend is not None:
+        V[:, 6] = -np.asarray(trend)
     return V
 
 
 def scatter_corrected(pl: Plateaus, coef: np.ndarray) -> np.ndarray:
     """`Plateaus.scatter` with the fit's transient (shape coefficients `coef`, (N, 2, 2)) in place of the one
     the reduction subtracted, Vᵀ G V (`_remove`), (N, 2, 2)."""
-    V = _remove(coef, pl.haar_subtracted)
+    V = _remove(coef, pl.haar_subtracted, pl.trend_removed)
     return np.einsum("nia,nij,njb->nab", V, pl.scatter_gram, V)
 
 
 def haar_corrected(pl: Plateaus, coef: np.ndarray) -> np.ndarray:
     """`Plateaus.haar_ss` with the fit's transient in place of the subtracted one (as `scatter_corrected`),
     (N, K, 2): the Haar sums of squares of z_c − δ_c·u_c from the Haar Gram matrices."""
-    V = _remove(coef, pl.haar_subtracted)
+    V = _remove(coef, pl.haar_subtracted, pl.trend_removed)
     return np.maximum(np.einsum("nia,nkij,nja->nka", V, pl.haar_gram, V), 0.0)

@@ -631,6 +631,22 @@ def mode_propagator(gap_s, tau_s: float, omega2: float, order: int) -> np.ndarra
     return P
 
 
+def mode_ramp_map(tau_s: float, omega2: float, order: int) -> np.ndarray:
+    """−A⁻ᵀ (2, 2) [s] for the shapes' ODE u′ = A u (`mode_shapes`: A = [[−1/τ, −w²], [1, −1/τ]]; order 1: −1/τ on
+    the first shape alone). A loop whose unit step response is 1 − a·u(x) has the unit ramp response
+
+        r(x) = ∫₀ˣ (1 − a·u) = x + q₁ − q·u(x),   q = A⁻ᵀ a = −(this) a,
+
+    so the output lags a ramp by the delay −q₁ (τ for a first order, 2ζ/ω_n for ω_n²/(s² + 2ζω_n s + ω_n²)), and a
+    slope change Δb at lag 0 adds −Δb q to the shape coefficients (`gyroid.fitting.ramp_terms`)."""
+    out = np.zeros((2, 2))
+    if order == 1:
+        out[0, 0] = tau_s
+        return out
+    A = np.array([[-1.0 / tau_s, -omega2], [1.0, -1.0 / tau_s]])
+    return -np.linalg.inv(A).T
+
+
 def mode_window_means(offset_s, n, sample_s: float, tau_s: float, omega2: float, order: int) -> np.ndarray:
     """The mean of `mode_shapes` over n samples at lags o, o + Δt, …, o + (n − 1)Δt, (…, 2): geometric sums
     of e^{λx}, λ = −1/τ ± iw (closed form, exact for uniformly sampled plateaus)."""
@@ -654,17 +670,20 @@ def shape_coefficients(z: np.ndarray, lag_s: np.ndarray, tr: Transient, h: float
     """One plateau's own measurement of its transient: the least-squares coefficients ĉ of the shapes in
     z_k = L + ĉ·u(t_k − t_i) per channel, (2, 2), their information Gram G = Σ(u − ū)(u − ū)ᵀ (Var ĉ = σ²G⁻¹
     for white noise of variance σ², independent of the plateau mean), (2, 2, 2), and ∂ĉ/∂(log τ, w²) by
-    central differences, (2, 2, 2) [channel, coefficient, parameter]. Channels without a transient and the
+    central differences, (2, 2, 2) [channel, coefficient, parameter], and the coefficients of a unit trend
+    z_k = t_k [1/s], G⁻¹ Σ(u − ū)(t − t̄), (2, 2): a plateau whose outputs also follow a ramp of the temperature at b
+    [output/s] has ĉ + b·that, which `gyroid.reduction.detrended` takes out. Channels without a transient and the
     second coefficient of an order-1 transient are 0."""
-    coef, gram, grad = np.zeros((2, 2)), np.zeros((2, 2, 2)), np.zeros((2, 2, 2))
+    coef, gram, grad, trend = np.zeros((2, 2)), np.zeros((2, 2, 2)), np.zeros((2, 2, 2)), np.zeros((2, 2))
     dz = z - z.mean(axis=0)
+    dt = lag_s - lag_s.mean()
 
-    def fit_c(c, tau, w2):
+    def fit_c(c, tau, w2, y=None):
         o = tr.order[c]
         u = mode_shapes(lag_s, tau, w2, o)[:, :o]
         du = u - u.mean(axis=0)
         G = du.T @ du
-        return np.linalg.solve(G + 1e-300 * np.eye(o), du.T @ dz[:, c]), G
+        return np.linalg.solve(G + 1e-300 * np.eye(o), du.T @ (dz[:, c] if y is None else y)), G
 
     for c in (0, 1):
         if tr.tau_s[c] <= 0 or len(lag_s) < 4:
@@ -672,8 +691,9 @@ def shape_coefficients(z: np.ndarray, lag_s: np.ndarray, tr: Transient, h: float
         o = tr.order[c]
         tau, w2 = tr.tau_s[c], tr.omega2[c]
         coef[c, :o], gram[c, :o, :o] = fit_c(c, tau, w2)
+        trend[c, :o] = fit_c(c, tau, w2, dt)[0]
         for j in range(o):
             up = fit_c(c, tau * math.exp(h), w2)[0] if j == 0 else fit_c(c, tau, w2 + h)[0]
             dn = fit_c(c, tau * math.exp(-h), w2)[0] if j == 0 else fit_c(c, tau, w2 - h)[0]
             grad[c, :o, j] = (up - dn) / (2 * h)
-    return coef, gram, grad
+    return coef, gram, grad, trend

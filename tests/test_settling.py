@@ -11,7 +11,7 @@ from data_synth.realistic import TRUTH_PAPER, Noise, Settling, derived, products
 from gyroid import fit
 from gyroid.log import Log
 from gyroid.reduction import plateaus
-from gyroid.settling import mode_propagator, mode_shapes, mode_window_means
+from gyroid.settling import mode_propagator, mode_ramp_map, mode_shapes, mode_window_means
 
 
 @pytest.mark.parametrize("w2", [2.0, -0.3, 0.0])
@@ -33,6 +33,27 @@ def test_mode_closed_forms_match_brute_force_sums(w2):
     assert np.allclose(mode_shapes(x + g, tau, w2, 2) @ v, mode_shapes(x, tau, w2, 2) @ (mode_propagator(g, tau, w2, 2) @ v),
                        atol=1e-14)
     assert mode_window_means(o, n, dt, tau, 0.0, 1)[0] == pytest.approx(np.exp(-x / tau).mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize("order, zeta, tau", [(1, 1.0, 0.7), (2, 0.3, 0.5), (2, 0.7, 0.2), (2, 1.6, 0.4)])
+def test_the_ramp_response_is_the_step_responses_integral(order, zeta, tau):
+    """A loop's response to a unit ramp, simulated by `scipy.signal.lsim` (first order 1/(τs + 1); second order
+    ω_n²/(s² + 2ζω_n s + ω_n²), ω_n = 1/(ζτ): ringing, damped, overdamped), is x + q₁ − q·u(x) with q =
+    −`mode_ramp_map` a, a the step response's shape coefficients (1 − a·u): the output lags by τ, or by 2ζ/ω_n."""
+    from scipy import signal
+
+    x = np.linspace(0.0, 12.0, 24001)
+    if order == 1:
+        loop, w2, delay = signal.lti([1.0], [tau, 1.0]), 0.0, tau
+    else:
+        wn = 1.0 / (zeta * tau)
+        loop, w2, delay = signal.lti([wn**2], [1.0, 2 * zeta * wn, wn**2]), wn**2 * (1 - zeta**2), 2 * zeta / wn
+    u = mode_shapes(x, tau, w2, order)[:, :order]
+    a = np.linalg.lstsq(u, 1.0 - signal.step(loop, T=x)[1], rcond=None)[0]
+    q = -mode_ramp_map(tau, w2, order)[:order, :order] @ a
+    ramp = signal.lsim(loop, x, x)[1]
+    assert np.max(np.abs(ramp - (x + q[0] - u @ q))) < 1e-9
+    assert -q[0] == pytest.approx(delay, rel=1e-9)
 
 
 def test_second_order_transient_is_measured_from_the_kept_samples():

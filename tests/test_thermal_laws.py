@@ -270,6 +270,29 @@ def test_a_lag_on_a_one_way_ramp_is_not_taken_for_absent(tmp_path):
     assert "thermal_lag_identifiable" in L.REFUSING_CHECKS
 
 
+def test_a_slow_loop_on_a_chamber_ramp_filters_the_ramp_too(tmp_path):
+    """A 2 s first-order loop on an 8 °C/min ramp, both legs (a reviewer's generator, `data_synth.chamber4`, which
+    filters the whole output): the loop lags the ramp inside every plateau, not only the steps between them.
+    Modelled as steps of the levels alone, the heating and cooling trends went into the plateaus' own shape
+    coefficients: ``heating_cooling`` failed (p 1e−20) and ``settling_model`` too (1.15 > 1.059), a refused table on an honest log. With the loop's ramp response (`gyroid.fitting.ramp_terms`) both pass,
+    and θ_B, θ_MK are within the table's simultaneous 3σ (the band's critical value c times the pointwise 1σ,
+    `gyroid.lut.simultaneous_band`) at every degree."""
+    from gyroid.fitting import band_on_grid, fit, on_temperature_grid
+
+    log, truth = _chamber4(tmp_path, "--seed", "1", "--plan", "ramps", "--ramp", "8", "--settle-tau", "2")
+    res = fit(log, temperature_model="poly:3", latitude_deg=50.45, fix={"k": 0.6}, thermal_lag=None)
+    assert res.plateaus.transient_modelled
+    checks = {c.name: c for c in res.adequacy}
+    assert checks["heating_cooling"].result == "pass", checks["heating_cooling"]
+    assert checks["settling_model"].result == "pass", checks["settling_model"]
+    T = np.arange(-40.0, 85.5, 1.0)
+    grid, c = on_temperature_grid(res, T), band_on_grid(res, T)
+    for k in ("theta_b_deg", "theta_mk_deg"):
+        value, se = grid[k]
+        z = (value - np.interp(T, np.asarray(truth["T"]), np.asarray(truth[k]))) / se
+        assert np.max(np.abs(z)) < c, (k, float(np.max(np.abs(z))), c)
+
+
 @pytest.mark.slow
 def test_a_knee_between_soaks_widens_the_table_by_the_places_the_data_allow(tmp_path):
     """Soaks every 10 °C and a knee 5 °C wide at 0 °C (a reviewer's generator, `data_synth.chamber4`): the fit went
