@@ -43,7 +43,8 @@ PROFILE_COLUMNS = ("time_s", "temperature_c")
 
 SCHEMA_UNITS = {"time_s": "s", "theta_deg": "deg", "table_rate_dps": "deg/s", "temperature_c": "degC",
                 "z_x": "output", "z_y": "output", "x_out": "output", "y_out": "output", "record": "",
-                "vibration_g": "g", "vibration_hz": "Hz", "dwell_s": "s"}
+                "vibration_g": "g", "vibration_hz": "Hz", "dwell_s": "s", "table_rate_measured_dps": "deg/s",
+                "theta_measured_deg": "deg"}
 """The unit of every schema column (what `gyroid convert` writes into a Parquet file's metadata)."""
 
 UNITS = {

@@ -209,6 +209,32 @@ def test_csv_parquet_and_feather_give_identical_fits(tmp_path):
     assert docs[0] == docs[1] == docs[2]
 
 
+def test_a_converted_log_keeps_its_measured_rate_and_angle(tmp_path):
+    """`gyroid convert` of a log with the measured table rate and wave angle beside the commanded ones (a rate error
+    set anew on every plateau, plus jitter): both columns go into the Parquet file, and its fit is the CSV's. Dropped
+    (a blind review), the converted log's fit took the commanded rate, 273σ from the CSV's."""
+    import pyarrow.parquet as pq
+
+    cols = R.turntable_log(seed=3, sample_rate_hz=50.0, dwell_s=3.0, thetas_deg=np.arange(12) * 15.0)
+    rng = np.random.default_rng(4)
+    change = np.flatnonzero(np.diff(cols["table_rate_dps"]) != 0) + 1
+    error = np.repeat(rng.normal(0.0, 0.01, len(change) + 1), np.diff(np.r_[0, change, len(cols["time_s"])]))
+    cols["table_rate_measured_dps"] = cols["table_rate_dps"] + error + rng.normal(0.0, 0.001, len(error))
+    cols["theta_measured_deg"] = cols["theta_deg"] + rng.normal(0.0, 0.001, len(error))
+    path = tmp_path / "m.csv"
+    path.write_text(csv_text({c: cols[c] for c in (*SCHEMA, "table_rate_measured_dps", "theta_measured_deg")}, "%.17g"))
+    assert main(["convert", str(path), str(tmp_path / "m.parquet"), "--quiet"]) == 0
+    names = pq.read_schema(tmp_path / "m.parquet").names
+    assert "table_rate_measured_dps" in names and "theta_measured_deg" in names
+    docs = []
+    for name in ("m.csv", "m.parquet"):
+        out = tmp_path / ("fit_" + name.replace(".", "_"))
+        assert main(["fit", str(tmp_path / name), "--out", str(out), "--latitude-deg", "50.45", "--no-plots",
+                     "--quiet"]) == 0
+        docs.append(_numbers(json.loads((out / "fit.json").read_text())))
+    assert docs[0] == docs[1]
+
+
 def test_converted_parquet_carries_schema_and_units_and_is_checked(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -766,10 +766,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-KINDS = {"turntable": ("TURNTABLE_COLUMNS", ()), "ringdown": ("RINGDOWN_COLUMNS", ()),
-         "whole-angle": ("WHOLE_ANGLE_COLUMNS", ()), "static": ("TURNTABLE_COLUMNS", ("vibration_g", "vibration_hz")),
-         "plan": ("PLAN_COLUMNS", ("temperature_c",))}
-"""`gyroid convert --kind`: the `gyroid.log` schema (required columns, optional ones) of each kind of log."""
+KINDS = {"turntable": ("TURNTABLE_COLUMNS", ("table_rate_measured_dps", "theta_measured_deg")),
+         "ringdown": ("RINGDOWN_COLUMNS", ()), "whole-angle": ("WHOLE_ANGLE_COLUMNS", ()),
+         "static": ("TURNTABLE_COLUMNS", ("vibration_g", "vibration_hz")), "plan": ("PLAN_COLUMNS", ("temperature_c",))}
+"""`gyroid convert --kind`: the `gyroid.log` schema (required columns, optional ones) of each kind of log. A turntable
+log's measured rate and angle (`gyroid.log.MEASURED_COLUMNS`) go with it: dropped, the converted log's fit took the
+commanded values, 273σ from the CSV's on a table with a rate error per plateau (a blind review)."""
 
 EXAMPLES = {
     "fit": ["gyroid synth turntable --out tt.csv --seed 1",
