@@ -373,8 +373,10 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
     from .settling import joined, mode_propagator, mode_window_means
 
     tr = pl.transient
-    gap = np.diff(pl.t_start_s, prepend=pl.t_start_s[0])
     jn = joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+    # across a break the gap means nothing (a second file's clock may restart at 0: e^{+|g|/τ} overflowed, and
+    # inf·0 made the chain NaN, a traceback on two files of full sweeps in a review)
+    gap = np.where(jn, np.diff(pl.t_start_s, prepend=pl.t_start_s[0]), 0.0)
     prop, window, shape = np.zeros((len(pl), 2, 2, 2)), np.zeros((len(pl), 2, 2)), np.zeros((2, 2))
     for c in (0, 1):
         if tr.tau_s[c] <= 0:

@@ -499,7 +499,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
             # the chain of unit steps between the fitted levels: V_i (m, m) with c_i ≈ V_i (α, β)
             full_level = np.full(len(blocks), np.nan)
             full_level[use] = level
-            P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
+            P = mode_propagator(np.where(jn, np.diff(t_start, prepend=t_start[0]), 0.0), tau, w2, order)[:, :order, :order]
             V = np.zeros((len(blocks), order, order))
             for i in range(1, len(blocks)):
                 if jn[i] and use[i] and use[i - 1]:
@@ -533,7 +533,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
         # every plateau's coefficients along the chain, a chain's first plateau its own (`gyroid.fitting.chain_starts`)
         own = np.zeros((len(blocks), order))
         own[use] = ci_own
-        P = mode_propagator(np.diff(t_start, prepend=t_start[0]), tau, w2, order)[:, :order, :order]
+        P = mode_propagator(np.where(jn, np.diff(t_start, prepend=t_start[0]), 0.0), tau, w2, order)[:, :order, :order]
         for i in range(len(blocks)):
             if i and jn[i] and use[i] and use[i - 1]:
                 plateau_coef[i, c, :order] = (V[i] - P[i] @ V[i - 1]) @ coef + P[i] @ plateau_coef[i - 1, c, :order]
@@ -607,12 +607,15 @@ def mode_shapes(lag_s, tau_s: float, omega2: float, order: int) -> np.ndarray:
     e = np.exp(-x / tau_s)
     if order == 1:
         return np.stack([e, np.zeros_like(e)], axis=-1)
-    w = np.sqrt(complex(omega2))
-    if abs(w) * max(float(np.max(x, initial=0.0)), 1e-300) < 1e-9:
-        C, S = np.ones_like(x), x
-    else:
-        C, S = np.cos(w * x).real, (np.sin(w * x) / w).real
-    return np.stack([e * C, e * S], axis=-1)
+    if abs(omega2) * max(float(np.max(x, initial=0.0)), 1e-300) ** 2 < 1e-18:
+        return np.stack([e, e * x], axis=-1)
+    if omega2 > 0:
+        w = math.sqrt(omega2)
+        return np.stack([e * np.cos(w * x), e * np.sin(w * x) / w], axis=-1)
+    # two real decays, each formed whole (cosh κx alone overflowed past κx = 710, and inf·0 was NaN)
+    k = math.sqrt(-omega2)
+    slow, fast = np.exp(-x * (1.0 / tau_s - k)), np.exp(-x * (1.0 / tau_s + k))
+    return np.stack([0.5 * (slow + fast), 0.5 * (slow - fast) / k], axis=-1)
 
 
 def mode_propagator(gap_s, tau_s: float, omega2: float, order: int) -> np.ndarray:

@@ -129,6 +129,26 @@ def test_a_ringing_loop_is_sized_by_its_own_shape(tau, ring_hz, modelled):
         assert np.all(ratio < 5.0), ratio
 
 
+def test_two_files_whose_clocks_both_start_at_zero_chain_their_transients_apart(tmp_path):
+    """Two logs of full sweeps with a 0.5 s loop (modelled), the second file's clock restarting at 0: the gap between
+    the files is negative, and e^{+|g|/τ} times the break's 0 made the chain NaN (a traceback, exit 1, in a blind
+    review). Each file's chain now starts free; the fit is honest."""
+    from gyroid.io import csv_text, read_log
+
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    paths = []
+    for seed in (1, 2):
+        cols = turntable_log(seed=seed, sample_rate_hz=50.0, settling=Settling(0.5))        # 480 s each
+        paths.append(tmp_path / f"s{seed}.csv")
+        paths[-1].write_text(csv_text(cols, "%.17g"))
+    res = fit(read_log(paths), latitude_deg=50.45)
+    assert res.plateaus.transient_modelled
+    est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+    se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+    z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+    assert max(abs(v) for v in z.values()) < 3.5, z
+
+
 def test_a_loop_that_starts_from_rest_is_fitted_honestly():
     """The state the loop was in when the log began is not in the log: taken as settled, a 1 s loop started from
     zero output (`Settling(from_rest=True)`: a filter from zero state, as a simulator or a logger switched on with
