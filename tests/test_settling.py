@@ -149,6 +149,21 @@ def test_two_files_whose_clocks_both_start_at_zero_chain_their_transients_apart(
     assert max(abs(v) for v in z.values()) < 3.5, z
 
 
+def test_rows_missing_under_a_modelled_transient_fail_settling_model():
+    """A ringing loop (ζ 0.3, τ 0.5 s, modelled) with 1 % of its rows dropped at random (a DAQ that loses samples; the
+    rest keep their time stamps): the modelled transient takes the samples as evenly spaced, and a review found its
+    fits 5–14σ off with no check failing. ``settling_model`` now names the missing rows; the same log whole passes."""
+    cols = turntable_log(seed=5, sample_rate_hz=50.0, settling=Settling(0.5, order=2, zeta=0.3))
+    keep = np.random.default_rng(6).random(len(cols["time_s"])) > 0.01
+    checks = {}
+    for name, sel in (("whole", slice(None)), ("dropped", keep)):
+        res = fit(Log.from_columns({k: v[sel] for k, v in cols.items()}, "m.csv"), latitude_deg=50.45)
+        assert res.plateaus.transient_modelled
+        checks[name] = {c.name: c for c in res.adequacy}["settling_model"]
+    assert checks["whole"].result == "pass", checks["whole"]
+    assert checks["dropped"].result == "fail" and "miss rows" in checks["dropped"].detail, checks["dropped"]
+
+
 def test_a_loop_that_starts_from_rest_is_fitted_honestly():
     """The state the loop was in when the log began is not in the log: taken as settled, a 1 s loop started from
     zero output (`Settling(from_rest=True)`: a filter from zero state, as a simulator or a logger switched on with
