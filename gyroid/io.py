@@ -94,6 +94,7 @@ class _Columns:
                 self.convert[schema] = _unit_conversion(schema, unit, scale)
             elif schema in required:
                 problems.append(f"{schema!r} (the column map's {logged!r} is not in the header)")
+        units_bad = []
         for n in names:
             if n in mapped_names:
                 continue
@@ -107,8 +108,11 @@ class _Columns:
             try:
                 self.convert[schema] = _unit_conversion(schema, m.group(2))
             except ValueError as err:
-                raise InputError(path, 1, f"column {n!r}: {err}") from None
+                units_bad.append(f"column {n!r}: {err}")
             self.rename[n] = schema
+        if units_bad:           # every unknown unit in one message, and what else is missing
+            lost = [f"missing column {c!r}" for c in required if c not in {self.rename.get(n, n) for n in names}]
+            raise InputError(path, 1, "; ".join(units_bad + lost))
         _check_names(path, names, ())                     # the same name twice in the header
         self.logged = list(names)
         self.names = [self.rename.get(n, n) for n in names]
@@ -139,7 +143,10 @@ class _Columns:
         if isinstance(col, np.ndarray) and np.issubdtype(col.dtype, np.datetime64):
             ns = col.astype("datetime64[ns]")
         else:
-            ts = pd.to_datetime(pd.Series(col), format="ISO8601", utc=True, errors="coerce")
+            col = pd.Series(col)
+            if len(col) and isinstance(col.iloc[0], str) and "," in col.iloc[0]:     # ISO 8601 allows 12:00:00,25
+                col = col.str.replace(r"(?<=\d\d:\d\d:\d\d),(?=\d)", ".", regex=True)
+            ts = pd.to_datetime(col, format="ISO8601", utc=True, errors="coerce")
             bad = ts.isna().to_numpy() & pd.Series(col).notna().to_numpy()
             if bad.any():
                 i = int(np.argmax(bad))
@@ -1744,14 +1751,13 @@ def read_column_map(path, delimiter: str | None = None, decimal: str | None = No
     if not isinstance(table, dict):
         raise InputError(where, _toml_line(text, "columns"), "[columns] must be a table of SCHEMA = \"logged name\" "
                                                             "or {name, unit, scale} entries")
-    columns = {}
+    columns, bad = {}, []            # every unknown schema column and unit is named, in one message
     for schema, entry in table.items():
         line = _toml_line(text, schema)
         if schema not in MAP_COLUMNS:
             close = difflib.get_close_matches(schema, MAP_COLUMNS, n=1)
-            raise InputError(where, line, f"unknown schema column {schema!r}" + (f" (did you mean {close[0]!r}?)"
-                                                                                 if close else "")
-                             + f"; choose from {', '.join(MAP_COLUMNS)}")
+            bad.append((line, f"unknown schema column {schema!r}" + (f" (did you mean {close[0]!r}?)" if close else "")))
+            continue
         if isinstance(entry, str):
             entry = {"name": entry}
         if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or \
@@ -1766,8 +1772,13 @@ def read_column_map(path, delimiter: str | None = None, decimal: str | None = No
         try:
             _unit_conversion(schema, unit, float(scale))
         except ValueError as err:
-            raise InputError(where, line, f"{schema}: {err}") from None
+            bad.append((line, f"{schema}: {err}"))
+            continue
         columns[schema] = (entry["name"].strip(), unit, float(scale))
+    if bad:
+        names = "; ".join(m for _, m in bad)
+        raise InputError(where, bad[0][0], names + (f"; schema columns: {', '.join(MAP_COLUMNS)}"
+                                                    if any(m.startswith("unknown schema") for _, m in bad) else ""))
     dec = decimal or doc.get("decimal", ".")
     delim = delimiter or doc.get("delimiter", ";" if dec == "," else ",")
     try:

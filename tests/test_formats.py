@@ -66,6 +66,13 @@ def test_a_map_problem_is_named_in_one_line(tmp_path):
     bad.write_text(mapping + 'thta_deg = "x"\n')
     with pytest.raises(Exception, match=r"unknown schema column 'thta_deg' \(did you mean 'theta_deg'\?\)"):
         read_column_map(bad)
+    # two unknown units and an unknown name: all three in one message (a review found only the first named)
+    assert 'unit = "rad/s"' in mapping
+    bad.write_text(mapping.replace('unit = "K"', 'unit = "furlong"').replace('unit = "rad/s"', 'unit = "knots"')
+                   + 'thta_deg = "x"\n')
+    with pytest.raises(Exception) as err:
+        read_column_map(bad)
+    assert all(s in str(err.value) for s in ("'furlong'", "'knots'", "'thta_deg'")), str(err.value)
     # two names the header lacks and a column the map does not cover: all in one message
     gone = mapping.replace('name = "Zeit"', 'name = "Time"').replace('name = "Drehrate"', 'name = "Rate"')
     gone = "\n".join(line for line in gone.splitlines() if not line.startswith("z_y"))
@@ -95,6 +102,29 @@ def test_units_in_the_header_need_no_map(tmp_path):
     (tmp_path / "bad.csv").write_text(csv_text(units, "%.17g"))
     with pytest.raises(Exception, match=r"bad.csv:1: column 'time \[fortnight\]': unknown unit 'fortnight'"):
         read_log(tmp_path / "bad.csv")
+    # two unknown units and a missing column, all named in one message
+    units["theta [grad]"] = units.pop("theta (rad)")
+    del units["z_y [V]"]
+    (tmp_path / "bad2.csv").write_text(csv_text(units, "%.17g"))
+    with pytest.raises(Exception) as err:
+        read_log(tmp_path / "bad2.csv")
+    assert all(s in str(err.value) for s in ("'fortnight'", "'grad'", "'z_y'")), str(err.value)
+
+
+def test_iso_times_with_a_decimal_comma_are_read(tmp_path):
+    """ISO 8601 allows a comma before the fraction of a second (12:00:00,25), as a decimal-comma export writes it."""
+    import datetime as dt
+
+    cols = R.turntable_log(seed=4, sample_rate_hz=20.0, dwell_s=2.0, thetas_deg=[0.0, 45.0])
+    t0 = dt.datetime(2026, 3, 1, 12, tzinfo=dt.timezone.utc)
+    iso = [(t0 + dt.timedelta(seconds=float(t))).isoformat(timespec="microseconds").replace("+00:00", "").replace(".", ",")
+           for t in cols["time_s"]]
+    lines = ["time;theta_deg;table_rate_dps;temperature_c;z_x;z_y"] + [
+        ";".join([iso[i]] + [repr(float(cols[c][i])).replace(".", ",") for c in SCHEMA[1:]]) for i in range(len(iso))]
+    (tmp_path / "iso.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "map.toml").write_text('decimal = ","\n[columns]\ntime_s = { name = "time", unit = "iso" }\n')
+    log = read_log(tmp_path / "iso.csv", fmt=read_column_map(tmp_path / "map.toml"))
+    assert np.allclose(log["time_s"], cols["time_s"] - cols["time_s"][0], atol=1e-6)
 
 
 @pytest.mark.parametrize("mode", ["encoder", "wobble"])

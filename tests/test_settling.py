@@ -164,6 +164,7 @@ def test_rows_missing_under_a_modelled_transient_fail_settling_model():
     assert checks["dropped"].result == "fail" and "miss rows" in checks["dropped"].detail, checks["dropped"]
 
 
+@pytest.mark.slow       # 14 s; free chain starts stay tested by the two files whose clocks restart
 def test_a_loop_that_starts_from_rest_is_fitted_honestly():
     """The state the loop was in when the log began is not in the log: taken as settled, a 1 s loop started from
     zero output (`Settling(from_rest=True)`: a filter from zero state, as a simulator or a logger switched on with

@@ -472,6 +472,7 @@ def two_node_fit():
     return fit(log, temperature_model="auto", fix={"k": 0.6}, latitude_deg=50.45), laws, truth_angles, prog
 
 
+@pytest.mark.slow       # the two-node fit, 34 s (its closed form stays in the suite)
 def test_a_two_node_lag_is_found_and_its_table_is_honest(two_node_fit):
     """Before the second node, this log's table was refused by five checks (θ_B off by 0.1°, 46σ): one node
     of the best τ put the resonator up to 5 °C off at the corners."""
@@ -500,6 +501,7 @@ def test_a_one_node_lag_keeps_one_node(lagged_fit):
     assert lag["nodes"] == 1 and "q" not in lag
 
 
+@pytest.mark.slow       # the two-node fit, 34 s (its closed form stays in the suite)
 def test_the_two_node_table_applied_through_both_filters_leaves_noise(two_node_fit):
     """A held-out two-node ramp with θ following the table through the two-node filter (lut.json's `q`):
     the residual bias per bin is noise; with one node of the same τ_th it is not."""
