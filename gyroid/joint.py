@@ -11,7 +11,9 @@ pickoff amplitudes o_r, which are two nuisance parameters per record:
     (x_out, y_out)(t) = P expm(−C t/2) P⁻¹ o_r,    P = diag(P_x, P_y) = diag(D_y, D_x),
     C = [[d_xx, d_xy], [d_xy, d_yy]]  [1/s].
 
-The exponential is evaluated through the eigen-decomposition of C. A ring-down gives d_xx, d_yy
+The exponential is evaluated through the eigen-decomposition of C. Assumed: no frequency split during the
+decay (docs/physics.md §5): a residual split turns in-phase amplitude into quadrature, which the in-phase
+records cannot tell from damping (a 0.01 Hz split moved every parameter by 10σ in a blind review, unflagged). A ring-down gives d_xx, d_yy
 and d_xy absolutely. Through the asymmetry of P C P⁻¹ it also gives P_x/P_y = D_y/D_x, which must
 agree with the turntable's k_D_y/k_D_x: `ratio_check` reports that agreement. Then
 D_x = (D_x d_xx)/d_xx, and the gauge is pinned.
