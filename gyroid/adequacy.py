@@ -733,11 +733,13 @@ def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
     if missing.any():
         return Check("settling_model", "fail", worst, None,
                      f"{int((missing > 0).sum())} of {len(pl)} plateaus miss rows (up to {int(missing.max())}, "
-                     f"{missing.sum() / (pl.n.sum() + missing.sum()):.2%} of the samples) under a modelled transient "
-                     f"({shape}, tau = {'/'.join(f'{v:.3g}' for v in tr.tau_s)} s)",
-                     "the modelled transient takes the samples as evenly spaced; with rows missing its part of the "
-                     "plateau means is off (a ringing loop with 1 % of rows dropped: k_D 8.7 sigma off, unflagged, in "
-                     "a review): log without gaps, or drop the transient (--settle-s longer than it)")
+                     f"{missing.sum() / (pl.n.sum() + missing.sum()):.2%} of the samples at the median spacing "
+                     f"{tr.sample_s:.4g} s) under a modelled transient ({shape}, tau = "
+                     f"{'/'.join(f'{v:.3g}' for v in tr.tau_s)} s)",
+                     "the modelled transient takes the samples as evenly spaced at the median spacing; with rows "
+                     "missing (or time stamps rounded coarser than the sample period) its part of the plateau means "
+                     "is off (a ringing loop with 1 % of rows dropped: k_D 8.7 sigma off, unflagged, in a review): "
+                     "log without gaps, or drop the transient (--settle-s longer than it)")
     return Check("settling_model", "fail" if bad else "pass", worst, None,
                  f"variance left inside the plateaus by the modelled transient ({shape}, tau = "
                  f"{'/'.join(f'{v:.3g}' for v in tr.tau_s)} s) over the white variance; limit {limit:.4f}",
