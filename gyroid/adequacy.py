@@ -474,9 +474,9 @@ def _plateau_pairs(res) -> Check:
     if getattr(pl, "transient_modelled", False):
         # a chain start's transient state is free (`gyroid.fitting.chain_starts`) and pinned by the plateau's own
         # coefficients, which C − J(JᵀC⁻¹J)⁻¹Jᵀ of the means leaves out: its pair would read as scattering 40–200×
-        from .settling import joined
+        from .fitting import chain_joined
 
-        start = ~joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+        start = ~chain_joined(pl)
         keep = ~(start[i] | start[j])
         i, j = i[keep], j[keep]
     if len(i) < 2:
@@ -729,17 +729,6 @@ def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
     worst = max(ratios)
     bad = worst > limit
     shape = "/".join(f"order {o}" for o in tr.order)
-    missing = missing_rows(pl)
-    if missing.any():
-        return Check("settling_model", "fail", worst, None,
-                     f"{int((missing > 0).sum())} of {len(pl)} plateaus miss rows (up to {int(missing.max())}, "
-                     f"{missing.sum() / (pl.n.sum() + missing.sum()):.2%} of the samples at the median spacing "
-                     f"{tr.sample_s:.4g} s) under a modelled transient ({shape}, tau = "
-                     f"{'/'.join(f'{v:.3g}' for v in tr.tau_s)} s)",
-                     "the modelled transient takes the samples as evenly spaced at the median spacing; with rows "
-                     "missing (or time stamps rounded coarser than the sample period) its part of the plateau means "
-                     "is off (a ringing loop with 1 % of rows dropped: k_D 8.7 sigma off, unflagged, in a review): "
-                     "log without gaps, or drop the transient (--settle-s longer than it)")
     return Check("settling_model", "fail" if bad else "pass", worst, None,
                  f"variance left inside the plateaus by the modelled transient ({shape}, tau = "
                  f"{'/'.join(f'{v:.3g}' for v in tr.tau_s)} s) over the white variance; limit {limit:.4f}",
@@ -747,20 +736,6 @@ def _settling_model(pl, coef: np.ndarray, drift: dict | None = None) -> Check:
                  f"means cannot be trusted to its precision: log plateaus of at least "
                  f"{20 * max(tr.tau_s) + float(np.median(pl.kept_s)):.3g} s, so that dropping clears it"
                  if bad else "")
-
-
-MISSING_ROWS_SPACING = 0.5
-"""`missing_rows` counts a plateau's rows as missing where its kept samples span more than this many sample spacings
-beyond their count (a row lost every few thousand at 1 %; time-stamp jitter moves the span by far less)."""
-
-
-def missing_rows(pl) -> np.ndarray:
-    """Rows missing inside each plateau's kept samples, (N,): its span over the log's sample spacing (the transient's
-    median spacing, ``pl.transient.sample_s``) plus one, less its count, where that exceeds `MISSING_ROWS_SPACING`."""
-    dt = float(pl.transient.sample_s)
-    span = pl.kept_s * (pl.n - 1) / np.maximum(pl.n, 1)          # kept_s = n × the plateau's mean spacing
-    extra = span / dt + 1.0 - pl.n
-    return np.where(extra > MISSING_ROWS_SPACING, np.round(extra), 0.0).astype(np.int64)
 
 
 def failed(checks) -> list[Check]:

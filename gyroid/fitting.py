@@ -373,7 +373,7 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
     from .settling import joined, mode_propagator, mode_window_means
 
     tr = pl.transient
-    jn = joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+    jn = chain_joined(pl)
     # across a break the gap means nothing (a second file's clock may restart at 0: e^{+|g|/τ} overflowed, and
     # inf·0 made the chain NaN, a traceback on two files of full sweeps in a review)
     gap = np.where(jn, np.diff(pl.t_start_s, prepend=pl.t_start_s[0]), 0.0)
@@ -385,6 +385,9 @@ def transient_chain(pl: Plateaus, sigma, modes=None, shift=None) -> TransientCha
         tau, w2, ratio = modes[c] if modes is not None else (tr.tau_s[c], tr.omega2[c], b0 / a0 if a0 else 0.0)
         prop[:, c] = mode_propagator(gap, tau, w2, tr.order[c]) * jn[:, None, None]
         window[:, c] = mode_window_means(pl.t_kept_s - pl.t_start_s, pl.n, tr.sample_s, tau, w2, tr.order[c])
+        if pl.transient_window is not None:     # at the samples' own times (rows missing: uneven), to first order
+            window[:, c] += pl.transient_window[:, c] - mode_window_means(
+                pl.t_kept_s - pl.t_start_s, pl.n, tr.sample_s, tr.tau_s[c], tr.omega2[c], tr.order[c])
         shape[c] = (a0, a0 * ratio) if tr.order[c] == 2 else (a0, 0.0)
     obs = pl.transient_obs + (np.einsum("ncij,cj->nci", pl.transient_obs_grad, shift) if shift is not None else 0.0)
     weight = np.zeros((len(pl), 2, 2, 2))
@@ -434,6 +437,21 @@ def ramp_terms(pl: Plateaus, jn: np.ndarray, modes=None) -> tuple[np.ndarray, np
     off = np.zeros((N, 2))
     off[1:] = b[:-1] * (pl.t_start_s[1:] - t_mean[:-1])[:, None] - b[1:] * (pl.t_start_s[1:] - t_mean[1:])[:, None]
     return b, off * np.asarray(jn, dtype=np.float64)[:, None], ramp_map
+
+
+def chain_joined(pl: Plateaus) -> np.ndarray:
+    """(N,) True where the transient's chain runs on from the previous plateau (`gyroid.settling.joined`) and the
+    set-point change is known to a sample: where the rows at the change are missing (the new plateau's first sample
+    more than half a spacing after the previous plateau's last one plus a spacing), the change lies somewhere in
+    the hole, and the chain starts afresh there (`chain_starts`: its state free, pinned by the plateau's own
+    coefficients). A ringing loop whose first row was lost on one plateau of 82 had that mean 99σ off."""
+    from .settling import joined
+
+    jn = joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
+    spacing = pl.kept_s / np.maximum(pl.n, 1)
+    hole = np.zeros(len(pl), dtype=bool)
+    hole[1:] = pl.t_start_s[1:] - (pl.t_kept_s + pl.kept_s)[:-1] > 0.5 * spacing[:-1]
+    return jn & ~hole
 
 
 def chain_starts(pl: Plateaus, jn: np.ndarray) -> np.ndarray:

@@ -44,7 +44,7 @@ class Plateaus:
     n_rows: int
     n_dropped_plateaus: int
     settle_s: float = 0.0
-    sample_s: float | None = None      # the median sample spacing [s] (each plateau's own median, then theirs)
+    sample_s: float | None = None      # the sample spacing [s] (each plateau's own, `settling.sample_spacing`, then their median)
     transient: object = None           # `gyroid.settling.Transient` measured from the log
     settle_auto: bool = False          # settle_s chosen from the measured transient
     transient_leftover_sigma: float = 0.0   # largest transient left in a plateau mean / its white stderr
@@ -71,6 +71,9 @@ class Plateaus:
     transient_obs_gram: np.ndarray | None = None
     transient_obs_grad: np.ndarray | None = None
     transient_obs_trend: np.ndarray | None = None
+    # the shapes' mean over each plateau's kept samples at their own times (N, 2, 2): rows missing from a log make the
+    # samples uneven, where `gyroid.settling.mode_window_means` takes them even (`gyroid.fitting.transient_chain`)
+    transient_window: np.ndarray | None = None
     # the logged temperature inside every plateau, for the thermal lag (`gyroid.thermal`): the kept samples in
     # up to TRACE_BLOCKS consecutive blocks, each block's mean time [s] and mean temperature [°C], (N, B), NaN-padded
     trace_t_s: np.ndarray | None = None
@@ -247,6 +250,8 @@ class _Summary(NamedTuple):
 
 
 def _summary(r: _Run) -> _Summary:
+    from . import settling
+
     n = len(r.t)
     h = n // 2
     zh, th = r.z[h:], r.t[h:]
@@ -257,7 +262,7 @@ def _summary(r: _Run) -> _Summary:
     return _Summary(n, level, ((zh - level) ** 2).sum(axis=0), float(r.t[0]), float(r.t[-1]),
                     float(r.temperature[0]), float(r.temperature[-1]), r.z[:k].copy(), r.t[:k].copy(),
                     slope, float(th.mean()), float(tt @ tt) if len(tt) > 2 else 0.0,
-                    float(np.median(np.diff(r.t[:MAX_PROFILE_SAMPLES + 1]))) if n > 1 else math.nan, r.file)
+                    settling.sample_spacing(r.t[:MAX_PROFILE_SAMPLES + 1]) if n > 1 else math.nan, r.file)
 
 
 def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=None):
@@ -274,7 +279,7 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
     zk, tk = r.z[keep:], t[keep:]
     zz = zk
     if modelled:        # its chain over the plateaus (`settling.refine`), out of the within-plateau statistics
-        lag = tk - t[0]
+        lag = settling.grid_lags(t)[keep:]          # on the plateau's own sample grid
         zz = zk - np.column_stack([tr.shapes(lag, c) @ chain_coef[c] if tr.tau_s[c] > 0 else 0 * lag
                                    for c in (0, 1)])
     m = zk.mean(axis=0)     # modelled: the mean keeps the transient, the fit models it
@@ -286,7 +291,8 @@ def _statistics(r: _Run, settle_s: float, min_samples: int, tr=None, chain_coef=
                                       for c in (0, 1)] + [lag])          # z_x, z_y, u_x1, u_x2, u_y1, u_y2, t
         haar = haar_statistics(cols, gram=True, with_sums=True)
         dc = cols - cols.mean(axis=0)
-        coef = (chain_coef, dc.T @ dc) + settling.shape_coefficients(zk, lag, tr)
+        coef = (chain_coef, dc.T @ dc) + settling.shape_coefficients(zk, lag, tr) + (
+            np.stack([tr.shapes(lag, c).mean(axis=0) if tr.tau_s[c] > 0 else np.zeros(2) for c in (0, 1)]),)
     else:
         haar = haar_statistics(zz, with_sums=True)
         coef = None
@@ -910,8 +916,8 @@ def plateaus(log, settle_s: float | str = "auto", min_samples: int = 2, seg: Seg
         cross = dict(haar_gram=haar_all, haar_subtracted=np.array([c[0] for c in cols[12]]),
                      scatter_gram=np.array([c[1] for c in cols[12]]),
                      **{k: np.array([c[j] for c in cols[12]]) for j, k in enumerate(
-                         ("transient_obs", "transient_obs_gram", "transient_obs_grad", "transient_obs_trend"),
-                         start=2)})
+                         ("transient_obs", "transient_obs_gram", "transient_obs_grad", "transient_obs_trend",
+                          "transient_window"), start=2)})
     else:
         haar_ss = haar_all
     trace = np.array(cols[13])                              # (N, 4, B): times, temperatures, sizes, first times

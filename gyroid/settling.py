@@ -364,19 +364,57 @@ def settle_samples(tr: Transient, steps: np.ndarray, n: np.ndarray, sigma: np.nd
     return lo
 
 
+def sample_spacing(t: np.ndarray) -> float:
+    """A plateau's sample period [s] from its times t: the mean of the spacings below 1.5 times their median. Rows
+    missing leave longer spacings, which are left out; time stamps rounded coarser than the period average to it (at
+    300 Hz, 1 ms stamps step 3 or 4 ms, and 1 µs stamps 3.333 or 3.334 ms: a median of 3.333 ms, 1e−4 short, had put
+    a modelled 1 s loop's plateau means off by the lags it accumulates, and k·D 23σ off in a blind review)."""
+    d = np.diff(np.asarray(t, dtype=np.float64))
+    if len(d) == 0:
+        return math.nan
+    m = float(np.median(d))
+    sel = d < 1.5 * m
+    return float(np.mean(d[sel])) if sel.any() else m
+
+
+def grid_lags(t: np.ndarray) -> np.ndarray:
+    """Each sample's lag [s] after a plateau's first on the plateau's own sample grid: k Δt, k = round((t − t₀)/Δt),
+    Δt = `sample_spacing`. The transient's shapes are taken at these: rows missing keep their place on the grid, and
+    time stamps rounded or jittered about an even clock do not move the shapes (a 250 Hz log with a 50 ppm clock
+    stamped to 1 ms failed three checks under a modelled loop at the stamps' own lags)."""
+    t = np.asarray(t, dtype=np.float64)
+    if len(t) < 2:
+        return np.zeros(len(t))
+    dt = sample_spacing(t)
+    return np.round((t - t[0]) / dt) * dt
+
+
 def refine_blocks(z: np.ndarray, t: np.ndarray, edges: np.ndarray):
     """One plateau's block statistics for `refine`: its kept samples z (n, 2) at times t (n,) in the blocks
     [edges[j], edges[j + 1]) of `refine_block_edges` (the last ones shorter or empty where n is short). Returns
     the samples per block (J,), the block means (J, 2) and each block's first lag after the plateau's first
-    sample [s] (J,); zeros for empty blocks."""
+    sample [s] (J,); zeros for empty blocks; the rows missing inside the blocks, (block index, lag [s]) of each
+    point of the plateau's own sample grid (`sample_spacing`) that a block spans but lacks: the shapes' block
+    means are taken over the block's span less those (`refine`), not as if its samples were even; and that spacing
+    [s] (files of different sample rates: each plateau its own)."""
     n = len(z)
     first, last = np.minimum(edges[:-1], n), np.minimum(edges[1:], n)
     cnt = (last - first).astype(np.float64)
     csum = np.concatenate([np.zeros((1, 2)), np.cumsum(z, axis=0)])
     full = cnt > 0
     blk = np.where(full[:, None], (csum[last] - csum[first]) / np.maximum(cnt, 1)[:, None], 0.0)
-    lag0 = np.where(full, t[np.minimum(first, n - 1)] - t[0], 0.0)
-    return cnt, blk, lag0
+    lag = grid_lags(t)
+    lag0 = np.where(full, lag[np.minimum(first, n - 1)], 0.0)
+    holes = (np.zeros(0, dtype=np.int64), np.zeros(0))
+    if n > 2:
+        dt = sample_spacing(t)
+        k = np.round(lag / dt).astype(np.int64)
+        if dt > 0 and k[-1] + 1 > n:                      # rows missing: grid points the samples lack
+            lost = np.setdiff1d(np.arange(k[-1] + 1), k)
+            j = np.searchsorted(k[np.minimum(first, n - 1)], lost, side="right") - 1     # the block that starts before
+            inside = (j >= 0) & full[np.maximum(j, 0)] & (lost < k[np.maximum(last[np.maximum(j, 0)] - 1, 0)])
+            holes = (j[inside], lost[inside] * dt)
+    return cnt, blk, lag0, holes, sample_spacing(t) if n > 1 else math.nan
 
 
 def refine_block_edges(n: np.ndarray) -> np.ndarray:
@@ -420,6 +458,14 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
     cnt = np.stack([b[0] for b in blocks if b is not None])                # (M, J) samples in each block
     blk = np.stack([b[1] for b in blocks if b is not None])                # (M, J, 2)
     lag0 = np.stack([b[2] for b in blocks if b is not None])               # (M, J)
+    # rows missing inside the blocks (`refine_blocks`): plateau, block and lag of each, and each block's span
+    kept = [b for b in blocks if b is not None]
+    hole_m = np.concatenate([np.full(len(b[3][0]), m, dtype=np.int64) for m, b in enumerate(kept)] or [np.zeros(0, np.int64)])
+    hole_j = np.concatenate([b[3][0] for b in kept] or [np.zeros(0, np.int64)])
+    hole_x = np.concatenate([b[3][1] for b in kept] or [np.zeros(0)])
+    span = cnt.copy()
+    np.add.at(span, (hole_m, hole_j), 1.0)
+    own_dt = np.array([b[4] if np.isfinite(b[4]) else tr.sample_s for b in kept])[:, None]      # (M, 1)
     n = cnt.sum(axis=1)
     M = len(n)
     zbar = np.sum(cnt[..., None] * blk, axis=1) / n[:, None]
@@ -428,7 +474,10 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
     dt = float(tr.sample_s)
 
     def parts(tau, w2, order, c):
-        u = np.where(cnt[..., None] > 0, mode_window_means(lag0, np.maximum(cnt, 1), dt, tau, w2, order)[..., :order], 0.0)
+        total = mode_window_means(lag0, np.maximum(span, 1), own_dt, tau, w2, order)[..., :order] * span[..., None]
+        if len(hole_x):
+            np.add.at(total, (hole_m, hole_j), -mode_shapes(hole_x, tau, w2, order)[:, :order])
+        u = np.where(cnt[..., None] > 0, total / np.maximum(cnt, 1)[..., None], 0.0)
         ubar = np.sum(cnt[..., None] * u, axis=1) / n[:, None]
         du = np.where(cnt[..., None] > 0, u - ubar[:, None, :], 0.0)
         bb = np.einsum("mj,mj,mjk->mk", cnt, dz[..., c], du)
@@ -453,6 +502,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
                                              "shape_var")}
     mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
     jn = joined(file, t_start, t_end)
+    jn[1:] &= t_start[1:] - t_end[:-1] <= 1.5 * tr.sample_s      # rows missing at a change: a chain start (`chain_joined`)
     for c in (0, 1):
         if tr.tau_s[c] <= 0:
             continue

@@ -129,6 +129,7 @@ def test_a_ringing_loop_is_sized_by_its_own_shape(tau, ring_hz, modelled):
         assert np.all(ratio < 5.0), ratio
 
 
+@pytest.mark.slow       # 13 s
 def test_two_files_whose_clocks_both_start_at_zero_chain_their_transients_apart(tmp_path):
     """Two logs of full sweeps with a 0.5 s loop (modelled), the second file's clock restarting at 0: the gap between
     the files is negative, and e^{+|g|/τ} times the break's 0 made the chain NaN (a traceback, exit 1, in a blind
@@ -149,22 +150,35 @@ def test_two_files_whose_clocks_both_start_at_zero_chain_their_transients_apart(
     assert max(abs(v) for v in z.values()) < 3.5, z
 
 
-def test_rows_missing_under_a_modelled_transient_fail_settling_model():
-    """A ringing loop (ζ 0.3, τ 0.5 s, modelled) with 1 % of its rows dropped at random (a DAQ that loses samples; the
-    rest keep their time stamps): the modelled transient takes the samples as evenly spaced, and a review found its
-    fits 5–14σ off with no check failing. ``settling_model`` now names the missing rows; the same log whole passes."""
-    cols = turntable_log(seed=5, sample_rate_hz=50.0, settling=Settling(0.5, order=2, zeta=0.3))
-    keep = np.random.default_rng(6).random(len(cols["time_s"])) > 0.01
-    checks = {}
-    for name, sel in (("whole", slice(None)), ("dropped", keep)):
-        res = fit(Log.from_columns({k: v[sel] for k, v in cols.items()}, "m.csv"), latitude_deg=50.45)
-        assert res.plateaus.transient_modelled
-        checks[name] = {c.name: c for c in res.adequacy}["settling_model"]
-    assert checks["whole"].result == "pass", checks["whole"]
-    assert checks["dropped"].result == "fail" and "miss rows" in checks["dropped"].detail, checks["dropped"]
+@pytest.mark.parametrize("case", ["rows missing", "stamps rounded"])
+def test_uneven_time_stamps_under_a_modelled_transient_are_fitted_honestly(case):
+    """A modelled loop under the time stamps a DAQ writes. Rows missing: a 0.5 s ringing loop (ζ 0.3) at 50 Hz with 1 %
+    of its rows dropped at random, the rest keeping their stamps. Stamps rounded: a 1 s first-order loop at 300 Hz
+    stamped to 1 ms (3 and 4 ms steps). Taken as even at the median spacing, the samples put the shapes' window and
+    block means off, and a plateau whose first row was lost had its set-point change a sample late: a review found
+    such fits 4.5–14σ off with no check failing (rows missing; 6–67σ with µs stamps at 300 and 600 Hz), and 1 ms
+    stamps read as 10 % of the rows missing (z 12 897). Now the shapes are taken on each plateau's own sample grid
+    (`gyroid.settling.grid_lags`, `sample_spacing`), with the grid points a block lacks left out (`refine_blocks`) and
+    the window means stored by the reduction (``Plateaus.transient_window``), and a change inside a hole starts the
+    chain afresh (`gyroid.fitting.chain_joined`): honest, no check failing."""
+    truth = {**products(TRUTH_PAPER), **derived(TRUTH_PAPER)}
+    if case == "rows missing":
+        cols = turntable_log(seed=5, sample_rate_hz=50.0, settling=Settling(0.5, order=2, zeta=0.3))
+        keep = np.random.default_rng(6).random(len(cols["time_s"])) > 0.01
+        cols = {k: v[keep] for k, v in cols.items()}
+    else:
+        cols = turntable_log(seed=5, sample_rate_hz=300.0, thetas_deg=np.arange(12) * 15.0, settling=Settling(1.0))
+        cols["time_s"] = np.round(cols["time_s"], 3)
+    res = fit(Log.from_columns(cols, "m.csv"), latitude_deg=50.45)
+    assert res.plateaus.transient_modelled
+    assert not [c.name for c in res.adequacy if c.result == "fail"]
+    est = {**dict(zip(res.products._fields, res.products)), **res.derived}
+    se = {**dict(zip(res.products._fields, res.product_stderr)), **res.derived_stderr}
+    z = {k: (est[k] - truth[k]) / se[k] for k in se if k in truth}
+    assert max(abs(v) for v in z.values()) < 3.5, z
 
 
-@pytest.mark.slow       # 14 s; free chain starts stay tested by the two files whose clocks restart
+@pytest.mark.slow       # 14 s
 def test_a_loop_that_starts_from_rest_is_fitted_honestly():
     """The state the loop was in when the log began is not in the log: taken as settled, a 1 s loop started from
     zero output (`Settling(from_rest=True)`: a filter from zero state, as a simulator or a logger switched on with
