@@ -441,17 +441,15 @@ def ramp_terms(pl: Plateaus, jn: np.ndarray, modes=None) -> tuple[np.ndarray, np
 
 def chain_joined(pl: Plateaus) -> np.ndarray:
     """(N,) True where the transient's chain runs on from the previous plateau (`gyroid.settling.joined`) and the
-    set-point change is known to a sample: where the rows at the change are missing (the new plateau's first sample
-    more than half a spacing after the previous plateau's last one plus a spacing), the change lies somewhere in
+    set-point change is known to a sample: where the rows at the change are missing (`gyroid.settling.change_in_hole`:
+    a gap beyond the log's usual one, which a logger's trim after every change may set), the change lies somewhere in
     the hole, and the chain starts afresh there (`chain_starts`: its state free, pinned by the plateau's own
     coefficients). A ringing loop whose first row was lost on one plateau of 82 had that mean 99σ off."""
-    from .settling import joined
+    from .settling import change_in_hole, joined
 
     jn = joined(pl.file, pl.t_start_s, pl.t_kept_s + pl.kept_s)
-    spacing = pl.kept_s / np.maximum(pl.n, 1)
-    hole = np.zeros(len(pl), dtype=bool)
-    hole[1:] = pl.t_start_s[1:] - (pl.t_kept_s + pl.kept_s)[:-1] > 0.5 * spacing[:-1]
-    return jn & ~hole
+    return jn & ~change_in_hole(pl.t_start_s, pl.t_kept_s + pl.kept_s - pl.kept_s / np.maximum(pl.n, 1),
+                                 pl.kept_s / np.maximum(pl.n, 1), jn)
 
 
 def chain_starts(pl: Plateaus, jn: np.ndarray) -> np.ndarray:

@@ -139,6 +139,18 @@ def joined(file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarr
     return out
 
 
+def change_in_hole(first_s, last_s, spacing_s, jn) -> np.ndarray:
+    """(N,) True where the time from the previous plateau's last sample to this one's first exceeds the log's usual
+    (the median over joined plateaus: one spacing, or what a logger trims after every change, which the step
+    coefficients take up) by more than half a spacing: rows missing at the change."""
+    gap = np.zeros(len(first_s))
+    gap[1:] = first_s[1:] - last_s[:-1]
+    usual = float(np.median(gap[jn])) if np.any(jn) else 0.0
+    out = np.zeros(len(first_s), dtype=bool)
+    out[1:] = gap[1:] - usual > 0.5 * np.asarray(spacing_s)[:-1]
+    return out
+
+
 def steps_between(level: np.ndarray, file: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
     """Δ_i = level_{i−1} − level_i, (N, 2); 0 for the first plateau of a file or after a gap in time."""
     d = np.zeros_like(level)
@@ -502,7 +514,7 @@ def refine(blocks, t_start: np.ndarray, t_end: np.ndarray, file: np.ndarray, tr:
                                              "shape_var")}
     mode_cov = [np.zeros((3, 3)), np.zeros((3, 3))]
     jn = joined(file, t_start, t_end)
-    jn[1:] &= t_start[1:] - t_end[:-1] <= 1.5 * tr.sample_s      # rows missing at a change: a chain start (`chain_joined`)
+    jn &= ~change_in_hole(t_start, t_end, np.full(len(t_start), tr.sample_s), jn)   # rows missing at a change
     for c in (0, 1):
         if tr.tau_s[c] <= 0:
             continue
